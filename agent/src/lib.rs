@@ -1,0 +1,1 @@
+//! The self-guided swarm controller (SPEC sections 2-4).

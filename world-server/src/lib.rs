@@ -1,0 +1,1 @@
+//! World models, radio, lockstep engine, metrics.
