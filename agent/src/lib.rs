@@ -1,1 +1,29 @@
-//! The self-guided swarm controller (SPEC sections 2-4).
+//! # The self-guided swarm controller
+//!
+//! Pure logic: every function maps inputs (what the robot heard, its compass, its region
+//! flags) to outputs (what it broadcasts, the velocity it wants, its state changes). No I/O,
+//! no clock, no global state; each agent owns its seeded random generator. Hosts wrap it:
+//! the in-process engine and the world-server (`swarm-world`), the agent process, and later a
+//! hardware gateway.
+//!
+//! Equation numbers refer to the thesis (S. Adams, TU Delft, 2021); rulings "R…" to
+//! `SPEC.md`.
+//!
+//! * [`equations`] — the update rules (3.6)–(3.18), each implemented once.
+//! * [`controller`] — the agent state machine (beacon, F1, F2) and the phases of one step.
+//! * [`messages`] — the two broadcasts (≤ 6 scalars each) and the region flags.
+//! * [`params`] — the controller parameters (Table 5.1) and their validation.
+//! * [`seeding`] — deterministic derivation of independent random streams.
+
+pub mod controller;
+pub mod equations;
+pub mod messages;
+pub mod params;
+pub mod seeding;
+
+pub use controller::{Agent, BeaconAction, ForagerAction, Trip};
+pub use messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
+pub use params::{ControllerParams, DoubleUpdate, ParamError, RandomTurn};
+
+/// Planar vector type used throughout (metres, metres per second).
+pub type Vec2 = nalgebra::Vector2<f64>;

@@ -1,0 +1,456 @@
+//! The agent state machine: one beacon/forager with its memory and its own generator.
+//!
+//! A host drives it through the phases of SPEC section 3:
+//! * phase A: [`Agent::beacon_broadcast`] for every beacon;
+//! * phase B: [`Agent::forager_act`] for every forager, then the world moves it and reports
+//!   its compass and region flags to [`Agent::after_move`];
+//! * phase C: [`Agent::beacon_update`] for every beacon (not for one that became a beacon
+//!   in this step's phase B).
+//!
+//! In the real-time mode a host calls the same functions on each agent's own timer.
+
+use crate::equations;
+use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
+use crate::params::{ControllerParams, RandomTurn};
+use crate::seeding::{rng_for, Stream, SwarmRng};
+use crate::Vec2;
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+use std::f64::consts::PI;
+
+/// What a forager does in phase B.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ForagerAction {
+    /// It heard no beacon: it became a beacon on the spot (zeroed memory) and does not move.
+    BecameBeacon,
+    /// It broadcasts `broadcast` and moves with `velocity` for τ.
+    Move {
+        broadcast: ForagerMsg,
+        velocity: Vec2,
+    },
+}
+
+/// What a beacon does in phase C.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BeaconAction {
+    /// Moving beacons: the velocity to move with for τ (the world may block it).
+    pub velocity: Option<Vec2>,
+    /// Switching: it returned to this foraging state (memory reset).
+    pub became_forager: Option<Foraging>,
+}
+
+/// A completed trip (R6): F1→F2 inside T, or F2→F1 inside S.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Trip {
+    pub from: Foraging,
+    pub to: Foraging,
+}
+
+/// Wrap an angle to (−π, π].
+#[inline]
+pub fn wrap_angle(a: f64) -> f64 {
+    let mut x = a % (2.0 * PI);
+    if x <= -PI {
+        x += 2.0 * PI
+    } else if x > PI {
+        x -= 2.0 * PI
+    }
+    x
+}
+
+/// One agent of the swarm.
+#[derive(Clone, Debug)]
+pub struct Agent {
+    state: State,
+    /// s⁻: the foraging state before the agent last became a beacon (3.13).
+    last_foraging: Foraging,
+    /// Compass heading α (rad), of the velocity v = v0 (cos α, sin α).
+    heading: f64,
+    w: [f64; 2],
+    v: [Vec2; 2],
+    /// Steps spent as a forager since it last became one.
+    forager_steps: u32,
+    rng: SwarmRng,
+}
+
+impl Agent {
+    /// Agent `id` of the run with seed `seed`, in `state`, heading `heading`. Its generator is
+    /// derived from `(seed, id)` only, so it is the same in every host.
+    pub fn new(seed: u64, id: u64, state: State, heading: f64) -> Agent {
+        let last_foraging = match state {
+            State::Forager(f) => f,
+            State::Beacon => Foraging::F1,
+        };
+        Agent {
+            state,
+            last_foraging,
+            heading: wrap_angle(heading),
+            w: [0.0; 2],
+            v: [Vec2::zeros(); 2],
+            forager_steps: 0,
+            rng: rng_for(seed, Stream::Agent, id, 0),
+        }
+    }
+
+    pub fn state(&self) -> State {
+        self.state
+    }
+    pub fn heading(&self) -> f64 {
+        self.heading
+    }
+    pub fn weights(&self) -> [f64; 2] {
+        self.w
+    }
+    pub fn guiding(&self) -> [Vec2; 2] {
+        self.v
+    }
+    pub fn last_foraging(&self) -> Foraging {
+        self.last_foraging
+    }
+
+    /// Phase A: a beacon's broadcast (ω^{F1}, ω^{F2}, v^{F1}, v^{F2}); `None` for a forager.
+    pub fn beacon_broadcast(&self) -> Option<BeaconMsg> {
+        self.state.is_beacon().then_some(BeaconMsg {
+            w: self.w,
+            v: self.v,
+        })
+    }
+
+    fn become_beacon(&mut self, from: Foraging) {
+        self.state = State::Beacon;
+        self.last_foraging = from;
+        self.w = [0.0; 2];
+        self.v = [Vec2::zeros(); 2];
+    }
+
+    fn become_forager(&mut self) -> Foraging {
+        let f = self.last_foraging;
+        self.state = State::Forager(f);
+        self.w = [0.0; 2];
+        self.v = [Vec2::zeros(); 2];
+        self.forager_steps = 0;
+        f
+    }
+
+    /// Phase B for a forager that heard `beacons` (the set B_f) while sensing `region`.
+    /// Returns `None` when called on a beacon.
+    pub fn forager_act(
+        &mut self,
+        p: &ControllerParams,
+        beacons: &[BeaconMsg],
+        region: Region,
+    ) -> Option<ForagerAction> {
+        let State::Forager(s) = self.state else {
+            return None;
+        };
+        let may_become_beacon = !p.switching || self.forager_steps >= p.min_forager_steps;
+        self.forager_steps = self.forager_steps.saturating_add(1);
+        if beacons.is_empty() && may_become_beacon {
+            self.become_beacon(s);
+            return Some(ForagerAction::BecameBeacon);
+        }
+        // Reward message (3.6): for its own state, or for both with double updating.
+        let mut delta = [0.0; 2];
+        for field in [Foraging::F1, Foraging::F2] {
+            if field == s || p.double_update != crate::DoubleUpdate::Off {
+                delta[field.idx()] =
+                    equations::reward_message(field, region, beacons, p.reward, p.lambda);
+            }
+        }
+        let broadcast = ForagerMsg {
+            state: s,
+            delta,
+            v: self.velocity(p.v0),
+            in_region: region.any(),
+        };
+        // Motion (3.10, 3.11, R1): follow the field of the inverse state.
+        let (g, max_w) = equations::guiding_vector(beacons, s.inverse());
+        let explore = self.rng.random::<f64>() < p.epsilon;
+        let g_norm = g.norm();
+        if explore || !(g_norm > p.g_zero) || max_w < p.eta_w {
+            let turn = match p.random_turn {
+                RandomTurn::Uniform => self.rng.random_range(-PI..PI),
+                RandomTurn::Normal => Normal::new(0.0, p.sigma_p)
+                    .map(|d| d.sample(&mut self.rng))
+                    .unwrap_or(0.0),
+            };
+            self.heading = wrap_angle(self.heading + turn);
+        } else {
+            self.heading = g.y.atan2(g.x);
+        }
+        Some(ForagerAction::Move {
+            broadcast,
+            velocity: self.velocity(p.v0),
+        })
+    }
+
+    /// After a forager moved: its compass heading now (the world may have reflected it) and
+    /// its region flags. Inside its goal region it switches state and reverses (3.4, 3.12)
+    /// and the trip is returned (R6).
+    pub fn after_move(&mut self, compass: f64, region: Region) -> Option<Trip> {
+        let State::Forager(s) = self.state else {
+            return None;
+        };
+        if compass.is_finite() {
+            self.heading = wrap_angle(compass);
+        }
+        let arrived = match s {
+            Foraging::F1 => region.in_food,
+            Foraging::F2 => region.in_nest,
+        };
+        if !arrived {
+            return None;
+        }
+        let to = s.inverse();
+        self.state = State::Forager(to);
+        self.heading = wrap_angle(self.heading + PI);
+        Some(Trip { from: s, to })
+    }
+
+    /// Phase C for a beacon that heard `foragers` (at most n_buf of them) in phase B and
+    /// `beacons` in phase A. Returns `None` when called on a forager.
+    pub fn beacon_update(
+        &mut self,
+        p: &ControllerParams,
+        foragers: &[ForagerMsg],
+        beacons: &[BeaconMsg],
+    ) -> Option<BeaconAction> {
+        if !self.state.is_beacon() {
+            return None;
+        }
+        equations::beacon_update(
+            &mut self.w,
+            &mut self.v,
+            foragers,
+            p.rho_w,
+            p.rho_v,
+            p.double_update,
+        );
+        let mut velocity = None;
+        if p.moving_beacons && !foragers.iter().any(|f| f.in_region) {
+            let vb = equations::moving_beacon_velocity(&self.v, p.vb0);
+            if vb != Vec2::zeros() {
+                velocity = Some(vb);
+            }
+        }
+        let own = self.w[0] + self.w[1];
+        let starved = p.switching && own < p.eta_w && foragers.is_empty();
+        let outranked = p.moving_beacons && beacons.iter().any(|b| b.weight_sum() > own);
+        let became_forager = (starved || outranked).then(|| self.become_forager());
+        Some(BeaconAction {
+            velocity,
+            became_forager,
+        })
+    }
+
+    /// After a beacon's move: its compass heading (kept for when it forages again).
+    pub fn after_beacon_move(&mut self, compass: f64) {
+        if compass.is_finite() {
+            self.heading = wrap_angle(compass);
+        }
+    }
+
+    /// v = v0 (cos α, sin α).
+    #[inline]
+    pub fn velocity(&self, v0: f64) -> Vec2 {
+        Vec2::new(self.heading.cos(), self.heading.sin()) * v0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NOWHERE: Region = Region {
+        in_nest: false,
+        in_food: false,
+    };
+
+    fn f1(seed: u64) -> Agent {
+        Agent::new(seed, 1, State::Forager(Foraging::F1), 0.0)
+    }
+
+    fn beacon_msg(w: [f64; 2], v2: [f64; 2]) -> BeaconMsg {
+        BeaconMsg {
+            w,
+            v: [Vec2::zeros(), Vec2::new(v2[0], v2[1])],
+        }
+    }
+
+    #[test]
+    fn forager_hearing_no_beacon_becomes_beacon_with_zero_memory() {
+        let p = ControllerParams::default();
+        let mut a = f1(1);
+        assert_eq!(
+            a.forager_act(&p, &[], NOWHERE),
+            Some(ForagerAction::BecameBeacon)
+        );
+        assert_eq!(a.state(), State::Beacon);
+        assert_eq!(a.weights(), [0.0; 2]);
+        assert_eq!(a.last_foraging(), Foraging::F1);
+    }
+
+    #[test]
+    fn with_switching_a_fresh_forager_waits_two_steps_before_becoming_beacon() {
+        let p = ControllerParams {
+            switching: true,
+            ..Default::default()
+        };
+        let mut a = f1(1);
+        assert!(matches!(
+            a.forager_act(&p, &[], NOWHERE),
+            Some(ForagerAction::Move { .. })
+        ));
+        assert!(matches!(
+            a.forager_act(&p, &[], NOWHERE),
+            Some(ForagerAction::Move { .. })
+        ));
+        assert_eq!(
+            a.forager_act(&p, &[], NOWHERE),
+            Some(ForagerAction::BecameBeacon)
+        );
+    }
+
+    #[test]
+    fn f1_forager_follows_f2_field_when_not_exploring() {
+        let p = ControllerParams {
+            epsilon: 0.0,
+            ..Default::default()
+        };
+        let mut a = f1(1);
+        let bs = [beacon_msg([0.0, 0.5], [0.0, 1.0])];
+        let Some(ForagerAction::Move {
+            broadcast,
+            velocity,
+        }) = a.forager_act(&p, &bs, NOWHERE)
+        else {
+            panic!("expected a move")
+        };
+        assert!((velocity - Vec2::new(0.0, 0.25)).norm() < 1e-12);
+        // it broadcasts the velocity it arrived with (heading 0) and Δ^{F1} = 0 + 0.8·0
+        assert!((broadcast.v - Vec2::new(0.25, 0.0)).norm() < 1e-12);
+        assert_eq!(broadcast.delta, [0.0, 0.0]);
+        assert_eq!(broadcast.state, Foraging::F1);
+    }
+
+    #[test]
+    fn weak_field_below_eta_gives_a_random_turn() {
+        let p = ControllerParams {
+            epsilon: 0.0,
+            ..Default::default()
+        };
+        let bs = [beacon_msg([0.0, 1e-6], [0.0, 1.0])];
+        let mut turned = 0;
+        for seed in 0..50 {
+            let mut a = f1(seed);
+            if let Some(ForagerAction::Move { velocity, .. }) = a.forager_act(&p, &bs, NOWHERE) {
+                if (velocity - Vec2::new(0.0, 0.25)).norm() > 1e-9 {
+                    turned += 1;
+                }
+            }
+        }
+        assert_eq!(turned, 50);
+    }
+
+    #[test]
+    fn exploration_rate_one_always_turns_randomly_and_is_seeded() {
+        let p = ControllerParams {
+            epsilon: 1.0,
+            ..Default::default()
+        };
+        let bs = [beacon_msg([0.0, 1.0], [0.0, 1.0])];
+        let headings = |seed| {
+            let mut a = f1(seed);
+            (0..5)
+                .map(|_| {
+                    a.forager_act(&p, &bs, NOWHERE);
+                    a.heading()
+                })
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(headings(3), headings(3));
+        assert_ne!(headings(3), headings(4));
+    }
+
+    #[test]
+    fn arriving_in_goal_switches_state_reverses_and_counts_a_trip() {
+        let mut a = f1(1);
+        let food = Region {
+            in_nest: false,
+            in_food: true,
+        };
+        let nest = Region {
+            in_nest: true,
+            in_food: false,
+        };
+        assert_eq!(a.after_move(0.5, nest), None);
+        let t = a.after_move(0.5, food).unwrap();
+        assert_eq!((t.from, t.to), (Foraging::F1, Foraging::F2));
+        assert!((a.heading() - wrap_angle(0.5 + PI)).abs() < 1e-12);
+        assert_eq!(a.after_move(a.heading(), food), None);
+        assert_eq!(
+            a.after_move(a.heading(), nest).map(|t| t.to),
+            Some(Foraging::F1)
+        );
+    }
+
+    #[test]
+    fn starved_beacon_returns_to_last_foraging_state_only_with_switching() {
+        let mut p = ControllerParams::default();
+        let mut b = Agent::new(1, 0, State::Forager(Foraging::F2), 0.0);
+        b.forager_steps = 5;
+        b.forager_act(&p, &[], NOWHERE);
+        assert_eq!(b.state(), State::Beacon);
+        assert_eq!(b.beacon_update(&p, &[], &[]).unwrap().became_forager, None);
+        p.switching = true;
+        let act = b.beacon_update(&p, &[], &[]).unwrap();
+        assert_eq!(act.became_forager, Some(Foraging::F2));
+        assert_eq!(b.state(), State::Forager(Foraging::F2));
+    }
+
+    #[test]
+    fn moving_beacon_is_outranked_by_heavier_beacon_and_stays_near_regions() {
+        let p = ControllerParams {
+            switching: true,
+            moving_beacons: true,
+            ..Default::default()
+        };
+        let mut b = Agent::new(1, 0, State::Beacon, 0.0);
+        b.w = [0.3, 0.3];
+        b.v = [Vec2::new(1.0, 0.0), Vec2::new(0.0, 1.0)];
+        let fmsg = ForagerMsg {
+            state: Foraging::F1,
+            delta: [0.6, 0.0],
+            v: Vec2::zeros(),
+            in_region: false,
+        };
+        let act = b.beacon_update(&p, &[fmsg], &[]).unwrap();
+        let vel = act.velocity.unwrap();
+        assert!((vel.norm() - 0.02 * 2f64.sqrt()).abs() < 0.01);
+        assert_eq!(act.became_forager, None);
+        let near_region = ForagerMsg {
+            in_region: true,
+            ..fmsg
+        };
+        assert_eq!(
+            b.beacon_update(&p, &[near_region], &[]).unwrap().velocity,
+            None
+        );
+        let heavier = BeaconMsg {
+            w: [1.0, 1.0],
+            v: [Vec2::zeros(); 2],
+        };
+        let act = b.beacon_update(&p, &[fmsg], &[heavier]).unwrap();
+        assert_eq!(act.became_forager, Some(Foraging::F1));
+        assert_eq!(b.weights(), [0.0; 2]);
+    }
+
+    #[test]
+    fn wrap_angle_stays_in_half_open_interval() {
+        for k in -20..20 {
+            let a = wrap_angle(k as f64 * 0.7);
+            assert!(a > -PI && a <= PI);
+        }
+        assert!((wrap_angle(3.0 * PI) - PI).abs() < 1e-12);
+    }
+}

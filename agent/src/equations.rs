@@ -1,0 +1,216 @@
+//! The update rules of the self-guided swarm, each implemented exactly once.
+//! Equation numbers are the thesis's.
+
+use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region};
+use crate::params::DoubleUpdate;
+use crate::Vec2;
+
+/// γ_f^s (3.7): the reward `r` when a forager in state `s` is in its start region
+/// (F1 inside S, F2 inside T), else 0.
+#[inline]
+pub fn gamma(s: Foraging, region: Region, r: f64) -> f64 {
+    let inside = match s {
+        Foraging::F1 => region.in_nest,
+        Foraging::F2 => region.in_food,
+    };
+    if inside {
+        r
+    } else {
+        0.0
+    }
+}
+
+/// max_{b ∈ B_f} ω_b^s, or 0 for an empty set.
+#[inline]
+pub fn max_weight(beacons: &[BeaconMsg], s: Foraging) -> f64 {
+    beacons.iter().map(|b| b.w[s.idx()]).fold(0.0_f64, f64::max)
+}
+
+/// Δ_f^s (3.6): γ_f^s + λ · max_{b ∈ B_f} ω_b^s.
+#[inline]
+pub fn reward_message(
+    s: Foraging,
+    region: Region,
+    beacons: &[BeaconMsg],
+    r: f64,
+    lambda: f64,
+) -> f64 {
+    gamma(s, region, r) + lambda * max_weight(beacons, s)
+}
+
+/// The guiding vector of (3.10) before normalisation, for the field of state `field`:
+/// g = Σ_b ω_b^{field} v_b^{field}; also returns max_b ω_b^{field}.
+#[inline]
+pub fn guiding_vector(beacons: &[BeaconMsg], field: Foraging) -> (Vec2, f64) {
+    let i = field.idx();
+    let mut g = Vec2::zeros();
+    let mut max_w = 0.0_f64;
+    for b in beacons {
+        g += b.v[i] * b.w[i];
+        max_w = max_w.max(b.w[i]);
+    }
+    (g, max_w)
+}
+
+/// One exponential-smoothing step x ← (1 − ρ)·x + ρ·mean, the shape of (3.8), (3.9), (3.17),
+/// (3.18).
+#[inline]
+pub fn smooth<T>(x: T, rho: f64, mean: T) -> T
+where
+    T: std::ops::Mul<f64, Output = T> + std::ops::Add<Output = T>,
+{
+    x * (1.0 - rho) + mean * rho
+}
+
+/// The beacon memory update (3.8, 3.9; with double updating 3.17, 3.18, ruling R8). Each
+/// field is updated only when at least one forager contributed to it (R5).
+pub fn beacon_update(
+    w: &mut [f64; 2],
+    v: &mut [Vec2; 2],
+    foragers: &[ForagerMsg],
+    rho_w: f64,
+    rho_v: f64,
+    double: DoubleUpdate,
+) {
+    for field in [Foraging::F1, Foraging::F2] {
+        let i = field.idx();
+        let mut n = 0usize;
+        let mut sum_delta = 0.0;
+        let mut sum_v = Vec2::zeros();
+        for f in foragers {
+            let contribution = match double {
+                DoubleUpdate::Off if f.state != field => None,
+                DoubleUpdate::Off | DoubleUpdate::Thesis => Some(-f.v),
+                DoubleUpdate::Mirrored if f.state == field => Some(-f.v),
+                DoubleUpdate::Mirrored => Some(f.v),
+            };
+            if let Some(dv) = contribution {
+                n += 1;
+                sum_delta += f.delta[i];
+                sum_v += dv;
+            }
+        }
+        if n > 0 {
+            let inv = 1.0 / n as f64;
+            w[i] = smooth(w[i], rho_w, sum_delta * inv);
+            v[i] = smooth(v[i], rho_v, sum_v * inv);
+        }
+    }
+}
+
+/// The moving-beacon velocity (3.15, ruling R7): v_b0 · (v^{F1}/|v^{F1}| + v^{F2}/|v^{F2}|),
+/// zero when either guiding velocity is zero.
+#[inline]
+pub fn moving_beacon_velocity(v: &[Vec2; 2], vb0: f64) -> Vec2 {
+    let (n1, n2) = (v[0].norm(), v[1].norm());
+    if n1 > 0.0 && n2 > 0.0 && n1.is_finite() && n2.is_finite() {
+        (v[0] / n1 + v[1] / n2) * vb0
+    } else {
+        Vec2::zeros()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn beacon(w: [f64; 2], v1: [f64; 2], v2: [f64; 2]) -> BeaconMsg {
+        BeaconMsg {
+            w,
+            v: [Vec2::new(v1[0], v1[1]), Vec2::new(v2[0], v2[1])],
+        }
+    }
+
+    fn forager(state: Foraging, delta: [f64; 2], v: [f64; 2]) -> ForagerMsg {
+        ForagerMsg {
+            state,
+            delta,
+            v: Vec2::new(v[0], v[1]),
+            in_region: false,
+        }
+    }
+
+    #[test]
+    fn gamma_rewards_f1_in_nest_and_f2_in_food_only() {
+        let nest = Region {
+            in_nest: true,
+            in_food: false,
+        };
+        let food = Region {
+            in_nest: false,
+            in_food: true,
+        };
+        assert_eq!(gamma(Foraging::F1, nest, 1.0), 1.0);
+        assert_eq!(gamma(Foraging::F1, food, 1.0), 0.0);
+        assert_eq!(gamma(Foraging::F2, food, 2.0), 2.0);
+        assert_eq!(gamma(Foraging::F2, nest, 2.0), 0.0);
+    }
+
+    #[test]
+    fn reward_message_is_gamma_plus_discounted_max() {
+        let bs = [
+            beacon([0.5, 0.1], [0.0; 2], [0.0; 2]),
+            beacon([0.25, 0.9], [0.0; 2], [0.0; 2]),
+        ];
+        let nest = Region {
+            in_nest: true,
+            in_food: false,
+        };
+        // F1 in S: 1 + 0.8 * 0.5
+        assert!((reward_message(Foraging::F1, nest, &bs, 1.0, 0.8) - 1.4).abs() < 1e-15);
+        // F2 outside T: 0 + 0.8 * 0.9
+        assert!((reward_message(Foraging::F2, nest, &bs, 1.0, 0.8) - 0.72).abs() < 1e-15);
+        assert_eq!(reward_message(Foraging::F2, nest, &[], 1.0, 0.8), 0.0);
+    }
+
+    #[test]
+    fn guiding_vector_is_weight_sum_of_velocities() {
+        let bs = [
+            beacon([0.0, 2.0], [9.0, 9.0], [1.0, 0.0]),
+            beacon([0.0, 1.0], [9.0, 9.0], [0.0, 3.0]),
+        ];
+        let (g, m) = guiding_vector(&bs, Foraging::F2);
+        assert_eq!(g, Vec2::new(2.0, 3.0));
+        assert_eq!(m, 2.0);
+    }
+
+    #[test]
+    fn beacon_update_smooths_towards_mean_of_own_state_foragers() {
+        let mut w = [0.5, 0.2];
+        let mut v = [Vec2::new(1.0, 0.0), Vec2::zeros()];
+        let fs = [
+            forager(Foraging::F1, [1.0, 0.0], [0.25, 0.0]),
+            forager(Foraging::F1, [0.0, 0.0], [0.0, 0.25]),
+        ];
+        beacon_update(&mut w, &mut v, &fs, 0.1, 0.2, DoubleUpdate::Off);
+        // ω1 = 0.9*0.5 + 0.1*0.5 = 0.5 ; v1 = 0.8*(1,0) + 0.2*(-0.125,-0.125)
+        assert!((w[0] - 0.5).abs() < 1e-15);
+        assert!((v[0] - Vec2::new(0.8 - 0.025, -0.025)).norm() < 1e-15);
+        // no F2 forager heard: field F2 untouched (R5)
+        assert_eq!(w[1], 0.2);
+        assert_eq!(v[1], Vec2::zeros());
+    }
+
+    #[test]
+    fn double_update_variants_differ_only_in_opposite_state_sign() {
+        let fs = [forager(Foraging::F1, [0.4, 0.6], [0.25, 0.0])];
+        let (mut w, mut v) = ([0.0; 2], [Vec2::zeros(); 2]);
+        beacon_update(&mut w, &mut v, &fs, 0.5, 0.5, DoubleUpdate::Thesis);
+        assert_eq!(w, [0.2, 0.3]);
+        assert_eq!(v, [Vec2::new(-0.125, 0.0), Vec2::new(-0.125, 0.0)]);
+        let (mut w, mut v) = ([0.0; 2], [Vec2::zeros(); 2]);
+        beacon_update(&mut w, &mut v, &fs, 0.5, 0.5, DoubleUpdate::Mirrored);
+        assert_eq!(w, [0.2, 0.3]);
+        assert_eq!(v, [Vec2::new(-0.125, 0.0), Vec2::new(0.125, 0.0)]);
+    }
+
+    #[test]
+    fn moving_beacon_velocity_sums_normalised_fields() {
+        let v = [Vec2::new(2.0, 0.0), Vec2::new(0.0, 0.5)];
+        assert!((moving_beacon_velocity(&v, 0.02) - Vec2::new(0.02, 0.02)).norm() < 1e-15);
+        assert_eq!(
+            moving_beacon_velocity(&[Vec2::new(1.0, 0.0), Vec2::zeros()], 0.02),
+            Vec2::zeros()
+        );
+    }
+}
