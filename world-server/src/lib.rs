@@ -1,1 +1,8 @@
-//! World models, radio, lockstep engine, metrics.
+//! # The world side of the swarm
+//!
+//! Everything a world-server owns: the geometry and physics of a world model, the radio
+//! (who hears whom within δ, listening buffers, communication noise), the lockstep driver
+//! of SPEC section 3 that runs the controller against a world through any [`host::AgentHost`]
+//! (in-process or over IPC), the configuration, and the outputs.
+
+pub mod geometry;
