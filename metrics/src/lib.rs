@@ -1,0 +1,25 @@
+//! Foraging-swarm metrics (SPEC section 7, thesis section 5.2).
+//!
+//! Pure computation only: no I/O, no clock, no global state, no hidden random source.
+//! Every function is deterministic in its inputs (and, for [`max_random_entropy`], in
+//! the caller-supplied RNG).
+//!
+//! * Average navigation delay, eq. (5.1)-(5.3): [`nav_delay_all`], [`nav_delay_foragers`].
+//! * Minimum navigation delay, eq. (5.4): [`d_min`].
+//! * Hierarchic social entropy, eq. (5.5)-(5.8): [`entropy_at`] (H(h), brute force),
+//!   [`social_entropy`] (S, exact via the minimum spanning tree), [`mst_edge_lengths`],
+//!   [`max_random_entropy`] (S_max) and [`normalised_entropy`] (S / S_max).
+//!
+//! Points are `[f64; 2]` positions in metres. Non-finite input never panics; see each
+//! function for what it returns.
+
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+mod delay;
+mod entropy;
+
+pub use delay::{d_min, nav_delay_all, nav_delay_foragers};
+pub use entropy::{
+    entropy_at, max_random_entropy, mst_edge_lengths, normalised_entropy, social_entropy,
+};
