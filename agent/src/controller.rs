@@ -145,7 +145,7 @@ impl Agent {
         };
         let may_become_beacon = !p.switching || self.forager_steps >= p.min_forager_steps;
         self.forager_steps = self.forager_steps.saturating_add(1);
-        if beacons.is_empty() && may_become_beacon {
+        if beacons.is_empty() && may_become_beacon && p.beacons {
             self.become_beacon(s);
             return Some(ForagerAction::BecameBeacon);
         }
@@ -167,7 +167,7 @@ impl Agent {
         let (g, max_w) = equations::guiding_vector(beacons, s.inverse());
         let explore = self.rng.random::<f64>() < p.epsilon;
         let g_norm = g.norm();
-        if explore || !(g_norm > p.g_zero) || max_w < p.eta_w {
+        if explore || g_norm.is_nan() || g_norm <= p.g_zero || max_w < p.eta_w {
             let turn = match p.random_turn {
                 RandomTurn::Uniform => self.rng.random_range(-PI..PI),
                 RandomTurn::Normal => Normal::new(0.0, p.sigma_p)

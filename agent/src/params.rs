@@ -58,6 +58,8 @@ pub struct ControllerParams {
     pub min_forager_steps: u32,
     /// |g| below this counts as zero in (3.11).
     pub g_zero: f64,
+    /// `false` gives the random-swarm baseline of 5.2.1: no agent is or becomes a beacon.
+    pub beacons: bool,
 }
 
 impl Default for ControllerParams {
@@ -78,6 +80,7 @@ impl Default for ControllerParams {
             double_update: DoubleUpdate::Off,
             min_forager_steps: 2,
             g_zero: 1e-12,
+            beacons: true,
         }
     }
 }

@@ -1,1 +1,48 @@
-fn main() {}
+//! `orchestrator`: run the self-guided swarm.
+//!
+//! * `orchestrator sim CONFIG` — the in-process engine (one or many seeds).
+
+mod sim_cmd;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "orchestrator",
+    version,
+    about = "Run the self-guided foraging swarm: in-process (sim) or as a process fleet",
+    long_about = "Run the self-guided foraging swarm of Adams (TU Delft, 2021).\n\n\
+        `sim` runs the fast in-process engine. Every command reads a TOML configuration \
+        (see configs/) whose keys can be overridden with --set dotted.key=value.\n\
+        Logs go to stderr; set RUST_LOG=debug for more."
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run the in-process engine and print a summary.
+    Sim(sim_cmd::SimArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        Cmd::Sim(a) => sim_cmd::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -43,8 +43,7 @@ pub fn segments_cross(p1: Vec2, p2: Vec2, q1: Vec2, q2: Vec2) -> bool {
 }
 
 fn on_segment(p: Vec2, a: Vec2, b: Vec2) -> bool {
-    cross(b - a, p - a).abs() <= 1e-12 * (1.0 + (b - a).norm())
-        && (p - a).dot(&(p - b)) <= 0.0
+    cross(b - a, p - a).abs() <= 1e-12 * (1.0 + (b - a).norm()) && (p - a).dot(&(p - b)) <= 0.0
 }
 
 /// Do the closed segments intersect at all (touching included)?
@@ -82,7 +81,10 @@ impl Polygon {
         if n < 3 {
             return Err(PolygonError::TooFewVertices(n));
         }
-        if let Some(i) = pts.iter().position(|p| !(p.x.is_finite() && p.y.is_finite())) {
+        if let Some(i) = pts
+            .iter()
+            .position(|p| !(p.x.is_finite() && p.y.is_finite()))
+        {
             return Err(PolygonError::NotFinite(i));
         }
         let poly = Polygon { pts };
@@ -285,7 +287,12 @@ impl Geometry {
             Vec2::new(half.x, half.y),
             Vec2::new(-half.x, half.y),
         ];
-        let mut segments: Vec<Segment> = (0..4).map(|i| Segment { a: c[i], b: c[(i + 1) % 4] }).collect();
+        let mut segments: Vec<Segment> = (0..4)
+            .map(|i| Segment {
+                a: c[i],
+                b: c[(i + 1) % 4],
+            })
+            .collect();
         for o in &obstacles {
             segments.extend(o.edges());
         }
@@ -377,7 +384,7 @@ impl Geometry {
     /// point).
     pub fn mirror_move(&self, p: Vec2, d: Vec2) -> MoveResult {
         let len = d.norm();
-        if !(len > 0.0) || !len.is_finite() {
+        if len.is_nan() || len <= 0.0 || !len.is_finite() {
             return MoveResult {
                 pos: p,
                 dir: Vec2::new(1.0, 0.0),
@@ -417,7 +424,11 @@ impl Geometry {
                 }
             }
         }
-        let dir = if rest.norm() > 0.0 { rest.normalize() } else { d / len };
+        let dir = if rest.norm() > 0.0 {
+            rest.normalize()
+        } else {
+            d / len
+        };
         MoveResult { pos, dir, bounces }
     }
 
@@ -449,18 +460,18 @@ impl Geometry {
 
     /// Is the straight segment a→b free of walls and obstacle interiors?
     fn visible(&self, a: Vec2, b: Vec2) -> bool {
-        if self
-            .segments
-            .iter()
-            .any(|s| segments_cross(a, b, s.a, s.b))
-        {
+        if self.segments.iter().any(|s| segments_cross(a, b, s.a, s.b)) {
             return false;
         }
         // a chord through an obstacle between two of its vertices crosses no edge
         let samples = 8;
         (1..samples).all(|i| {
             let q = a + (b - a) * (i as f64 / samples as f64);
-            self.in_arena(q) && !self.obstacles.iter().any(|o| o.contains(q) && o.boundary_distance(q) > 1e-9)
+            self.in_arena(q)
+                && !self
+                    .obstacles
+                    .iter()
+                    .any(|o| o.contains(q) && o.boundary_distance(q) > 1e-9)
         })
     }
 
@@ -523,16 +534,34 @@ mod tests {
     }
 
     fn square(cx: f64, cy: f64, h: f64) -> Polygon {
-        Polygon::new(vec![v(cx - h, cy - h), v(cx + h, cy - h), v(cx + h, cy + h), v(cx - h, cy + h)]).unwrap()
+        Polygon::new(vec![
+            v(cx - h, cy - h),
+            v(cx + h, cy - h),
+            v(cx + h, cy + h),
+            v(cx - h, cy + h),
+        ])
+        .unwrap()
     }
 
     fn symmetric() -> Geometry {
-        let o = Polygon::new(vec![v(-0.3, -0.45), v(-0.3, 0.45), v(0.3, 0.45), v(0.3, -0.45)]).unwrap();
+        let o = Polygon::new(vec![
+            v(-0.3, -0.45),
+            v(-0.3, 0.45),
+            v(0.3, 0.45),
+            v(0.3, -0.45),
+        ])
+        .unwrap();
         Geometry::new(
             v(3.0, 2.5),
             vec![o],
-            Disc { centre: v(-1.0, 0.0), radius: 0.2 },
-            Disc { centre: v(1.0, 0.0), radius: 0.2 },
+            Disc {
+                centre: v(-1.0, 0.0),
+                radius: 0.2,
+            },
+            Disc {
+                centre: v(1.0, 0.0),
+                radius: 0.2,
+            },
         )
     }
 
@@ -546,8 +575,18 @@ mod tests {
             Polygon::new(vec![v(0.0, 0.0), v(1.0, 0.0), v(2.0, 0.0)]),
             Err(PolygonError::Degenerate(_))
         ));
-        assert!(matches!(Polygon::new(vec![v(0.0, 0.0), v(1.0, 0.0)]), Err(PolygonError::TooFewVertices(2))));
-        assert!(Polygon::new(vec![v(0.0, 0.0), v(2.0, 0.0), v(1.0, 0.5), v(2.0, 1.0), v(0.0, 1.0)]).is_ok());
+        assert!(matches!(
+            Polygon::new(vec![v(0.0, 0.0), v(1.0, 0.0)]),
+            Err(PolygonError::TooFewVertices(2))
+        ));
+        assert!(Polygon::new(vec![
+            v(0.0, 0.0),
+            v(2.0, 0.0),
+            v(1.0, 0.5),
+            v(2.0, 1.0),
+            v(0.0, 1.0)
+        ])
+        .is_ok());
     }
 
     #[test]
@@ -588,8 +627,14 @@ mod tests {
         let g = Geometry::new(
             v(3.0, 2.5),
             vec![],
-            Disc { centre: v(-1.0, 0.0), radius: 0.2 },
-            Disc { centre: v(1.0, 0.0), radius: 0.2 },
+            Disc {
+                centre: v(-1.0, 0.0),
+                radius: 0.2,
+            },
+            Disc {
+                centre: v(1.0, 0.0),
+                radius: 0.2,
+            },
         );
         assert!((g.shortest_path_between_regions().unwrap() - 1.6).abs() < 1e-12);
     }
@@ -598,18 +643,31 @@ mod tests {
     fn nonconvex_obstacle_path_goes_around_it() {
         // a U-shaped obstacle opening to the left, nest inside the U
         let u = Polygon::new(vec![
-            v(-0.6, -0.6), v(0.6, -0.6), v(0.6, 0.6), v(-0.6, 0.6), v(-0.6, 0.4),
-            v(0.4, 0.4), v(0.4, -0.4), v(-0.6, -0.4),
+            v(-0.6, -0.6),
+            v(0.6, -0.6),
+            v(0.6, 0.6),
+            v(-0.6, 0.6),
+            v(-0.6, 0.4),
+            v(0.4, 0.4),
+            v(0.4, -0.4),
+            v(-0.6, -0.4),
         ])
         .unwrap();
         let g = Geometry::new(
             v(3.0, 2.5),
             vec![u],
-            Disc { centre: v(0.0, 0.0), radius: 0.1 },
-            Disc { centre: v(1.0, 0.0), radius: 0.1 },
+            Disc {
+                centre: v(0.0, 0.0),
+                radius: 0.1,
+            },
+            Disc {
+                centre: v(1.0, 0.0),
+                radius: 0.1,
+            },
         );
         let d = g.shortest_path_centres().unwrap();
-        let expect = (v(-0.6, 0.4) - v(0.0, 0.0)).norm() + 0.2 + 1.2 + (v(1.0, 0.0) - v(0.6, 0.6)).norm();
+        let expect =
+            (v(-0.6, 0.4) - v(0.0, 0.0)).norm() + 0.2 + 1.2 + (v(1.0, 0.0) - v(0.6, 0.6)).norm();
         assert!((d - expect).abs() < 1e-9, "{d} vs {expect}");
     }
 

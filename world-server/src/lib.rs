@@ -5,4 +5,11 @@
 //! of SPEC section 3 that runs the controller against a world through any [`host::AgentHost`]
 //! (in-process or over IPC), the configuration, and the outputs.
 
+pub mod config;
 pub mod geometry;
+pub mod host;
+pub mod lockstep;
+pub mod output;
+pub mod radio;
+pub mod sim;
+pub mod world;

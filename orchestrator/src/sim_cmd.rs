@@ -1,0 +1,284 @@
+//! `orchestrator sim`: the in-process engine.
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use swarm_world::config::Config;
+use swarm_world::output;
+use swarm_world::sim::{self, RunOutput, Summary};
+
+/// Flags shared by `sim` and `run`.
+#[derive(Args, Debug, Clone)]
+pub struct CommonArgs {
+    /// The run configuration (TOML), e.g. configs/symmetric.toml.
+    pub config: PathBuf,
+    /// Seed of the (first) run; overrides run.seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Number of agents N; overrides swarm.agents.
+    #[arg(long)]
+    pub agents: Option<u32>,
+    /// Simulated duration in seconds; overrides run.duration.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Override any configuration key, e.g. --set controller.epsilon=0.1 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Write summary.json, trips.csv (and trace.csv, runs.csv) into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Snapshot every agent every K steps into trace.csv (0 = no trace).
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    pub trace_every: u64,
+    /// Also report d_min(n, m), e.g. --dmin 2,20 (repeatable; adds to metrics.dmin).
+    #[arg(long, value_name = "N,M")]
+    pub dmin: Vec<String>,
+    /// Emit the summary as JSON on stdout instead of the text table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub common: CommonArgs,
+    /// Number of runs with seeds seed, seed+1, …; aggregated with median and quartiles.
+    #[arg(long, default_value_t = 1)]
+    pub runs: u32,
+    /// Runs in parallel (default: all cores).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// `random`: every agent a random-walking forager (ε = 1, no beacons), the upper bound
+    /// of thesis 5.2.1.
+    #[arg(long, value_name = "KIND")]
+    pub baseline: Option<String>,
+}
+
+impl CommonArgs {
+    /// The configuration with every flag applied and validated.
+    pub fn load_config(&self) -> Result<Config> {
+        let mut sets = self.sets.clone();
+        if let Some(s) = self.seed {
+            sets.push(format!("run.seed={s}"));
+        }
+        if let Some(a) = self.agents {
+            sets.push(format!("swarm.agents={a}"));
+        }
+        if let Some(d) = self.duration {
+            sets.push(format!("run.duration={d}"));
+            // keep the default window (second half) unless the user set one
+            if !self.sets.iter().any(|s| s.starts_with("run.metric_window")) {
+                sets.push(format!("run.metric_window=[{}, {}]", d / 2.0, d));
+            }
+        }
+        let mut cfg = Config::load(&self.config, &sets)?;
+        for d in &self.dmin {
+            let parts: Vec<&str> = d.split(',').collect();
+            let parsed: Option<Vec<u32>> = parts.iter().map(|p| p.trim().parse().ok()).collect();
+            match parsed.as_deref() {
+                Some([n, m]) if *n > 0 && *m > 0 => cfg.metrics.dmin.push([*n, *m]),
+                _ => bail!("--dmin {d}: expected N,M with positive integers, e.g. 2,20"),
+            }
+        }
+        Ok(cfg)
+    }
+}
+
+fn fmt_opt(x: Option<f64>, unit: &str) -> String {
+    match x {
+        Some(v) if v.is_finite() => format!("{v:.2}{unit}"),
+        _ => "none".into(),
+    }
+}
+
+/// Print one run's summary as a table.
+pub fn print_summary(s: &Summary) {
+    println!(
+        "world {} ({}), N = {}, {} s, seed {}",
+        s.world, s.model, s.agents, s.duration_s, s.seed
+    );
+    println!(
+        "  first food found          {}",
+        fmt_opt(s.first_food_time_s, " s")
+    );
+    println!(
+        "  convergence (S->T->S)     {}",
+        fmt_opt(s.convergence_time_s, " s")
+    );
+    println!(
+        "  trips (total / window)    {} / {}",
+        s.trips, s.trips_in_window
+    );
+    println!(
+        "  nav. delay all / foragers {} / {}   (window {}-{} s)",
+        fmt_opt(s.nav_delay_all_s, " s"),
+        fmt_opt(s.nav_delay_foragers_s, " s"),
+        s.window_s[0],
+        s.window_s[1]
+    );
+    for d in &s.dmin {
+        println!(
+            "  d_min({}, {})               {}",
+            d.n,
+            d.m,
+            fmt_opt(d.value_s, " s")
+        );
+    }
+    println!("  beacons at end            {}", s.beacons_final);
+    println!(
+        "  entropy at end (norm.)    {}",
+        fmt_opt(s.entropy_final, "")
+    );
+    println!(
+        "  lower bound (one way)     {}",
+        fmt_opt(s.lower_bound_s, " s")
+    );
+    if s.counters.missed_deadlines + s.counters.buffer_dropped > 0 {
+        println!(
+            "  missed deadlines {}, buffer drops {}",
+            s.counters.missed_deadlines, s.counters.buffer_dropped
+        );
+    }
+    println!(
+        "  wall time {:.3} s ({:.3e} agent-steps/s)",
+        s.timing.wall_time_s, s.timing.agent_steps_per_s
+    );
+}
+
+/// Median and quartiles (linear interpolation) of the defined values.
+pub fn quartiles(mut xs: Vec<f64>) -> Option<[f64; 3]> {
+    xs.retain(|x| x.is_finite());
+    if xs.is_empty() {
+        return None;
+    }
+    xs.sort_by(f64::total_cmp);
+    let q = |p: f64| {
+        let h = p * (xs.len() - 1) as f64;
+        let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+        xs[lo] + (xs[hi] - xs[lo]) * (h - lo as f64)
+    };
+    Some([q(0.25), q(0.5), q(0.75)])
+}
+
+/// A metric read off a summary.
+type Metric = fn(&Summary) -> Option<f64>;
+
+fn print_aggregate(runs: &[Summary]) {
+    println!(
+        "{} runs, seeds {}..{}",
+        runs.len(),
+        runs[0].seed,
+        runs[runs.len() - 1].seed
+    );
+    println!(
+        "  {:<26}{:>10}{:>10}{:>10}{:>8}",
+        "metric", "q1", "median", "q3", "defined"
+    );
+    let rows: [(&str, Metric); 7] = [
+        ("first food (s)", |s| s.first_food_time_s),
+        ("convergence (s)", |s| s.convergence_time_s),
+        ("trips in window", |s| Some(s.trips_in_window as f64)),
+        ("nav. delay all (s)", |s| s.nav_delay_all_s),
+        ("nav. delay foragers (s)", |s| s.nav_delay_foragers_s),
+        ("beacons at end", |s| Some(s.beacons_final as f64)),
+        ("entropy at end", |s| s.entropy_final),
+    ];
+    for (name, f) in rows {
+        let vals: Vec<f64> = runs.iter().filter_map(f).collect();
+        let defined = vals.len();
+        match quartiles(vals) {
+            Some([a, b, c]) => println!("  {name:<26}{a:>10.2}{b:>10.2}{c:>10.2}{defined:>8}"),
+            None => println!(
+                "  {name:<26}{:>10}{:>10}{:>10}{defined:>8}",
+                "none", "none", "none"
+            ),
+        }
+    }
+    println!(
+        "  lower bound (one way)     {}",
+        fmt_opt(runs[0].lower_bound_s, " s")
+    );
+}
+
+/// Write the output files of `outs` into `dir`.
+pub fn write_outputs(dir: &Path, outs: &[RunOutput]) -> Result<()> {
+    let summaries: Vec<Summary> = outs.iter().map(|o| o.summary.clone()).collect();
+    let trips: Vec<_> = outs.iter().map(|o| o.trips.as_slice()).collect();
+    let traces: Vec<_> = outs.iter().map(|o| o.trace.as_slice()).collect();
+    output::write_run_files(dir, &summaries, &trips, &traces)
+        .with_context(|| format!("writing results into {}", dir.display()))
+}
+
+pub fn run(args: SimArgs) -> Result<()> {
+    let mut cfg = args.common.load_config()?;
+    match args.baseline.as_deref() {
+        None => {}
+        Some("random") => cfg = sim::random_baseline(&cfg),
+        Some(other) => bail!("--baseline {other}: the only baseline is `random`"),
+    }
+    if args.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let seeds: Vec<u64> = (0..args.runs as u64)
+        .map(|i| cfg.run.seed.wrapping_add(i))
+        .collect();
+    let cfgs: Vec<Config> = seeds
+        .iter()
+        .map(|&s| {
+            let mut c = cfg.clone();
+            c.run.seed = s;
+            c
+        })
+        .collect();
+    let trace_every = args.common.trace_every;
+    let outs: Vec<RunOutput> = if cfgs.len() == 1 {
+        let steps = cfgs[0].steps();
+        let bar = if steps * cfgs[0].swarm.agents as u64 > 20_000_000 {
+            ProgressBar::new(steps)
+        } else {
+            ProgressBar::hidden()
+        };
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} steps  eta {eta}")
+                .unwrap_or(ProgressStyle::default_bar()),
+        );
+        let o = sim::run(&cfgs[0], trace_every, |k| bar.set_position(k));
+        bar.finish_and_clear();
+        vec![o]
+    } else {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(args.jobs.unwrap_or(0))
+            .build()
+            .context("building the worker pool")?;
+        let bar = ProgressBar::new(cfgs.len() as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} runs  eta {eta}")
+                .unwrap_or(ProgressStyle::default_bar()),
+        );
+        let outs = pool.install(|| {
+            cfgs.par_iter()
+                .map(|c| {
+                    let o = sim::run(c, trace_every, |_| {});
+                    bar.inc(1);
+                    o
+                })
+                .collect()
+        });
+        bar.finish_and_clear();
+        outs
+    };
+    if let Some(dir) = &args.common.out {
+        write_outputs(dir, &outs)?;
+    }
+    let summaries: Vec<Summary> = outs.iter().map(|o| o.summary.clone()).collect();
+    if args.common.json {
+        println!("{}", output::summary_json(&summaries));
+    } else if summaries.len() == 1 {
+        print_summary(&summaries[0]);
+    } else {
+        print_aggregate(&summaries);
+    }
+    Ok(())
+}

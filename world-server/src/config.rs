@@ -1,0 +1,518 @@
+//! Run configuration: one TOML file (see `configs/`), every key checked. Unknown keys are
+//! rejected; every error names the file, the key and the rule broken.
+
+use crate::geometry::{Disc, Geometry, Polygon};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use swarm_agent::{ControllerParams, Vec2};
+
+/// The world model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WorldModel {
+    /// Point particles with the mirror law (5.1.2).
+    Particle,
+    /// Elisa-3 bodies with differential drive and IR sensing (5.1.3).
+    Elisa3,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldConfig {
+    /// A name for reports.
+    #[serde(default)]
+    pub name: String,
+    #[serde(default = "default_model")]
+    pub model: WorldModel,
+    /// Width and height of the arena (m), centred on the origin.
+    pub size: [f64; 2],
+    /// Centre of the nest S.
+    pub nest: [f64; 2],
+    /// Centre of the food T.
+    pub food: [f64; 2],
+    /// δ_S,T: radius of both regions (m).
+    #[serde(default = "default_region_radius")]
+    pub region_radius: f64,
+    /// Obstacles: simple polygons, each a list of corners [x, y].
+    #[serde(default)]
+    pub obstacles: Vec<Vec<[f64; 2]>>,
+}
+
+fn default_model() -> WorldModel {
+    WorldModel::Particle
+}
+fn default_region_radius() -> f64 {
+    0.2
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SwarmConfig {
+    /// N, the number of agents (one starts as a beacon, the others as F1 foragers).
+    pub agents: u32,
+    /// Agents released from the nest per control step (particle world).
+    pub release_per_step: u32,
+}
+
+impl Default for SwarmConfig {
+    fn default() -> Self {
+        SwarmConfig {
+            agents: 101,
+            release_per_step: 2,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RadioConfig {
+    /// δ, the one-hop broadcast range (m).
+    pub range: f64,
+    /// n_buf: the most forager messages a beacon takes in one step (absent = unlimited).
+    pub n_buf: Option<u32>,
+    /// σ_ω of the multiplicative weight noise (5.9); 0 = off.
+    pub sigma_w: f64,
+    /// σ_v of the angular velocity noise (rad, 5.9); 0 = off.
+    pub sigma_v: f64,
+}
+
+impl Default for RadioConfig {
+    fn default() -> Self {
+        RadioConfig {
+            range: 0.4,
+            n_buf: None,
+            sigma_w: 0.0,
+            sigma_v: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailureConfig {
+    /// n_off: agents disabled every τ_off (0 = no failures).
+    pub n_off: u32,
+    /// τ_off (s): period and duration of a failure.
+    pub tau_off: f64,
+}
+
+impl Default for FailureConfig {
+    fn default() -> Self {
+        FailureConfig {
+            n_off: 0,
+            tau_off: 20.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// τ, the control period (s).
+    pub tau: f64,
+    /// Simulated duration (s).
+    pub duration: f64,
+    /// The run seed.
+    pub seed: u64,
+    /// [k0, T] of the navigation-delay window (s); absent = the second half of the run.
+    pub metric_window: Option<[f64; 2]>,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            tau: 1.0,
+            duration: 300.0,
+            seed: 1,
+            metric_window: None,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsConfig {
+    /// δ_r, the robot diameter: the lower limit of the entropy integral (m).
+    pub robot_diameter: f64,
+    /// Random placements for the entropy normalisation S_max.
+    pub entropy_samples: u32,
+    /// Skip the entropy (O(n²)) above this many foragers.
+    pub entropy_max_agents: u32,
+    /// d_min(n, m) to report, as [n, m] pairs.
+    pub dmin: Vec<[u32; 2]>,
+}
+
+impl Default for MetricsConfig {
+    fn default() -> Self {
+        MetricsConfig {
+            robot_diameter: 0.054,
+            entropy_samples: 20,
+            entropy_max_agents: 5000,
+            dmin: Vec::new(),
+        }
+    }
+}
+
+/// A whole run configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub world: WorldConfig,
+    #[serde(default)]
+    pub swarm: SwarmConfig,
+    #[serde(default)]
+    pub controller: ControllerParams,
+    #[serde(default)]
+    pub radio: RadioConfig,
+    #[serde(default)]
+    pub failures: FailureConfig,
+    #[serde(default)]
+    pub run: RunConfig,
+    #[serde(default)]
+    pub metrics: MetricsConfig,
+}
+
+/// A configuration error: which file, which key, which rule.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{file}: `{key}`: {rule}")]
+pub struct ConfigError {
+    pub file: String,
+    pub key: String,
+    pub rule: String,
+}
+
+fn err(file: &str, key: impl Into<String>, rule: impl Into<String>) -> ConfigError {
+    ConfigError {
+        file: file.to_string(),
+        key: key.into(),
+        rule: rule.into(),
+    }
+}
+
+/// Parse a `--set` value: a TOML value (number, bool, array, quoted string) or, failing that,
+/// a bare string.
+fn parse_set_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match doc.parse::<toml::Table>() {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+/// Apply `dotted.key=value` to a TOML table.
+pub fn apply_set(table: &mut toml::Table, assignment: &str, file: &str) -> Result<(), ConfigError> {
+    let Some((key, raw)) = assignment.split_once('=') else {
+        return Err(err(
+            file,
+            assignment,
+            "a --set needs the form dotted.key=value",
+        ));
+    };
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if key.is_empty() || parts.iter().any(|p| p.is_empty()) {
+        return Err(err(
+            file,
+            key,
+            "a --set key must be a dotted path like `radio.range`",
+        ));
+    }
+    let mut cur = table;
+    for part in &parts[..parts.len() - 1] {
+        let entry = cur
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        match entry {
+            toml::Value::Table(t) => cur = t,
+            _ => return Err(err(file, key, format!("`{part}` is not a table"))),
+        }
+    }
+    cur.insert(
+        parts[parts.len() - 1].to_string(),
+        parse_set_value(raw.trim()),
+    );
+    Ok(())
+}
+
+impl Config {
+    /// Load `path`, apply `sets` (`dotted.key=value`) and validate.
+    pub fn load(path: &Path, sets: &[String]) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| err(&file, "-", format!("cannot read: {e}")))?;
+        Self::from_toml_str(&text, &file, sets)
+    }
+
+    /// Parse TOML text (named `file` in errors), apply `sets` and validate.
+    pub fn from_toml_str(text: &str, file: &str, sets: &[String]) -> Result<Config, ConfigError> {
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            err(file, "-", format!("not valid TOML: {}", e.message()))
+        })?;
+        for s in sets {
+            apply_set(&mut table, s, file)?;
+        }
+        Self::from_table(table, file)
+    }
+
+    /// Deserialize a TOML table and validate it.
+    pub fn from_table(table: toml::Table, file: &str) -> Result<Config, ConfigError> {
+        let value = toml::Value::Table(table);
+        let cfg: Config = serde_path_to_error::deserialize(value).map_err(|e| {
+            let key = e.path().to_string();
+            err(
+                file,
+                if key == "." { "-".into() } else { key },
+                e.into_inner().message().to_string(),
+            )
+        })?;
+        cfg.validate(file)?;
+        Ok(cfg)
+    }
+
+    /// Check every rule; the first broken one is returned.
+    pub fn validate(&self, file: &str) -> Result<(), ConfigError> {
+        let fin = |x: f64| x.is_finite();
+        let w = &self.world;
+        if !(w.size.iter().all(|&s| fin(s) && s > 0.0)) {
+            return Err(err(
+                file,
+                "world.size",
+                "width and height must be > 0 and finite",
+            ));
+        }
+        if w.model == WorldModel::Elisa3 {
+            return Err(err(
+                file,
+                "world.model",
+                "the Elisa-3 world is not built yet; use \"particle\"",
+            ));
+        }
+        if !(fin(w.region_radius) && w.region_radius > 0.0) {
+            return Err(err(file, "world.region_radius", "must be > 0 and finite"));
+        }
+        let mut polys = Vec::new();
+        for (i, o) in w.obstacles.iter().enumerate() {
+            let pts = o.iter().map(|p| Vec2::new(p[0], p[1])).collect();
+            let poly = Polygon::new(pts)
+                .map_err(|e| err(file, format!("world.obstacles[{i}]"), e.to_string()))?;
+            polys.push(poly);
+        }
+        let geo = self.geometry_from(polys);
+        for (key, c) in [("world.nest", w.nest), ("world.food", w.food)] {
+            let p = Vec2::new(c[0], c[1]);
+            if !(fin(c[0]) && fin(c[1]) && geo.in_arena(p)) {
+                return Err(err(
+                    file,
+                    key,
+                    "the region centre must lie inside the arena",
+                ));
+            }
+            if !geo.is_free(p) {
+                return Err(err(file, key, "the region centre lies inside an obstacle"));
+            }
+        }
+        let d = (Vec2::new(w.nest[0], w.nest[1]) - Vec2::new(w.food[0], w.food[1])).norm();
+        if d <= 2.0 * w.region_radius {
+            return Err(err(file, "world.food", "nest and food regions overlap"));
+        }
+        if self.swarm.agents < 1 {
+            return Err(err(file, "swarm.agents", "must be at least 1"));
+        }
+        if self.swarm.release_per_step < 1 {
+            return Err(err(file, "swarm.release_per_step", "must be at least 1"));
+        }
+        if let Some(e) = self.controller.validate().into_iter().next() {
+            return Err(err(file, format!("controller.{}", e.key), e.rule));
+        }
+        let r = &self.radio;
+        if !(fin(r.range) && r.range > 0.0) {
+            return Err(err(file, "radio.range", "δ must be > 0 and finite"));
+        }
+        if r.n_buf == Some(0) {
+            return Err(err(
+                file,
+                "radio.n_buf",
+                "must be at least 1 (omit it for unlimited)",
+            ));
+        }
+        for (k, s) in [("radio.sigma_w", r.sigma_w), ("radio.sigma_v", r.sigma_v)] {
+            if !(fin(s) && s >= 0.0) {
+                return Err(err(file, k, "must be >= 0 and finite"));
+            }
+        }
+        let f = &self.failures;
+        if f.n_off > 0 && !(fin(f.tau_off) && f.tau_off > 0.0) {
+            return Err(err(file, "failures.tau_off", "must be > 0 and finite"));
+        }
+        if f.n_off > self.swarm.agents {
+            return Err(err(file, "failures.n_off", "cannot exceed swarm.agents"));
+        }
+        let run = &self.run;
+        if !(fin(run.tau) && run.tau > 0.0) {
+            return Err(err(file, "run.tau", "must be > 0 and finite"));
+        }
+        if !(fin(run.duration) && run.duration >= 0.0) {
+            return Err(err(file, "run.duration", "must be >= 0 and finite"));
+        }
+        if let Some([a, b]) = run.metric_window {
+            if !(fin(a) && fin(b) && 0.0 <= a && a < b) {
+                return Err(err(
+                    file,
+                    "run.metric_window",
+                    "must be [k0, T] with 0 <= k0 < T",
+                ));
+            }
+        }
+        let m = &self.metrics;
+        if !(fin(m.robot_diameter) && m.robot_diameter >= 0.0) {
+            return Err(err(
+                file,
+                "metrics.robot_diameter",
+                "must be >= 0 and finite",
+            ));
+        }
+        if m.dmin.iter().any(|[n, k]| *n == 0 || *k == 0) {
+            return Err(err(
+                file,
+                "metrics.dmin",
+                "each [n, m] needs n >= 1 and m >= 1",
+            ));
+        }
+        Ok(())
+    }
+
+    fn geometry_from(&self, obstacles: Vec<Polygon>) -> Geometry {
+        let w = &self.world;
+        Geometry::new(
+            Vec2::new(w.size[0], w.size[1]),
+            obstacles,
+            Disc {
+                centre: Vec2::new(w.nest[0], w.nest[1]),
+                radius: w.region_radius,
+            },
+            Disc {
+                centre: Vec2::new(w.food[0], w.food[1]),
+                radius: w.region_radius,
+            },
+        )
+    }
+
+    /// The world geometry (the configuration must have been validated).
+    pub fn geometry(&self) -> Geometry {
+        let polys = self
+            .world
+            .obstacles
+            .iter()
+            .filter_map(|o| Polygon::new(o.iter().map(|p| Vec2::new(p[0], p[1])).collect()).ok())
+            .collect();
+        self.geometry_from(polys)
+    }
+
+    /// Number of control steps.
+    pub fn steps(&self) -> u64 {
+        (self.run.duration / self.run.tau).round() as u64
+    }
+
+    /// The metric window [k0, T] in seconds.
+    pub fn window(&self) -> [f64; 2] {
+        self.run
+            .metric_window
+            .unwrap_or([self.run.duration / 2.0, self.run.duration])
+    }
+}
+
+/// The `configs/` directory of the workspace (for tests and defaults).
+pub fn workspace_configs_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("configs")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = r#"
+[world]
+size = [3.0, 2.5]
+nest = [-1.0, 0.0]
+food = [1.0, 0.0]
+obstacles = [[[-0.3, -0.45], [-0.3, 0.45], [0.3, 0.45], [0.3, -0.45]]]
+"#;
+
+    fn load(extra: &str, sets: &[&str]) -> Result<Config, ConfigError> {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::from_toml_str(&format!("{BASE}{extra}"), "test.toml", &sets)
+    }
+
+    #[test]
+    fn minimal_config_takes_table_5_1_defaults() {
+        let c = load("", &[]).unwrap();
+        assert_eq!(c.radio.range, 0.4);
+        assert_eq!(c.swarm.agents, 101);
+        assert_eq!(c.controller.lambda, 0.8);
+        assert_eq!(c.window(), [150.0, 300.0]);
+    }
+
+    #[test]
+    fn unknown_key_is_rejected_with_its_path() {
+        let e = load("[radio]\nrange = 0.4\nrnage = 1\n", &[]).unwrap_err();
+        assert_eq!(e.file, "test.toml");
+        assert!(e.key.starts_with("radio"), "{e}");
+        assert!(e.rule.contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_key_and_rule() {
+        let cases = [
+            ("controller.rho_w=1.5", "controller.rho_w"),
+            ("radio.range=0", "radio.range"),
+            ("radio.range=-1", "radio.range"),
+            ("swarm.agents=0", "swarm.agents"),
+            ("world.nest=[5.0, 0.0]", "world.nest"),
+            ("world.food=[0.0, 0.0]", "world.food"),
+            ("world.food=[-0.9, 0.0]", "world.food"),
+            ("run.tau=-1", "run.tau"),
+            ("radio.n_buf=0", "radio.n_buf"),
+        ];
+        for (set, key) in cases {
+            let e = load("", &[set]).unwrap_err();
+            assert_eq!(e.key, key, "{set}: {e}");
+        }
+        let e = load("", &["swarm.agents=-3"]).unwrap_err();
+        assert_eq!(e.key, "swarm.agents", "{e}");
+    }
+
+    #[test]
+    fn bad_polygons_are_rejected() {
+        let e = load("", &["world.obstacles=[[[0,0],[1,1],[1,0],[0,1.5]]]"]).unwrap_err();
+        assert_eq!(e.key, "world.obstacles[0]");
+        assert!(e.rule.contains("not simple"), "{e}");
+        let e = load("", &["world.obstacles=[[[0,0],[1,0]]]"]).unwrap_err();
+        assert!(e.rule.contains("at least 3"), "{e}");
+    }
+
+    #[test]
+    fn malformed_set_is_an_error_not_a_panic() {
+        assert_eq!(load("", &["radio.range"]).unwrap_err().key, "radio.range");
+        assert!(load("", &["=3"]).is_err());
+        assert!(load("", &["radio..range=3"]).is_err());
+        assert!(load("", &["radio.range.x=3"]).is_err());
+        let e = load("", &["radio.range=abc"]).unwrap_err();
+        assert_eq!(e.key, "radio.range");
+    }
+
+    #[test]
+    fn set_overrides_nested_keys() {
+        let c = load(
+            "",
+            &["controller.epsilon=0.25", "radio.n_buf=5", "run.seed=9"],
+        )
+        .unwrap();
+        assert_eq!(c.controller.epsilon, 0.25);
+        assert_eq!(c.radio.n_buf, Some(5));
+        assert_eq!(c.run.seed, 9);
+    }
+}

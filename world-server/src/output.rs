@@ -1,0 +1,119 @@
+//! The files a run writes (documented in the README, "Output files"):
+//! `summary.json`, `trips.csv`, `trace.csv`, and `runs.csv` for several runs.
+
+use crate::lockstep::{TraceRow, TripRecord};
+use crate::sim::Summary;
+use std::fmt::Write as _;
+use std::io;
+use std::path::Path;
+
+/// `agent,time_s,from,to`, one row per completed trip.
+pub fn trips_csv(trips: &[TripRecord]) -> String {
+    let mut s = String::from("agent,time_s,from,to\n");
+    for t in trips {
+        let _ = writeln!(
+            s,
+            "{},{},{},{}",
+            t.agent,
+            t.time_s,
+            t.from.name(),
+            t.to.name()
+        );
+    }
+    s
+}
+
+/// `time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y`.
+pub fn trace_csv(rows: &[TraceRow]) -> String {
+    let mut s = String::from("time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y\n");
+    for r in rows {
+        let n = &r.snap;
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.time_s,
+            r.agent,
+            n.state.name(),
+            r.pos.x,
+            r.pos.y,
+            n.heading,
+            n.w[0],
+            n.w[1],
+            n.v[0].x,
+            n.v[0].y,
+            n.v[1].x,
+            n.v[1].y
+        );
+    }
+    s
+}
+
+fn opt(x: Option<f64>) -> String {
+    x.map(|v| v.to_string()).unwrap_or_default()
+}
+
+/// The columns of `runs.csv`: one row per run.
+pub const RUNS_HEADER: &str = "seed,agents,duration_s,trips,trips_in_window,first_food_time_s,convergence_time_s,nav_delay_all_s,nav_delay_foragers_s,beacons_final,entropy_final,lower_bound_s,missed_deadlines,buffer_dropped";
+
+/// One `runs.csv` row (empty fields where undefined).
+pub fn runs_row(s: &Summary) -> String {
+    format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        s.seed,
+        s.agents,
+        s.duration_s,
+        s.trips,
+        s.trips_in_window,
+        opt(s.first_food_time_s),
+        opt(s.convergence_time_s),
+        opt(s.nav_delay_all_s),
+        opt(s.nav_delay_foragers_s),
+        s.beacons_final,
+        opt(s.entropy_final),
+        opt(s.lower_bound_s),
+        s.counters.missed_deadlines,
+        s.counters.buffer_dropped
+    )
+}
+
+/// `summary.json`: a JSON array with one object per run.
+pub fn summary_json(runs: &[Summary]) -> String {
+    serde_json::to_string_pretty(runs).unwrap_or_else(|_| "[]".into())
+}
+
+/// Write the files of a run (or of several runs: trips/trace of the first only are not
+/// merged; each run `r` gets `trips-<seed>.csv` when `runs.len() > 1`).
+pub fn write_run_files(
+    dir: &Path,
+    summaries: &[Summary],
+    trips: &[&[TripRecord]],
+    traces: &[&[TraceRow]],
+) -> io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    std::fs::write(dir.join("summary.json"), summary_json(summaries))?;
+    if summaries.len() == 1 {
+        std::fs::write(dir.join("trips.csv"), trips_csv(trips[0]))?;
+        if !traces[0].is_empty() {
+            std::fs::write(dir.join("trace.csv"), trace_csv(traces[0]))?;
+        }
+    } else {
+        let mut runs = String::from(RUNS_HEADER);
+        runs.push('\n');
+        for (i, s) in summaries.iter().enumerate() {
+            runs.push_str(&runs_row(s));
+            runs.push('\n');
+            std::fs::write(
+                dir.join(format!("trips-{}.csv", s.seed)),
+                trips_csv(trips[i]),
+            )?;
+            if !traces[i].is_empty() {
+                std::fs::write(
+                    dir.join(format!("trace-{}.csv", s.seed)),
+                    trace_csv(traces[i]),
+                )?;
+            }
+        }
+        std::fs::write(dir.join("runs.csv"), runs)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,213 @@
+//! One run of the in-process engine from a configuration, and its summary (SPEC section 7).
+
+use crate::config::{Config, WorldModel};
+use crate::host::InProcessHost;
+use crate::lockstep::{
+    initial_poses, initial_state, AgentSnapshot, Counters, Lockstep, TraceRow, TripRecord,
+};
+use crate::world::{ParticleWorld, World};
+use serde::Serialize;
+use swarm_agent::seeding::{rng_for, Stream};
+use swarm_agent::{Agent, Foraging, State};
+
+/// d_min(n, m) of a run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DminValue {
+    pub n: u32,
+    pub m: u32,
+    pub value_s: Option<f64>,
+}
+
+/// Wall-clock figures: excluded from determinism comparisons.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Timing {
+    pub wall_time_s: f64,
+    pub agent_steps_per_s: f64,
+}
+
+/// The summary of one run (`summary.json`); `None` is written as null.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Summary {
+    pub seed: u64,
+    pub world: String,
+    pub model: String,
+    pub agents: u32,
+    pub duration_s: f64,
+    pub window_s: [f64; 2],
+    pub trips: u64,
+    pub trips_in_window: u64,
+    pub first_food_time_s: Option<f64>,
+    pub convergence_time_s: Option<f64>,
+    pub nav_delay_all_s: Option<f64>,
+    pub nav_delay_foragers_s: Option<f64>,
+    pub beacons_final: u64,
+    pub foragers_final: u64,
+    pub entropy_final: Option<f64>,
+    pub entropy_raw_final: Option<f64>,
+    pub lower_bound_m: Option<f64>,
+    pub lower_bound_s: Option<f64>,
+    pub dmin: Vec<DminValue>,
+    pub counters: Counters,
+    pub timing: Timing,
+}
+
+/// Everything a run produces.
+#[derive(Clone, Debug)]
+pub struct RunOutput {
+    pub summary: Summary,
+    pub trips: Vec<TripRecord>,
+    pub trace: Vec<TraceRow>,
+}
+
+/// The starting agents of a run (the same in every host).
+pub fn initial_agents(cfg: &Config, headings: &[f64]) -> Vec<Agent> {
+    (0..cfg.swarm.agents as usize)
+        .map(|i| {
+            let state = if cfg.controller.beacons {
+                initial_state(i)
+            } else {
+                State::Forager(Foraging::F1)
+            };
+            Agent::new(cfg.run.seed, i as u64, state, headings[i])
+        })
+        .collect()
+}
+
+/// The world of a run.
+pub fn build_world(cfg: &Config) -> Box<dyn World> {
+    let (pos, head) = initial_poses(cfg);
+    match cfg.world.model {
+        WorldModel::Particle => Box::new(ParticleWorld::new(cfg.geometry(), pos, head)),
+        WorldModel::Elisa3 => {
+            unreachable!("rejected by Config::validate until the Elisa-3 world lands")
+        }
+    }
+}
+
+/// A configuration turned into the random-swarm baseline (5.2.1): ε = 1, no beacons.
+pub fn random_baseline(cfg: &Config) -> Config {
+    let mut c = cfg.clone();
+    c.controller.epsilon = 1.0;
+    c.controller.beacons = false;
+    c
+}
+
+/// Run `cfg` in-process. `trace_every` > 0 snapshots all agents every that many steps.
+pub fn run(cfg: &Config, trace_every: u64, progress: impl FnMut(u64)) -> RunOutput {
+    let t0 = std::time::Instant::now();
+    let (_, headings) = initial_poses(cfg);
+    let agents = initial_agents(cfg, &headings);
+    let snaps = agents.iter().map(AgentSnapshot::of).collect();
+    let mut host = InProcessHost {
+        params: cfg.controller.clone(),
+        agents,
+    };
+    let mut ls = Lockstep::new(cfg, build_world(cfg), snaps, trace_every);
+    ls.run(&mut host, progress);
+    let mut summary = summarise(cfg, &ls);
+    let wall = t0.elapsed().as_secs_f64();
+    summary.timing = Timing {
+        wall_time_s: wall,
+        agent_steps_per_s: (cfg.swarm.agents as f64 * ls.steps as f64) / wall.max(1e-12),
+    };
+    RunOutput {
+        summary,
+        trips: std::mem::take(&mut ls.trips),
+        trace: std::mem::take(&mut ls.trace),
+    }
+}
+
+/// The metrics of a finished run (SPEC section 7).
+pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
+    let n = cfg.swarm.agents as usize;
+    let tau = cfg.run.tau;
+    let [k0, t_end] = cfg.window();
+    let trips_in_window = ls
+        .trips
+        .iter()
+        .filter(|t| t.time_s > k0 && t.time_s <= t_end)
+        .count() as u64;
+    let forager_seconds: f64 = ls
+        .foragers_per_step
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| {
+            let t = *k as f64 * tau;
+            t >= k0 && t < t_end
+        })
+        .map(|(_, &f)| f as f64 * tau)
+        .sum();
+    let first_food = ls
+        .trips
+        .iter()
+        .find(|t| t.to == Foraging::F2)
+        .map(|t| t.time_s);
+    let mut saw_food = vec![false; n];
+    let mut convergence = None;
+    let mut per_agent: Vec<Vec<f64>> = vec![Vec::new(); n];
+    for t in &ls.trips {
+        let a = t.agent as usize;
+        per_agent[a].push(t.time_s);
+        match t.to {
+            Foraging::F2 => saw_food[a] = true,
+            Foraging::F1 if saw_food[a] && convergence.is_none() => convergence = Some(t.time_s),
+            Foraging::F1 => {}
+        }
+    }
+    let geo = ls.world.geometry();
+    let foragers = ls.forager_positions();
+    let (entropy, entropy_raw) =
+        if !foragers.is_empty() && foragers.len() <= cfg.metrics.entropy_max_agents as usize {
+            let s = swarm_metrics::social_entropy(&foragers, cfg.metrics.robot_diameter);
+            let mut rng = rng_for(cfg.run.seed, Stream::Metrics, foragers.len() as u64, 0);
+            let s_max = swarm_metrics::max_random_entropy(
+                foragers.len(),
+                cfg.metrics.entropy_samples as usize,
+                cfg.metrics.robot_diameter,
+                &mut rng,
+                |r| {
+                    let p = geo.sample_free(r);
+                    [p.x, p.y]
+                },
+            );
+            (swarm_metrics::normalised_entropy(s, s_max), Some(s))
+        } else {
+            (None, None)
+        };
+    let lower_m = geo.shortest_path_between_regions();
+    Summary {
+        seed: cfg.run.seed,
+        world: cfg.world.name.clone(),
+        model: match cfg.world.model {
+            WorldModel::Particle => "particle".into(),
+            WorldModel::Elisa3 => "elisa3".into(),
+        },
+        agents: cfg.swarm.agents,
+        duration_s: ls.step as f64 * tau,
+        window_s: [k0, t_end],
+        trips: ls.trips.len() as u64,
+        trips_in_window,
+        first_food_time_s: first_food,
+        convergence_time_s: convergence,
+        nav_delay_all_s: swarm_metrics::nav_delay_all(n, t_end - k0, trips_in_window),
+        nav_delay_foragers_s: swarm_metrics::nav_delay_foragers(forager_seconds, trips_in_window),
+        beacons_final: ls.beacon_count() as u64,
+        foragers_final: foragers.len() as u64,
+        entropy_final: entropy,
+        entropy_raw_final: entropy_raw,
+        lower_bound_m: lower_m,
+        lower_bound_s: lower_m.map(|d| d / cfg.controller.v0),
+        dmin: cfg
+            .metrics
+            .dmin
+            .iter()
+            .map(|&[dn, dm]| DminValue {
+                n: dn,
+                m: dm,
+                value_s: swarm_metrics::d_min(&per_agent, dn as usize, dm as usize),
+            })
+            .collect(),
+        counters: ls.counters,
+        timing: Timing::default(),
+    }
+}

@@ -1,0 +1,71 @@
+//! The world-model interface the lockstep driver moves agents through, and the particle
+//! world (5.1.2): point agents, no agent–agent collisions, mirror law on walls and obstacles.
+
+use crate::geometry::Geometry;
+use swarm_agent::{Region, Vec2};
+
+/// A world model: it owns positions and headings; agents never read them.
+pub trait World: Send {
+    fn geometry(&self) -> &Geometry;
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn position(&self, i: usize) -> Vec2;
+    /// The compass reading of agent `i` (rad).
+    fn compass(&self, i: usize) -> f64;
+    fn region(&self, i: usize) -> Region {
+        self.geometry().region(self.position(i))
+    }
+    /// Phase B: move each `(agent, velocity)` for `tau`; every other agent stands still.
+    fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64);
+    /// Phase C: a moving beacon's step; returns false (and does not move) when blocked.
+    fn move_beacon(&mut self, i: usize, velocity: Vec2, tau: f64) -> bool;
+}
+
+/// The particle world.
+#[derive(Clone, Debug)]
+pub struct ParticleWorld {
+    geo: Geometry,
+    pos: Vec<Vec2>,
+    heading: Vec<f64>,
+}
+
+impl ParticleWorld {
+    pub fn new(geo: Geometry, pos: Vec<Vec2>, heading: Vec<f64>) -> ParticleWorld {
+        ParticleWorld { geo, pos, heading }
+    }
+}
+
+impl World for ParticleWorld {
+    fn geometry(&self) -> &Geometry {
+        &self.geo
+    }
+    fn len(&self) -> usize {
+        self.pos.len()
+    }
+    #[inline]
+    fn position(&self, i: usize) -> Vec2 {
+        self.pos[i]
+    }
+    #[inline]
+    fn compass(&self, i: usize) -> f64 {
+        self.heading[i]
+    }
+    fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64) {
+        for &(i, v) in moves {
+            let i = i as usize;
+            let r = self.geo.mirror_move(self.pos[i], v * tau);
+            self.pos[i] = r.pos;
+            self.heading[i] = r.dir.y.atan2(r.dir.x);
+        }
+    }
+    fn move_beacon(&mut self, i: usize, velocity: Vec2, tau: f64) -> bool {
+        let d = velocity * tau;
+        if !(d.x.is_finite() && d.y.is_finite()) || self.geo.blocked(self.pos[i], d) {
+            return false;
+        }
+        self.pos[i] += d;
+        true
+    }
+}
