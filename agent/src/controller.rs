@@ -11,7 +11,7 @@
 
 use crate::equations;
 use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
-use crate::params::{ControllerParams, RandomTurn};
+use crate::params::{ControllerParams, RandomTurn, VelocitySource};
 use crate::seeding::{rng_for, Stream, SwarmRng};
 use crate::Vec2;
 use rand::Rng;
@@ -64,8 +64,10 @@ pub struct Agent {
     state: State,
     /// s⁻: the foraging state before the agent last became a beacon (3.13).
     last_foraging: Foraging,
-    /// Compass heading α (rad), of the velocity v = v0 (cos α, sin α).
+    /// Compass heading α (rad): the base of a random turn.
     heading: f64,
+    /// Direction of the velocity it commanded last (unit vector), v_f = v0 · dir.
+    dir: Vec2,
     w: [f64; 2],
     v: [Vec2; 2],
     /// Steps spent as a forager since it last became one.
@@ -85,6 +87,7 @@ impl Agent {
             state,
             last_foraging,
             heading: wrap_angle(heading),
+            dir: Vec2::new(heading.cos(), heading.sin()),
             w: [0.0; 2],
             v: [Vec2::zeros(); 2],
             forager_steps: 0,
@@ -126,6 +129,7 @@ impl Agent {
     fn become_forager(&mut self) -> Foraging {
         let f = self.last_foraging;
         self.state = State::Forager(f);
+        self.dir = Vec2::new(self.heading.cos(), self.heading.sin());
         self.w = [0.0; 2];
         self.v = [Vec2::zeros(); 2];
         self.forager_steps = 0;
@@ -157,10 +161,14 @@ impl Agent {
                     equations::reward_message(field, region, beacons, p.reward, p.lambda);
             }
         }
+        let arrived_with = match p.velocity_source {
+            VelocitySource::Commanded => self.dir * p.v0,
+            VelocitySource::Compass => Vec2::new(self.heading.cos(), self.heading.sin()) * p.v0,
+        };
         let broadcast = ForagerMsg {
             state: s,
             delta,
-            v: self.velocity(p.v0),
+            v: arrived_with,
             in_region: region.any(),
         };
         // Motion (3.10, 3.11, R1): follow the field of the inverse state.
@@ -178,9 +186,10 @@ impl Agent {
         } else {
             self.heading = g.y.atan2(g.x);
         }
+        self.dir = Vec2::new(self.heading.cos(), self.heading.sin());
         Some(ForagerAction::Move {
             broadcast,
-            velocity: self.velocity(p.v0),
+            velocity: self.dir * p.v0,
         })
     }
 
@@ -204,6 +213,7 @@ impl Agent {
         let to = s.inverse();
         self.state = State::Forager(to);
         self.heading = wrap_angle(self.heading + PI);
+        self.dir = -self.dir;
         Some(Trip { from: s, to })
     }
 
@@ -243,17 +253,10 @@ impl Agent {
         })
     }
 
-    /// After a beacon's move: its compass heading (kept for when it forages again).
-    pub fn after_beacon_move(&mut self, compass: f64) {
-        if compass.is_finite() {
-            self.heading = wrap_angle(compass);
-        }
-    }
-
-    /// v = v0 (cos α, sin α).
+    /// The velocity it commanded last, v_f = v0 · dir.
     #[inline]
     pub fn velocity(&self, v0: f64) -> Vec2 {
-        Vec2::new(self.heading.cos(), self.heading.sin()) * v0
+        self.dir * v0
     }
 }
 

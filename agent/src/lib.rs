@@ -23,7 +23,7 @@ pub mod seeding;
 
 pub use controller::{Agent, BeaconAction, ForagerAction, Trip};
 pub use messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
-pub use params::{ControllerParams, DoubleUpdate, ParamError, RandomTurn};
+pub use params::{ControllerParams, DoubleUpdate, ParamError, RandomTurn, VelocitySource};
 
 /// Planar vector type used throughout (metres, metres per second).
 pub type Vec2 = nalgebra::Vector2<f64>;

@@ -24,6 +24,17 @@ pub enum DoubleUpdate {
     Mirrored,
 }
 
+/// Which velocity a forager broadcasts as "the velocity it arrived with" (v_f(k)).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VelocitySource {
+    /// The velocity it commanded for the move that brought it here (v_f(k) of (3.11)); a
+    /// reflection off a wall does not change it. The particle world's default.
+    Commanded,
+    /// Its compass heading × v0 after the move (what a real robot measures; Elisa-3).
+    Compass,
+}
+
 /// Parameters of the swarm controller. Velocities in m/s, rates dimensionless.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -58,6 +69,8 @@ pub struct ControllerParams {
     pub min_forager_steps: u32,
     /// |g| below this counts as zero in (3.11).
     pub g_zero: f64,
+    /// What a forager broadcasts as its velocity.
+    pub velocity_source: VelocitySource,
     /// `false` gives the random-swarm baseline of 5.2.1: no agent is or becomes a beacon.
     pub beacons: bool,
 }
@@ -81,6 +94,7 @@ impl Default for ControllerParams {
             min_forager_steps: 2,
             g_zero: 1e-12,
             beacons: true,
+            velocity_source: VelocitySource::Commanded,
         }
     }
 }
