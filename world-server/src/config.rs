@@ -45,6 +45,16 @@ fn default_region_radius() -> f64 {
     0.2
 }
 
+/// Where the foragers start.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StartPlacement {
+    /// Uniformly in the nest disc (the thesis).
+    Nest,
+    /// Uniformly over the whole free space (for scale benchmarks at a fixed density).
+    Uniform,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SwarmConfig {
@@ -52,6 +62,8 @@ pub struct SwarmConfig {
     pub agents: u32,
     /// Agents released from the nest per control step (particle world).
     pub release_per_step: u32,
+    /// Where the foragers start (the first beacon always stands at the nest centre).
+    pub start: StartPlacement,
 }
 
 impl Default for SwarmConfig {
@@ -59,6 +71,7 @@ impl Default for SwarmConfig {
         SwarmConfig {
             agents: 101,
             release_per_step: 2,
+            start: StartPlacement::Nest,
         }
     }
 }

@@ -212,10 +212,13 @@ struct SegmentGrid {
     /// CSR layout: cell c holds `items[start[c]..start[c+1]]`.
     start: Vec<u32>,
     items: Vec<u32>,
+    /// Obstacles whose bounding box meets cell c: `obs_items[obs_start[c]..obs_start[c+1]]`.
+    obs_start: Vec<u32>,
+    obs_items: Vec<u32>,
 }
 
 impl SegmentGrid {
-    fn new(half: Vec2, segments: &[Segment], cell: f64) -> SegmentGrid {
+    fn new(half: Vec2, segments: &[Segment], obstacles: &[Polygon], cell: f64) -> SegmentGrid {
         let origin = -half - Vec2::new(cell, cell);
         let nx = ((2.0 * half.x) / cell).ceil() as usize + 3;
         let ny = ((2.0 * half.y) / cell).ceil() as usize + 3;
@@ -242,6 +245,24 @@ impl SegmentGrid {
             items.extend_from_slice(l);
             start.push(items.len() as u32);
         }
+        let mut obs_lists: Vec<Vec<u32>> = vec![Vec::new(); nx * ny];
+        for (k, o) in obstacles.iter().enumerate() {
+            let (lo, hi) = o.bbox();
+            let (x0, y0) = cell_of(origin, cell, nx, ny, lo);
+            let (x1, y1) = cell_of(origin, cell, nx, ny, hi);
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    obs_lists[y * nx + x].push(k as u32);
+                }
+            }
+        }
+        let mut obs_start = Vec::with_capacity(nx * ny + 1);
+        let mut obs_items = Vec::new();
+        obs_start.push(0);
+        for l in &obs_lists {
+            obs_items.extend_from_slice(l);
+            obs_start.push(obs_items.len() as u32);
+        }
         SegmentGrid {
             origin,
             cell,
@@ -249,6 +270,8 @@ impl SegmentGrid {
             ny,
             start,
             items,
+            obs_start,
+            obs_items,
         }
     }
 }
@@ -297,7 +320,7 @@ impl Geometry {
             segments.extend(o.edges());
         }
         let cell = 0.5_f64.max(size.x.max(size.y) / 512.0);
-        let grid = SegmentGrid::new(half, &segments, cell);
+        let grid = SegmentGrid::new(half, &segments, &obstacles, cell);
         Geometry {
             half,
             obstacles,
@@ -324,7 +347,15 @@ impl Geometry {
 
     /// Inside the arena and outside every obstacle?
     pub fn is_free(&self, p: Vec2) -> bool {
-        self.in_arena(p) && !self.obstacles.iter().any(|o| o.contains(p))
+        if !self.in_arena(p) {
+            return false;
+        }
+        let g = &self.grid;
+        let (x, y) = cell_of(g.origin, g.cell, g.nx, g.ny, p);
+        let c = y * g.nx + x;
+        !g.obs_items[g.obs_start[c] as usize..g.obs_start[c + 1] as usize]
+            .iter()
+            .any(|&k| self.obstacles[k as usize].contains(p))
     }
 
     /// The region flags at `p`.

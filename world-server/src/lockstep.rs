@@ -3,7 +3,7 @@
 //! iceoryx2 later). Everything a step decides is simultaneous; no order depends on memory
 //! addresses or hashing.
 
-use crate::config::Config;
+use crate::config::{Config, StartPlacement};
 use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
 use rand::seq::SliceRandom;
@@ -118,10 +118,10 @@ pub fn initial_poses(cfg: &Config) -> (Vec<Vec2>, Vec<f64>) {
     let mut pos = Vec::with_capacity(n);
     let mut head = Vec::with_capacity(n);
     for i in 0..n {
-        let p = if i == 0 {
-            geo.nest.centre
-        } else {
-            geo.sample_disc(&geo.nest, &mut rng)
+        let p = match (i, cfg.swarm.start) {
+            (0, _) => geo.nest.centre,
+            (_, StartPlacement::Nest) => geo.sample_disc(&geo.nest, &mut rng),
+            (_, StartPlacement::Uniform) => geo.sample_free(&mut rng),
         };
         pos.push(p);
         head.push(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));

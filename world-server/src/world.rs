@@ -1,7 +1,8 @@
 //! The world-model interface the lockstep driver moves agents through, and the particle
 //! world (5.1.2): point agents, no agent–agent collisions, mirror law on walls and obstacles.
 
-use crate::geometry::Geometry;
+use crate::geometry::{Geometry, MoveResult};
+use rayon::prelude::*;
 use swarm_agent::{Region, Vec2};
 
 /// A world model: it owns positions and headings; agents never read them.
@@ -53,11 +54,17 @@ impl World for ParticleWorld {
         self.heading[i]
     }
     fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64) {
-        for &(i, v) in moves {
-            let i = i as usize;
-            let r = self.geo.mirror_move(self.pos[i], v * tau);
-            self.pos[i] = r.pos;
-            self.heading[i] = r.dir.y.atan2(r.dir.x);
+        let geo = &self.geo;
+        let pos = &self.pos;
+        let step = |&(i, v): &(u32, Vec2)| geo.mirror_move(pos[i as usize], v * tau);
+        let results: Vec<MoveResult> = if moves.len() >= 4096 {
+            moves.par_iter().map(step).collect()
+        } else {
+            moves.iter().map(step).collect()
+        };
+        for (&(i, _), r) in moves.iter().zip(results) {
+            self.pos[i as usize] = r.pos;
+            self.heading[i as usize] = r.dir.y.atan2(r.dir.x);
         }
     }
     fn move_beacon(&mut self, i: usize, velocity: Vec2, tau: f64) -> bool {
