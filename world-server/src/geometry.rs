@@ -278,8 +278,9 @@ impl SegmentGrid {
 
 #[inline]
 fn cell_of(origin: Vec2, cell: f64, nx: usize, ny: usize, p: Vec2) -> (usize, usize) {
-    let x = ((p.x - origin.x) / cell).floor();
-    let y = ((p.y - origin.y) / cell).floor();
+    // truncation is floor for the non-negative values kept (NaN maps to 0)
+    let x = (p.x - origin.x) / cell;
+    let y = (p.y - origin.y) / cell;
     (
         (x.max(0.0) as usize).min(nx - 1),
         (y.max(0.0) as usize).min(ny - 1),
@@ -496,18 +497,22 @@ impl Geometry {
         }
         // a chord through an obstacle between two of its vertices crosses no edge
         let samples = 8;
+        let g = &self.grid;
         (1..samples).all(|i| {
             let q = a + (b - a) * (i as f64 / samples as f64);
+            let (x, y) = cell_of(g.origin, g.cell, g.nx, g.ny, q);
+            let c = y * g.nx + x;
             self.in_arena(q)
-                && !self
-                    .obstacles
+                && !g.obs_items[g.obs_start[c] as usize..g.obs_start[c + 1] as usize]
                     .iter()
+                    .map(|&k| &self.obstacles[k as usize])
                     .any(|o| o.contains(q) && o.boundary_distance(q) > 1e-9)
         })
     }
 
     /// Length of the shortest obstacle-free path between the centres of the nest and the
-    /// food (visibility graph over obstacle vertices + Dijkstra). `None` if none exists.
+    /// food (visibility graph over obstacle vertices, searched by A* with the straight-line
+    /// distance as heuristic; edges are tested lazily). `None` if none exists.
     pub fn shortest_path_centres(&self) -> Option<f64> {
         let mut nodes = vec![self.nest.centre, self.food.centre];
         for o in &self.obstacles {
@@ -518,13 +523,18 @@ impl Geometry {
             }
         }
         let n = nodes.len();
+        let goal = nodes[1];
+        let h: Vec<f64> = nodes.iter().map(|p| (goal - p).norm()).collect();
         let mut dist = vec![f64::INFINITY; n];
         let mut done = vec![false; n];
         dist[0] = 0.0;
         for _ in 0..n {
             let mut u = usize::MAX;
             for i in 0..n {
-                if !done[i] && dist[i].is_finite() && (u == usize::MAX || dist[i] < dist[u]) {
+                if !done[i]
+                    && dist[i].is_finite()
+                    && (u == usize::MAX || dist[i] + h[i] < dist[u] + h[u])
+                {
                     u = i;
                 }
             }
@@ -536,11 +546,12 @@ impl Geometry {
                 return Some(dist[1]);
             }
             for v in 0..n {
-                if !done[v] && self.visible(nodes[u], nodes[v]) {
-                    let nd = dist[u] + (nodes[v] - nodes[u]).norm();
-                    if nd < dist[v] {
-                        dist[v] = nd;
-                    }
+                if done[v] {
+                    continue;
+                }
+                let nd = dist[u] + (nodes[v] - nodes[u]).norm();
+                if nd < dist[v] && self.visible(nodes[u], nodes[v]) {
+                    dist[v] = nd;
                 }
             }
         }

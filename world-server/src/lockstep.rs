@@ -8,6 +8,7 @@ use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
 use rand::seq::SliceRandom;
 use rand::Rng;
+use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::{
     Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg, Foraging, Region,
@@ -167,6 +168,46 @@ pub struct Counters {
     pub beacon_moves_blocked: u64,
 }
 
+/// Above this many agents in a phase, the world side of the phase runs on all cores.
+const PARALLEL_FROM: usize = 4096;
+
+/// For each id, `f(id, buf)` appends what that agent heard to `buf` and returns a value;
+/// the result pairs each value with its `(start, end)` range in the concatenated buffer.
+/// Runs in parallel chunks for large phases; the output is the same either way.
+fn gather<T, R, F>(ids: &[u32], f: F, vals: &mut Vec<(R, (u32, u32))>, buf: &mut Vec<T>)
+where
+    T: Send,
+    R: Send,
+    F: Fn(u32, &mut Vec<T>) -> R + Sync,
+{
+    vals.clear();
+    buf.clear();
+    let run = |chunk: &[u32], vals: &mut Vec<(R, (u32, u32))>, buf: &mut Vec<T>| {
+        for &id in chunk {
+            let a = buf.len() as u32;
+            let r = f(id, buf);
+            vals.push((r, (a, buf.len() as u32)));
+        }
+    };
+    if ids.len() < PARALLEL_FROM {
+        run(ids, vals, buf);
+        return;
+    }
+    let parts: Vec<(Vec<(R, (u32, u32))>, Vec<T>)> = ids
+        .par_chunks(PARALLEL_FROM / 4)
+        .map(|chunk| {
+            let (mut v, mut b) = (Vec::with_capacity(chunk.len()), Vec::new());
+            run(chunk, &mut v, &mut b);
+            (v, b)
+        })
+        .collect();
+    for (v, b) in parts {
+        let off = buf.len() as u32;
+        vals.extend(v.into_iter().map(|(r, (a, e))| (r, (a + off, e + off))));
+        buf.extend(b);
+    }
+}
+
 /// The driver state of a lockstep run.
 pub struct Lockstep {
     pub seed: u64,
@@ -207,7 +248,10 @@ pub struct Lockstep {
     heard_bb: Vec<BeaconMsg>,
     post_rep: Vec<Reply<Option<Trip>>>,
     brep: Vec<Reply<BeaconAction>>,
-    tmp_f: Vec<ForagerMsg>,
+    ids: Vec<u32>,
+    regions: Vec<(Region, (u32, u32))>,
+    dropped: Vec<(u64, (u32, u32))>,
+    beacon_ranges: Vec<((), (u32, u32))>,
 }
 
 impl Lockstep {
@@ -266,7 +310,10 @@ impl Lockstep {
             heard_bb: Vec::new(),
             post_rep: Vec::new(),
             brep: Vec::new(),
-            tmp_f: Vec::new(),
+            ids: Vec::new(),
+            regions: Vec::new(),
+            dropped: Vec::new(),
+            beacon_ranges: Vec::new(),
         }
     }
 
@@ -356,23 +403,32 @@ impl Lockstep {
         self.bgrid.build(half, range, &self.beacon_pos);
 
         // ---- Phase B: foragers hear beacons, act, move ----
-        self.freq.clear();
-        self.heard_b.clear();
+        self.ids.clear();
         for i in 0..self.snaps.len() {
-            if !self.is_active(i) || self.snaps[i].state.is_beacon() {
-                continue;
+            if self.is_active(i) && !self.snaps[i].state.is_beacon() {
+                self.ids.push(i as u32);
             }
-            let p = self.world.position(i);
-            let a = self.heard_b.len() as u32;
-            let (air, out) = (&self.beacon_air, &mut self.heard_b);
-            self.bgrid
-                .for_each_within(p, range, |s| out.push(air[s as usize]));
-            self.freq.push(ForagerReq {
-                id: i as u32,
-                region: self.world.region(i),
-                heard: (a, self.heard_b.len() as u32),
-            });
         }
+        {
+            let (world, grid, air) = (&*self.world, &self.bgrid, &self.beacon_air);
+            gather(
+                &self.ids,
+                |id, out: &mut Vec<BeaconMsg>| {
+                    let p = world.position(id as usize);
+                    grid.for_each_within(p, range, |s| out.push(air[s as usize]));
+                    world.region(id as usize)
+                },
+                &mut self.regions,
+                &mut self.heard_b,
+            );
+        }
+        self.freq.clear();
+        self.freq.extend(
+            self.ids
+                .iter()
+                .zip(self.regions.iter())
+                .map(|(&id, &(region, heard))| ForagerReq { id, region, heard }),
+        );
         self.frep.clear();
         host.forager_round(k, &self.freq, &self.heard_b, &mut self.frep);
         self.moves.clear();
@@ -411,33 +467,59 @@ impl Lockstep {
             });
         }
         self.fgrid.build(half, range, &self.forager_pos);
-        self.breq.clear();
-        self.heard_f.clear();
-        self.heard_bb.clear();
-        let moving = self.params.moving_beacons;
-        for (slot, &id) in self.beacon_ids.iter().enumerate() {
-            let p = self.beacon_pos[slot];
-            self.tmp_f.clear();
-            let (air, tmp) = (&self.forager_air, &mut self.tmp_f);
-            self.fgrid
-                .for_each_within(p, range, |s| tmp.push(air[s as usize]));
-            self.counters.buffer_dropped +=
-                self.radio.limit_buffer(self.seed, k, id, &mut self.tmp_f) as u64;
-            let fa = self.heard_f.len() as u32;
-            self.heard_f.extend_from_slice(&self.tmp_f);
-            let ba = self.heard_bb.len() as u32;
-            if moving {
-                let (air, out) = (&self.beacon_air, &mut self.heard_bb);
-                self.bgrid.for_each_within(p, range, |s| {
-                    if s as usize != slot {
-                        out.push(air[s as usize])
+        // slots 0..beacons, indexing beacon_ids / beacon_pos / beacon_air
+        self.ids.clear();
+        self.ids.extend(0..self.beacon_ids.len() as u32);
+        {
+            let (grid, air, pos, bids, radio, seed) = (
+                &self.fgrid,
+                &self.forager_air,
+                &self.beacon_pos,
+                &self.beacon_ids,
+                &self.radio,
+                self.seed,
+            );
+            gather(
+                &self.ids,
+                |slot, out: &mut Vec<ForagerMsg>| {
+                    let start = out.len();
+                    grid.for_each_within(pos[slot as usize], range, |s| out.push(air[s as usize]));
+                    if radio.n_buf.is_none_or(|c| out.len() - start <= c as usize) {
+                        return 0;
                     }
-                });
-            }
+                    let mut heard = out.split_off(start);
+                    let dropped = radio.limit_buffer(seed, k, bids[slot as usize], &mut heard);
+                    out.extend(heard);
+                    dropped as u64
+                },
+                &mut self.dropped,
+                &mut self.heard_f,
+            );
+        }
+        self.counters.buffer_dropped += self.dropped.iter().map(|d| d.0).sum::<u64>();
+        self.heard_bb.clear();
+        self.beacon_ranges.clear();
+        if self.params.moving_beacons {
+            let (grid, air, pos) = (&self.bgrid, &self.beacon_air, &self.beacon_pos);
+            gather(
+                &self.ids,
+                |slot, out: &mut Vec<BeaconMsg>| {
+                    grid.for_each_within(pos[slot as usize], range, |s| {
+                        if s != slot {
+                            out.push(air[s as usize])
+                        }
+                    });
+                },
+                &mut self.beacon_ranges,
+                &mut self.heard_bb,
+            );
+        }
+        self.breq.clear();
+        for (slot, &id) in self.beacon_ids.iter().enumerate() {
             self.breq.push(BeaconReq {
                 id,
-                foragers: (fa, self.heard_f.len() as u32),
-                beacons: (ba, self.heard_bb.len() as u32),
+                foragers: self.dropped[slot].1,
+                beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
             });
         }
         self.post_rep.clear();

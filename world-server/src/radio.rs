@@ -64,8 +64,9 @@ impl NeighbourGrid {
 
     #[inline]
     fn cell_xy(&self, p: Vec2) -> (usize, usize) {
-        let x = ((p.x - self.origin.x) * self.inv_cell).floor();
-        let y = ((p.y - self.origin.y) * self.inv_cell).floor();
+        // truncation is floor for the non-negative values kept (NaN maps to 0)
+        let x = (p.x - self.origin.x) * self.inv_cell;
+        let y = (p.y - self.origin.y) * self.inv_cell;
         (
             (x.max(0.0) as usize).min(self.nx - 1),
             (y.max(0.0) as usize).min(self.ny - 1),

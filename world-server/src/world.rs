@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use swarm_agent::{Region, Vec2};
 
 /// A world model: it owns positions and headings; agents never read them.
-pub trait World: Send {
+pub trait World: Send + Sync {
     fn geometry(&self) -> &Geometry;
     fn len(&self) -> usize;
     fn is_empty(&self) -> bool {
