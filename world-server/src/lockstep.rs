@@ -171,10 +171,13 @@ pub struct Counters {
 /// Above this many agents in a phase, the world side of the phase runs on all cores.
 const PARALLEL_FROM: usize = 4096;
 
+/// Values paired with their `(start, end)` range in a heard buffer.
+type Ranged<R> = Vec<(R, (u32, u32))>;
+
 /// For each id, `f(id, buf)` appends what that agent heard to `buf` and returns a value;
 /// the result pairs each value with its `(start, end)` range in the concatenated buffer.
 /// Runs in parallel chunks for large phases; the output is the same either way.
-fn gather<T, R, F>(ids: &[u32], f: F, vals: &mut Vec<(R, (u32, u32))>, buf: &mut Vec<T>)
+fn gather<T, R, F>(ids: &[u32], f: F, vals: &mut Ranged<R>, buf: &mut Vec<T>)
 where
     T: Send,
     R: Send,
@@ -182,7 +185,7 @@ where
 {
     vals.clear();
     buf.clear();
-    let run = |chunk: &[u32], vals: &mut Vec<(R, (u32, u32))>, buf: &mut Vec<T>| {
+    let run = |chunk: &[u32], vals: &mut Ranged<R>, buf: &mut Vec<T>| {
         for &id in chunk {
             let a = buf.len() as u32;
             let r = f(id, buf);
@@ -193,7 +196,7 @@ where
         run(ids, vals, buf);
         return;
     }
-    let parts: Vec<(Vec<(R, (u32, u32))>, Vec<T>)> = ids
+    let parts: Vec<(Ranged<R>, Vec<T>)> = ids
         .par_chunks(PARALLEL_FROM / 4)
         .map(|chunk| {
             let (mut v, mut b) = (Vec::with_capacity(chunk.len()), Vec::new());
