@@ -1,0 +1,462 @@
+//! Run ids, service names, the per-run iceoryx2 configuration, QoS, and file bookkeeping.
+
+use std::path::{Path as StdPath, PathBuf};
+use std::time::Duration;
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+
+use crate::error::{iox_err, Result, TransportError};
+use crate::wire::Limits;
+
+/// Where POSIX shared memory objects live on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// Longest run id accepted.
+pub const MAX_RUN_ID_LEN: usize = 16;
+
+/// Identifies one run. Two runs with different ids never see each other: every iceoryx2 file of
+/// a run is named with the prefix `iox2_<run>_` and every non-shm file lives under
+/// `<root_base>/<run>/`, and service names additionally contain the run id.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct RunId(String);
+
+impl RunId {
+    /// A given id: 1..=16 ASCII letters or digits.
+    pub fn new(id: &str) -> Result<RunId> {
+        if id.is_empty()
+            || id.len() > MAX_RUN_ID_LEN
+            || !id.bytes().all(|b| b.is_ascii_alphanumeric())
+        {
+            return Err(TransportError::InvalidRunId(id.to_owned()));
+        }
+        Ok(RunId(id.to_owned()))
+    }
+
+    /// A fresh id: 16 hex digits mixed from the process id, the wall clock (ns) and a process
+    /// counter, so runs started at once by one or several processes differ.
+    pub fn generate() -> RunId {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        static COUNTER: AtomicU64 = AtomicU64::new(0);
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        let pid = u64::from(std::process::id());
+        let count = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let mixed = splitmix64(nanos ^ splitmix64(pid << 32 ^ count));
+        RunId(format!("{mixed:016x}"))
+    }
+
+    /// The id text.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The iceoryx2 file name prefix of this run: `iox2_<run>_`.
+    pub fn file_prefix(&self) -> String {
+        format!("iox2_{}_", self.0)
+    }
+}
+
+impl std::fmt::Display for RunId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::str::FromStr for RunId {
+    type Err = TransportError;
+    fn from_str(s: &str) -> Result<RunId> {
+        RunId::new(s)
+    }
+}
+
+fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
+}
+
+/// The four kinds of services of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ServiceKind {
+    /// Pub/sub world→agent i: `[HeardWire]` slice with a `DownlinkHeader` user header.
+    Downlink(usize),
+    /// Pub/sub agent i→world: `UplinkFrame`.
+    Uplink(usize),
+    /// Event world→agent i ("a frame is waiting").
+    AgentWake(usize),
+    /// Event all agents→world ("an uplink is waiting"); event id = agent index.
+    WorldWake,
+}
+
+/// The iceoryx2 service name: `swarm/<run>/agent/<i>/{down,up,wake}` or `swarm/<run>/world/wake`.
+pub fn service_name(run: &RunId, kind: ServiceKind) -> String {
+    match kind {
+        ServiceKind::Downlink(i) => format!("swarm/{run}/agent/{i}/down"),
+        ServiceKind::Uplink(i) => format!("swarm/{run}/agent/{i}/up"),
+        ServiceKind::AgentWake(i) => format!("swarm/{run}/agent/{i}/wake"),
+        ServiceKind::WorldWake => format!("swarm/{run}/world/wake"),
+    }
+}
+
+pub(crate) fn iox_service_name(run: &RunId, kind: ServiceKind) -> Result<ServiceName> {
+    let name = service_name(run, kind);
+    ServiceName::new(&name).map_err(|e| iox_err(format!("building service name {name}"), e))
+}
+
+/// Node names: `world` and `agent-<i>`.
+pub fn node_name_of_agent(agent: usize) -> String {
+    format!("agent-{agent}")
+}
+
+/// Node name of the world-server.
+pub const WORLD_NODE_NAME: &str = "world";
+
+/// Options shared by both sides. Both sides of a run must use the same `root_base`.
+#[derive(Debug, Clone)]
+pub struct TransportOptions {
+    /// Parent of the per-run iceoryx2 root directory `<root_base>/<run>/`. Default
+    /// `/tmp/iceoryx2` (the iceoryx2 default root). Keep it short: the event sockets live
+    /// there and a unix socket path is limited to 107 bytes.
+    pub root_base: PathBuf,
+    /// Largest number of heard messages in one downlink frame (slice capacity). `None` = the
+    /// fleet size, which can never overflow (an agent hears at most every other agent once).
+    pub max_heard: Option<usize>,
+    /// Downlink frames an agent can have queued (subscriber buffer).
+    pub downlink_buffer: usize,
+    /// Uplink frames the world can have queued per agent (subscriber buffer).
+    pub uplink_buffer: usize,
+    /// If set, the world validates every uplink with these limits and returns
+    /// `TransportError::Rejected` for bad ones.
+    pub limits: Option<Limits>,
+    /// How long an agent waits for the world's services to appear.
+    pub open_timeout: Duration,
+    /// iceoryx2's own log level (process-global). Default `Error`: quiet.
+    pub iox_log_level: LogLevel,
+}
+
+impl Default for TransportOptions {
+    fn default() -> Self {
+        TransportOptions {
+            root_base: PathBuf::from("/tmp/iceoryx2"),
+            max_heard: None,
+            downlink_buffer: 2,
+            uplink_buffer: 4,
+            limits: Some(Limits::default()),
+            open_timeout: Duration::from_secs(10),
+            iox_log_level: LogLevel::Error,
+        }
+    }
+}
+
+impl TransportOptions {
+    /// `<root_base>/<run>`: every non-shm file of the run is below it.
+    pub fn run_root(&self, run: &RunId) -> PathBuf {
+        self.root_base.join(run.as_str())
+    }
+}
+
+/// The QoS the world creates every service with. Computed by [`Qos::for_fleet`]; the world is
+/// the only creator, agents only open (the creator fixes the QoS).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Slice capacity of a downlink sample (heard messages).
+    pub max_heard: usize,
+    /// Downlink/uplink: 1 publisher (world resp. agent).
+    pub max_publishers: usize,
+    /// Downlink/uplink: 1 subscriber (agent resp. world).
+    pub max_subscribers: usize,
+    /// Per-agent services: world + agent + 2 spare slots for a dead-but-not-yet-cleaned or
+    /// restarted agent.
+    pub max_nodes_per_agent_service: usize,
+    /// Downlink subscriber buffer.
+    pub downlink_buffer: usize,
+    /// Uplink subscriber buffer.
+    pub uplink_buffer: usize,
+    /// No history: a hand-shake (HELLO) replaces it.
+    pub history: usize,
+    /// Samples a subscriber may hold at once (we copy out and release at once).
+    pub max_borrowed: usize,
+    /// Samples a publisher may loan at once.
+    pub max_loaned: usize,
+    /// Agent wake event: notifiers/listeners (world + spare).
+    pub agent_wake_ports: usize,
+    /// World wake event: one notifier per agent + spare.
+    pub world_wake_notifiers: usize,
+    /// World wake event: listeners (world + spare).
+    pub world_wake_listeners: usize,
+    /// World wake event: nodes (all agents + world + spare).
+    pub world_wake_nodes: usize,
+    /// Largest event id on the world wake service: the agent index, plus one id for
+    /// "a notifier died" ([`Qos::dead_notifier_event`]).
+    pub world_event_id_max: usize,
+}
+
+impl Qos {
+    /// QoS for a fleet of `n_agents`.
+    pub fn for_fleet(n_agents: usize, opts: &TransportOptions) -> Qos {
+        Qos {
+            max_heard: opts.max_heard.unwrap_or(n_agents).max(1),
+            max_publishers: 1,
+            max_subscribers: 1,
+            max_nodes_per_agent_service: 4,
+            downlink_buffer: opts.downlink_buffer.max(1),
+            uplink_buffer: opts.uplink_buffer.max(1),
+            history: 0,
+            max_borrowed: 1,
+            max_loaned: 1,
+            agent_wake_ports: 2,
+            world_wake_notifiers: n_agents + 2,
+            world_wake_listeners: 2,
+            world_wake_nodes: n_agents + 4,
+            world_event_id_max: n_agents,
+        }
+    }
+
+    /// Event id the world wake service emits when the resources of a dead notifier (agent) are
+    /// cleaned up.
+    pub fn dead_notifier_event(&self) -> usize {
+        self.world_event_id_max
+    }
+}
+
+/// Which side builds the config.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Role {
+    World,
+    Agent,
+}
+
+/// The iceoryx2 config of a run, built in code (no config file is read): per-run prefix and
+/// root path; agents never scan for dead nodes (the world does, off the hot path).
+pub(crate) fn iceoryx_config(run: &RunId, opts: &TransportOptions, role: Role) -> Result<Config> {
+    set_log_level(opts.iox_log_level);
+    let mut config = Config::default();
+    let prefix = run.file_prefix();
+    config.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| iox_err(format!("using file prefix {prefix}"), e))?;
+    let root = opts.run_root(run);
+    let root_text = root.to_str().ok_or_else(|| {
+        TransportError::InvalidOptions(format!("root path {} is not UTF-8", root.display()))
+    })?;
+    // Event sockets are `<root>/<prefix><u128 id>.event`: keep that within sun_path.
+    let longest_socket = root_text.len() + 1 + prefix.len() + 39 + ".event".len();
+    if longest_socket > 107 {
+        return Err(TransportError::InvalidOptions(format!(
+            "root path {root_text} too long: event socket paths would have {longest_socket} bytes (max 107)"
+        )));
+    }
+    let root_with_slash = format!("{root_text}/");
+    let path = Path::new(root_with_slash.as_bytes())
+        .map_err(|e| iox_err(format!("using root path {root_with_slash}"), e))?;
+    config.global.set_root_path(&path);
+    let world = role == Role::World;
+    config.global.node.cleanup_dead_nodes_on_creation = world;
+    config.global.node.cleanup_dead_nodes_on_destruction = world;
+    config.global.service.cleanup_dead_nodes_on_open = false;
+    Ok(config)
+}
+
+/// Result of a dead-node sweep.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Nodes found alive.
+    pub alive: usize,
+    /// Dead nodes found.
+    pub dead: usize,
+    /// Dead nodes whose stale resources were removed.
+    pub cleaned: usize,
+    /// Dead nodes whose cleanup failed (or another process is cleaning them).
+    pub failed: usize,
+    /// Agent indices (from node names `agent-<i>`) of the dead nodes found.
+    pub dead_agents: Vec<usize>,
+}
+
+/// Lists the nodes of the run's iceoryx2 domain and removes the stale resources of dead ones.
+pub(crate) fn cleanup_dead_nodes_with(config: &Config) -> Result<CleanupReport> {
+    let mut report = CleanupReport::default();
+    let mut dead = Vec::new();
+    Node::<ipc::Service>::list(config, |state| {
+        match state {
+            NodeState::Alive(_) => report.alive += 1,
+            NodeState::Dead(view) => dead.push(view),
+            NodeState::Inaccessible(id) | NodeState::Undefined(id) => {
+                tracing::warn!(node = %id, "node in the run is inaccessible or undefined");
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| iox_err("listing nodes", e))?;
+    report.dead = dead.len();
+    for view in dead {
+        use iceoryx2::node::NodeView;
+        let name = view
+            .details()
+            .as_ref()
+            .map(|d| d.name().as_str().to_owned())
+            .unwrap_or_default();
+        if let Some(i) = name
+            .strip_prefix("agent-")
+            .and_then(|s| s.parse::<usize>().ok())
+        {
+            report.dead_agents.push(i);
+        }
+        // blocking with a short timeout: within one process iceoryx2 serialises cleanups with a
+        // static flag, so a concurrent sweep elsewhere in the process would make `try_…` fail
+        match view.blocking_remove_stale_resources(Duration::from_millis(200)) {
+            Ok(()) => {
+                report.cleaned += 1;
+                tracing::info!(node = %name, "removed stale resources of dead node");
+            }
+            Err(e) => {
+                report.failed += 1;
+                tracing::warn!(node = %name, error = ?e, "could not remove stale resources");
+            }
+        }
+    }
+    report.dead_agents.sort_unstable();
+    Ok(report)
+}
+
+/// Counts the nodes (alive or not) registered in the run's domain.
+pub(crate) fn count_nodes(config: &Config) -> Result<usize> {
+    let mut n = 0;
+    Node::<ipc::Service>::list(config, |_| {
+        n += 1;
+        CallbackProgression::Continue
+    })
+    .map_err(|e| iox_err("listing nodes", e))?;
+    Ok(n)
+}
+
+/// Every file and directory that belongs to the run: `/dev/shm/iox2_<run>_*` and everything
+/// under (and including) `<root_base>/<run>/`. Empty after a clean end.
+pub fn shm_leftovers(run: &RunId, opts: &TransportOptions) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let prefix = run.file_prefix();
+    let shm = StdPath::new(SHM_DIR);
+    for entry in read_dir(shm)? {
+        if entry.file_name().to_string_lossy().starts_with(&prefix) {
+            out.push(entry.path());
+        }
+    }
+    let root = opts.run_root(run);
+    if root.exists() {
+        out.push(root.clone());
+        walk(&root, &mut out)?;
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn read_dir(dir: &StdPath) -> Result<Vec<std::fs::DirEntry>> {
+    let io = |source| TransportError::Io {
+        path: dir.display().to_string(),
+        source,
+    };
+    let mut v = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(io)? {
+        v.push(e.map_err(io)?);
+    }
+    Ok(v)
+}
+
+fn walk(dir: &StdPath, out: &mut Vec<PathBuf>) -> Result<()> {
+    for entry in read_dir(dir)? {
+        let path = entry.path();
+        let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
+        out.push(path.clone());
+        if is_dir {
+            walk(&path, out)?;
+        }
+    }
+    Ok(())
+}
+
+/// Once no node of the run is left, removes what iceoryx2 keeps on purpose: the persistent
+/// `…node.<version>.global_mgmt` shm object (a node-id counter) and the now empty
+/// `services/`, `nodes/` and run root directories. Anything else that remains is a real leak and
+/// shows up in [`shm_leftovers`]. Returns whether the domain was idle.
+pub(crate) fn finalize_if_idle(run: &RunId, opts: &TransportOptions, config: &Config) -> bool {
+    // Cheap test first (one readdir): every node has entries in `<root>/nodes/`. Listing the
+    // nodes costs ~0.1-0.2 ms per node, too much for 1000 agents leaving one after another.
+    let nodes_dir = opts.run_root(run).join("nodes");
+    match std::fs::read_dir(&nodes_dir) {
+        Ok(mut entries) => {
+            if entries.next().is_some() {
+                return false;
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(_) => return false,
+    }
+    match count_nodes(config) {
+        Ok(0) => {}
+        Ok(n) => {
+            tracing::debug!(run = %run, nodes = n, "run still has nodes, leaving its files");
+            return false;
+        }
+        Err(e) => {
+            tracing::debug!(run = %run, error = %e, "cannot list nodes, leaving the run's files");
+            return false;
+        }
+    }
+    let prefix = run.file_prefix();
+    if let Ok(entries) = read_dir(StdPath::new(SHM_DIR)) {
+        for e in entries {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(&prefix) && name.ends_with(".global_mgmt") {
+                if let Err(err) = std::fs::remove_file(e.path()) {
+                    tracing::debug!(file = %name, error = %err, "could not remove global mgmt segment");
+                }
+            }
+        }
+    }
+    let root = opts.run_root(run);
+    for sub in ["services", "nodes"] {
+        let _ = std::fs::remove_dir(root.join(sub));
+    }
+    let _ = std::fs::remove_dir(&root);
+    true
+}
+
+/// What [`purge_run`] did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PurgeReport {
+    /// The dead-node sweep.
+    pub cleanup: CleanupReport,
+    /// Whether the run's leftover files were removed (only when no node is alive).
+    pub removed_files: usize,
+}
+
+/// Crash recovery for a run that is over: removes the stale resources of dead nodes and, if no
+/// node of the run is alive any more, deletes every remaining file of the run (as listed by
+/// [`shm_leftovers`]). Refuses to delete files while a node of the run is alive.
+pub fn purge_run(run: &RunId, opts: &TransportOptions) -> Result<PurgeReport> {
+    let config = iceoryx_config(run, opts, Role::Agent)?;
+    let mut report = PurgeReport {
+        cleanup: cleanup_dead_nodes_with(&config)?,
+        removed_files: 0,
+    };
+    if report.cleanup.alive > 0 {
+        return Ok(report);
+    }
+    finalize_if_idle(run, opts, &config);
+    let mut left = shm_leftovers(run, opts)?;
+    // files first, deepest paths first, so directories are empty when we reach them
+    left.sort_by_key(|p| std::cmp::Reverse(p.components().count()));
+    for p in left {
+        let removed = if p.is_dir() {
+            std::fs::remove_dir(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        if removed.is_ok() {
+            report.removed_files += 1;
+        }
+    }
+    Ok(report)
+}

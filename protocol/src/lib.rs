@@ -1,0 +1,109 @@
+//! # swarm-protocol: the transport between the world-server and agent processes
+//!
+//! Every robot is its own OS process running a pure controller; one world-server process owns
+//! physics, the clock and radio delivery. They talk through [iceoryx2] 0.10 shared-memory
+//! publish/subscribe plus event services (for wake-ups). This crate hides iceoryx2 behind two
+//! types: [`WorldTransport`] (one per run, in the world-server) and [`AgentTransport`] (one per
+//! agent process).
+//!
+//! ## Wire types ([`wire`])
+//! `#[repr(C)]`, `Copy`, `ZeroCopySend` with explicit `type_name`s: [`BeaconWire`],
+//! [`ForagerWire`], the tagged compact [`HeardWire`] record (56 B), [`DownlinkHeader`] and
+//! [`UplinkFrame`]. Uplink types have `validate(&Limits) -> Result<(), RejectReason>`.
+//!
+//! ## Services
+//! Per agent i (created by the world, opened by the agent):
+//!
+//! | service | pattern | payload | writer → reader |
+//! |---|---|---|---|
+//! | `swarm/<run>/agent/<i>/down` | pub/sub | `[HeardWire]` slice + `DownlinkHeader` user header | world → agent i |
+//! | `swarm/<run>/agent/<i>/up`   | pub/sub | `UplinkFrame` | agent i → world |
+//! | `swarm/<run>/agent/<i>/wake` | event | — | world → agent i |
+//! | `swarm/<run>/world/wake`     | event (id = agent index) | — | all agents → world |
+//!
+//! The world attributes an uplink to the agent whose uplink *service* it came from; nothing in
+//! the payload (nor the wake event id, which is only a hint where to look) is trusted for that.
+//! A downlink frame is one sample: the header as iceoryx2 user header, then the heard beacon
+//! broadcasts followed by the heard forager broadcasts as a slice. Its capacity
+//! ([`Qos::max_heard`]) defaults to the fleet size, so nothing is ever cut off; with a smaller
+//! cap extra messages are dropped *visibly* (`n_dropped` in the header, `heard_dropped` in
+//! [`TransportStats`], [`PublishOutcome::dropped_heard`]).
+//!
+//! Both directions carry a per-agent sequence number set by the transport; gaps are counted
+//! (`frames_lost`, `uplinks_lost`). Services have safe overflow off and the publishers use
+//! `BackpressureStrategy::DiscardData`, so a full queue drops the *new* sample, the sender
+//! sees it at once (`send` reached 0 subscribers → `frames_undelivered` /
+//! `uplinks_undelivered`) and never blocks on a dead peer.
+//!
+//! Start-up hand-shake: `AgentTransport::open` sends a `kind::HELLO` uplink once its ports
+//! exist; [`WorldTransport::wait_ready`] waits for all of them, so the first real frame cannot
+//! be lost (no history needed).
+//!
+//! ## Per-run iceoryx2 domain, files and cleanup
+//! The iceoryx2 [`Config`](iceoryx2::config::Config) is built in code (no config file is
+//! read; iceoryx2's log level defaults to `Error`) with
+//! `global.prefix = "iox2_<run>_"` and `global.root_path = "<root_base>/<run>/"`
+//! (`root_base` defaults to `/tmp/iceoryx2`). So every shared-memory object of a run is
+//! `/dev/shm/iox2_<run>_*` and every other file (static service configs, node records,
+//! event sockets) is below `<root_base>/<run>/`; service names carry the run id as well. Two
+//! runs are two separate iceoryx2 domains: they cannot see each other's services or nodes, and
+//! a dead-node sweep of one run never touches (or pays for) the other's nodes.
+//! [`shm_leftovers`] lists exactly those paths.
+//!
+//! On a clean end every node removes its own files and the last user of a service removes the
+//! service. What iceoryx2 keeps on purpose — the persistent node-counter segment
+//! `/dev/shm/iox2_<run>_…node.0_10_0.global_mgmt` and the empty `services/`, `nodes/` and run
+//! directories — is removed by whichever transport is dropped last (it checks that
+//! `<root>/<run>/nodes/` is empty, then that `Node::list` finds nothing). After a SIGKILL,
+//! [`WorldTransport::cleanup_dead_nodes`] (`Node::list` + `try_remove_stale_resources` on
+//! every dead node) removes the dead agents' resources; the world node also sweeps on
+//! creation and on destruction. [`purge_run`] is the crash-recovery hammer for a run whose
+//! processes are all gone.
+//!
+//! Agents create their node with `node.cleanup_dead_nodes_on_creation = false`,
+//! `node.cleanup_dead_nodes_on_destruction = false` and
+//! `service.cleanup_dead_nodes_on_open = false` (NOTES: otherwise node creation scans every
+//! node, 123 ms with 300 alive). All nodes use `SignalHandlingMode::Disabled`: the transport
+//! never installs signal handlers.
+//!
+//! ## QoS ([`Qos::for_fleet`])
+//! The world creates every service before agents start (the creator fixes the QoS; openers
+//! only check minimums). Downlink/uplink: 1 publisher, 1 subscriber, 4 nodes (world, agent, 2
+//! spare for a dead-but-not-yet-cleaned or restarted agent), subscriber buffer 2 (downlink) /
+//! 4 (uplink), 1 borrowed, 1 loaned, history 0, safe overflow off. Agent wake: 2 notifiers,
+//! 2 listeners, 4 nodes. World wake: N+2 notifiers, 2 listeners, N+4 nodes, event ids 0..=N
+//! (N = dead-notifier event). Preallocated per downlink publisher:
+//! `1 × (2 + 1) + 0 + 1 = 4` samples of `40 + 56 × max_heard` bytes plus headers.
+//!
+//! ## Waiting
+//! No WaitSet is used: each side blocks on one iceoryx2 `Listener` (`timed_wait`). Following the
+//! NOTES' wake-bug workaround, a timed-out wait is followed by `try_wait`, and the queues are
+//! polled before every sleep and after every wake-up or timeout, so a lost wake-up costs at
+//! most one timeout, never a frame. [`WorldTransport::gather`] sweeps all pending agents after
+//! a timeout.
+//!
+//! ## Threads
+//! Ports of `ipc::Service` are not `Send`: keep each transport on the thread that created it.
+//!
+//! [iceoryx2]: https://docs.rs/iceoryx2/0.10.0
+
+pub mod agent;
+pub mod domain;
+pub mod error;
+pub mod links;
+pub mod wire;
+pub mod world;
+
+pub use agent::AgentTransport;
+pub use domain::{
+    node_name_of_agent, purge_run, service_name, shm_leftovers, CleanupReport, PurgeReport, Qos,
+    RunId, ServiceKind, TransportOptions, SHM_DIR, WORLD_NODE_NAME,
+};
+pub use error::{Result, TransportError};
+pub use iceoryx2::prelude::LogLevel;
+pub use links::{DownlinkFrame, TransportStats};
+pub use wire::{
+    downlink_flags, flags, kind, phase, region, state, BeaconWire, DownlinkHeader, ForagerWire,
+    HeardWire, Limits, RejectReason, UplinkFrame,
+};
+pub use world::{Gathered, PublishOutcome, WaitOutcome, WorldTransport};

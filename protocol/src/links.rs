@@ -1,0 +1,85 @@
+//! Port type aliases and counters shared by both sides.
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::wire::{BeaconWire, DownlinkHeader, ForagerWire, HeardWire, RejectReason, UplinkFrame};
+
+pub(crate) type DownPub = Publisher<ipc::Service, [HeardWire], DownlinkHeader>;
+pub(crate) type DownSub = Subscriber<ipc::Service, [HeardWire], DownlinkHeader>;
+pub(crate) type DownService = PubSubFactory<ipc::Service, [HeardWire], DownlinkHeader>;
+pub(crate) type UpPub = Publisher<ipc::Service, UplinkFrame, ()>;
+pub(crate) type UpSub = Subscriber<ipc::Service, UplinkFrame, ()>;
+pub(crate) type UpService = PubSubFactory<ipc::Service, UplinkFrame, ()>;
+pub(crate) type Wake = EventFactory<ipc::Service>;
+pub(crate) type WakeNotifier = Notifier<ipc::Service>;
+pub(crate) type WakeListener = Listener<ipc::Service>;
+
+/// Counters kept by either side (fields that do not apply to a side stay 0).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TransportStats {
+    /// World: downlink frames published.
+    pub frames_sent: u64,
+    /// World: downlink frames that reached no subscriber (agent gone, or its buffer full:
+    /// with safe overflow off and `DiscardData` the new frame is dropped, never an old one).
+    pub frames_undelivered: u64,
+    /// World: frames that had more heard messages than `max_heard`.
+    pub frames_truncated: u64,
+    /// World: heard messages cut off because of `max_heard` (also in each frame's
+    /// `n_dropped`).
+    pub heard_dropped: u64,
+    /// Agent: downlink frames received.
+    pub frames_received: u64,
+    /// Agent: downlink frames missing according to the sequence numbers.
+    pub frames_lost: u64,
+    /// Agent: heard records with an unknown tag (skipped).
+    pub heard_malformed: u64,
+    /// Agent: uplinks published.
+    pub uplinks_sent: u64,
+    /// Agent: uplinks that reached no subscriber (world gone or its buffer full).
+    pub uplinks_undelivered: u64,
+    /// World: uplinks received (valid or not).
+    pub uplinks_received: u64,
+    /// World: uplinks missing according to the sequence numbers.
+    pub uplinks_lost: u64,
+    /// World: uplinks that failed validation.
+    pub uplinks_rejected: u64,
+    /// World: rejections per [`RejectReason`] (indexed by [`RejectReason::index`]).
+    pub rejected_by_reason: [u64; RejectReason::ALL.len()],
+    /// Both: waits that ended with a timeout.
+    pub wait_timeouts: u64,
+    /// Both: events found by the extra `try_wait` after a timed-out wait (the NOTES'
+    /// WaitSet/listener wake workaround paying off).
+    pub late_events: u64,
+}
+
+/// An owned copy of a downlink frame (reuse one with `AgentTransport::wait_frame_into` to avoid
+/// allocations).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DownlinkFrame {
+    /// The header (with the transport's `seq`, counts and `n_dropped`).
+    pub header: DownlinkHeader,
+    /// Heard beacon broadcasts, in the order the world sent them.
+    pub beacons: Vec<BeaconWire>,
+    /// Heard forager broadcasts, in the order the world sent them.
+    pub foragers: Vec<ForagerWire>,
+}
+
+/// Sequence check shared by both directions: returns how many frames were skipped.
+pub(crate) fn seq_gap(expected: &mut u64, got: u64) -> u64 {
+    let gap = got.saturating_sub(*expected);
+    if got < *expected {
+        tracing::info!(
+            expected = *expected,
+            got,
+            "sequence restarted (peer re-opened)"
+        );
+    }
+    *expected = got + 1;
+    gap
+}
