@@ -46,6 +46,16 @@ pub struct Trip {
     pub to: Foraging,
 }
 
+/// The state agent `id` starts in (3.1.3): agent 0 is the first beacon, the others are F1
+/// foragers; without beacons (the random baseline) every agent is an F1 forager.
+pub fn initial_state(id: u64, p: &ControllerParams) -> State {
+    if id == 0 && p.beacons {
+        State::Beacon
+    } else {
+        State::Forager(Foraging::F1)
+    }
+}
+
 /// Wrap an angle to (−π, π].
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {

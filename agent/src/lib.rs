@@ -20,8 +20,10 @@ pub mod equations;
 pub mod messages;
 pub mod params;
 pub mod seeding;
+#[cfg(feature = "process")]
+pub mod wire;
 
-pub use controller::{Agent, BeaconAction, ForagerAction, Trip};
+pub use controller::{initial_state, Agent, BeaconAction, ForagerAction, Trip};
 pub use messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
 pub use params::{ControllerParams, DoubleUpdate, ParamError, RandomTurn, VelocitySource};
 

@@ -39,8 +39,10 @@ pub mod phase {
     pub const BEACON_UPDATE: u8 = 3;
     /// Real-time (asynchronous) mode: no phases.
     pub const ASYNC: u8 = 4;
+    /// After phase B's move: a forager's compass and region flags (it may switch state).
+    pub const POST_MOVE: u8 = 5;
     /// Highest known value.
-    pub const MAX: u8 = ASYNC;
+    pub const MAX: u8 = POST_MOVE;
 }
 
 /// `UplinkFrame::kind`: what the agent did in this step/phase. Extensible: add constants at

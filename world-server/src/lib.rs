@@ -6,6 +6,7 @@
 //! (in-process or over IPC), the configuration, and the outputs.
 
 pub mod config;
+pub mod fleet;
 pub mod geometry;
 pub mod host;
 pub mod lockstep;

@@ -47,6 +47,7 @@ impl AgentSnapshot {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ForagerReq {
     pub id: u32,
+    pub compass: f64,
     pub region: Region,
     pub heard: (u32, u32),
 }
@@ -64,6 +65,7 @@ pub struct PostMoveReq {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BeaconReq {
     pub id: u32,
+    pub compass: f64,
     pub foragers: (u32, u32),
     pub beacons: (u32, u32),
 }
@@ -99,15 +101,6 @@ pub trait AgentHost {
     );
     /// Failure injection: agent `id` is disabled (`true`) or enabled again.
     fn set_disabled(&mut self, _id: u32, _disabled: bool) {}
-}
-
-/// The initial state of agent `id` and the world's start pose for it.
-pub fn initial_state(id: usize) -> State {
-    if id == 0 {
-        State::Beacon
-    } else {
-        State::Forager(Foraging::F1)
-    }
 }
 
 /// Start positions and headings (the world places the robots): the first beacon at the nest
@@ -166,6 +159,12 @@ pub struct Counters {
     pub buffer_dropped: u64,
     /// Moving-beacon steps blocked by walls.
     pub beacon_moves_blocked: u64,
+    /// Process fleet: uplinks rejected (NaN, out of range, unknown values).
+    pub rejected_messages: u64,
+    /// Process fleet: agents found dead (no answer for several deadlines in a row).
+    pub dead_agents: u64,
+    /// Process fleet: dead agents that came back (a respawned process, memory lost).
+    pub respawned_agents: u64,
 }
 
 /// Above this many agents in a phase, the world side of the phase runs on all cores.
@@ -426,12 +425,13 @@ impl Lockstep {
             );
         }
         self.freq.clear();
-        self.freq.extend(
-            self.ids
-                .iter()
-                .zip(self.regions.iter())
-                .map(|(&id, &(region, heard))| ForagerReq { id, region, heard }),
-        );
+        let world = &self.world;
+        self.freq.extend(self.ids.iter().zip(self.regions.iter()).map(|(&id, &(region, heard))| ForagerReq {
+            id,
+            compass: world.compass(id as usize),
+            region,
+            heard,
+        }));
         self.frep.clear();
         host.forager_round(k, &self.freq, &self.heard_b, &mut self.frep);
         self.moves.clear();
@@ -521,6 +521,7 @@ impl Lockstep {
         for (slot, &id) in self.beacon_ids.iter().enumerate() {
             self.breq.push(BeaconReq {
                 id,
+                compass: self.world.compass(id as usize),
                 foragers: self.dropped[slot].1,
                 beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
             });

@@ -3,12 +3,12 @@
 use crate::config::{Config, WorldModel};
 use crate::host::InProcessHost;
 use crate::lockstep::{
-    initial_poses, initial_state, AgentSnapshot, Counters, Lockstep, TraceRow, TripRecord,
+    initial_poses, AgentSnapshot, Counters, Lockstep, TraceRow, TripRecord,
 };
 use crate::world::{ParticleWorld, World};
 use serde::Serialize;
 use swarm_agent::seeding::{rng_for, Stream};
-use swarm_agent::{Agent, Foraging, State};
+use swarm_agent::{initial_state, Agent, Foraging};
 
 /// d_min(n, m) of a run.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -63,11 +63,7 @@ pub struct RunOutput {
 pub fn initial_agents(cfg: &Config, headings: &[f64]) -> Vec<Agent> {
     (0..cfg.swarm.agents as usize)
         .map(|i| {
-            let state = if cfg.controller.beacons {
-                initial_state(i)
-            } else {
-                State::Forager(Foraging::F1)
-            };
+            let state = initial_state(i as u64, &cfg.controller);
             Agent::new(cfg.run.seed, i as u64, state, headings[i])
         })
         .collect()

@@ -1,0 +1,172 @@
+//! `swarm-agent`: one robot as an OS process. It runs the swarm controller on the frames the
+//! world-server sends over iceoryx2 and answers each with an uplink. It never learns its
+//! position: only its compass, its region flags and what it heard.
+//!
+//! Started by `orchestrator run`; not meant to be run by hand.
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use swarm_agent::wire::*;
+use swarm_agent::{initial_state, Agent, BeaconAction, ControllerParams, ForagerAction, State, Trip};
+use swarm_protocol::{flags, kind, phase, AgentTransport, DownlinkFrame, RunId, TransportOptions, UplinkFrame};
+
+#[derive(Parser, Debug)]
+#[command(name = "swarm-agent", version, about = "One swarm robot as a process (started by `orchestrator run`)")]
+struct Args {
+    /// Run id: names the run's iceoryx2 services and files.
+    #[arg(long)]
+    run: String,
+    /// This robot's index (0..N).
+    #[arg(long)]
+    id: usize,
+    /// The run's resolved configuration (TOML); [controller] and run.seed are read.
+    #[arg(long)]
+    config: PathBuf,
+    /// Process id of the world-server: the agent exits within 2 s once it is gone.
+    #[arg(long)]
+    world_pid: Option<u32>,
+    /// Parent of the per-run iceoryx2 directory.
+    #[arg(long, default_value = "/tmp/iceoryx2")]
+    iox_root: PathBuf,
+}
+
+fn load(path: &PathBuf) -> Result<(ControllerParams, u64)> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table = text.parse().with_context(|| format!("parsing {}", path.display()))?;
+    let params: ControllerParams = match table.get("controller") {
+        Some(v) => v.clone().try_into().with_context(|| format!("{}: [controller]", path.display()))?,
+        None => ControllerParams::default(),
+    };
+    let seed = table
+        .get("run")
+        .and_then(|r| r.get("seed"))
+        .and_then(|s| s.as_integer())
+        .unwrap_or(1) as u64;
+    Ok((params, seed))
+}
+
+fn alive(pid: u32) -> bool {
+    // SAFETY: kill with signal 0 only checks for the process's existence.
+    unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
+}
+
+fn snapshot_into(up: &mut UplinkFrame, a: &Agent) {
+    up.state = state_to_wire(a.state());
+    up.heading = a.heading();
+    let w = a.weights();
+    let v = a.guiding();
+    up.beacon.w = w;
+    up.beacon.v = [vec_to_wire(v[0]), vec_to_wire(v[1])];
+}
+
+/// Answer one frame.
+fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkFrame {
+    let h = &f.header;
+    let region = region_from_wire(h.region);
+    let mut up = UplinkFrame::new(h.run_step, h.phase, kind::NONE);
+    match h.phase {
+        phase::FORAGER_ACT => {
+            let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
+            match agent.forager_act(p, &beacons, region) {
+                Some(ForagerAction::BecameBeacon) => {
+                    up.kind = kind::BECAME_BEACON;
+                    up.flags |= flags::STATE_SWITCHED;
+                }
+                Some(ForagerAction::Move { broadcast, velocity }) => {
+                    up.kind = kind::FORAGER_MOVED;
+                    up.velocity = vec_to_wire(velocity);
+                    up.forager = forager_to_wire(&broadcast);
+                    up.flags |= flags::FORAGER_BROADCAST;
+                }
+                None => {}
+            }
+        }
+        phase::POST_MOVE => {
+            if let Some(Trip { .. }) = agent.after_move(h.compass, region) {
+                up.kind = kind::TRIP;
+                up.flags |= flags::TRIP | flags::STATE_SWITCHED;
+            }
+        }
+        phase::BEACON_UPDATE => {
+            let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
+            let foragers: Vec<_> = f.foragers.iter().filter_map(forager_from_wire).collect();
+            if let Some(BeaconAction { velocity, became_forager }) = agent.beacon_update(p, &foragers, &beacons) {
+                up.kind = if became_forager.is_some() {
+                    up.flags |= flags::STATE_SWITCHED;
+                    kind::BEACON_BECAME_FORAGER
+                } else if velocity.is_some() {
+                    kind::BEACON_MOVES
+                } else {
+                    kind::BEACON_STAYS
+                };
+                if let Some(v) = velocity {
+                    up.velocity = vec_to_wire(v);
+                }
+            }
+        }
+        _ => {}
+    }
+    snapshot_into(&mut up, agent);
+    if agent.state() == State::Beacon {
+        up.flags |= flags::BEACON_BROADCAST;
+    }
+    up
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .init();
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("swarm-agent: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let (params, seed) = load(&args.config)?;
+    let run = RunId::new(&args.run).context("run id")?;
+    let opts = TransportOptions {
+        root_base: args.iox_root.clone(),
+        ..TransportOptions::default()
+    };
+    let mut link = AgentTransport::open(&run, args.id, opts).with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
+    let mut agent: Option<Agent> = None;
+    let mut frame = DownlinkFrame::default();
+    let mut last_check = Instant::now();
+    loop {
+        let got = link.wait_frame_into(&mut frame, Duration::from_millis(200))?;
+        if last_check.elapsed() > Duration::from_millis(500) || !got {
+            last_check = Instant::now();
+            if let Some(pid) = args.world_pid {
+                if !alive(pid) {
+                    tracing::warn!(agent = args.id, "world-server is gone; exiting");
+                    return Ok(());
+                }
+            }
+        }
+        if !got {
+            continue;
+        }
+        if frame.header.shutdown() {
+            return Ok(());
+        }
+        if frame.header.phase == phase::CONTROL {
+            continue;
+        }
+        // The robot is switched on by its first frame: the compass gives its heading.
+        let a = agent.get_or_insert_with(|| {
+            Agent::new(seed, args.id as u64, initial_state(args.id as u64, &params), frame.header.compass)
+        });
+        let up = handle(a, &params, &frame);
+        if !link.send_and_notify(&up)? {
+            bail!("the world-server no longer listens");
+        }
+    }
+}

@@ -1,0 +1,272 @@
+//! The process-fleet agent host: every agent is its own process, reached over iceoryx2
+//! (`swarm-protocol`). The world-server drives the same [`Lockstep`](crate::lockstep) phases
+//! as the in-process engine; this host turns each request into a downlink frame, waits for
+//! the uplinks until the phase deadline, and maps them back. An agent that misses the
+//! deadline is silent and still for that step; its late answer is discarded. Every uplink is
+//! attributed to the service it arrived on, validated, and rejected (and counted) when bad.
+
+use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, Counters, ForagerReq, PostMoveReq, Reply};
+use std::time::{Duration, Instant};
+use swarm_agent::wire::*;
+use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Trip};
+use swarm_protocol::{downlink_flags, flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, UplinkFrame, WorldTransport};
+
+/// Consecutive missed deadlines after which an agent counts as dead and is no longer waited for.
+pub const DEAD_AFTER_MISSES: u32 = 3;
+
+pub struct FleetHost {
+    pub link: WorldTransport,
+    pub deadline: Duration,
+    /// Process ids of the agents (for pause failures: SIGSTOP / SIGCONT).
+    pub pids: Vec<Option<u32>>,
+    pub counters: Counters,
+    misses: Vec<u32>,
+    dead: Vec<bool>,
+    bw: Vec<BeaconWire>,
+    fw: Vec<ForagerWire>,
+    answers: Vec<Option<UplinkFrame>>,
+}
+
+fn snapshot(up: &UplinkFrame) -> Option<AgentSnapshot> {
+    Some(AgentSnapshot {
+        state: state_from_wire(up.state)?,
+        heading: up.heading,
+        w: up.beacon.w,
+        v: [vec_from_wire(up.beacon.v[0]), vec_from_wire(up.beacon.v[1])],
+    })
+}
+
+impl FleetHost {
+    pub fn new(link: WorldTransport, deadline: Duration, pids: Vec<Option<u32>>) -> FleetHost {
+        let n = link.n_agents();
+        FleetHost {
+            link,
+            deadline,
+            pids,
+            counters: Counters::default(),
+            misses: vec![0; n],
+            dead: vec![false; n],
+            bw: Vec::new(),
+            fw: Vec::new(),
+            answers: vec![None; n],
+        }
+    }
+
+    /// Is agent `id` counted dead now?
+    pub fn is_dead(&self, id: usize) -> bool {
+        self.dead[id]
+    }
+
+    fn header(step: u64, ph: u8, compass: f64, region: u8) -> DownlinkHeader {
+        let mut h = DownlinkHeader::new(step, ph);
+        h.compass = compass;
+        h.region = region;
+        h.flags = downlink_flags::RELEASED | downlink_flags::ENABLED;
+        h
+    }
+
+    fn send(&mut self, id: u32, h: &DownlinkHeader, beacons: &[BeaconMsg], foragers: &[ForagerMsg]) {
+        if self.dead[id as usize] {
+            return;
+        }
+        self.bw.clear();
+        self.bw.extend(beacons.iter().map(beacon_to_wire));
+        self.fw.clear();
+        self.fw.extend(foragers.iter().map(forager_to_wire));
+        if let Err(e) = self.link.send_frame(id as usize, h, &self.bw, &self.fw) {
+            tracing::warn!(agent = id, error = %e, "sending a frame failed");
+        }
+    }
+
+    /// Collect the answers of `ids` to this step's `phases` until the deadline into
+    /// `self.answers`; late answers to earlier phases are discarded, HELLOs re-admit a dead
+    /// agent (a respawned process).
+    fn collect(&mut self, step: u64, phases: &[u8], ids: &[u32]) {
+        let until = Instant::now() + self.deadline;
+        let mut waiting: Vec<usize> = ids.iter().map(|&i| i as usize).filter(|&i| !self.dead[i]).collect();
+        for &i in ids {
+            self.answers[i as usize] = None;
+        }
+        while !waiting.is_empty() {
+            let left = until.saturating_duration_since(Instant::now());
+            let g = match self.link.gather(&waiting, left) {
+                Ok(g) => g,
+                Err(e) => {
+                    tracing::warn!(error = %e, "gathering uplinks failed");
+                    break;
+                }
+            };
+            let mut again = Vec::new();
+            for (agent, answer) in g.answers {
+                match answer {
+                    Ok(up) if up.run_step == step && phases.contains(&up.phase) => self.answers[agent] = Some(up),
+                    Ok(up) => {
+                        if up.kind == kind::HELLO && self.dead[agent] {
+                            self.dead[agent] = false;
+                            self.misses[agent] = 0;
+                            self.counters.respawned_agents += 1;
+                        }
+                        again.push(agent);
+                    }
+                    Err(reason) => {
+                        self.counters.rejected_messages += 1;
+                        tracing::warn!(agent, reason = reason.name(), "uplink rejected");
+                    }
+                }
+            }
+            if Instant::now() >= until || (g.missing.is_empty() && again.is_empty()) {
+                break;
+            }
+            waiting = again;
+            waiting.extend(g.missing.iter().copied());
+            waiting.sort_unstable();
+            waiting.dedup();
+        }
+        for &i in ids {
+            let i = i as usize;
+            if self.dead[i] {
+                continue;
+            }
+            if self.answers[i].is_some() {
+                self.misses[i] = 0;
+            } else {
+                self.misses[i] += 1;
+                if self.misses[i] >= DEAD_AFTER_MISSES {
+                    self.dead[i] = true;
+                    self.counters.dead_agents += 1;
+                    tracing::warn!(agent = i, "agent stopped answering: counted dead");
+                }
+            }
+        }
+    }
+
+    /// Look for HELLOs of respawned agents (between steps).
+    pub fn poll_respawns(&mut self) {
+        for i in 0..self.dead.len() {
+            if !self.dead[i] {
+                continue;
+            }
+            while let Ok(Some(up)) = self.link.try_recv_from(i) {
+                if up.kind == kind::HELLO {
+                    self.dead[i] = false;
+                    self.misses[i] = 0;
+                    self.counters.respawned_agents += 1;
+                }
+            }
+        }
+    }
+
+    /// Tell every agent to exit, then close the transport (removing the run's files).
+    pub fn shutdown(mut self) -> bool {
+        let mut h = DownlinkHeader::new(u64::MAX, phase::CONTROL);
+        h.flags = downlink_flags::SHUTDOWN;
+        for i in 0..self.link.n_agents() {
+            let _ = self.link.send_frame(i, &h, &[], &[]);
+        }
+        // give agents a moment to read it before the services go
+        std::thread::sleep(Duration::from_millis(50));
+        self.link.shutdown()
+    }
+}
+
+impl AgentHost for FleetHost {
+    fn forager_round(&mut self, step: u64, reqs: &[ForagerReq], heard: &[BeaconMsg], out: &mut Vec<Reply<ForagerAction>>) {
+        for r in reqs {
+            let h = Self::header(step, phase::FORAGER_ACT, r.compass, region_to_wire(r.region));
+            self.send(r.id, &h, &heard[r.heard.0 as usize..r.heard.1 as usize], &[]);
+        }
+        let ids: Vec<u32> = reqs.iter().map(|r| r.id).collect();
+        self.collect(step, &[phase::FORAGER_ACT], &ids);
+        for r in reqs {
+            let up = self.answers[r.id as usize].take();
+            let reply = match up {
+                None => Reply { out: None, snap: None },
+                Some(up) => {
+                    let act = match up.kind {
+                        kind::BECAME_BEACON => Some(ForagerAction::BecameBeacon),
+                        kind::FORAGER_MOVED => forager_from_wire(&up.forager).map(|broadcast| ForagerAction::Move {
+                            broadcast,
+                            velocity: vec_from_wire(up.velocity),
+                        }),
+                        _ => None,
+                    };
+                    Reply { out: act, snap: snapshot(&up) }
+                }
+            };
+            out.push(reply);
+        }
+    }
+
+    fn beacon_round(
+        &mut self,
+        step: u64,
+        post: &[PostMoveReq],
+        reqs: &[BeaconReq],
+        heard_f: &[ForagerMsg],
+        heard_b: &[BeaconMsg],
+        post_out: &mut Vec<Reply<Option<Trip>>>,
+        out: &mut Vec<Reply<BeaconAction>>,
+    ) {
+        for r in post {
+            let h = Self::header(step, phase::POST_MOVE, r.compass, region_to_wire(r.region));
+            self.send(r.id, &h, &[], &[]);
+        }
+        for r in reqs {
+            let h = Self::header(step, phase::BEACON_UPDATE, r.compass, 0);
+            self.send(
+                r.id,
+                &h,
+                &heard_b[r.beacons.0 as usize..r.beacons.1 as usize],
+                &heard_f[r.foragers.0 as usize..r.foragers.1 as usize],
+            );
+        }
+        // one deadline for both kinds of answers (they come from disjoint agents)
+        let all: Vec<u32> = post.iter().map(|r| r.id).chain(reqs.iter().map(|r| r.id)).collect();
+        self.collect(step, &[phase::POST_MOVE, phase::BEACON_UPDATE], &all);
+        let mut by_phase: Vec<Option<UplinkFrame>> = all.iter().map(|&i| self.answers[i as usize].take()).collect();
+        for (i, r) in post.iter().enumerate() {
+            let reply = match by_phase[i].take() {
+                None => Reply { out: None, snap: None },
+                Some(up) => Reply {
+                    out: Some((up.kind == kind::TRIP).then(|| {
+                        let to = state_from_wire(up.state).and_then(|s| match s {
+                            swarm_agent::State::Forager(f) => Some(f),
+                            swarm_agent::State::Beacon => None,
+                        });
+                        let to = to.unwrap_or(swarm_agent::Foraging::F1);
+                        Trip { from: to.inverse(), to }
+                    })),
+                    snap: snapshot(&up),
+                },
+            };
+            post_out.push(reply);
+        }
+        for (i, _r) in reqs.iter().enumerate() {
+            let reply = match by_phase[post.len() + i].take() {
+                None => Reply { out: None, snap: None },
+                Some(up) => {
+                    let became_forager = (up.kind == kind::BEACON_BECAME_FORAGER)
+                        .then(|| foraging_from_wire(up.state))
+                        .flatten();
+                    let velocity = (up.kind == kind::BEACON_MOVES).then(|| vec_from_wire(up.velocity));
+                    let known = matches!(up.kind, kind::BEACON_STAYS | kind::BEACON_MOVES | kind::BEACON_BECAME_FORAGER);
+                    Reply {
+                        out: known.then_some(BeaconAction { velocity, became_forager }),
+                        snap: snapshot(&up),
+                    }
+                }
+            };
+            out.push(reply);
+        }
+    }
+
+    fn set_disabled(&mut self, id: u32, disabled: bool) {
+        if let Some(Some(pid)) = self.pids.get(id as usize) {
+            let sig = if disabled { libc::SIGSTOP } else { libc::SIGCONT };
+            // SAFETY: sending a signal to a process we spawned; failure is harmless.
+            unsafe {
+                libc::kill(*pid as libc::pid_t, sig);
+            }
+        }
+    }
+}
