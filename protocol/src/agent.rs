@@ -253,6 +253,8 @@ impl AgentTransport {
                     .map_err(|e| iox_err("polling the agent wake listener", e))?;
                 if late > 0 {
                     self.stats.late_events += 1;
+                } else if Instant::now() < deadline {
+                    self.stats.empty_wakeups += 1;
                 }
             }
         }

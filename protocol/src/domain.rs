@@ -12,6 +12,9 @@ use crate::wire::Limits;
 /// Where POSIX shared memory objects live on Linux.
 pub const SHM_DIR: &str = "/dev/shm";
 
+/// Default parent of the per-run iceoryx2 root directories (tmpfs).
+pub const DEFAULT_ROOT_BASE: &str = "/dev/shm/swarm-iox2";
+
 /// Longest run id accepted.
 pub const MAX_RUN_ID_LEN: usize = 16;
 
@@ -118,9 +121,11 @@ pub const WORLD_NODE_NAME: &str = "world";
 /// Options shared by both sides. Both sides of a run must use the same `root_base`.
 #[derive(Debug, Clone)]
 pub struct TransportOptions {
-    /// Parent of the per-run iceoryx2 root directory `<root_base>/<run>/`. Default
-    /// `/tmp/iceoryx2` (the iceoryx2 default root). Keep it short: the event sockets live
-    /// there and a unix socket path is limited to 107 bytes.
+    /// Parent of the per-run iceoryx2 root directory `<root_base>/<run>/` (created if
+    /// missing). Default [`DEFAULT_ROOT_BASE`] `/dev/shm/swarm-iox2`, on tmpfs: iceoryx2
+    /// fsyncs every static service/node file, and on the ext4 `/tmp` (iceoryx2's default root)
+    /// creating the 4 001 services of a 1 000-agent run took 12 s instead of 1.5 s. Keep it
+    /// short: the event sockets live there and a unix socket path is limited to 107 bytes.
     pub root_base: PathBuf,
     /// Largest number of heard messages in one downlink frame (slice capacity). `None` = the
     /// fleet size, which can never overflow (an agent hears at most every other agent once).
@@ -141,7 +146,7 @@ pub struct TransportOptions {
 impl Default for TransportOptions {
     fn default() -> Self {
         TransportOptions {
-            root_base: PathBuf::from("/tmp/iceoryx2"),
+            root_base: PathBuf::from(DEFAULT_ROOT_BASE),
             max_heard: None,
             downlink_buffer: 2,
             uplink_buffer: 4,
@@ -225,14 +230,18 @@ impl Qos {
 
 /// Which side builds the config.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Role {
+pub enum Role {
+    /// The world-server: its node sweeps dead nodes on creation and destruction.
     World,
+    /// An agent: its node never sweeps (all three cleanup flags off).
     Agent,
 }
 
 /// The iceoryx2 config of a run, built in code (no config file is read): per-run prefix and
-/// root path; agents never scan for dead nodes (the world does, off the hot path).
-pub(crate) fn iceoryx_config(run: &RunId, opts: &TransportOptions, role: Role) -> Result<Config> {
+/// root path; agents never scan for dead nodes (the world does, off the hot path). Public for
+/// tools that need raw iceoryx2 ports inside a run's domain (e.g. the ping-pong benchmark).
+/// Also sets iceoryx2's process-global log level to `opts.iox_log_level`.
+pub fn iceoryx_config(run: &RunId, opts: &TransportOptions, role: Role) -> Result<Config> {
     set_log_level(opts.iox_log_level);
     let mut config = Config::default();
     let prefix = run.file_prefix();
@@ -249,6 +258,10 @@ pub(crate) fn iceoryx_config(run: &RunId, opts: &TransportOptions, role: Role) -
             "root path {root_text} too long: event socket paths would have {longest_socket} bytes (max 107)"
         )));
     }
+    std::fs::create_dir_all(&opts.root_base).map_err(|source| TransportError::Io {
+        path: opts.root_base.display().to_string(),
+        source,
+    })?;
     let root_with_slash = format!("{root_text}/");
     let path = Path::new(root_with_slash.as_bytes())
         .map_err(|e| iox_err(format!("using root path {root_with_slash}"), e))?;
@@ -332,8 +345,8 @@ pub(crate) fn count_nodes(config: &Config) -> Result<usize> {
     Ok(n)
 }
 
-/// Every file and directory that belongs to the run: `/dev/shm/iox2_<run>_*` and everything
-/// under (and including) `<root_base>/<run>/`. Empty after a clean end.
+/// Every file and directory that belongs to the run: the shm objects `/dev/shm/iox2_<run>_*`
+/// and everything under (and including) `<root_base>/<run>/`. Empty after a clean end.
 pub fn shm_leftovers(run: &RunId, opts: &TransportOptions) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     let prefix = run.file_prefix();
@@ -421,6 +434,14 @@ pub(crate) fn finalize_if_idle(run: &RunId, opts: &TransportOptions, config: &Co
     }
     let _ = std::fs::remove_dir(&root);
     true
+}
+
+/// For tools with their own raw iceoryx2 nodes in a run's domain: once no node of the run is
+/// left, removes the persistent counter segment and the empty directories (what
+/// `WorldTransport`/`AgentTransport` do on drop). Returns whether the run was idle.
+pub fn finalize_run(run: &RunId, opts: &TransportOptions) -> Result<bool> {
+    let config = iceoryx_config(run, opts, Role::Agent)?;
+    Ok(finalize_if_idle(run, opts, &config))
 }
 
 /// What [`purge_run`] did.

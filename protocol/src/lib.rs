@@ -43,7 +43,9 @@
 //! The iceoryx2 [`Config`](iceoryx2::config::Config) is built in code (no config file is
 //! read; iceoryx2's log level defaults to `Error`) with
 //! `global.prefix = "iox2_<run>_"` and `global.root_path = "<root_base>/<run>/"`
-//! (`root_base` defaults to `/tmp/iceoryx2`). So every shared-memory object of a run is
+//! (`root_base` defaults to `/dev/shm/swarm-iox2`, a tmpfs: iceoryx2 fsyncs its static files,
+//! which made creating a 1 000-agent run take 12 s on the ext4 `/tmp` and 1.5 s on tmpfs).
+//! So every shared-memory object of a run is
 //! `/dev/shm/iox2_<run>_*` and every other file (static service configs, node records,
 //! event sockets) is below `<root_base>/<run>/`; service names carry the run id as well. Two
 //! runs are two separate iceoryx2 domains: they cannot see each other's services or nodes, and
@@ -96,8 +98,9 @@ pub mod world;
 
 pub use agent::AgentTransport;
 pub use domain::{
-    node_name_of_agent, purge_run, service_name, shm_leftovers, CleanupReport, PurgeReport, Qos,
-    RunId, ServiceKind, TransportOptions, SHM_DIR, WORLD_NODE_NAME,
+    finalize_run, iceoryx_config, node_name_of_agent, purge_run, service_name, shm_leftovers,
+    CleanupReport, PurgeReport, Qos, Role, RunId, ServiceKind, TransportOptions, DEFAULT_ROOT_BASE,
+    SHM_DIR, WORLD_NODE_NAME,
 };
 pub use error::{Result, TransportError};
 pub use iceoryx2::prelude::LogLevel;

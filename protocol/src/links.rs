@@ -53,6 +53,8 @@ pub struct TransportStats {
     pub rejected_by_reason: [u64; RejectReason::ALL.len()],
     /// Both: waits that ended with a timeout.
     pub wait_timeouts: u64,
+    /// Both: wake-ups that carried no event (stale socket datagrams; harmless).
+    pub empty_wakeups: u64,
     /// Both: events found by the extra `try_wait` after a timed-out wait (the NOTES'
     /// WaitSet/listener wake workaround paying off).
     pub late_events: u64,

@@ -33,7 +33,7 @@ pub struct PublishOutcome {
 pub struct WaitOutcome {
     /// Notifications collected (blocking wait plus the extra `try_wait`).
     pub notifications: u64,
-    /// Nothing arrived before the timeout.
+    /// The timeout passed and nothing arrived.
     pub timed_out: bool,
     /// A notifier (agent) was found dead and cleaned up: sweep everything.
     pub notifier_died: bool,
@@ -395,25 +395,33 @@ impl WorldTransport {
             }
         };
         let listener = &self.inner().listener;
+        let started = Instant::now();
         let mut notifications = listener
             .timed_wait(&mut on_event, timeout)
             .map_err(|e| iox_err("waiting on the world wake listener", e))?;
-        let timed_out = notifications == 0;
-        if timed_out {
+        let mut timed_out = false;
+        if notifications == 0 {
+            // Either the timeout passed or the wake-up was stale (a datagram whose event bit
+            // an earlier wait already consumed). Poll once more either way.
             let late = listener
                 .try_wait(&mut on_event)
                 .map_err(|e| iox_err("polling the world wake listener", e))?;
             notifications += late;
-            self.stats.wait_timeouts += 1;
             if late > 0 {
                 self.stats.late_events += 1;
+            }
+            if started.elapsed() >= timeout {
+                timed_out = notifications == 0;
+                self.stats.wait_timeouts += 1;
+            } else if notifications == 0 {
+                self.stats.empty_wakeups += 1;
             }
         }
         hints[start_len..].sort_unstable();
         hints.dedup();
         Ok(WaitOutcome {
             notifications,
-            timed_out: notifications == 0,
+            timed_out,
             notifier_died,
         })
     }

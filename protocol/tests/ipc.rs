@@ -224,7 +224,7 @@ fn normal_end_leaves_no_files() {
     let during = shm_leftovers(&run, &opts).expect("list");
     let shm: Vec<_> = during
         .iter()
-        .filter(|p| p.starts_with("/dev/shm"))
+        .filter(|p| p.parent() == Some(std::path::Path::new("/dev/shm")))
         .collect();
     assert!(
         shm.len() > 4 * n,
@@ -402,4 +402,48 @@ fn malformed_uplinks_are_rejected_with_reason() {
     );
     shutdown_all(&mut world, &agents);
     assert_clean_exit(&fleet.wait_all(Duration::from_secs(10)));
+}
+
+/// Crash recovery: the world process and all agents are SIGKILLed mid-run; their files stay
+/// behind until `purge_run`, which then removes every one of them.
+#[test]
+fn purge_after_everything_was_sigkilled() {
+    use std::io::BufRead;
+    init_tracing();
+    let run = RunId::generate();
+    let opts = opts();
+    let n = 3;
+    let mut world_proc = Fleet {
+        run: run.clone(),
+        children: vec![Some(
+            Command::new(AGENT_BIN)
+                .args(["--run", run.as_str(), "--world", &n.to_string()])
+                .stdin(Stdio::null())
+                .stdout(Stdio::piped())
+                .spawn()
+                .expect("spawn world"),
+        )],
+    };
+    let mut fleet = Fleet::spawn(&run, n, |_| vec![]);
+    let stdout = world_proc.children[0]
+        .as_mut()
+        .and_then(|c| c.stdout.take())
+        .expect("world stdout");
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .expect("read world stdout");
+    assert_eq!(line.trim(), "ready");
+    std::thread::sleep(Duration::from_millis(200)); // some rounds
+    world_proc.kill(0);
+    for i in 0..n {
+        fleet.kill(i);
+    }
+    let before = shm_leftovers(&run, &opts).expect("list");
+    assert!(!before.is_empty(), "a crashed run leaves files");
+    let report = purge_run(&run, &opts).expect("purge");
+    assert_eq!(report.cleanup.alive, 0, "{report:?}");
+    assert_eq!(report.cleanup.dead, n + 1, "{report:?}");
+    let after = shm_leftovers(&run, &opts).expect("list");
+    assert!(after.is_empty(), "leftovers after purge: {after:?}");
 }

@@ -7,14 +7,18 @@
 //! `beacon.w = [Σ heard beacon ω^{F1}, agent index]`. With `--bad` one reply (at `--bad-step`)
 //! is malformed on purpose. Exits 0 on a SHUTDOWN frame, 2 if frames were lost, 3 after
 //! `--max-timeouts` waits without a frame, 1 on a transport error.
+//!
+//! With `--world N` it is instead a minimal world for N such agents (for crash tests): it
+//! creates the run, prints `ready` on stdout once all agents said HELLO, then runs rounds
+//! until killed or `--max-timeouts` rounds in a row had missing agents.
 
 use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, ValueEnum};
 use swarm_protocol::{
-    flags, kind, state, AgentTransport, DownlinkFrame, ForagerWire, RunId, TransportOptions,
-    UplinkFrame,
+    flags, kind, phase, state, AgentTransport, DownlinkFrame, DownlinkHeader, ForagerWire, RunId,
+    TransportOptions, UplinkFrame, WorldTransport,
 };
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -34,7 +38,7 @@ struct Args {
     #[arg(long)]
     run: String,
     /// Agent index.
-    #[arg(long)]
+    #[arg(long, default_value_t = 0)]
     agent: usize,
     /// Per-run iceoryx2 root parent (must match the world's).
     #[arg(long)]
@@ -51,6 +55,9 @@ struct Args {
     /// Step at which to misbehave.
     #[arg(long, default_value_t = 0)]
     bad_step: u64,
+    /// Act as the world of this many agents instead (`--agent` is ignored).
+    #[arg(long)]
+    world: Option<usize>,
 }
 
 fn reply(agent: usize, f: &DownlinkFrame) -> UplinkFrame {
@@ -70,11 +77,42 @@ fn reply(agent: usize, f: &DownlinkFrame) -> UplinkFrame {
     u
 }
 
+fn world(
+    run: &RunId,
+    n: usize,
+    opts: TransportOptions,
+    args: &Args,
+) -> swarm_protocol::Result<ExitCode> {
+    let mut w = WorldTransport::create(run, n, opts)?;
+    w.wait_ready(Duration::from_secs(20))?;
+    println!("ready");
+    let agents: Vec<usize> = (0..n).collect();
+    let mut bad_rounds = 0;
+    for step in 0.. {
+        for &i in &agents {
+            w.send_frame(i, &DownlinkHeader::new(step, phase::FORAGER_ACT), &[], &[])?;
+        }
+        let g = w.gather(&agents, Duration::from_millis(args.timeout_ms))?;
+        if g.missing.is_empty() {
+            bad_rounds = 0;
+        } else {
+            bad_rounds += 1;
+            if bad_rounds >= args.max_timeouts {
+                return Ok(ExitCode::from(3));
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn run(args: &Args) -> swarm_protocol::Result<ExitCode> {
     let run = RunId::new(&args.run)?;
     let mut opts = TransportOptions::default();
     if let Some(base) = &args.root_base {
         opts.root_base = base.clone();
+    }
+    if let Some(n) = args.world {
+        return world(&run, n, opts, args);
     }
     let mut t = AgentTransport::open(&run, args.agent, opts)?;
     let mut frame = DownlinkFrame::default();
