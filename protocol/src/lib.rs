@@ -50,7 +50,20 @@
 //! event sockets) is below `<root_base>/<run>/`; service names carry the run id as well. Two
 //! runs are two separate iceoryx2 domains: they cannot see each other's services or nodes, and
 //! a dead-node sweep of one run never touches (or pays for) the other's nodes.
-//! [`shm_leftovers`] lists exactly those paths.
+//! [`shm_leftovers`] lists exactly those paths. What iceoryx2 0.10 creates (names after the
+//! prefix are hashes and 128-bit ids, so only the prefix and root make them attributable):
+//!
+//! | file | what |
+//! |---|---|
+//! | `/dev/shm/iox2_<run>_<hash>_<port id>.data` | a publisher's sample pool |
+//! | `/dev/shm/iox2_<run>_<hash>_<service id>.dynamic` | a service's dynamic config (ports, nodes) |
+//! | `/dev/shm/iox2_<run>_<hash>_<sender>_<receiver>.connection` | a publisher→subscriber queue |
+//! | `/dev/shm/iox2_<run>_<hash>_<listener id>.event_mgmt` | a listener's event bitset |
+//! | `/dev/shm/iox2_<run>_<hash>_node.0_10_0.global_mgmt` | node-id counter, kept on purpose |
+//! | `<root>/<run>/services/iox2_<run>_<service hash>.service` | static service config |
+//! | `<root>/<run>/nodes/iox2_<run>_<node id>.node_monitor{,_context,_owner_lock}` | liveness lock |
+//! | `<root>/<run>/nodes/<node id>/iox2_<run>_*.{details,service_tag,port_tag}` | a node's records |
+//! | `<root>/<run>/iox2_<run>_<listener id>.event` | a listener's unix datagram socket |
 //!
 //! On a clean end every node removes its own files and the last user of a service removes the
 //! service. What iceoryx2 keeps on purpose — the persistent node-counter segment
@@ -83,6 +96,23 @@
 //! polled before every sleep and after every wake-up or timeout, so a lost wake-up costs at
 //! most one timeout, never a frame. [`WorldTransport::gather`] sweeps all pending agents after
 //! a timeout.
+//!
+//! ## API notes
+//! [`WorldTransport::try_recv_from`] returns `Result<Option<UplinkFrame>>` rather than a bare
+//! `Option`: an out-of-range index, an iceoryx2 failure and a validation rejection
+//! ([`TransportError::Rejected`], the frame is consumed and counted) must not look like "no
+//! frame yet". [`WorldTransport::gather`] collects one answer per agent for a step and
+//! [`WorldTransport::wait_ready`] does the start-up hand-shake on top of it.
+//!
+//! ## Measured (2-core VM, release build, `ipc-pingpong`; other builds were running, so ranges)
+//! * bare iceoryx2 one-way latency, busy-wait: median 0.45–1.1 µs, p99 0.6–1.5 µs;
+//!   event-wait: median 7.3–25 µs, p99 11–45 µs.
+//! * through this transport, 1 agent (8 heard): round trip median 3.2 µs busy-wait,
+//!   14–16 µs event-wait (45k–68k round trips/s).
+//! * fan-out, event-wait, 8 heard: 101 agents 380–960 rounds/s (38k–97k agent round trips/s);
+//!   1000 agents 24–29 rounds/s (24k–29k agent round trips/s), world create 1.4–2 s,
+//!   spawn + HELLO of 1000 processes 7–15 s, ~12 000 fds in the world; with 999 heard per
+//!   frame 20 rounds/s and 218 MiB of run shm.
 //!
 //! ## Threads
 //! Ports of `ipc::Service` are not `Send`: keep each transport on the thread that created it.

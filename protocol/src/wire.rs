@@ -44,7 +44,7 @@ pub mod phase {
 }
 
 /// `UplinkFrame::kind`: what the agent did in this step/phase. Extensible: add constants at
-/// the end and raise [`kind::MAX`].
+/// the end and extend [`kind::is_known`].
 pub mod kind {
     /// Nothing to report / silent (e.g. not released yet, or a beacon in phase A that only
     /// broadcasts).
@@ -60,7 +60,7 @@ pub mod kind {
     /// A beacon returned to its last foraging state.
     pub const BEACON_BECAME_FORAGER: u8 = 5;
     /// A trip event on its own (F1→F2 in T or F2→F1 in S). A forager that moves and
-    /// completes a trip in the same phase sends `FORAGER_MOVED` with [`flags::TRIP`] instead.
+    /// completes a trip in the same phase sends `FORAGER_MOVED` with [`super::flags::TRIP`] instead.
     pub const TRIP: u8 = 6;
     /// Transport hand-shake: the agent's ports exist (sent by `AgentTransport::open`).
     pub const HELLO: u8 = 100;

@@ -447,3 +447,105 @@ fn purge_after_everything_was_sigkilled() {
     let after = shm_leftovers(&run, &opts).expect("list");
     assert!(after.is_empty(), "leftovers after purge: {after:?}");
 }
+
+/// Full queues and too many heard messages are never silent: world and agent in one process
+/// (two nodes), the agent not reading while the world keeps publishing, and vice versa.
+#[test]
+fn overflow_truncation_and_loss_are_counted() {
+    use swarm_protocol::AgentTransport;
+    init_tracing();
+    let run = RunId::generate();
+    let opts = TransportOptions {
+        max_heard: Some(2),
+        ..TransportOptions::default()
+    };
+    let mut world = WorldTransport::create(&run, 1, opts.clone()).expect("world");
+    let mut agent = AgentTransport::open(&run, 0, opts.clone()).expect("agent");
+    world.wait_ready(READY).expect("ready");
+
+    // truncation: 3 beacons + 1 forager into a capacity of 2
+    let b = BeaconWire {
+        w: [1.0, 2.0],
+        v: [[0.0; 2]; 2],
+    };
+    let f = ForagerWire::new(1, false, [0.0; 2], [0.0; 2]);
+    let out = world
+        .send_frame(
+            0,
+            &DownlinkHeader::new(0, phase::BEACON_UPDATE),
+            &[b, b, b],
+            &[f],
+        )
+        .expect("send");
+    assert_eq!(out.dropped_heard, 2);
+    assert!(out.delivered);
+    let frame = agent
+        .wait_frame(Duration::from_secs(2))
+        .expect("wait")
+        .expect("frame");
+    assert_eq!(frame.header.n_dropped, 2);
+    assert_eq!((frame.beacons.len(), frame.foragers.len()), (2, 0));
+    assert_eq!(world.stats().heard_dropped, 2);
+    assert_eq!(world.stats().frames_truncated, 1);
+
+    // downlink overflow: buffer of 2, the agent does not read; the 3rd frame is refused
+    let h = DownlinkHeader::new(1, phase::FORAGER_ACT);
+    let delivered: Vec<bool> = (0..3)
+        .map(|_| {
+            world
+                .publish_to(0, &h, &[], &[])
+                .expect("publish")
+                .delivered
+        })
+        .collect();
+    assert_eq!(delivered, [true, true, false]);
+    assert_eq!(world.stats().frames_undelivered, 1);
+    let mut frame = swarm_protocol::DownlinkFrame::default();
+    for _ in 0..2 {
+        assert!(agent.try_frame_into(&mut frame).expect("recv"));
+    }
+    assert!(!agent.try_frame_into(&mut frame).expect("recv"));
+    world.publish_to(0, &h, &[], &[]).expect("publish");
+    assert!(agent.try_frame_into(&mut frame).expect("recv"));
+    assert_eq!(
+        agent.stats().frames_lost,
+        1,
+        "the refused frame shows as a gap"
+    );
+
+    // uplink overflow: buffer of 4, the world does not read; the 5th uplink is refused
+    let u = UplinkFrame::new(1, phase::FORAGER_ACT, swarm_protocol::kind::NONE);
+    let sent: Vec<bool> = (0..5).map(|_| agent.send(&u).expect("send")).collect();
+    assert_eq!(sent, [true, true, true, true, false]);
+    assert_eq!(agent.stats().uplinks_undelivered, 1);
+    for _ in 0..4 {
+        assert!(world.try_recv_from(0).expect("recv").is_some());
+    }
+    assert!(world.try_recv_from(0).expect("recv").is_none());
+    agent.send(&u).expect("send");
+    assert!(world.try_recv_from(0).expect("recv").is_some());
+    assert_eq!(
+        world.stats().uplinks_lost,
+        1,
+        "the refused uplink shows as a gap"
+    );
+
+    // a wait with nothing queued times out, and counts it
+    assert!(agent
+        .wait_frame(Duration::from_millis(20))
+        .expect("wait")
+        .is_none());
+    assert_eq!(agent.stats().wait_timeouts, 1);
+    let mut hints = Vec::new();
+    world
+        .wait_any(Duration::from_millis(20), &mut hints)
+        .expect("wait");
+    let w = world
+        .wait_any(Duration::from_millis(20), &mut hints)
+        .expect("wait");
+    assert!(w.timed_out);
+
+    drop(agent);
+    drop(world);
+    assert!(shm_leftovers(&run, &opts).expect("list").is_empty());
+}
