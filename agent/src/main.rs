@@ -9,11 +9,19 @@ use clap::Parser;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
-use swarm_agent::{initial_state, Agent, BeaconAction, ControllerParams, ForagerAction, State, Trip};
-use swarm_protocol::{flags, kind, phase, AgentTransport, DownlinkFrame, RunId, TransportOptions, UplinkFrame};
+use swarm_agent::{
+    initial_state, Agent, BeaconAction, ControllerParams, ForagerAction, State, Trip,
+};
+use swarm_protocol::{
+    flags, kind, phase, AgentTransport, DownlinkFrame, RunId, TransportOptions, UplinkFrame,
+};
 
 #[derive(Parser, Debug)]
-#[command(name = "swarm-agent", version, about = "One swarm robot as a process (started by `orchestrator run`)")]
+#[command(
+    name = "swarm-agent",
+    version,
+    about = "One swarm robot as a process (started by `orchestrator run`)"
+)]
 struct Args {
     /// Run id: names the run's iceoryx2 services and files.
     #[arg(long)]
@@ -27,16 +35,22 @@ struct Args {
     /// Process id of the world-server: the agent exits within 2 s once it is gone.
     #[arg(long)]
     world_pid: Option<u32>,
-    /// Parent of the per-run iceoryx2 directory.
-    #[arg(long, default_value = "/tmp/iceoryx2")]
-    iox_root: PathBuf,
+    /// Parent of the per-run iceoryx2 directory (default: the transport's, on tmpfs).
+    #[arg(long)]
+    iox_root: Option<PathBuf>,
 }
 
 fn load(path: &PathBuf) -> Result<(ControllerParams, u64)> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table = text.parse().with_context(|| format!("parsing {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table = text
+        .parse()
+        .with_context(|| format!("parsing {}", path.display()))?;
     let params: ControllerParams = match table.get("controller") {
-        Some(v) => v.clone().try_into().with_context(|| format!("{}: [controller]", path.display()))?,
+        Some(v) => v
+            .clone()
+            .try_into()
+            .with_context(|| format!("{}: [controller]", path.display()))?,
         None => ControllerParams::default(),
     };
     let seed = table
@@ -74,7 +88,10 @@ fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkF
                     up.kind = kind::BECAME_BEACON;
                     up.flags |= flags::STATE_SWITCHED;
                 }
-                Some(ForagerAction::Move { broadcast, velocity }) => {
+                Some(ForagerAction::Move {
+                    broadcast,
+                    velocity,
+                }) => {
                     up.kind = kind::FORAGER_MOVED;
                     up.velocity = vec_to_wire(velocity);
                     up.forager = forager_to_wire(&broadcast);
@@ -92,7 +109,11 @@ fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkF
         phase::BEACON_UPDATE => {
             let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
             let foragers: Vec<_> = f.foragers.iter().filter_map(forager_from_wire).collect();
-            if let Some(BeaconAction { velocity, became_forager }) = agent.beacon_update(p, &foragers, &beacons) {
+            if let Some(BeaconAction {
+                velocity,
+                became_forager,
+            }) = agent.beacon_update(p, &foragers, &beacons)
+            {
                 up.kind = if became_forager.is_some() {
                     up.flags |= flags::STATE_SWITCHED;
                     kind::BEACON_BECAME_FORAGER
@@ -118,7 +139,9 @@ fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkF
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
         .init();
     match run(Args::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -132,11 +155,12 @@ fn main() -> std::process::ExitCode {
 fn run(args: Args) -> Result<()> {
     let (params, seed) = load(&args.config)?;
     let run = RunId::new(&args.run).context("run id")?;
-    let opts = TransportOptions {
-        root_base: args.iox_root.clone(),
-        ..TransportOptions::default()
-    };
-    let mut link = AgentTransport::open(&run, args.id, opts).with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
+    let mut opts = TransportOptions::default();
+    if let Some(root) = &args.iox_root {
+        opts.root_base = root.clone();
+    }
+    let mut link = AgentTransport::open(&run, args.id, opts)
+        .with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
     let mut agent: Option<Agent> = None;
     let mut frame = DownlinkFrame::default();
     let mut last_check = Instant::now();
@@ -162,7 +186,12 @@ fn run(args: Args) -> Result<()> {
         }
         // The robot is switched on by its first frame: the compass gives its heading.
         let a = agent.get_or_insert_with(|| {
-            Agent::new(seed, args.id as u64, initial_state(args.id as u64, &params), frame.header.compass)
+            Agent::new(
+                seed,
+                args.id as u64,
+                initial_state(args.id as u64, &params),
+                frame.header.compass,
+            )
         });
         let up = handle(a, &params, &frame);
         if !link.send_and_notify(&up)? {

@@ -108,10 +108,17 @@ mod tests {
             in_region: true,
         };
         assert_eq!(forager_from_wire(&forager_to_wire(&f)), Some(f));
-        for s in [State::Beacon, State::Forager(Foraging::F1), State::Forager(Foraging::F2)] {
+        for s in [
+            State::Beacon,
+            State::Forager(Foraging::F1),
+            State::Forager(Foraging::F2),
+        ] {
             assert_eq!(state_from_wire(state_to_wire(s)), Some(s));
         }
-        let r = Region { in_nest: true, in_food: false };
+        let r = Region {
+            in_nest: true,
+            in_food: false,
+        };
         assert_eq!(region_from_wire(region_to_wire(r)), r);
     }
 }

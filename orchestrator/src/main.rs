@@ -1,7 +1,9 @@
 //! `orchestrator`: run the self-guided swarm.
 //!
 //! * `orchestrator sim CONFIG` — the in-process engine (one or many seeds).
+//! * `orchestrator run CONFIG` — the process fleet over iceoryx2.
 
+mod run_cmd;
 mod sim_cmd;
 
 use clap::{Parser, Subcommand};
@@ -25,6 +27,9 @@ struct Cli {
 enum Cmd {
     /// Run the in-process engine and print a summary.
     Sim(sim_cmd::SimArgs),
+    /// Run the process fleet (one world-server + one process per robot over iceoryx2) and
+    /// print the same summary.
+    Run(run_cmd::RunArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -37,6 +42,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Sim(a) => sim_cmd::run(a),
+        Cmd::Run(a) => run_cmd::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

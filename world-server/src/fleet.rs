@@ -5,11 +5,16 @@
 //! deadline is silent and still for that step; its late answer is discarded. Every uplink is
 //! attributed to the service it arrived on, validated, and rejected (and counted) when bad.
 
-use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, Counters, ForagerReq, PostMoveReq, Reply};
+use crate::lockstep::{
+    AgentHost, AgentSnapshot, BeaconReq, Counters, ForagerReq, PostMoveReq, Reply,
+};
 use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
 use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Trip};
-use swarm_protocol::{downlink_flags, flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, UplinkFrame, WorldTransport};
+use swarm_protocol::{
+    downlink_flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, UplinkFrame,
+    WorldTransport,
+};
 
 /// Consecutive missed deadlines after which an agent counts as dead and is no longer waited for.
 pub const DEAD_AFTER_MISSES: u32 = 3;
@@ -65,7 +70,13 @@ impl FleetHost {
         h
     }
 
-    fn send(&mut self, id: u32, h: &DownlinkHeader, beacons: &[BeaconMsg], foragers: &[ForagerMsg]) {
+    fn send(
+        &mut self,
+        id: u32,
+        h: &DownlinkHeader,
+        beacons: &[BeaconMsg],
+        foragers: &[ForagerMsg],
+    ) {
         if self.dead[id as usize] {
             return;
         }
@@ -83,7 +94,11 @@ impl FleetHost {
     /// agent (a respawned process).
     fn collect(&mut self, step: u64, phases: &[u8], ids: &[u32]) {
         let until = Instant::now() + self.deadline;
-        let mut waiting: Vec<usize> = ids.iter().map(|&i| i as usize).filter(|&i| !self.dead[i]).collect();
+        let mut waiting: Vec<usize> = ids
+            .iter()
+            .map(|&i| i as usize)
+            .filter(|&i| !self.dead[i])
+            .collect();
         for &i in ids {
             self.answers[i as usize] = None;
         }
@@ -99,7 +114,9 @@ impl FleetHost {
             let mut again = Vec::new();
             for (agent, answer) in g.answers {
                 match answer {
-                    Ok(up) if up.run_step == step && phases.contains(&up.phase) => self.answers[agent] = Some(up),
+                    Ok(up) if up.run_step == step && phases.contains(&up.phase) => {
+                        self.answers[agent] = Some(up)
+                    }
                     Ok(up) => {
                         if up.kind == kind::HELLO && self.dead[agent] {
                             self.dead[agent] = false;
@@ -170,27 +187,51 @@ impl FleetHost {
 }
 
 impl AgentHost for FleetHost {
-    fn forager_round(&mut self, step: u64, reqs: &[ForagerReq], heard: &[BeaconMsg], out: &mut Vec<Reply<ForagerAction>>) {
+    fn forager_round(
+        &mut self,
+        step: u64,
+        reqs: &[ForagerReq],
+        heard: &[BeaconMsg],
+        out: &mut Vec<Reply<ForagerAction>>,
+    ) {
         for r in reqs {
-            let h = Self::header(step, phase::FORAGER_ACT, r.compass, region_to_wire(r.region));
-            self.send(r.id, &h, &heard[r.heard.0 as usize..r.heard.1 as usize], &[]);
+            let h = Self::header(
+                step,
+                phase::FORAGER_ACT,
+                r.compass,
+                region_to_wire(r.region),
+            );
+            self.send(
+                r.id,
+                &h,
+                &heard[r.heard.0 as usize..r.heard.1 as usize],
+                &[],
+            );
         }
         let ids: Vec<u32> = reqs.iter().map(|r| r.id).collect();
         self.collect(step, &[phase::FORAGER_ACT], &ids);
         for r in reqs {
             let up = self.answers[r.id as usize].take();
             let reply = match up {
-                None => Reply { out: None, snap: None },
+                None => Reply {
+                    out: None,
+                    snap: None,
+                },
                 Some(up) => {
                     let act = match up.kind {
                         kind::BECAME_BEACON => Some(ForagerAction::BecameBeacon),
-                        kind::FORAGER_MOVED => forager_from_wire(&up.forager).map(|broadcast| ForagerAction::Move {
-                            broadcast,
-                            velocity: vec_from_wire(up.velocity),
-                        }),
+                        kind::FORAGER_MOVED => {
+                            forager_from_wire(&up.forager).map(|broadcast| ForagerAction::Move {
+                                broadcast,
+                                velocity: vec_from_wire(up.velocity),
+                            })
+                        }
                         _ => None,
                     };
-                    Reply { out: act, snap: snapshot(&up) }
+                    Reply {
+                        out: act,
+                        snap: snapshot(&up),
+                    }
                 }
             };
             out.push(reply);
@@ -221,12 +262,23 @@ impl AgentHost for FleetHost {
             );
         }
         // one deadline for both kinds of answers (they come from disjoint agents)
-        let all: Vec<u32> = post.iter().map(|r| r.id).chain(reqs.iter().map(|r| r.id)).collect();
+        let all: Vec<u32> = post
+            .iter()
+            .map(|r| r.id)
+            .chain(reqs.iter().map(|r| r.id))
+            .collect();
         self.collect(step, &[phase::POST_MOVE, phase::BEACON_UPDATE], &all);
-        let mut by_phase: Vec<Option<UplinkFrame>> = all.iter().map(|&i| self.answers[i as usize].take()).collect();
-        for (i, r) in post.iter().enumerate() {
-            let reply = match by_phase[i].take() {
-                None => Reply { out: None, snap: None },
+        let answers: Vec<Option<UplinkFrame>> = all
+            .iter()
+            .map(|&i| self.answers[i as usize].take())
+            .collect();
+        let mut answers = answers.into_iter();
+        for up in answers.by_ref().take(post.len()) {
+            let reply = match up {
+                None => Reply {
+                    out: None,
+                    snap: None,
+                },
                 Some(up) => Reply {
                     out: Some((up.kind == kind::TRIP).then(|| {
                         let to = state_from_wire(up.state).and_then(|s| match s {
@@ -234,24 +286,37 @@ impl AgentHost for FleetHost {
                             swarm_agent::State::Beacon => None,
                         });
                         let to = to.unwrap_or(swarm_agent::Foraging::F1);
-                        Trip { from: to.inverse(), to }
+                        Trip {
+                            from: to.inverse(),
+                            to,
+                        }
                     })),
                     snap: snapshot(&up),
                 },
             };
             post_out.push(reply);
         }
-        for (i, _r) in reqs.iter().enumerate() {
-            let reply = match by_phase[post.len() + i].take() {
-                None => Reply { out: None, snap: None },
+        for up in answers {
+            let reply = match up {
+                None => Reply {
+                    out: None,
+                    snap: None,
+                },
                 Some(up) => {
                     let became_forager = (up.kind == kind::BEACON_BECAME_FORAGER)
                         .then(|| foraging_from_wire(up.state))
                         .flatten();
-                    let velocity = (up.kind == kind::BEACON_MOVES).then(|| vec_from_wire(up.velocity));
-                    let known = matches!(up.kind, kind::BEACON_STAYS | kind::BEACON_MOVES | kind::BEACON_BECAME_FORAGER);
+                    let velocity =
+                        (up.kind == kind::BEACON_MOVES).then(|| vec_from_wire(up.velocity));
+                    let known = matches!(
+                        up.kind,
+                        kind::BEACON_STAYS | kind::BEACON_MOVES | kind::BEACON_BECAME_FORAGER
+                    );
                     Reply {
-                        out: known.then_some(BeaconAction { velocity, became_forager }),
+                        out: known.then_some(BeaconAction {
+                            velocity,
+                            became_forager,
+                        }),
                         snap: snapshot(&up),
                     }
                 }
@@ -262,7 +327,11 @@ impl AgentHost for FleetHost {
 
     fn set_disabled(&mut self, id: u32, disabled: bool) {
         if let Some(Some(pid)) = self.pids.get(id as usize) {
-            let sig = if disabled { libc::SIGSTOP } else { libc::SIGCONT };
+            let sig = if disabled {
+                libc::SIGSTOP
+            } else {
+                libc::SIGCONT
+            };
             // SAFETY: sending a signal to a process we spawned; failure is harmless.
             unsafe {
                 libc::kill(*pid as libc::pid_t, sig);

@@ -151,7 +151,7 @@ pub struct TraceRow {
 }
 
 /// Counters of one run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Counters {
     /// Replies missing at a phase deadline.
     pub missed_deadlines: u64,
@@ -426,12 +426,18 @@ impl Lockstep {
         }
         self.freq.clear();
         let world = &self.world;
-        self.freq.extend(self.ids.iter().zip(self.regions.iter()).map(|(&id, &(region, heard))| ForagerReq {
-            id,
-            compass: world.compass(id as usize),
-            region,
-            heard,
-        }));
+        self.freq
+            .extend(
+                self.ids
+                    .iter()
+                    .zip(self.regions.iter())
+                    .map(|(&id, &(region, heard))| ForagerReq {
+                        id,
+                        compass: world.compass(id as usize),
+                        region,
+                        heard,
+                    }),
+            );
         self.frep.clear();
         host.forager_round(k, &self.freq, &self.heard_b, &mut self.frep);
         self.moves.clear();

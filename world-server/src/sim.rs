@@ -2,16 +2,14 @@
 
 use crate::config::{Config, WorldModel};
 use crate::host::InProcessHost;
-use crate::lockstep::{
-    initial_poses, AgentSnapshot, Counters, Lockstep, TraceRow, TripRecord,
-};
+use crate::lockstep::{initial_poses, AgentSnapshot, Counters, Lockstep, TraceRow, TripRecord};
 use crate::world::{ParticleWorld, World};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::{initial_state, Agent, Foraging};
 
 /// d_min(n, m) of a run.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DminValue {
     pub n: u32,
     pub m: u32,
@@ -19,14 +17,14 @@ pub struct DminValue {
 }
 
 /// Wall-clock figures: excluded from determinism comparisons.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Timing {
     pub wall_time_s: f64,
     pub agent_steps_per_s: f64,
 }
 
 /// The summary of one run (`summary.json`); `None` is written as null.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub seed: u64,
     pub world: String,
