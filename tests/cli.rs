@@ -1,24 +1,7 @@
 //! The orchestrator binary: bad input fails with a message naming the file and key, and
 //! `--jobs` does not change results.
 
-use std::process::Command;
-use swarm_tests::{root, strip_timing};
-
-fn orchestrator() -> Command {
-    // Build (if needed) and locate the binary of the workspace.
-    let status = Command::new(env!("CARGO"))
-        .args(["build", "-q", "-p", "orchestrator"])
-        .current_dir(root())
-        .status()
-        .expect("cargo build runs");
-    assert!(status.success());
-    let target = std::env::var("CARGO_TARGET_DIR")
-        .map(std::path::PathBuf::from)
-        .unwrap_or(root().join("target"));
-    let mut c = Command::new(target.join("debug").join("orchestrator"));
-    c.current_dir(root());
-    c
-}
+use swarm_tests::{orchestrator, strip_timing};
 
 fn fails_with(args: &[&str], needles: &[&str]) {
     let out = orchestrator().args(args).output().expect("runs");

@@ -42,3 +42,69 @@ pub fn median(mut xs: Vec<f64>) -> Option<f64> {
         0.5 * (xs[n / 2 - 1] + xs[n / 2])
     })
 }
+
+/// A command for the workspace's `orchestrator` binary (built on first use, debug profile).
+pub fn orchestrator() -> std::process::Command {
+    static BUILT: std::sync::Once = std::sync::Once::new();
+    BUILT.call_once(|| {
+        let status = std::process::Command::new(env!("CARGO"))
+            .args([
+                "build",
+                "-q",
+                "-p",
+                "orchestrator",
+                "-p",
+                "swarm-agent",
+                "-p",
+                "swarm-world",
+                "--bins",
+            ])
+            .current_dir(root())
+            .status()
+            .expect("cargo build runs");
+        assert!(status.success(), "building the binaries failed");
+    });
+    let target = std::env::var("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or(root().join("target"));
+    let mut c = std::process::Command::new(target.join("debug").join("orchestrator"));
+    c.current_dir(root());
+    c
+}
+
+/// Processes whose command line mentions `needle`, and /dev/shm entries of iceoryx2 run
+/// `run` (its files are `/dev/shm/iox2_<run>_*` and `/dev/shm/swarm-iox2/<run>/`).
+pub fn leftovers(run: &str) -> (Vec<String>, Vec<String>) {
+    let mut procs = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/proc") {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if !name.chars().all(|c| c.is_ascii_digit()) || name == std::process::id().to_string() {
+                continue;
+            }
+            if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
+                let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+                // zombies have an empty command line and are not running
+                if cmd.contains(run) {
+                    procs.push(format!("{name}: {cmd}"));
+                }
+            }
+        }
+    }
+    let mut files = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            let n = e.file_name().to_string_lossy().to_string();
+            if n.contains(&format!("iox2_{run}_")) {
+                files.push(n);
+            }
+        }
+    }
+    if std::path::Path::new("/dev/shm/swarm-iox2")
+        .join(run)
+        .exists()
+    {
+        files.push(format!("swarm-iox2/{run}"));
+    }
+    (procs, files)
+}

@@ -35,6 +35,9 @@ struct Args {
     /// Process id of the world-server: the agent exits within 2 s once it is gone.
     #[arg(long)]
     world_pid: Option<u32>,
+    /// Testing: send malformed uplinks (NaN velocity, negative weight) every other step.
+    #[arg(long, hide = true)]
+    misbehave: bool,
     /// Parent of the per-run iceoryx2 directory (default: the transport's, on tmpfs).
     #[arg(long)]
     iox_root: Option<PathBuf>,
@@ -193,7 +196,14 @@ fn run(args: Args) -> Result<()> {
                 frame.header.compass,
             )
         });
-        let up = handle(a, &params, &frame);
+        let mut up = handle(a, &params, &frame);
+        if args.misbehave {
+            if frame.header.run_step % 2 == 0 {
+                up.velocity = [f64::NAN, 0.0];
+            } else {
+                up.beacon.w = [-1.0, 0.0];
+            }
+        }
         if !link.send_and_notify(&up)? {
             bail!("the world-server no longer listens");
         }

@@ -40,9 +40,15 @@ pub struct RunArgs {
     /// Period of --kill (wall seconds).
     #[arg(long, default_value_t = 1.0)]
     pub kill_every: f64,
+    /// Number of --kill rounds (default: every period until the run ends).
+    #[arg(long)]
+    pub kill_rounds: Option<u32>,
     /// Respawn a killed agent as a fresh process (memory lost) after this many wall seconds.
     #[arg(long)]
     pub respawn_after: Option<f64>,
+    /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
+    #[arg(long, value_name = "ID", hide = true)]
+    pub misbehave: Option<usize>,
 }
 
 /// The fleet's binaries: next to this executable, built on demand from the workspace.
@@ -144,19 +150,29 @@ impl Fleet {
     }
 }
 
-fn spawn_agent(bin: &Path, run: &RunId, id: usize, config: &Path, world_pid: u32) -> Result<Child> {
-    Command::new(bin)
-        .args([
-            "--run",
-            run.as_str(),
-            "--id",
-            &id.to_string(),
-            "--world-pid",
-            &world_pid.to_string(),
-            "--config",
-        ])
-        .arg(config)
-        .stdin(Stdio::null())
+fn spawn_agent(
+    bin: &Path,
+    run: &RunId,
+    id: usize,
+    config: &Path,
+    world_pid: u32,
+    misbehave: bool,
+) -> Result<Child> {
+    let mut cmd = Command::new(bin);
+    cmd.args([
+        "--run",
+        run.as_str(),
+        "--id",
+        &id.to_string(),
+        "--world-pid",
+        &world_pid.to_string(),
+        "--config",
+    ])
+    .arg(config);
+    if misbehave {
+        cmd.arg("--misbehave");
+    }
+    cmd.stdin(Stdio::null())
         .kill_on_drop(true)
         .spawn()
         .with_context(|| format!("spawning agent {id}"))
@@ -182,6 +198,10 @@ async fn run_async(args: RunArgs) -> Result<()> {
         toml::to_string(&cfg).context("serialising the configuration")?,
     )?;
     let out = args.common.out.clone().unwrap_or_else(|| dir.join("out"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // tests and tools find the run's processes and files by this id
+    std::fs::write(out.join("run-id"), run.as_str())?;
+    tracing::info!(run = run.as_str(), "starting the fleet");
     let ready = dir.join("ready");
     let pids_file = dir.join("pids");
     let n = cfg.swarm.agents as usize;
@@ -293,9 +313,14 @@ async fn supervise(
     }
     // 2. one process per robot
     for id in 0..n {
-        fleet
-            .agents
-            .push(Some(spawn_agent(agent_bin, run, id, config, world_pid)?));
+        fleet.agents.push(Some(spawn_agent(
+            agent_bin,
+            run,
+            id,
+            config,
+            world_pid,
+            args.misbehave == Some(id),
+        )?));
     }
     let pids: Vec<String> = fleet
         .agents
@@ -327,6 +352,7 @@ async fn supervise(
         0,
     );
     let mut respawns: Vec<(Instant, usize)> = Vec::new();
+    let mut rounds = 0u32;
     loop {
         tokio::select! {
             st = fleet.world.wait() => {
@@ -341,7 +367,8 @@ async fn supervise(
                 eprintln!("terminated: stopping the fleet");
                 bail!("terminated");
             }
-            _ = chaos.tick(), if args.kill > 0 => {
+            _ = chaos.tick(), if args.kill > 0 && args.kill_rounds.is_none_or(|r| rounds < r) => {
+                rounds += 1;
                 use rand::seq::IteratorRandom;
                 let alive: Vec<usize> = (0..n).filter(|&i| fleet.agents[i].is_some()).collect();
                 for &i in alive.iter().choose_multiple(&mut chaos_rng, args.kill) {
@@ -358,7 +385,7 @@ async fn supervise(
                 let due: Vec<usize> = respawns.iter().filter(|(t, _)| *t <= now).map(|(_, i)| *i).collect();
                 respawns.retain(|(t, _)| *t > now);
                 for i in due {
-                    fleet.agents[i] = Some(spawn_agent(agent_bin, run, i, config, world_pid)?);
+                    fleet.agents[i] = Some(spawn_agent(agent_bin, run, i, config, world_pid, false)?);
                     tracing::info!(agent = i, "respawned");
                 }
             }

@@ -3,6 +3,7 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
+use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::prelude::*;
 
 use crate::domain::{
@@ -244,9 +245,13 @@ impl AgentTransport {
                 return Ok(false);
             }
             let listener = &self.inner().wake;
-            let n = listener
-                .timed_wait(|_| {}, deadline - now)
-                .map_err(|e| iox_err("waiting on the agent wake listener", e))?;
+            // A signal (SIGSTOP/SIGCONT of a paused robot, or any other) interrupts the wait:
+            // that is not an error, just look again.
+            let n = match listener.timed_wait(|_| {}, deadline - now) {
+                Ok(n) => n,
+                Err(ListenerWaitError::InterruptSignal) => 0,
+                Err(e) => return Err(iox_err("waiting on the agent wake listener", e)),
+            };
             if n == 0 {
                 let late = listener
                     .try_wait(|_| {})

@@ -3,6 +3,7 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
+use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::EventActivation;
 use iceoryx2::prelude::*;
 
@@ -396,9 +397,12 @@ impl WorldTransport {
         };
         let listener = &self.inner().listener;
         let started = Instant::now();
-        let mut notifications = listener
-            .timed_wait(&mut on_event, timeout)
-            .map_err(|e| iox_err("waiting on the world wake listener", e))?;
+        let mut notifications = match listener.timed_wait(&mut on_event, timeout) {
+            Ok(n) => n,
+            // interrupted by a signal: not an error, the caller polls again
+            Err(ListenerWaitError::InterruptSignal) => 0,
+            Err(e) => return Err(iox_err("waiting on the world wake listener", e)),
+        };
         let mut timed_out = false;
         if notifications == 0 {
             // Either the timeout passed or the wake-up was stale (a datagram whose event bit

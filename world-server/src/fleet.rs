@@ -102,6 +102,8 @@ impl FleetHost {
         for &i in ids {
             self.answers[i as usize] = None;
         }
+        // an agent whose answer was rejected is alive: it misses the step but is not dead
+        let mut rejected = Vec::new();
         while !waiting.is_empty() {
             let left = until.saturating_duration_since(Instant::now());
             let g = match self.link.gather(&waiting, left) {
@@ -113,6 +115,9 @@ impl FleetHost {
             };
             let mut again = Vec::new();
             for (agent, answer) in g.answers {
+                if answer.is_err() {
+                    rejected.push(agent);
+                }
                 match answer {
                     Ok(up) if up.run_step == step && phases.contains(&up.phase) => {
                         self.answers[agent] = Some(up)
@@ -144,7 +149,7 @@ impl FleetHost {
             if self.dead[i] {
                 continue;
             }
-            if self.answers[i].is_some() {
+            if self.answers[i].is_some() || rejected.contains(&i) {
                 self.misses[i] = 0;
             } else {
                 self.misses[i] += 1;

@@ -1,0 +1,436 @@
+//! The process fleet: one world-server and one process per robot over iceoryx2. These tests
+//! run the real binaries and check outcomes on disk, in /proc and in /dev/shm.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+use swarm_tests::{leftovers, orchestrator, strip_timing};
+
+/// Fleet tests share the machine's two cores: run them one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("swarm-fleet-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run_id(out: &Path) -> String {
+    std::fs::read_to_string(out.join("run-id")).expect("run-id written at start")
+}
+
+fn assert_clean(out: &Path) {
+    let run = run_id(out);
+    // processes may take a moment to be reaped by the kernel after the orchestrator returns
+    let t0 = Instant::now();
+    loop {
+        let (procs, files) = leftovers(&run);
+        if procs.is_empty() && files.is_empty() {
+            return;
+        }
+        if t0.elapsed() > Duration::from_secs(3) {
+            panic!("run {run} left processes {procs:?} and files {files:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Equal texts, or a panic naming the first line that differs (never the whole file).
+fn same(a: &str, b: &str, what: &str) {
+    if a == b {
+        return;
+    }
+    let (la, lb): (Vec<&str>, Vec<&str>) = (a.lines().collect(), b.lines().collect());
+    let i = la
+        .iter()
+        .zip(lb.iter())
+        .position(|(x, y)| x != y)
+        .unwrap_or(la.len().min(lb.len()));
+    panic!(
+        "{what} differ at line {} of {}/{}:\n  sim: {:?}\n  run: {:?}",
+        i + 1,
+        la.len(),
+        lb.len(),
+        la.get(i),
+        lb.get(i)
+    );
+}
+
+fn files_of(dir: &Path) -> (String, String, String) {
+    (
+        strip_timing(&std::fs::read_to_string(dir.join("summary.json")).unwrap()),
+        std::fs::read_to_string(dir.join("trips.csv")).unwrap(),
+        std::fs::read_to_string(dir.join("trace.csv")).unwrap(),
+    )
+}
+
+fn sim_and_run(name: &str, args: &[&str]) -> ((String, String, String), (String, String, String)) {
+    let (s, f) = (tmp(&format!("{name}-sim")), tmp(&format!("{name}-run")));
+    for (cmd, dir) in [("sim", &s), ("run", &f)] {
+        let out = orchestrator()
+            .arg(cmd)
+            .args(args)
+            .arg("--out")
+            .arg(dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{cmd}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    assert_clean(&f);
+    (files_of(&s), files_of(&f))
+}
+
+#[test]
+fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for (name, args) in [
+        (
+            "n30",
+            vec![
+                "configs/symmetric.toml",
+                "--agents",
+                "30",
+                "--duration",
+                "200",
+                "--trace-every",
+                "10",
+            ],
+        ),
+        (
+            "n101",
+            vec![
+                "configs/symmetric.toml",
+                "--duration",
+                "60",
+                "--trace-every",
+                "5",
+            ],
+        ),
+        (
+            "ext",
+            vec![
+                "configs/asymmetric.toml",
+                "--agents",
+                "40",
+                "--duration",
+                "80",
+                "--trace-every",
+                "4",
+                "--set",
+                "controller.switching=true",
+                "--set",
+                "controller.moving_beacons=true",
+                "--set",
+                "radio.n_buf=3",
+                "--set",
+                "radio.sigma_v=0.2",
+            ],
+        ),
+    ] {
+        let (sim, run) = sim_and_run(name, &args);
+        same(&sim.1, &run.1, &format!("{name}: trips"));
+        same(&sim.2, &run.2, &format!("{name}: traces"));
+        same(&sim.0, &run.0, &format!("{name}: summaries"));
+    }
+}
+
+#[test]
+fn pause_failures_in_the_fleet_match_the_thesis_model() {
+    // n_off agents are SIGSTOPped for τ_off and not asked while paused: they neither move
+    // nor send nor hear, and resume with their memory — exactly the in-process model.
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (sim, run) = sim_and_run(
+        "pause",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "40",
+            "--duration",
+            "90",
+            "--trace-every",
+            "1",
+            "--set",
+            "failures.n_off=8",
+            "--set",
+            "failures.tau_off=10",
+        ],
+    );
+    same(&sim.2, &run.2, "traces with pauses");
+    // an agent disabled at t = 10 s stays where it was until t = 20 s
+    let rows: Vec<Vec<String>> = run
+        .2
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    let still = |agent: &str| {
+        let at = |t: &str| {
+            rows.iter()
+                .find(|r| r[0] == t && r[1] == agent)
+                .map(|r| (r[3].clone(), r[4].clone()))
+        };
+        (11..=19).all(|t| at(&t.to_string()) == at("10"))
+    };
+    let paused = (1..40).filter(|a| still(&a.to_string())).count();
+    assert!(
+        paused >= 8,
+        "only {paused} agents stood still through a pause"
+    );
+}
+
+fn spawn_run(name: &str, args: &[&str]) -> (Child, PathBuf) {
+    let out = tmp(name);
+    let child = orchestrator()
+        .arg("run")
+        .args(args)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    (child, out)
+}
+
+fn wait_for_agents(out: &Path, n: usize, timeout: Duration) -> Vec<u32> {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(run) = std::fs::read_to_string(out.join("run-id")) {
+            let (procs, _) = leftovers(&run);
+            let agents: Vec<u32> = procs
+                .iter()
+                .filter(|p| p.contains("swarm-agent"))
+                .filter_map(|p| p.split(':').next()?.parse().ok())
+                .collect();
+            if agents.len() >= n {
+                return agents;
+            }
+        }
+        assert!(t0.elapsed() < timeout, "the fleet did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn world_pid(out: &Path) -> u32 {
+    let run = run_id(out);
+    let (procs, _) = leftovers(&run);
+    procs
+        .iter()
+        .find(|p| p.contains("world-server"))
+        .and_then(|p| p.split(':').next()?.parse().ok())
+        .expect("a world-server process")
+}
+
+#[test]
+fn killing_10_of_50_agents_mid_run_is_counted_and_cleaned_up() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tmp("kill10");
+    let st = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric.toml",
+            "--agents",
+            "50",
+            "--duration",
+            "3000",
+            "--deadline-ms",
+            "300",
+        ])
+        .args([
+            "--kill",
+            "10",
+            "--kill-every",
+            "0.3",
+            "--kill-rounds",
+            "1",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let c = &v[0]["counters"];
+    assert_eq!(c["dead_agents"], 10, "{c}");
+    assert!(c["missed_deadlines"].as_u64().unwrap() >= 30, "{c}");
+    assert_eq!(v[0]["duration_s"], 3000.0);
+    assert_clean(&out);
+}
+
+#[test]
+fn user_kill_9_of_an_agent_leaves_the_run_going() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "kill9",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "20",
+            "--clock",
+            "realtime",
+            "--speed",
+            "20",
+            "--duration",
+            "60",
+        ],
+    );
+    let agents = wait_for_agents(&out, 20, Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(500));
+    unsafe {
+        libc::kill(agents[3] as i32, libc::SIGKILL);
+    }
+    let st = child.wait().unwrap();
+    assert!(st.success());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(v[0]["counters"]["dead_agents"], 1);
+    assert_clean(&out);
+}
+
+#[test]
+fn killing_the_world_server_stops_every_agent_and_cleans_up() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "worldkill",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "30",
+            "--clock",
+            "realtime",
+            "--speed",
+            "5",
+            "--duration",
+            "300",
+        ],
+    );
+    wait_for_agents(&out, 30, Duration::from_secs(30));
+    let w = world_pid(&out);
+    unsafe {
+        libc::kill(w as i32, libc::SIGKILL);
+    }
+    let t0 = Instant::now();
+    let st = child.wait().unwrap();
+    assert!(!st.success(), "the run cannot succeed without its world");
+    assert!(
+        t0.elapsed() < Duration::from_secs(5),
+        "took {:?}",
+        t0.elapsed()
+    );
+    assert_clean(&out);
+}
+
+#[test]
+fn sigint_to_the_orchestrator_stops_the_fleet_and_cleans_up() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "sigint",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "30",
+            "--clock",
+            "realtime",
+            "--speed",
+            "5",
+            "--duration",
+            "300",
+        ],
+    );
+    wait_for_agents(&out, 30, Duration::from_secs(30));
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let st = child.wait().unwrap();
+    assert!(!st.success());
+    assert_clean(&out);
+}
+
+#[test]
+fn two_runs_at_once_do_not_interfere() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let args = |seed: &'static str| {
+        vec![
+            "configs/symmetric.toml",
+            "--agents",
+            "25",
+            "--duration",
+            "100",
+            "--trace-every",
+            "10",
+            "--seed",
+            seed,
+        ]
+    };
+    let (mut a, oa) = spawn_run("twoA", &args("5"));
+    let (mut b, ob) = spawn_run("twoB", &args("6"));
+    assert!(a.wait().unwrap().success());
+    assert!(b.wait().unwrap().success());
+    for (seed, out) in [("5", &oa), ("6", &ob)] {
+        let s = tmp(&format!("two-sim-{seed}"));
+        let st = orchestrator()
+            .arg("sim")
+            .args(args(seed))
+            .arg("--out")
+            .arg(&s)
+            .output()
+            .unwrap();
+        assert!(st.status.success());
+        same(
+            &files_of(&s).2,
+            &files_of(out).2,
+            &format!("seed {seed}: traces"),
+        );
+        assert_clean(out);
+    }
+    assert!(
+        files_of(&oa).2 != files_of(&ob).2,
+        "two seeds gave the same trace"
+    );
+}
+
+#[test]
+fn malformed_uplinks_are_rejected_and_counted() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tmp("malformed");
+    let st = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric.toml",
+            "--agents",
+            "12",
+            "--duration",
+            "40",
+            "--misbehave",
+            "1",
+            "--deadline-ms",
+            "300",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let c = &v[0]["counters"];
+    // agent 1 corrupts every uplink: each is refused (it stays silent and still) but the
+    // agent is not taken for dead
+    assert!(c["rejected_messages"].as_u64().unwrap() >= 30, "{c}");
+    assert_eq!(c["dead_agents"], 0, "{c}");
+    assert_clean(&out);
+}
