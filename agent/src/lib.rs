@@ -14,11 +14,13 @@
 //! * [`messages`] — the two broadcasts (≤ 6 scalars each) and the region flags.
 //! * [`params`] — the controller parameters (Table 5.1) and their validation.
 //! * [`seeding`] — deterministic derivation of independent random streams.
+//! * [`reflex`] — the Elisa-3 motor loop: turn, drive, Algorithm 6 collision avoidance.
 
 pub mod controller;
 pub mod equations;
 pub mod messages;
 pub mod params;
+pub mod reflex;
 pub mod seeding;
 
 pub use controller::{Agent, BeaconAction, ForagerAction, Trip};
