@@ -205,7 +205,7 @@ impl Reflex {
         speed: f64,
     ) -> [f64; 2] {
         self.avoidance = None;
-        if !(speed > 0.0) || !target_heading.is_finite() || !compass.is_finite() {
+        if speed.is_nan() || speed <= 0.0 || !target_heading.is_finite() || !compass.is_finite() {
             self.last_target = None;
             self.motion = Motion::Stand;
             return [0.0, 0.0];
