@@ -3,7 +3,7 @@
 //! sensors) runs at every physics tick while driving.
 //!
 //! Pure: no I/O, no clock, no randomness. The host calls [`Reflex::tick`] once per physics
-//! tick (`ReflexParams::dt`, 64 ms) with the controller's chosen heading, the compass and the
+//! tick (`ReflexParams::dt`, 62.5 ms by default) with the controller's chosen heading, the compass and the
 //! eight IR readings, and applies the two wheel speeds it returns.
 //!
 //! # Conventions
@@ -63,7 +63,8 @@ pub struct ReflexParams {
     pub wheel_track: f64,
     /// Wheel speeds are clamped to ±this (m/s).
     pub max_wheel_speed: f64,
-    /// Period of [`Reflex::tick`] (s): the physics step.
+    /// Period of [`Reflex::tick`] (s): the physics step (1/16 s, the divisor of τ = 1 s
+    /// nearest to the SPEC's 64 ms).
     pub dt: f64,
     /// Drive backwards when the travel heading is behind the robot (see the module docs).
     pub reverse: bool,
@@ -79,7 +80,7 @@ impl Default for ReflexParams {
             avoid_turn: 10f64.to_radians(),
             wheel_track: 0.0408,
             max_wheel_speed: 0.6,
-            dt: 0.064,
+            dt: 0.0625,
             reverse: true,
         }
     }
