@@ -5,4 +5,5 @@
 //! of SPEC section 3 that runs the controller against a world through any [`host::AgentHost`]
 //! (in-process or over IPC), the configuration, and the outputs.
 
+pub mod elisa3;
 pub mod geometry;

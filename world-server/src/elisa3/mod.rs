@@ -1,0 +1,46 @@
+//! # The Elisa-3 world model (SPEC section 6, thesis 5.1.3)
+//!
+//! Disc robots (radius 0.027 m, mass 0.039 kg) with differential drive in a rapier2d
+//! rigid-body world, colliding with the arena walls, the obstacles and each other through
+//! rapier's contacts; eight IR proximity rays per robot read through the SPEC's table with
+//! seeded noise. The motor loop that turns readings into wheel speeds lives on the robot side
+//! ([`swarm_agent::reflex`]).
+//!
+//! * [`Elisa3Params`] — the physical parameters and their validation.
+//!
+//! Conventions: headings counter-clockwise from +x (rad); IR sensors numbered clockwise,
+//! ps_k looking along heading − k·45° (ps0 forward, ps2 right, ps4 back, ps6 left); wheel
+//! speeds `[left, right]` in m/s.
+
+mod params;
+mod triangulate;
+
+pub use params::{Elisa3Params, IrPoint, IR_MAX, SPEC_IR_TABLE};
+
+/// Why an Elisa-3 world cannot be built (or a robot placed).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum Elisa3Error {
+    #[error("Elisa-3 parameter `{key}`: {rule}")]
+    InvalidParam { key: &'static str, rule: String },
+    #[error(
+        "{n} robots do not fit in the {width} × {height} m arena: a {cols} × {rows} formation \
+         with spacing {spacing} m is larger than the arena"
+    )]
+    TooManyRobots {
+        n: usize,
+        cols: usize,
+        rows: usize,
+        spacing: f64,
+        width: f64,
+        height: f64,
+    },
+    #[error(
+        "the start formation does not fit at the nest: slot {slot} at ({x}, {y}) is outside \
+         the free space or overlaps a wall or an obstacle"
+    )]
+    FormationDoesNotFit { slot: usize, x: f64, y: f64 },
+    #[error("obstacle {index} cannot be cut into convex pieces (not a simple polygon)")]
+    BadObstacle { index: usize },
+    #[error("({x}, {y}) is not free: a robot there would overlap a wall or an obstacle")]
+    NotFree { x: f64, y: f64 },
+}
