@@ -7,6 +7,7 @@
 //! ([`swarm_agent::reflex`]).
 //!
 //! * [`Elisa3Params`] — the physical parameters and their validation.
+//! * [`Elisa3World`] — the physics: build, command wheels, step, read poses and sensors.
 //!
 //! Conventions: headings counter-clockwise from +x (rad); IR sensors numbered clockwise,
 //! ps_k looking along heading − k·45° (ps0 forward, ps2 right, ps4 back, ps6 left); wheel
@@ -14,8 +15,10 @@
 
 mod params;
 mod triangulate;
+mod world;
 
 pub use params::{Elisa3Params, IrPoint, IR_MAX, SPEC_IR_TABLE};
+pub use world::Elisa3World;
 
 /// Why an Elisa-3 world cannot be built (or a robot placed).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -61,7 +61,6 @@ fn in_triangle(q: Vec2, a: Vec2, b: Vec2, c: Vec2) -> bool {
 
 /// Convex pieces (each counter-clockwise) whose union is the polygon, or `None` if the
 /// polygon is degenerate or not simple (no ear found).
-#[allow(dead_code)]
 pub fn convex_pieces(pts: &[Vec2]) -> Option<Vec<Vec<Vec2>>> {
     if pts.iter().any(|q| !(q.x.is_finite() && q.y.is_finite())) {
         return None;
