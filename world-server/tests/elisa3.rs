@@ -545,3 +545,10 @@ fn invalid_parameters_and_bad_obstacles_are_errors_not_panics() {
     w.set_wheels(0, f64::NAN, 9.0);
     assert_eq!(w.wheels(0), [0.0, 0.6]);
 }
+
+#[test]
+fn the_world_can_move_between_threads() {
+    fn send_sync<T: Send + Sync>() {}
+    send_sync::<Elisa3World>();
+    send_sync::<Reflex>();
+}

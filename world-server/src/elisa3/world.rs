@@ -137,13 +137,13 @@ impl Elisa3World {
         // without relative velocity, which misses the queue.)
         ip.normalized_prediction_distance = (2.2 * params.max_wheel_speed * dt / (2.0 * r)) as Real;
         // Stiffer contacts than rapier's default 30 Hz: with 62.5 ms ticks and velocity
-        // commands renewed every tick, robots shoving into a queue or a crowd settle 2 mm deep
-        // at 120 Hz (7 mm at 30 Hz).
+        // commands renewed every tick, a queue of 10 robots shoving into a wall at full speed
+        // settles 2 mm deep at 120 Hz (7 mm at 30 Hz).
         ip.contact_softness.natural_frequency = CONTACT_HZ;
+        ip.static_contact_softness.natural_frequency = 2.0 * CONTACT_HZ;
         // No swept CCD: the speculative contacts above already cover a full-speed tick, and
         // every static collider is solid (cuboid walls, convex obstacle pieces).
         ip.max_ccd_substeps = 0;
-        ip.static_contact_softness.natural_frequency = 2.0 * CONTACT_HZ;
 
         // static geometry: one fixed body holding the walls and every obstacle piece
         let ground = phys.insert_body(RigidBodyBuilder::fixed());
@@ -381,7 +381,7 @@ impl Elisa3World {
     pub fn set_poses(&mut self, poses: &[(usize, Vec2, f64)]) -> Result<(), Elisa3Error> {
         let r = self.params.body_radius;
         for &(i, position, heading) in poses {
-            let _ = self.robots[i];
+            assert!(i < self.robots.len(), "robot index {i} out of range");
             if !heading.is_finite() || !clear_of_walls(&self.geometry, position, r) {
                 return Err(Elisa3Error::NotFree {
                     x: position.x,
