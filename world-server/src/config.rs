@@ -183,6 +183,9 @@ pub struct Config {
     pub run: RunConfig,
     #[serde(default)]
     pub metrics: MetricsConfig,
+    /// The Elisa-3 world's physical parameters (used when `world.model = "elisa3"`).
+    #[serde(default)]
+    pub elisa3: crate::elisa3::Elisa3Params,
 }
 
 /// A configuration error: which file, which key, which rule.
@@ -295,13 +298,6 @@ impl Config {
                 "width and height must be > 0 and finite",
             ));
         }
-        if w.model == WorldModel::Elisa3 {
-            return Err(err(
-                file,
-                "world.model",
-                "the Elisa-3 world is not built yet; use \"particle\"",
-            ));
-        }
         if !(fin(w.region_radius) && w.region_radius > 0.0) {
             return Err(err(file, "world.region_radius", "must be > 0 and finite"));
         }
@@ -392,6 +388,29 @@ impl Config {
                 "metrics.dmin",
                 "each [n, m] needs n >= 1 and m >= 1",
             ));
+        }
+        if w.model == WorldModel::Elisa3 {
+            if let Some((key, rule)) = self.elisa3.validate(run.tau).into_iter().next() {
+                return Err(err(file, format!("elisa3.{key}"), rule));
+            }
+            // the formation must fit at the nest: build the bodies once
+            crate::elisa3::Elisa3World::new(
+                &geo,
+                self.swarm.agents as usize,
+                &self.elisa3,
+                run.seed,
+            )
+            .map_err(|e| {
+                use crate::elisa3::Elisa3Error as E;
+                let key = match &e {
+                    E::TooManyRobots { .. } => "swarm.agents".to_string(),
+                    E::FormationDoesNotFit { .. } => "world.nest".to_string(),
+                    E::InvalidParam { key, .. } => format!("elisa3.{key}"),
+                    E::BadObstacle { index } => format!("world.obstacles[{index}]"),
+                    E::NotFree { .. } => "world".to_string(),
+                };
+                err(file, key, e.to_string())
+            })?;
         }
         Ok(())
     }

@@ -338,9 +338,11 @@ impl Lockstep {
         for i in 0..self.snaps.len() {
             if !self.released[i] && release_step(i, self.release_per_step) <= k {
                 self.released[i] = true;
+                self.world.set_active(i, true);
             }
             if self.disabled_until[i] == k && k > 0 && self.off_steps > 0 {
                 host.set_disabled(i as u32, false);
+                self.world.set_active(i, true);
             }
         }
         // Temporary failures: every τ_off, n_off released agents chosen at random go off
@@ -354,6 +356,7 @@ impl Lockstep {
             for &i in pool.iter().take(self.n_off as usize) {
                 self.disabled_until[i as usize] = k + self.off_steps;
                 host.set_disabled(i, true);
+                self.world.set_active(i as usize, false);
             }
         }
         if self.trace_every > 0 && k == 0 {

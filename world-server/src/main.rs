@@ -141,12 +141,9 @@ fn run(args: Args) -> Result<()> {
         None => vec![None; n],
     };
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), pids);
-    let (_, headings) = swarm_world::lockstep::initial_poses(&cfg);
-    let snaps = sim::initial_agents(&cfg, &headings)
-        .iter()
-        .map(AgentSnapshot::of)
-        .collect();
-    let mut ls = Lockstep::new(&cfg, sim::build_world(&cfg), snaps, args.trace_every);
+    let (world, agents) = sim::build_start(&cfg).context("building the world")?;
+    let snaps = agents.iter().map(AgentSnapshot::of).collect();
+    let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
     let t0 = Instant::now();
     let mut interrupted = false;
     match args.clock {

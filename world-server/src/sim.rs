@@ -67,15 +67,33 @@ pub fn initial_agents(cfg: &Config, headings: &[f64]) -> Vec<Agent> {
         .collect()
 }
 
-/// The world of a run.
-pub fn build_world(cfg: &Config) -> Box<dyn World> {
-    let (pos, head) = initial_poses(cfg);
-    match cfg.world.model {
-        WorldModel::Particle => Box::new(ParticleWorld::new(cfg.geometry(), pos, head)),
-        WorldModel::Elisa3 => {
-            unreachable!("rejected by Config::validate until the Elisa-3 world lands")
+/// The world of a run. Fails only for a configuration that did not pass
+/// [`Config::validate`].
+pub fn build_world(cfg: &Config) -> Result<Box<dyn World>, crate::elisa3::Elisa3Error> {
+    Ok(match cfg.world.model {
+        WorldModel::Particle => {
+            let (pos, head) = initial_poses(cfg);
+            Box::new(ParticleWorld::new(cfg.geometry(), pos, head))
         }
-    }
+        WorldModel::Elisa3 => Box::new(crate::elisa3::Elisa3Model::new(
+            &cfg.geometry(),
+            cfg.swarm.agents as usize,
+            &cfg.elisa3,
+            cfg.controller.v0,
+            cfg.run.tau,
+            cfg.run.seed,
+        )?),
+    })
+}
+
+/// The world, the agents' start headings (their first compass reading) and the agents.
+pub fn build_start(
+    cfg: &Config,
+) -> Result<(Box<dyn World>, Vec<Agent>), crate::elisa3::Elisa3Error> {
+    let world = build_world(cfg)?;
+    let headings: Vec<f64> = (0..world.len()).map(|i| world.compass(i)).collect();
+    let agents = initial_agents(cfg, &headings);
+    Ok((world, agents))
 }
 
 /// A configuration turned into the random-swarm baseline (5.2.1): ε = 1, no beacons.
@@ -87,16 +105,26 @@ pub fn random_baseline(cfg: &Config) -> Config {
 }
 
 /// Run `cfg` in-process. `trace_every` > 0 snapshots all agents every that many steps.
+/// Panics only for a configuration that did not pass [`Config::validate`] (use
+/// [`try_run`] for one built by hand).
 pub fn run(cfg: &Config, trace_every: u64, progress: impl FnMut(u64)) -> RunOutput {
+    try_run(cfg, trace_every, progress).expect("a configuration that passed Config::validate")
+}
+
+/// [`run`], returning the world-building error instead of panicking.
+pub fn try_run(
+    cfg: &Config,
+    trace_every: u64,
+    progress: impl FnMut(u64),
+) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
-    let (_, headings) = initial_poses(cfg);
-    let agents = initial_agents(cfg, &headings);
+    let (world, agents) = build_start(cfg)?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut host = InProcessHost {
         params: cfg.controller.clone(),
         agents,
     };
-    let mut ls = Lockstep::new(cfg, build_world(cfg), snaps, trace_every);
+    let mut ls = Lockstep::new(cfg, world, snaps, trace_every);
     ls.run(&mut host, progress);
     let mut summary = summarise(cfg, &ls);
     let wall = t0.elapsed().as_secs_f64();
@@ -104,11 +132,11 @@ pub fn run(cfg: &Config, trace_every: u64, progress: impl FnMut(u64)) -> RunOutp
         wall_time_s: wall,
         agent_steps_per_s: (cfg.swarm.agents as f64 * ls.steps as f64) / wall.max(1e-12),
     };
-    RunOutput {
+    Ok(RunOutput {
         summary,
         trips: std::mem::take(&mut ls.trips),
         trace: std::mem::take(&mut ls.trace),
-    }
+    })
 }
 
 /// The metrics of a finished run (SPEC section 7).

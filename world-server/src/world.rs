@@ -22,6 +22,9 @@ pub trait World: Send + Sync {
     fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64);
     /// Phase C: a moving beacon's step; returns false (and does not move) when blocked.
     fn move_beacon(&mut self, i: usize, velocity: Vec2, tau: f64) -> bool;
+    /// Agent `i` is released and enabled (`true`) or not yet released / disabled: a world
+    /// with bodies keeps inactive robots as fixed obstacles.
+    fn set_active(&mut self, _i: usize, _active: bool) {}
 }
 
 /// The particle world.

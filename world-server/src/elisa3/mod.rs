@@ -13,10 +13,12 @@
 //! ps_k looking along heading − k·45° (ps0 forward, ps2 right, ps4 back, ps6 left); wheel
 //! speeds `[left, right]` in m/s.
 
+mod model;
 mod params;
 mod triangulate;
 mod world;
 
+pub use model::Elisa3Model;
 pub use params::{Elisa3Params, IrPoint, IR_MAX, SPEC_IR_TABLE};
 pub use world::Elisa3World;
 
