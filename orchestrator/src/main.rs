@@ -1,8 +1,15 @@
 //! `orchestrator`: run the self-guided swarm.
 //!
 //! * `orchestrator sim CONFIG` — the in-process engine (one or many seeds).
+//! * `orchestrator sweep STUDY`, `report DIR`, `render RUN` — the experiments (EXPERIMENTS.md).
 
+mod plot;
+mod render;
+mod report;
 mod sim_cmd;
+mod stats;
+mod study;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 
@@ -25,6 +32,12 @@ struct Cli {
 enum Cmd {
     /// Run the in-process engine and print a summary.
     Sim(sim_cmd::SimArgs),
+    /// Run a study file (experiments/*.toml) into results/<study>/runs.csv, resumably.
+    Sweep(sweep::SweepArgs),
+    /// Draw a study's figures (SVG, PNG) and report.md from its results directory.
+    Report(report::ReportArgs),
+    /// Draw a run's trace (trace.csv + config.toml) as a PNG snapshot and/or a GIF.
+    Render(render::RenderArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -37,6 +50,9 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Sim(a) => sim_cmd::run(a),
+        Cmd::Sweep(a) => sweep::run(a),
+        Cmd::Report(a) => report::run(a),
+        Cmd::Render(a) => render::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

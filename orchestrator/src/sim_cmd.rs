@@ -202,13 +202,17 @@ fn print_aggregate(runs: &[Summary]) {
     );
 }
 
-/// Write the output files of `outs` into `dir`.
-pub fn write_outputs(dir: &Path, outs: &[RunOutput]) -> Result<()> {
+/// Write the output files of `outs` into `dir`, and `cfg` (the configuration of the first
+/// run) as `config.toml`, so that `orchestrator render DIR` can draw the world.
+pub fn write_outputs(dir: &Path, outs: &[RunOutput], cfg: &Config) -> Result<()> {
     let summaries: Vec<Summary> = outs.iter().map(|o| o.summary.clone()).collect();
     let trips: Vec<_> = outs.iter().map(|o| o.trips.as_slice()).collect();
     let traces: Vec<_> = outs.iter().map(|o| o.trace.as_slice()).collect();
     output::write_run_files(dir, &summaries, &trips, &traces)
-        .with_context(|| format!("writing results into {}", dir.display()))
+        .with_context(|| format!("writing results into {}", dir.display()))?;
+    let text = toml::to_string(cfg).context("serialising the configuration")?;
+    std::fs::write(dir.join("config.toml"), text)
+        .with_context(|| format!("writing {}", dir.join("config.toml").display()))
 }
 
 pub fn run(args: SimArgs) -> Result<()> {
@@ -270,7 +274,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         outs
     };
     if let Some(dir) = &args.common.out {
-        write_outputs(dir, &outs)?;
+        write_outputs(dir, &outs, &cfgs[0])?;
     }
     let summaries: Vec<Summary> = outs.iter().map(|o| o.summary.clone()).collect();
     if args.common.json {

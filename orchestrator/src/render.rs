@@ -1,0 +1,399 @@
+//! `orchestrator render RUN`: draw a trace like the thesis's Figure 5.1 — beacons as black
+//! dots sized by their summed weights ω^{F1} + ω^{F2} with their two guiding velocities as
+//! arrows (black: v^{F1}, which F2 foragers follow to the nest; blue: v^{F2}, which F1
+//! foragers follow to the food), foragers coloured by state (green F1, yellow F2), nest
+//! (red) and food (green) regions, obstacles — as one PNG at a chosen time and/or a GIF of
+//! the whole run.
+//!
+//! Reads `trace.csv` (`time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y`,
+//! written by `sim --out DIR --trace-every K` or kept by a sweep) and the run's
+//! `config.toml` beside it.
+
+use crate::plot::{init_fonts, pe, FONT};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use swarm_world::config::Config;
+
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// A run directory holding trace.csv and config.toml (`sim --out DIR --trace-every K`,
+    /// or a sweep's kept run under results/<study>/runs/), or a trace CSV file.
+    pub run: PathBuf,
+    /// The run's configuration (default: config.toml beside the trace).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Draw the snapshot nearest to this time (s) as a PNG. Without --time and --gif: the
+    /// last snapshot.
+    #[arg(long, value_name = "SECONDS")]
+    pub time: Option<f64>,
+    /// Draw the whole run as an animated GIF.
+    #[arg(long)]
+    pub gif: bool,
+    /// Where the PNG goes (default: <run dir>/frame-<t>s.png).
+    #[arg(long, value_name = "FILE")]
+    pub png_out: Option<PathBuf>,
+    /// Where the GIF goes (default: <run dir>/run.gif).
+    #[arg(long, value_name = "FILE")]
+    pub gif_out: Option<PathBuf>,
+    /// Image width in pixels (the height follows the arena's aspect ratio).
+    #[arg(long, value_name = "PX", default_value_t = 800)]
+    pub width: u32,
+    /// GIF frames per second.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    pub fps: u32,
+    /// GIF: draw every K-th snapshot of the trace only.
+    #[arg(long, value_name = "K", default_value_t = 1)]
+    pub frame_every: usize,
+    /// Draw every beacon's radio range δ as a faint circle.
+    #[arg(long)]
+    pub ranges: bool,
+}
+
+/// One agent in one snapshot (the columns render needs; others are ignored).
+#[derive(Clone, Debug, serde::Deserialize)]
+pub struct TraceAgent {
+    pub time_s: f64,
+    pub state: String,
+    pub x: f64,
+    pub y: f64,
+    pub w_f1: f64,
+    pub w_f2: f64,
+    pub v_f1x: f64,
+    pub v_f1y: f64,
+    pub v_f2x: f64,
+    pub v_f2y: f64,
+}
+
+/// A snapshot: its time and agents.
+pub type Frame = (f64, Vec<TraceAgent>);
+
+/// Read a trace CSV into snapshots, in time order.
+pub fn read_trace(path: &Path) -> Result<Vec<Frame>> {
+    let mut rd = csv::Reader::from_path(path)
+        .with_context(|| format!("cannot read the trace {}", path.display()))?;
+    let mut frames: Vec<Frame> = Vec::new();
+    for (i, rec) in rd.deserialize::<TraceAgent>().enumerate() {
+        let a = rec.with_context(|| format!("{}: row {}", path.display(), i + 2))?;
+        match frames.last_mut() {
+            Some((t, v)) if (*t - a.time_s).abs() < 1e-9 => v.push(a),
+            _ => frames.push((a.time_s, vec![a])),
+        }
+    }
+    if frames.is_empty() {
+        bail!("{}: the trace has no rows", path.display());
+    }
+    Ok(frames)
+}
+
+fn disc(c: [f64; 2], r: f64) -> Vec<(f64, f64)> {
+    (0..64)
+        .map(|i| {
+            let a = i as f64 / 64.0 * std::f64::consts::TAU;
+            (c[0] + r * a.cos(), c[1] + r * a.sin())
+        })
+        .collect()
+}
+
+const F1_COLOUR: RGBColor = RGBColor(40, 170, 40);
+const F2_COLOUR: RGBColor = RGBColor(235, 185, 0);
+const V1_COLOUR: RGBColor = RGBColor(0, 0, 0);
+const V2_COLOUR: RGBColor = RGBColor(30, 90, 230);
+
+/// Image size for an arena.
+pub fn frame_size(cfg: &Config, width: u32) -> (u32, u32) {
+    let [w, h] = cfg.world.size;
+    let plot_w = width.saturating_sub(70) as f64;
+    let height = (plot_w * h / w) as u32 + 110;
+    (width, height)
+}
+
+/// Draw one snapshot.
+pub fn draw_frame<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    cfg: &Config,
+    frame: &Frame,
+    ranges: bool,
+) -> Result<()> {
+    let (t, agents) = frame;
+    root.fill(&WHITE).map_err(pe)?;
+    let beacons: Vec<&TraceAgent> = agents.iter().filter(|a| a.state == "B").collect();
+    let f1 = agents.iter().filter(|a| a.state == "F1").count();
+    let f2 = agents.iter().filter(|a| a.state == "F2").count();
+    let title = format!(
+        "t = {} s   ·   {} beacons   ·   {} F1 (to food)   ·   {} F2 (to nest)",
+        crate::plot::fmt_tick(*t),
+        beacons.len(),
+        f1,
+        f2
+    );
+    let area = root.titled(&title, (FONT, 17)).map_err(pe)?;
+    let (_, ah) = area.dim_in_pixel();
+    let (area, strip) = area.split_vertically(ah.saturating_sub(26));
+    let [w, h] = cfg.world.size;
+    let mut chart = ChartBuilder::on(&area)
+        .margin(8)
+        .margin_right(16)
+        .x_label_area_size(34)
+        .y_label_area_size(44)
+        .build_cartesian_2d(-w / 2.0..w / 2.0, -h / 2.0..h / 2.0)
+        .map_err(pe)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style((FONT, 12))
+        .axis_desc_style((FONT, 13))
+        .draw()
+        .map_err(pe)?;
+    let r = cfg.world.region_radius;
+    for (c, col, name) in [
+        (cfg.world.nest, RGBColor(220, 40, 40), "nest S"),
+        (cfg.world.food, RGBColor(40, 170, 40), "food T"),
+    ] {
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                disc(c, r),
+                col.mix(0.25).filled(),
+            )))
+            .map_err(pe)?;
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                {
+                    let mut p = disc(c, r);
+                    p.push(p[0]);
+                    p
+                },
+                col.stroke_width(2),
+            )))
+            .map_err(pe)?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                name,
+                (c[0] - r, c[1] + r * 1.15),
+                (FONT, 12).into_font().color(&col),
+            )))
+            .map_err(pe)?;
+    }
+    for o in &cfg.world.obstacles {
+        let pts: Vec<(f64, f64)> = o.iter().map(|p| (p[0], p[1])).collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                pts,
+                RGBColor(150, 150, 150).filled(),
+            )))
+            .map_err(pe)?;
+    }
+    if ranges {
+        let d = cfg.radio.range;
+        chart
+            .draw_series(beacons.iter().map(|b| {
+                let mut p = disc([b.x, b.y], d);
+                p.push(p[0]);
+                PathElement::new(p, RGBColor(0, 0, 0).mix(0.08).stroke_width(1))
+            }))
+            .map_err(pe)?;
+    }
+    // Guiding velocities, scaled so that the longest in this snapshot is 0.15 m.
+    let vmax = beacons
+        .iter()
+        .flat_map(|b| [b.v_f1x.hypot(b.v_f1y), b.v_f2x.hypot(b.v_f2y)])
+        .fold(0.0f64, f64::max);
+    let arrow_len = 0.15 * w.min(h) / 2.5;
+    if vmax > 0.0 {
+        for (col, sel) in [
+            (
+                V1_COLOUR,
+                (|b: &TraceAgent| (b.v_f1x, b.v_f1y)) as fn(&TraceAgent) -> (f64, f64),
+            ),
+            (V2_COLOUR, |b: &TraceAgent| (b.v_f2x, b.v_f2y)),
+        ] {
+            let mut paths = Vec::new();
+            for b in &beacons {
+                let (vx, vy) = sel(b);
+                let n = vx.hypot(vy);
+                if n <= vmax * 1e-3 {
+                    continue;
+                }
+                let l = arrow_len * n / vmax;
+                let (ux, uy) = (vx / n, vy / n);
+                let tip = (b.x + ux * l, b.y + uy * l);
+                paths.push(PathElement::new(vec![(b.x, b.y), tip], col.stroke_width(1)));
+                let hl = (l * 0.3).min(arrow_len * 0.25);
+                for s in [-1.0f64, 1.0] {
+                    let a = uy.atan2(ux) + std::f64::consts::PI - s * 0.45;
+                    paths.push(PathElement::new(
+                        vec![tip, (tip.0 + hl * a.cos(), tip.1 + hl * a.sin())],
+                        col.stroke_width(1),
+                    ));
+                }
+            }
+            chart.draw_series(paths).map_err(pe)?;
+        }
+    }
+    let wmax = beacons
+        .iter()
+        .map(|b| b.w_f1 + b.w_f2)
+        .fold(0.0f64, f64::max);
+    chart
+        .draw_series(beacons.iter().map(|b| {
+            let rel = if wmax > 0.0 {
+                ((b.w_f1 + b.w_f2) / wmax).sqrt()
+            } else {
+                0.0
+            };
+            Circle::new((b.x, b.y), 2 + (rel * 7.0).round() as u32, BLACK.filled())
+        }))
+        .map_err(pe)?;
+    chart
+        .draw_series(agents.iter().filter(|a| a.state != "B").map(|a| {
+            let col = if a.state == "F2" {
+                F2_COLOUR
+            } else {
+                F1_COLOUR
+            };
+            Circle::new((a.x, a.y), 3, col.filled())
+        }))
+        .map_err(pe)?;
+    // Legend, in the strip below the plot.
+    let legend: [(&str, RGBColor, bool); 5] = [
+        ("beacon (dot size: ω^F1 + ω^F2)", BLACK, false),
+        ("forager F1", F1_COLOUR, false),
+        ("forager F2", F2_COLOUR, false),
+        ("v^F1 (guides F2 to the nest)", V1_COLOUR, true),
+        ("v^F2 (guides F1 to the food)", V2_COLOUR, true),
+    ];
+    let font = TextStyle::from((FONT, 12).into_font());
+    let mut x = 50i32;
+    let y = 12i32;
+    for (label, col, line) in legend {
+        if line {
+            strip
+                .draw(&PathElement::new(
+                    vec![(x - 6, y), (x + 8, y)],
+                    col.stroke_width(2),
+                ))
+                .map_err(pe)?;
+        } else {
+            strip
+                .draw(&Circle::new((x, y), 4, col.filled()))
+                .map_err(pe)?;
+        }
+        strip
+            .draw(&Text::new(label, (x + 12, y - 7), font.clone()))
+            .map_err(pe)?;
+        let (tw, _) = strip.estimate_text_size(label, &font).map_err(pe)?;
+        x += tw as i32 + 36;
+    }
+    Ok(())
+}
+
+fn nearest(frames: &[Frame], t: f64) -> usize {
+    let mut best = 0;
+    for (i, f) in frames.iter().enumerate() {
+        if (f.0 - t).abs() < (frames[best].0 - t).abs() {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Render a PNG of the snapshot nearest `t`.
+pub fn render_png(
+    cfg: &Config,
+    frames: &[Frame],
+    t: f64,
+    out: &Path,
+    width: u32,
+    ranges: bool,
+) -> Result<f64> {
+    init_fonts()?;
+    let f = &frames[nearest(frames, t)];
+    let root = BitMapBackend::new(out, frame_size(cfg, width)).into_drawing_area();
+    draw_frame(&root, cfg, f, ranges)?;
+    root.present().map_err(pe)?;
+    Ok(f.0)
+}
+
+/// Render every `every`-th snapshot into an animated GIF.
+pub fn render_gif(
+    cfg: &Config,
+    frames: &[Frame],
+    out: &Path,
+    width: u32,
+    fps: u32,
+    every: usize,
+    ranges: bool,
+) -> Result<usize> {
+    init_fonts()?;
+    let delay = (1000 / fps.max(1)).max(10);
+    let root = BitMapBackend::gif(out, frame_size(cfg, width), delay)
+        .map_err(pe)?
+        .into_drawing_area();
+    let mut n = 0;
+    for f in frames.iter().step_by(every.max(1)) {
+        draw_frame(&root, cfg, f, ranges)?;
+        root.present().map_err(pe)?;
+        n += 1;
+    }
+    Ok(n)
+}
+
+pub fn run(args: RenderArgs) -> Result<()> {
+    let (trace, dir) = if args.run.is_dir() {
+        (args.run.join("trace.csv"), args.run.clone())
+    } else {
+        (
+            args.run.clone(),
+            args.run.parent().unwrap_or(Path::new(".")).to_path_buf(),
+        )
+    };
+    if !trace.exists() {
+        bail!(
+            "{}: no trace; run `orchestrator sim CONFIG --out DIR --trace-every K` (or keep \
+             traces in a sweep) first",
+            trace.display()
+        );
+    }
+    let cfg_path = args
+        .config
+        .clone()
+        .unwrap_or_else(|| dir.join("config.toml"));
+    let cfg = Config::load(&cfg_path, &[]).with_context(|| {
+        format!(
+            "the run's configuration (give it with --config FILE if it is not {})",
+            cfg_path.display()
+        )
+    })?;
+    let frames = read_trace(&trace)?;
+    if args.width < 200 {
+        bail!("--width must be at least 200 pixels");
+    }
+    if args.time.is_some() || !args.gif {
+        let t = args.time.unwrap_or(frames[frames.len() - 1].0);
+        let t_shown = frames[nearest(&frames, t)].0;
+        let out = args
+            .png_out
+            .clone()
+            .unwrap_or_else(|| dir.join(format!("frame-{}s.png", crate::plot::fmt_tick(t_shown))));
+        render_png(&cfg, &frames, t, &out, args.width, args.ranges)?;
+        eprintln!("wrote {} (t = {} s)", out.display(), t_shown);
+    }
+    if args.gif {
+        let out = args.gif_out.clone().unwrap_or_else(|| dir.join("run.gif"));
+        let n = render_gif(
+            &cfg,
+            &frames,
+            &out,
+            args.width,
+            args.fps,
+            args.frame_every,
+            args.ranges,
+        )?;
+        eprintln!("wrote {} ({n} frames)", out.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,886 @@
+//! Study files (`experiments/*.toml`): a grid of parameters × worlds × world models × seeds
+//! on one base configuration, and the plan of jobs it expands to.
+//!
+//! The format is documented in the header of every file under `experiments/` and in
+//! `EXPERIMENTS.md`. In short:
+//!
+//! ```toml
+//! title = "…"                 # for the report
+//! thesis = "5.3"              # the thesis section it reproduces (optional)
+//! description = "…"           # optional, copied into the report
+//! base = "../configs/symmetric.toml"   # run configuration, relative to this file
+//! worlds = ["../configs/symmetric.toml", "../configs/no-obstacle.toml"]  # optional: each
+//!                             # file's [world] table replaces the base's [world]
+//! models = ["particle"]       # optional world.model values (default: the base's)
+//! runs = 50                   # seeds per cell, or per model: { particle = 50, elisa3 = 10 }
+//! seed0 = 1                   # seeds seed0 … seed0 + runs − 1
+//! duration = 300.0            # run.duration (s)
+//! metric_window = [150.0, 300.0]   # optional run.metric_window (default: second half)
+//! set = { "metrics.dmin" = [[2, 20], [3, 20]] }  # optional overrides for every job
+//! random_baseline = true      # optional: add random-swarm jobs (ε = 1, no beacons) for
+//!                             # every world × model × N of the study, drawn as reference
+//! reference = "reference"     # optional: a block whose median is drawn in every figure
+//! entropy_every = 10.0        # optional: keep the forager entropy every that many seconds
+//! keep = ["summary", "trips", "trace"]  # optional per-run files under runs/
+//! keep_runs = 1               # optional: keep files of the first K seeds of each cell only
+//! trace_every = 10            # optional: steps between kept trace snapshots (default 10)
+//! metrics = ["nav_delay_all_s"]   # what the report plots (see METRICS)
+//!
+//! [[grid]]                    # blocks are concatenated; within a block: cartesian product
+//! name = "eps-rho_w"
+//! title = "ε × ρ_w"           # optional
+//! set = { "swarm.agents" = 101 }   # optional overrides for the block
+//! axes = [
+//!   { key = "controller.epsilon", values = [0, 0.001, 0.01, 0.125, 0.25], label = "ε" },
+//!   { key = ["radio.sigma_w", "radio.sigma_v"], values = [0.1, 1] },  # keys set together
+//! ]
+//! variants = [ { name = "Switch", set = { "controller.switching" = true } } ]  # optional
+//! variant_label = "extension" # optional axis label of the variants
+//! baseline = "random"         # optional: every job of the block is a random swarm
+//! runs = 12                   # optional: overrides the study's runs for this block
+//! ```
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde::Deserialize;
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+use swarm_world::config::{apply_set, Config, WorldModel};
+use swarm_world::sim;
+
+/// Seeds per cell: one count, or one per world model.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(untagged)]
+pub enum Runs {
+    All(u32),
+    PerModel(BTreeMap<String, u32>),
+}
+
+impl Runs {
+    fn for_model(&self, model: &str) -> Option<u32> {
+        match self {
+            Runs::All(n) => Some(*n),
+            Runs::PerModel(m) => m.get(model).copied(),
+        }
+    }
+}
+
+/// One key or several keys set to the same value.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(untagged)]
+pub enum Keys {
+    One(String),
+    Many(Vec<String>),
+}
+
+impl Keys {
+    pub fn list(&self) -> Vec<String> {
+        match self {
+            Keys::One(k) => vec![k.clone()],
+            Keys::Many(v) => v.clone(),
+        }
+    }
+}
+
+/// A swept configuration key (or keys) and its values.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Axis {
+    pub key: Keys,
+    pub values: Vec<toml::Value>,
+    /// Axis label in figures (default: a known symbol, else the key).
+    pub label: Option<String>,
+    /// Unit in figures (default: a known unit, else none).
+    pub unit: Option<String>,
+}
+
+impl Axis {
+    /// The first key: the column the report reads.
+    pub fn column(&self) -> String {
+        self.key.list()[0].clone()
+    }
+    pub fn label(&self) -> String {
+        self.label
+            .clone()
+            .unwrap_or_else(|| key_symbol(&self.column()).to_string())
+    }
+    pub fn unit(&self) -> Option<String> {
+        self.unit
+            .clone()
+            .or_else(|| key_unit(&self.column()).map(String::from))
+    }
+    /// The values as the text written into `runs.csv`.
+    pub fn value_texts(&self) -> Vec<String> {
+        self.values.iter().map(value_text).collect()
+    }
+}
+
+/// A named set of overrides (one value of the block's "variant" axis).
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Variant {
+    pub name: String,
+    #[serde(default)]
+    pub set: toml::Table,
+}
+
+/// What every job of a block is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Baseline {
+    /// Every agent a random-walking forager (ε = 1, no beacons): thesis 5.2.1.
+    Random,
+}
+
+/// A `[[grid]]` block.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Block {
+    pub name: String,
+    pub title: Option<String>,
+    #[serde(default)]
+    pub axes: Vec<Axis>,
+    #[serde(default)]
+    pub variants: Vec<Variant>,
+    pub variant_label: Option<String>,
+    #[serde(default)]
+    pub set: toml::Table,
+    pub baseline: Option<Baseline>,
+    pub runs: Option<Runs>,
+}
+
+/// Per-run files a study may keep.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Keep {
+    Summary,
+    Trips,
+    Trace,
+}
+
+/// A study file as written.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyFile {
+    pub title: String,
+    pub thesis: Option<String>,
+    pub description: Option<String>,
+    pub base: PathBuf,
+    #[serde(default)]
+    pub worlds: Vec<PathBuf>,
+    #[serde(default)]
+    pub models: Vec<String>,
+    pub runs: Runs,
+    #[serde(default = "one")]
+    pub seed0: u64,
+    pub duration: f64,
+    pub metric_window: Option<[f64; 2]>,
+    #[serde(default)]
+    pub set: toml::Table,
+    #[serde(default)]
+    pub random_baseline: bool,
+    pub reference: Option<String>,
+    pub entropy_every: Option<f64>,
+    #[serde(default)]
+    pub keep: Vec<Keep>,
+    pub keep_runs: Option<u32>,
+    pub trace_every: Option<u64>,
+    #[serde(default = "default_metrics")]
+    pub metrics: Vec<String>,
+    #[serde(default)]
+    pub grid: Vec<Block>,
+}
+
+fn one() -> u64 {
+    1
+}
+fn default_metrics() -> Vec<String> {
+    vec!["nav_delay_all_s".into()]
+}
+
+/// The name of the synthetic block holding the random-swarm reference jobs.
+pub const RANDOM_BLOCK: &str = "random-baseline";
+
+/// Metrics a study may ask the report to plot (plus `dmin_<n>_<m>_s`).
+pub const METRICS: &[(&str, &str, bool)] = &[
+    // (column, label, log scale)
+    ("nav_delay_all_s", "navigation delay, all agents (s)", true),
+    (
+        "nav_delay_foragers_s",
+        "navigation delay, foragers (s)",
+        true,
+    ),
+    ("trips_in_window", "trips in the window", false),
+    ("first_food_time_s", "first food found (s)", false),
+    ("convergence_time_s", "convergence time S→T→S (s)", false),
+    ("beacons_final", "beacons at the end", false),
+    (
+        "entropy_final",
+        "normalised forager entropy at the end",
+        false,
+    ),
+];
+
+/// Figure label and log-scale flag of a metric column.
+pub fn metric_label(col: &str) -> (String, bool) {
+    if let Some((_, l, log)) = METRICS.iter().find(|(c, _, _)| *c == col) {
+        return (l.to_string(), *log);
+    }
+    if let Some((n, m)) = parse_dmin_column(col) {
+        return (format!("d_min({n}, {m}) (s)"), true);
+    }
+    (col.to_string(), false)
+}
+
+/// `dmin_2_20_s` → (2, 20).
+pub fn parse_dmin_column(col: &str) -> Option<(u32, u32)> {
+    let rest = col.strip_prefix("dmin_")?.strip_suffix("_s")?;
+    let (n, m) = rest.split_once('_')?;
+    Some((n.parse().ok()?, m.parse().ok()?))
+}
+
+/// A short symbol for well-known keys.
+pub fn key_symbol(key: &str) -> &str {
+    match key {
+        "controller.epsilon" => "ε",
+        "controller.rho_w" => "ρ_w",
+        "controller.rho_v" => "ρ_v",
+        "controller.lambda" => "λ",
+        "swarm.agents" => "N",
+        "radio.n_buf" => "n_buf",
+        "radio.sigma_w" => "σ_ω",
+        "radio.sigma_v" => "σ_v",
+        "radio.range" => "δ",
+        "failures.n_off" => "n_off",
+        "failures.tau_off" => "τ_off",
+        "controller.v0" => "v0",
+        _ => key,
+    }
+}
+
+fn key_unit(key: &str) -> Option<&'static str> {
+    match key {
+        "radio.sigma_v" => Some("rad"),
+        "radio.range" => Some("m"),
+        "failures.tau_off" => Some("s"),
+        "controller.v0" => Some("m/s"),
+        _ => None,
+    }
+}
+
+/// A TOML value as text (strings unquoted).
+pub fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// Flatten `{controller = {switching = true}}` and `{"controller.switching" = true}` alike
+/// into `[("controller.switching", true)]`.
+fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(inner) => flatten(&key, inner, out),
+            other => out.push((key, other.clone())),
+        }
+    }
+}
+
+fn flat(t: &toml::Table) -> Vec<(String, toml::Value)> {
+    let mut out = Vec::new();
+    flatten("", t, &mut out);
+    out
+}
+
+/// One run of a study.
+#[derive(Clone, Debug)]
+pub struct Job {
+    /// Index of the block in [`Study::blocks`].
+    pub block: usize,
+    /// Index of the cell within the block and (world, model): the order of figures.
+    pub cell: usize,
+    pub variant: Option<String>,
+    /// Axis column → value text.
+    pub values: Vec<(String, String)>,
+    /// The world's name (world.name, else the world file's stem).
+    pub world: String,
+    pub model: String,
+    pub baseline: Option<Baseline>,
+    pub seed: u64,
+    /// 0 for the first seed of the cell, 1 for the next, …
+    pub seed_index: u32,
+    pub cfg: Config,
+    /// Stable identity: a hash of the block name and the whole configuration.
+    pub key: String,
+}
+
+/// A parsed, checked study: its blocks (with the synthetic random-baseline block last when
+/// asked) and every job at the thesis's run counts.
+#[derive(Clone, Debug)]
+pub struct Study {
+    pub path: PathBuf,
+    pub name: String,
+    pub file: StudyFile,
+    pub blocks: Vec<Block>,
+    pub jobs: Vec<Job>,
+    /// Axis columns of runs.csv, in order of first appearance.
+    pub axis_columns: Vec<String>,
+    /// d_min (n, m) pairs over all jobs, in order of first appearance.
+    pub dmin: Vec<[u32; 2]>,
+}
+
+/// FNV-1a, 64 bit: a stable, dependency-free hash for job keys.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+fn model_name(m: WorldModel) -> &'static str {
+    match m {
+        WorldModel::Particle => "particle",
+        WorldModel::Elisa3 => "elisa3",
+    }
+}
+
+/// Parse a study file and check its structure (no configuration is built).
+pub fn parse_study_file(path: &Path) -> Result<StudyFile> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read study file {}", path.display()))?;
+    parse_study_text(&text, &path.display().to_string())
+}
+
+/// Parse study text (named `file` in errors) and check its structure.
+pub fn parse_study_text(text: &str, file: &str) -> Result<StudyFile> {
+    let value: toml::Value = text
+        .parse::<toml::Table>()
+        .map(toml::Value::Table)
+        .map_err(|e| anyhow!("{file}: not valid TOML: {}", e.message()))?;
+    let sf: StudyFile = serde_path_to_error::deserialize(value).map_err(|e| {
+        let key = e.path().to_string();
+        anyhow!("{file}: `{key}`: {}", e.into_inner().message())
+    })?;
+    check_structure(&sf, file)?;
+    Ok(sf)
+}
+
+fn check_structure(sf: &StudyFile, file: &str) -> Result<()> {
+    if sf.grid.is_empty() {
+        bail!("{file}: `grid`: the study has no [[grid]] block, so nothing to run");
+    }
+    if !(sf.duration.is_finite() && sf.duration > 0.0) {
+        bail!("{file}: `duration`: must be > 0 s");
+    }
+    let check_runs = |r: &Runs, key: &str| -> Result<()> {
+        match r {
+            Runs::All(0) => bail!("{file}: `{key}`: must be at least 1"),
+            Runs::PerModel(m) if m.is_empty() => {
+                bail!("{file}: `{key}`: give a count per model, e.g. {{ particle = 50 }}")
+            }
+            Runs::PerModel(m) => {
+                for (k, v) in m {
+                    if *v == 0 {
+                        bail!("{file}: `{key}.{k}`: must be at least 1");
+                    }
+                }
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    };
+    check_runs(&sf.runs, "runs")?;
+    if let Some(e) = sf.entropy_every {
+        if !(e.is_finite() && e > 0.0) {
+            bail!("{file}: `entropy_every`: must be > 0 s");
+        }
+    }
+    if sf.trace_every == Some(0) {
+        bail!("{file}: `trace_every`: must be at least 1 step");
+    }
+    if sf.keep_runs == Some(0) {
+        bail!("{file}: `keep_runs`: must be at least 1 (omit it to keep every run)");
+    }
+    for m in &sf.metrics {
+        if !METRICS.iter().any(|(c, _, _)| c == m) && parse_dmin_column(m).is_none() {
+            let known: Vec<&str> = METRICS.iter().map(|(c, _, _)| *c).collect();
+            bail!(
+                "{file}: `metrics`: unknown metric `{m}` (known: {}, dmin_<n>_<m>_s)",
+                known.join(", ")
+            );
+        }
+    }
+    let mut names = HashSet::new();
+    for (i, b) in sf.grid.iter().enumerate() {
+        let at = format!("grid[{i}]");
+        if b.name.trim().is_empty() {
+            bail!("{file}: `{at}.name`: a block needs a name");
+        }
+        if b.name == RANDOM_BLOCK {
+            bail!("{file}: `{at}.name`: `{RANDOM_BLOCK}` is reserved for random_baseline");
+        }
+        if !names.insert(b.name.clone()) {
+            bail!("{file}: `{at}.name`: block name `{}` is used twice", b.name);
+        }
+        if let Some(r) = &b.runs {
+            check_runs(r, &format!("{at}.runs"))?;
+        }
+        let mut keys = HashSet::new();
+        for (j, a) in b.axes.iter().enumerate() {
+            let list = a.key.list();
+            if list.is_empty() {
+                bail!("{file}: `{at}.axes[{j}].key`: give at least one key");
+            }
+            for k in &list {
+                if k.split('.').count() < 2 || k.split('.').any(|p| p.is_empty()) {
+                    bail!("{file}: `{at}.axes[{j}].key`: `{k}` is not a dotted key like `controller.epsilon`");
+                }
+                if !keys.insert(k.clone()) {
+                    bail!("{file}: `{at}.axes[{j}].key`: `{k}` is swept twice in the block");
+                }
+            }
+            if a.values.is_empty() {
+                bail!(
+                    "{file}: `{at}.axes[{j}].values`: empty grid: axis `{}` has no values",
+                    list.join("+")
+                );
+            }
+            let texts = a.value_texts();
+            let uniq: HashSet<&String> = texts.iter().collect();
+            if uniq.len() != texts.len() {
+                bail!(
+                    "{file}: `{at}.axes[{j}].values`: axis `{}` repeats a value",
+                    list.join("+")
+                );
+            }
+        }
+        let mut vn = HashSet::new();
+        for (j, v) in b.variants.iter().enumerate() {
+            if !vn.insert(v.name.clone()) {
+                bail!(
+                    "{file}: `{at}.variants[{j}].name`: variant `{}` is named twice",
+                    v.name
+                );
+            }
+        }
+    }
+    if let Some(r) = &sf.reference {
+        if !sf.grid.iter().any(|b| &b.name == r) {
+            bail!("{file}: `reference`: no block is named `{r}`");
+        }
+    }
+    Ok(())
+}
+
+/// One cell of a block before seeds: its assignments.
+struct Cell {
+    variant: Option<String>,
+    /// (key, value) pairs to apply, in order.
+    sets: Vec<(String, toml::Value)>,
+    /// (axis column, value text) for runs.csv.
+    values: Vec<(String, String)>,
+}
+
+fn cells(b: &Block) -> Vec<Cell> {
+    let mut out = vec![Cell {
+        variant: None,
+        sets: flat(&b.set),
+        values: Vec::new(),
+    }];
+    if !b.variants.is_empty() {
+        out = b
+            .variants
+            .iter()
+            .map(|v| {
+                let mut sets = flat(&b.set);
+                sets.extend(flat(&v.set));
+                Cell {
+                    variant: Some(v.name.clone()),
+                    sets,
+                    values: Vec::new(),
+                }
+            })
+            .collect();
+    }
+    for a in &b.axes {
+        let mut next = Vec::new();
+        for c in &out {
+            for v in &a.values {
+                let mut sets = c.sets.clone();
+                for k in a.key.list() {
+                    sets.push((k, v.clone()));
+                }
+                let mut values = c.values.clone();
+                for k in a.key.list() {
+                    values.push((k, value_text(v)));
+                }
+                next.push(Cell {
+                    variant: c.variant.clone(),
+                    sets,
+                    values,
+                });
+            }
+        }
+        out = next;
+    }
+    out
+}
+
+/// The base table of one world: the base file with that world's [world] table.
+struct WorldBase {
+    table: toml::Table,
+    label: String,
+}
+
+fn read_table(path: &Path) -> Result<toml::Table> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read configuration {}", path.display()))?;
+    text.parse::<toml::Table>()
+        .map_err(|e| anyhow!("{}: not valid TOML: {}", path.display(), e.message()))
+}
+
+impl Study {
+    /// Load `path` and build and validate the configuration of every job (at the study's
+    /// run counts) for the world models in `only_models` (all when empty). Nothing runs.
+    pub fn load(path: &Path, only_models: &[String]) -> Result<Study> {
+        let file = parse_study_file(path)?;
+        let name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_else(|| "study".into());
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let fname = path.display().to_string();
+        let base_path = dir.join(&file.base);
+        let base = read_table(&base_path).with_context(|| format!("{fname}: `base`"))?;
+        let mut worlds = Vec::new();
+        if file.worlds.is_empty() {
+            worlds.push(WorldBase {
+                table: base.clone(),
+                label: base_path.display().to_string(),
+            });
+        } else {
+            for (i, w) in file.worlds.iter().enumerate() {
+                let p = dir.join(w);
+                let t = read_table(&p).with_context(|| format!("{fname}: `worlds[{i}]`"))?;
+                let Some(world) = t.get("world").cloned() else {
+                    bail!(
+                        "{fname}: `worlds[{i}]`: {} has no [world] table",
+                        p.display()
+                    );
+                };
+                let mut table = base.clone();
+                table.insert("world".into(), world);
+                worlds.push(WorldBase {
+                    table,
+                    label: p.display().to_string(),
+                });
+            }
+        }
+        let models: Vec<Option<String>> = if file.models.is_empty() {
+            vec![None]
+        } else {
+            file.models.iter().cloned().map(Some).collect()
+        };
+        for m in only_models {
+            if !file.models.is_empty() && !file.models.contains(m) {
+                bail!(
+                    "--models {m}: the study's models are {}",
+                    file.models.join(", ")
+                );
+            }
+        }
+        let mut study = Study {
+            path: path.to_path_buf(),
+            name,
+            blocks: file.grid.clone(),
+            file,
+            jobs: Vec::new(),
+            axis_columns: Vec::new(),
+            dmin: Vec::new(),
+        };
+        for bi in 0..study.blocks.len() {
+            study.expand_block(bi, &worlds, &models, only_models)?;
+        }
+        if study.file.random_baseline {
+            // One reference cell per world × model × N of the study.
+            let mut agents: Vec<u32> = study.jobs.iter().map(|j| j.cfg.swarm.agents).collect();
+            agents.sort_unstable();
+            agents.dedup();
+            let block = Block {
+                name: RANDOM_BLOCK.into(),
+                title: Some("random swarm (ε = 1, no beacons)".into()),
+                axes: vec![Axis {
+                    key: Keys::One("swarm.agents".into()),
+                    values: agents
+                        .iter()
+                        .map(|&a| toml::Value::Integer(a as i64))
+                        .collect(),
+                    label: None,
+                    unit: None,
+                }],
+                variants: Vec::new(),
+                variant_label: None,
+                set: toml::Table::new(),
+                baseline: Some(Baseline::Random),
+                runs: None,
+            };
+            study.blocks.push(block);
+            let bi = study.blocks.len() - 1;
+            study.expand_block(bi, &worlds, &models, only_models)?;
+        }
+        let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
+        for (i, j) in study.jobs.iter().enumerate() {
+            if let Some(&k) = seen.get(j.key.as_str()) {
+                let a = &study.jobs[k];
+                bail!(
+                    "{}: grid `{}`: cells {} and {} give the same configuration (seed {}); \
+                     make the variants or values differ",
+                    study.path.display(),
+                    study.blocks[j.block].name,
+                    describe(a),
+                    describe(j),
+                    j.seed
+                );
+            }
+            seen.insert(&j.key, i);
+        }
+        Ok(study)
+    }
+
+    fn expand_block(
+        &mut self,
+        bi: usize,
+        worlds: &[WorldBase],
+        models: &[Option<String>],
+        only_models: &[String],
+    ) -> Result<()> {
+        let fname = self.path.display().to_string();
+        let block = self.blocks[bi].clone();
+        for a in &block.axes {
+            for k in a.key.list() {
+                if !self.axis_columns.contains(&k) {
+                    self.axis_columns.push(k);
+                }
+            }
+        }
+        let cells = cells(&block);
+        for w in worlds {
+            for m in models {
+                let mut cell_index = 0;
+                for c in &cells {
+                    let mut table = w.table.clone();
+                    let mut assigned = Vec::new();
+                    let mut sets = Vec::new();
+                    if let Some(m) = m {
+                        sets.push(("world.model".to_string(), toml::Value::String(m.clone())));
+                    }
+                    sets.push((
+                        "run.duration".into(),
+                        toml::Value::Float(self.file.duration),
+                    ));
+                    let [k0, t] = self
+                        .file
+                        .metric_window
+                        .unwrap_or([self.file.duration / 2.0, self.file.duration]);
+                    sets.push((
+                        "run.metric_window".into(),
+                        toml::Value::Array(vec![toml::Value::Float(k0), toml::Value::Float(t)]),
+                    ));
+                    sets.extend(flat(&self.file.set));
+                    sets.extend(c.sets.iter().cloned());
+                    for (k, v) in &sets {
+                        if k == "run.seed" {
+                            bail!("{fname}: grid `{}`: `run.seed` is set by seed0 and runs, not by a grid", block.name);
+                        }
+                        assigned.push(format!("{k}={v}"));
+                    }
+                    let ctx = format!(
+                        "{fname} (grid `{}`{}{}, world {})",
+                        block.name,
+                        c.variant
+                            .as_ref()
+                            .map(|v| format!(", variant `{v}`"))
+                            .unwrap_or_default(),
+                        c.values
+                            .iter()
+                            .map(|(k, v)| format!(", {k} = {v}"))
+                            .collect::<String>(),
+                        w.label
+                    );
+                    for a in &assigned {
+                        apply_set(&mut table, a, &ctx).map_err(|e| anyhow!("{e}"))?;
+                    }
+                    let mut cfg = Config::from_table(table, &ctx).map_err(|e| anyhow!("{e}"))?;
+                    let model = model_name(cfg.world.model).to_string();
+                    if !only_models.is_empty() && !only_models.contains(&model) {
+                        continue;
+                    }
+                    if block.baseline == Some(Baseline::Random) {
+                        cfg = sim::random_baseline(&cfg);
+                    }
+                    for [n, mm] in &cfg.metrics.dmin {
+                        if !self.dmin.contains(&[*n, *mm]) {
+                            self.dmin.push([*n, *mm]);
+                        }
+                    }
+                    let runs = block
+                        .runs
+                        .as_ref()
+                        .unwrap_or(&self.file.runs)
+                        .for_model(&model)
+                        .ok_or_else(|| {
+                            anyhow!("{fname}: `runs`: no run count for world model `{model}`")
+                        })?;
+                    let world = if cfg.world.name.is_empty() {
+                        Path::new(&w.label)
+                            .file_stem()
+                            .map(|s| s.to_string_lossy().to_string())
+                            .unwrap_or_default()
+                    } else {
+                        cfg.world.name.clone()
+                    };
+                    for s in 0..runs {
+                        let mut cfg = cfg.clone();
+                        cfg.run.seed = self.file.seed0.wrapping_add(s as u64);
+                        let json = serde_json::to_string(&cfg).context("serialising a job")?;
+                        let key = format!(
+                            "{:016x}",
+                            fnv1a(format!("{}\n{json}", block.name).as_bytes())
+                        );
+                        self.jobs.push(Job {
+                            block: bi,
+                            cell: cell_index,
+                            variant: c.variant.clone(),
+                            values: c.values.clone(),
+                            world: world.clone(),
+                            model: model.clone(),
+                            baseline: block.baseline,
+                            seed: cfg.run.seed,
+                            seed_index: s,
+                            cfg,
+                            key,
+                        });
+                    }
+                    cell_index += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A job's cell in words, for messages.
+pub fn describe(j: &Job) -> String {
+    let mut parts = Vec::new();
+    if let Some(v) = &j.variant {
+        parts.push(format!("variant `{v}`"));
+    }
+    for (k, v) in &j.values {
+        parts.push(format!("{k} = {v}"));
+    }
+    parts.push(format!("world {}", j.world));
+    parts.push(format!("model {}", j.model));
+    format!("[{}]", parts.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+        std::fs::create_dir_all(dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    fn base_dir() -> String {
+        swarm_world::config::workspace_configs_dir()
+            .join("symmetric.toml")
+            .display()
+            .to_string()
+    }
+
+    fn study(extra: &str) -> Result<Study> {
+        let dir = std::env::temp_dir().join(format!("study-test-{}", std::process::id()));
+        let text = format!(
+            "title = \"t\"\nbase = \"{}\"\nruns = 2\nduration = 20.0\n{extra}",
+            base_dir()
+        );
+        let p = write(&dir, &format!("s{}.toml", fnv1a(extra.as_bytes())), &text);
+        Study::load(&p, &[])
+    }
+
+    #[test]
+    fn cartesian_product_within_a_block_blocks_concatenated() {
+        let s = study(
+            "[[grid]]\nname = \"a\"\naxes = [{ key = \"controller.epsilon\", values = [0.0, 0.1] }, { key = \"swarm.agents\", values = [5, 7, 9] }]\n\
+             [[grid]]\nname = \"b\"\nvariants = [{ name = \"x\" }, { name = \"y\", set = { controller = { switching = true } } }]\n",
+        )
+        .unwrap();
+        assert_eq!(s.jobs.len(), (6 + 2) * 2);
+        assert_eq!(s.axis_columns, ["controller.epsilon", "swarm.agents"]);
+        let j = &s.jobs[2];
+        assert_eq!(j.cfg.swarm.agents, 7);
+        assert_eq!(j.seed, 1);
+        assert_eq!(s.jobs[3].seed, 2);
+        assert!(s.jobs[15].cfg.controller.switching);
+        let keys: HashSet<&str> = s.jobs.iter().map(|j| j.key.as_str()).collect();
+        assert_eq!(keys.len(), s.jobs.len());
+    }
+
+    #[test]
+    fn bad_files_name_the_key() {
+        let e = study("rnus = 3\n[[grid]]\nname = \"a\"\n").unwrap_err();
+        assert!(format!("{e:#}").contains("rnus"), "{e:#}");
+        let e = study(
+            "[[grid]]\nname = \"a\"\naxes = [{ key = \"controller.epsilon\", values = [] }]\n",
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("empty grid"), "{e:#}");
+        let e = study(
+            "[[grid]]\nname = \"a\"\naxes = [{ key = \"controller.epsilon\", values = [2.0] }]\n",
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("controller.epsilon"), "{e:#}");
+        let e = study(
+            "[[grid]]\nname = \"a\"\naxes = [{ key = \"controller.epsilonn\", values = [0.1] }]\n",
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("epsilonn"), "{e:#}");
+        let e = study("").unwrap_err();
+        assert!(format!("{e:#}").contains("grid"), "{e:#}");
+        let e = study("[[grid]]\nname = \"a\"\nvariants = [{ name = \"x\" }, { name = \"y\" }]\n")
+            .unwrap_err();
+        assert!(format!("{e:#}").contains("same configuration"), "{e:#}");
+    }
+
+    #[test]
+    fn random_baseline_adds_one_cell_per_n() {
+        let s = study(
+            "random_baseline = true\n[[grid]]\nname = \"a\"\naxes = [{ key = \"swarm.agents\", values = [5, 7] }]\n",
+        )
+        .unwrap();
+        assert_eq!(s.blocks.last().unwrap().name, RANDOM_BLOCK);
+        let r: Vec<&Job> = s.jobs.iter().filter(|j| j.baseline.is_some()).collect();
+        assert_eq!(r.len(), 4);
+        assert!(r.iter().all(|j| j.cfg.controller.epsilon == 1.0));
+    }
+
+    #[test]
+    fn multi_key_axis_sets_keys_together() {
+        let s = study(
+            "[[grid]]\nname = \"a\"\naxes = [{ key = [\"radio.sigma_w\", \"radio.sigma_v\"], values = [0.5] }]\n",
+        )
+        .unwrap();
+        assert_eq!(s.jobs[0].cfg.radio.sigma_w, 0.5);
+        assert_eq!(s.jobs[0].cfg.radio.sigma_v, 0.5);
+    }
+}

@@ -1,0 +1,725 @@
+//! `orchestrator sweep STUDY`: run every job of a study file on the in-process engine, in
+//! parallel, resumably, into `results/<study>/runs.csv` (one row per run).
+//!
+//! Files of a results directory:
+//! - `runs.csv` — one row per run: `key` (the job's identity: a hash of its block name and
+//!   whole configuration), the cell (`block, variant, world, model, baseline, seed`, one
+//!   column per swept key), the summary metrics, the `commit` of the code that ran it, and
+//!   the forager entropy series (`entropy_every_s`, `entropy_series`: `;`-separated values at
+//!   t = 0, E, 2E, …; empty where no forager was out).
+//! - `study.toml` — a copy of the study file (the report reads it).
+//! - `sweep.json` — one entry per sweep session: commit, jobs run and skipped, wall time.
+//! - `runs/…/seed-S/` — per-run files when the study keeps them.
+//!
+//! Resumption: rows are appended (one write and flush per finished run, from the main thread)
+//! as runs finish; a restart reads the complete rows already there, skips their jobs, and at
+//! the end rewrites the file in job order, so its content does not depend on `--jobs` or on
+//! interruptions.
+
+use crate::study::{describe, Job, Keep, Study};
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use std::collections::{HashMap, HashSet};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use swarm_agent::seeding::{rng_for, Stream};
+use swarm_world::config::Config;
+use swarm_world::lockstep::TraceRow;
+use swarm_world::output;
+use swarm_world::sim::{self, Summary};
+
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    /// The study file, e.g. experiments/5.3-parameters.toml.
+    pub study: PathBuf,
+    /// Results directory (default: results/<study file stem>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Runs in parallel (default: all cores).
+    #[arg(long, value_name = "J")]
+    pub jobs: Option<usize>,
+    /// Run at most K seeds per cell (the first K of the study's; a later full sweep reuses
+    /// them). Default: the study's (thesis) run counts.
+    #[arg(long, value_name = "K")]
+    pub runs: Option<u32>,
+    /// Only these world models (comma-separated, e.g. particle); default: the study's.
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    pub models: Vec<String>,
+    /// Delete the results directory's runs.csv first and recompute everything.
+    #[arg(long)]
+    pub fresh: bool,
+    /// Build and check every job, print the plan, run nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+/// The fixed leading columns of runs.csv.
+const LEAD: &[&str] = &[
+    "key", "block", "variant", "world", "model", "baseline", "seed",
+];
+/// The summary columns before the d_min columns.
+const METRIC_COLS: &[&str] = &[
+    "agents",
+    "duration_s",
+    "window_k0_s",
+    "window_t_s",
+    "trips",
+    "trips_in_window",
+    "first_food_time_s",
+    "convergence_time_s",
+    "nav_delay_all_s",
+    "nav_delay_foragers_s",
+    "beacons_final",
+    "foragers_final",
+    "entropy_final",
+    "entropy_raw_final",
+    "lower_bound_m",
+    "lower_bound_s",
+];
+/// The columns after the d_min columns.
+const TAIL_COLS: &[&str] = &[
+    "missed_deadlines",
+    "buffer_dropped",
+    "beacon_moves_blocked",
+    "commit",
+    "entropy_every_s",
+    "entropy_series",
+];
+
+/// The header of a study's runs.csv.
+pub fn header(study: &Study) -> Vec<String> {
+    let mut h: Vec<String> = LEAD.iter().map(|s| s.to_string()).collect();
+    h.extend(study.axis_columns.iter().cloned());
+    h.extend(METRIC_COLS.iter().map(|s| s.to_string()));
+    for [n, m] in &study.dmin {
+        h.push(format!("dmin_{n}_{m}_s"));
+    }
+    h.extend(TAIL_COLS.iter().map(|s| s.to_string()));
+    h
+}
+
+fn opt(x: Option<f64>) -> String {
+    x.map(|v| v.to_string()).unwrap_or_default()
+}
+
+/// The cell-describing columns of a job (those regenerated from the study).
+fn lead_fields(job: &Job, study: &Study) -> HashMap<String, String> {
+    let mut m = HashMap::new();
+    m.insert("key".into(), job.key.clone());
+    m.insert("block".into(), study.blocks[job.block].name.clone());
+    m.insert("variant".into(), job.variant.clone().unwrap_or_default());
+    m.insert("world".into(), job.world.clone());
+    m.insert("model".into(), job.model.clone());
+    m.insert(
+        "baseline".into(),
+        if job.baseline.is_some() {
+            "random".into()
+        } else {
+            String::new()
+        },
+    );
+    m.insert("seed".into(), job.seed.to_string());
+    for (k, v) in &job.values {
+        m.insert(k.clone(), v.clone());
+    }
+    m
+}
+
+/// The measured columns of a finished run.
+fn metric_fields(
+    s: &Summary,
+    commit: &str,
+    entropy: Option<(f64, &[Option<f64>])>,
+) -> HashMap<String, String> {
+    let mut m = HashMap::new();
+    let mut put = |k: &str, v: String| {
+        m.insert(k.to_string(), v);
+    };
+    put("agents", s.agents.to_string());
+    put("duration_s", s.duration_s.to_string());
+    put("window_k0_s", s.window_s[0].to_string());
+    put("window_t_s", s.window_s[1].to_string());
+    put("trips", s.trips.to_string());
+    put("trips_in_window", s.trips_in_window.to_string());
+    put("first_food_time_s", opt(s.first_food_time_s));
+    put("convergence_time_s", opt(s.convergence_time_s));
+    put("nav_delay_all_s", opt(s.nav_delay_all_s));
+    put("nav_delay_foragers_s", opt(s.nav_delay_foragers_s));
+    put("beacons_final", s.beacons_final.to_string());
+    put("foragers_final", s.foragers_final.to_string());
+    put("entropy_final", opt(s.entropy_final));
+    put("entropy_raw_final", opt(s.entropy_raw_final));
+    put("lower_bound_m", opt(s.lower_bound_m));
+    put("lower_bound_s", opt(s.lower_bound_s));
+    for d in &s.dmin {
+        put(&format!("dmin_{}_{}_s", d.n, d.m), opt(d.value_s));
+    }
+    put("missed_deadlines", s.counters.missed_deadlines.to_string());
+    put("buffer_dropped", s.counters.buffer_dropped.to_string());
+    put(
+        "beacon_moves_blocked",
+        s.counters.beacon_moves_blocked.to_string(),
+    );
+    put("commit", commit.to_string());
+    if let Some((every, series)) = entropy {
+        put("entropy_every_s", every.to_string());
+        put(
+            "entropy_series",
+            series
+                .iter()
+                .map(|v| v.map(|x| format!("{x:.6}")).unwrap_or_default())
+                .collect::<Vec<_>>()
+                .join(";"),
+        );
+    }
+    m
+}
+
+/// One CSV line (with its newline) of `fields` in `header` order.
+pub fn csv_line(header: &[String], fields: &HashMap<String, String>) -> Result<Vec<u8>> {
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    w.write_record(
+        header
+            .iter()
+            .map(|h| fields.get(h).map(|s| s.as_str()).unwrap_or("")),
+    )?;
+    w.into_inner().map_err(|e| anyhow!("csv: {e}"))
+}
+
+/// The complete rows of a runs.csv (by column name); a last line without its newline (an
+/// interrupted write) and rows with the wrong number of fields are ignored.
+pub fn read_rows(path: &Path) -> Result<(Vec<HashMap<String, String>>, usize)> {
+    let text = match std::fs::read(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), 0)),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let complete = match text.iter().rposition(|&b| b == b'\n') {
+        Some(i) => &text[..=i],
+        None => &text[..0],
+    };
+    let partial = usize::from(complete.len() < text.len());
+    let mut rd = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_reader(complete);
+    let headers: Vec<String> = match rd.headers() {
+        Ok(h) => h.iter().map(String::from).collect(),
+        Err(_) => return Ok((Vec::new(), partial)),
+    };
+    let mut rows = Vec::new();
+    let mut bad = partial;
+    for rec in rd.records() {
+        let Ok(rec) = rec else {
+            bad += 1;
+            continue;
+        };
+        if rec.len() != headers.len() || rec.get(0).is_none_or(|k| k.is_empty()) {
+            bad += 1;
+            continue;
+        }
+        rows.push(
+            headers
+                .iter()
+                .cloned()
+                .zip(rec.iter().map(String::from))
+                .collect(),
+        );
+    }
+    Ok((rows, bad))
+}
+
+/// The commit of the code (`git rev-parse HEAD` in the source tree, `+dirty` when tracked
+/// code, configs or experiments differ from it), or "unknown".
+pub fn code_commit() -> String {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = if dir.exists() {
+        dir
+    } else {
+        PathBuf::from(".")
+    };
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .arg("-C")
+            .arg(&dir)
+            .args(args)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let Some(head) = git(&["rev-parse", "HEAD"]) else {
+        return "unknown".into();
+    };
+    let dirty = git(&[
+        "status",
+        "--porcelain",
+        "--untracked-files=no",
+        "--",
+        "agent",
+        "world-server",
+        "metrics",
+        "orchestrator",
+        "configs",
+        "experiments",
+        "Cargo.toml",
+        "Cargo.lock",
+    ])
+    .is_some_and(|s| !s.is_empty());
+    if dirty {
+        format!("{head}+dirty")
+    } else {
+        head
+    }
+}
+
+/// The normalised forager entropy at every snapshot of `trace` whose step is a multiple of
+/// `every_steps` (t = 0, E, 2E, …, T). S_max is cached per forager count (it depends only on
+/// the run seed and the count, exactly as in the run summary).
+pub fn entropy_series(cfg: &Config, trace: &[TraceRow], every_steps: u64) -> Vec<Option<f64>> {
+    let geo = cfg.geometry();
+    let tau = cfg.run.tau;
+    let steps = cfg.steps();
+    let mut cache: HashMap<usize, f64> = HashMap::new();
+    let mut out = Vec::new();
+    let mut i = 0;
+    let mut k = 0;
+    while k <= steps {
+        let t = k as f64 * tau;
+        while i < trace.len() && trace[i].time_s < t - 1e-9 {
+            i += 1;
+        }
+        let mut pts = Vec::new();
+        while i < trace.len() && (trace[i].time_s - t).abs() < 1e-9 {
+            let r = &trace[i];
+            if !r.snap.state.is_beacon() {
+                pts.push([r.pos.x, r.pos.y]);
+            }
+            i += 1;
+        }
+        let v = if pts.is_empty() || pts.len() > cfg.metrics.entropy_max_agents as usize {
+            None
+        } else {
+            let n = pts.len();
+            let s_max = *cache.entry(n).or_insert_with(|| {
+                let mut rng = rng_for(cfg.run.seed, Stream::Metrics, n as u64, 0);
+                swarm_metrics::max_random_entropy(
+                    n,
+                    cfg.metrics.entropy_samples as usize,
+                    cfg.metrics.robot_diameter,
+                    &mut rng,
+                    |r| {
+                        let p = geo.sample_free(r);
+                        [p.x, p.y]
+                    },
+                )
+            });
+            let s = swarm_metrics::social_entropy(&pts, cfg.metrics.robot_diameter);
+            swarm_metrics::normalised_entropy(s, s_max)
+        };
+        out.push(v);
+        k += every_steps;
+    }
+    out
+}
+
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
+/// A safe path segment.
+fn slug(s: &str) -> String {
+    let s: String = s
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "._=-".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if s.is_empty() {
+        "default".into()
+    } else {
+        s
+    }
+}
+
+/// Where a job keeps its per-run files.
+pub fn run_dir(out: &Path, study: &Study, job: &Job) -> PathBuf {
+    let mut cell: Vec<String> = Vec::new();
+    if let Some(v) = &job.variant {
+        cell.push(v.clone());
+    }
+    for (k, v) in &job.values {
+        let short = k.rsplit('.').next().unwrap_or(k);
+        cell.push(format!("{short}={v}"));
+    }
+    out.join("runs")
+        .join(slug(&study.blocks[job.block].name))
+        .join(slug(&format!("{}-{}", job.world, job.model)))
+        .join(slug(&cell.join("_")))
+        .join(format!("seed-{}", job.seed))
+}
+
+/// What a worker needs besides the job.
+struct Exec<'a> {
+    study: &'a Study,
+    out: &'a Path,
+    commit: String,
+    entropy_steps: Option<u64>,
+    keep: Vec<Keep>,
+    keep_runs: Option<u32>,
+    keep_trace_steps: u64,
+}
+
+impl Exec<'_> {
+    fn run(&self, job: &Job) -> Result<HashMap<String, String>> {
+        let cfg = &job.cfg;
+        let keep_files = !self.keep.is_empty() && self.keep_runs.is_none_or(|k| job.seed_index < k);
+        let keep_trace = keep_files && self.keep.contains(&Keep::Trace);
+        let trace_every = match (self.entropy_steps, keep_trace) {
+            (Some(e), true) => gcd(e, self.keep_trace_steps),
+            (Some(e), false) => e,
+            (None, true) => self.keep_trace_steps,
+            (None, false) => 0,
+        };
+        let o = sim::run(cfg, trace_every, |_| {});
+        let series = self.entropy_steps.map(|e| entropy_series(cfg, &o.trace, e));
+        if keep_files {
+            let dir = run_dir(self.out, self.study, job);
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            let w = |name: &str, text: String| {
+                std::fs::write(dir.join(name), text)
+                    .with_context(|| format!("writing {}", dir.join(name).display()))
+            };
+            w(
+                "config.toml",
+                toml::to_string(cfg).context("serialising the configuration")?,
+            )?;
+            if self.keep.contains(&Keep::Summary) {
+                w(
+                    "summary.json",
+                    output::summary_json(std::slice::from_ref(&o.summary)),
+                )?;
+            }
+            if self.keep.contains(&Keep::Trips) {
+                w("trips.csv", output::trips_csv(&o.trips))?;
+            }
+            if keep_trace {
+                let tau = cfg.run.tau;
+                let k = self.keep_trace_steps;
+                let rows: Vec<TraceRow> = o
+                    .trace
+                    .iter()
+                    .filter(|r| ((r.time_s / tau).round() as u64).is_multiple_of(k))
+                    .copied()
+                    .collect();
+                w("trace.csv", output::trace_csv(&rows))?;
+            }
+        }
+        let every_s = self.entropy_steps.map(|e| e as f64 * cfg.run.tau);
+        let mut fields = lead_fields(job, self.study);
+        fields.extend(metric_fields(
+            &o.summary,
+            &self.commit,
+            every_s.zip(series.as_deref()),
+        ));
+        Ok(fields)
+    }
+}
+
+/// One sweep session, appended to sweep.json.
+#[derive(serde::Serialize, serde::Deserialize, Clone, Debug)]
+pub struct Session {
+    pub started_unix_s: u64,
+    pub commit: String,
+    pub threads: usize,
+    pub runs_cap: Option<u32>,
+    pub models: Vec<String>,
+    pub jobs_in_study: usize,
+    pub jobs_selected: usize,
+    pub jobs_already_done: usize,
+    pub jobs_run: usize,
+    pub wall_s: f64,
+    pub completed: bool,
+}
+
+/// sweep.json.
+#[derive(serde::Serialize, serde::Deserialize, Default, Debug)]
+pub struct SweepLog {
+    pub study: String,
+    pub sessions: Vec<Session>,
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))
+}
+
+fn write_sweep_log(out: &Path, study: &Study, session: Session) -> Result<()> {
+    let p = out.join("sweep.json");
+    let mut log: SweepLog = std::fs::read_to_string(&p)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    log.study = study.path.display().to_string();
+    log.sessions.push(session);
+    write_atomic(&p, serde_json::to_string_pretty(&log)?.as_bytes())
+}
+
+/// Rows in final order: the study's jobs in job order, then rows of world models this
+/// session did not select (kept as they are).
+fn final_text(
+    header: &[String],
+    study: &Study,
+    done: &HashMap<String, HashMap<String, String>>,
+    others: &[HashMap<String, String>],
+) -> Result<Vec<u8>> {
+    let mut text = csv_line(
+        header,
+        &header.iter().map(|h| (h.clone(), h.clone())).collect(),
+    )?;
+    for j in &study.jobs {
+        if let Some(row) = done.get(&j.key) {
+            let mut row = row.clone();
+            row.extend(lead_fields(j, study));
+            text.extend(csv_line(header, &row)?);
+        }
+    }
+    for row in others {
+        text.extend(csv_line(header, row)?);
+    }
+    Ok(text)
+}
+
+pub fn run(args: SweepArgs) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    let study = Study::load(&args.study, &args.models)?;
+    if args.runs == Some(0) {
+        bail!("--runs must be at least 1");
+    }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| Path::new("results").join(&study.name));
+    let header = header(&study);
+    let selected: Vec<usize> = (0..study.jobs.len())
+        .filter(|&i| args.runs.is_none_or(|k| study.jobs[i].seed_index < k))
+        .collect();
+    let runs_path = out.join("runs.csv");
+    if args.fresh && !args.dry_run {
+        for f in ["runs.csv", "sweep.json"] {
+            let _ = std::fs::remove_file(out.join(f));
+        }
+        let _ = std::fs::remove_dir_all(out.join("runs"));
+    }
+    let (rows, bad) = read_rows(&runs_path)?;
+    let keys: HashSet<&str> = study.jobs.iter().map(|j| j.key.as_str()).collect();
+    let models: HashSet<&str> = study.jobs.iter().map(|j| j.model.as_str()).collect();
+    let mut done: HashMap<String, HashMap<String, String>> = HashMap::new();
+    let mut others = Vec::new();
+    let mut stale = Vec::new();
+    for r in rows {
+        let key = r.get("key").cloned().unwrap_or_default();
+        let model = r.get("model").cloned().unwrap_or_default();
+        if keys.contains(key.as_str()) {
+            done.insert(key, r);
+        } else if !models.contains(model.as_str()) && !args.models.is_empty() {
+            others.push(r);
+        } else {
+            stale.push(r);
+        }
+    }
+    let todo: Vec<&Job> = selected
+        .iter()
+        .map(|&i| &study.jobs[i])
+        .filter(|j| !done.contains_key(&j.key))
+        .collect();
+    let already = selected.len() - todo.len();
+    let blocks = study.blocks.len();
+    eprintln!(
+        "{}: {} blocks, {} jobs in the study; {} selected{}, {} already in {}, {} to run",
+        study.path.display(),
+        blocks,
+        study.jobs.len(),
+        selected.len(),
+        args.runs
+            .map(|k| format!(" (--runs {k})"))
+            .unwrap_or_default(),
+        already,
+        runs_path.display(),
+        todo.len()
+    );
+    if args.dry_run {
+        for (bi, b) in study.blocks.iter().enumerate() {
+            let n = study.jobs.iter().filter(|j| j.block == bi).count();
+            let cells: HashSet<(usize, &str, &str)> = study
+                .jobs
+                .iter()
+                .filter(|j| j.block == bi)
+                .map(|j| (j.cell, j.world.as_str(), j.model.as_str()))
+                .collect();
+            eprintln!("  grid `{}`: {} cells, {} jobs", b.name, cells.len(), n);
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::copy(&args.study, out.join("study.toml"))
+        .with_context(|| format!("copying the study into {}", out.display()))?;
+    if !stale.is_empty() {
+        let stale_path = out.join("runs.stale.csv");
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&stale_path)?;
+        let sh: Vec<String> = stale[0].keys().cloned().collect();
+        let mut sh = sh;
+        sh.sort();
+        f.write_all(&csv_line(
+            &sh,
+            &sh.iter().map(|h| (h.clone(), h.clone())).collect(),
+        )?)?;
+        for r in &stale {
+            f.write_all(&csv_line(&sh, r)?)?;
+        }
+        eprintln!(
+            "warning: {} rows of {} match no job of the study as it is now (its file or a base \
+             configuration changed); moved to {}",
+            stale.len(),
+            runs_path.display(),
+            stale_path.display()
+        );
+    }
+    if bad > 0 {
+        eprintln!(
+            "note: {bad} incomplete row(s) in {} (an interrupted write) will be recomputed",
+            runs_path.display()
+        );
+    }
+    // A clean file with the current header before appending.
+    write_atomic(&runs_path, &final_text(&header, &study, &done, &others)?)?;
+
+    let commit = code_commit();
+    if commit.ends_with("+dirty") {
+        eprintln!("warning: the code differs from commit {commit}; rows are marked `+dirty`");
+    }
+    let entropy_steps = study
+        .file
+        .entropy_every
+        .map(|e| ((e / study.jobs[0].cfg.run.tau).round() as u64).max(1));
+    let exec = Exec {
+        study: &study,
+        out: &out,
+        commit: commit.clone(),
+        entropy_steps,
+        keep: study.file.keep.clone(),
+        keep_runs: study.file.keep_runs,
+        keep_trace_steps: study.file.trace_every.unwrap_or(10),
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.jobs.unwrap_or(0))
+        .build()
+        .context("building the worker pool")?;
+    let threads = pool.current_num_threads();
+    let bar = ProgressBar::new(todo.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} {bar:40} {pos}/{len} runs  {per_sec}  eta {eta}",
+        )
+        .unwrap_or(ProgressStyle::default_bar()),
+    );
+    let mut file = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&runs_path)
+        .with_context(|| format!("opening {}", runs_path.display()))?;
+    let stop = AtomicBool::new(false);
+    let mut first_err: Option<anyhow::Error> = None;
+    let mut ran = 0usize;
+    let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<HashMap<String, String>>)>();
+    std::thread::scope(|s| {
+        let todo = &todo;
+        let exec = &exec;
+        let stop = &stop;
+        s.spawn(move || {
+            pool.install(|| {
+                todo.par_iter()
+                    .enumerate()
+                    .for_each_with(tx, |tx, (i, job)| {
+                        if stop.load(Ordering::Relaxed) {
+                            return;
+                        }
+                        let r = exec
+                            .run(job)
+                            .with_context(|| format!("job {}", describe(job)));
+                        let _ = tx.send((i, r));
+                    })
+            })
+        });
+        for (i, r) in rx {
+            match r.and_then(|fields| {
+                let line = csv_line(&header, &fields)?;
+                file.write_all(&line)?;
+                file.flush()?;
+                Ok(fields)
+            }) {
+                Ok(fields) => {
+                    done.insert(todo[i].key.clone(), fields);
+                    ran += 1;
+                    bar.inc(1);
+                }
+                Err(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    if first_err.is_none() {
+                        first_err = Some(e);
+                    }
+                }
+            }
+        }
+    });
+    bar.finish_and_clear();
+    let completed = first_err.is_none();
+    if completed {
+        write_atomic(&runs_path, &final_text(&header, &study, &done, &others)?)?;
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    write_sweep_log(
+        &out,
+        &study,
+        Session {
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0)
+                .saturating_sub(wall as u64),
+            commit,
+            threads,
+            runs_cap: args.runs,
+            models: args.models.clone(),
+            jobs_in_study: study.jobs.len(),
+            jobs_selected: selected.len(),
+            jobs_already_done: already,
+            jobs_run: ran,
+            wall_s: wall,
+            completed,
+        },
+    )?;
+    if let Some(e) = first_err {
+        return Err(e);
+    }
+    eprintln!(
+        "ran {ran} runs in {wall:.1} s on {threads} threads ({already} were already done); rows in {}",
+        runs_path.display()
+    );
+    Ok(())
+}
