@@ -281,6 +281,14 @@ pub enum LineKind {
 }
 
 impl LineKind {
+    /// Dash and gap lengths in pixels.
+    fn dash(self) -> (u32, u32) {
+        match self {
+            LineKind::LowerBound => (8, 5),
+            LineKind::Random => (14, 6),
+            LineKind::Reference => (3, 4),
+        }
+    }
     fn colour(self) -> RGBColor {
         match self {
             LineKind::LowerBound => RGBColor(60, 60, 60),
@@ -288,6 +296,92 @@ impl LineKind {
             LineKind::Reference => RGBColor(30, 80, 200),
         }
     }
+}
+
+/// How a legend entry is marked.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mark {
+    Swatch(RGBColor),
+    Line(RGBColor),
+    Ref(LineKind),
+}
+
+/// Legend entries of a figure.
+pub type Legend = Vec<(String, Mark)>;
+
+/// Width in pixels of a legend column (0 when there is nothing to show).
+pub fn legend_width(entries: &Legend) -> u32 {
+    if entries.is_empty() {
+        return 0;
+    }
+    let chars = entries
+        .iter()
+        .map(|(l, _)| l.chars().count())
+        .max()
+        .unwrap_or(0) as u32;
+    (chars * 7 + 50).clamp(120, 420)
+}
+
+fn label_chars(labels: &[String]) -> u32 {
+    labels.iter().map(|l| l.chars().count()).max().unwrap_or(0) as u32
+}
+
+/// Split off the legend column on the right and draw the legend into it.
+fn with_legend<DB: DrawingBackend>(
+    area: DrawingArea<DB, Shift>,
+    entries: &Legend,
+) -> Result<DrawingArea<DB, Shift>> {
+    let lw = legend_width(entries);
+    if lw == 0 {
+        return Ok(area);
+    }
+    let (w, _) = area.dim_in_pixel();
+    let (main, side) = area.split_horizontally(w.saturating_sub(lw));
+    let font = TextStyle::from((FONT, 13).into_font());
+    for (i, (label, mark)) in entries.iter().enumerate() {
+        let y = 30 + 20 * i as i32;
+        let x = 8;
+        match *mark {
+            Mark::Swatch(c) => side
+                .draw(&Rectangle::new(
+                    [(x, y - 5), (x + 18, y + 5)],
+                    c.mix(0.6).filled(),
+                ))
+                .map_err(pe)?,
+            Mark::Line(c) => side
+                .draw(&PathElement::new(
+                    vec![(x, y), (x + 18, y)],
+                    c.stroke_width(2),
+                ))
+                .map_err(pe)?,
+            Mark::Ref(k) => {
+                let (dash, gap) = k.dash();
+                let mut x0 = x;
+                while x0 < x + 18 {
+                    let x1 = (x0 + dash as i32).min(x + 18);
+                    side.draw(&PathElement::new(
+                        vec![(x0, y), (x1, y)],
+                        k.colour().stroke_width(2),
+                    ))
+                    .map_err(pe)?;
+                    x0 = x1 + gap as i32;
+                }
+            }
+        }
+        side.draw(&Text::new(label.clone(), (x + 26, y - 8), font.clone()))
+            .map_err(pe)?;
+    }
+    Ok(main)
+}
+
+fn ref_legend(lines: &[RefLine]) -> Legend {
+    let mut out: Legend = Vec::new();
+    for l in lines {
+        if l.y.is_finite() && !out.iter().any(|(s, _)| s == &l.label) {
+            out.push((l.label.clone(), Mark::Ref(l.kind)));
+        }
+    }
+    out
 }
 
 /// A horizontal reference line, over the whole plot or over one category.
@@ -343,14 +437,32 @@ fn with_unit_free(categories: &[String], x: f64) -> String {
     }
 }
 
+impl BoxFigure {
+    fn legend(&self) -> Legend {
+        let mut l: Legend = Vec::new();
+        if self.groups.len() > 1 {
+            for (g, name) in self.groups.iter().enumerate() {
+                l.push((name.clone(), Mark::Swatch(colour(g))));
+            }
+        }
+        l.extend(ref_legend(&self.lines));
+        l
+    }
+}
+
 impl Figure for BoxFigure {
     fn size(&self) -> (u32, u32) {
         let n = self.categories.len() * self.groups.len().max(1);
-        ((260 + 42 * n as u32).clamp(640, 1500), 520)
+        let by_labels = self.categories.len() as u32 * (label_chars(&self.categories) * 8 + 12);
+        (
+            (260 + (42 * n as u32).max(by_labels)).clamp(560, 1600) + legend_width(&self.legend()),
+            520,
+        )
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         let area = titled(root, &self.title, &self.subtitle)?;
+        let area = with_legend(area, &self.legend())?;
         let nc = self.categories.len().max(1);
         let ng = self.groups.len().max(1);
         let stats: Vec<Vec<_>> = self
@@ -392,7 +504,7 @@ impl Figure for BoxFigure {
             .map_err(pe)?;
         let slot = 0.8 / ng as f64;
         let hw = slot * 0.38;
-        let top = ax.hi - (ax.hi - ax.lo) * 0.03;
+        let top = ax.hi - (ax.hi - ax.lo) * 0.06;
         for g in 0..ng {
             let col = if ng == 1 { colour(0) } else { colour(g) };
             let mut rects = Vec::new();
@@ -448,12 +560,7 @@ impl Figure for BoxFigure {
                     infs.push((x, b.infinite));
                 }
             }
-            let anno = chart.draw_series(rects).map_err(pe)?;
-            if ng > 1 {
-                anno.label(self.groups[g].clone()).legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], col.mix(0.6).filled())
-                });
-            }
+            chart.draw_series(rects).map_err(pe)?;
             chart.draw_series(paths).map_err(pe)?;
             chart.draw_series(meds).map_err(pe)?;
             chart.draw_series(dots).map_err(pe)?;
@@ -471,23 +578,13 @@ impl Figure for BoxFigure {
                 chart
                     .draw_series(std::iter::once(Text::new(
                         format!("{k}×∞"),
-                        (x, top - (ax.hi - ax.lo) * 0.012),
+                        (x, top + (ax.hi - ax.lo) * 0.02),
                         style.clone(),
                     )))
                     .map_err(pe)?;
             }
         }
         draw_ref_lines(&mut chart, &self.lines, &ax, nc)?;
-        if ng > 1 || !self.lines.is_empty() {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(RGBColor(160, 160, 160))
-                .label_font((FONT, 13))
-                .draw()
-                .map_err(pe)?;
-        }
         Ok(())
     }
 }
@@ -500,7 +597,6 @@ fn draw_ref_lines<DB: DrawingBackend>(
     ax: &ValueAxis,
     nc: usize,
 ) -> Result<()> {
-    let mut labelled: Vec<String> = Vec::new();
     for l in lines {
         if !l.y.is_finite() || (ax.log && l.y <= 0.0) {
             continue;
@@ -513,23 +609,10 @@ fn draw_ref_lines<DB: DrawingBackend>(
         let col = l.kind.colour();
         let style = col.stroke_width(2);
         let pts = vec![(x0, y), (x1, y)];
-        let anno = match l.kind {
-            LineKind::LowerBound => chart
-                .draw_series(DashedLineSeries::new(pts, 8, 5, style))
-                .map_err(pe)?,
-            LineKind::Random => chart
-                .draw_series(DashedLineSeries::new(pts, 14, 6, style))
-                .map_err(pe)?,
-            LineKind::Reference => chart
-                .draw_series(DashedLineSeries::new(pts, 3, 4, style))
-                .map_err(pe)?,
-        };
-        if !labelled.contains(&l.label) {
-            labelled.push(l.label.clone());
-            anno.label(l.label.clone()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2))
-            });
-        }
+        let (dash, gap) = l.kind.dash();
+        chart
+            .draw_series(DashedLineSeries::new(pts, dash, gap, style))
+            .map_err(pe)?;
     }
     Ok(())
 }
@@ -683,13 +766,24 @@ pub struct BandFigure {
     pub series: Vec<(String, Vec<f64>, Vec<Vec<f64>>)>,
 }
 
+impl BandFigure {
+    fn legend(&self) -> Legend {
+        self.series
+            .iter()
+            .enumerate()
+            .map(|(i, (l, _, _))| (l.clone(), Mark::Line(colour(i))))
+            .collect()
+    }
+}
+
 impl Figure for BandFigure {
     fn size(&self) -> (u32, u32) {
-        (860, 520)
+        (760 + legend_width(&self.legend()), 520)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         let area = titled(root, &self.title, &self.subtitle)?;
+        let area = with_legend(area, &self.legend())?;
         let mut qs: Vec<(String, Vec<TimedQuartiles>)> = Vec::new();
         let mut tmax: f64 = 1.0;
         let mut ymax: f64 = 0.0;
@@ -729,7 +823,7 @@ impl Figure for BandFigure {
             .axis_desc_style((FONT, 15))
             .draw()
             .map_err(pe)?;
-        for (i, (label, pts)) in qs.iter().enumerate() {
+        for (i, (_, pts)) in qs.iter().enumerate() {
             if pts.is_empty() {
                 continue;
             }
@@ -744,20 +838,8 @@ impl Figure for BandFigure {
                     pts.iter().map(|(t, q)| (*t, q[1])),
                     col.stroke_width(2),
                 ))
-                .map_err(pe)?
-                .label(label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 16, y)], col.stroke_width(2))
-                });
+                .map_err(pe)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(160, 160, 160))
-            .label_font((FONT, 13))
-            .draw()
-            .map_err(pe)?;
         Ok(())
     }
 }
@@ -775,14 +857,32 @@ pub struct BarFigure {
     pub lines: Vec<RefLine>,
 }
 
+impl BarFigure {
+    fn legend(&self) -> Legend {
+        let mut l: Legend = self
+            .groups
+            .iter()
+            .enumerate()
+            .map(|(g, n)| (n.clone(), Mark::Swatch(colour(g))))
+            .collect();
+        l.extend(ref_legend(&self.lines));
+        l
+    }
+}
+
 impl Figure for BarFigure {
     fn size(&self) -> (u32, u32) {
         let n = self.categories.len() * self.groups.len().max(1);
-        ((260 + 40 * n as u32).clamp(640, 1400), 520)
+        let by_labels = self.categories.len() as u32 * (label_chars(&self.categories) * 8 + 12);
+        (
+            (260 + (40 * n as u32).max(by_labels)).clamp(560, 1600) + legend_width(&self.legend()),
+            520,
+        )
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         let area = titled(root, &self.title, &self.subtitle)?;
+        let area = with_legend(area, &self.legend())?;
         let nc = self.categories.len().max(1);
         let ng = self.groups.len().max(1);
         let q: Vec<Vec<Option<[f64; 3]>>> = self
@@ -856,13 +956,7 @@ impl Figure for BarFigure {
                     ));
                 }
             }
-            chart
-                .draw_series(bars)
-                .map_err(pe)?
-                .label(self.groups.get(g).cloned().unwrap_or_default())
-                .legend(move |(x, y)| {
-                    Rectangle::new([(x, y - 5), (x + 14, y + 5)], col.mix(0.75).filled())
-                });
+            chart.draw_series(bars).map_err(pe)?;
             chart.draw_series(errs).map_err(pe)?;
             let style = TextStyle::from((FONT, 12).into_font())
                 .pos(Pos::new(HPos::Center, VPos::Bottom))
@@ -876,14 +970,6 @@ impl Figure for BarFigure {
                 .map_err(pe)?;
         }
         draw_ref_lines(&mut chart, &self.lines, &ax, nc)?;
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(160, 160, 160))
-            .label_font((FONT, 13))
-            .draw()
-            .map_err(pe)?;
         Ok(())
     }
 }

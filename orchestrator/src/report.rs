@@ -692,7 +692,11 @@ fn block_report(
                 let mut lines = Vec::new();
                 for col in &dmin_metrics {
                     lines.extend(refs.lines(col, x.as_ref(), &ag).into_iter().map(|mut l| {
-                        l.label = format!("{}: {}", metric_label(col).0, l.label);
+                        l.label = format!(
+                            "{}: {}",
+                            metric_label(col).0.trim_end_matches(" (s)"),
+                            l.label
+                        );
                         l
                     }));
                 }
