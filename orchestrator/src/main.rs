@@ -19,7 +19,8 @@ use clap::{Parser, Subcommand};
     version,
     about = "Run the self-guided foraging swarm: in-process (sim) or as a process fleet",
     long_about = "Run the self-guided foraging swarm of Adams (TU Delft, 2021).\n\n\
-        `sim` runs the fast in-process engine. Every command reads a TOML configuration \
+        `sim` runs the fast in-process engine; `sweep`, `report` and `render` run and draw \
+        the thesis's experiments (see EXPERIMENTS.md). `sim` reads a TOML configuration \
         (see configs/) whose keys can be overridden with --set dotted.key=value.\n\
         Logs go to stderr; set RUST_LOG=debug for more."
 )]

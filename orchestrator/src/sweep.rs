@@ -48,7 +48,8 @@ pub struct SweepArgs {
     /// Only these world models (comma-separated, e.g. particle); default: the study's.
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     pub models: Vec<String>,
-    /// Delete the results directory's runs.csv first and recompute everything.
+    /// Delete the results directory's runs.csv, sweep.json and kept per-run files first and
+    /// recompute everything.
     #[arg(long)]
     pub fresh: bool,
     /// Build and check every job, print the plan, run nothing.
@@ -541,10 +542,18 @@ pub fn run(args: SweepArgs) -> Result<()> {
             stale.push(r);
         }
     }
+    // A job is done when its row is there and, if the study keeps its files, they are too
+    // (so adding `keep` to a study re-runs just the jobs whose files are wanted).
+    let keeps = |j: &Job| {
+        !study.file.keep.is_empty() && study.file.keep_runs.is_none_or(|k| j.seed_index < k)
+    };
     let todo: Vec<&Job> = selected
         .iter()
         .map(|&i| &study.jobs[i])
-        .filter(|j| !done.contains_key(&j.key))
+        .filter(|j| {
+            !done.contains_key(&j.key)
+                || (keeps(j) && !run_dir(&out, &study, j).join("config.toml").exists())
+        })
         .collect();
     let already = selected.len() - todo.len();
     let blocks = study.blocks.len();
@@ -611,8 +620,11 @@ pub fn run(args: SweepArgs) -> Result<()> {
     write_atomic(&runs_path, &final_text(&header, &study, &done, &others)?)?;
 
     let commit = code_commit();
-    if commit.ends_with("+dirty") {
-        eprintln!("warning: the code differs from commit {commit}; rows are marked `+dirty`");
+    if let Some(head) = commit.strip_suffix("+dirty") {
+        eprintln!(
+            "warning: the code, configs or studies differ from commit {head}; rows are marked \
+             `+dirty`"
+        );
     }
     let entropy_steps = study
         .file

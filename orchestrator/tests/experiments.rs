@@ -151,6 +151,19 @@ fn csv_rows(text: &str) -> Vec<Vec<String>> {
         .collect()
 }
 
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let p = e.path();
+        let q = to.join(e.file_name());
+        if p.is_dir() {
+            copy_dir(&p, &q);
+        } else {
+            std::fs::copy(&p, &q).unwrap();
+        }
+    }
+}
+
 fn walk(d: &Path) -> Vec<PathBuf> {
     let mut out = Vec::new();
     if let Ok(rd) = std::fs::read_dir(d) {
@@ -177,7 +190,7 @@ fn an_interrupted_sweep_resumes_and_runs_only_the_missing_jobs() {
 
     // Cut the file in the middle of a line, as a kill during a write would.
     let part = d.join("part");
-    std::fs::create_dir_all(&part).unwrap();
+    copy_dir(&full.join("runs"), &part.join("runs"));
     std::fs::write(part.join("runs.csv"), &whole[..whole.len() / 2]).unwrap();
     let kept = String::from_utf8_lossy(&whole[..whole.len() / 2])
         .matches('\n')
@@ -200,6 +213,18 @@ fn an_interrupted_sweep_resumes_and_runs_only_the_missing_jobs() {
     // A complete file: nothing runs again.
     let log = sweep(&study, &part, &[]);
     assert!(log.contains("0 to run"), "{log}");
+    // A kept run whose files went missing is run again, and its row does not change.
+    let kept_dirs: Vec<PathBuf> = walk(&part.join("runs"))
+        .into_iter()
+        .filter(|p| p.ends_with("config.toml"))
+        .collect();
+    std::fs::remove_dir_all(kept_dirs[0].parent().unwrap()).unwrap();
+    let log = sweep(&study, &part, &[]);
+    assert!(log.contains("1 to run"), "{log}");
+    assert_eq!(
+        data_lines(&part.join("runs.csv")),
+        data_lines(&full.join("runs.csv"))
+    );
 
     // --runs 1 on a fresh directory, then the full study: only the remaining seeds run.
     let quick = d.join("quick");
