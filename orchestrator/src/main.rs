@@ -2,9 +2,16 @@
 //!
 //! * `orchestrator sim CONFIG` — the in-process engine (one or many seeds).
 //! * `orchestrator run CONFIG` — the process fleet over iceoryx2.
+//! * `orchestrator sweep STUDY`, `report DIR`, `render RUN` — the experiments (EXPERIMENTS.md).
 
+mod plot;
+mod render;
+mod report;
 mod run_cmd;
 mod sim_cmd;
+mod stats;
+mod study;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 
@@ -14,7 +21,8 @@ use clap::{Parser, Subcommand};
     version,
     about = "Run the self-guided foraging swarm: in-process (sim) or as a process fleet",
     long_about = "Run the self-guided foraging swarm of Adams (TU Delft, 2021).\n\n\
-        `sim` runs the fast in-process engine. Every command reads a TOML configuration \
+        `sim` runs the fast in-process engine; `sweep`, `report` and `render` run and draw \
+        the thesis's experiments (see EXPERIMENTS.md). `sim` reads a TOML configuration \
         (see configs/) whose keys can be overridden with --set dotted.key=value.\n\
         Logs go to stderr; set RUST_LOG=debug for more."
 )]
@@ -30,6 +38,12 @@ enum Cmd {
     /// Run the process fleet (one world-server + one process per robot over iceoryx2) and
     /// print the same summary.
     Run(run_cmd::RunArgs),
+    /// Run a study file (experiments/*.toml) into results/<study>/runs.csv, resumably.
+    Sweep(sweep::SweepArgs),
+    /// Draw a study's figures (SVG, PNG) and report.md from its results directory.
+    Report(report::ReportArgs),
+    /// Draw a run's trace (trace.csv + config.toml) as a PNG snapshot and/or a GIF.
+    Render(render::RenderArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -43,6 +57,9 @@ fn main() -> std::process::ExitCode {
     let result = match cli.cmd {
         Cmd::Sim(a) => sim_cmd::run(a),
         Cmd::Run(a) => run_cmd::run(a),
+        Cmd::Sweep(a) => sweep::run(a),
+        Cmd::Report(a) => report::run(a),
+        Cmd::Render(a) => render::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
