@@ -117,7 +117,7 @@ impl Default for Elisa3Params {
             ir_table: SPEC_IR_TABLE.to_vec(),
             sensor_noise: true,
             trigger_threshold: 50.0,
-            formation_spacing: 0.07,
+            formation_spacing: 0.06,
             friction: 0.3,
             restitution: 0.0,
             solver_iterations: 4,
