@@ -434,3 +434,95 @@ fn malformed_uplinks_are_rejected_and_counted() {
     assert_eq!(c["dead_agents"], 0, "{c}");
     assert_clean(&out);
 }
+
+#[test]
+fn realtime_fleet_runs_barrier_free_at_the_requested_speed() {
+    // 30 agents on their own τ timers, 120 s at 20× real time (6 s of wall time)
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tmp("realtime");
+    let st = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric.toml",
+            "--agents",
+            "30",
+            "--clock",
+            "realtime",
+            "--speed",
+            "20",
+            "--duration",
+            "120",
+            "--trace-every",
+            "10",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let s = &v[0];
+    assert_eq!(s["duration_s"], 120.0, "{s}");
+    assert!(s["beacons_final"].as_u64().unwrap() > 0, "{s}");
+    assert_eq!(s["counters"]["dead_agents"], 0, "{s}");
+    let fleet: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("fleet.json")).unwrap()).unwrap();
+    let rtf = fleet["realtime_factor"].as_f64().unwrap();
+    assert!(
+        (rtf - 20.0).abs() <= 0.2 * 20.0,
+        "real-time factor {rtf}: {fleet}"
+    );
+    assert_eq!(fleet["clock"], "realtime");
+    assert!(
+        fleet["realtime"]["uplinks"].as_u64().unwrap() > 1000,
+        "{fleet}"
+    );
+    assert!(fleet["downlink_overflow"].is_u64(), "{fleet}");
+    // agents moved: some agent's position at the end differs from where it was released
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let rows: Vec<Vec<String>> = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    let pos = |t: &str, a: &str| {
+        rows.iter()
+            .find(|r| r[0] == t && r[1] == a)
+            .map(|r| (r[3].clone(), r[4].clone()))
+    };
+    let moved = (1..30)
+        .filter(|a| {
+            let a = a.to_string();
+            pos("20", &a).is_some() && pos("20", &a) != pos("120", &a)
+        })
+        .count();
+    assert!(moved > 0, "no agent moved between t = 20 s and t = 120 s");
+    assert!(rows.iter().any(|r| r[0] == "120"), "no trace at the end");
+    assert_clean(&out);
+}
+
+#[test]
+fn realtime_is_refused_for_the_elisa3_world() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let st = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric-elisa3.toml",
+            "--agents",
+            "5",
+            "--clock",
+            "realtime",
+            "--duration",
+            "5",
+        ])
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(err.contains("elisa3") && err.contains("realtime"), "{err}");
+}

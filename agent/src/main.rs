@@ -10,7 +10,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
 use swarm_agent::{
-    initial_state, Agent, BeaconAction, ControllerParams, ForagerAction, State, Trip,
+    initial_state, Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg,
+    State, Trip,
 };
 use swarm_protocol::{
     flags, kind, phase, AgentTransport, DownlinkFrame, RunId, TransportOptions, UplinkFrame,
@@ -41,9 +42,29 @@ struct Args {
     /// Parent of the per-run iceoryx2 directory (default: the transport's, on tmpfs).
     #[arg(long)]
     iox_root: Option<PathBuf>,
+    /// lockstep (answer each phase frame) or realtime (own τ timer on a receive buffer).
+    #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+    clock: Clock,
+    /// Realtime clock: simulated seconds per wall second (the timer is τ/speed wall s).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
 }
 
-fn load(path: &PathBuf) -> Result<(ControllerParams, u64)> {
+#[derive(Clone, Copy, Debug, clap::ValueEnum, PartialEq, Eq)]
+enum Clock {
+    Lockstep,
+    Realtime,
+}
+
+/// What the agent reads from the run's configuration.
+struct Setup {
+    params: ControllerParams,
+    seed: u64,
+    tau: f64,
+    n_buf: Option<u32>,
+}
+
+fn load(path: &PathBuf) -> Result<Setup> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let table: toml::Table = text
@@ -61,7 +82,22 @@ fn load(path: &PathBuf) -> Result<(ControllerParams, u64)> {
         .and_then(|r| r.get("seed"))
         .and_then(|s| s.as_integer())
         .unwrap_or(1) as u64;
-    Ok((params, seed))
+    let tau = table
+        .get("run")
+        .and_then(|r| r.get("tau"))
+        .and_then(|t| t.as_float())
+        .unwrap_or(1.0);
+    let n_buf = table
+        .get("radio")
+        .and_then(|r| r.get("n_buf"))
+        .and_then(|n| n.as_integer())
+        .and_then(|n| u32::try_from(n).ok());
+    Ok(Setup {
+        params,
+        seed,
+        tau,
+        n_buf,
+    })
 }
 
 fn alive(pid: u32) -> bool {
@@ -156,7 +192,8 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
-    let (params, seed) = load(&args.config)?;
+    let setup = load(&args.config)?;
+    let (params, seed) = (setup.params.clone(), setup.seed);
     let run = RunId::new(&args.run).context("run id")?;
     let mut opts = TransportOptions::default();
     if let Some(root) = &args.iox_root {
@@ -164,6 +201,9 @@ fn run(args: Args) -> Result<()> {
     }
     let mut link = AgentTransport::open(&run, args.id, opts)
         .with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
+    if args.clock == Clock::Realtime {
+        return run_realtime(&args, &setup, &mut link);
+    }
     let mut agent: Option<Agent> = None;
     let mut frame = DownlinkFrame::default();
     let mut last_check = Instant::now();
@@ -206,6 +246,176 @@ fn run(args: Args) -> Result<()> {
         }
         if !link.send_and_notify(&up)? {
             bail!("the world-server no longer listens");
+        }
+    }
+}
+
+/// Realtime mode's receive buffer: what arrived since the last step.
+#[derive(Default)]
+struct Inbox {
+    compass: f64,
+    region: u8,
+    beacons: Vec<BeaconMsg>,
+    foragers: Vec<ForagerMsg>,
+    /// Forager messages a beacon did not take because its buffer held n_buf already.
+    ignored: u64,
+}
+
+impl Inbox {
+    fn take(&mut self, f: &DownlinkFrame, is_beacon: bool, n_buf: Option<u32>) {
+        self.compass = f.header.compass;
+        self.region = f.header.region;
+        self.beacons.extend(f.beacons.iter().map(beacon_from_wire));
+        if !is_beacon {
+            return;
+        }
+        for m in f.foragers.iter().filter_map(forager_from_wire) {
+            if n_buf.is_none_or(|c| self.foragers.len() < c as usize) {
+                self.foragers.push(m);
+            } else {
+                self.ignored += 1;
+            }
+        }
+    }
+}
+
+/// One realtime step from the receive buffer: the same controller calls as lockstep, one
+/// uplink (`phase::ASYNC`, `run_step` = the agent's own step counter).
+fn realtime_step(a: &mut Agent, p: &ControllerParams, inbox: &Inbox, k: u64) -> UplinkFrame {
+    let region = region_from_wire(inbox.region);
+    let mut up = UplinkFrame::new(k, phase::ASYNC, kind::NONE);
+    match a.state() {
+        State::Forager(_) => {
+            if a.after_move(inbox.compass, region).is_some() {
+                up.flags |= flags::TRIP | flags::STATE_SWITCHED;
+                up.kind = kind::TRIP;
+            }
+            match a.forager_act(p, &inbox.beacons, region) {
+                Some(ForagerAction::BecameBeacon) => {
+                    up.kind = kind::BECAME_BEACON;
+                    up.flags |= flags::STATE_SWITCHED;
+                }
+                Some(ForagerAction::Move {
+                    broadcast,
+                    velocity,
+                }) => {
+                    up.kind = kind::FORAGER_MOVED;
+                    up.velocity = vec_to_wire(velocity);
+                    up.forager = forager_to_wire(&broadcast);
+                    up.flags |= flags::FORAGER_BROADCAST;
+                }
+                None => {}
+            }
+        }
+        State::Beacon => {
+            if let Some(BeaconAction {
+                velocity,
+                became_forager,
+            }) = a.beacon_update(p, &inbox.foragers, &inbox.beacons)
+            {
+                up.kind = if became_forager.is_some() {
+                    up.flags |= flags::STATE_SWITCHED;
+                    kind::BEACON_BECAME_FORAGER
+                } else if velocity.is_some() {
+                    kind::BEACON_MOVES
+                } else {
+                    kind::BEACON_STAYS
+                };
+                if let Some(v) = velocity {
+                    up.velocity = vec_to_wire(v);
+                }
+            }
+        }
+    }
+    snapshot_into(&mut up, a);
+    if a.state() == State::Beacon {
+        up.flags |= flags::BEACON_BROADCAST;
+    }
+    up
+}
+
+/// Realtime mode: the agent steps on its own timer of τ/speed wall seconds (first step one
+/// period plus a per-agent phase offset within τ after its first frame, so it has listened
+/// for a whole period) and drains every frame between steps.
+fn run_realtime(args: &Args, s: &Setup, link: &mut AgentTransport) -> Result<()> {
+    let period = Duration::from_secs_f64((s.tau / args.speed.max(1e-6)).max(1e-4));
+    let offset = {
+        let u = swarm_agent::seeding::mix64(
+            s.seed ^ (args.id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        // a full period of listening first, then a phase within τ of its own
+        period + period.mul_f64((u >> 11) as f64 / (1u64 << 53) as f64)
+    };
+    let mut agent: Option<Agent> = None;
+    let mut inbox = Inbox::default();
+    let mut frame = DownlinkFrame::default();
+    let mut next: Option<Instant> = None;
+    let mut k = 0u64;
+    let mut last_check = Instant::now();
+    loop {
+        let now = Instant::now();
+        let wait = next
+            .map(|t| t.saturating_duration_since(now))
+            .unwrap_or(Duration::from_millis(200))
+            .min(Duration::from_millis(200));
+        let got = link.wait_frame_into(&mut frame, wait)?;
+        if last_check.elapsed() > Duration::from_millis(500) || (!got && next.is_none()) {
+            last_check = Instant::now();
+            if let Some(pid) = args.world_pid {
+                if !alive(pid) {
+                    tracing::warn!(agent = args.id, "world-server is gone; exiting");
+                    return Ok(());
+                }
+            }
+        }
+        if got {
+            if frame.header.shutdown() {
+                tracing::info!(
+                    agent = args.id,
+                    steps = k,
+                    ignored = inbox.ignored,
+                    "shutdown"
+                );
+                return Ok(());
+            }
+            if frame.header.phase == phase::ASYNC {
+                let a = agent.get_or_insert_with(|| {
+                    Agent::new(
+                        s.seed,
+                        args.id as u64,
+                        initial_state(args.id as u64, &s.params),
+                        frame.header.compass,
+                    )
+                });
+                next.get_or_insert_with(|| Instant::now() + offset);
+                inbox.take(&frame, a.state().is_beacon(), s.n_buf);
+            }
+        }
+        let (Some(a), Some(t)) = (agent.as_mut(), next) else {
+            continue;
+        };
+        let now = Instant::now();
+        if now < t {
+            continue;
+        }
+        let mut up = realtime_step(a, &s.params, &inbox, k);
+        if args.misbehave && k.is_multiple_of(2) {
+            up.velocity = [f64::NAN, 0.0];
+        }
+        inbox.beacons.clear();
+        inbox.foragers.clear();
+        k += 1;
+        // keep the schedule; after a stall (a pause) start again from now
+        let mut n = t + period;
+        if n <= now {
+            n = now + period;
+        }
+        next = Some(n);
+        if !link.send_and_notify(&up)? {
+            tracing::debug!(
+                agent = args.id,
+                "uplink not taken (world queue full or gone)"
+            );
         }
     }
 }

@@ -16,7 +16,8 @@ use tokio::process::{Child, Command};
 pub enum ClockArg {
     /// SPEC section 3's phases as barriers: the same run as `sim`, byte for byte.
     Lockstep,
-    /// Steps paced on wall time × --speed; an agent late for a phase misses it.
+    /// No barriers: every agent steps on its own τ/--speed timer from its receive buffer;
+    /// the world ticks at τ/4 on wall time × --speed.
     Realtime,
 }
 
@@ -24,7 +25,7 @@ pub enum ClockArg {
 pub struct RunArgs {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// lockstep (deterministic) or realtime (paced on the wall clock).
+    /// lockstep (deterministic) or realtime (asynchronous, on the wall clock).
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
     pub clock: ClockArg,
     /// Realtime clock: simulated seconds per wall second.
@@ -157,6 +158,7 @@ fn spawn_agent(
     config: &Path,
     world_pid: u32,
     misbehave: bool,
+    realtime: Option<f64>,
 ) -> Result<Child> {
     let mut cmd = Command::new(bin);
     cmd.args([
@@ -172,10 +174,18 @@ fn spawn_agent(
     if misbehave {
         cmd.arg("--misbehave");
     }
+    if let Some(speed) = realtime {
+        cmd.args(["--clock", "realtime", "--speed", &speed.to_string()]);
+    }
     cmd.stdin(Stdio::null())
         .kill_on_drop(true)
         .spawn()
         .with_context(|| format!("spawning agent {id}"))
+}
+
+/// `Some(speed)` when the agents run their own timers (`--clock realtime`).
+fn realtime_speed(args: &RunArgs) -> Option<f64> {
+    (args.clock == ClockArg::Realtime).then_some(args.speed)
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
@@ -188,6 +198,17 @@ pub fn run(args: RunArgs) -> Result<()> {
 
 async fn run_async(args: RunArgs) -> Result<()> {
     let cfg = args.common.load_config()?;
+    if args.clock == ClockArg::Realtime
+        && cfg.world.model == swarm_world::config::WorldModel::Elisa3
+    {
+        bail!(
+            "--clock realtime is not supported with world.model = \"elisa3\" \
+             (the Elisa-3 world runs only in lockstep); use --clock lockstep"
+        );
+    }
+    if args.clock == ClockArg::Realtime && !(args.speed.is_finite() && args.speed > 0.0) {
+        bail!("--speed must be a positive number, got {}", args.speed);
+    }
     let (agent_bin, world_bin) = fleet_binaries()?;
     let run = RunId::generate();
     let dir = std::env::temp_dir().join(format!("swarm-run-{}", run.as_str()));
@@ -320,6 +341,7 @@ async fn supervise(
             config,
             world_pid,
             args.misbehave == Some(id),
+            realtime_speed(args),
         )?));
     }
     let pids: Vec<String> = fleet
@@ -385,7 +407,15 @@ async fn supervise(
                 let due: Vec<usize> = respawns.iter().filter(|(t, _)| *t <= now).map(|(_, i)| *i).collect();
                 respawns.retain(|(t, _)| *t > now);
                 for i in due {
-                    fleet.agents[i] = Some(spawn_agent(agent_bin, run, i, config, world_pid, false)?);
+                    fleet.agents[i] = Some(spawn_agent(
+                        agent_bin,
+                        run,
+                        i,
+                        config,
+                        world_pid,
+                        false,
+                        realtime_speed(args),
+                    )?);
                     tracing::info!(agent = i, "respawned");
                 }
             }

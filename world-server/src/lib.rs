@@ -13,5 +13,6 @@ pub mod host;
 pub mod lockstep;
 pub mod output;
 pub mod radio;
+pub mod realtime;
 pub mod sim;
 pub mod world;

@@ -165,6 +165,9 @@ pub struct Counters {
     pub dead_agents: u64,
     /// Process fleet: dead agents that came back (a respawned process, memory lost).
     pub respawned_agents: u64,
+    /// Realtime fleet: downlink frames an agent's full queue (or a gone agent) did not take.
+    #[serde(default)]
+    pub downlink_overflow: u64,
 }
 
 /// Above this many agents in a phase, the world side of the phase runs on all cores.
@@ -330,6 +333,56 @@ impl Lockstep {
 
     pub fn is_released(&self, i: usize) -> bool {
         self.released[i]
+    }
+
+    /// Realtime driver: release agent `i` (and make it active in the world).
+    pub fn release(&mut self, i: usize) {
+        if !self.released[i] {
+            self.released[i] = true;
+            self.world.set_active(i, true);
+        }
+    }
+
+    /// Agents released per control step.
+    pub fn release_per_step(&self) -> u32 {
+        self.release_per_step
+    }
+
+    /// Realtime driver: the same pause failures as [`Lockstep::step`] at control step
+    /// `self.step`: re-enables agents whose pause ends now and pauses n_off new ones.
+    pub fn apply_failures(&mut self, host: &mut dyn AgentHost) {
+        let k = self.step;
+        if self.off_steps == 0 || k == 0 {
+            return;
+        }
+        for i in 0..self.snaps.len() {
+            if self.disabled_until[i] == k {
+                host.set_disabled(i as u32, false);
+                self.world.set_active(i, true);
+            }
+        }
+        if k.is_multiple_of(self.off_steps) {
+            let mut pool: Vec<u32> = (0..self.snaps.len() as u32)
+                .filter(|&i| self.released[i as usize] && self.disabled_until[i as usize] <= k)
+                .collect();
+            let mut rng = rng_for(self.seed, Stream::Failures, k, 0);
+            pool.shuffle(&mut rng);
+            for &i in pool.iter().take(self.n_off as usize) {
+                self.disabled_until[i as usize] = k + self.off_steps;
+                host.set_disabled(i, true);
+                self.world.set_active(i as usize, false);
+            }
+        }
+    }
+
+    /// Trace every K steps (0 = none).
+    pub fn trace_every(&self) -> u64 {
+        self.trace_every
+    }
+
+    /// Append a trace snapshot of every released agent at `self.time()`.
+    pub fn snapshot_trace(&mut self) {
+        self.record_trace();
     }
 
     /// Releases, failures, and the first trace snapshot.

@@ -7,16 +7,16 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use swarm_protocol::{Limits, RunId, TransportOptions, WorldTransport};
-use swarm_world::config::Config;
+use swarm_world::config::{Config, WorldModel};
 use swarm_world::fleet::FleetHost;
 use swarm_world::lockstep::{AgentSnapshot, Lockstep};
-use swarm_world::{output, sim};
+use swarm_world::{output, realtime, sim};
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
 enum Clock {
     /// SPEC section 3's phases as barriers: the same run as `orchestrator sim`.
     Lockstep,
-    /// No barriers: the world advances on wall time × speed.
+    /// No barriers: agents step on their own timers, the world ticks at τ/4 on wall time × speed.
     Realtime,
 }
 
@@ -115,6 +115,12 @@ fn main() -> std::process::ExitCode {
 
 fn run(args: Args) -> Result<()> {
     let cfg = Config::load(&args.config, &[])?;
+    if args.clock == Clock::Realtime && cfg.world.model == WorldModel::Elisa3 {
+        bail!(
+            "--clock realtime is not supported with world.model = \"elisa3\" \
+             (the Elisa-3 world runs only in lockstep); use --clock lockstep"
+        );
+    }
     let n = cfg.swarm.agents as usize;
     let run = RunId::new(&args.run).context("run id")?;
     let mut opts = TransportOptions::default();
@@ -146,6 +152,7 @@ fn run(args: Args) -> Result<()> {
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
     let t0 = Instant::now();
     let mut interrupted = false;
+    let mut rt_stats: Option<realtime::RealtimeStats> = None;
     match args.clock {
         Clock::Lockstep => {
             while ls.step < ls.steps {
@@ -158,24 +165,15 @@ fn run(args: Args) -> Result<()> {
             }
         }
         Clock::Realtime => {
-            // Paced lockstep: each control step starts when wall time × speed reaches it; an
-            // agent that is late misses its phase. (A barrier-free mode is future work.)
-            let speed = args.speed.max(1e-6);
-            while ls.step < ls.steps {
-                if STOP.load(Ordering::SeqCst) {
-                    interrupted = true;
-                    break;
-                }
-                let due = Duration::from_secs_f64(ls.time() / speed);
-                if let Some(wait) = due.checked_sub(t0.elapsed()) {
-                    std::thread::sleep(wait);
-                }
-                ls.step(&mut host);
-                host.poll_respawns();
-            }
+            // Barrier-free: agents step on their own τ timers, the world ticks at τ/4.
+            let st = realtime::run(&mut ls, &mut host, args.speed, &STOP);
+            interrupted = st.interrupted;
+            rt_stats = Some(st);
         }
     }
-    let wall = t0.elapsed().as_secs_f64();
+    let wall = rt_stats
+        .map(|s| s.wall_s)
+        .unwrap_or_else(|| t0.elapsed().as_secs_f64());
     let mut summary = sim::summarise(&cfg, &ls);
     let hc = host.counters;
     summary.counters.rejected_messages = hc.rejected_messages;
@@ -199,6 +197,18 @@ fn run(args: Args) -> Result<()> {
             "startup_s": startup.as_secs_f64(),
             "realtime_factor": ls.time() / wall.max(1e-12),
             "interrupted": interrupted,
+            "clock": format!("{:?}", args.clock).to_lowercase(),
+            "speed_requested": (args.clock == Clock::Realtime).then_some(args.speed),
+            "downlink_overflow": ls.counters.downlink_overflow,
+            "realtime": rt_stats.map(|s| serde_json::json!({
+                "world_ticks": s.world_ticks,
+                "late_ticks": s.late_ticks,
+                "uplinks": s.uplinks,
+                "broadcasts": s.broadcasts,
+                "deliveries": s.deliveries,
+                "frames_sent": s.frames_sent,
+                "downlink_overflow": s.downlink_overflow,
+            })),
             "transport": format!("{:?}", host.link.stats()),
         })
         .to_string(),
