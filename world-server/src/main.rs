@@ -208,6 +208,7 @@ fn run(args: Args) -> Result<()> {
                 "deliveries": s.deliveries,
                 "frames_sent": s.frames_sent,
                 "downlink_overflow": s.downlink_overflow,
+                "revived": s.revived,
             })),
             "transport": format!("{:?}", host.link.stats()),
         })

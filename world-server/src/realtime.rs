@@ -24,8 +24,11 @@ use swarm_protocol::{
 
 /// World ticks per control step τ.
 pub const TICKS_PER_STEP: u64 = 4;
-/// An agent without an uplink for this many τ (simulated) counts as dead.
+/// An agent without an uplink for this many τ (simulated) counts as dead...
 pub const DEAD_AFTER_STEPS: f64 = 3.0;
+/// ...and for at least this many wall seconds (at high speed an overloaded machine is late,
+/// not dead).
+pub const DEAD_AFTER_WALL_S: f64 = 1.0;
 
 /// Figures of a realtime run (for `fleet.json`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -42,6 +45,8 @@ pub struct RealtimeStats {
     /// Wall seconds of the paced loop.
     pub wall_s: f64,
     pub interrupted: bool,
+    /// Agents counted dead that sent a valid uplink later (late, not dead): taken back.
+    pub revived: u64,
 }
 
 fn snapshot(up: &UplinkFrame) -> Option<AgentSnapshot> {
@@ -95,6 +100,7 @@ pub fn run(
 
     let t0 = Instant::now();
     let tick_wall = dt / speed;
+    let dead_after = (DEAD_AFTER_STEPS * tau).max(DEAD_AFTER_WALL_S * speed);
     for j in 0..total_ticks {
         if stop.load(Ordering::SeqCst) {
             st.interrupted = true;
@@ -167,8 +173,13 @@ pub fn run(
                     }
                     continue;
                 }
-                if !alive[i] || up.phase != phase::ASYNC || !ls.is_released(i) {
+                if up.phase != phase::ASYNC || !ls.is_released(i) {
                     continue;
+                }
+                if !alive[i] {
+                    alive[i] = true;
+                    st.revived += 1;
+                    tracing::info!(agent = i, "an agent counted dead answered again");
                 }
                 let Some(snap) = snapshot(&up) else {
                     host.counters.rejected_messages += 1;
@@ -303,7 +314,7 @@ pub fn run(
 
         // ---- death: no uplink for 3 τ ----
         for i in 0..n {
-            if alive[i] && ls.is_active(i) && t - last_heard[i] > DEAD_AFTER_STEPS * tau + 1e-9 {
+            if alive[i] && ls.is_active(i) && t - last_heard[i] > dead_after + 1e-9 {
                 alive[i] = false;
                 forager_vel[i] = None;
                 beacon_vel[i] = None;
