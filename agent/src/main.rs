@@ -114,6 +114,48 @@ fn snapshot_into(up: &mut UplinkFrame, a: &Agent) {
     up.beacon.v = [vec_to_wire(v[0]), vec_to_wire(v[1])];
 }
 
+/// Encode a forager's phase-B decision into its uplink.
+fn put_forager_action(up: &mut UplinkFrame, act: Option<ForagerAction>) {
+    match act {
+        Some(ForagerAction::BecameBeacon) => {
+            up.kind = kind::BECAME_BEACON;
+            up.flags |= flags::STATE_SWITCHED;
+        }
+        Some(ForagerAction::Move {
+            broadcast,
+            velocity,
+        }) => {
+            up.kind = kind::FORAGER_MOVED;
+            up.velocity = vec_to_wire(velocity);
+            up.forager = forager_to_wire(&broadcast);
+            up.flags |= flags::FORAGER_BROADCAST;
+        }
+        None => {}
+    }
+}
+
+/// Encode a beacon's phase-C decision into its uplink.
+fn put_beacon_action(up: &mut UplinkFrame, act: Option<BeaconAction>) {
+    let Some(BeaconAction {
+        velocity,
+        became_forager,
+    }) = act
+    else {
+        return;
+    };
+    up.kind = if became_forager.is_some() {
+        up.flags |= flags::STATE_SWITCHED;
+        kind::BEACON_BECAME_FORAGER
+    } else if velocity.is_some() {
+        kind::BEACON_MOVES
+    } else {
+        kind::BEACON_STAYS
+    };
+    if let Some(v) = velocity {
+        up.velocity = vec_to_wire(v);
+    }
+}
+
 /// Answer one frame.
 fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkFrame {
     let h = &f.header;
@@ -122,22 +164,7 @@ fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkF
     match h.phase {
         phase::FORAGER_ACT => {
             let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
-            match agent.forager_act(p, &beacons, region) {
-                Some(ForagerAction::BecameBeacon) => {
-                    up.kind = kind::BECAME_BEACON;
-                    up.flags |= flags::STATE_SWITCHED;
-                }
-                Some(ForagerAction::Move {
-                    broadcast,
-                    velocity,
-                }) => {
-                    up.kind = kind::FORAGER_MOVED;
-                    up.velocity = vec_to_wire(velocity);
-                    up.forager = forager_to_wire(&broadcast);
-                    up.flags |= flags::FORAGER_BROADCAST;
-                }
-                None => {}
-            }
+            put_forager_action(&mut up, agent.forager_act(p, &beacons, region));
         }
         phase::POST_MOVE => {
             if let Some(Trip { .. }) = agent.after_move(h.compass, region) {
@@ -148,23 +175,7 @@ fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkF
         phase::BEACON_UPDATE => {
             let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
             let foragers: Vec<_> = f.foragers.iter().filter_map(forager_from_wire).collect();
-            if let Some(BeaconAction {
-                velocity,
-                became_forager,
-            }) = agent.beacon_update(p, &foragers, &beacons)
-            {
-                up.kind = if became_forager.is_some() {
-                    up.flags |= flags::STATE_SWITCHED;
-                    kind::BEACON_BECAME_FORAGER
-                } else if velocity.is_some() {
-                    kind::BEACON_MOVES
-                } else {
-                    kind::BEACON_STAYS
-                };
-                if let Some(v) = velocity {
-                    up.velocity = vec_to_wire(v);
-                }
-            }
+            put_beacon_action(&mut up, agent.beacon_update(p, &foragers, &beacons));
         }
         _ => {}
     }
@@ -290,41 +301,10 @@ fn realtime_step(a: &mut Agent, p: &ControllerParams, inbox: &Inbox, k: u64) -> 
                 up.flags |= flags::TRIP | flags::STATE_SWITCHED;
                 up.kind = kind::TRIP;
             }
-            match a.forager_act(p, &inbox.beacons, region) {
-                Some(ForagerAction::BecameBeacon) => {
-                    up.kind = kind::BECAME_BEACON;
-                    up.flags |= flags::STATE_SWITCHED;
-                }
-                Some(ForagerAction::Move {
-                    broadcast,
-                    velocity,
-                }) => {
-                    up.kind = kind::FORAGER_MOVED;
-                    up.velocity = vec_to_wire(velocity);
-                    up.forager = forager_to_wire(&broadcast);
-                    up.flags |= flags::FORAGER_BROADCAST;
-                }
-                None => {}
-            }
+            put_forager_action(&mut up, a.forager_act(p, &inbox.beacons, region));
         }
         State::Beacon => {
-            if let Some(BeaconAction {
-                velocity,
-                became_forager,
-            }) = a.beacon_update(p, &inbox.foragers, &inbox.beacons)
-            {
-                up.kind = if became_forager.is_some() {
-                    up.flags |= flags::STATE_SWITCHED;
-                    kind::BEACON_BECAME_FORAGER
-                } else if velocity.is_some() {
-                    kind::BEACON_MOVES
-                } else {
-                    kind::BEACON_STAYS
-                };
-                if let Some(v) = velocity {
-                    up.velocity = vec_to_wire(v);
-                }
-            }
+            put_beacon_action(&mut up, a.beacon_update(p, &inbox.foragers, &inbox.beacons));
         }
     }
     snapshot_into(&mut up, a);

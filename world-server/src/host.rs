@@ -34,6 +34,37 @@ fn pick(agents: &mut [Agent], ids: impl Iterator<Item = u32>) -> Vec<&mut Agent>
     out
 }
 
+/// Answer one request per agent with `f` (in parallel for large rounds) into `out`, each
+/// reply carrying the agent's snapshot afterwards.
+fn answer<Q, T, F>(
+    agents: &mut [Agent],
+    reqs: &[Q],
+    id: impl Fn(&Q) -> u32,
+    f: F,
+    out: &mut Vec<Reply<T>>,
+) where
+    Q: Sync,
+    T: Send,
+    F: Fn(&Q, &mut Agent) -> Option<T> + Sync + Send,
+{
+    let mut picked = pick(agents, reqs.iter().map(id));
+    let g = |(r, a): (&Q, &mut &mut Agent)| {
+        let res = f(r, a);
+        Reply {
+            out: res,
+            snap: Some(AgentSnapshot::of(a)),
+        }
+    };
+    if reqs.len() >= PARALLEL_FROM {
+        reqs.par_iter()
+            .zip(picked.par_iter_mut())
+            .map(g)
+            .collect_into_vec(out);
+    } else {
+        out.extend(reqs.iter().zip(picked.iter_mut()).map(g));
+    }
+}
+
 impl AgentHost for InProcessHost {
     fn forager_round(
         &mut self,
@@ -43,22 +74,10 @@ impl AgentHost for InProcessHost {
         out: &mut Vec<Reply<ForagerAction>>,
     ) {
         let p = &self.params;
-        let mut agents = pick(&mut self.agents, reqs.iter().map(|r| r.id));
-        let f = |(r, a): (&ForagerReq, &mut &mut Agent)| {
-            let act = a.forager_act(p, &heard[r.heard.0 as usize..r.heard.1 as usize], r.region);
-            Reply {
-                out: act,
-                snap: Some(AgentSnapshot::of(a)),
-            }
+        let f = |r: &ForagerReq, a: &mut Agent| {
+            a.forager_act(p, &heard[r.heard.0 as usize..r.heard.1 as usize], r.region)
         };
-        if reqs.len() >= PARALLEL_FROM {
-            reqs.par_iter()
-                .zip(agents.par_iter_mut())
-                .map(f)
-                .collect_into_vec(out);
-        } else {
-            out.extend(reqs.iter().zip(agents.iter_mut()).map(f));
-        }
+        answer(&mut self.agents, reqs, |r| r.id, f, out);
     }
 
     fn beacon_round(
@@ -72,43 +91,15 @@ impl AgentHost for InProcessHost {
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
         let p = &self.params;
-        {
-            let mut agents = pick(&mut self.agents, post.iter().map(|r| r.id));
-            let f = |(r, a): (&PostMoveReq, &mut &mut Agent)| {
-                let trip = a.after_move(r.compass, r.region);
-                Reply {
-                    out: Some(trip),
-                    snap: Some(AgentSnapshot::of(a)),
-                }
-            };
-            if post.len() >= PARALLEL_FROM {
-                post.par_iter()
-                    .zip(agents.par_iter_mut())
-                    .map(f)
-                    .collect_into_vec(post_out);
-            } else {
-                post_out.extend(post.iter().zip(agents.iter_mut()).map(f));
-            }
-        }
-        let mut agents = pick(&mut self.agents, reqs.iter().map(|r| r.id));
-        let f = |(r, a): (&BeaconReq, &mut &mut Agent)| {
-            let act = a.beacon_update(
+        let after = |r: &PostMoveReq, a: &mut Agent| Some(a.after_move(r.compass, r.region));
+        answer(&mut self.agents, post, |r| r.id, after, post_out);
+        let update = |r: &BeaconReq, a: &mut Agent| {
+            a.beacon_update(
                 p,
                 &heard_f[r.foragers.0 as usize..r.foragers.1 as usize],
                 &heard_b[r.beacons.0 as usize..r.beacons.1 as usize],
-            );
-            Reply {
-                out: act,
-                snap: Some(AgentSnapshot::of(a)),
-            }
+            )
         };
-        if reqs.len() >= PARALLEL_FROM {
-            reqs.par_iter()
-                .zip(agents.par_iter_mut())
-                .map(f)
-                .collect_into_vec(out);
-        } else {
-            out.extend(reqs.iter().zip(agents.iter_mut()).map(f));
-        }
+        answer(&mut self.agents, reqs, |r| r.id, update, out);
     }
 }
