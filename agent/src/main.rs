@@ -8,6 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use swarm_agent::reflex::{command_of, Reflex, ReflexParams};
 use swarm_agent::wire::*;
 use swarm_agent::{
     initial_state, Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg,
@@ -59,6 +60,8 @@ enum Clock {
 /// What the agent reads from the run's configuration.
 struct Setup {
     params: ControllerParams,
+    /// The robot side of the Elisa-3 world (motor frames).
+    reflex: ReflexParams,
     seed: u64,
     tau: f64,
     n_buf: Option<u32>,
@@ -92,7 +95,22 @@ fn load(path: &PathBuf) -> Result<Setup> {
         .and_then(|r| r.get("n_buf"))
         .and_then(|n| n.as_integer())
         .and_then(|n| u32::try_from(n).ok());
+    let e = table.get("elisa3");
+    let num = |key: &str, default: f64| {
+        e.and_then(|t| t.get(key))
+            .and_then(|v| v.as_float())
+            .unwrap_or(default)
+    };
+    let d = ReflexParams::default();
+    let reflex = ReflexParams::for_robot(
+        params.v0,
+        num("physics_dt", d.dt),
+        num("wheel_track", d.wheel_track),
+        num("max_wheel_speed", d.max_wheel_speed),
+        num("trigger_threshold", d.trigger_threshold),
+    );
     Ok(Setup {
+        reflex,
         params,
         seed,
         tau,
@@ -156,17 +174,35 @@ fn put_beacon_action(up: &mut UplinkFrame, act: Option<BeaconAction>) {
     }
 }
 
+/// The robot side: its motor loop and the command (heading, speed) it drives, set by the
+/// controller's own decisions (a mover's new velocity, a moving beacon's step).
+struct Robot {
+    reflex: Reflex,
+    command: (f64, f64),
+}
+
 /// Answer one frame.
-fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkFrame {
+fn handle(
+    agent: &mut Agent,
+    robot: &mut Robot,
+    p: &ControllerParams,
+    f: &DownlinkFrame,
+) -> UplinkFrame {
     let h = &f.header;
     let region = region_from_wire(h.region);
     let mut up = UplinkFrame::new(h.run_step, h.phase, kind::NONE);
     match h.phase {
         phase::FORAGER_ACT => {
             let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
-            put_forager_action(&mut up, agent.forager_act(p, &beacons, region));
+            let act = agent.forager_act(p, &beacons, region);
+            robot.command = match act {
+                Some(ForagerAction::Move { velocity, .. }) => command_of(velocity.x, velocity.y),
+                _ => (0.0, 0.0),
+            };
+            put_forager_action(&mut up, act);
         }
         phase::POST_MOVE => {
+            robot.command = (0.0, 0.0);
             if let Some(Trip { .. }) = agent.after_move(h.compass, region) {
                 up.kind = kind::TRIP;
                 up.flags |= flags::TRIP | flags::STATE_SWITCHED;
@@ -175,7 +211,16 @@ fn handle(agent: &mut Agent, p: &ControllerParams, f: &DownlinkFrame) -> UplinkF
         phase::BEACON_UPDATE => {
             let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
             let foragers: Vec<_> = f.foragers.iter().filter_map(forager_from_wire).collect();
-            put_beacon_action(&mut up, agent.beacon_update(p, &foragers, &beacons));
+            let act = agent.beacon_update(p, &foragers, &beacons);
+            robot.command = match act.and_then(|a| a.velocity) {
+                Some(v) => command_of(v.x, v.y),
+                None => (0.0, 0.0),
+            };
+            put_beacon_action(&mut up, act);
+        }
+        phase::MOTOR => {
+            let (heading, speed) = robot.command;
+            up.velocity = robot.reflex.tick_at(heading, h.compass, &h.ir, speed);
         }
         _ => {}
     }
@@ -216,6 +261,10 @@ fn run(args: Args) -> Result<()> {
         return run_realtime(&args, &setup, &mut link);
     }
     let mut agent: Option<Agent> = None;
+    let mut robot = Robot {
+        reflex: Reflex::new(setup.reflex.clone()),
+        command: (0.0, 0.0),
+    };
     let mut frame = DownlinkFrame::default();
     let mut last_check = Instant::now();
     loop {
@@ -247,7 +296,7 @@ fn run(args: Args) -> Result<()> {
                 frame.header.compass,
             )
         });
-        let mut up = handle(a, &params, &frame);
+        let mut up = handle(a, &mut robot, &params, &frame);
         if args.misbehave {
             if frame.header.run_step % 2 == 0 {
                 up.velocity = [f64::NAN, 0.0];

@@ -44,6 +44,17 @@ use std::f64::consts::{FRAC_PI_2, PI};
 
 use crate::controller::wrap_angle;
 
+/// The motor command (heading, speed) of a velocity the controller chose: what the robot
+/// side drives until the controller decides again.
+pub fn command_of(vx: f64, vy: f64) -> (f64, f64) {
+    let speed = (vx * vx + vy * vy).sqrt();
+    if speed.is_finite() && speed > 0.0 {
+        (vy.atan2(vx), speed)
+    } else {
+        (0.0, 0.0)
+    }
+}
+
 /// Parameters of the motor loop. Angles in radians, speeds in m/s, times in s.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -87,6 +98,19 @@ impl Default for ReflexParams {
 }
 
 impl ReflexParams {
+    /// The motor loop of a robot driving at `v0` (m/s), ticking every `dt` s, with wheel
+    /// track `track` (m), wheels ≤ `max_wheel` m/s and IR trigger `trigger`.
+    pub fn for_robot(v0: f64, dt: f64, track: f64, max_wheel: f64, trigger: f64) -> ReflexParams {
+        ReflexParams {
+            v0,
+            dt,
+            wheel_track: track,
+            max_wheel_speed: max_wheel,
+            trigger_threshold: trigger,
+            ..ReflexParams::default()
+        }
+    }
+
     /// Every rule broken as (key, rule), in a fixed order; empty when valid.
     pub fn validate(&self) -> Vec<(&'static str, String)> {
         let mut e = Vec::new();

@@ -41,8 +41,10 @@ pub mod phase {
     pub const ASYNC: u8 = 4;
     /// After phase B's move: a forager's compass and region flags (it may switch state).
     pub const POST_MOVE: u8 = 5;
+    /// A motor tick of a world with bodies: compass and IR readings in, wheel speeds out.
+    pub const MOTOR: u8 = 6;
     /// Highest known value.
-    pub const MAX: u8 = POST_MOVE;
+    pub const MAX: u8 = MOTOR;
 }
 
 /// `UplinkFrame::kind`: what the agent did in this step/phase. Extensible: add constants at
@@ -381,12 +383,14 @@ impl HeardWire {
 /// `WorldTransport::publish_to`; whatever the caller puts there is overwritten.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("swarm/DownlinkHeader/v1")]
+#[type_name("swarm/DownlinkHeader/v2")]
 pub struct DownlinkHeader {
     /// Control step counter k.
     pub run_step: u64,
     /// Per-agent downlink sequence number, starting at 0 (set by the transport).
     pub seq: u64,
+    /// IR proximity readings ps0…ps7 (motor ticks of the Elisa-3 world; else zero).
+    pub ir: [f64; 8],
     /// Compass: the agent's heading α (rad).
     pub compass: f64,
     /// Heard beacon broadcasts in the payload (they come first).
@@ -682,7 +686,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<HeardWire>(), 56);
         assert_eq!(std::mem::size_of::<BeaconWire>(), 48);
         assert_eq!(std::mem::size_of::<ForagerWire>(), 40);
-        assert_eq!(std::mem::size_of::<DownlinkHeader>(), 40);
+        assert_eq!(std::mem::size_of::<DownlinkHeader>(), 104);
         assert_eq!(std::mem::size_of::<UplinkFrame>(), 136);
     }
 }

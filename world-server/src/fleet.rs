@@ -330,6 +330,27 @@ impl AgentHost for FleetHost {
         }
     }
 
+    /// A motor tick: each robot gets its compass and IR readings and answers wheel speeds
+    /// from its own motor loop (a missing or rejected answer stands the robot still).
+    fn motor_round(&mut self, tick: u64, reqs: &[crate::world::MotorReq], out: &mut Vec<[f64; 2]>) {
+        for r in reqs {
+            let mut h = Self::header(tick, phase::MOTOR, r.compass, 0);
+            h.ir = r.ir;
+            self.send(r.id, &h, &[], &[]);
+        }
+        let ids: Vec<u32> = reqs.iter().map(|r| r.id).collect();
+        self.collect(tick, &[phase::MOTOR], &ids);
+        out.clear();
+        for r in reqs {
+            out.push(
+                self.answers[r.id as usize]
+                    .take()
+                    .map(|up| up.velocity)
+                    .unwrap_or([0.0, 0.0]),
+            );
+        }
+    }
+
     fn set_disabled(&mut self, id: u32, disabled: bool) {
         if let Some(Some(pid)) = self.pids.get(id as usize) {
             let sig = if disabled {

@@ -2,8 +2,11 @@
 //! (in parallel for large swarms; every agent owns its generator, so the result does not
 //! depend on the thread count).
 
+use crate::config::Config;
 use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, ForagerReq, PostMoveReq, Reply};
+use crate::world::MotorReq;
 use rayon::prelude::*;
+use swarm_agent::reflex::{command_of, Reflex};
 use swarm_agent::{
     Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg, Trip,
 };
@@ -14,6 +17,23 @@ const PARALLEL_FROM: usize = 4096;
 pub struct InProcessHost {
     pub params: ControllerParams,
     pub agents: Vec<Agent>,
+    /// The robot side of worlds with bodies: each agent's motor loop and its command
+    /// (heading, speed), set by the agent's own decisions.
+    reflex: Vec<Reflex>,
+    target: Vec<(f64, f64)>,
+}
+
+impl InProcessHost {
+    pub fn new(cfg: &Config, agents: Vec<Agent>) -> InProcessHost {
+        let rp = crate::elisa3::reflex_params(cfg);
+        let n = agents.len();
+        InProcessHost {
+            params: cfg.controller.clone(),
+            agents,
+            reflex: (0..n).map(|_| Reflex::new(rp.clone())).collect(),
+            target: vec![(0.0, 0.0); n],
+        }
+    }
 }
 
 /// Mutable references to `agents[id]` for increasing, unique `ids`.
@@ -78,6 +98,21 @@ impl AgentHost for InProcessHost {
             a.forager_act(p, &heard[r.heard.0 as usize..r.heard.1 as usize], r.region)
         };
         answer(&mut self.agents, reqs, |r| r.id, f, out);
+        for (r, rep) in reqs.iter().zip(out.iter()) {
+            self.target[r.id as usize] = match rep.out {
+                Some(ForagerAction::Move { velocity, .. }) => command_of(velocity.x, velocity.y),
+                _ => (0.0, 0.0),
+            };
+        }
+    }
+
+    fn motor_round(&mut self, _tick: u64, reqs: &[MotorReq], out: &mut Vec<[f64; 2]>) {
+        out.clear();
+        for r in reqs {
+            let i = r.id as usize;
+            let (heading, speed) = self.target[i];
+            out.push(self.reflex[i].tick_at(heading, r.compass, &r.ir, speed));
+        }
     }
 
     fn beacon_round(
@@ -101,5 +136,14 @@ impl AgentHost for InProcessHost {
             )
         };
         answer(&mut self.agents, reqs, |r| r.id, update, out);
+        for r in post {
+            self.target[r.id as usize] = (0.0, 0.0);
+        }
+        for (r, rep) in reqs.iter().zip(out.iter()) {
+            self.target[r.id as usize] = match rep.out.and_then(|a| a.velocity) {
+                Some(v) => command_of(v.x, v.y),
+                None => (0.0, 0.0),
+            };
+        }
     }
 }

@@ -101,6 +101,17 @@ pub trait AgentHost {
     );
     /// Failure injection: agent `id` is disabled (`true`) or enabled again.
     fn set_disabled(&mut self, _id: u32, _disabled: bool) {}
+    /// A motor tick (worlds with bodies): wheel speeds `[left, right]` per request, in
+    /// order. Hosts without a robot side answer standing still.
+    fn motor_round(
+        &mut self,
+        _tick: u64,
+        reqs: &[crate::world::MotorReq],
+        out: &mut Vec<[f64; 2]>,
+    ) {
+        out.clear();
+        out.resize(reqs.len(), [0.0, 0.0]);
+    }
 }
 
 /// Start positions and headings (the world places the robots): the first beacon at the nest
@@ -518,7 +529,12 @@ impl Lockstep {
                 }
             }
         }
-        self.world.move_foragers(&self.moves, self.tau);
+        {
+            let mut motor = |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| {
+                host.motor_round(t, r, o)
+            };
+            self.world.move_foragers(&self.moves, self.tau, &mut motor);
+        }
 
         // ---- Phase C: beacons hear foragers (sent before the move) and beacons ----
         self.post.clear();

@@ -128,8 +128,13 @@ fn run(args: Args) -> Result<()> {
         opts.root_base = root.clone();
     }
     let c = &cfg.controller;
+    // commanded velocities, and with bodies also wheel-speed pairs [left, right]
+    let mut max_speed = c.v0.max(2.0 * c.vb0);
+    if cfg.world.model == swarm_world::config::WorldModel::Elisa3 {
+        max_speed = max_speed.max(cfg.elisa3.max_wheel_speed * std::f64::consts::SQRT_2);
+    }
     opts.limits = Some(Limits {
-        max_speed: c.v0.max(2.0 * c.vb0) * (1.0 + 1e-6),
+        max_speed: max_speed * (1.0 + 1e-6),
         max_weight: 1e6,
     });
     let t_start = Instant::now();

@@ -284,7 +284,10 @@ pub fn run(
                 }
             }
         }
-        ls.world.move_foragers(&moves, dt);
+        ls.world.move_foragers(&moves, dt, &mut |_, r, o| {
+            o.clear();
+            o.resize(r.len(), [0.0, 0.0]);
+        });
 
         // ---- downlinks: one ASYNC frame per released, enabled, live agent ----
         for &r in &receivers {

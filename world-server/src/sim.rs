@@ -79,7 +79,6 @@ pub fn build_world(cfg: &Config) -> Result<Box<dyn World>, crate::elisa3::Elisa3
             &cfg.geometry(),
             cfg.swarm.agents as usize,
             &cfg.elisa3,
-            cfg.controller.v0,
             cfg.run.tau,
             cfg.run.seed,
         )?),
@@ -120,10 +119,7 @@ pub fn try_run(
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start(cfg)?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
-    let mut host = InProcessHost {
-        params: cfg.controller.clone(),
-        agents,
-    };
+    let mut host = InProcessHost::new(cfg, agents);
     let mut ls = Lockstep::new(cfg, world, snaps, trace_every);
     ls.run(&mut host, progress);
     let mut summary = summarise(cfg, &ls);

@@ -5,6 +5,17 @@ use crate::geometry::{Geometry, MoveResult};
 use rayon::prelude::*;
 use swarm_agent::{Region, Vec2};
 
+/// One robot's motor-tick input: its compass and IR readings (worlds with bodies).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotorReq {
+    pub id: u32,
+    pub compass: f64,
+    pub ir: [f64; 8],
+}
+
+/// A motor round, answered by the agents' robot side: `(tick, requests, wheel speeds out)`.
+pub type MotorFn<'a> = dyn FnMut(u64, &[MotorReq], &mut Vec<[f64; 2]>) + 'a;
+
 /// A world model: it owns positions and headings; agents never read them.
 pub trait World: Send + Sync {
     fn geometry(&self) -> &Geometry;
@@ -18,8 +29,10 @@ pub trait World: Send + Sync {
     fn region(&self, i: usize) -> Region {
         self.geometry().region(self.position(i))
     }
-    /// Phase B: move each `(agent, velocity)` for `tau`; every other agent stands still.
-    fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64);
+    /// Phase B: move each `(agent, velocity)` for `tau`; every other agent stands still. A
+    /// world with bodies instead runs its physics for `tau`, asking the robots' motor loops
+    /// (`motor`) for wheel speeds every tick.
+    fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64, motor: &mut MotorFn);
     /// Phase C: a moving beacon's step; returns false (and does not move) when blocked.
     fn move_beacon(&mut self, i: usize, velocity: Vec2, tau: f64) -> bool;
     /// Agent `i` is released and enabled (`true`) or not yet released / disabled: a world
@@ -56,7 +69,7 @@ impl World for ParticleWorld {
     fn compass(&self, i: usize) -> f64 {
         self.heading[i]
     }
-    fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64) {
+    fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64, _motor: &mut MotorFn) {
         let geo = &self.geo;
         let pos = &self.pos;
         let step = |&(i, v): &(u32, Vec2)| geo.mirror_move(pos[i as usize], v * tau);

@@ -18,7 +18,7 @@ mod params;
 mod triangulate;
 mod world;
 
-pub use model::Elisa3Model;
+pub use model::{reflex_params, Elisa3Model};
 pub use params::{Elisa3Params, IrPoint, IR_MAX, SPEC_IR_TABLE};
 pub use world::Elisa3World;
 

@@ -1,25 +1,34 @@
 //! The Elisa-3 world as a [`World`] for the lockstep driver: a control step of τ is τ/dt
-//! physics ticks; every tick each robot's IR readings go through its motor loop
-//! ([`swarm_agent::reflex`]: turn on the spot to the commanded heading, drive straight,
-//! Algorithm 6), whose wheel speeds drive the rapier bodies.
-//!
-//! Where the reflex runs: the robot side of the contract is the agent crate's `Reflex`. In
-//! this model the world calls it for every robot at the physics rate (in-process and in the
-//! world-server alike), so both hosts give the same run; a hardware gateway would run it on
-//! the robot.
+//! physics ticks. Every tick each enabled robot's compass and IR readings go to its robot
+//! side — the motor loop of `swarm_agent::reflex` (turn on the spot to the commanded heading,
+//! drive straight, Algorithm 6), run by the agent host: in the agent's own process in the
+//! fleet, in the in-process host otherwise — and the wheel speeds it answers drive the
+//! rapier bodies. The world never learns a robot's commanded heading, only its wheels.
 
 use super::{Elisa3Error, Elisa3Params, Elisa3World};
+use crate::config::Config;
 use crate::geometry::Geometry;
-use crate::world::World;
-use swarm_agent::reflex::{Reflex, ReflexParams};
+use crate::world::{MotorFn, MotorReq, World};
+use swarm_agent::reflex::ReflexParams;
 use swarm_agent::{Region, Vec2};
+
+/// The robot-side motor-loop parameters of a configuration (used by every host).
+pub fn reflex_params(cfg: &Config) -> ReflexParams {
+    let e = &cfg.elisa3;
+    ReflexParams::for_robot(
+        cfg.controller.v0,
+        e.physics_dt,
+        e.wheel_track,
+        e.max_wheel_speed,
+        e.trigger_threshold,
+    )
+}
 
 pub struct Elisa3Model {
     world: Elisa3World,
-    reflex: Vec<Reflex>,
-    /// This interval's command of each robot: (heading, speed); speed 0 = stand.
-    command: Vec<(f64, f64)>,
     ir: Vec<[f64; 8]>,
+    reqs: Vec<MotorReq>,
+    wheels: Vec<[f64; 2]>,
     ticks_per_step: u64,
     tick: u64,
 }
@@ -30,7 +39,6 @@ impl Elisa3Model {
         geo: &Geometry,
         n: usize,
         params: &Elisa3Params,
-        v0: f64,
         tau: f64,
         seed: u64,
     ) -> Result<Self, Elisa3Error> {
@@ -38,43 +46,14 @@ impl Elisa3Model {
         for i in 0..n {
             world.set_enabled(i, false);
         }
-        let rp = ReflexParams {
-            v0,
-            wheel_track: params.wheel_track,
-            max_wheel_speed: params.max_wheel_speed,
-            dt: params.physics_dt,
-            trigger_threshold: params.trigger_threshold,
-            ..ReflexParams::default()
-        };
         Ok(Elisa3Model {
             world,
-            reflex: (0..n).map(|_| Reflex::new(rp.clone())).collect(),
-            command: vec![(0.0, 0.0); n],
             ir: Vec::with_capacity(n),
+            reqs: Vec::with_capacity(n),
+            wheels: Vec::with_capacity(n),
             ticks_per_step: (tau / params.physics_dt).round().max(1.0) as u64,
             tick: 0,
         })
-    }
-
-    /// Run one control interval of physics with the current commands.
-    fn advance(&mut self) {
-        let n = self.world.len();
-        for _ in 0..self.ticks_per_step {
-            self.world.read_ir_all(self.tick, &mut self.ir);
-            for i in 0..n {
-                if !self.world.is_enabled(i) {
-                    continue;
-                }
-                let (heading, speed) = self.command[i];
-                let w = self.reflex[i].tick_at(heading, self.world.compass(i), &self.ir[i], speed);
-                self.world.set_wheels(i, w[0], w[1]);
-            }
-            self.world.step();
-            self.tick += 1;
-        }
-        for c in &mut self.command {
-            *c = (0.0, 0.0);
-        }
     }
 }
 
@@ -94,26 +73,35 @@ impl World for Elisa3Model {
     fn region(&self, i: usize) -> Region {
         self.world.region(i)
     }
-    /// Phase B: the movers drive their commanded heading (the beacons their moving-beacon
-    /// command of the previous phase C) for τ; everyone else stands.
-    fn move_foragers(&mut self, moves: &[(u32, Vec2)], _tau: f64) {
-        for &(i, v) in moves {
-            let speed = v.norm();
-            if speed.is_finite() && speed > 0.0 {
-                self.command[i as usize] = (v.y.atan2(v.x), speed);
+    /// Phase B: τ of physics; the robots drive what their motor loops command (the movers
+    /// their new headings, moving beacons their phase-C command of the previous step).
+    fn move_foragers(&mut self, _moves: &[(u32, Vec2)], _tau: f64, motor: &mut MotorFn) {
+        let n = self.world.len();
+        for _ in 0..self.ticks_per_step {
+            self.world.read_ir_all(self.tick, &mut self.ir);
+            self.reqs.clear();
+            for i in 0..n {
+                if self.world.is_enabled(i) {
+                    self.reqs.push(MotorReq {
+                        id: i as u32,
+                        compass: self.world.compass(i),
+                        ir: self.ir[i],
+                    });
+                }
             }
+            motor(self.tick, &self.reqs, &mut self.wheels);
+            for (r, w) in self.reqs.iter().zip(self.wheels.iter()) {
+                self.world.set_wheels(r.id as usize, w[0], w[1]);
+            }
+            self.world.step();
+            self.tick += 1;
         }
-        self.advance();
     }
-    /// Phase C: a moving beacon's command is driven during the next interval (the body and its
-    /// reflex decide whether it is blocked).
-    fn move_beacon(&mut self, i: usize, velocity: Vec2, _tau: f64) -> bool {
+    /// Phase C: a moving beacon's command is kept by its robot side and driven during the
+    /// next interval; the body (and its reflex) decide whether it gets anywhere.
+    fn move_beacon(&mut self, _i: usize, velocity: Vec2, _tau: f64) -> bool {
         let speed = velocity.norm();
-        if !(speed.is_finite() && speed > 0.0) {
-            return false;
-        }
-        self.command[i] = (velocity.y.atan2(velocity.x), speed);
-        true
+        speed.is_finite() && speed > 0.0
     }
     fn set_active(&mut self, i: usize, active: bool) {
         self.world.set_enabled(i, active);
