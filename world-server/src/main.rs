@@ -184,7 +184,6 @@ fn run(args: Args) -> Result<()> {
     summary.counters.rejected_messages = hc.rejected_messages;
     summary.counters.dead_agents = hc.dead_agents;
     summary.counters.respawned_agents = hc.respawned_agents;
-    summary.counters.missed_deadlines = ls.counters.missed_deadlines;
     summary.timing = sim::Timing {
         wall_time_s: wall,
         agent_steps_per_s: n as f64 * ls.step as f64 / wall.max(1e-12),
