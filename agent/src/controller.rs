@@ -238,6 +238,10 @@ impl Agent {
         if !self.state.is_beacon() {
             return None;
         }
+        // 3.16 compares phase-A quantities on both sides: the sum this beacon broadcast
+        // (before this update) with the sums the others broadcast, so of two beacons that
+        // hear each other at most one leaves (the larger stays; equal sums: both stay).
+        let broadcast_sum = self.w[0] + self.w[1];
         equations::beacon_update(
             &mut self.w,
             &mut self.v,
@@ -255,7 +259,7 @@ impl Agent {
         }
         let own = self.w[0] + self.w[1];
         let starved = p.switching && own < p.eta_w && foragers.is_empty();
-        let outranked = p.moving_beacons && beacons.iter().any(|b| b.weight_sum() > own);
+        let outranked = p.moving_beacons && beacons.iter().any(|b| b.weight_sum() > broadcast_sum);
         let became_forager = (starved || outranked).then(|| self.become_forager());
         Some(BeaconAction {
             velocity,

@@ -15,6 +15,8 @@
 //! * [`params`] — the controller parameters (Table 5.1) and their validation.
 //! * [`seeding`] — deterministic derivation of independent random streams.
 //! * [`reflex`] — the Elisa-3 motor loop: turn, drive, Algorithm 6 collision avoidance.
+//! * [`step`] — one agent step (either clock): input, decisions, snapshot.
+//! * [`setup`] — what an agent process needs from the run's validated configuration.
 
 pub mod controller;
 pub mod equations;
@@ -22,6 +24,8 @@ pub mod messages;
 pub mod params;
 pub mod reflex;
 pub mod seeding;
+pub mod setup;
+pub mod step;
 #[cfg(feature = "process")]
 pub mod wire;
 

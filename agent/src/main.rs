@@ -8,14 +8,13 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use swarm_agent::reflex::{command_of, Reflex, ReflexParams};
+use swarm_agent::reflex::Reflex;
+use swarm_agent::setup::AgentSetup;
+use swarm_agent::step::{step, Input, Output};
 use swarm_agent::wire::*;
-use swarm_agent::{
-    initial_state, Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg,
-    State, Trip,
-};
+use swarm_agent::{initial_state, Agent, BeaconMsg, ControllerParams, ForagerMsg};
 use swarm_protocol::{
-    flags, kind, phase, AgentTransport, DownlinkFrame, RunId, TransportOptions, UplinkFrame,
+    kind, phase, AgentTransport, DownlinkFrame, RunId, TransportOptions, UplinkFrame,
 };
 
 #[derive(Parser, Debug)]
@@ -31,7 +30,8 @@ struct Args {
     /// This robot's index (0..N).
     #[arg(long)]
     id: usize,
-    /// The run's resolved configuration (TOML); [controller] and run.seed are read.
+    /// The agent setup (JSON) the orchestrator derived from the run's validated
+    /// configuration (`swarm_world::config::Config::agent_setup`).
     #[arg(long)]
     config: PathBuf,
     /// Process id of the world-server: the agent exits within 2 s once it is gone.
@@ -57,65 +57,15 @@ enum Clock {
     Realtime,
 }
 
-/// What the agent reads from the run's configuration.
-struct Setup {
-    params: ControllerParams,
-    /// The robot side of the Elisa-3 world (motor frames).
-    reflex: ReflexParams,
-    seed: u64,
-    tau: f64,
-    n_buf: Option<u32>,
-}
-
-fn load(path: &PathBuf) -> Result<Setup> {
+fn load(path: &PathBuf) -> Result<AgentSetup> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table = text
-        .parse()
-        .with_context(|| format!("parsing {}", path.display()))?;
-    let params: ControllerParams = match table.get("controller") {
-        Some(v) => v
-            .clone()
-            .try_into()
-            .with_context(|| format!("{}: [controller]", path.display()))?,
-        None => ControllerParams::default(),
-    };
-    let seed = table
-        .get("run")
-        .and_then(|r| r.get("seed"))
-        .and_then(|s| s.as_integer())
-        .unwrap_or(1) as u64;
-    let tau = table
-        .get("run")
-        .and_then(|r| r.get("tau"))
-        .and_then(|t| t.as_float())
-        .unwrap_or(1.0);
-    let n_buf = table
-        .get("radio")
-        .and_then(|r| r.get("n_buf"))
-        .and_then(|n| n.as_integer())
-        .and_then(|n| u32::try_from(n).ok());
-    let e = table.get("elisa3");
-    let num = |key: &str, default: f64| {
-        e.and_then(|t| t.get(key))
-            .and_then(|v| v.as_float())
-            .unwrap_or(default)
-    };
-    let d = ReflexParams::default();
-    let reflex = ReflexParams::for_robot(
-        params.v0,
-        num("physics_dt", d.dt),
-        num("wheel_track", d.wheel_track),
-        num("max_wheel_speed", d.max_wheel_speed),
-        num("trigger_threshold", d.trigger_threshold),
-    );
-    Ok(Setup {
-        reflex,
-        params,
-        seed,
-        tau,
-        n_buf,
-    })
+    let setup: AgentSetup = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an agent setup", path.display()))?;
+    if let Some(e) = setup.controller.validate().first() {
+        bail!("{}: controller: {e}", path.display());
+    }
+    Ok(setup)
 }
 
 fn alive(pid: u32) -> bool {
@@ -123,112 +73,51 @@ fn alive(pid: u32) -> bool {
     unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
 }
 
-fn snapshot_into(up: &mut UplinkFrame, a: &Agent) {
-    up.state = state_to_wire(a.state());
-    up.heading = a.heading();
-    let w = a.weights();
-    let v = a.guiding();
-    up.beacon.w = w;
-    up.beacon.v = [vec_to_wire(v[0]), vec_to_wire(v[1])];
+/// The uplink of one step: its decisions and the agent's snapshot afterwards.
+fn uplink(run_step: u64, ph: u8, a: &Agent, out: &Output) -> UplinkFrame {
+    let mut up = UplinkFrame::new(run_step, ph, kind::NONE);
+    encode_output(&mut up, out);
+    encode_snapshot(&mut up, a);
+    up
 }
 
-/// Encode a forager's phase-B decision into its uplink.
-fn put_forager_action(up: &mut UplinkFrame, act: Option<ForagerAction>) {
-    match act {
-        Some(ForagerAction::BecameBeacon) => {
-            up.kind = kind::BECAME_BEACON;
-            up.flags |= flags::STATE_SWITCHED;
-        }
-        Some(ForagerAction::Move {
-            broadcast,
-            velocity,
-        }) => {
-            up.kind = kind::FORAGER_MOVED;
-            up.velocity = vec_to_wire(velocity);
-            up.forager = forager_to_wire(&broadcast);
-            up.flags |= flags::FORAGER_BROADCAST;
-        }
-        None => {}
-    }
-}
-
-/// Encode a beacon's phase-C decision into its uplink.
-fn put_beacon_action(up: &mut UplinkFrame, act: Option<BeaconAction>) {
-    let Some(BeaconAction {
-        velocity,
-        became_forager,
-    }) = act
-    else {
-        return;
-    };
-    up.kind = if became_forager.is_some() {
-        up.flags |= flags::STATE_SWITCHED;
-        kind::BEACON_BECAME_FORAGER
-    } else if velocity.is_some() {
-        kind::BEACON_MOVES
-    } else {
-        kind::BEACON_STAYS
-    };
-    if let Some(v) = velocity {
-        up.velocity = vec_to_wire(v);
-    }
-}
-
-/// The robot side: its motor loop and the command (heading, speed) it drives, set by the
-/// controller's own decisions (a mover's new velocity, a moving beacon's step).
-struct Robot {
-    reflex: Reflex,
-    command: (f64, f64),
-}
-
-/// Answer one frame.
+/// Answer one lockstep frame: decode it into the step's input, run the agent step (or the
+/// robot side's motor tick), encode the answer.
 fn handle(
     agent: &mut Agent,
-    robot: &mut Robot,
+    robot: &mut Reflex,
+    command: &mut (f64, f64),
     p: &ControllerParams,
     f: &DownlinkFrame,
 ) -> UplinkFrame {
     let h = &f.header;
     let region = region_from_wire(h.region);
-    let mut up = UplinkFrame::new(h.run_step, h.phase, kind::NONE);
-    match h.phase {
-        phase::FORAGER_ACT => {
-            let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
-            let act = agent.forager_act(p, &beacons, region);
-            robot.command = match act {
-                Some(ForagerAction::Move { velocity, .. }) => command_of(velocity.x, velocity.y),
-                _ => (0.0, 0.0),
-            };
-            put_forager_action(&mut up, act);
-        }
-        phase::POST_MOVE => {
-            robot.command = (0.0, 0.0);
-            if let Some(Trip { .. }) = agent.after_move(h.compass, region) {
-                up.kind = kind::TRIP;
-                up.flags |= flags::TRIP | flags::STATE_SWITCHED;
-            }
-        }
-        phase::BEACON_UPDATE => {
-            let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
-            let foragers: Vec<_> = f.foragers.iter().filter_map(forager_from_wire).collect();
-            let act = agent.beacon_update(p, &foragers, &beacons);
-            robot.command = match act.and_then(|a| a.velocity) {
-                Some(v) => command_of(v.x, v.y),
-                None => (0.0, 0.0),
-            };
-            put_beacon_action(&mut up, act);
-        }
+    let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
+    let foragers: Vec<_> = f.foragers.iter().filter_map(forager_from_wire).collect();
+    let input = match h.phase {
+        phase::FORAGER_ACT => Input::ForagerAct {
+            region,
+            beacons: &beacons,
+        },
+        phase::POST_MOVE => Input::PostMove {
+            compass: h.compass,
+            region,
+        },
+        phase::BEACON_UPDATE => Input::BeaconUpdate {
+            foragers: &foragers,
+            beacons: &beacons,
+        },
         phase::MOTOR => {
-            let (heading, speed) = robot.command;
-            up.velocity = robot.reflex.tick_at(heading, h.compass, &h.ir, speed);
+            let (heading, speed) = *command;
+            let mut up = uplink(h.run_step, h.phase, agent, &Output::default());
+            up.velocity = robot.tick_at(heading, h.compass, &h.ir, speed);
+            return up;
         }
-        _ => {}
-    }
-    snapshot_into(&mut up, agent);
-    if agent.state() == State::Beacon {
-        up.flags |= flags::BEACON_BROADCAST;
-    }
-    up
+        _ => return uplink(h.run_step, h.phase, agent, &Output::default()),
+    };
+    let out = step(agent, p, &input);
+    *command = out.command();
+    uplink(h.run_step, h.phase, agent, &out)
 }
 
 fn main() -> std::process::ExitCode {
@@ -249,7 +138,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(args: Args) -> Result<()> {
     let setup = load(&args.config)?;
-    let (params, seed) = (setup.params.clone(), setup.seed);
+    let (params, seed) = (setup.controller.clone(), setup.seed);
     let run = RunId::new(&args.run).context("run id")?;
     let mut opts = TransportOptions::default();
     if let Some(root) = &args.iox_root {
@@ -261,10 +150,8 @@ fn run(args: Args) -> Result<()> {
         return run_realtime(&args, &setup, &mut link);
     }
     let mut agent: Option<Agent> = None;
-    let mut robot = Robot {
-        reflex: Reflex::new(setup.reflex.clone()),
-        command: (0.0, 0.0),
-    };
+    let mut robot = Reflex::new(setup.reflex.clone());
+    let mut command = (0.0, 0.0);
     let mut frame = DownlinkFrame::default();
     let mut last_check = Instant::now();
     loop {
@@ -296,7 +183,7 @@ fn run(args: Args) -> Result<()> {
                 frame.header.compass,
             )
         });
-        let mut up = handle(a, &mut robot, &params, &frame);
+        let mut up = handle(a, &mut robot, &mut command, &params, &frame);
         if args.misbehave {
             if frame.header.run_step % 2 == 0 {
                 up.velocity = [f64::NAN, 0.0];
@@ -339,34 +226,10 @@ impl Inbox {
     }
 }
 
-/// One realtime step from the receive buffer: the same controller calls as lockstep, one
-/// uplink (`phase::ASYNC`, `run_step` = the agent's own step counter).
-fn realtime_step(a: &mut Agent, p: &ControllerParams, inbox: &Inbox, k: u64) -> UplinkFrame {
-    let region = region_from_wire(inbox.region);
-    let mut up = UplinkFrame::new(k, phase::ASYNC, kind::NONE);
-    match a.state() {
-        State::Forager(_) => {
-            if a.after_move(inbox.compass, region).is_some() {
-                up.flags |= flags::TRIP | flags::STATE_SWITCHED;
-                up.kind = kind::TRIP;
-            }
-            put_forager_action(&mut up, a.forager_act(p, &inbox.beacons, region));
-        }
-        State::Beacon => {
-            put_beacon_action(&mut up, a.beacon_update(p, &inbox.foragers, &inbox.beacons));
-        }
-    }
-    snapshot_into(&mut up, a);
-    if a.state() == State::Beacon {
-        up.flags |= flags::BEACON_BROADCAST;
-    }
-    up
-}
-
 /// Realtime mode: the agent steps on its own timer of τ/speed wall seconds (first step one
 /// period plus a per-agent phase offset within τ after its first frame, so it has listened
 /// for a whole period) and drains every frame between steps.
-fn run_realtime(args: &Args, s: &Setup, link: &mut AgentTransport) -> Result<()> {
+fn run_realtime(args: &Args, s: &AgentSetup, link: &mut AgentTransport) -> Result<()> {
     let period = Duration::from_secs_f64((s.tau / args.speed.max(1e-6)).max(1e-4));
     let offset = {
         let u = swarm_agent::seeding::mix64(
@@ -412,7 +275,7 @@ fn run_realtime(args: &Args, s: &Setup, link: &mut AgentTransport) -> Result<()>
                     Agent::new(
                         s.seed,
                         args.id as u64,
-                        initial_state(args.id as u64, &s.params),
+                        initial_state(args.id as u64, &s.controller),
                         frame.header.compass,
                     )
                 });
@@ -427,7 +290,14 @@ fn run_realtime(args: &Args, s: &Setup, link: &mut AgentTransport) -> Result<()>
         if now < t {
             continue;
         }
-        let mut up = realtime_step(a, &s.params, &inbox, k);
+        let input = Input::Async {
+            compass: inbox.compass,
+            region: region_from_wire(inbox.region),
+            beacons: &inbox.beacons,
+            foragers: &inbox.foragers,
+        };
+        let out = step(a, &s.controller, &input);
+        let mut up = uplink(k, phase::ASYNC, a, &out);
         if args.misbehave && k.is_multiple_of(2) {
             up.velocity = [f64::NAN, 0.0];
         }

@@ -2,8 +2,10 @@
 //! `swarm-protocol` (feature `process`). Used by the agent process and by the world-server,
 //! so both sides map the same way.
 
-use crate::{BeaconMsg, ForagerMsg, Foraging, Region, State, Vec2};
-use swarm_protocol::{region, state, BeaconWire, ForagerWire};
+use crate::step::{Output, Snapshot};
+use crate::{Agent, BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Foraging, Region, State};
+use crate::{Trip, Vec2};
+use swarm_protocol::{flags, kind, region, state, BeaconWire, ForagerWire, UplinkFrame};
 
 #[inline]
 fn v2(a: [f64; 2]) -> Vec2 {
@@ -88,6 +90,120 @@ pub fn vec_to_wire(v: Vec2) -> [f64; 2] {
 
 pub fn vec_from_wire(a: [f64; 2]) -> Vec2 {
     v2(a)
+}
+
+// ---- uplinks: one encoder (agent side) and one decoder (world side) ----
+
+/// Encode a step's decisions into its uplink: a trip (flag, and kind `TRIP` unless a
+/// forager action follows), the forager's action, the beacon's action.
+pub fn encode_output(up: &mut UplinkFrame, out: &Output) {
+    if out.trip.is_some() {
+        up.kind = kind::TRIP;
+        up.flags |= flags::TRIP | flags::STATE_SWITCHED;
+    }
+    match out.forager {
+        Some(ForagerAction::BecameBeacon) => {
+            up.kind = kind::BECAME_BEACON;
+            up.flags |= flags::STATE_SWITCHED;
+        }
+        Some(ForagerAction::Move {
+            broadcast,
+            velocity,
+        }) => {
+            up.kind = kind::FORAGER_MOVED;
+            up.velocity = vec_to_wire(velocity);
+            up.forager = forager_to_wire(&broadcast);
+            up.flags |= flags::FORAGER_BROADCAST;
+        }
+        None => {}
+    }
+    if let Some(BeaconAction {
+        velocity,
+        became_forager,
+    }) = out.beacon
+    {
+        up.kind = if became_forager.is_some() {
+            up.flags |= flags::STATE_SWITCHED;
+            kind::BEACON_BECAME_FORAGER
+        } else if velocity.is_some() {
+            kind::BEACON_MOVES
+        } else {
+            kind::BEACON_STAYS
+        };
+        if let Some(v) = velocity {
+            up.velocity = vec_to_wire(v);
+        }
+    }
+}
+
+/// Encode the agent's state and memory (its snapshot) and, for a beacon, its broadcast flag.
+pub fn encode_snapshot(up: &mut UplinkFrame, a: &Agent) {
+    up.state = state_to_wire(a.state());
+    up.heading = a.heading();
+    let v = a.guiding();
+    up.beacon.w = a.weights();
+    up.beacon.v = [vec_to_wire(v[0]), vec_to_wire(v[1])];
+    if a.state() == State::Beacon {
+        up.flags |= flags::BEACON_BROADCAST;
+    }
+}
+
+/// The snapshot an uplink reports; `None` for an unknown state.
+pub fn decode_snapshot(up: &UplinkFrame) -> Option<Snapshot> {
+    Some(Snapshot {
+        state: state_from_wire(up.state)?,
+        heading: up.heading,
+        w: up.beacon.w,
+        v: [vec_from_wire(up.beacon.v[0]), vec_from_wire(up.beacon.v[1])],
+    })
+}
+
+/// A phase-B answer; `None` for a kind that is not a forager's decision.
+pub fn decode_forager_action(up: &UplinkFrame) -> Option<ForagerAction> {
+    match up.kind {
+        kind::BECAME_BEACON => Some(ForagerAction::BecameBeacon),
+        kind::FORAGER_MOVED => {
+            forager_from_wire(&up.forager).map(|broadcast| ForagerAction::Move {
+                broadcast,
+                velocity: vec_from_wire(up.velocity),
+            })
+        }
+        _ => None,
+    }
+}
+
+/// A phase-C answer; `None` for a kind that is not a beacon's decision.
+pub fn decode_beacon_action(up: &UplinkFrame) -> Option<BeaconAction> {
+    let became_forager = (up.kind == kind::BEACON_BECAME_FORAGER)
+        .then(|| foraging_from_wire(up.state))
+        .flatten();
+    let velocity = (up.kind == kind::BEACON_MOVES).then(|| vec_from_wire(up.velocity));
+    matches!(
+        up.kind,
+        kind::BEACON_STAYS | kind::BEACON_MOVES | kind::BEACON_BECAME_FORAGER
+    )
+    .then_some(BeaconAction {
+        velocity,
+        became_forager,
+    })
+}
+
+/// Whether the uplink claims a completed trip (the world checks it against the state it
+/// knew the agent in: only a forager makes trips).
+pub fn claims_trip(up: &UplinkFrame) -> bool {
+    up.flags & flags::TRIP != 0 || up.kind == kind::TRIP
+}
+
+/// The trip a forager that was in `before` claims; `None` when `before` is a beacon (a
+/// beacon makes no trips: the claim is rejected).
+pub fn trip_from(before: State) -> Option<Trip> {
+    match before {
+        State::Forager(from) => Some(Trip {
+            from,
+            to: from.inverse(),
+        }),
+        State::Beacon => None,
+    }
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 //! * `orchestrator run CONFIG` — the process fleet over iceoryx2.
 //! * `orchestrator sweep STUDY`, `report DIR`, `render RUN` — the experiments (EXPERIMENTS.md).
 
+mod control;
 mod plot;
 mod render;
 mod report;

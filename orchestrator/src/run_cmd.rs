@@ -218,6 +218,9 @@ async fn run_async(args: RunArgs) -> Result<()> {
         &config_path,
         toml::to_string(&cfg).context("serialising the configuration")?,
     )?;
+    // the agents read what they need of the validated configuration, nothing else
+    let agent_setup = dir.join("agent.json");
+    std::fs::write(&agent_setup, serde_json::to_string(&cfg.agent_setup())?)?;
     let out = args.common.out.clone().unwrap_or_else(|| dir.join("out"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // tests and tools find the run's processes and files by this id
@@ -257,7 +260,10 @@ async fn run_async(args: RunArgs) -> Result<()> {
             },
         ])
         .args(["--speed", &args.speed.to_string()])
-        .stdin(Stdio::null())
+        // the control channel (crate::control): requests on its stdout, answers on stdin
+        .arg("--control")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
         .kill_on_drop(true)
         .spawn()
         .context("spawning the world-server")?;
@@ -273,7 +279,7 @@ async fn run_async(args: RunArgs) -> Result<()> {
         n,
         world_pid,
         &agent_bin,
-        &config_path,
+        &agent_setup,
         &ready,
         &pids_file,
         t_spawn,
@@ -375,8 +381,25 @@ async fn supervise(
     );
     let mut respawns: Vec<(Instant, usize)> = Vec::new();
     let mut rounds = 0u32;
+    let mut control = crate::control::Channel::attach(&mut fleet.world)?;
     loop {
         tokio::select! {
+            Some(req) = control.requests.recv() => {
+                if let swarm_world::control::Control::Respawn { respawn: id } = req {
+                    let i = id as usize;
+                    if let Some(mut old) = fleet.agents.get_mut(i).and_then(Option::take) {
+                        let _ = old.start_kill();
+                        let _ = old.wait().await;
+                    }
+                    let child = spawn_agent(agent_bin, run, i, config, world_pid, false, realtime_speed(args));
+                    let pid = child.as_ref().ok().and_then(|c| c.id());
+                    if let (Ok(c), Some(slot)) = (child, fleet.agents.get_mut(i)) {
+                        *slot = Some(c);
+                    }
+                    tracing::info!(agent = i, ?pid, "respawned (scheduled)");
+                    control.spawned(id, pid);
+                }
+            }
             st = fleet.world.wait() => {
                 let st = st.context("waiting for the world-server")?;
                 return Ok(st.success());

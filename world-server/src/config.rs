@@ -107,6 +107,9 @@ pub struct FailureConfig {
     pub n_off: u32,
     /// τ_off (s): period and duration of a failure.
     pub tau_off: f64,
+    /// Crash failures (permanent, memory lost), each with an optional respawn.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub crash: Vec<CrashConfig>,
 }
 
 impl Default for FailureConfig {
@@ -114,8 +117,40 @@ impl Default for FailureConfig {
         FailureConfig {
             n_off: 0,
             tau_off: 20.0,
+            crash: Vec::new(),
         }
     }
+}
+
+/// Which agents a `count` crash may choose among.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CrashRole {
+    #[default]
+    Any,
+    Beacon,
+    Forager,
+}
+
+/// One `[[failures.crash]]` entry: at simulated time `at`, the listed `agents` (or `count`
+/// alive agents of `role` chosen by the run's seeded failure stream) crash: they leave the
+/// run, memory lost, their bodies stay where they stopped. With `respawn_after`, each comes
+/// back that many seconds later as a fresh agent (initial state, zero memory) where its body
+/// is. `orchestrator run` kills the agent's process (SIGKILL) and starts a new one.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CrashConfig {
+    /// Simulated time of the crash (s), rounded to a control step.
+    pub at: f64,
+    /// The agents that crash (ids 0..N).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub agents: Vec<u32>,
+    /// Or: how many alive agents crash, chosen at random.
+    pub count: Option<u32>,
+    /// With `count`: choose among beacons, foragers or any agent.
+    pub role: CrashRole,
+    /// Respawn delay (s); none = the crash is permanent.
+    pub respawn_after: Option<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -253,6 +288,52 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str, file: &str) -> Resul
 }
 
 impl Config {
+    fn validate_crash(&self, file: &str, i: usize, c: &CrashConfig) -> Result<(), ConfigError> {
+        let key = |k: &str| format!("failures.crash[{i}].{k}");
+        if !(c.at.is_finite() && c.at >= 0.0) {
+            return Err(err(file, key("at"), "must be >= 0 and finite"));
+        }
+        match (c.agents.is_empty(), c.count) {
+            (true, None) => {
+                return Err(err(file, key("agents"), "give `agents = [..]` or `count`"));
+            }
+            (false, Some(_)) => {
+                return Err(err(file, key("count"), "give either `agents` or `count`"));
+            }
+            (true, Some(n)) if n == 0 || n > self.swarm.agents => {
+                return Err(err(file, key("count"), "must be in 1..=swarm.agents"));
+            }
+            _ => {}
+        }
+        if let Some(&a) = c.agents.iter().find(|&&a| a >= self.swarm.agents) {
+            return Err(err(
+                file,
+                key("agents"),
+                format!("agent {a} does not exist (ids are 0..swarm.agents)"),
+            ));
+        }
+        if c.role != CrashRole::Any && c.count.is_none() {
+            return Err(err(file, key("role"), "only applies with `count`"));
+        }
+        if let Some(r) = c.respawn_after {
+            if !(r.is_finite() && r > 0.0) {
+                return Err(err(file, key("respawn_after"), "must be > 0 and finite"));
+            }
+        }
+        Ok(())
+    }
+
+    /// What an agent process needs of this (validated) configuration.
+    pub fn agent_setup(&self) -> swarm_agent::setup::AgentSetup {
+        swarm_agent::setup::AgentSetup {
+            seed: self.run.seed,
+            tau: self.run.tau,
+            n_buf: self.radio.n_buf,
+            controller: self.controller.clone(),
+            reflex: crate::elisa3::reflex_params(self),
+        }
+    }
+
     /// Load `path`, apply `sets` (`dotted.key=value`) and validate.
     pub fn load(path: &Path, sets: &[String]) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
@@ -357,6 +438,9 @@ impl Config {
         }
         if f.n_off > self.swarm.agents {
             return Err(err(file, "failures.n_off", "cannot exceed swarm.agents"));
+        }
+        for (i, c) in f.crash.iter().enumerate() {
+            self.validate_crash(file, i, c)?;
         }
         let run = &self.run;
         if !(fin(run.tau) && run.tau > 0.0) {

@@ -5,12 +5,10 @@
 //! deadline is silent and still for that step; its late answer is discarded. Every uplink is
 //! attributed to the service it arrived on, validated, and rejected (and counted) when bad.
 
-use crate::lockstep::{
-    AgentHost, AgentSnapshot, BeaconReq, Counters, ForagerReq, PostMoveReq, Reply,
-};
+use crate::lockstep::{AgentHost, BeaconReq, Counters, ForagerReq, HostEvent, PostMoveReq, Reply};
 use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
-use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Trip};
+use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, State, Trip};
 use swarm_protocol::{
     downlink_flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, UplinkFrame,
     WorldTransport,
@@ -19,6 +17,9 @@ use swarm_protocol::{
 /// Consecutive missed deadlines after which an agent counts as dead and is no longer waited for.
 pub const DEAD_AFTER_MISSES: u32 = 3;
 
+/// Starts a fresh process for an agent slot (the orchestrator does it); returns its pid.
+pub type Spawner = Box<dyn FnMut(u32) -> Option<u32> + Send>;
+
 pub struct FleetHost {
     pub link: WorldTransport,
     pub deadline: Duration,
@@ -26,19 +27,16 @@ pub struct FleetHost {
     pub pids: Vec<Option<u32>>,
     pub counters: Counters,
     misses: Vec<u32>,
+    /// Not waited for: stalled (may return) or crashed (only a fresh process returns).
     dead: Vec<bool>,
+    crashed: Vec<bool>,
+    events: Vec<(u32, HostEvent)>,
+    /// Scheduled respawns: who starts the fresh process, and how long to wait for its HELLO.
+    pub spawner: Option<Spawner>,
+    pub respawn_timeout: Duration,
     bw: Vec<BeaconWire>,
     fw: Vec<ForagerWire>,
     answers: Vec<Option<UplinkFrame>>,
-}
-
-fn snapshot(up: &UplinkFrame) -> Option<AgentSnapshot> {
-    Some(AgentSnapshot {
-        state: state_from_wire(up.state)?,
-        heading: up.heading,
-        w: up.beacon.w,
-        v: [vec_from_wire(up.beacon.v[0]), vec_from_wire(up.beacon.v[1])],
-    })
 }
 
 impl FleetHost {
@@ -51,6 +49,10 @@ impl FleetHost {
             counters: Counters::default(),
             misses: vec![0; n],
             dead: vec![false; n],
+            crashed: vec![false; n],
+            events: Vec::new(),
+            spawner: None,
+            respawn_timeout: Duration::from_secs(30),
             bw: Vec::new(),
             fw: Vec::new(),
             answers: vec![None; n],
@@ -123,10 +125,10 @@ impl FleetHost {
                         self.answers[agent] = Some(up)
                     }
                     Ok(up) => {
-                        if up.kind == kind::HELLO && self.dead[agent] {
-                            self.dead[agent] = false;
+                        if up.kind == kind::HELLO {
+                            // a fresh process in a slot we wait for: its memory is gone
                             self.misses[agent] = 0;
-                            self.counters.respawned_agents += 1;
+                            self.events.push((agent as u32, HostEvent::Respawned));
                         }
                         again.push(agent);
                     }
@@ -155,25 +157,41 @@ impl FleetHost {
                 self.misses[i] += 1;
                 if self.misses[i] >= DEAD_AFTER_MISSES {
                     self.dead[i] = true;
-                    self.counters.dead_agents += 1;
-                    tracing::warn!(agent = i, "agent stopped answering: counted dead");
+                    self.events.push((i as u32, HostEvent::Stalled));
                 }
             }
         }
     }
 
-    /// Look for HELLOs of respawned agents (between steps).
-    pub fn poll_respawns(&mut self) {
+    /// Between steps: a stalled agent that sent anything has returned (memory kept); a
+    /// HELLO in a dead slot is a fresh process (memory lost).
+    pub fn poll_stalled(&mut self) {
         for i in 0..self.dead.len() {
             if !self.dead[i] {
                 continue;
             }
             while let Ok(Some(up)) = self.link.try_recv_from(i) {
-                if up.kind == kind::HELLO {
-                    self.dead[i] = false;
-                    self.misses[i] = 0;
-                    self.counters.respawned_agents += 1;
-                }
+                let ev = if up.kind == kind::HELLO {
+                    HostEvent::Respawned
+                } else if self.crashed[i] {
+                    continue;
+                } else {
+                    HostEvent::Returned
+                };
+                self.dead[i] = false;
+                self.crashed[i] = false;
+                self.misses[i] = 0;
+                self.events.push((i as u32, ev));
+                break;
+            }
+        }
+    }
+
+    fn signal(&self, id: u32, sig: libc::c_int) {
+        if let Some(Some(pid)) = self.pids.get(id as usize) {
+            // SAFETY: sending a signal to a process we spawned; failure is harmless.
+            unsafe {
+                libc::kill(*pid as libc::pid_t, sig);
             }
         }
     }
@@ -222,22 +240,10 @@ impl AgentHost for FleetHost {
                     out: None,
                     snap: None,
                 },
-                Some(up) => {
-                    let act = match up.kind {
-                        kind::BECAME_BEACON => Some(ForagerAction::BecameBeacon),
-                        kind::FORAGER_MOVED => {
-                            forager_from_wire(&up.forager).map(|broadcast| ForagerAction::Move {
-                                broadcast,
-                                velocity: vec_from_wire(up.velocity),
-                            })
-                        }
-                        _ => None,
-                    };
-                    Reply {
-                        out: act,
-                        snap: snapshot(&up),
-                    }
-                }
+                Some(up) => Reply {
+                    out: decode_forager_action(&up),
+                    snap: decode_snapshot(&up),
+                },
             };
             out.push(reply);
         }
@@ -278,26 +284,34 @@ impl AgentHost for FleetHost {
             .map(|&i| self.answers[i as usize].take())
             .collect();
         let mut answers = answers.into_iter();
-        for up in answers.by_ref().take(post.len()) {
+        for (id, up) in post.iter().map(|r| r.id).zip(answers.by_ref()) {
             let reply = match up {
                 None => Reply {
                     out: None,
                     snap: None,
                 },
-                Some(up) => Reply {
-                    out: Some((up.kind == kind::TRIP).then(|| {
-                        let to = state_from_wire(up.state).and_then(|s| match s {
-                            swarm_agent::State::Forager(f) => Some(f),
-                            swarm_agent::State::Beacon => None,
-                        });
-                        let to = to.unwrap_or(swarm_agent::Foraging::F1);
-                        Trip {
-                            from: to.inverse(),
-                            to,
+                Some(up) => {
+                    let snap = decode_snapshot(&up);
+                    // the trip a forager that switched into `snap.state` made; a beacon
+                    // makes none (the world rejects the claim)
+                    let trip = claims_trip(&up).then(|| match snap.map(|s| s.state) {
+                        Some(State::Forager(to)) => trip_from(State::Forager(to.inverse())),
+                        _ => None,
+                    });
+                    let trip = match trip {
+                        Some(None) => {
+                            self.counters.rejected_messages += 1;
+                            tracing::warn!(agent = id, "a trip from a non-forager: rejected");
+                            None
                         }
-                    })),
-                    snap: snapshot(&up),
-                },
+                        Some(t) => t,
+                        None => None,
+                    };
+                    Reply {
+                        out: Some(trip),
+                        snap,
+                    }
+                }
             };
             post_out.push(reply);
         }
@@ -307,24 +321,10 @@ impl AgentHost for FleetHost {
                     out: None,
                     snap: None,
                 },
-                Some(up) => {
-                    let became_forager = (up.kind == kind::BEACON_BECAME_FORAGER)
-                        .then(|| foraging_from_wire(up.state))
-                        .flatten();
-                    let velocity =
-                        (up.kind == kind::BEACON_MOVES).then(|| vec_from_wire(up.velocity));
-                    let known = matches!(
-                        up.kind,
-                        kind::BEACON_STAYS | kind::BEACON_MOVES | kind::BEACON_BECAME_FORAGER
-                    );
-                    Reply {
-                        out: known.then_some(BeaconAction {
-                            velocity,
-                            became_forager,
-                        }),
-                        snap: snapshot(&up),
-                    }
-                }
+                Some(up) => Reply {
+                    out: decode_beacon_action(&up),
+                    snap: decode_snapshot(&up),
+                },
             };
             out.push(reply);
         }
@@ -352,16 +352,50 @@ impl AgentHost for FleetHost {
     }
 
     fn set_disabled(&mut self, id: u32, disabled: bool) {
-        if let Some(Some(pid)) = self.pids.get(id as usize) {
-            let sig = if disabled {
+        self.signal(
+            id,
+            if disabled {
                 libc::SIGSTOP
             } else {
                 libc::SIGCONT
-            };
-            // SAFETY: sending a signal to a process we spawned; failure is harmless.
-            unsafe {
-                libc::kill(*pid as libc::pid_t, sig);
+            },
+        );
+    }
+
+    /// A scheduled crash: SIGKILL the agent's process; it is no longer waited for.
+    fn crash(&mut self, id: u32) {
+        self.signal(id, libc::SIGKILL);
+        let i = id as usize;
+        self.dead[i] = true;
+        self.crashed[i] = true;
+        self.pids[i] = None;
+    }
+
+    /// A scheduled respawn: the spawner starts a fresh process; wait for its HELLO.
+    fn respawn(&mut self, id: u32, _compass: f64) -> bool {
+        let Some(pid) = self.spawner.as_mut().and_then(|s| s(id)) else {
+            return false;
+        };
+        let i = id as usize;
+        self.pids[i] = Some(pid);
+        let until = Instant::now() + self.respawn_timeout;
+        while Instant::now() < until {
+            match self.link.try_recv_from(i) {
+                Ok(Some(up)) if up.kind == kind::HELLO => {
+                    self.dead[i] = false;
+                    self.crashed[i] = false;
+                    self.misses[i] = 0;
+                    return true;
+                }
+                Ok(_) | Err(_) => std::thread::sleep(Duration::from_millis(2)),
             }
         }
+        tracing::warn!(agent = id, "the respawned process did not announce itself");
+        false
+    }
+
+    fn events(&mut self, out: &mut Vec<(u32, HostEvent)>) {
+        self.poll_stalled();
+        out.append(&mut self.events);
     }
 }

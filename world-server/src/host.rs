@@ -16,6 +16,8 @@ const PARALLEL_FROM: usize = 4096;
 
 pub struct InProcessHost {
     pub params: ControllerParams,
+    seed: u64,
+    reflex_params: swarm_agent::reflex::ReflexParams,
     pub agents: Vec<Agent>,
     /// The robot side of worlds with bodies: each agent's motor loop and its command
     /// (heading, speed), set by the agent's own decisions.
@@ -29,6 +31,8 @@ impl InProcessHost {
         let n = agents.len();
         InProcessHost {
             params: cfg.controller.clone(),
+            seed: cfg.run.seed,
+            reflex_params: rp.clone(),
             agents,
             reflex: (0..n).map(|_| Reflex::new(rp.clone())).collect(),
             target: vec![(0.0, 0.0); n],
@@ -86,6 +90,20 @@ fn answer<Q, T, F>(
 }
 
 impl AgentHost for InProcessHost {
+    /// A crash removes the agent's memory: nothing runs for it until a respawn.
+    fn crash(&mut self, id: u32) {
+        self.target[id as usize] = (0.0, 0.0);
+    }
+
+    /// A fresh agent (initial state and generator) in the slot, as the agent process does.
+    fn respawn(&mut self, id: u32, compass: f64) -> bool {
+        let i = id as usize;
+        self.agents[i] = crate::run_state::fresh_agent(self.seed, id, &self.params, compass);
+        self.reflex[i] = Reflex::new(self.reflex_params.clone());
+        self.target[i] = (0.0, 0.0);
+        true
+    }
+
     fn forager_round(
         &mut self,
         _step: u64,

@@ -6,6 +6,7 @@
 //! (in-process or over IPC), the configuration, and the outputs.
 
 pub mod config;
+pub mod control;
 pub mod elisa3;
 pub mod fleet;
 pub mod geometry;
@@ -14,5 +15,6 @@ pub mod lockstep;
 pub mod output;
 pub mod radio;
 pub mod realtime;
+pub mod run_state;
 pub mod sim;
 pub mod world;

@@ -6,41 +6,16 @@
 use crate::config::{Config, StartPlacement};
 use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
-use rand::seq::SliceRandom;
 use rand::Rng;
 use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
-use swarm_agent::{
-    Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg, Foraging, Region,
-    State, Trip, Vec2,
+use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Region, Trip, Vec2};
+
+pub use crate::run_state::{
+    release_step, Counters, HostEvent, Liveness, RunState, TraceRow, TripRecord,
 };
-
 /// What the world knows of an agent's controller: what the agent last reported.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct AgentSnapshot {
-    pub state: State,
-    pub heading: f64,
-    pub w: [f64; 2],
-    pub v: [Vec2; 2],
-}
-
-impl AgentSnapshot {
-    pub fn of(a: &Agent) -> AgentSnapshot {
-        AgentSnapshot {
-            state: a.state(),
-            heading: a.heading(),
-            w: a.weights(),
-            v: a.guiding(),
-        }
-    }
-    /// The phase-A broadcast of a beacon.
-    pub fn broadcast(&self) -> Option<BeaconMsg> {
-        self.state.is_beacon().then_some(BeaconMsg {
-            w: self.w,
-            v: self.v,
-        })
-    }
-}
+pub use swarm_agent::step::Snapshot as AgentSnapshot;
 
 /// Phase B request to forager `id`: its region flags and what it heard
 /// (`heard[a..b]` of the round's beacon buffer).
@@ -101,6 +76,16 @@ pub trait AgentHost {
     );
     /// Failure injection: agent `id` is disabled (`true`) or enabled again.
     fn set_disabled(&mut self, _id: u32, _disabled: bool) {}
+    /// A scheduled crash: agent `id` ends now (a process host kills the process).
+    fn crash(&mut self, _id: u32) {}
+    /// A scheduled respawn: agent `id` starts again as a fresh agent whose first compass
+    /// reading is `compass` (see [`crate::run_state::fresh_agent`]). False if it could not.
+    fn respawn(&mut self, _id: u32, _compass: f64) -> bool {
+        false
+    }
+    /// What the host observed about agents outside the phases since the last call (stalled
+    /// agents, returned ones, fresh processes).
+    fn events(&mut self, _out: &mut Vec<(u32, HostEvent)>) {}
     /// A motor tick (worlds with bodies): wheel speeds `[left, right]` per request, in
     /// order. Hosts without a robot side answer standing still.
     fn motor_round(
@@ -134,55 +119,8 @@ pub fn initial_poses(cfg: &Config) -> (Vec<Vec2>, Vec<f64>) {
     (pos, head)
 }
 
-/// The step at which agent `id` is released.
-pub fn release_step(id: usize, per_step: u32) -> u64 {
-    if id == 0 {
-        0
-    } else {
-        ((id - 1) / per_step.max(1) as usize) as u64
-    }
-}
-
-/// A completed trip.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TripRecord {
-    pub agent: u32,
-    pub time_s: f64,
-    pub from: Foraging,
-    pub to: Foraging,
-}
-
-/// A trace row.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TraceRow {
-    pub time_s: f64,
-    pub agent: u32,
-    pub snap: AgentSnapshot,
-    pub pos: Vec2,
-}
-
-/// Counters of one run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Counters {
-    /// Replies missing at a phase deadline.
-    pub missed_deadlines: u64,
-    /// Forager messages a beacon's listening buffer dropped.
-    pub buffer_dropped: u64,
-    /// Moving-beacon steps blocked by walls.
-    pub beacon_moves_blocked: u64,
-    /// Process fleet: uplinks rejected (NaN, out of range, unknown values).
-    pub rejected_messages: u64,
-    /// Process fleet: agents found dead (no answer for several deadlines in a row).
-    pub dead_agents: u64,
-    /// Process fleet: dead agents that came back (a respawned process, memory lost).
-    pub respawned_agents: u64,
-    /// Realtime fleet: downlink frames an agent's full queue (or a gone agent) did not take.
-    #[serde(default)]
-    pub downlink_overflow: u64,
-}
-
 /// Above this many agents in a phase, the world side of the phase runs on all cores.
-const PARALLEL_FROM: usize = 4096;
+pub const PARALLEL_FROM: usize = 4096;
 
 /// Values paired with their `(start, end)` range in a heard buffer.
 type Ranged<R> = Vec<(R, (u32, u32))>;
@@ -190,7 +128,7 @@ type Ranged<R> = Vec<(R, (u32, u32))>;
 /// For each id, `f(id, buf)` appends what that agent heard to `buf` and returns a value;
 /// the result pairs each value with its `(start, end)` range in the concatenated buffer.
 /// Runs in parallel chunks for large phases; the output is the same either way.
-fn gather<T, R, F>(ids: &[u32], f: F, vals: &mut Ranged<R>, buf: &mut Vec<T>)
+fn gather<T, R, F>(ids: &[u32], parallel_from: usize, f: F, vals: &mut Ranged<R>, buf: &mut Vec<T>)
 where
     T: Send,
     R: Send,
@@ -205,12 +143,12 @@ where
             vals.push((r, (a, buf.len() as u32)));
         }
     };
-    if ids.len() < PARALLEL_FROM {
+    if ids.len() < parallel_from {
         run(ids, vals, buf);
         return;
     }
     let parts: Vec<(Ranged<R>, Vec<T>)> = ids
-        .par_chunks(PARALLEL_FROM / 4)
+        .par_chunks((PARALLEL_FROM / 4).min(parallel_from).max(1))
         .map(|chunk| {
             let (mut v, mut b) = (Vec::with_capacity(chunk.len()), Vec::new());
             run(chunk, &mut v, &mut b);
@@ -224,28 +162,15 @@ where
     }
 }
 
-/// The driver state of a lockstep run.
+/// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
 pub struct Lockstep {
-    pub seed: u64,
-    pub tau: f64,
-    pub steps: u64,
-    pub params: ControllerParams,
+    /// Releases, failures, liveness, snapshots, trips, |F(k)|, trace, counters.
+    pub rs: RunState,
     pub radio: RadioParams,
-    release_per_step: u32,
-    n_off: u32,
-    off_steps: u64,
     pub world: Box<dyn World>,
-    pub snaps: Vec<AgentSnapshot>,
-    released: Vec<bool>,
-    disabled_until: Vec<u64>,
-    pub step: u64,
-    pub trips: Vec<TripRecord>,
-    /// |F(k)|: active foragers at the start of each step.
-    pub foragers_per_step: Vec<u32>,
-    pub counters: Counters,
-    trace_every: u64,
-    pub trace: Vec<TraceRow>,
-    // scratch buffers
+    /// Phases with at least this many agents run their world side on all cores (tests
+    /// lower it to check that the result does not depend on it).
+    pub parallel_from: usize,
     bgrid: NeighbourGrid,
     fgrid: NeighbourGrid,
     beacon_ids: Vec<u32>,
@@ -255,7 +180,6 @@ pub struct Lockstep {
     heard_b: Vec<BeaconMsg>,
     frep: Vec<Reply<ForagerAction>>,
     moves: Vec<(u32, Vec2)>,
-    movers: Vec<u32>,
     forager_air: Vec<ForagerMsg>,
     forager_pos: Vec<Vec2>,
     post: Vec<PostMoveReq>,
@@ -278,36 +202,16 @@ impl Lockstep {
         snaps: Vec<AgentSnapshot>,
         trace_every: u64,
     ) -> Lockstep {
-        let n = snaps.len();
-        let off_steps = if cfg.failures.n_off > 0 {
-            ((cfg.failures.tau_off / cfg.run.tau).round() as u64).max(1)
-        } else {
-            0
-        };
         Lockstep {
-            seed: cfg.run.seed,
-            tau: cfg.run.tau,
-            steps: cfg.steps(),
-            params: cfg.controller.clone(),
+            rs: RunState::new(cfg, snaps, trace_every),
             radio: RadioParams {
                 range: cfg.radio.range,
                 n_buf: cfg.radio.n_buf,
                 sigma_w: cfg.radio.sigma_w,
                 sigma_v: cfg.radio.sigma_v,
             },
-            release_per_step: cfg.swarm.release_per_step,
-            n_off: cfg.failures.n_off,
-            off_steps,
             world,
-            snaps,
-            released: vec![false; n],
-            disabled_until: vec![0; n],
-            step: 0,
-            trips: Vec::new(),
-            foragers_per_step: Vec::new(),
-            counters: Counters::default(),
-            trace_every,
-            trace: Vec::new(),
+            parallel_from: PARALLEL_FROM,
             bgrid: NeighbourGrid::default(),
             fgrid: NeighbourGrid::default(),
             beacon_ids: Vec::new(),
@@ -317,7 +221,6 @@ impl Lockstep {
             heard_b: Vec::new(),
             frep: Vec::new(),
             moves: Vec::new(),
-            movers: Vec::new(),
             forager_air: Vec::new(),
             forager_pos: Vec::new(),
             post: Vec::new(),
@@ -334,147 +237,49 @@ impl Lockstep {
     }
 
     pub fn time(&self) -> f64 {
-        self.step as f64 * self.tau
+        self.rs.time()
     }
 
-    #[inline]
-    pub fn is_active(&self, i: usize) -> bool {
-        self.released[i] && self.disabled_until[i] <= self.step
-    }
-
-    pub fn is_released(&self, i: usize) -> bool {
-        self.released[i]
-    }
-
-    /// Realtime driver: release agent `i` (and make it active in the world).
-    pub fn release(&mut self, i: usize) {
-        if !self.released[i] {
-            self.released[i] = true;
-            self.world.set_active(i, true);
-        }
-    }
-
-    /// Agents released per control step.
-    pub fn release_per_step(&self) -> u32 {
-        self.release_per_step
-    }
-
-    /// Realtime driver: the same pause failures as [`Lockstep::step`] at control step
-    /// `self.step`: re-enables agents whose pause ends now and pauses n_off new ones.
-    pub fn apply_failures(&mut self, host: &mut dyn AgentHost) {
-        let k = self.step;
-        if self.off_steps == 0 || k == 0 {
-            return;
-        }
-        for i in 0..self.snaps.len() {
-            if self.disabled_until[i] == k {
-                host.set_disabled(i as u32, false);
-                self.world.set_active(i, true);
-            }
-        }
-        if k.is_multiple_of(self.off_steps) {
-            let mut pool: Vec<u32> = (0..self.snaps.len() as u32)
-                .filter(|&i| self.released[i as usize] && self.disabled_until[i as usize] <= k)
-                .collect();
-            let mut rng = rng_for(self.seed, Stream::Failures, k, 0);
-            pool.shuffle(&mut rng);
-            for &i in pool.iter().take(self.n_off as usize) {
-                self.disabled_until[i as usize] = k + self.off_steps;
-                host.set_disabled(i, true);
-                self.world.set_active(i as usize, false);
-            }
-        }
-    }
-
-    /// Trace every K steps (0 = none).
-    pub fn trace_every(&self) -> u64 {
-        self.trace_every
-    }
-
-    /// Append a trace snapshot of every released agent at `self.time()`.
-    pub fn snapshot_trace(&mut self) {
-        self.record_trace();
-    }
-
-    /// Releases, failures, and the first trace snapshot.
-    fn begin_step(&mut self, host: &mut dyn AgentHost) {
-        let k = self.step;
-        for i in 0..self.snaps.len() {
-            if !self.released[i] && release_step(i, self.release_per_step) <= k {
-                self.released[i] = true;
-                self.world.set_active(i, true);
-            }
-            if self.disabled_until[i] == k && k > 0 && self.off_steps > 0 {
-                host.set_disabled(i as u32, false);
-                self.world.set_active(i, true);
-            }
-        }
-        // Temporary failures: every τ_off, n_off released agents chosen at random go off
-        // for τ_off (they keep their memory).
-        if self.off_steps > 0 && k > 0 && k.is_multiple_of(self.off_steps) {
-            let mut pool: Vec<u32> = (0..self.snaps.len() as u32)
-                .filter(|&i| self.released[i as usize] && self.disabled_until[i as usize] <= k)
-                .collect();
-            let mut rng = rng_for(self.seed, Stream::Failures, k, 0);
-            pool.shuffle(&mut rng);
-            for &i in pool.iter().take(self.n_off as usize) {
-                self.disabled_until[i as usize] = k + self.off_steps;
-                host.set_disabled(i, true);
-                self.world.set_active(i as usize, false);
-            }
-        }
-        if self.trace_every > 0 && k == 0 {
-            self.record_trace();
-        }
-    }
-
-    fn record_trace(&mut self) {
-        let t = self.time();
-        for i in 0..self.snaps.len() {
-            if self.released[i] {
-                self.trace.push(TraceRow {
-                    time_s: t,
-                    agent: i as u32,
-                    snap: self.snaps[i],
-                    pos: self.world.position(i),
-                });
-            }
-        }
-    }
-
-    /// Run one control step.
+    /// Run one control step: the run state's step start, then phases A, B, C.
     pub fn step(&mut self, host: &mut dyn AgentHost) {
-        self.begin_step(host);
-        let k = self.step;
-        let range = self.radio.range;
-        let half = self.world.geometry().half;
+        self.rs.poll_host(&mut *self.world, host);
+        self.rs.begin_step(&mut *self.world, host);
+        self.phase_a_broadcast();
+        self.phase_b_hear(host);
+        self.phase_b_move(host);
+        self.phase_c_hear();
+        self.phase_c_update(host);
+        self.rs.end_step(&*self.world);
+    }
 
-        // ---- Phase A: beacon broadcasts ----
+    /// Phase A: every alive beacon's broadcast goes on air (noise of 5.9); |F(k)|.
+    fn phase_a_broadcast(&mut self) {
+        let (k, seed) = (self.rs.step, self.rs.seed);
         self.beacon_ids.clear();
         self.beacon_pos.clear();
         self.beacon_air.clear();
-        let mut n_foragers = 0u32;
-        for i in 0..self.snaps.len() {
-            if !self.is_active(i) {
+        for i in 0..self.rs.len() {
+            if !self.rs.is_active(i) {
                 continue;
             }
-            match self.snaps[i].broadcast() {
-                Some(m) => {
-                    self.beacon_ids.push(i as u32);
-                    self.beacon_pos.push(self.world.position(i));
-                    self.beacon_air
-                        .push(self.radio.on_air_beacon(self.seed, k, i as u32, m));
-                }
-                None => n_foragers += 1,
+            if let Some(m) = self.rs.snaps[i].broadcast() {
+                self.beacon_ids.push(i as u32);
+                self.beacon_pos.push(self.world.position(i));
+                self.beacon_air
+                    .push(self.radio.on_air_beacon(seed, k, i as u32, m));
             }
         }
-        self.foragers_per_step.push(n_foragers);
-        self.bgrid.build(half, range, &self.beacon_pos);
+        self.rs.count_foragers();
+        let half = self.world.geometry().half;
+        self.bgrid.build(half, self.radio.range, &self.beacon_pos);
+    }
 
-        // ---- Phase B: foragers hear beacons, act, move ----
+    /// Phase B, listening: every alive forager hears the beacons within δ; the requests.
+    fn phase_b_hear(&mut self, host: &mut dyn AgentHost) {
+        let range = self.radio.range;
         self.ids.clear();
-        for i in 0..self.snaps.len() {
-            if self.is_active(i) && !self.snaps[i].state.is_beacon() {
+        for i in 0..self.rs.len() {
+            if self.rs.is_active(i) && !self.rs.snaps[i].state.is_beacon() {
                 self.ids.push(i as u32);
             }
         }
@@ -482,6 +287,7 @@ impl Lockstep {
             let (world, grid, air) = (&*self.world, &self.bgrid, &self.beacon_air);
             gather(
                 &self.ids,
+                self.parallel_from,
                 |id, out: &mut Vec<BeaconMsg>| {
                     let p = world.position(id as usize);
                     grid.for_each_within(p, range, |s| out.push(air[s as usize]));
@@ -506,39 +312,41 @@ impl Lockstep {
                     }),
             );
         self.frep.clear();
-        host.forager_round(k, &self.freq, &self.heard_b, &mut self.frep);
+        host.forager_round(self.rs.step, &self.freq, &self.heard_b, &mut self.frep);
+    }
+
+    /// Phase B, acting: the movers' broadcasts go on air (sent before the move), then the
+    /// world moves them.
+    fn phase_b_move(&mut self, host: &mut dyn AgentHost) {
+        let (k, seed) = (self.rs.step, self.rs.seed);
         self.moves.clear();
         self.forager_air.clear();
         self.forager_pos.clear();
         for (req, rep) in self.freq.iter().zip(self.frep.iter()) {
             let i = req.id as usize;
-            if let Some(s) = rep.snap {
-                self.snaps[i] = s;
-            }
-            match rep.out {
-                None => self.counters.missed_deadlines += 1,
-                Some(ForagerAction::BecameBeacon) => {}
-                Some(ForagerAction::Move {
-                    broadcast,
-                    velocity,
-                }) => {
-                    self.forager_pos.push(self.world.position(i));
-                    self.forager_air
-                        .push(self.radio.on_air_forager(self.seed, k, req.id, broadcast));
-                    self.moves.push((req.id, velocity));
-                }
+            if let Some(ForagerAction::Move {
+                broadcast,
+                velocity,
+            }) = self.rs.take_reply(i, rep.out, rep.snap)
+            {
+                self.forager_pos.push(self.world.position(i));
+                self.forager_air
+                    .push(self.radio.on_air_forager(seed, k, req.id, broadcast));
+                self.moves.push((req.id, velocity));
             }
         }
-        {
-            let mut motor = |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| {
-                host.motor_round(t, r, o)
-            };
-            self.world.move_foragers(&self.moves, self.tau, &mut motor);
-        }
+        let mut motor =
+            |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| host.motor_round(t, r, o);
+        self.world
+            .move_foragers(&self.moves, self.rs.tau, &mut motor);
+    }
 
-        // ---- Phase C: beacons hear foragers (sent before the move) and beacons ----
+    /// Phase C, listening: the movers' post-move reports; every beacon hears the forager
+    /// broadcasts of phase B within δ (at most n_buf, a random subset) and, with moving
+    /// beacons, the other beacons' phase-A broadcasts.
+    fn phase_c_hear(&mut self) {
+        let (k, seed, range) = (self.rs.step, self.rs.seed, self.radio.range);
         self.post.clear();
-        self.movers.clear();
         for &(id, _) in &self.moves {
             let i = id as usize;
             self.post.push(PostMoveReq {
@@ -547,21 +355,22 @@ impl Lockstep {
                 region: self.world.region(i),
             });
         }
+        let half = self.world.geometry().half;
         self.fgrid.build(half, range, &self.forager_pos);
         // slots 0..beacons, indexing beacon_ids / beacon_pos / beacon_air
         self.ids.clear();
         self.ids.extend(0..self.beacon_ids.len() as u32);
         {
-            let (grid, air, pos, bids, radio, seed) = (
+            let (grid, air, pos, bids, radio) = (
                 &self.fgrid,
                 &self.forager_air,
                 &self.beacon_pos,
                 &self.beacon_ids,
                 &self.radio,
-                self.seed,
             );
             gather(
                 &self.ids,
+                self.parallel_from,
                 |slot, out: &mut Vec<ForagerMsg>| {
                     let start = out.len();
                     grid.for_each_within(pos[slot as usize], range, |s| out.push(air[s as usize]));
@@ -577,13 +386,14 @@ impl Lockstep {
                 &mut self.heard_f,
             );
         }
-        self.counters.buffer_dropped += self.dropped.iter().map(|d| d.0).sum::<u64>();
+        self.rs.counters.buffer_dropped += self.dropped.iter().map(|d| d.0).sum::<u64>();
         self.heard_bb.clear();
         self.beacon_ranges.clear();
-        if self.params.moving_beacons {
+        if self.rs.params.moving_beacons {
             let (grid, air, pos) = (&self.bgrid, &self.beacon_air, &self.beacon_pos);
             gather(
                 &self.ids,
+                self.parallel_from,
                 |slot, out: &mut Vec<BeaconMsg>| {
                     grid.for_each_within(pos[slot as usize], range, |s| {
                         if s != slot {
@@ -604,6 +414,12 @@ impl Lockstep {
                 beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
             });
         }
+    }
+
+    /// Phase C, acting: trips of the movers (checked against the state they moved in), the
+    /// beacons' updates and moves.
+    fn phase_c_update(&mut self, host: &mut dyn AgentHost) {
+        let k = self.rs.step;
         self.post_rep.clear();
         self.brep.clear();
         host.beacon_round(
@@ -615,67 +431,40 @@ impl Lockstep {
             &mut self.post_rep,
             &mut self.brep,
         );
-        let t_end = (k + 1) as f64 * self.tau;
+        let t_end = (k + 1) as f64 * self.rs.tau;
         for (req, rep) in self.post.iter().zip(self.post_rep.iter()) {
-            if let Some(s) = rep.snap {
-                self.snaps[req.id as usize] = s;
-            }
-            match rep.out {
-                None => self.counters.missed_deadlines += 1,
-                Some(Some(trip)) => self.trips.push(TripRecord {
-                    agent: req.id,
-                    time_s: t_end,
-                    from: trip.from,
-                    to: trip.to,
-                }),
-                Some(None) => {}
+            let i = req.id as usize;
+            let before = self.rs.snaps[i].state;
+            if let Some(Some(trip)) = self.rs.take_reply(i, rep.out, rep.snap) {
+                self.rs.claim_trip(i, t_end, before, trip);
             }
         }
         for (req, rep) in self.breq.iter().zip(self.brep.iter()) {
             let i = req.id as usize;
-            if let Some(s) = rep.snap {
-                self.snaps[i] = s;
-            }
-            match rep.out {
-                None => self.counters.missed_deadlines += 1,
-                Some(act) => {
-                    if let Some(v) = act.velocity {
-                        if !self.world.move_beacon(i, v, self.tau) {
-                            self.counters.beacon_moves_blocked += 1;
-                        }
-                    }
+            let act = self.rs.take_reply(i, rep.out, rep.snap);
+            if let Some(v) = act.and_then(|a| a.velocity) {
+                if !self.world.move_beacon(i, v, self.rs.tau) {
+                    self.rs.counters.beacon_moves_blocked += 1;
                 }
             }
-        }
-        self.step += 1;
-        if self.trace_every > 0 && self.step.is_multiple_of(self.trace_every) {
-            self.record_trace();
         }
     }
 
     /// Run all configured steps.
     pub fn run(&mut self, host: &mut dyn AgentHost, mut progress: impl FnMut(u64)) {
-        while self.step < self.steps {
+        while self.rs.step < self.rs.steps {
             self.step(host);
-            progress(self.step);
+            progress(self.rs.step);
         }
     }
 
-    /// Positions of the active foragers now.
+    /// Positions of the alive foragers now.
     pub fn forager_positions(&self) -> Vec<[f64; 2]> {
-        (0..self.snaps.len())
-            .filter(|&i| self.is_active(i) && !self.snaps[i].state.is_beacon())
-            .map(|i| {
-                let p = self.world.position(i);
-                [p.x, p.y]
-            })
-            .collect()
+        self.rs.forager_positions(&*self.world)
     }
 
-    /// Number of released beacons now.
+    /// Number of beacons in the run now.
     pub fn beacon_count(&self) -> usize {
-        (0..self.snaps.len())
-            .filter(|&i| self.released[i] && self.snaps[i].state.is_beacon())
-            .count()
+        self.rs.beacon_count()
     }
 }

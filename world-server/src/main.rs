@@ -10,7 +10,7 @@ use swarm_protocol::{Limits, RunId, TransportOptions, WorldTransport};
 use swarm_world::config::{Config, WorldModel};
 use swarm_world::fleet::FleetHost;
 use swarm_world::lockstep::{AgentSnapshot, Lockstep};
-use swarm_world::{output, realtime, sim};
+use swarm_world::{control, output, realtime, sim};
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
 enum Clock {
@@ -57,6 +57,11 @@ struct Args {
     /// Realtime clock: simulated seconds per wall second.
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
+    /// Control channel on stdin/stdout (line-delimited JSON): the world asks the
+    /// orchestrator to respawn agents of scheduled crash failures (`{"respawn":ID}`) and
+    /// reads the new pid back (`{"spawned":ID,"pid":PID}`).
+    #[arg(long)]
+    control: bool,
     /// How long to wait for every agent's hand-shake.
     #[arg(long, default_value_t = 60)]
     ready_timeout_s: u64,
@@ -152,6 +157,9 @@ fn run(args: Args) -> Result<()> {
         None => vec![None; n],
     };
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), pids);
+    if args.control {
+        host.spawner = Some(control::stdio_spawner());
+    }
     let (world, agents) = sim::build_start(&cfg).context("building the world")?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
@@ -160,13 +168,12 @@ fn run(args: Args) -> Result<()> {
     let mut rt_stats: Option<realtime::RealtimeStats> = None;
     match args.clock {
         Clock::Lockstep => {
-            while ls.step < ls.steps {
+            while ls.rs.step < ls.rs.steps {
                 if STOP.load(Ordering::SeqCst) {
                     interrupted = true;
                     break;
                 }
                 ls.step(&mut host);
-                host.poll_respawns();
             }
         }
         Clock::Realtime => {
@@ -180,19 +187,16 @@ fn run(args: Args) -> Result<()> {
         .map(|s| s.wall_s)
         .unwrap_or_else(|| t0.elapsed().as_secs_f64());
     let mut summary = sim::summarise(&cfg, &ls);
-    let hc = host.counters;
-    summary.counters.rejected_messages = hc.rejected_messages;
-    summary.counters.dead_agents = hc.dead_agents;
-    summary.counters.respawned_agents = hc.respawned_agents;
+    summary.counters.rejected_messages += host.counters.rejected_messages;
     summary.timing = sim::Timing {
         wall_time_s: wall,
-        agent_steps_per_s: n as f64 * ls.step as f64 / wall.max(1e-12),
+        agent_steps_per_s: n as f64 * ls.rs.step as f64 / wall.max(1e-12),
     };
     output::write_run_files(
         &args.out,
         std::slice::from_ref(&summary),
-        &[&ls.trips],
-        &[&ls.trace],
+        &[&ls.rs.trips],
+        &[&ls.rs.trace],
     )
     .with_context(|| format!("writing results into {}", args.out.display()))?;
     std::fs::write(
@@ -203,7 +207,7 @@ fn run(args: Args) -> Result<()> {
             "interrupted": interrupted,
             "clock": format!("{:?}", args.clock).to_lowercase(),
             "speed_requested": (args.clock == Clock::Realtime).then_some(args.speed),
-            "downlink_overflow": ls.counters.downlink_overflow,
+            "downlink_overflow": ls.rs.counters.downlink_overflow,
             "realtime": rt_stats.map(|s| serde_json::json!({
                 "world_ticks": s.world_ticks,
                 "late_ticks": s.late_ticks,
@@ -223,7 +227,7 @@ fn run(args: Args) -> Result<()> {
         tracing::warn!("some of the run's iceoryx2 files could not be removed");
     }
     if interrupted {
-        bail!("interrupted at step {}", ls.step);
+        bail!("interrupted at step {}", ls.rs.step);
     }
     Ok(())
 }

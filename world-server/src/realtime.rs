@@ -6,12 +6,13 @@
 //! moves the agents at their last commanded velocities, and sends each agent one
 //! `phase::ASYNC` frame: compass, region flags and everything it heard this tick.
 //!
-//! The [`Lockstep`] value is only the state container here (world, snapshots, trips, trace,
-//! releases, pause failures, counters), so the summary is built by the same
-//! [`sim::summarise`](crate::sim::summarise).
+//! Releases, failures, liveness, snapshots, trips, the trace and the counters are the same
+//! [`RunState`](crate::run_state::RunState) the lockstep driver uses (inside the
+//! [`Lockstep`] value, which also holds the world and the radio), so the summary is built by
+//! the same [`sim::summarise`](crate::sim::summarise).
 
 use crate::fleet::FleetHost;
-use crate::lockstep::{release_step, AgentSnapshot, Lockstep, TripRecord};
+use crate::lockstep::{HostEvent, Liveness, Lockstep};
 use crate::radio::NeighbourGrid;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -49,61 +50,65 @@ pub struct RealtimeStats {
     pub revived: u64,
 }
 
-fn snapshot(up: &UplinkFrame) -> Option<AgentSnapshot> {
-    Some(AgentSnapshot {
-        state: state_from_wire(up.state)?,
-        heading: up.heading,
-        w: up.beacon.w,
-        v: [vec_from_wire(up.beacon.v[0]), vec_from_wire(up.beacon.v[1])],
-    })
+/// The driver's per-agent state and scratch buffers.
+struct Realtime<'a> {
+    ls: &'a mut Lockstep,
+    host: &'a mut FleetHost,
+    st: RealtimeStats,
+    dt: f64,
+    dead_after: f64,
+    last_heard: Vec<f64>,
+    forager_vel: Vec<Option<Vec2>>,
+    beacon_vel: Vec<Option<Vec2>>,
+    /// Forager messages delivered to a beacon since its last uplink (n_buf accounting).
+    heard_since: Vec<u64>,
+    bw: Vec<Vec<BeaconWire>>,
+    fw: Vec<Vec<ForagerWire>>,
+    on_air_b: Vec<(u32, Vec2, BeaconMsg)>,
+    on_air_f: Vec<(u32, Vec2, ForagerWire)>,
+    receivers: Vec<u32>,
+    recv_pos: Vec<Vec2>,
+    grid: NeighbourGrid,
+    moves: Vec<(u32, Vec2)>,
 }
 
 /// Run the whole configured duration in real time (`speed` simulated s per wall s), or
 /// until `stop` is set.
-// per-agent state lives in parallel vectors indexed by agent id
-#[allow(clippy::needless_range_loop)]
 pub fn run(
     ls: &mut Lockstep,
     host: &mut FleetHost,
     speed: f64,
     stop: &AtomicBool,
 ) -> RealtimeStats {
-    let n = ls.snaps.len();
+    let n = ls.rs.len();
     let speed = speed.max(1e-6);
-    let tau = ls.tau;
+    let tau = ls.rs.tau;
     let dt = tau / TICKS_PER_STEP as f64;
-    let range = ls.radio.range;
-    let half = ls.world.geometry().half;
-    let n_buf = ls.radio.n_buf;
-    let total_ticks = ls.steps * TICKS_PER_STEP;
-    let trace_every = ls.trace_every();
-    let per_step = ls.release_per_step();
-    let mut st = RealtimeStats::default();
-
-    // per agent
-    let mut alive = vec![true; n];
-    let mut enabled = vec![true; n];
-    let mut last_heard = vec![0.0f64; n];
-    let mut forager_vel: Vec<Option<Vec2>> = vec![None; n];
-    let mut beacon_vel: Vec<Option<Vec2>> = vec![None; n];
-    // forager messages delivered to a beacon since its last uplink (for n_buf accounting)
-    let mut heard_since = vec![0u64; n];
-    let mut bw: Vec<Vec<BeaconWire>> = vec![Vec::new(); n];
-    let mut fw: Vec<Vec<ForagerWire>> = vec![Vec::new(); n];
-    // scratch
-    let mut on_air_b: Vec<(u32, Vec2, BeaconMsg)> = Vec::new();
-    let mut on_air_f: Vec<(u32, Vec2, ForagerWire)> = Vec::new();
-    let mut receivers: Vec<u32> = Vec::new();
-    let mut recv_pos: Vec<Vec2> = Vec::new();
-    let mut grid = NeighbourGrid::default();
-    let mut moves: Vec<(u32, Vec2)> = Vec::new();
-
+    let total_ticks = ls.rs.steps * TICKS_PER_STEP;
+    let mut rt = Realtime {
+        ls,
+        host,
+        st: RealtimeStats::default(),
+        dt,
+        dead_after: (DEAD_AFTER_STEPS * tau).max(DEAD_AFTER_WALL_S * speed),
+        last_heard: vec![0.0; n],
+        forager_vel: vec![None; n],
+        beacon_vel: vec![None; n],
+        heard_since: vec![0; n],
+        bw: vec![Vec::new(); n],
+        fw: vec![Vec::new(); n],
+        on_air_b: Vec::new(),
+        on_air_f: Vec::new(),
+        receivers: Vec::new(),
+        recv_pos: Vec::new(),
+        grid: NeighbourGrid::default(),
+        moves: Vec::new(),
+    };
     let t0 = Instant::now();
     let tick_wall = dt / speed;
-    let dead_after = (DEAD_AFTER_STEPS * tau).max(DEAD_AFTER_WALL_S * speed);
     for j in 0..total_ticks {
         if stop.load(Ordering::SeqCst) {
-            st.interrupted = true;
+            rt.st.interrupted = true;
             break;
         }
         let t = j as f64 * dt;
@@ -112,51 +117,69 @@ pub fn run(
         if due > now {
             std::thread::sleep(Duration::from_secs_f64(due - now));
         } else if now - due > tick_wall {
-            st.late_ticks += 1;
+            rt.st.late_ticks += 1;
         }
-        st.world_ticks += 1;
-
-        // ---- control step boundary: trace, releases, pause failures, |F(k)| ----
+        rt.st.world_ticks += 1;
         if j.is_multiple_of(TICKS_PER_STEP) {
-            let k = j / TICKS_PER_STEP;
-            ls.step = k;
-            if trace_every > 0 && k.is_multiple_of(trace_every) {
-                ls.snapshot_trace();
-            }
-            for i in 0..n {
-                if !ls.is_released(i) && release_step(i, per_step) <= k {
-                    ls.release(i);
-                    last_heard[i] = t;
-                }
-            }
-            ls.apply_failures(host);
-            for i in 0..n {
-                let on = ls.is_active(i);
-                if on && !enabled[i] {
-                    // back from a pause: give it time to answer again
-                    last_heard[i] = t;
-                }
-                enabled[i] = on;
-            }
-            let foragers = (0..n)
-                .filter(|&i| ls.is_active(i) && !ls.snaps[i].state.is_beacon())
-                .count();
-            ls.foragers_per_step.push(foragers as u32);
+            rt.step_boundary(j / TICKS_PER_STEP, t);
         }
+        rt.uplinks(j, t);
+        rt.radio();
+        rt.physics();
+        rt.downlinks(j);
+        rt.deaths(t);
+    }
+    let Realtime { ls, mut st, .. } = rt;
+    if !st.interrupted {
+        // the run ends at T: wait for the last tick's simulated time to pass
+        let due = ls.rs.steps as f64 * tau / speed;
+        let now = t0.elapsed().as_secs_f64();
+        if due > now {
+            std::thread::sleep(Duration::from_secs_f64(due - now));
+        }
+        ls.rs.end_step(&*ls.world);
+    } else {
+        ls.rs.step = (st.world_ticks.saturating_sub(1)) / TICKS_PER_STEP;
+    }
+    st.wall_s = t0.elapsed().as_secs_f64();
+    ls.rs.counters.downlink_overflow = st.downlink_overflow;
+    st
+}
 
-        // ---- uplinks ----
-        on_air_b.clear();
-        on_air_f.clear();
-        for i in 0..n {
+impl Realtime<'_> {
+    /// A control step boundary: the run state's step (trace, releases, failures, host
+    /// events) and |F(k)|; agents that (re)join get a full dead-after period to answer.
+    fn step_boundary(&mut self, k: u64, t: f64) {
+        let rs = &mut self.ls.rs;
+        let n = rs.len();
+        let was: Vec<bool> = (0..n).map(|i| rs.is_active(i)).collect();
+        if k > 0 {
+            rs.end_step(&*self.ls.world);
+        }
+        rs.poll_host(&mut *self.ls.world, self.host);
+        rs.begin_step(&mut *self.ls.world, self.host);
+        for (i, &w) in was.iter().enumerate() {
+            if rs.is_active(i) && !w {
+                self.last_heard[i] = t;
+            }
+        }
+        rs.count_foragers();
+    }
+
+    /// Take every pending uplink: snapshots, trips, and the broadcasts that go on air.
+    fn uplinks(&mut self, j: u64, t: f64) {
+        self.on_air_b.clear();
+        self.on_air_f.clear();
+        for i in 0..self.ls.rs.len() {
             loop {
-                let up = match host.link.try_recv_from(i) {
+                let up = match self.host.link.try_recv_from(i) {
                     Ok(Some(up)) => up,
                     Ok(None) => break,
                     Err(TransportError::Rejected { reason, .. }) => {
-                        host.counters.rejected_messages += 1;
+                        self.host.counters.rejected_messages += 1;
                         tracing::warn!(agent = i, reason = reason.name(), "uplink rejected");
-                        if alive[i] {
-                            last_heard[i] = t;
+                        if self.ls.rs.is_active(i) {
+                            self.last_heard[i] = t;
                         }
                         continue;
                     }
@@ -165,182 +188,179 @@ pub fn run(
                         break;
                     }
                 };
-                if up.kind == kind::HELLO {
-                    if !alive[i] {
-                        alive[i] = true;
-                        last_heard[i] = t;
-                        host.counters.respawned_agents += 1;
-                    }
-                    continue;
-                }
-                if up.phase != phase::ASYNC || !ls.is_released(i) {
-                    continue;
-                }
-                if !alive[i] {
-                    alive[i] = true;
-                    st.revived += 1;
-                    tracing::info!(agent = i, "an agent counted dead answered again");
-                }
-                let Some(snap) = snapshot(&up) else {
-                    host.counters.rejected_messages += 1;
-                    continue;
-                };
-                st.uplinks += 1;
-                last_heard[i] = t;
-                let prev = ls.snaps[i];
-                ls.snaps[i] = snap;
-                if prev.state.is_beacon() {
-                    if let Some(cap) = n_buf {
-                        ls.counters.buffer_dropped += heard_since[i].saturating_sub(cap as u64);
-                    }
-                }
-                heard_since[i] = 0;
-                if up.flags & flags::TRIP != 0 {
-                    if let State::Forager(from) = prev.state {
-                        ls.trips.push(TripRecord {
-                            agent: i as u32,
-                            time_s: t,
-                            from,
-                            to: from.inverse(),
-                        });
-                    }
-                }
-                forager_vel[i] = None;
-                beacon_vel[i] = None;
-                match up.kind {
-                    kind::FORAGER_MOVED => {
-                        forager_vel[i] = Some(vec_from_wire(up.velocity));
-                        if up.flags & flags::FORAGER_BROADCAST != 0 {
-                            if let Some(m) = forager_from_wire(&up.forager) {
-                                let m = ls.radio.on_air_forager(ls.seed, j, i as u32, m);
-                                on_air_f.push((
-                                    i as u32,
-                                    ls.world.position(i),
-                                    forager_to_wire(&m),
-                                ));
-                            }
-                        }
-                    }
-                    kind::BEACON_MOVES => beacon_vel[i] = Some(vec_from_wire(up.velocity)),
-                    _ => {}
-                }
-                if up.flags & flags::BEACON_BROADCAST != 0 {
-                    if let Some(m) = snap.broadcast() {
-                        let m = ls.radio.on_air_beacon(ls.seed, j, i as u32, m);
-                        on_air_b.push((i as u32, ls.world.position(i), m));
-                    }
-                }
+                self.uplink(i, j, t, &up);
             }
         }
+    }
 
-        // ---- radio: every broadcast to every released, enabled, live agent within δ ----
-        receivers.clear();
-        recv_pos.clear();
-        for i in 0..n {
-            if alive[i] && ls.is_active(i) {
-                receivers.push(i as u32);
-                recv_pos.push(ls.world.position(i));
+    fn uplink(&mut self, i: usize, j: u64, t: f64, up: &UplinkFrame) {
+        let live = self.ls.rs.liveness(i);
+        if up.kind == kind::HELLO {
+            if matches!(live, Liveness::Stalled | Liveness::Dead { .. }) {
+                self.ls
+                    .rs
+                    .apply(i, HostEvent::Respawned, &mut *self.ls.world);
+                self.last_heard[i] = t;
+            }
+            return;
+        }
+        if up.phase != phase::ASYNC {
+            return;
+        }
+        if live == Liveness::Stalled {
+            self.ls
+                .rs
+                .apply(i, HostEvent::Returned, &mut *self.ls.world);
+            self.st.revived += 1;
+        }
+        if !self.ls.rs.is_active(i) {
+            return;
+        }
+        let Some(snap) = decode_snapshot(up) else {
+            self.host.counters.rejected_messages += 1;
+            return;
+        };
+        self.st.uplinks += 1;
+        self.last_heard[i] = t;
+        let rs = &mut self.ls.rs;
+        let prev = rs.snaps[i];
+        rs.snaps[i] = snap;
+        if prev.state.is_beacon() {
+            if let Some(cap) = self.ls.radio.n_buf {
+                rs.counters.buffer_dropped += self.heard_since[i].saturating_sub(cap as u64);
             }
         }
-        grid.build(half, range, &recv_pos);
-        st.broadcasts += (on_air_b.len() + on_air_f.len()) as u64;
-        for &(s, p, m) in &on_air_b {
+        self.heard_since[i] = 0;
+        if claims_trip(up) {
+            match trip_from(prev.state) {
+                Some(trip) => rs.claim_trip(i, t, prev.state, trip),
+                None => rs.counters.rejected_messages += 1,
+            }
+        }
+        self.forager_vel[i] = None;
+        self.beacon_vel[i] = None;
+        let (seed, pos) = (rs.seed, self.ls.world.position(i));
+        match up.kind {
+            kind::FORAGER_MOVED => {
+                self.forager_vel[i] = Some(vec_from_wire(up.velocity));
+                if up.flags & flags::FORAGER_BROADCAST != 0 {
+                    if let Some(m) = forager_from_wire(&up.forager) {
+                        let m = self.ls.radio.on_air_forager(seed, j, i as u32, m);
+                        self.on_air_f.push((i as u32, pos, forager_to_wire(&m)));
+                    }
+                }
+            }
+            kind::BEACON_MOVES => self.beacon_vel[i] = Some(vec_from_wire(up.velocity)),
+            _ => {}
+        }
+        if up.flags & flags::BEACON_BROADCAST != 0 {
+            if let Some(m) = snap.broadcast() {
+                let m = self.ls.radio.on_air_beacon(seed, j, i as u32, m);
+                self.on_air_b.push((i as u32, pos, m));
+            }
+        }
+    }
+
+    /// Every broadcast reaches every alive agent within δ of the sender.
+    fn radio(&mut self) {
+        let (range, half) = (self.ls.radio.range, self.ls.world.geometry().half);
+        self.receivers.clear();
+        self.recv_pos.clear();
+        for i in 0..self.ls.rs.len() {
+            if self.ls.rs.is_active(i) {
+                self.receivers.push(i as u32);
+                self.recv_pos.push(self.ls.world.position(i));
+            }
+        }
+        self.grid.build(half, range, &self.recv_pos);
+        self.st.broadcasts += (self.on_air_b.len() + self.on_air_f.len()) as u64;
+        let (grid, receivers) = (&self.grid, &self.receivers);
+        for &(s, p, m) in &self.on_air_b {
             let w = beacon_to_wire(&m);
             grid.for_each_within(p, range, |slot| {
                 let r = receivers[slot as usize];
                 if r != s {
-                    bw[r as usize].push(w);
+                    self.bw[r as usize].push(w);
                 }
             });
         }
-        for &(s, p, m) in &on_air_f {
+        for &(s, p, m) in &self.on_air_f {
             grid.for_each_within(p, range, |slot| {
                 let r = receivers[slot as usize];
                 if r != s {
-                    fw[r as usize].push(m);
+                    self.fw[r as usize].push(m);
                 }
             });
         }
+    }
 
-        // ---- physics for one world tick ----
-        moves.clear();
-        for i in 0..n {
-            if !(alive[i] && ls.is_active(i)) {
+    /// One world tick of physics at the alive agents' last commanded velocities.
+    fn physics(&mut self) {
+        self.moves.clear();
+        for i in 0..self.ls.rs.len() {
+            if !self.ls.rs.is_active(i) {
                 continue;
             }
-            match ls.snaps[i].state {
+            match self.ls.rs.snaps[i].state {
                 State::Forager(_) => {
-                    if let Some(v) = forager_vel[i] {
-                        moves.push((i as u32, v));
+                    if let Some(v) = self.forager_vel[i] {
+                        self.moves.push((i as u32, v));
                     }
                 }
                 State::Beacon => {
-                    if let Some(v) = beacon_vel[i] {
-                        if !ls.world.move_beacon(i, v, dt) {
-                            ls.counters.beacon_moves_blocked += 1;
-                            beacon_vel[i] = None;
+                    if let Some(v) = self.beacon_vel[i] {
+                        if !self.ls.world.move_beacon(i, v, self.dt) {
+                            self.ls.rs.counters.beacon_moves_blocked += 1;
+                            self.beacon_vel[i] = None;
                         }
                     }
                 }
             }
         }
-        ls.world.move_foragers(&moves, dt, &mut |_, r, o| {
-            o.clear();
-            o.resize(r.len(), [0.0, 0.0]);
-        });
+        self.ls
+            .world
+            .move_foragers(&self.moves, self.dt, &mut |_, r, o| {
+                o.clear();
+                o.resize(r.len(), [0.0, 0.0]);
+            });
+    }
 
-        // ---- downlinks: one ASYNC frame per released, enabled, live agent ----
-        for &r in &receivers {
+    /// One ASYNC frame per alive agent: compass, region flags, what it heard this tick.
+    fn downlinks(&mut self, j: u64) {
+        for &r in &self.receivers {
             let i = r as usize;
             let mut h = DownlinkHeader::new(j, phase::ASYNC);
-            h.compass = ls.world.compass(i);
-            h.region = region_to_wire(ls.world.region(i));
+            h.compass = self.ls.world.compass(i);
+            h.region = region_to_wire(self.ls.world.region(i));
             h.flags = downlink_flags::RELEASED | downlink_flags::ENABLED;
-            if ls.snaps[i].state.is_beacon() {
-                heard_since[i] += fw[i].len() as u64;
+            if self.ls.rs.snaps[i].state.is_beacon() {
+                self.heard_since[i] += self.fw[i].len() as u64;
             }
-            st.deliveries += (bw[i].len() + fw[i].len()) as u64;
-            match host.link.send_frame(i, &h, &bw[i], &fw[i]) {
+            self.st.deliveries += (self.bw[i].len() + self.fw[i].len()) as u64;
+            match self.host.link.send_frame(i, &h, &self.bw[i], &self.fw[i]) {
                 Ok(out) => {
-                    st.frames_sent += 1;
+                    self.st.frames_sent += 1;
                     if !out.delivered {
-                        st.downlink_overflow += 1;
+                        self.st.downlink_overflow += 1;
                     }
                 }
                 Err(e) => tracing::warn!(agent = i, error = %e, "sending a frame failed"),
             }
         }
-        for i in 0..n {
-            bw[i].clear();
-            fw[i].clear();
+        for i in 0..self.bw.len() {
+            self.bw[i].clear();
+            self.fw[i].clear();
         }
+    }
 
-        // ---- death: no uplink for 3 τ ----
-        for i in 0..n {
-            if alive[i] && ls.is_active(i) && t - last_heard[i] > dead_after + 1e-9 {
-                alive[i] = false;
-                forager_vel[i] = None;
-                beacon_vel[i] = None;
-                host.counters.dead_agents += 1;
-                tracing::warn!(agent = i, "agent stopped sending: counted dead");
+    /// An alive agent without an uplink for the dead-after period has stalled.
+    fn deaths(&mut self, t: f64) {
+        for i in 0..self.ls.rs.len() {
+            if self.ls.rs.is_active(i) && t - self.last_heard[i] > self.dead_after + 1e-9 {
+                self.forager_vel[i] = None;
+                self.beacon_vel[i] = None;
+                self.ls.rs.apply(i, HostEvent::Stalled, &mut *self.ls.world);
             }
         }
     }
-    if !st.interrupted {
-        ls.step = ls.steps;
-        // the run ends at T: wait for the last tick's simulated time to pass
-        let due = ls.time() / speed;
-        let now = t0.elapsed().as_secs_f64();
-        if due > now {
-            std::thread::sleep(Duration::from_secs_f64(due - now));
-        }
-        if trace_every > 0 && ls.step.is_multiple_of(trace_every) {
-            ls.snapshot_trace();
-        }
-    } else {
-        ls.step = (st.world_ticks.saturating_sub(1)) / TICKS_PER_STEP;
-    }
-    st.wall_s = t0.elapsed().as_secs_f64();
-    ls.counters.downlink_overflow = st.downlink_overflow;
-    st
 }

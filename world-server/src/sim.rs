@@ -3,6 +3,7 @@
 use crate::config::{Config, WorldModel};
 use crate::host::InProcessHost;
 use crate::lockstep::{initial_poses, AgentSnapshot, Counters, Lockstep, TraceRow, TripRecord};
+use crate::run_state::{RunState, TraceSink};
 use crate::world::{ParticleWorld, World};
 use serde::{Deserialize, Serialize};
 use swarm_agent::seeding::{rng_for, Stream};
@@ -116,36 +117,55 @@ pub fn try_run(
     trace_every: u64,
     progress: impl FnMut(u64),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
+    run_with(cfg, trace_every, None, progress)
+}
+
+/// [`try_run`], streaming the trace into `sink` (when given) instead of keeping it in
+/// [`RunOutput::trace`] (which is then empty): memory stays bounded for any duration.
+pub fn run_with(
+    cfg: &Config,
+    trace_every: u64,
+    sink: Option<Box<dyn TraceSink>>,
+    progress: impl FnMut(u64),
+) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start(cfg)?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut host = InProcessHost::new(cfg, agents);
     let mut ls = Lockstep::new(cfg, world, snaps, trace_every);
+    if let Some(sink) = sink {
+        ls.rs.stream_trace(sink);
+    }
     ls.run(&mut host, progress);
     let mut summary = summarise(cfg, &ls);
     let wall = t0.elapsed().as_secs_f64();
     summary.timing = Timing {
         wall_time_s: wall,
-        agent_steps_per_s: (cfg.swarm.agents as f64 * ls.steps as f64) / wall.max(1e-12),
+        agent_steps_per_s: (cfg.swarm.agents as f64 * ls.rs.steps as f64) / wall.max(1e-12),
     };
     Ok(RunOutput {
         summary,
-        trips: std::mem::take(&mut ls.trips),
-        trace: std::mem::take(&mut ls.trace),
+        trips: std::mem::take(&mut ls.rs.trips),
+        trace: std::mem::take(&mut ls.rs.trace),
     })
 }
 
 /// The metrics of a finished run (SPEC section 7).
 pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
+    summarise_state(cfg, &ls.rs, &*ls.world)
+}
+
+/// The metrics of a finished run from its run state and world (SPEC section 7).
+pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summary {
     let n = cfg.swarm.agents as usize;
     let tau = cfg.run.tau;
     let [k0, t_end] = cfg.window();
-    let trips_in_window = ls
+    let trips_in_window = rs
         .trips
         .iter()
         .filter(|t| t.time_s > k0 && t.time_s <= t_end)
         .count() as u64;
-    let forager_seconds: f64 = ls
+    let forager_seconds: f64 = rs
         .foragers_per_step
         .iter()
         .enumerate()
@@ -155,7 +175,7 @@ pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
         })
         .map(|(_, &f)| f as f64 * tau)
         .sum();
-    let first_food = ls
+    let first_food = rs
         .trips
         .iter()
         .find(|t| t.to == Foraging::F2)
@@ -163,7 +183,7 @@ pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
     let mut saw_food = vec![false; n];
     let mut convergence = None;
     let mut per_agent: Vec<Vec<f64>> = vec![Vec::new(); n];
-    for t in &ls.trips {
+    for t in &rs.trips {
         let a = t.agent as usize;
         per_agent[a].push(t.time_s);
         match t.to {
@@ -172,8 +192,8 @@ pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
             Foraging::F1 => {}
         }
     }
-    let geo = ls.world.geometry();
-    let foragers = ls.forager_positions();
+    let geo = world.geometry();
+    let foragers = rs.forager_positions(world);
     let (entropy, entropy_raw) =
         if !foragers.is_empty() && foragers.len() <= cfg.metrics.entropy_max_agents as usize {
             let s = swarm_metrics::social_entropy(&foragers, cfg.metrics.robot_diameter);
@@ -201,15 +221,15 @@ pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
             WorldModel::Elisa3 => "elisa3".into(),
         },
         agents: cfg.swarm.agents,
-        duration_s: ls.step as f64 * tau,
+        duration_s: rs.step as f64 * tau,
         window_s: [k0, t_end],
-        trips: ls.trips.len() as u64,
+        trips: rs.trips.len() as u64,
         trips_in_window,
         first_food_time_s: first_food,
         convergence_time_s: convergence,
         nav_delay_all_s: swarm_metrics::nav_delay_all(n, t_end - k0, trips_in_window),
         nav_delay_foragers_s: swarm_metrics::nav_delay_foragers(forager_seconds, trips_in_window),
-        beacons_final: ls.beacon_count() as u64,
+        beacons_final: rs.beacon_count() as u64,
         foragers_final: foragers.len() as u64,
         entropy_final: entropy,
         entropy_raw_final: entropy_raw,
@@ -225,7 +245,7 @@ pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
                 value_s: swarm_metrics::d_min(&per_agent, dn as usize, dm as usize),
             })
             .collect(),
-        counters: ls.counters,
+        counters: rs.counters,
         timing: Timing::default(),
     }
 }

@@ -1,0 +1,109 @@
+//! One agent step, the same under both clocks: a host turns what arrived (a lockstep phase
+//! frame, or the real-time receive buffer) into an [`Input`], calls [`step`], and reports
+//! the [`Output`] and the agent's [`Snapshot`]. The in-process engine, the agent process (both
+//! clocks) and a hardware gateway sequence the controller through this one function.
+
+use crate::controller::{Agent, BeaconAction, ForagerAction, Trip};
+use crate::messages::{BeaconMsg, ForagerMsg, Region, State};
+use crate::params::ControllerParams;
+use crate::reflex::command_of;
+use crate::Vec2;
+
+/// What the world knows of an agent's controller: what the agent last reported.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Snapshot {
+    pub state: State,
+    pub heading: f64,
+    pub w: [f64; 2],
+    pub v: [Vec2; 2],
+}
+
+impl Snapshot {
+    pub fn of(a: &Agent) -> Snapshot {
+        Snapshot {
+            state: a.state(),
+            heading: a.heading(),
+            w: a.weights(),
+            v: a.guiding(),
+        }
+    }
+    /// The phase-A broadcast of a beacon.
+    pub fn broadcast(&self) -> Option<BeaconMsg> {
+        self.state.is_beacon().then_some(BeaconMsg {
+            w: self.w,
+            v: self.v,
+        })
+    }
+}
+
+/// What one step gives the agent to act on.
+#[derive(Clone, Copy, Debug)]
+pub enum Input<'a> {
+    /// Lockstep phase B (a forager): the beacons it heard and its region flags.
+    ForagerAct {
+        region: Region,
+        beacons: &'a [BeaconMsg],
+    },
+    /// Lockstep, after phase B's move: compass and region flags now.
+    PostMove { compass: f64, region: Region },
+    /// Lockstep phase C (a beacon): the forager broadcasts of phase B (at most n_buf) and
+    /// the beacon broadcasts of phase A it heard.
+    BeaconUpdate {
+        foragers: &'a [ForagerMsg],
+        beacons: &'a [BeaconMsg],
+    },
+    /// Real-time clock: everything in the receive buffer since the last step. A forager
+    /// first checks its region (a trip), then acts; a beacon updates.
+    Async {
+        compass: f64,
+        region: Region,
+        beacons: &'a [BeaconMsg],
+        foragers: &'a [ForagerMsg],
+    },
+}
+
+/// What one step decided.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Output {
+    pub trip: Option<Trip>,
+    pub forager: Option<ForagerAction>,
+    pub beacon: Option<BeaconAction>,
+}
+
+impl Output {
+    /// The robot side's motor command (heading, speed) this decision sets: a mover's new
+    /// velocity, a moving beacon's step, else standing still.
+    pub fn command(&self) -> (f64, f64) {
+        let v = match (self.forager, self.beacon) {
+            (Some(ForagerAction::Move { velocity, .. }), _) => Some(velocity),
+            (_, Some(BeaconAction { velocity, .. })) => velocity,
+            _ => None,
+        };
+        v.map(|v| command_of(v.x, v.y)).unwrap_or((0.0, 0.0))
+    }
+}
+
+/// Run one step of agent `a` on `input`.
+pub fn step(a: &mut Agent, p: &ControllerParams, input: &Input) -> Output {
+    let mut out = Output::default();
+    match *input {
+        Input::ForagerAct { region, beacons } => out.forager = a.forager_act(p, beacons, region),
+        Input::PostMove { compass, region } => out.trip = a.after_move(compass, region),
+        Input::BeaconUpdate { foragers, beacons } => {
+            out.beacon = a.beacon_update(p, foragers, beacons)
+        }
+        Input::Async {
+            compass,
+            region,
+            beacons,
+            foragers,
+        } => match a.state() {
+            State::Forager(_) => {
+                out.trip = a.after_move(compass, region);
+                out.forager = a.forager_act(p, beacons, region);
+            }
+            State::Beacon => out.beacon = a.beacon_update(p, foragers, beacons),
+        },
+    }
+    out
+}

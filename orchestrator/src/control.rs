@@ -1,0 +1,56 @@
+//! The orchestrator's end of the world-server's control channel (see
+//! `swarm_world::control`): the world-server, started with `--control`, writes requests on its
+//! stdout (`{"respawn":ID}` when a scheduled crash failure's respawn is due) and reads the
+//! answers on its stdin (`{"spawned":ID,"pid":PID}`). Closing its stdin (the orchestrator
+//! is gone) is EOF there.
+
+use anyhow::{Context, Result};
+use std::io::{BufRead, BufReader, Write};
+use swarm_world::control::{line, parse, Control};
+use tokio::process::Child;
+use tokio::sync::mpsc;
+
+/// The channel: requests arrive on `requests`, answers go to the world's stdin.
+pub struct Channel {
+    pub requests: mpsc::UnboundedReceiver<Control>,
+    to_world: std::fs::File,
+}
+
+impl Channel {
+    /// Take the world-server's piped stdin and stdout (a reader thread forwards requests).
+    pub fn attach(world: &mut Child) -> Result<Channel> {
+        let out = world
+            .stdout
+            .take()
+            .context("the world-server's stdout is not piped")?;
+        let inp = world
+            .stdin
+            .take()
+            .context("the world-server's stdin is not piped")?;
+        let out = std::fs::File::from(out.into_owned_fd().context("world stdout")?);
+        let to_world = std::fs::File::from(inp.into_owned_fd().context("world stdin")?);
+        let (tx, requests) = mpsc::unbounded_channel();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines() {
+                let Ok(l) = l else { break };
+                match parse(&l) {
+                    Some(m) => {
+                        if tx.send(m).is_err() {
+                            break;
+                        }
+                    }
+                    None => tracing::warn!(line = l, "unknown control message from the world"),
+                }
+            }
+        });
+        Ok(Channel { requests, to_world })
+    }
+
+    /// Answer a respawn request: the new process's pid, or none.
+    pub fn spawned(&mut self, id: u32, pid: Option<u32>) {
+        let m = Control::Spawned { spawned: id, pid };
+        if let Err(e) = self.to_world.write_all(line(&m).as_bytes()) {
+            tracing::warn!(error = %e, "answering the world-server failed");
+        }
+    }
+}

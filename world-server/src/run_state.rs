@@ -1,0 +1,475 @@
+//! The state of one run, whatever the clock (lockstep or real time) and whatever the host
+//! (in-process, the process fleet, a hardware gateway): releases, the failure schedule
+//! (temporary pauses of 5.5 and crashes with optional respawn), every agent's
+//! [`Liveness`], the agents' last snapshots, trips, |F(k)| per step, the trace and the
+//! counters. The drivers ([`crate::lockstep::Lockstep`], [`crate::realtime`]) only decide
+//! *when* things happen; what they mean is decided here, once.
+
+use crate::config::{Config, CrashRole};
+use crate::lockstep::AgentHost;
+use crate::world::World;
+use rand::seq::SliceRandom;
+use swarm_agent::seeding::{rng_for, Stream};
+use swarm_agent::step::Snapshot;
+use swarm_agent::{initial_state, Agent, ControllerParams, Foraging, State, Trip, Vec2};
+
+/// Where an agent is in its life. Only [`Liveness::Alive`] agents take part in a step:
+/// they broadcast, hear, act, count in |F(k)| and are waited for. Every other agent is
+/// silent and still; its body stays where it stopped (the world keeps it as an inactive
+/// robot: an obstacle in the Elisa-3 world, nothing in the particle world).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Liveness {
+    /// Not yet released from the nest (SPEC 3.1.3).
+    Unreleased,
+    /// Taking part.
+    Alive,
+    /// A temporary failure (5.5): off until step `until`, memory kept.
+    Paused { until: u64 },
+    /// Stopped answering (missed several deadlines in a row, or no uplink for a while): not
+    /// waited for any more, but taken back ("revived", memory kept) when it answers again.
+    Stalled,
+    /// Crashed (a scheduled crash failure): memory lost; respawned as a fresh agent at step
+    /// `respawn_at` if one is scheduled.
+    Dead { respawn_at: Option<u64> },
+}
+
+/// What a host observed about an agent outside the phases.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HostEvent {
+    /// It missed [`crate::fleet::DEAD_AFTER_MISSES`] deadlines in a row (or sent nothing
+    /// for a while): it is no longer waited for.
+    Stalled,
+    /// A stalled agent answered again (late, not dead): memory kept.
+    Returned,
+    /// A fresh process announced itself in the agent's slot (memory lost).
+    Respawned,
+}
+
+/// A completed trip.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TripRecord {
+    pub agent: u32,
+    pub time_s: f64,
+    pub from: Foraging,
+    pub to: Foraging,
+}
+
+/// A trace row.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TraceRow {
+    pub time_s: f64,
+    pub agent: u32,
+    pub snap: Snapshot,
+    pub pos: Vec2,
+}
+
+/// Where trace rows go: kept in memory, or streamed (see [`crate::output::TraceWriter`]).
+pub trait TraceSink: Send {
+    fn rows(&mut self, rows: &[TraceRow]);
+}
+
+/// Counters of one run; each means one thing.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Counters {
+    /// Replies missing at a phase deadline from agents that were alive (waited for).
+    pub missed_deadlines: u64,
+    /// Forager messages a beacon's listening buffer dropped.
+    pub buffer_dropped: u64,
+    /// Moving-beacon steps blocked by walls.
+    pub beacon_moves_blocked: u64,
+    /// Uplinks rejected (NaN, out of range, unknown values, a trip claimed by a beacon).
+    pub rejected_messages: u64,
+    /// Agents that left the run: crashed (scheduled) or stopped answering (stalled).
+    pub dead_agents: u64,
+    /// Agents that left the run and came back as a fresh agent (memory lost).
+    pub respawned_agents: u64,
+    /// Stalled agents that answered again (late, not dead; memory kept).
+    #[serde(default)]
+    pub revived_agents: u64,
+    /// Realtime fleet: downlink frames an agent's full queue (or a gone agent) did not take.
+    #[serde(default)]
+    pub downlink_overflow: u64,
+}
+
+/// The step at which agent `id` is released.
+pub fn release_step(id: usize, per_step: u32) -> u64 {
+    if id == 0 {
+        0
+    } else {
+        ((id - 1) / per_step.max(1) as usize) as u64
+    }
+}
+
+/// The agent a (re)started robot runs: its initial state and generator, heading = compass.
+/// The agent process builds the same on its first frame, so a respawn is the same in
+/// every host.
+pub fn fresh_agent(seed: u64, id: u32, params: &ControllerParams, compass: f64) -> Agent {
+    Agent::new(seed, id as u64, initial_state(id as u64, params), compass)
+}
+
+/// One scheduled crash (from `[[failures.crash]]`), in steps.
+#[derive(Clone, Debug, PartialEq)]
+struct CrashPlan {
+    step: u64,
+    /// Explicit agents, or `count` chosen at random among the alive ones of `role`.
+    agents: Vec<u32>,
+    count: u32,
+    role: CrashRole,
+    respawn_after: Option<u64>,
+}
+
+/// The state of one run.
+pub struct RunState {
+    pub seed: u64,
+    pub tau: f64,
+    pub steps: u64,
+    pub params: ControllerParams,
+    release_per_step: u32,
+    n_off: u32,
+    off_steps: u64,
+    crashes: Vec<CrashPlan>,
+    /// The agents' last reported snapshots.
+    pub snaps: Vec<Snapshot>,
+    live: Vec<Liveness>,
+    /// The control step about to run (or running).
+    pub step: u64,
+    pub trips: Vec<TripRecord>,
+    /// |F(k)|: alive foragers at the start of each step.
+    pub foragers_per_step: Vec<u32>,
+    pub counters: Counters,
+    trace_every: u64,
+    /// Trace rows kept in memory (when no [`TraceSink`] streams them).
+    pub trace: Vec<TraceRow>,
+    sink: Option<Box<dyn TraceSink>>,
+    scratch: Vec<TraceRow>,
+}
+
+impl RunState {
+    /// The run state of `cfg` with `snaps` the agents' initial snapshots.
+    pub fn new(cfg: &Config, snaps: Vec<Snapshot>, trace_every: u64) -> RunState {
+        let n = snaps.len();
+        let tau = cfg.run.tau;
+        let to_steps = |t: f64| (t / tau).round() as u64;
+        let off_steps = if cfg.failures.n_off > 0 {
+            to_steps(cfg.failures.tau_off).max(1)
+        } else {
+            0
+        };
+        let crashes = cfg
+            .failures
+            .crash
+            .iter()
+            .map(|c| CrashPlan {
+                step: to_steps(c.at),
+                agents: c.agents.clone(),
+                count: c.count.unwrap_or(0),
+                role: c.role,
+                respawn_after: c.respawn_after.map(|r| to_steps(r).max(1)),
+            })
+            .collect();
+        RunState {
+            seed: cfg.run.seed,
+            tau,
+            steps: cfg.steps(),
+            params: cfg.controller.clone(),
+            release_per_step: cfg.swarm.release_per_step,
+            n_off: cfg.failures.n_off,
+            off_steps,
+            crashes,
+            snaps,
+            live: vec![Liveness::Unreleased; n],
+            step: 0,
+            trips: Vec::new(),
+            foragers_per_step: Vec::new(),
+            counters: Counters::default(),
+            trace_every,
+            trace: Vec::new(),
+            sink: None,
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Stream trace rows into `sink` instead of keeping them in memory.
+    pub fn stream_trace(&mut self, sink: Box<dyn TraceSink>) {
+        self.sink = Some(sink);
+    }
+
+    pub fn len(&self) -> usize {
+        self.snaps.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.snaps.is_empty()
+    }
+    pub fn time(&self) -> f64 {
+        self.step as f64 * self.tau
+    }
+    pub fn liveness(&self, i: usize) -> Liveness {
+        self.live[i]
+    }
+    /// Alive: taking part in this step.
+    #[inline]
+    pub fn is_active(&self, i: usize) -> bool {
+        self.live[i] == Liveness::Alive
+    }
+    pub fn is_released(&self, i: usize) -> bool {
+        self.live[i] != Liveness::Unreleased
+    }
+    /// Trace every K steps (0 = none).
+    pub fn trace_every(&self) -> u64 {
+        self.trace_every
+    }
+
+    /// The start of control step `self.step`: releases, the end and start of pauses,
+    /// crashes and respawns (each told to the world and the host), the first trace
+    /// snapshot, and |F(k)|.
+    pub fn begin_step(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+        self.release_due(world);
+        self.pauses(world, host);
+        self.crashes_due(world, host);
+        self.respawns_due(world, host);
+        if self.trace_every > 0 && self.step == 0 {
+            self.record_trace(world);
+        }
+    }
+
+    /// Agents whose release step has come are released.
+    pub fn release_due(&mut self, world: &mut dyn World) {
+        let k = self.step;
+        for i in 0..self.live.len() {
+            if self.live[i] == Liveness::Unreleased && release_step(i, self.release_per_step) <= k {
+                self.live[i] = Liveness::Alive;
+                world.set_active(i, true);
+            }
+        }
+    }
+
+    fn set_live(&mut self, i: usize, l: Liveness, world: &mut dyn World) {
+        self.live[i] = l;
+        world.set_active(i, l == Liveness::Alive);
+    }
+
+    /// Temporary failures (5.5): pauses ending now end; every τ_off, n_off alive agents
+    /// chosen at random go off for τ_off (they keep their memory).
+    fn pauses(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+        let k = self.step;
+        if self.off_steps == 0 || k == 0 {
+            return;
+        }
+        for i in 0..self.live.len() {
+            if self.live[i] == (Liveness::Paused { until: k }) {
+                host.set_disabled(i as u32, false);
+                self.set_live(i, Liveness::Alive, world);
+            }
+        }
+        if !k.is_multiple_of(self.off_steps) {
+            return;
+        }
+        let mut pool: Vec<u32> = (0..self.live.len() as u32)
+            .filter(|&i| self.is_active(i as usize))
+            .collect();
+        let mut rng = rng_for(self.seed, Stream::Failures, k, 0);
+        pool.shuffle(&mut rng);
+        for &i in pool.iter().take(self.n_off as usize) {
+            let until = k + self.off_steps;
+            self.set_live(i as usize, Liveness::Paused { until }, world);
+            host.set_disabled(i, true);
+        }
+    }
+
+    /// The agents crash plan `c` (entry `idx`) takes at this step.
+    fn crash_targets(&self, idx: usize) -> Vec<u32> {
+        let c = &self.crashes[idx];
+        if !c.agents.is_empty() {
+            return c.agents.clone();
+        }
+        let role_fits = |i: usize| match c.role {
+            CrashRole::Any => true,
+            CrashRole::Beacon => self.snaps[i].state.is_beacon(),
+            CrashRole::Forager => !self.snaps[i].state.is_beacon(),
+        };
+        let mut pool: Vec<u32> = (0..self.live.len())
+            .filter(|&i| self.is_active(i) && role_fits(i))
+            .map(|i| i as u32)
+            .collect();
+        let mut rng = rng_for(self.seed, Stream::Failures, self.step, 1 + idx as u64);
+        pool.shuffle(&mut rng);
+        pool.truncate(c.count as usize);
+        pool.sort_unstable();
+        pool
+    }
+
+    /// Crash failures scheduled for this step: the agent leaves the run (memory lost), the
+    /// host ends it (a fleet host kills the process).
+    fn crashes_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+        let k = self.step;
+        for idx in 0..self.crashes.len() {
+            if self.crashes[idx].step != k {
+                continue;
+            }
+            let respawn_at = self.crashes[idx].respawn_after.map(|d| k + d);
+            for i in self.crash_targets(idx) {
+                let i = i as usize;
+                if matches!(self.live[i], Liveness::Dead { .. }) {
+                    continue;
+                }
+                self.set_live(i, Liveness::Dead { respawn_at }, world);
+                self.counters.dead_agents += 1;
+                host.crash(i as u32);
+            }
+        }
+    }
+
+    /// Respawns scheduled for this step: a fresh agent where the body stopped.
+    fn respawns_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+        let k = self.step;
+        for i in 0..self.live.len() {
+            if self.live[i]
+                != (Liveness::Dead {
+                    respawn_at: Some(k),
+                })
+            {
+                continue;
+            }
+            let compass = world.compass(i);
+            if host.respawn(i as u32, compass) {
+                self.respawned(i, compass, world);
+            } else {
+                tracing::warn!(agent = i, "the respawn failed: the agent stays dead");
+                self.live[i] = Liveness::Dead { respawn_at: None };
+            }
+        }
+    }
+
+    fn respawned(&mut self, i: usize, compass: f64, world: &mut dyn World) {
+        let a = fresh_agent(self.seed, i as u32, &self.params, compass);
+        self.snaps[i] = Snapshot::of(&a);
+        self.counters.respawned_agents += 1;
+        self.set_live(i, Liveness::Alive, world);
+    }
+
+    /// Apply what a host observed about agent `i`.
+    pub fn apply(&mut self, i: usize, ev: HostEvent, world: &mut dyn World) {
+        match (ev, self.live[i]) {
+            (HostEvent::Stalled, Liveness::Alive) => {
+                tracing::warn!(agent = i, "agent stopped answering: counted dead");
+                self.counters.dead_agents += 1;
+                self.set_live(i, Liveness::Stalled, world);
+            }
+            (HostEvent::Returned, Liveness::Stalled) => {
+                tracing::info!(agent = i, "an agent counted dead answered again");
+                self.counters.revived_agents += 1;
+                self.set_live(i, Liveness::Alive, world);
+            }
+            (HostEvent::Respawned, Liveness::Stalled | Liveness::Dead { .. }) => {
+                let compass = world.compass(i);
+                self.respawned(i, compass, world);
+            }
+            _ => {}
+        }
+    }
+
+    /// Take what a host observed since the last step.
+    pub fn poll_host(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+        let mut evs = Vec::new();
+        host.events(&mut evs);
+        for (i, ev) in evs {
+            self.apply(i as usize, ev, world);
+        }
+    }
+
+    /// Count |F(k)| (alive foragers) for this step.
+    pub fn count_foragers(&mut self) -> u32 {
+        let n = (0..self.snaps.len())
+            .filter(|&i| self.is_active(i) && !self.snaps[i].state.is_beacon())
+            .count() as u32;
+        self.foragers_per_step.push(n);
+        n
+    }
+
+    /// A reply of agent `i`: its snapshot (if any) is taken; a missing answer of an alive
+    /// agent is a missed deadline. Returns the answer.
+    pub fn take_reply<T: Copy>(
+        &mut self,
+        i: usize,
+        out: Option<T>,
+        snap: Option<Snapshot>,
+    ) -> Option<T> {
+        if let Some(s) = snap {
+            self.snaps[i] = s;
+        }
+        if out.is_none() && self.is_active(i) {
+            self.counters.missed_deadlines += 1;
+        }
+        out
+    }
+
+    /// Record a trip claimed by agent `i` at `time_s`, checked against the state it was
+    /// in before (`before`): only a forager in `trip.from` makes that trip; anything else is
+    /// rejected and counted.
+    pub fn claim_trip(&mut self, i: usize, time_s: f64, before: State, trip: Trip) {
+        if before != State::Forager(trip.from) || trip.to != trip.from.inverse() {
+            tracing::warn!(agent = i, "a trip claimed by a non-forager: rejected");
+            self.counters.rejected_messages += 1;
+            return;
+        }
+        self.trips.push(TripRecord {
+            agent: i as u32,
+            time_s,
+            from: trip.from,
+            to: trip.to,
+        });
+    }
+
+    /// The end of a step: advance the step counter, trace when due.
+    pub fn end_step(&mut self, world: &dyn World) {
+        self.step += 1;
+        if self.trace_every > 0 && self.step.is_multiple_of(self.trace_every) {
+            self.record_trace(world);
+        }
+    }
+
+    /// Trace a snapshot of every released agent at `self.time()`.
+    pub fn record_trace(&mut self, world: &dyn World) {
+        let t = self.time();
+        let rows = if self.sink.is_some() {
+            self.scratch.clear();
+            &mut self.scratch
+        } else {
+            &mut self.trace
+        };
+        for i in 0..self.snaps.len() {
+            if self.live[i] != Liveness::Unreleased {
+                rows.push(TraceRow {
+                    time_s: t,
+                    agent: i as u32,
+                    snap: self.snaps[i],
+                    pos: world.position(i),
+                });
+            }
+        }
+        if let Some(sink) = self.sink.as_mut() {
+            sink.rows(&self.scratch);
+        }
+    }
+
+    /// Positions of the alive foragers now.
+    pub fn forager_positions(&self, world: &dyn World) -> Vec<[f64; 2]> {
+        (0..self.snaps.len())
+            .filter(|&i| self.is_active(i) && !self.snaps[i].state.is_beacon())
+            .map(|i| {
+                let p = world.position(i);
+                [p.x, p.y]
+            })
+            .collect()
+    }
+
+    /// Number of beacons in the run now (alive or paused; not stalled or dead ones).
+    pub fn beacon_count(&self) -> usize {
+        (0..self.snaps.len())
+            .filter(|&i| {
+                matches!(self.live[i], Liveness::Alive | Liveness::Paused { .. })
+                    && self.snaps[i].state.is_beacon()
+            })
+            .count()
+    }
+}
