@@ -526,3 +526,79 @@ fn realtime_is_refused_for_the_elisa3_world() {
     let err = String::from_utf8_lossy(&st.stderr);
     assert!(err.contains("elisa3") && err.contains("realtime"), "{err}");
 }
+
+/// `configs/symmetric.toml` with `extra` appended, written to a temporary file.
+fn config_with(name: &str, extra: &str) -> PathBuf {
+    let base = std::fs::read_to_string(swarm_tests::root().join("configs/symmetric.toml")).unwrap();
+    let p = std::env::temp_dir().join(format!("swarm-fleet-{}-{name}.toml", std::process::id()));
+    std::fs::write(&p, format!("{base}\n{extra}\n")).unwrap();
+    p
+}
+
+#[test]
+fn scheduled_crashes_and_respawns_give_the_same_run_in_sim_and_fleet() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // agent 0 (the first beacon) and 3 foragers crash at 20 s; two of them come back at 35 s
+    let cfg = config_with(
+        "crash",
+        "[[failures.crash]]\nat = 20.0\nagents = [0, 5]\n\n\
+         [[failures.crash]]\nat = 20.0\ncount = 2\nrole = \"forager\"\nrespawn_after = 15.0\n",
+    );
+    let cfg = cfg.to_str().unwrap();
+    let (sim, run) = sim_and_run(
+        "crash",
+        &[
+            cfg,
+            "--agents",
+            "20",
+            "--duration",
+            "60",
+            "--trace-every",
+            "5",
+        ],
+    );
+    same(&sim.1, &run.1, "crash: trips");
+    same(&sim.2, &run.2, "crash: traces");
+    same(&sim.0, &run.0, "crash: summaries");
+    let v: serde_json::Value = serde_json::from_str(&run.0).unwrap();
+    let c = &v[0]["counters"];
+    assert_eq!(c["dead_agents"], 4, "{c}");
+    assert_eq!(c["respawned_agents"], 2, "{c}");
+    assert_eq!(c["missed_deadlines"], 0, "{c}");
+}
+
+#[test]
+fn a_stalled_agent_is_taken_back_in_lockstep_when_it_answers_again() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "stall",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "10",
+            "--duration",
+            "100000",
+            "--deadline-ms",
+            "200",
+        ],
+    );
+    let agents = wait_for_agents(&out, 10, Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(300));
+    let a = agents[4] as i32;
+    unsafe {
+        libc::kill(a, libc::SIGSTOP);
+    }
+    std::thread::sleep(Duration::from_secs(3));
+    unsafe {
+        libc::kill(a, libc::SIGCONT);
+    }
+    let st = child.wait().unwrap();
+    assert!(st.success());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let c = &v[0]["counters"];
+    assert_eq!(c["dead_agents"], 1, "{c}");
+    assert_eq!(c["revived_agents"], 1, "{c}");
+    assert!(c["missed_deadlines"].as_u64().unwrap() <= 4, "{c}");
+    assert_clean(&out);
+}

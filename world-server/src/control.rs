@@ -6,9 +6,7 @@
 //! * orchestrator → world: `{"spawned":ID,"pid":PID}` (or `{"spawned":ID,"pid":null}` when
 //!   it could not). EOF on stdin means the orchestrator is gone.
 
-use crate::fleet::Spawner;
 use serde::{Deserialize, Serialize};
-use std::io::{BufRead, Write};
 
 /// A message of the control channel.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -29,7 +27,9 @@ pub fn parse(line: &str) -> Option<Control> {
 }
 
 /// A respawner asking the orchestrator over stdin/stdout.
-pub fn stdio_spawner() -> Spawner {
+#[cfg(feature = "fleet")]
+pub fn stdio_spawner() -> crate::fleet::Spawner {
+    use std::io::{BufRead, Write};
     Box::new(|id| {
         let mut out = std::io::stdout().lock();
         out.write_all(line(&Control::Respawn { respawn: id }).as_bytes())

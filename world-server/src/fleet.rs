@@ -52,7 +52,7 @@ impl FleetHost {
             crashed: vec![false; n],
             events: Vec::new(),
             spawner: None,
-            respawn_timeout: Duration::from_secs(30),
+            respawn_timeout: Duration::from_secs(10),
             bw: Vec::new(),
             fw: Vec::new(),
             answers: vec![None; n],
@@ -373,6 +373,10 @@ impl AgentHost for FleetHost {
 
     /// A scheduled respawn: the spawner starts a fresh process; wait for its HELLO.
     fn respawn(&mut self, id: u32, _compass: f64) -> bool {
+        // the killed process's ports still hold its slots until its node is cleaned up
+        if let Err(e) = self.link.cleanup_dead_nodes() {
+            tracing::warn!(error = %e, "cleaning up dead nodes failed");
+        }
         let Some(pid) = self.spawner.as_mut().and_then(|s| s(id)) else {
             return false;
         };

@@ -8,12 +8,14 @@
 pub mod config;
 pub mod control;
 pub mod elisa3;
+#[cfg(feature = "fleet")]
 pub mod fleet;
 pub mod geometry;
 pub mod host;
 pub mod lockstep;
 pub mod output;
 pub mod radio;
+#[cfg(feature = "fleet")]
 pub mod realtime;
 pub mod run_state;
 pub mod sim;

@@ -36,7 +36,7 @@ pub enum Liveness {
 /// What a host observed about an agent outside the phases.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum HostEvent {
-    /// It missed [`crate::fleet::DEAD_AFTER_MISSES`] deadlines in a row (or sent nothing
+    /// It missed several deadlines in a row (the fleet host: `DEAD_AFTER_MISSES`; or sent nothing
     /// for a while): it is no longer waited for.
     Stalled,
     /// A stalled agent answered again (late, not dead): memory kept.
