@@ -2,6 +2,7 @@
 //! `summary.json`, `trips.csv`, `trace.csv`, and `runs.csv` for several runs.
 
 use crate::lockstep::{TraceRow, TripRecord};
+use crate::run_state::TraceSink;
 use crate::sim::Summary;
 use std::fmt::Write as _;
 use std::io;
@@ -23,9 +24,52 @@ pub fn trips_csv(trips: &[TripRecord]) -> String {
     s
 }
 
+/// The header line of `trace.csv`.
+pub const TRACE_HEADER: &str = "time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y\n";
+
 /// `time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y`.
 pub fn trace_csv(rows: &[TraceRow]) -> String {
-    let mut s = String::from("time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y\n");
+    let mut s = String::from(TRACE_HEADER);
+    trace_rows(&mut s, rows);
+    s
+}
+
+/// Streams trace rows into a `trace.csv` as they are recorded (a [`TraceSink`] for
+/// [`crate::sim::run_with`]): memory stays bounded whatever the duration. The file is the
+/// same as [`trace_csv`] of all rows.
+pub struct TraceWriter {
+    out: io::BufWriter<std::fs::File>,
+    buf: String,
+}
+
+impl TraceWriter {
+    pub fn create(path: &Path) -> io::Result<TraceWriter> {
+        let mut out = io::BufWriter::new(std::fs::File::create(path)?);
+        io::Write::write_all(&mut out, TRACE_HEADER.as_bytes())?;
+        Ok(TraceWriter {
+            out,
+            buf: String::new(),
+        })
+    }
+}
+
+impl TraceSink for TraceWriter {
+    fn rows(&mut self, rows: &[TraceRow]) {
+        self.buf.clear();
+        trace_rows(&mut self.buf, rows);
+        if let Err(e) = io::Write::write_all(&mut self.out, self.buf.as_bytes()) {
+            tracing::error!(error = %e, "writing trace rows failed");
+        }
+    }
+}
+
+impl Drop for TraceWriter {
+    fn drop(&mut self) {
+        let _ = io::Write::flush(&mut self.out);
+    }
+}
+
+fn trace_rows(s: &mut String, rows: &[TraceRow]) {
     for r in rows {
         let n = &r.snap;
         let _ = writeln!(
@@ -45,7 +89,6 @@ pub fn trace_csv(rows: &[TraceRow]) -> String {
             n.v[1].y
         );
     }
-    s
 }
 
 fn opt(x: Option<f64>) -> String {
@@ -116,4 +159,26 @@ pub fn write_run_files(
         std::fs::write(dir.join("runs.csv"), runs)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_streamed_trace_is_the_same_file_as_one_written_at_the_end() {
+        let cfg = crate::config::Config::load(
+            &crate::config::workspace_configs_dir().join("symmetric.toml"),
+            &["swarm.agents=20".into(), "run.duration=20".into()],
+        )
+        .unwrap();
+        let kept = crate::sim::run(&cfg, 3, |_| {});
+        let path = std::env::temp_dir().join(format!("trace-stream-{}.csv", std::process::id()));
+        let w = TraceWriter::create(&path).unwrap();
+        let streamed = crate::sim::run_with(&cfg, 3, Some(Box::new(w)), |_| {}).unwrap();
+        assert!(streamed.trace.is_empty(), "nothing kept in memory");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        assert_eq!(text, trace_csv(&kept.trace));
+    }
 }

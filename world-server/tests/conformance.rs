@@ -12,7 +12,7 @@ use swarm_world::lockstep::{
 };
 use swarm_world::run_state::RunState;
 use swarm_world::sim;
-use swarm_world::world::{ParticleWorld, World};
+use swarm_world::world::ParticleWorld;
 
 /// One request round the world sent.
 #[derive(Clone, Debug, PartialEq)]
