@@ -426,3 +426,20 @@ fn a_run_is_the_same_on_one_two_and_four_threads() {
         assert_eq!(run_on(threads, 32), serial, "{threads} threads");
     }
 }
+
+#[test]
+fn a_bad_crash_entry_is_refused_naming_its_key() {
+    let mut cfg = config(&["swarm.agents=5"]);
+    cfg.failures.crash.push(crash(vec![7], 1.0, None));
+    let e = cfg.validate("x.toml").unwrap_err();
+    assert_eq!(e.key, "failures.crash[0].agents");
+    cfg.failures.crash[0] = crash(vec![1], 1.0, Some(f64::INFINITY));
+    let e = cfg.validate("x.toml").unwrap_err();
+    assert_eq!(e.key, "failures.crash[0].respawn_after");
+    cfg.failures.crash[0] = CrashConfig {
+        count: Some(2),
+        ..crash(vec![1], 1.0, None)
+    };
+    let e = cfg.validate("x.toml").unwrap_err();
+    assert_eq!(e.key, "failures.crash[0].count");
+}
