@@ -49,6 +49,29 @@ struct Args {
     /// Realtime clock: simulated seconds per wall second (the timer is τ/speed wall s).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
+    /// Read this slot's credential (one line) from this inherited file descriptor; the
+    /// orchestrator passes 0, a pipe it keeps open for the whole run. The HELLO proves with
+    /// it that this process is the one spawned for the slot; end of file on the descriptor
+    /// (the orchestrator is gone) ends the process.
+    #[arg(long, value_name = "FD")]
+    secret_fd: Option<i32>,
+}
+
+/// Set when the orchestrator is gone (the process exits shortly after, see `take_credential`).
+static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
+/// The slot credential from the orchestrator's pipe; from then on the process dies with the
+/// orchestrator (PR_SET_PDEATHSIG = SIGKILL, which also ends a paused process, plus a watch
+/// on the pipe and the parent pid as fallback).
+fn take_credential(fd: i32) -> Result<swarm_protocol::Credential> {
+    use swarm_protocol::process;
+    let parent = process::set_parent_death_signal(libc::SIGKILL);
+    let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
+    let cred = swarm_protocol::Credential::from_line(&line)
+        .context("the slot credential is not `<generation> <pid> <proof>`")?;
+    process::watch_parent(fd, parent, &ORCHESTRATOR_GONE, Duration::from_millis(300));
+    Ok(cred)
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum, PartialEq, Eq)]
@@ -248,6 +271,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    let credential = args.secret_fd.map(take_credential).transpose()?;
     let setup = load(&args.config)?;
     let (params, seed) = (setup.params.clone(), setup.seed);
     let run = RunId::new(&args.run).context("run id")?;
@@ -255,7 +279,7 @@ fn run(args: Args) -> Result<()> {
     if let Some(root) = &args.iox_root {
         opts.root_base = root.clone();
     }
-    let mut link = AgentTransport::open(&run, args.id, opts)
+    let mut link = AgentTransport::open_with(&run, args.id, opts, credential)
         .with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
     if args.clock == Clock::Realtime {
         return run_realtime(&args, &setup, &mut link);

@@ -8,9 +8,11 @@ mod plot;
 mod render;
 mod report;
 mod run_cmd;
+mod run_dir;
 mod sim_cmd;
 mod stats;
 mod study;
+mod supervisor;
 mod sweep;
 
 use clap::{Parser, Subcommand};

@@ -2,15 +2,17 @@
 //! process per robot, talking over iceoryx2; the orchestrator spawns them, supervises them,
 //! injects failures, and cleans up — processes and shared memory — whatever happens.
 
-use crate::sim_cmd::{print_summary, CommonArgs};
+use crate::run_dir::RunDir;
+use crate::sim_cmd::{print_summary, write_config, CommonArgs};
+use crate::supervisor::{AgentLaunch, Fleet};
+use crate::run_dir;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use std::path::{Path, PathBuf};
-use std::process::Stdio;
 use std::time::{Duration, Instant};
+use indicatif::{ProgressBar, ProgressStyle};
 use swarm_protocol::{purge_run, shm_leftovers, RunId, TransportOptions};
 use swarm_world::sim::Summary;
-use tokio::process::{Child, Command};
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
 pub enum ClockArg {
@@ -105,98 +107,17 @@ fn fleet_binaries() -> Result<(PathBuf, PathBuf)> {
     Ok((agent, world))
 }
 
-fn kill(pid: u32, sig: libc::c_int) {
-    // SAFETY: signalling a child process we spawned.
-    unsafe {
-        libc::kill(pid as libc::pid_t, sig);
-    }
+/// What `run` checked before anything is spawned.
+struct Plan {
+    cfg: swarm_world::config::Config,
+    deadline_ms: u64,
+    kill_every: Duration,
+    respawn_after: Option<Duration>,
 }
 
-struct Fleet {
-    world: Child,
-    agents: Vec<Option<Child>>,
-}
-
-impl Fleet {
-    /// Stop everything: SIGTERM, then SIGKILL after `grace`; reap every child.
-    async fn stop_all(&mut self, grace: Duration) {
-        if let Some(pid) = self.world.id() {
-            kill(pid, libc::SIGTERM);
-        }
-        for a in self.agents.iter().flatten() {
-            if let Some(pid) = a.id() {
-                kill(pid, libc::SIGCONT);
-                kill(pid, libc::SIGTERM);
-            }
-        }
-        let t0 = Instant::now();
-        while t0.elapsed() < grace {
-            let world_done = matches!(self.world.try_wait(), Ok(Some(_)));
-            let agents_done = self
-                .agents
-                .iter_mut()
-                .flatten()
-                .all(|a| matches!(a.try_wait(), Ok(Some(_))));
-            if world_done && agents_done {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-        let _ = self.world.start_kill();
-        let _ = self.world.wait().await;
-        for a in self.agents.iter_mut().flatten() {
-            let _ = a.start_kill();
-            let _ = a.wait().await;
-        }
-    }
-}
-
-fn spawn_agent(
-    bin: &Path,
-    run: &RunId,
-    id: usize,
-    config: &Path,
-    world_pid: u32,
-    misbehave: bool,
-    realtime: Option<f64>,
-) -> Result<Child> {
-    let mut cmd = Command::new(bin);
-    cmd.args([
-        "--run",
-        run.as_str(),
-        "--id",
-        &id.to_string(),
-        "--world-pid",
-        &world_pid.to_string(),
-        "--config",
-    ])
-    .arg(config);
-    if misbehave {
-        cmd.arg("--misbehave");
-    }
-    if let Some(speed) = realtime {
-        cmd.args(["--clock", "realtime", "--speed", &speed.to_string()]);
-    }
-    cmd.stdin(Stdio::null())
-        .kill_on_drop(true)
-        .spawn()
-        .with_context(|| format!("spawning agent {id}"))
-}
-
-/// `Some(speed)` when the agents run their own timers (`--clock realtime`).
-fn realtime_speed(args: &RunArgs) -> Option<f64> {
-    (args.clock == ClockArg::Realtime).then_some(args.speed)
-}
-
-pub fn run(args: RunArgs) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("starting the supervisor runtime")?;
-    rt.block_on(run_async(args))
-}
-
-async fn run_async(args: RunArgs) -> Result<()> {
+/// Every flag and the configuration, validated before any process is started: a bad value is
+/// refused with a message naming the flag.
+fn plan(args: &RunArgs) -> Result<Plan> {
     let cfg = args.common.load_config()?;
     if args.clock == ClockArg::Realtime
         && cfg.world.model == swarm_world::config::WorldModel::Elisa3
@@ -206,76 +127,183 @@ async fn run_async(args: RunArgs) -> Result<()> {
              (the Elisa-3 world runs only in lockstep); use --clock lockstep"
         );
     }
-    if args.clock == ClockArg::Realtime && !(args.speed.is_finite() && args.speed > 0.0) {
+    if !(args.speed.is_finite() && args.speed > 0.0) {
         bail!("--speed must be a positive number, got {}", args.speed);
     }
+    if !(args.kill_every.is_finite() && args.kill_every > 0.0 && args.kill_every <= 1e6) {
+        bail!(
+            "--kill-every must be a positive number of seconds (at most 1e6), got {}",
+            args.kill_every
+        );
+    }
+    let respawn_after = match args.respawn_after {
+        None => None,
+        Some(r) if r.is_finite() && (0.0..=1e6).contains(&r) => Some(Duration::from_secs_f64(r)),
+        Some(r) => bail!("--respawn-after must be a number of seconds in [0, 1e6], got {r}"),
+    };
+    if args.deadline_ms == 0 {
+        bail!("--deadline-ms must be at least 1");
+    }
+    let n = cfg.swarm.agents as usize;
+    if let Some(m) = args.misbehave {
+        if m >= n {
+            bail!("--misbehave {m}: there are only {n} agents (0..{n})");
+        }
+    }
+    let mut deadline_ms = args.deadline_ms;
+    if args.clock == ClockArg::Realtime {
+        // every phase must fit into its share of a step
+        deadline_ms = deadline_ms.min((cfg.run.tau / args.speed * 1000.0 / 3.0).max(1.0) as u64);
+    }
+    Ok(Plan {
+        cfg,
+        deadline_ms,
+        kill_every: Duration::from_secs_f64(args.kill_every),
+        respawn_after,
+    })
+}
+
+/// SIGINT and SIGTERM, caught from the start of `run` (before anything is spawned) so that
+/// neither can end the orchestrator without stopping the fleet.
+struct Signals {
+    int: tokio::signal::unix::Signal,
+    term: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn install() -> Result<Signals> {
+        use tokio::signal::unix::{signal, SignalKind};
+        Ok(Signals {
+            int: signal(SignalKind::interrupt()).context("installing the SIGINT handler")?,
+            term: signal(SignalKind::terminate()).context("installing the SIGTERM handler")?,
+        })
+    }
+
+    /// Waits for either; returns what to report.
+    async fn recv(&mut self) -> &'static str {
+        tokio::select! {
+            _ = self.int.recv() => "interrupted",
+            _ = self.term.recv() => "terminated",
+        }
+    }
+
+    /// A signal that already arrived, if any (does not wait).
+    async fn pending(&mut self) -> Option<&'static str> {
+        tokio::select! {
+            biased;
+            s = self.recv() => Some(s),
+            _ = tokio::task::yield_now() => None,
+        }
+    }
+}
+
+/// `Some(speed)` when the agents run their own timers (`--clock realtime`).
+fn realtime_speed(args: &RunArgs) -> Option<f64> {
+    (args.clock == ClockArg::Realtime).then_some(args.speed)
+}
+
+pub fn run(args: RunArgs) -> Result<()> {
+    let plan = plan(&args)?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the supervisor runtime")?;
+    rt.block_on(run_async(args, plan))
+}
+
+/// The world-server's error, from the tail of its stderr.
+fn world_error(tail: &str) -> String {
+    let errors: Vec<&str> = tail
+        .lines()
+        .filter(|l| l.starts_with("world-server: error"))
+        .collect();
+    if errors.is_empty() {
+        tail.lines()
+            .rev()
+            .take(5)
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect::<Vec<_>>()
+            .join("\n")
+    } else {
+        errors.join("\n")
+    }
+}
+
+async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
+    let mut signals = Signals::install()?;
+    let swept = run_dir::sweep_stale_runs();
+    if swept.runs + swept.folders > 0 {
+        tracing::info!(
+            runs = swept.runs,
+            files = swept.files,
+            folders = swept.folders,
+            "removed what earlier runs left behind"
+        );
+    }
+    let cfg = &plan.cfg;
     let (agent_bin, world_bin) = fleet_binaries()?;
     let run = RunId::generate();
-    let dir = std::env::temp_dir().join(format!("swarm-run-{}", run.as_str()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let config_path = dir.join("config.toml");
+    let dir = RunDir::create(&run)?;
+    let config_path = dir.path().join("config.toml");
     std::fs::write(
         &config_path,
-        toml::to_string(&cfg).context("serialising the configuration")?,
+        toml::to_string(cfg).context("serialising the configuration")?,
     )?;
-    let out = args.common.out.clone().unwrap_or_else(|| dir.join("out"));
+    let out = args
+        .common
+        .out
+        .clone()
+        .unwrap_or_else(|| dir.path().join("out"));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     // tests and tools find the run's processes and files by this id
     std::fs::write(out.join("run-id"), run.as_str())?;
+    if args.common.out.is_some() {
+        // so that `orchestrator render DIR` can draw the run
+        write_config(&out, cfg)?;
+    }
     tracing::info!(run = run.as_str(), "starting the fleet");
-    let ready = dir.join("ready");
-    let pids_file = dir.join("pids");
+    let ready = dir.path().join("ready");
+    let progress = dir.path().join("progress");
     let n = cfg.swarm.agents as usize;
-    let mut deadline = args.deadline_ms;
-    if args.clock == ClockArg::Realtime {
-        // every phase must fit into its share of a step
-        deadline =
-            deadline.min((cfg.run.tau / args.speed.max(1e-6) * 1000.0 / 3.0).max(1.0) as u64);
+    if let Some(s) = signals.pending().await {
+        bail!("{s} before the fleet started");
     }
     let t_spawn = Instant::now();
-    let world = Command::new(&world_bin)
-        .args(["--run", run.as_str(), "--config"])
-        .arg(&config_path)
-        .arg("--out")
-        .arg(&out)
-        .args([
-            "--trace-every",
-            &args.common.trace_every.to_string(),
-            "--deadline-ms",
-            &deadline.to_string(),
-        ])
-        .arg("--ready-file")
-        .arg(&ready)
-        .arg("--pids-file")
-        .arg(&pids_file)
-        .args([
-            "--clock",
-            if args.clock == ClockArg::Lockstep {
-                "lockstep"
-            } else {
-                "realtime"
-            },
-        ])
-        .args(["--speed", &args.speed.to_string()])
-        .stdin(Stdio::null())
-        .kill_on_drop(true)
-        .spawn()
-        .context("spawning the world-server")?;
-    let world_pid = world.id().context("world-server pid")?;
-    let mut fleet = Fleet {
-        world,
-        agents: Vec::with_capacity(n),
+    let mut world_args: Vec<std::ffi::OsString> = vec!["--run".into(), run.as_str().into()];
+    world_args.extend(["--config".into(), config_path.clone().into_os_string()]);
+    world_args.extend(["--out".into(), out.clone().into_os_string()]);
+    world_args.extend([
+        "--trace-every".into(),
+        args.common.trace_every.to_string().into(),
+        "--deadline-ms".into(),
+        plan.deadline_ms.to_string().into(),
+    ]);
+    world_args.extend(["--ready-file".into(), ready.clone().into_os_string()]);
+    world_args.extend(["--progress-file".into(), progress.clone().into_os_string()]);
+    let clock = if args.clock == ClockArg::Lockstep {
+        "lockstep"
+    } else {
+        "realtime"
     };
+    world_args.extend(["--clock".into(), clock.into()]);
+    world_args.extend(["--speed".into(), args.speed.to_string().into()]);
+    let launch = AgentLaunch {
+        bin: agent_bin,
+        config: config_path.clone(),
+        realtime: realtime_speed(&args),
+        misbehave: args.misbehave,
+    };
+    let mut fleet = Fleet::start(&run, &world_bin, world_args, n, launch)?;
+    tracing::debug!(world_pid = fleet.world_pid(), "world-server started");
     let result = supervise(
         &args,
+        &plan,
         &mut fleet,
-        &run,
-        n,
-        world_pid,
-        &agent_bin,
-        &config_path,
+        &mut signals,
         &ready,
-        &pids_file,
+        &progress,
         t_spawn,
     )
     .await;
@@ -287,85 +315,108 @@ async fn run_async(args: RunArgs) -> Result<()> {
     if !left.is_empty() {
         tracing::warn!(?left, "iceoryx2 files of the run remain");
     }
-    let status = result?;
+    swarm_protocol::domain::remove_root_base_if_empty(&opts);
+    let status = match result {
+        Ok(s) => s,
+        Err(e) => {
+            if fleet.world_exited().is_some_and(|s| !s.success()) {
+                let tail = fleet.world_stderr_tail().await;
+                return Err(e.context(format!("the world-server failed: {}", world_error(&tail))));
+            }
+            return Err(e);
+        }
+    };
     if !status {
-        bail!("the world-server failed (see its error above)");
+        let tail = fleet.world_stderr_tail().await;
+        bail!("the world-server failed: {}", world_error(&tail));
     }
     let text = std::fs::read_to_string(out.join("summary.json"))
         .context("reading the world-server's summary.json")?;
     let summaries: Vec<Summary> = serde_json::from_str(&text).context("parsing summary.json")?;
+    let impostors = std::fs::read_to_string(out.join("fleet.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["impostors_refused"].as_u64())
+        .unwrap_or(0);
     if args.common.json {
         println!("{text}");
     } else if let Some(s) = summaries.first() {
         print_summary(s);
         let c = &s.counters;
         println!(
-            "  fleet: {} agent processes, {} missed deadlines, {} rejected messages, {} dead, {} respawned",
-            n, c.missed_deadlines, c.rejected_messages, c.dead_agents, c.respawned_agents
+            "  fleet: {} agent processes, {} missed deadlines, {} rejected messages, {} dead, {} respawned, {} impostors refused",
+            n, c.missed_deadlines, c.rejected_messages, c.dead_agents, c.respawned_agents, impostors
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(dir);
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Progress of the run for the bar: the world's step (lockstep, from its progress file) or
+/// the wall clock (realtime).
+fn progress_step(args: &RunArgs, tau: f64, progress: &Path, started: Option<Instant>) -> u64 {
+    if args.clock == ClockArg::Realtime {
+        return started.map_or(0, |t| {
+            (t.elapsed().as_secs_f64() * args.speed / tau).max(0.0) as u64
+        });
+    }
+    std::fs::read_to_string(progress)
+        .ok()
+        .and_then(|t| t.trim().parse().ok())
+        .unwrap_or(0)
+}
+
 async fn supervise(
     args: &RunArgs,
+    plan: &Plan,
     fleet: &mut Fleet,
-    run: &RunId,
-    n: usize,
-    world_pid: u32,
-    agent_bin: &Path,
-    config: &Path,
+    signals: &mut Signals,
     ready: &Path,
-    pids_file: &Path,
+    progress: &Path,
     t_spawn: Instant,
 ) -> Result<bool> {
     // 1. wait until the world-server has created every service
     let t0 = Instant::now();
     while !ready.exists() {
-        if let Ok(Some(st)) = fleet.world.try_wait() {
+        if let Some(st) = fleet.world_exited() {
             bail!("the world-server exited before it was ready ({st})");
         }
         if t0.elapsed() > Duration::from_secs(60) {
             bail!("the world-server was not ready within 60 s");
         }
-        tokio::time::sleep(Duration::from_millis(10)).await;
+        tokio::select! {
+            s = signals.recv() => {
+                eprintln!("{s}: stopping the fleet");
+                bail!("{s}");
+            }
+            _ = tokio::time::sleep(Duration::from_millis(10)) => {}
+        }
     }
     // 2. one process per robot
+    let n = fleet.n_agents();
     for id in 0..n {
-        fleet.agents.push(Some(spawn_agent(
-            agent_bin,
-            run,
-            id,
-            config,
-            world_pid,
-            args.misbehave == Some(id),
-            realtime_speed(args),
-        )?));
+        fleet.spawn_agent(id)?;
+        if id % 64 == 63 {
+            if let Some(s) = signals.pending().await {
+                eprintln!("{s}: stopping the fleet");
+                bail!("{s}");
+            }
+        }
     }
-    let pids: Vec<String> = fleet
-        .agents
-        .iter()
-        .map(|a| {
-            a.as_ref()
-                .and_then(|c| c.id())
-                .map(|p| p.to_string())
-                .unwrap_or_default()
-        })
-        .collect();
-    let tmp = pids_file.with_extension("tmp");
-    std::fs::write(&tmp, pids.join("\n") + "\n")?;
-    std::fs::rename(&tmp, pids_file)?;
     tracing::info!(
         agents = n,
         spawn_s = t_spawn.elapsed().as_secs_f64(),
         "fleet spawned"
     );
     // 3. supervise until the world-server ends, or we are interrupted
-    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-        .context("installing the SIGTERM handler")?;
-    let mut chaos = tokio::time::interval(Duration::from_secs_f64(args.kill_every.max(0.01)));
+    let steps = plan.cfg.steps();
+    let bar = ProgressBar::new(steps);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} steps  eta {eta}")
+            .unwrap_or(ProgressStyle::default_bar()),
+    );
+    let mut tick = tokio::time::interval(Duration::from_millis(50));
+    let mut chaos = tokio::time::interval(plan.kill_every);
     chaos.tick().await;
     let mut chaos_rng = swarm_agent::seeding::rng_for(
         args.common.seed.unwrap_or(1),
@@ -373,52 +424,46 @@ async fn supervise(
         u64::MAX,
         0,
     );
-    let mut respawns: Vec<(Instant, usize)> = Vec::new();
+    let mut respawns: Vec<(tokio::time::Instant, usize)> = Vec::new();
     let mut rounds = 0u32;
-    loop {
+    let started = Instant::now();
+    let result = loop {
+        let next_respawn = respawns.iter().map(|r| r.0).min();
         tokio::select! {
-            st = fleet.world.wait() => {
-                let st = st.context("waiting for the world-server")?;
-                return Ok(st.success());
+            s = signals.recv() => {
+                bar.finish_and_clear();
+                eprintln!("{s}: stopping the fleet");
+                bail!("{s}");
             }
-            _ = tokio::signal::ctrl_c() => {
-                eprintln!("interrupted: stopping the fleet");
-                bail!("interrupted");
-            }
-            _ = sigterm.recv() => {
-                eprintln!("terminated: stopping the fleet");
-                bail!("terminated");
+            _ = tick.tick() => {
+                if let Some(st) = fleet.world_exited() {
+                    break st.success();
+                }
+                bar.set_position(progress_step(args, plan.cfg.run.tau, progress, Some(started)).min(steps));
             }
             _ = chaos.tick(), if args.kill > 0 && args.kill_rounds.is_none_or(|r| rounds < r) => {
                 rounds += 1;
                 use rand::seq::IteratorRandom;
-                let alive: Vec<usize> = (0..n).filter(|&i| fleet.agents[i].is_some()).collect();
-                for &i in alive.iter().choose_multiple(&mut chaos_rng, args.kill) {
-                    if let Some(mut c) = fleet.agents[i].take() {
-                        let _ = c.start_kill();
-                        let _ = c.wait().await;
+                let running = fleet.running();
+                for &i in running.iter().choose_multiple(&mut chaos_rng, args.kill) {
+                    if fleet.kill_agent(i).await {
                         tracing::info!(agent = i, "killed");
-                        if let Some(after) = args.respawn_after {
-                            respawns.push((Instant::now() + Duration::from_secs_f64(after), i));
+                        if let Some(after) = plan.respawn_after {
+                            respawns.push((tokio::time::Instant::now() + after, i));
                         }
                     }
                 }
-                let now = Instant::now();
+            }
+            _ = tokio::time::sleep_until(next_respawn.unwrap_or_else(tokio::time::Instant::now)), if next_respawn.is_some() => {
+                let now = tokio::time::Instant::now();
                 let due: Vec<usize> = respawns.iter().filter(|(t, _)| *t <= now).map(|(_, i)| *i).collect();
                 respawns.retain(|(t, _)| *t > now);
                 for i in due {
-                    fleet.agents[i] = Some(spawn_agent(
-                        agent_bin,
-                        run,
-                        i,
-                        config,
-                        world_pid,
-                        false,
-                        realtime_speed(args),
-                    )?);
-                    tracing::info!(agent = i, "respawned");
+                    fleet.respawn_agent(i).await?;
                 }
             }
         }
-    }
+    };
+    bar.finish_and_clear();
+    Ok(result)
 }

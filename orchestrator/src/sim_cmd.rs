@@ -210,6 +210,11 @@ pub fn write_outputs(dir: &Path, outs: &[RunOutput], cfg: &Config) -> Result<()>
     let traces: Vec<_> = outs.iter().map(|o| o.trace.as_slice()).collect();
     output::write_run_files(dir, &summaries, &trips, &traces)
         .with_context(|| format!("writing results into {}", dir.display()))?;
+    write_config(dir, cfg)
+}
+
+/// Write `cfg` as `dir/config.toml` (what `orchestrator render DIR` reads to draw the world).
+pub fn write_config(dir: &Path, cfg: &Config) -> Result<()> {
     let text = toml::to_string(cfg).context("serialising the configuration")?;
     std::fs::write(dir.join("config.toml"), text)
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))

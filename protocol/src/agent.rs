@@ -6,6 +6,7 @@ use iceoryx2::config::Config;
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::prelude::*;
 
+use crate::admission::Credential;
 use crate::domain::{
     finalize_if_idle, iceoryx_config, iox_service_name, node_name_of_agent, Role, RunId,
     ServiceKind, TransportOptions,
@@ -74,6 +75,18 @@ impl AgentTransport {
     /// world to create them), creates the ports and sends the HELLO hand-shake uplink so the
     /// world knows this agent's downlink subscriber exists.
     pub fn open(run: &RunId, agent: usize, opts: TransportOptions) -> Result<Self> {
+        Self::open_with(run, agent, opts, None)
+    }
+
+    /// [`open`](Self::open) with the slot credential the orchestrator handed over: the HELLO
+    /// carries it so that a world requiring credentials admits this process (see
+    /// [`crate::admission`]).
+    pub fn open_with(
+        run: &RunId,
+        agent: usize,
+        opts: TransportOptions,
+        credential: Option<Credential>,
+    ) -> Result<Self> {
         let started = Instant::now();
         let deadline = started + opts.open_timeout;
         let config = iceoryx_config(run, &opts, Role::Agent)?;
@@ -151,7 +164,11 @@ impl AgentTransport {
             expect_down_seq: 0,
             next_up_seq: 0,
         };
-        if !me.send(&UplinkFrame::new(0, phase::CONTROL, kind::HELLO))? {
+        let mut hello = UplinkFrame::new(0, phase::CONTROL, kind::HELLO);
+        if let Some(c) = credential {
+            hello.hello = c.hello();
+        }
+        if !me.send(&hello)? {
             return Err(TransportError::WorldNotFound {
                 run: run.to_string(),
                 waited_ms: started.elapsed().as_millis() as u64,

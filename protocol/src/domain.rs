@@ -170,9 +170,9 @@ impl TransportOptions {
 pub struct Qos {
     /// Slice capacity of a downlink sample (heard messages).
     pub max_heard: usize,
-    /// Downlink/uplink: 1 publisher (world resp. agent).
+    /// Downlink/uplink: 2 publishers (world resp. agent, plus one spare).
     pub max_publishers: usize,
-    /// Downlink/uplink: 1 subscriber (agent resp. world).
+    /// Downlink/uplink: 2 subscribers (agent resp. world, plus one spare).
     pub max_subscribers: usize,
     /// Per-agent services: world + agent + 2 spare slots for a dead-but-not-yet-cleaned or
     /// restarted agent.
@@ -205,8 +205,12 @@ impl Qos {
     pub fn for_fleet(n_agents: usize, opts: &TransportOptions) -> Qos {
         Qos {
             max_heard: opts.max_heard.unwrap_or(n_agents).max(1),
-            max_publishers: 1,
-            max_subscribers: 1,
+            // One spare port per side: a respawned agent can connect before its dead
+            // predecessor's ports are cleaned up, and a process that is not the slot's agent
+            // (it proves nothing, see `admission`) cannot lock the real one out by opening
+            // the slot's services first; the world ignores every port but the admitted one.
+            max_publishers: 2,
+            max_subscribers: 2,
             max_nodes_per_agent_service: 4,
             downlink_buffer: opts.downlink_buffer.max(1),
             uplink_buffer: opts.uplink_buffer.max(1),
@@ -480,4 +484,102 @@ pub fn purge_run(run: &RunId, opts: &TransportOptions) -> Result<PurgeReport> {
         }
     }
     Ok(report)
+}
+
+/// Nodes of the run's domain that are alive (nothing is cleaned up).
+pub fn alive_nodes(run: &RunId, opts: &TransportOptions) -> Result<usize> {
+    let config = iceoryx_config(run, opts, Role::Agent)?;
+    let mut n = 0;
+    Node::<ipc::Service>::list(&config, |state| {
+        if matches!(state, NodeState::Alive(_)) {
+            n += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| iox_err("listing nodes", e))?;
+    Ok(n)
+}
+
+/// Removes the stale resources of the run's dead nodes (e.g. a SIGKILLed agent) so that a
+/// fresh process can take their ports. Safe while the run goes on: live nodes are untouched.
+pub fn cleanup_dead_nodes_of_run(run: &RunId, opts: &TransportOptions) -> Result<CleanupReport> {
+    let config = iceoryx_config(run, opts, Role::Agent)?;
+    cleanup_dead_nodes_with(&config)
+}
+
+/// Run ids that have files on this machine: every directory `<root_base>/<run>/`, and the
+/// run part of `/dev/shm/iox2_<run>_*` objects when it looks like a generated id (16 hex
+/// digits) — other iceoryx2 users' objects (`iox2_<hash>…`) are never taken for runs.
+pub fn runs_on_disk(opts: &TransportOptions) -> Vec<RunId> {
+    let mut ids = std::collections::BTreeSet::new();
+    if let Ok(entries) = std::fs::read_dir(&opts.root_base) {
+        for e in entries.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                if let Ok(run) = RunId::new(&e.file_name().to_string_lossy()) {
+                    ids.insert(run.0);
+                }
+            }
+        }
+    }
+    if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Some(rest) = name.strip_prefix("iox2_") else {
+                continue;
+            };
+            let id = rest.split('_').next().unwrap_or("");
+            if id.len() == 16 && id.bytes().all(|b| b.is_ascii_hexdigit()) && rest.len() > 16 {
+                ids.insert(id.to_owned());
+            }
+        }
+    }
+    ids.into_iter().map(RunId).collect()
+}
+
+/// Age of the youngest file of the run (its root directory and shm objects).
+fn youngest_age(run: &RunId, opts: &TransportOptions) -> Option<Duration> {
+    let files = shm_leftovers(run, opts).ok()?;
+    files
+        .iter()
+        .filter_map(|p| std::fs::symlink_metadata(p).ok()?.modified().ok())
+        .filter_map(|t| t.elapsed().ok())
+        .min()
+}
+
+/// Crash recovery across runs: purges ([`purge_run`]) every run found by [`runs_on_disk`]
+/// that `stale` does not reject, that has no alive node, and whose youngest file is at least
+/// `min_age` old (a run that is just being created has no node yet). A run with an alive
+/// node is never touched. Returns what was purged.
+pub fn sweep_stale_runs(
+    opts: &TransportOptions,
+    min_age: Duration,
+    stale: impl Fn(&RunId) -> bool,
+) -> Vec<(RunId, PurgeReport)> {
+    let mut out = Vec::new();
+    for run in runs_on_disk(opts) {
+        if !stale(&run) {
+            continue;
+        }
+        if youngest_age(&run, opts).is_some_and(|age| age < min_age) {
+            continue;
+        }
+        match alive_nodes(&run, opts) {
+            Ok(0) => {}
+            _ => continue,
+        }
+        match purge_run(&run, opts) {
+            Ok(r) => out.push((run, r)),
+            Err(e) => tracing::warn!(run = %run, error = %e, "could not purge a stale run"),
+        }
+    }
+    out
+}
+
+/// Removes `root_base` (e.g. `/dev/shm/swarm-iox2/`) if it is empty; returns whether it is
+/// gone. A run that starts at the same moment re-creates it (`iceoryx_config`).
+pub fn remove_root_base_if_empty(opts: &TransportOptions) -> bool {
+    match std::fs::remove_dir(&opts.root_base) {
+        Ok(()) => true,
+        Err(e) => e.kind() == std::io::ErrorKind::NotFound,
+    }
 }

@@ -83,12 +83,23 @@
 //!
 //! ## QoS ([`Qos::for_fleet`])
 //! The world creates every service before agents start (the creator fixes the QoS; openers
-//! only check minimums). Downlink/uplink: 1 publisher, 1 subscriber, 4 nodes (world, agent, 2
+//! only check minimums). Downlink/uplink: 2 publishers, 2 subscribers (one spare each: a
+//! respawned agent connects before its dead predecessor is cleaned up, and a process that
+//! cannot prove it is the slot's agent cannot lock the real one out), 4 nodes (world, agent, 2
 //! spare for a dead-but-not-yet-cleaned or restarted agent), subscriber buffer 2 (downlink) /
 //! 4 (uplink), 1 borrowed, 1 loaned, history 0, safe overflow off. Agent wake: 2 notifiers,
 //! 2 listeners, 4 nodes. World wake: N+2 notifiers, 2 listeners, N+4 nodes, event ids 0..=N
 //! (N = dead-notifier event). Preallocated per downlink publisher:
-//! `1 × (2 + 1) + 0 + 1 = 4` samples of `40 + 56 × max_heard` bytes plus headers.
+//! `2 × (2 + 1) + 0 + 1 = 7` samples of `40 + 56 × max_heard` bytes plus headers.
+//!
+//! ## Admission ([`admission`])
+//! With [`WorldTransport::require_credentials`] (the world-server always sets it) a slot
+//! belongs to the process that proved it was spawned for it: its HELLO carries a
+//! [`admission::Credential`] (pid, generation, HMAC proof under the run secret only the
+//! orchestrator and the world know). The world binds the slot to that HELLO's uplink
+//! publisher and pid; a HELLO with a wrong proof or a generation not newer than the slot's
+//! is refused (`impostors_refused`), frames from any other publisher are dropped
+//! (`foreign_uplinks`), and a respawn (the next generation) takes the slot over.
 //!
 //! ## Waiting
 //! No WaitSet is used: each side blocks on one iceoryx2 `Listener` (`timed_wait`). Following the
@@ -119,13 +130,16 @@
 //!
 //! [iceoryx2]: https://docs.rs/iceoryx2/0.10.0
 
+pub mod admission;
 pub mod agent;
 pub mod domain;
 pub mod error;
 pub mod links;
+pub mod process;
 pub mod wire;
 pub mod world;
 
+pub use admission::{Credential, RunSecret};
 pub use agent::AgentTransport;
 pub use domain::{
     finalize_run, iceoryx_config, node_name_of_agent, purge_run, service_name, shm_leftovers,
@@ -137,6 +151,6 @@ pub use iceoryx2::prelude::LogLevel;
 pub use links::{DownlinkFrame, TransportStats};
 pub use wire::{
     downlink_flags, flags, kind, phase, region, state, BeaconWire, DownlinkHeader, ForagerWire,
-    HeardWire, Limits, RejectReason, UplinkFrame,
+    HeardWire, HelloWire, Limits, RejectReason, UplinkFrame,
 };
-pub use world::{Gathered, PublishOutcome, WaitOutcome, WorldTransport};
+pub use world::{Gathered, PublishOutcome, SlotReport, WaitOutcome, WorldTransport};

@@ -21,8 +21,16 @@ pub(crate) type WakeNotifier = Notifier<ipc::Service>;
 pub(crate) type WakeListener = Listener<ipc::Service>;
 
 /// Counters kept by either side (fields that do not apply to a side stay 0).
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct TransportStats {
+    /// World (admission on): HELLOs refused — a wrong proof, or a generation the slot has
+    /// already seen (a second HELLO for a live slot).
+    pub impostors_refused: u64,
+    /// World (admission on): frames dropped because they came from a port that does not own
+    /// the slot (an impostor's, or a replaced process's).
+    pub foreign_uplinks: u64,
+    /// World (admission on): HELLOs of a newer generation that took a slot over (respawns).
+    pub respawns_admitted: u64,
     /// World: downlink frames published.
     pub frames_sent: u64,
     /// World: downlink frames that reached no subscriber (agent gone, or its buffer full:

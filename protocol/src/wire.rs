@@ -453,7 +453,7 @@ impl DownlinkHeader {
 /// `beacon.w` and `beacon.v` for the trace.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("swarm/UplinkFrame/v1")]
+#[type_name("swarm/UplinkFrame/v2")]
 pub struct UplinkFrame {
     /// The step this answers (echo of `DownlinkHeader::run_step`).
     pub run_step: u64,
@@ -478,6 +478,26 @@ pub struct UplinkFrame {
     pub state: u8,
     /// Explicit padding (zero).
     pub _pad: u8,
+    /// [`kind::HELLO`] only: who claims the slot (zero in every other frame).
+    pub hello: HelloWire,
+}
+
+/// The claim a HELLO carries: the sender's process id, the slot's generation (0 for the first
+/// process of a slot, +1 per respawn) and a proof that the orchestrator issued this triple
+/// (`crate::admission`). The world admits a HELLO only with a correct proof and a generation
+/// newer than the slot's current one.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("swarm/HelloWire/v1")]
+pub struct HelloWire {
+    /// The sender's process id.
+    pub pid: u32,
+    /// The slot's generation.
+    pub generation: u32,
+    /// HMAC-SHA1 proof.
+    pub proof: [u8; 20],
+    /// Explicit padding (zero).
+    pub _pad: [u8; 4],
 }
 
 impl UplinkFrame {

@@ -1,12 +1,15 @@
 //! The world-server side: creates every service of the run and talks to all agents.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::EventActivation;
 use iceoryx2::prelude::*;
+use iceoryx2::identifiers::UniquePublisherId;
 
+use crate::admission::RunSecret;
 use crate::domain::{
     cleanup_dead_nodes_with, finalize_if_idle, iceoryx_config, iox_service_name, CleanupReport,
     Qos, Role, RunId, ServiceKind, TransportOptions, WORLD_NODE_NAME,
@@ -49,7 +52,39 @@ pub struct Gathered {
     pub missing: Vec<usize>,
 }
 
+/// The process a slot belongs to (admission on).
+#[derive(Debug, Clone, Copy)]
+struct Admitted {
+    publisher: UniquePublisherId,
+    generation: u32,
+    pid: u32,
+    /// Uplinks received from this process (the HELLO included).
+    uplinks: u64,
+}
+
+/// Who holds a slot at the end of a run (admission on), for `fleet.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct SlotReport {
+    /// Generation of the admitted process (0 = first, +1 per respawn); `None`: none admitted.
+    pub generation: Option<u32>,
+    /// Its pid.
+    pub pid: Option<u32>,
+    /// Uplinks received from it.
+    pub uplinks: u64,
+}
+
+/// What admission makes of one uplink sample.
+enum Admission {
+    /// From the slot's admitted process (or a correct, newer HELLO that now owns the slot).
+    Pass,
+    /// A HELLO with a wrong proof, or a replay of a generation already seen.
+    Refused,
+    /// Any other frame from a port that is not the admitted one.
+    Foreign,
+}
+
 struct AgentLink {
+    admitted: Option<Admitted>,
     down: DownPub,
     up: UpSub,
     wake: WakeNotifier,
@@ -84,7 +119,12 @@ pub struct WorldTransport {
     stats: TransportStats,
     hints: Vec<usize>,
     pending: Vec<bool>,
+    secret: Option<RunSecret>,
+    stop: Option<&'static AtomicBool>,
 }
+
+/// How long one blocking wait may last when a stop flag is registered.
+const STOP_POLL: Duration = Duration::from_millis(100);
 
 impl WorldTransport {
     /// Creates the run's node and every service (per agent: downlink, uplink, wake; plus the
@@ -149,6 +189,8 @@ impl WorldTransport {
             stats: TransportStats::default(),
             hints: Vec::new(),
             pending: vec![false; n_agents],
+            secret: None,
+            stop: None,
         })
     }
 
@@ -213,6 +255,7 @@ impl WorldTransport {
             .map_err(|e| iox_err(ctx("wake notifier"), e))?;
 
         Ok(AgentLink {
+            admitted: None,
             down,
             up,
             wake,
@@ -350,31 +393,123 @@ impl WorldTransport {
     /// as [`TransportError::Rejected`].
     pub fn try_recv_from(&mut self, agent: usize) -> Result<Option<UplinkFrame>> {
         let limits = self.opts.limits;
-        let link = self.link_mut(agent)?;
-        let sample = link
-            .up
-            .receive()
-            .map_err(|e| iox_err(format!("receiving from agent {agent}"), e))?;
-        let Some(sample) = sample else {
-            return Ok(None);
-        };
-        let frame = *sample.payload();
-        drop(sample);
-        let lost = seq_gap(&mut link.expect_up_seq, frame.seq);
-        self.stats.uplinks_received += 1;
-        if lost > 0 {
-            self.stats.uplinks_lost += lost;
-            tracing::warn!(agent, lost, "uplink frames lost");
-        }
-        if let Some(limits) = limits {
-            if let Err(reason) = frame.validate(&limits) {
-                self.stats.uplinks_rejected += 1;
-                self.stats.rejected_by_reason[reason.index()] += 1;
-                tracing::warn!(agent, reason = reason.name(), "uplink rejected");
-                return Err(TransportError::Rejected { agent, reason });
+        let n_agents = self.n_agents;
+        loop {
+            let link = self
+                .inner
+                .as_mut()
+                .and_then(|i| i.links.get_mut(agent))
+                .ok_or(TransportError::NoSuchAgent { agent, n_agents })?;
+            let sample = link
+                .up
+                .receive()
+                .map_err(|e| iox_err(format!("receiving from agent {agent}"), e))?;
+            let Some(sample) = sample else {
+                return Ok(None);
+            };
+            let origin = sample.origin();
+            let frame = *sample.payload();
+            drop(sample);
+            if let Some(secret) = &self.secret {
+                match admit(secret, &self.run, agent, link, origin, &frame) {
+                    Admission::Pass => {
+                        if frame.kind == kind::HELLO && frame.hello.generation > 0 {
+                            self.stats.respawns_admitted += 1;
+                        }
+                    }
+                    Admission::Refused => {
+                        self.stats.impostors_refused += 1;
+                        tracing::warn!(
+                            agent,
+                            pid = frame.hello.pid,
+                            generation = frame.hello.generation,
+                            "HELLO refused: not the process spawned for this slot"
+                        );
+                        continue;
+                    }
+                    Admission::Foreign => {
+                        self.stats.foreign_uplinks += 1;
+                        tracing::debug!(agent, "uplink from a port that does not own the slot");
+                        continue;
+                    }
+                }
             }
+            let lost = seq_gap(&mut link.expect_up_seq, frame.seq);
+            self.stats.uplinks_received += 1;
+            if lost > 0 {
+                self.stats.uplinks_lost += lost;
+                tracing::warn!(agent, lost, "uplink frames lost");
+            }
+            if let Some(limits) = limits {
+                if let Err(reason) = frame.validate(&limits) {
+                    self.stats.uplinks_rejected += 1;
+                    self.stats.rejected_by_reason[reason.index()] += 1;
+                    tracing::warn!(agent, reason = reason.name(), "uplink rejected");
+                    return Err(TransportError::Rejected { agent, reason });
+                }
+            }
+            return Ok(Some(frame));
         }
-        Ok(Some(frame))
+    }
+
+    /// From now on a slot belongs only to the process that proves, in its HELLO, that the
+    /// orchestrator spawned it for that slot (see [`crate::admission`]): a HELLO with a wrong
+    /// proof or an old generation is refused and counted (`impostors_refused`), frames from
+    /// other ports are dropped (`foreign_uplinks`), a HELLO of a newer generation (a respawn)
+    /// takes the slot over. Call before any agent starts.
+    pub fn require_credentials(&mut self, secret: RunSecret) {
+        self.secret = Some(secret);
+    }
+
+    /// The process id proven by the slot's admitted HELLO (admission on), if any.
+    pub fn agent_pid(&self, agent: usize) -> Option<u32> {
+        self.inner()
+            .links
+            .get(agent)
+            .and_then(|l| l.admitted)
+            .map(|a| a.pid)
+    }
+
+    /// The generation of the slot's admitted process (admission on), if any.
+    pub fn agent_generation(&self, agent: usize) -> Option<u32> {
+        self.inner()
+            .links
+            .get(agent)
+            .and_then(|l| l.admitted)
+            .map(|a| a.generation)
+    }
+
+    /// Per slot: the admitted process and how many uplinks it sent (admission on).
+    pub fn slot_reports(&self) -> Vec<SlotReport> {
+        self.inner()
+            .links
+            .iter()
+            .map(|l| SlotReport {
+                generation: l.admitted.map(|a| a.generation),
+                pid: l.admitted.map(|a| a.pid),
+                uplinks: l.admitted.map_or(0, |a| a.uplinks),
+            })
+            .collect()
+    }
+
+    /// Sends `signal` to the slot's admitted process, if it is still that slot's agent
+    /// ([`crate::process::signal_agent_process`] guards against a reused pid). Returns
+    /// whether a signal was sent.
+    pub fn signal_agent(&self, agent: usize, signal: libc::c_int) -> bool {
+        match self.agent_pid(agent) {
+            Some(pid) => crate::process::signal_agent_process(pid, self.run.as_str(), agent, signal),
+            None => false,
+        }
+    }
+
+    /// Makes every blocking wait ([`gather`](Self::gather), [`wait_ready`](Self::wait_ready))
+    /// return early once `stop` is set (it then waits at most ~0.1 s at a time).
+    pub fn set_stop_flag(&mut self, stop: &'static AtomicBool) {
+        self.stop = Some(stop);
+    }
+
+    fn stopped(&self) -> bool {
+        self.stop.is_some_and(|s| s.load(Ordering::SeqCst))
     }
 
     /// Blocks until an agent notifies the world or `timeout` passes. Agent indices that
@@ -485,7 +620,7 @@ impl WorldTransport {
                     }
                 }
             }
-            if remaining == 0 {
+            if remaining == 0 || self.stopped() {
                 return Ok(());
             }
             let now = Instant::now();
@@ -498,7 +633,11 @@ impl WorldTransport {
                 continue;
             }
             hints.clear();
-            let w = self.wait_any(deadline - now, hints)?;
+            let mut wait = deadline - now;
+            if self.stop.is_some() {
+                wait = wait.min(STOP_POLL);
+            }
+            let w = self.wait_any(wait, hints)?;
             sweep_all = w.timed_out || w.notifier_died || hints.is_empty();
         }
     }
@@ -575,6 +714,51 @@ impl WorldTransport {
             }
             None => false,
         }
+    }
+}
+
+/// Admission of one uplink sample of `agent` from port `origin` (see
+/// [`WorldTransport::require_credentials`]).
+fn admit(
+    secret: &RunSecret,
+    run: &RunId,
+    agent: usize,
+    link: &mut AgentLink,
+    origin: UniquePublisherId,
+    frame: &UplinkFrame,
+) -> Admission {
+    if frame.kind == kind::HELLO {
+        let newer = link
+            .admitted
+            .is_none_or(|a| frame.hello.generation > a.generation);
+        if !(newer && secret.verify(run, agent, &frame.hello)) {
+            return Admission::Refused;
+        }
+        if let Some(old) = link.admitted {
+            tracing::info!(
+                agent,
+                old_pid = old.pid,
+                pid = frame.hello.pid,
+                generation = frame.hello.generation,
+                "a respawned process takes the slot over"
+            );
+        }
+        link.admitted = Some(Admitted {
+            publisher: origin,
+            generation: frame.hello.generation,
+            pid: frame.hello.pid,
+            uplinks: 1,
+        });
+        // a new process numbers its uplinks from 0 again
+        link.expect_up_seq = frame.seq;
+        return Admission::Pass;
+    }
+    match link.admitted.as_mut() {
+        Some(a) if a.publisher == origin => {
+            a.uplinks += 1;
+            Admission::Pass
+        }
+        _ => Admission::Foreign,
     }
 }
 

@@ -123,10 +123,8 @@ impl FleetHost {
                         self.answers[agent] = Some(up)
                     }
                     Ok(up) => {
-                        if up.kind == kind::HELLO && self.dead[agent] {
-                            self.dead[agent] = false;
-                            self.misses[agent] = 0;
-                            self.counters.respawned_agents += 1;
+                        if up.kind == kind::HELLO {
+                            self.readmit(agent);
                         }
                         again.push(agent);
                     }
@@ -162,6 +160,15 @@ impl FleetHost {
         }
     }
 
+    /// A HELLO after the start-up hand-shake: a fresh process took the slot over (with
+    /// admission on, one the orchestrator spawned for it), whether or not its predecessor
+    /// was counted dead yet. It answers from the next frame on.
+    fn readmit(&mut self, id: usize) {
+        self.dead[id] = false;
+        self.misses[id] = 0;
+        self.counters.respawned_agents += 1;
+    }
+
     /// Look for HELLOs of respawned agents (between steps).
     pub fn poll_respawns(&mut self) {
         for i in 0..self.dead.len() {
@@ -170,11 +177,25 @@ impl FleetHost {
             }
             while let Ok(Some(up)) = self.link.try_recv_from(i) {
                 if up.kind == kind::HELLO {
-                    self.dead[i] = false;
-                    self.misses[i] = 0;
-                    self.counters.respawned_agents += 1;
+                    self.readmit(i);
                 }
             }
+        }
+    }
+
+    /// Pause (SIGSTOP) or resume (SIGCONT) agent `id`'s process: the one whose HELLO proved
+    /// the slot (so a respawned process is reached, and a reused pid never), else the pid
+    /// given at start.
+    pub fn signal_pause(&mut self, id: usize, pause: bool) -> bool {
+        let sig = if pause { libc::SIGSTOP } else { libc::SIGCONT };
+        if self.link.agent_pid(id).is_some() {
+            return self.link.signal_agent(id, sig);
+        }
+        match self.pids.get(id) {
+            Some(Some(pid)) => {
+                swarm_protocol::process::signal_agent_process(*pid, self.link.run().as_str(), id, sig)
+            }
+            _ => false,
         }
     }
 
@@ -352,16 +373,6 @@ impl AgentHost for FleetHost {
     }
 
     fn set_disabled(&mut self, id: u32, disabled: bool) {
-        if let Some(Some(pid)) = self.pids.get(id as usize) {
-            let sig = if disabled {
-                libc::SIGSTOP
-            } else {
-                libc::SIGCONT
-            };
-            // SAFETY: sending a signal to a process we spawned; failure is harmless.
-            unsafe {
-                libc::kill(*pid as libc::pid_t, sig);
-            }
-        }
+        self.signal_pause(id as usize, disabled);
     }
 }

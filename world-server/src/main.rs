@@ -6,7 +6,7 @@ use clap::{Parser, ValueEnum};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use swarm_protocol::{Limits, RunId, TransportOptions, WorldTransport};
+use swarm_protocol::{Limits, RunId, RunSecret, TransportOptions, WorldTransport};
 use swarm_world::config::{Config, WorldModel};
 use swarm_world::fleet::FleetHost;
 use swarm_world::lockstep::{AgentSnapshot, Lockstep};
@@ -45,9 +45,16 @@ struct Args {
     /// Created once every service exists (agents may start then).
     #[arg(long)]
     ready_file: Option<PathBuf>,
-    /// One agent pid per line, written by the orchestrator after spawning (for pause failures).
+    /// Write the number of completed steps here every ~0.25 s (lockstep; for a progress bar).
     #[arg(long)]
-    pids_file: Option<PathBuf>,
+    progress_file: Option<PathBuf>,
+    /// Read the run secret (one hex line) from this inherited file descriptor; the
+    /// orchestrator passes 0, a pipe it keeps open for the whole run. With it, only agents
+    /// that prove they were spawned for their slot are admitted, and end of file on the
+    /// descriptor (the orchestrator is gone, however it died) stops the run cleanly.
+    /// Without it every HELLO is admitted (for tests and tools).
+    #[arg(long, value_name = "FD")]
+    secret_fd: Option<i32>,
     /// Parent of the per-run iceoryx2 directory (default: the transport's).
     #[arg(long)]
     iox_root: Option<PathBuf>,
@@ -76,24 +83,23 @@ fn install_signal_handlers() {
     }
 }
 
-fn read_pids(path: &PathBuf, n: usize, timeout: Duration) -> Result<Vec<Option<u32>>> {
-    let t0 = Instant::now();
-    loop {
-        if let Ok(text) = std::fs::read_to_string(path) {
-            let pids: Vec<Option<u32>> = text.lines().map(|l| l.trim().parse().ok()).collect();
-            if pids.len() == n {
-                return Ok(pids);
-            }
-        }
-        if t0.elapsed() > timeout {
-            bail!(
-                "{}: no complete pid list after {:?}",
-                path.display(),
-                timeout
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
+/// Writes `step` into `path` if the last write is 0.25 s old (best effort).
+fn report_progress(path: &PathBuf, step: u64, last: &mut Instant) {
+    if last.elapsed() >= Duration::from_millis(250) {
+        *last = Instant::now();
+        let _ = std::fs::write(path, format!("{step}\n"));
     }
+}
+
+/// The run secret from the orchestrator's pipe, and from then on a watch on that pipe: when
+/// the orchestrator is gone, STOP is set (and the process exits 1.8 s later at the latest).
+fn take_secret(fd: i32) -> Result<RunSecret> {
+    use swarm_protocol::process;
+    let parent = process::set_parent_death_signal(libc::SIGTERM);
+    let line = process::read_line_from_fd(fd).context("reading the run secret")?;
+    let secret = RunSecret::from_hex(&line).context("the run secret is not 64 hex digits")?;
+    process::watch_parent(fd, parent, &STOP, Duration::from_millis(1800));
+    Ok(secret)
 }
 
 fn main() -> std::process::ExitCode {
@@ -114,6 +120,7 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
+    let secret = args.secret_fd.map(take_secret).transpose()?;
     let cfg = Config::load(&args.config, &[])?;
     if args.clock == Clock::Realtime && cfg.world.model == WorldModel::Elisa3 {
         bail!(
@@ -139,19 +146,23 @@ fn run(args: Args) -> Result<()> {
     });
     let t_start = Instant::now();
     let mut link = WorldTransport::create(&run, n, opts).context("creating the run's services")?;
+    if let Some(secret) = secret {
+        link.require_credentials(secret);
+    }
+    link.set_stop_flag(&STOP);
     if let Some(f) = &args.ready_file {
         std::fs::write(f, format!("{}\n", std::process::id()))
             .with_context(|| format!("writing {}", f.display()))?;
     }
     link.wait_ready(Duration::from_secs(args.ready_timeout_s))
         .context("waiting for every agent's hand-shake")?;
+    if STOP.load(Ordering::SeqCst) {
+        bail!("stopped while waiting for the agents");
+    }
     let startup = t_start.elapsed();
     tracing::info!(agents = n, ?startup, "fleet ready");
-    let pids = match &args.pids_file {
-        Some(p) => read_pids(p, n, Duration::from_secs(10))?,
-        None => vec![None; n],
-    };
-    let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), pids);
+    // pause failures signal the pid each slot proved in its HELLO (`WorldTransport::agent_pid`)
+    let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
     let (world, agents) = sim::build_start(&cfg).context("building the world")?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
@@ -160,6 +171,7 @@ fn run(args: Args) -> Result<()> {
     let mut rt_stats: Option<realtime::RealtimeStats> = None;
     match args.clock {
         Clock::Lockstep => {
+            let mut last_progress = Instant::now();
             while ls.step < ls.steps {
                 if STOP.load(Ordering::SeqCst) {
                     interrupted = true;
@@ -167,6 +179,9 @@ fn run(args: Args) -> Result<()> {
                 }
                 ls.step(&mut host);
                 host.poll_respawns();
+                if let Some(p) = &args.progress_file {
+                    report_progress(p, ls.step, &mut last_progress);
+                }
             }
         }
         Clock::Realtime => {
@@ -214,7 +229,9 @@ fn run(args: Args) -> Result<()> {
                 "downlink_overflow": s.downlink_overflow,
                 "revived": s.revived,
             })),
-            "transport": format!("{:?}", host.link.stats()),
+            "impostors_refused": host.link.stats().impostors_refused,
+            "slots": host.link.slot_reports(),
+            "transport": host.link.stats(),
         })
         .to_string(),
     )?;

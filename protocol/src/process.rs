@@ -1,0 +1,144 @@
+//! Process-level helpers shared by the fleet's binaries (Linux): the hand-over pipe from the
+//! orchestrator, the parent-death watch, and signalling a slot's process safely.
+//!
+//! Every fleet process is spawned by `orchestrator run` with a pipe as stdin. The first line
+//! on it is the process's secret (the world-server's run secret, an agent's
+//! [`Credential`](crate::admission::Credential)); the orchestrator keeps its write end open
+//! for the whole run, so end-of-file on the pipe means the orchestrator is gone, however it
+//! died (even SIGKILL). [`watch_parent`] turns that — or a changed parent pid, or
+//! `PR_SET_PDEATHSIG` — into a clean stop.
+
+use std::os::fd::RawFd;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Reads one line (without the newline) from the inherited file descriptor `fd`, one byte at
+/// a time so that nothing after the line is consumed. Gives up at 4 KiB or end of file.
+pub fn read_line_from_fd(fd: RawFd) -> std::io::Result<String> {
+    let mut line = Vec::new();
+    loop {
+        let mut b = 0u8;
+        // SAFETY: reading one byte into a valid buffer from a descriptor we were given.
+        let n = unsafe { libc::read(fd, (&mut b as *mut u8).cast(), 1) };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                continue;
+            }
+            return Err(e);
+        }
+        if n == 0 || b == b'\n' {
+            break;
+        }
+        line.push(b);
+        if line.len() > 4096 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "hand-over line longer than 4 KiB",
+            ));
+        }
+    }
+    String::from_utf8(line)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8"))
+}
+
+/// Asks the kernel to send `signal` to this process when the thread that spawned it exits
+/// (`PR_SET_PDEATHSIG`), and returns the parent pid seen right after. A backstop only: the
+/// pipe watch of [`watch_parent`] is what every process relies on.
+pub fn set_parent_death_signal(signal: libc::c_int) -> u32 {
+    // SAFETY: prctl with PR_SET_PDEATHSIG and a valid signal number has no memory effects.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, signal as libc::c_ulong, 0, 0, 0);
+    }
+    // SAFETY: getppid cannot fail.
+    unsafe { libc::getppid() as u32 }
+}
+
+/// Watches the orchestrator from a background thread: when `fd` (the hand-over pipe) reaches
+/// end of file or reports a hang-up, or the parent pid is no longer `parent`, it sets `stop`
+/// (the process then ends its loop and cleans up) and, if the process is still there
+/// `grace` later, exits it with status 3.
+pub fn watch_parent(fd: RawFd, parent: u32, stop: &'static AtomicBool, grace: Duration) {
+    let spawned = std::thread::Builder::new()
+        .name("parent-watch".into())
+        .spawn(move || {
+            loop {
+                let mut p = libc::pollfd {
+                    fd,
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                // SAFETY: one valid pollfd, 200 ms timeout.
+                let r = unsafe { libc::poll(&mut p, 1, 200) };
+                let mut gone = false;
+                if r > 0 {
+                    if p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0 {
+                        gone = true;
+                    } else if p.revents & libc::POLLIN != 0 {
+                        let mut buf = [0u8; 256];
+                        // SAFETY: reading into a valid buffer.
+                        let n = unsafe { libc::read(fd, buf.as_mut_ptr().cast(), buf.len()) };
+                        gone = n == 0;
+                    }
+                }
+                // SAFETY: getppid cannot fail.
+                if unsafe { libc::getppid() } as u32 != parent {
+                    gone = true;
+                }
+                if gone {
+                    break;
+                }
+            }
+            tracing::warn!("the orchestrator is gone: stopping");
+            stop.store(true, Ordering::SeqCst);
+            let t0 = Instant::now();
+            while t0.elapsed() < grace {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            // never panic here: stderr may be a pipe to the dead orchestrator
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "the orchestrator is gone and the process did not stop in time: exiting"
+            );
+            std::process::exit(3);
+        });
+    if let Err(e) = spawned {
+        tracing::warn!(error = %e, "could not start the parent watch");
+    }
+}
+
+/// Whether process `pid` is agent `slot` of run `run`: its command line holds
+/// `--run <run>` and `--id <slot>`. Guards signals against a reused pid.
+pub fn is_agent_process(pid: u32, run: &str, slot: usize) -> bool {
+    let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+        return false;
+    };
+    let args: Vec<&[u8]> = cmd.split(|&b| b == 0).collect();
+    let has = |flag: &[u8], value: &[u8]| args.windows(2).any(|w| w[0] == flag && w[1] == value);
+    has(b"--run", run.as_bytes()) && has(b"--id", slot.to_string().as_bytes())
+}
+
+/// Sends `signal` to `pid` if it is still agent `slot` of run `run` ([`is_agent_process`]).
+/// Returns whether the signal was sent.
+pub fn signal_agent_process(pid: u32, run: &str, slot: usize, signal: libc::c_int) -> bool {
+    if !is_agent_process(pid, run, slot) {
+        tracing::debug!(pid, slot, "not signalling: the pid is not this slot's process");
+        return false;
+    }
+    // SAFETY: sending a signal to a process checked to be the slot's agent.
+    unsafe { libc::kill(pid as libc::pid_t, signal) == 0 }
+}
+
+/// The scheduler state of `pid` from `/proc/<pid>/stat` (`R`, `S`, `T` stopped, `Z`, ...).
+pub fn process_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // the command name is in parentheses and may contain spaces: the state follows the last ')'
+    let rest = &stat[stat.rfind(')')? + 1..];
+    rest.split_whitespace().next()?.chars().next()
+}
+
+/// Whether a process `pid` exists (and is not a zombie).
+pub fn process_alive(pid: u32) -> bool {
+    !matches!(process_state(pid), None | Some('Z') | Some('X'))
+}
