@@ -526,3 +526,411 @@ fn realtime_is_refused_for_the_elisa3_world() {
     let err = String::from_utf8_lossy(&st.stderr);
     assert!(err.contains("elisa3") && err.contains("realtime"), "{err}");
 }
+
+// ---- failures as the orchestrator injects them: respawn, pause, crashes, impostors ----
+
+fn fleet_json(out: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("fleet.json")).unwrap()).unwrap()
+}
+
+fn summary_counters(out: &Path) -> serde_json::Value {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    v[0]["counters"].clone()
+}
+
+/// `(pid, slot)` of the run's live agent processes.
+fn agents_of(run: &str) -> Vec<(u32, usize)> {
+    let (procs, _) = leftovers(run);
+    procs
+        .iter()
+        .filter(|p| p.contains("swarm-agent"))
+        .filter_map(|p| {
+            let pid = p.split(':').next()?.parse().ok()?;
+            let mut words = p.split_whitespace();
+            words.find(|w| *w == "--id")?;
+            Some((pid, words.next()?.parse().ok()?))
+        })
+        .collect()
+}
+
+fn alive(pid: u32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    let state = stat[stat.rfind(')').unwrap() + 1..]
+        .split_whitespace()
+        .next();
+    !matches!(state, None | Some("Z") | Some("X"))
+}
+
+fn state_of(pid: u32) -> Option<String> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    Some(
+        stat[stat.rfind(')')? + 1..]
+            .split_whitespace()
+            .next()?
+            .to_owned(),
+    )
+}
+
+/// Runs a short lockstep fleet with kills and respawns; returns its output folder.
+fn run_with_respawns(name: &str, extra: &[&str]) -> PathBuf {
+    let out = tmp(name);
+    let st = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric.toml",
+            "--agents",
+            "5",
+            "--duration",
+            "40",
+            "--set",
+            "run.tau=0.01",
+            "--deadline-ms",
+            "100",
+            "--kill",
+            "1",
+            "--respawn-after",
+            "0.2",
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    out
+}
+
+/// Slots held at the end by a respawned process that answered frames (more than its HELLO).
+fn respawned_slots_that_answered(out: &Path) -> usize {
+    fleet_json(out)["slots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|s| {
+            s["generation"].as_u64().unwrap_or(0) >= 1 && s["uplinks"].as_u64().unwrap() > 5
+        })
+        .count()
+}
+
+#[test]
+fn a_killed_agent_is_respawned_and_its_new_process_answers_in_lockstep() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = run_with_respawns("respawn1", &["--kill-every", "0.5", "--kill-rounds", "1"]);
+    let f = fleet_json(&out);
+    assert_eq!(f["transport"]["respawns_admitted"], 1, "{f}");
+    assert_eq!(respawned_slots_that_answered(&out), 1, "{f}");
+    assert_eq!(summary_counters(&out)["respawned_agents"], 1);
+    assert_clean(&out);
+}
+
+#[test]
+fn repeated_kills_without_a_round_limit_are_all_respawned() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = run_with_respawns("respawn2", &["--kill-every", "0.6"]);
+    let f = fleet_json(&out);
+    let admitted = f["transport"]["respawns_admitted"].as_u64().unwrap();
+    assert!(admitted >= 2, "{f}");
+    assert!(respawned_slots_that_answered(&out) >= 1, "{f}");
+    // every slot ends with a live, answering process
+    for s in f["slots"].as_array().unwrap() {
+        assert!(s["pid"].is_u64(), "{f}");
+    }
+    assert_clean(&out);
+}
+
+#[test]
+fn pause_failures_reach_a_respawned_process() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "pause-respawn",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "4",
+            "--duration",
+            "150",
+            "--set",
+            "run.tau=0.01",
+            "--set",
+            "failures.n_off=3",
+            "--set",
+            "failures.tau_off=0.3",
+            "--deadline-ms",
+            "100",
+            "--kill",
+            "1",
+            "--kill-every",
+            "0.5",
+            "--kill-rounds",
+            "1",
+            "--respawn-after",
+            "0.1",
+        ],
+    );
+    let first: Vec<u32> = wait_for_agents(&out, 4, Duration::from_secs(30));
+    let run = run_id(&out);
+    // the respawned process: an agent pid that was not there at the start
+    let t0 = Instant::now();
+    let fresh = loop {
+        if let Some(&(pid, _)) = agents_of(&run).iter().find(|(p, _)| !first.contains(p)) {
+            break pid;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "no respawn seen");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let t0 = Instant::now();
+    let mut stopped = false;
+    while t0.elapsed() < Duration::from_secs(8) && !stopped {
+        stopped = state_of(fresh).as_deref() == Some("T");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let _ = child.wait();
+    assert!(
+        stopped,
+        "the respawned process {fresh} was never paused (SIGSTOP)"
+    );
+    assert_clean(&out);
+}
+
+#[test]
+fn sigkill_of_the_orchestrator_ends_every_child_within_2_s() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "orch-kill",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "6",
+            "--duration",
+            "3000",
+        ],
+    );
+    let mut pids = wait_for_agents(&out, 6, Duration::from_secs(30));
+    pids.push(world_pid(&out));
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGKILL);
+    }
+    let _ = child.wait();
+    let t0 = Instant::now();
+    while pids.iter().any(|&p| alive(p)) && t0.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let left: Vec<u32> = pids.iter().copied().filter(|&p| alive(p)).collect();
+    for &p in &left {
+        unsafe {
+            libc::kill(p as i32, libc::SIGKILL);
+        }
+    }
+    assert!(
+        left.is_empty(),
+        "still alive 2 s after the orchestrator: {left:?}"
+    );
+    // the world cleaned up on its way out; the next run sweeps the orphaned run folder (once
+    // it is 2 s old: younger ones may be runs whose owner is just starting)
+    std::thread::sleep(Duration::from_secs(2));
+    let _ = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric.toml",
+            "--agents",
+            "2",
+            "--duration",
+            "2",
+        ])
+        .output();
+    assert_clean(&out);
+    let run = run_id(&out);
+    assert!(!std::env::temp_dir()
+        .join(format!("swarm-run-{run}"))
+        .exists());
+}
+
+#[test]
+fn the_next_run_removes_what_a_sigkilled_orchestrator_and_world_left() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "orch-world-kill",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "6",
+            "--duration",
+            "3000",
+        ],
+    );
+    let agents = wait_for_agents(&out, 6, Duration::from_secs(30));
+    let w = world_pid(&out);
+    unsafe {
+        libc::kill(w as i32, libc::SIGKILL);
+        libc::kill(child.id() as i32, libc::SIGKILL);
+    }
+    let _ = child.wait();
+    let run = run_id(&out);
+    let t0 = Instant::now();
+    while agents.iter().any(|&p| alive(p)) && t0.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (_, files) = leftovers(&run);
+    assert!(
+        !files.is_empty(),
+        "the crash left nothing to clean (test is void)"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let next = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric.toml",
+            "--agents",
+            "2",
+            "--duration",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        next.status.success(),
+        "{}",
+        String::from_utf8_lossy(&next.stderr)
+    );
+    assert_clean(&out);
+    assert!(!std::env::temp_dir()
+        .join(format!("swarm-run-{run}"))
+        .exists());
+}
+
+#[test]
+fn an_impostor_hello_is_refused_and_counted() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "impostor",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "3",
+            "--duration",
+            "20",
+            "--set",
+            "run.tau=0.01",
+            "--deadline-ms",
+            "200",
+        ],
+    );
+    // as soon as the run id is known, claim slot 1 before the orchestrator spawns it
+    let t0 = Instant::now();
+    let run = loop {
+        if let Ok(r) = std::fs::read_to_string(out.join("run-id")) {
+            break r;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "no run id");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let bin = orchestrator().get_program().to_owned();
+    let agent_bin = Path::new(&bin).with_file_name("swarm-agent");
+    let mut impostor = std::process::Command::new(agent_bin)
+        .args([
+            "--run",
+            &run,
+            "--id",
+            "1",
+            "--config",
+            "configs/symmetric.toml",
+        ])
+        .current_dir(swarm_tests::root())
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let st = child.wait().unwrap();
+    let _ = impostor.kill();
+    let _ = impostor.wait();
+    assert!(st.success(), "the run must go on with its real agent");
+    let f = fleet_json(&out);
+    assert!(f["impostors_refused"].as_u64().unwrap() >= 1, "{f}");
+    let slot = &f["slots"][1];
+    assert_eq!(slot["generation"], 0, "{f}");
+    assert_ne!(slot["pid"], impostor.id(), "{f}");
+    assert!(
+        slot["uplinks"].as_u64().unwrap() > 100,
+        "the real agent kept its slot: {f}"
+    );
+    assert_eq!(summary_counters(&out)["dead_agents"], 0);
+    assert_clean(&out);
+}
+
+#[test]
+fn bad_chaos_flag_values_are_refused_before_anything_is_spawned() {
+    for (flag, value) in [
+        ("--kill-every", "inf"),
+        ("--kill-every", "NaN"),
+        ("--kill-every", "-1"),
+        ("--kill-every", "0"),
+        ("--respawn-after", "-0.5"),
+        ("--respawn-after", "inf"),
+        ("--respawn-after", "NaN"),
+    ] {
+        let out = tmp("badflag");
+        let st = orchestrator()
+            .args([
+                "run",
+                "configs/symmetric.toml",
+                "--agents",
+                "2",
+                "--kill",
+                "1",
+            ])
+            .args([flag, value, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert!(!st.status.success(), "{flag} {value} accepted");
+        assert!(
+            err.contains(flag),
+            "{flag} {value}: message does not name the flag: {err}"
+        );
+        assert!(
+            !out.join("run-id").exists(),
+            "{flag} {value}: a run was started"
+        );
+    }
+}
+
+#[test]
+fn sigterm_right_after_start_leaves_no_world_server() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "early-term",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "4",
+            "--duration",
+            "3000",
+        ],
+    );
+    let t0 = Instant::now();
+    while !out.join("run-id").exists() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no run id");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let st = child.wait().unwrap();
+    assert!(!st.success());
+    assert_clean(&out);
+    let run = run_id(&out);
+    assert!(!std::env::temp_dir()
+        .join(format!("swarm-run-{run}"))
+        .exists());
+}

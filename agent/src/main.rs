@@ -58,8 +58,7 @@ struct Args {
 }
 
 /// Set when the orchestrator is gone (the process exits shortly after, see `take_credential`).
-static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool =
-    std::sync::atomic::AtomicBool::new(false);
+static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// The slot credential from the orchestrator's pipe; from then on the process dies with the
 /// orchestrator (PR_SET_PDEATHSIG = SIGKILL, which also ends a paused process, plus a watch

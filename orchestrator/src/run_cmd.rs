@@ -2,15 +2,15 @@
 //! process per robot, talking over iceoryx2; the orchestrator spawns them, supervises them,
 //! injects failures, and cleans up — processes and shared memory — whatever happens.
 
+use crate::run_dir;
 use crate::run_dir::RunDir;
 use crate::sim_cmd::{print_summary, write_config, CommonArgs};
 use crate::supervisor::{AgentLaunch, Fleet};
-use crate::run_dir;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use indicatif::{ProgressBar, ProgressStyle};
 use swarm_protocol::{purge_run, shm_leftovers, RunId, TransportOptions};
 use swarm_world::sim::Summary;
 
@@ -31,7 +31,7 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
     pub clock: ClockArg,
     /// Realtime clock: simulated seconds per wall second.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub speed: f64,
     /// Phase deadline in ms: a later answer counts as missed (the agent is silent and still
     /// for that step).
@@ -40,14 +40,16 @@ pub struct RunArgs {
     /// Crash test: SIGKILL this many random agents every --kill-every seconds of wall time.
     #[arg(long, default_value_t = 0)]
     pub kill: usize,
-    /// Period of --kill (wall seconds).
-    #[arg(long, default_value_t = 1.0)]
+    /// Period of --kill (wall seconds, > 0).
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub kill_every: f64,
     /// Number of --kill rounds (default: every period until the run ends).
     #[arg(long)]
     pub kill_rounds: Option<u32>,
-    /// Respawn a killed agent as a fresh process (memory lost) after this many wall seconds.
-    #[arg(long)]
+    /// Respawn a killed agent as a fresh process (memory lost) after this many wall seconds
+    /// (>= 0). The new process proves it is the slot's (a credential handed over a pipe) and
+    /// takes the slot over.
+    #[arg(long, allow_negative_numbers = true)]
     pub respawn_after: Option<f64>,
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]

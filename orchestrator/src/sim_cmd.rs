@@ -68,8 +68,9 @@ impl CommonArgs {
         }
         if let Some(d) = self.duration {
             sets.push(format!("run.duration={d}"));
-            // keep the default window (second half) unless the user set one
-            if !self.sets.iter().any(|s| s.starts_with("run.metric_window")) {
+            // keep the default window (second half) unless the user set one; `--duration 0`
+            // is then exactly `--set run.duration=0` (the window follows the duration)
+            if d > 0.0 && !self.sets.iter().any(|s| s.starts_with("run.metric_window")) {
                 sets.push(format!("run.metric_window=[{}, {}]", d / 2.0, d));
             }
         }

@@ -276,7 +276,9 @@ impl Fleet {
                 ms = t0.elapsed().as_millis() as u64,
                 "dead nodes cleaned before a respawn"
             ),
-            Err(e) => tracing::warn!(slot, error = %e, "dead-node clean-up before a respawn failed"),
+            Err(e) => {
+                tracing::warn!(slot, error = %e, "dead-node clean-up before a respawn failed")
+            }
         }
         let pid = self.spawn_agent(slot)?;
         tracing::info!(agent = slot, pid, "respawned");

@@ -123,7 +123,11 @@ pub fn is_agent_process(pid: u32, run: &str, slot: usize) -> bool {
 /// Returns whether the signal was sent.
 pub fn signal_agent_process(pid: u32, run: &str, slot: usize, signal: libc::c_int) -> bool {
     if !is_agent_process(pid, run, slot) {
-        tracing::debug!(pid, slot, "not signalling: the pid is not this slot's process");
+        tracing::debug!(
+            pid,
+            slot,
+            "not signalling: the pid is not this slot's process"
+        );
         return false;
     }
     // SAFETY: sending a signal to a process checked to be the slot's agent.

@@ -4,10 +4,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::EventActivation;
 use iceoryx2::prelude::*;
-use iceoryx2::identifiers::UniquePublisherId;
 
 use crate::admission::RunSecret;
 use crate::domain::{
@@ -497,7 +497,9 @@ impl WorldTransport {
     /// whether a signal was sent.
     pub fn signal_agent(&self, agent: usize, signal: libc::c_int) -> bool {
         match self.agent_pid(agent) {
-            Some(pid) => crate::process::signal_agent_process(pid, self.run.as_str(), agent, signal),
+            Some(pid) => {
+                crate::process::signal_agent_process(pid, self.run.as_str(), agent, signal)
+            }
             None => false,
         }
     }

@@ -192,9 +192,12 @@ impl FleetHost {
             return self.link.signal_agent(id, sig);
         }
         match self.pids.get(id) {
-            Some(Some(pid)) => {
-                swarm_protocol::process::signal_agent_process(*pid, self.link.run().as_str(), id, sig)
-            }
+            Some(Some(pid)) => swarm_protocol::process::signal_agent_process(
+                *pid,
+                self.link.run().as_str(),
+                id,
+                sig,
+            ),
             _ => false,
         }
     }
