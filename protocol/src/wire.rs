@@ -707,6 +707,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<BeaconWire>(), 48);
         assert_eq!(std::mem::size_of::<ForagerWire>(), 40);
         assert_eq!(std::mem::size_of::<DownlinkHeader>(), 104);
-        assert_eq!(std::mem::size_of::<UplinkFrame>(), 136);
+        assert_eq!(std::mem::size_of::<HelloWire>(), 32);
+        assert_eq!(std::mem::size_of::<UplinkFrame>(), 168);
     }
 }
