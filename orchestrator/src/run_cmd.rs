@@ -219,6 +219,9 @@ fn world_error(tail: &str) -> String {
         .lines()
         .filter(|l| l.starts_with("world-server: error"))
         .collect();
+    if tail.trim().is_empty() {
+        return "(it wrote nothing to stderr)".into();
+    }
     if errors.is_empty() {
         tail.lines()
             .rev()
@@ -309,6 +312,8 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         t_spawn,
     )
     .await;
+    // did the world-server fail on its own (before we stop it)?
+    let world_failed = fleet.world_exited().is_some_and(|s| !s.success());
     fleet.stop_all(Duration::from_secs(2)).await;
     // Whatever happened: no shared memory of this run may remain.
     let opts = TransportOptions::default();
@@ -321,7 +326,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     let status = match result {
         Ok(s) => s,
         Err(e) => {
-            if fleet.world_exited().is_some_and(|s| !s.success()) {
+            if world_failed {
                 let tail = fleet.world_stderr_tail().await;
                 return Err(e.context(format!("the world-server failed: {}", world_error(&tail))));
             }
