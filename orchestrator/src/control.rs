@@ -1,13 +1,13 @@
 //! The orchestrator's end of the world-server's control channel (see
 //! `swarm_world::control`): the world-server, started with `--control`, writes requests on its
 //! stdout (`{"respawn":ID}` when a scheduled crash failure's respawn is due) and reads the
-//! answers on its stdin (`{"spawned":ID,"pid":PID}`). Closing its stdin (the orchestrator
+//! answers on its stdin after the run secret (`{"spawned":ID,"pid":PID}`). Closing its stdin (the orchestrator
 //! is gone) is EOF there.
 
 use anyhow::{Context, Result};
 use std::io::{BufRead, BufReader, Write};
 use swarm_world::control::{line, parse, Control};
-use tokio::process::Child;
+use tokio::process::ChildStdout;
 use tokio::sync::mpsc;
 
 /// The channel: requests arrive on `requests`, answers go to the world's stdin.
@@ -17,18 +17,10 @@ pub struct Channel {
 }
 
 impl Channel {
-    /// Take the world-server's piped stdin and stdout (a reader thread forwards requests).
-    pub fn attach(world: &mut Child) -> Result<Channel> {
-        let out = world
-            .stdout
-            .take()
-            .context("the world-server's stdout is not piped")?;
-        let inp = world
-            .stdin
-            .take()
-            .context("the world-server's stdin is not piped")?;
-        let out = std::fs::File::from(out.into_owned_fd().context("world stdout")?);
-        let to_world = std::fs::File::from(inp.into_owned_fd().context("world stdin")?);
+    /// Read requests from the world-server's piped stdout (a reader thread forwards them);
+    /// answers go to `to_world`, the pipe that is its stdin.
+    pub fn new(world_stdout: ChildStdout, to_world: std::fs::File) -> Result<Channel> {
+        let out = std::fs::File::from(world_stdout.into_owned_fd().context("world stdout")?);
         let (tx, requests) = mpsc::unbounded_channel();
         std::thread::spawn(move || {
             for l in BufReader::new(out).lines() {

@@ -68,8 +68,9 @@ impl CommonArgs {
         }
         if let Some(d) = self.duration {
             sets.push(format!("run.duration={d}"));
-            // keep the default window (second half) unless the user set one
-            if !self.sets.iter().any(|s| s.starts_with("run.metric_window")) {
+            // keep the default window (second half) unless the user set one; `--duration 0`
+            // is then exactly `--set run.duration=0` (the window follows the duration)
+            if d > 0.0 && !self.sets.iter().any(|s| s.starts_with("run.metric_window")) {
                 sets.push(format!("run.metric_window=[{}, {}]", d / 2.0, d));
             }
         }
@@ -210,6 +211,11 @@ pub fn write_outputs(dir: &Path, outs: &[RunOutput], cfg: &Config) -> Result<()>
     let traces: Vec<_> = outs.iter().map(|o| o.trace.as_slice()).collect();
     output::write_run_files(dir, &summaries, &trips, &traces)
         .with_context(|| format!("writing results into {}", dir.display()))?;
+    write_config(dir, cfg)
+}
+
+/// Write `cfg` as `dir/config.toml` (what `orchestrator render DIR` reads to draw the world).
+pub fn write_config(dir: &Path, cfg: &Config) -> Result<()> {
     let text = toml::to_string(cfg).context("serialising the configuration")?;
     std::fs::write(dir.join("config.toml"), text)
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))

@@ -26,27 +26,41 @@ pub fn parse(line: &str) -> Option<Control> {
     serde_json::from_str(line.trim()).ok()
 }
 
-/// A respawner asking the orchestrator over stdin/stdout.
+/// A respawner asking the orchestrator: requests on stdout, answers from `answers` (the
+/// lines the orchestrator writes on the world-server's stdin after the run secret; see
+/// `swarm_protocol::process::watch_parent`). A closed channel (the orchestrator is gone)
+/// answers "no process".
 #[cfg(feature = "fleet")]
-pub fn stdio_spawner() -> crate::fleet::Spawner {
-    use std::io::{BufRead, Write};
-    Box::new(|id| {
+pub fn spawner(answers: std::sync::mpsc::Receiver<String>) -> crate::fleet::Spawner {
+    use std::io::Write;
+    Box::new(move |id| {
         let mut out = std::io::stdout().lock();
         out.write_all(line(&Control::Respawn { respawn: id }).as_bytes())
             .ok()?;
         out.flush().ok()?;
-        let stdin = std::io::stdin();
-        let mut buf = String::new();
         loop {
-            buf.clear();
-            if stdin.lock().read_line(&mut buf).ok()? == 0 {
-                return None;
-            }
-            if let Some(Control::Spawned { spawned, pid }) = parse(&buf) {
+            let l = answers.recv().ok()?;
+            if let Some(Control::Spawned { spawned, pid }) = parse(&l) {
                 if spawned == id {
                     return pid;
                 }
             }
         }
     })
+}
+
+/// Forward the lines of this process's stdin to a channel (when no secret pipe watch does).
+#[cfg(feature = "fleet")]
+pub fn stdin_lines() -> std::sync::mpsc::Receiver<String> {
+    use std::io::BufRead;
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for l in std::io::stdin().lock().lines() {
+            let Ok(l) = l else { break };
+            if tx.send(l).is_err() {
+                break;
+            }
+        }
+    });
+    rx
 }

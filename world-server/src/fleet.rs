@@ -187,12 +187,22 @@ impl FleetHost {
         }
     }
 
-    fn signal(&self, id: u32, sig: libc::c_int) {
-        if let Some(Some(pid)) = self.pids.get(id as usize) {
-            // SAFETY: sending a signal to a process we spawned; failure is harmless.
-            unsafe {
-                libc::kill(*pid as libc::pid_t, sig);
-            }
+    /// Signal agent `id`'s process: the one whose HELLO proved the slot (so a respawned
+    /// process is reached, and a reused pid never), else the pid known from its spawn,
+    /// checked to still be that slot's agent. Returns whether a signal was sent.
+    fn signal(&self, id: u32, sig: libc::c_int) -> bool {
+        let i = id as usize;
+        if self.link.agent_pid(i).is_some() {
+            return self.link.signal_agent(i, sig);
+        }
+        match self.pids.get(i) {
+            Some(Some(pid)) => swarm_protocol::process::signal_agent_process(
+                *pid,
+                self.link.run().as_str(),
+                i,
+                sig,
+            ),
+            _ => false,
         }
     }
 
