@@ -25,8 +25,8 @@ pub struct RenderArgs {
     /// The run's configuration (default: config.toml beside the trace).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// Draw the snapshot nearest to this time (s) as a PNG. Without --time and --gif: the
-    /// last snapshot.
+    /// Draw the snapshot nearest to this time (s, within the run) as a PNG. Without --time
+    /// and --gif: the last snapshot.
     #[arg(long, value_name = "SECONDS")]
     pub time: Option<f64>,
     /// Draw the whole run as an animated GIF.
@@ -38,13 +38,15 @@ pub struct RenderArgs {
     /// Where the GIF goes (default: <run dir>/run.gif).
     #[arg(long, value_name = "FILE")]
     pub gif_out: Option<PathBuf>,
-    /// Image width in pixels (the height follows the arena's aspect ratio).
+    /// Image width in pixels, 200 to 8192 (the height follows the arena's aspect ratio and
+    /// must stay within 8192).
     #[arg(long, value_name = "PX", default_value_t = 800)]
     pub width: u32,
-    /// GIF frames per second.
+    /// GIF frames per second, 1 to 100.
     #[arg(long, value_name = "N", default_value_t = 10)]
     pub fps: u32,
-    /// GIF: draw every K-th snapshot of the trace only.
+    /// GIF: draw every K-th snapshot of the trace only (K >= 1; at most 5000 frames and
+    /// 4 × 10⁹ pixels in all).
     #[arg(long, value_name = "K", default_value_t = 1)]
     pub frame_every: usize,
     /// Draw every beacon's radio range δ as a faint circle.
@@ -106,7 +108,7 @@ const V2_COLOUR: RGBColor = RGBColor(30, 90, 230);
 pub fn frame_size(cfg: &Config, width: u32) -> (u32, u32) {
     let [w, h] = cfg.world.size;
     let plot_w = width.saturating_sub(70) as f64;
-    let height = (plot_w * h / w) as u32 + 110;
+    let height = ((plot_w * h / w) as u32).saturating_add(110);
     (width, height)
 }
 
@@ -333,13 +335,71 @@ pub fn render_gif(
     let root = BitMapBackend::gif(out, frame_size(cfg, width), delay)
         .map_err(pe)?
         .into_drawing_area();
+    let total = frames.len().div_ceil(every.max(1));
+    let bar = if total >= 50 {
+        indicatif::ProgressBar::new(total as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} frames  eta {eta}")
+            .unwrap_or(indicatif::ProgressStyle::default_bar()),
+    );
     let mut n = 0;
     for f in frames.iter().step_by(every.max(1)) {
         draw_frame(&root, cfg, f, ranges)?;
         root.present().map_err(pe)?;
         n += 1;
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     Ok(n)
+}
+
+/// Widest (and tallest) image render draws, in pixels.
+pub const MAX_PX: u32 = 8192;
+/// Narrowest image (the legend and axes need it).
+pub const MIN_WIDTH: u32 = 200;
+/// GIF frame rates: the format stores delays in hundredths of a second.
+pub const MAX_FPS: u32 = 100;
+/// The most frames of one GIF.
+pub const MAX_GIF_FRAMES: usize = 5000;
+/// The most pixels of one GIF, all frames together (drawing and encoding time).
+pub const MAX_GIF_PIXELS: u64 = 4_000_000_000;
+
+/// Refuse flags that would draw nothing sensible or allocate without bound, naming the flag.
+fn check_args(args: &RenderArgs, cfg: &Config) -> Result<()> {
+    if !(MIN_WIDTH..=MAX_PX).contains(&args.width) {
+        bail!(
+            "--width {}: must be {MIN_WIDTH} to {MAX_PX} pixels",
+            args.width
+        );
+    }
+    let (w, h) = frame_size(cfg, args.width);
+    let [aw, ah] = cfg.world.size;
+    if h > MAX_PX || (h as f64) < 110.0 + 20.0 {
+        bail!(
+            "--width {}: the arena's aspect ratio ({aw} m × {ah} m, world.size) gives a {w}×{h} \
+             px image; its plot must be 20 to {MAX_PX} px high (choose another --width)",
+            args.width
+        );
+    }
+    if args.gif && !(1..=MAX_FPS).contains(&args.fps) {
+        bail!(
+            "--fps {}: must be 1 to {MAX_FPS} (GIF delays are hundredths of a second)",
+            args.fps
+        );
+    }
+    if args.frame_every == 0 {
+        bail!("--frame-every 0: must be at least 1 (1 = every snapshot)");
+    }
+    if let Some(t) = args.time {
+        let end = cfg.run.duration;
+        if !(t.is_finite() && (0.0..=end).contains(&t)) {
+            bail!("--time {t}: outside the run (0 to {end} s)");
+        }
+    }
+    Ok(())
 }
 
 pub fn run(args: RenderArgs) -> Result<()> {
@@ -368,9 +428,23 @@ pub fn run(args: RenderArgs) -> Result<()> {
             cfg_path.display()
         )
     })?;
+    check_args(&args, &cfg)?;
     let frames = read_trace(&trace)?;
-    if args.width < 200 {
-        bail!("--width must be at least 200 pixels");
+    if args.gif {
+        let n = frames.len().div_ceil(args.frame_every);
+        let (w, h) = frame_size(&cfg, args.width);
+        if n > MAX_GIF_FRAMES || n as u64 * w as u64 * h as u64 > MAX_GIF_PIXELS {
+            bail!(
+                "--gif: {n} frames of {w}×{h} px (the trace has {} snapshots, --frame-every {}); \
+                 at most {MAX_GIF_FRAMES} frames and {MAX_GIF_PIXELS:.0e} pixels in all: give \
+                 --frame-every {} or more, or a smaller --width",
+                frames.len(),
+                args.frame_every,
+                frames.len().div_ceil(MAX_GIF_FRAMES).max(
+                    ((frames.len() as u64 * w as u64 * h as u64).div_ceil(MAX_GIF_PIXELS)) as usize
+                )
+            );
+        }
     }
     if args.time.is_some() || !args.gif {
         let t = args.time.unwrap_or(frames[frames.len() - 1].0);

@@ -29,7 +29,8 @@ pub struct CommonArgs {
     /// Write summary.json, trips.csv (and trace.csv, runs.csv) into this directory.
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Snapshot every agent every K steps into trace.csv (0 = no trace).
+    /// Snapshot every agent every K steps into trace.csv (0 = no trace; refused when the
+    /// trace would exceed 10⁷ rows).
     #[arg(long, value_name = "K", default_value_t = 0)]
     pub trace_every: u64,
     /// Also report d_min(n, m), e.g. --dmin 2,20 (repeatable; adds to metrics.dmin).
@@ -44,10 +45,11 @@ pub struct CommonArgs {
 pub struct SimArgs {
     #[command(flatten)]
     pub common: CommonArgs,
-    /// Number of runs with seeds seed, seed+1, …; aggregated with median and quartiles.
+    /// Number of runs with seeds seed, seed+1, …; aggregated with median and quartiles
+    /// (at most 10 000).
     #[arg(long, default_value_t = 1)]
     pub runs: u32,
-    /// Runs in parallel (default: all cores).
+    /// Runs in parallel (default: all cores; at most 1024).
     #[arg(long)]
     pub jobs: Option<usize>,
     /// `random`: every agent a random-walking forager (ε = 1, no beacons), the upper bound
@@ -83,6 +85,23 @@ impl CommonArgs {
             }
         }
         Ok(cfg)
+    }
+}
+
+/// The most runs one `sim --runs` may ask for (summaries are aggregated in memory and, with
+/// `--out`, each run writes its own trips file).
+pub const MAX_RUNS: u32 = 10_000;
+/// The most worker threads `--jobs` may ask for.
+pub const MAX_JOBS: usize = 1024;
+
+/// Refuse a `--jobs` above [`MAX_JOBS`] (0 or absent = all cores).
+pub fn check_jobs_flag(jobs: Option<usize>) -> Result<()> {
+    match jobs {
+        Some(j) if j > MAX_JOBS => bail!(
+            "--jobs {j}: at most {MAX_JOBS} worker threads (default: one per core, {})",
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        ),
+        _ => Ok(()),
     }
 }
 
@@ -225,21 +244,27 @@ pub fn run(args: SimArgs) -> Result<()> {
     if args.runs == 0 {
         bail!("--runs must be at least 1");
     }
-    let seeds: Vec<u64> = (0..args.runs as u64)
-        .map(|i| cfg.run.seed.wrapping_add(i))
-        .collect();
-    let cfgs: Vec<Config> = seeds
-        .iter()
-        .map(|&s| {
-            let mut c = cfg.clone();
-            c.run.seed = s;
-            c
-        })
-        .collect();
+    if args.runs > MAX_RUNS {
+        bail!(
+            "--runs {}: at most {MAX_RUNS} runs in one command (every summary is kept for the \
+             aggregate; use `orchestrator sweep` for larger batches)",
+            args.runs
+        );
+    }
+    check_jobs_flag(args.jobs)?;
     let trace_every = args.common.trace_every;
-    let outs: Vec<RunOutput> = if cfgs.len() == 1 {
-        let steps = cfgs[0].steps();
-        let bar = if steps * cfgs[0].swarm.agents as u64 > 20_000_000 {
+    cfg.check_trace(trace_every, args.runs as u64)
+        .map_err(|rule| anyhow::anyhow!("--trace-every {trace_every}: {rule}"))?;
+    let seeded = |i: u64| {
+        let mut c = cfg.clone();
+        c.run.seed = cfg.run.seed.wrapping_add(i);
+        c
+    };
+    let keep_files = args.common.out.is_some();
+    let outs: Vec<RunOutput> = if args.runs == 1 {
+        let c = seeded(0);
+        let steps = c.steps();
+        let bar = if steps.saturating_mul(c.swarm.agents as u64) > 20_000_000 {
             ProgressBar::new(steps)
         } else {
             ProgressBar::hidden()
@@ -248,7 +273,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             ProgressStyle::with_template("{bar:40} {pos}/{len} steps  eta {eta}")
                 .unwrap_or(ProgressStyle::default_bar()),
         );
-        let o = sim::run(&cfgs[0], trace_every, |k| bar.set_position(k));
+        let o = sim::run(&c, trace_every, |k| bar.set_position(k));
         bar.finish_and_clear();
         vec![o]
     } else {
@@ -256,15 +281,21 @@ pub fn run(args: SimArgs) -> Result<()> {
             .num_threads(args.jobs.unwrap_or(0))
             .build()
             .context("building the worker pool")?;
-        let bar = ProgressBar::new(cfgs.len() as u64);
+        let bar = ProgressBar::new(args.runs as u64);
         bar.set_style(
             ProgressStyle::with_template("{bar:40} {pos}/{len} runs  eta {eta}")
                 .unwrap_or(ProgressStyle::default_bar()),
         );
         let outs = pool.install(|| {
-            cfgs.par_iter()
-                .map(|c| {
-                    let o = sim::run(c, trace_every, |_| {});
+            (0..args.runs as u64)
+                .into_par_iter()
+                .map(|i| {
+                    let mut o = sim::run(&seeded(i), trace_every, |_| {});
+                    if !keep_files {
+                        // only the summaries are printed: do not hold every run's rows
+                        o.trips = Vec::new();
+                        o.trace = Vec::new();
+                    }
                     bar.inc(1);
                     o
                 })
@@ -274,7 +305,7 @@ pub fn run(args: SimArgs) -> Result<()> {
         outs
     };
     if let Some(dir) = &args.common.out {
-        write_outputs(dir, &outs, &cfgs[0])?;
+        write_outputs(dir, &outs, &seeded(0))?;
     }
     let summaries: Vec<Summary> = outs.iter().map(|o| o.summary.clone()).collect();
     if args.common.json {

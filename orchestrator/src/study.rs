@@ -197,6 +197,12 @@ fn default_metrics() -> Vec<String> {
     vec!["nav_delay_all_s".into()]
 }
 
+/// The most jobs a study may expand to (13 × the largest study of `experiments/`, 7 500
+/// jobs): each job holds its configuration in memory (≈ 1–10 kB), so the list stays below
+/// ≈ 1 GB, and at ≈ 0.1–1 s a run it is already a day or more of CPU time. The count is
+/// computed with checked arithmetic before anything is expanded, also for `--dry-run`.
+pub const MAX_STUDY_JOBS: u64 = 100_000;
+
 /// The name of the synthetic block holding the random-swarm reference jobs.
 pub const RANDOM_BLOCK: &str = "random-baseline";
 
@@ -476,6 +482,51 @@ fn check_structure(sf: &StudyFile, file: &str) -> Result<()> {
             bail!("{file}: `reference`: no block is named `{r}`");
         }
     }
+    check_job_count(sf, file)
+}
+
+/// The jobs a block expands to at most: cells × worlds × Σ_models seeds, or `None` when
+/// that overflows (`u128`, checked).
+fn block_jobs(sf: &StudyFile, b: &Block) -> Option<u128> {
+    let mut cells = b.variants.len().max(1) as u128;
+    for a in &b.axes {
+        cells = cells.checked_mul(a.values.len() as u128)?;
+    }
+    let runs = b.runs.as_ref().unwrap_or(&sf.runs);
+    let seeds: u128 = if sf.models.is_empty() {
+        match runs {
+            Runs::All(n) => *n as u128,
+            Runs::PerModel(m) => m.values().copied().max().unwrap_or(0) as u128,
+        }
+    } else {
+        sf.models
+            .iter()
+            .map(|m| runs.for_model(m).unwrap_or(0) as u128)
+            .sum()
+    };
+    cells
+        .checked_mul(sf.worlds.len().max(1) as u128)?
+        .checked_mul(seeds)
+}
+
+/// Refuse a study whose grid expands to more than [`MAX_STUDY_JOBS`] jobs, before any
+/// expansion (the random-baseline block is checked when its cells are known).
+fn check_job_count(sf: &StudyFile, file: &str) -> Result<()> {
+    let mut total: u128 = 0;
+    for (i, b) in sf.grid.iter().enumerate() {
+        let n = block_jobs(sf, b);
+        total = match n.and_then(|n| total.checked_add(n)) {
+            Some(t) if t <= MAX_STUDY_JOBS as u128 => t,
+            _ => bail!(
+                "{file}: `grid[{i}]`: the study expands to {} jobs by grid `{}` (cells × \
+                 worlds × models × runs); at most {MAX_STUDY_JOBS}: fewer values, worlds or runs",
+                n.and_then(|n| total.checked_add(n))
+                    .map(|t| format!("{t:.3e}", t = t as f64))
+                    .unwrap_or_else(|| "more than 2^128".into()),
+                b.name
+            ),
+        };
+    }
     Ok(())
 }
 
@@ -746,6 +797,16 @@ impl Study {
                     } else {
                         cfg.world.name.clone()
                     };
+                    if self.jobs.len() as u64 + runs as u64 > MAX_STUDY_JOBS {
+                        bail!(
+                            "{fname}: grid `{}`: the study expands to more than \
+                             {MAX_STUDY_JOBS} jobs; at most {MAX_STUDY_JOBS}",
+                            block.name
+                        );
+                    }
+                    let trace_every = self.trace_every(&cfg, 0);
+                    cfg.check_trace(trace_every, 1)
+                        .map_err(|rule| anyhow!("{ctx}: `entropy_every`/`trace_every`: {rule}"))?;
                     for s in 0..runs {
                         let mut cfg = cfg.clone();
                         cfg.run.seed = self.file.seed0.wrapping_add(s as u64);
@@ -773,6 +834,45 @@ impl Study {
             }
         }
         Ok(())
+    }
+}
+
+fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
+impl Study {
+    /// Steps between the entropy-series snapshots (`entropy_every` / τ, at least 1).
+    pub fn entropy_steps(&self, cfg: &Config) -> Option<u64> {
+        self.file
+            .entropy_every
+            .map(|e| ((e / cfg.run.tau).round() as u64).max(1))
+    }
+
+    /// Steps between the kept trace snapshots (`trace_every`, default 10).
+    pub fn keep_trace_steps(&self) -> u64 {
+        self.file.trace_every.unwrap_or(10)
+    }
+
+    /// Does the job of seed index `seed_index` keep its per-run files?
+    pub fn keeps_files(&self, seed_index: u32) -> bool {
+        !self.file.keep.is_empty() && self.file.keep_runs.is_none_or(|k| seed_index < k)
+    }
+
+    /// The trace period the run of `cfg` at seed index `seed_index` needs (0 = none): the
+    /// entropy series and the kept trace together.
+    pub fn trace_every(&self, cfg: &Config, seed_index: u32) -> u64 {
+        let keep_trace = self.keeps_files(seed_index) && self.file.keep.contains(&Keep::Trace);
+        match (self.entropy_steps(cfg), keep_trace) {
+            (Some(e), true) => gcd(e, self.keep_trace_steps()),
+            (Some(e), false) => e,
+            (None, true) => self.keep_trace_steps(),
+            (None, false) => 0,
+        }
     }
 }
 

@@ -38,7 +38,7 @@ pub struct SweepArgs {
     /// Results directory (default: results/<study file stem>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Runs in parallel (default: all cores).
+    /// Runs in parallel (default: all cores; at most 1024).
     #[arg(long, value_name = "J")]
     pub jobs: Option<usize>,
     /// Run at most K seeds per cell (the first K of the study's; a later full sweep reuses
@@ -328,14 +328,6 @@ pub fn entropy_series(cfg: &Config, trace: &[TraceRow], every_steps: u64) -> Vec
     out
 }
 
-fn gcd(a: u64, b: u64) -> u64 {
-    if b == 0 {
-        a
-    } else {
-        gcd(b, a % b)
-    }
-}
-
 /// A safe path segment.
 fn slug(s: &str) -> String {
     let s: String = s
@@ -377,25 +369,18 @@ struct Exec<'a> {
     study: &'a Study,
     out: &'a Path,
     commit: String,
-    entropy_steps: Option<u64>,
     keep: Vec<Keep>,
-    keep_runs: Option<u32>,
-    keep_trace_steps: u64,
 }
 
 impl Exec<'_> {
     fn run(&self, job: &Job) -> Result<HashMap<String, String>> {
         let cfg = &job.cfg;
-        let keep_files = !self.keep.is_empty() && self.keep_runs.is_none_or(|k| job.seed_index < k);
+        let keep_files = self.study.keeps_files(job.seed_index);
         let keep_trace = keep_files && self.keep.contains(&Keep::Trace);
-        let trace_every = match (self.entropy_steps, keep_trace) {
-            (Some(e), true) => gcd(e, self.keep_trace_steps),
-            (Some(e), false) => e,
-            (None, true) => self.keep_trace_steps,
-            (None, false) => 0,
-        };
+        let trace_every = self.study.trace_every(cfg, job.seed_index);
+        let entropy_steps = self.study.entropy_steps(cfg);
         let o = sim::run(cfg, trace_every, |_| {});
-        let series = self.entropy_steps.map(|e| entropy_series(cfg, &o.trace, e));
+        let series = entropy_steps.map(|e| entropy_series(cfg, &o.trace, e));
         if keep_files {
             let dir = run_dir(self.out, self.study, job);
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -418,7 +403,7 @@ impl Exec<'_> {
             }
             if keep_trace {
                 let tau = cfg.run.tau;
-                let k = self.keep_trace_steps;
+                let k = self.study.keep_trace_steps();
                 let rows: Vec<TraceRow> = o
                     .trace
                     .iter()
@@ -428,7 +413,7 @@ impl Exec<'_> {
                 w("trace.csv", output::trace_csv(&rows))?;
             }
         }
-        let every_s = self.entropy_steps.map(|e| e as f64 * cfg.run.tau);
+        let every_s = entropy_steps.map(|e| e as f64 * cfg.run.tau);
         let mut fields = lead_fields(job, self.study);
         fields.extend(metric_fields(
             &o.summary,
@@ -506,10 +491,11 @@ fn final_text(
 
 pub fn run(args: SweepArgs) -> Result<()> {
     let t0 = std::time::Instant::now();
-    let study = Study::load(&args.study, &args.models)?;
     if args.runs == Some(0) {
         bail!("--runs must be at least 1");
     }
+    crate::sim_cmd::check_jobs_flag(args.jobs)?;
+    let study = Study::load(&args.study, &args.models)?;
     let out = args
         .out
         .clone()
@@ -544,9 +530,7 @@ pub fn run(args: SweepArgs) -> Result<()> {
     }
     // A job is done when its row is there and, if the study keeps its files, they are too
     // (so adding `keep` to a study re-runs just the jobs whose files are wanted).
-    let keeps = |j: &Job| {
-        !study.file.keep.is_empty() && study.file.keep_runs.is_none_or(|k| j.seed_index < k)
-    };
+    let keeps = |j: &Job| study.keeps_files(j.seed_index);
     let todo: Vec<&Job> = selected
         .iter()
         .map(|&i| &study.jobs[i])
@@ -626,18 +610,11 @@ pub fn run(args: SweepArgs) -> Result<()> {
              `+dirty`"
         );
     }
-    let entropy_steps = study
-        .file
-        .entropy_every
-        .map(|e| ((e / study.jobs[0].cfg.run.tau).round() as u64).max(1));
     let exec = Exec {
         study: &study,
         out: &out,
         commit: commit.clone(),
-        entropy_steps,
         keep: study.file.keep.clone(),
-        keep_runs: study.file.keep_runs,
-        keep_trace_steps: study.file.trace_every.unwrap_or(10),
     };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(args.jobs.unwrap_or(0))

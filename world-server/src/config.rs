@@ -1,7 +1,7 @@
 //! Run configuration: one TOML file (see `configs/`), every key checked. Unknown keys are
 //! rejected; every error names the file, the key and the rule broken.
 
-use crate::geometry::{Disc, Geometry, Polygon};
+use crate::geometry::{Disc, Geometry, Polygon, MIN_FREE_FRACTION};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use swarm_agent::{ControllerParams, Vec2};
@@ -188,6 +188,39 @@ pub struct Config {
     pub elisa3: crate::elisa3::Elisa3Params,
 }
 
+/// Size limits: a configuration (or flag) above one is refused with a message naming the
+/// key (or flag), before anything is allocated. Each bounds the memory or the time of one
+/// run to a multiple of what the largest documented use needs (README, "Limits").
+pub mod limits {
+    /// `swarm.agents`: 10 × the 100 000-agent benchmark world (≈ 670 bytes per agent, so
+    /// ≈ 0.7 GB at the limit).
+    pub const MAX_AGENTS: u32 = 1_000_000;
+    /// `run.duration / run.tau`: the per-step counters take 4 bytes a step (40 MB at the
+    /// limit); 10⁷ steps are 116 days at τ = 1 s, 28 h at τ = 10 ms.
+    pub const MAX_STEPS: u64 = 10_000_000;
+    /// Obstacle vertices in total (`world.obstacles`): the lower bound's visibility graph is
+    /// O(V³) in the worst case; at 2000 vertices it stays within seconds per run.
+    pub const MAX_OBSTACLE_VERTICES: usize = 2000;
+    /// `metrics.entropy_max_agents`: the entropy is O(n²) per placement.
+    pub const MAX_ENTROPY_AGENTS: u32 = 20_000;
+    /// `metrics.entropy_samples`: random placements for S_max.
+    pub const MAX_ENTROPY_SAMPLES: u32 = 1000;
+    /// (entropy_samples + 1) · n² for n = min(swarm.agents, entropy_max_agents): the point
+    /// pairs the final entropy and S_max visit (≈ 10–30 s at the limit).
+    pub const MAX_ENTROPY_PAIRS: u128 = 10_000_000_000;
+    /// Elisa-3 physics ticks per control step (τ / physics_dt).
+    pub const MAX_PHYSICS_TICKS_PER_STEP: u64 = 10_000;
+    /// Elisa-3 physics ticks of a whole run (steps · τ / physics_dt).
+    pub const MAX_PHYSICS_TICKS: u64 = 1_000_000_000;
+    /// Trace rows (agents × snapshots) that one command may produce: ≈ 120 bytes each in
+    /// trace.csv (1.2 GB at the limit) and about as many in memory.
+    pub const MAX_TRACE_ROWS: u64 = 10_000_000;
+}
+
+/// The least free fraction of the nest disc: [`Geometry::sample_disc`] falls back to the
+/// centre after 10⁴ misses, which at 1 % free happens with probability ≈ e⁻¹⁰⁰.
+pub const MIN_NEST_FREE_FRACTION: f64 = 0.01;
+
 /// A configuration error: which file, which key, which rule.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("{file}: `{key}`: {rule}")]
@@ -301,11 +334,32 @@ impl Config {
         if !(fin(w.region_radius) && w.region_radius > 0.0) {
             return Err(err(file, "world.region_radius", "must be > 0 and finite"));
         }
+        let vertices: usize = w.obstacles.iter().map(Vec::len).sum();
+        if vertices > limits::MAX_OBSTACLE_VERTICES {
+            return Err(err(
+                file,
+                "world.obstacles",
+                format!(
+                    "{vertices} vertices in all; at most {} (the shortest-path lower bound is \
+                     O(V³))",
+                    limits::MAX_OBSTACLE_VERTICES
+                ),
+            ));
+        }
+        let half = Vec2::new(w.size[0], w.size[1]) * 0.5;
         let mut polys = Vec::new();
         for (i, o) in w.obstacles.iter().enumerate() {
             let pts = o.iter().map(|p| Vec2::new(p[0], p[1])).collect();
             let poly = Polygon::new(pts)
                 .map_err(|e| err(file, format!("world.obstacles[{i}]"), e.to_string()))?;
+            let (lo, hi) = poly.bbox();
+            if lo.x >= half.x || lo.y >= half.y || hi.x <= -half.x || hi.y <= -half.y {
+                return Err(err(
+                    file,
+                    format!("world.obstacles[{i}]"),
+                    "the obstacle lies entirely outside the arena",
+                ));
+            }
             polys.push(poly);
         }
         let geo = self.geometry_from(polys);
@@ -326,8 +380,45 @@ impl Config {
         if d <= 2.0 * w.region_radius {
             return Err(err(file, "world.food", "nest and food regions overlap"));
         }
+        let free = geo.arena_free_fraction();
+        if free < MIN_FREE_FRACTION {
+            return Err(err(
+                file,
+                "world.obstacles",
+                format!(
+                    "the obstacles leave {:.3} % of the arena free; at least {} % is needed to \
+                     place agents and sample the entropy normalisation",
+                    free * 100.0,
+                    MIN_FREE_FRACTION * 100.0
+                ),
+            ));
+        }
+        let nest_free = geo.disc_free_fraction(&geo.nest);
+        if nest_free < MIN_NEST_FREE_FRACTION {
+            return Err(err(
+                file,
+                "world.nest",
+                format!(
+                    "only {:.3} % of the nest disc is free of obstacles; at least {} % is \
+                     needed to place the foragers in it",
+                    nest_free * 100.0,
+                    MIN_NEST_FREE_FRACTION * 100.0
+                ),
+            ));
+        }
         if self.swarm.agents < 1 {
             return Err(err(file, "swarm.agents", "must be at least 1"));
+        }
+        if self.swarm.agents > limits::MAX_AGENTS {
+            return Err(err(
+                file,
+                "swarm.agents",
+                format!(
+                    "{} agents; at most {}",
+                    self.swarm.agents,
+                    limits::MAX_AGENTS
+                ),
+            ));
         }
         if self.swarm.release_per_step < 1 {
             return Err(err(file, "swarm.release_per_step", "must be at least 1"));
@@ -365,6 +456,29 @@ impl Config {
         if !(fin(run.duration) && run.duration >= 0.0) {
             return Err(err(file, "run.duration", "must be >= 0 and finite"));
         }
+        let q = run.duration / run.tau;
+        if !(q <= limits::MAX_STEPS as f64) {
+            return Err(err(
+                file,
+                "run.duration",
+                format!(
+                    "{} s at τ = {} s is {q:.3e} control steps; at most {}",
+                    run.duration,
+                    run.tau,
+                    limits::MAX_STEPS
+                ),
+            ));
+        }
+        if (q - q.round()).abs() > 1e-6 * q.max(1.0) {
+            return Err(err(
+                file,
+                "run.duration",
+                format!(
+                    "must be a whole number of control periods τ = {} s ({} s is {q} τ)",
+                    run.tau, run.duration
+                ),
+            ));
+        }
         if let Some([a, b]) = run.metric_window {
             if !(fin(a) && fin(b) && 0.0 <= a && a < b) {
                 return Err(err(
@@ -382,6 +496,37 @@ impl Config {
                 "must be >= 0 and finite",
             ));
         }
+        if m.entropy_max_agents > limits::MAX_ENTROPY_AGENTS {
+            return Err(err(
+                file,
+                "metrics.entropy_max_agents",
+                format!(
+                    "at most {} (the entropy is O(n²))",
+                    limits::MAX_ENTROPY_AGENTS
+                ),
+            ));
+        }
+        if m.entropy_samples > limits::MAX_ENTROPY_SAMPLES {
+            return Err(err(
+                file,
+                "metrics.entropy_samples",
+                format!("at most {}", limits::MAX_ENTROPY_SAMPLES),
+            ));
+        }
+        let n_eff = self.swarm.agents.min(m.entropy_max_agents) as u128;
+        let pairs = (m.entropy_samples as u128 + 1) * n_eff * n_eff;
+        if pairs > limits::MAX_ENTROPY_PAIRS {
+            return Err(err(
+                file,
+                "metrics.entropy_samples",
+                format!(
+                    "{} placements of {n_eff} foragers visit {pairs:.3e} point pairs; at most \
+                     {:.0e} (lower metrics.entropy_samples or metrics.entropy_max_agents)",
+                    m.entropy_samples,
+                    limits::MAX_ENTROPY_PAIRS as f64
+                ),
+            ));
+        }
         if m.dmin.iter().any(|[n, k]| *n == 0 || *k == 0) {
             return Err(err(
                 file,
@@ -392,6 +537,30 @@ impl Config {
         if w.model == WorldModel::Elisa3 {
             if let Some((key, rule)) = self.elisa3.validate(run.tau).into_iter().next() {
                 return Err(err(file, format!("elisa3.{key}"), rule));
+            }
+            let per_step = (run.tau / self.elisa3.physics_dt).round();
+            if per_step > limits::MAX_PHYSICS_TICKS_PER_STEP as f64 {
+                return Err(err(
+                    file,
+                    "elisa3.physics_dt",
+                    format!(
+                        "τ / physics_dt = {per_step:.3e} physics ticks per control step; at \
+                         most {}",
+                        limits::MAX_PHYSICS_TICKS_PER_STEP
+                    ),
+                ));
+            }
+            let ticks = per_step * q.round();
+            if ticks > limits::MAX_PHYSICS_TICKS as f64 {
+                return Err(err(
+                    file,
+                    "run.duration",
+                    format!(
+                        "{ticks:.3e} Elisa-3 physics ticks (steps × τ / physics_dt); at most \
+                         {:.0e}",
+                        limits::MAX_PHYSICS_TICKS as f64
+                    ),
+                ));
             }
             // the formation must fit at the nest: build the bodies once
             crate::elisa3::Elisa3World::new(
@@ -440,6 +609,40 @@ impl Config {
             .filter_map(|o| Polygon::new(o.iter().map(|p| Vec2::new(p[0], p[1])).collect()).ok())
             .collect();
         self.geometry_from(polys)
+    }
+
+    /// Trace rows of one run snapshotting every agent every `every` steps (0 = none).
+    pub fn trace_rows(&self, every: u64) -> u64 {
+        if every == 0 {
+            return 0;
+        }
+        (self.steps() / every + 1).saturating_mul(self.swarm.agents as u64)
+    }
+
+    /// Refuse `runs` runs traced every `every` steps when their rows exceed
+    /// [`limits::MAX_TRACE_ROWS`]; the error is the rule, for the caller to prefix with the
+    /// flag or key that asked for the trace.
+    pub fn check_trace(&self, every: u64, runs: u64) -> Result<(), String> {
+        let rows = self.trace_rows(every).saturating_mul(runs);
+        if rows > limits::MAX_TRACE_ROWS {
+            let min_every = (self.steps().saturating_mul(self.swarm.agents as u64))
+                .saturating_mul(runs)
+                / limits::MAX_TRACE_ROWS
+                + 1;
+            return Err(format!(
+                "{} agents × {} steps / {every}{} is {rows} trace rows; at most {} (trace \
+                 every {min_every} steps or more)",
+                self.swarm.agents,
+                self.steps(),
+                if runs > 1 {
+                    format!(" × {runs} runs")
+                } else {
+                    String::new()
+                },
+                limits::MAX_TRACE_ROWS
+            ));
+        }
+        Ok(())
     }
 
     /// Number of control steps.

@@ -66,6 +66,8 @@ pub struct Polygon {
 pub enum PolygonError {
     #[error("a polygon needs at least 3 vertices, got {0}")]
     TooFewVertices(usize),
+    #[error("a polygon has at most {MAX_POLYGON_VERTICES} vertices (the simplicity check is O(n²)), got {0}")]
+    TooManyVertices(usize),
     #[error("vertex {0} is not finite")]
     NotFinite(usize),
     #[error("the polygon is degenerate (area {0:e} m²)")]
@@ -80,6 +82,9 @@ impl Polygon {
         let n = pts.len();
         if n < 3 {
             return Err(PolygonError::TooFewVertices(n));
+        }
+        if n > MAX_POLYGON_VERTICES {
+            return Err(PolygonError::TooManyVertices(n));
         }
         if let Some(i) = pts
             .iter()
@@ -297,6 +302,19 @@ pub struct MoveResult {
     pub bounces: u32,
 }
 
+/// The most draws [`Geometry::sample_free`] makes before it gives up.
+pub const MAX_SAMPLE_ATTEMPTS: u32 = 1_000_000;
+/// The draws [`Geometry::sample_disc`] makes before it falls back to the disc's centre.
+pub const MAX_DISC_ATTEMPTS: u32 = 10_000;
+/// The least free fraction of the arena, and of the nest disc, that a configuration may
+/// have (estimated on a grid, see [`Geometry::arena_free_fraction`]): below it rejection
+/// sampling of start positions and of the entropy normalisation S_max is too likely to fail.
+pub const MIN_FREE_FRACTION: f64 = 1e-3;
+/// Side of the grid on which free fractions are estimated (128² = 16 384 points).
+pub const FREE_GRID: usize = 128;
+/// The most vertices of one obstacle polygon (the simplicity check is O(n²)).
+pub const MAX_POLYGON_VERTICES: usize = 1000;
+
 /// Gap kept between an agent and a wall after a reflection (m).
 const SKIN: f64 = 1e-9;
 const MAX_BOUNCES: u32 = 32;
@@ -464,9 +482,12 @@ impl Geometry {
         MoveResult { pos, dir, bounces }
     }
 
-    /// A uniformly random point of the free space (rejection sampling).
+    /// A uniformly random point of the free space (rejection sampling, at most
+    /// [`MAX_SAMPLE_ATTEMPTS`] draws; then the nest centre, which validation keeps free).
+    /// A validated configuration has at least [`MIN_FREE_FRACTION`] of its arena free, so
+    /// the fallback has probability below `(1 − 10⁻³)^(10⁶)` ≈ e⁻¹⁰⁰⁰.
     pub fn sample_free<R: Rng>(&self, rng: &mut R) -> Vec2 {
-        loop {
+        for _ in 0..MAX_SAMPLE_ATTEMPTS {
             let p = Vec2::new(
                 rng.random_range(-self.half.x..self.half.x),
                 rng.random_range(-self.half.y..self.half.y),
@@ -475,11 +496,49 @@ impl Geometry {
                 return p;
             }
         }
+        self.nest.centre
+    }
+
+    /// The free fraction of the arena, estimated on a fixed [`FREE_GRID`] × [`FREE_GRID`]
+    /// grid of cell centres (deterministic; O(FREE_GRID²) point queries).
+    pub fn arena_free_fraction(&self) -> f64 {
+        let (lo, size) = (-self.half, self.half * 2.0);
+        let g = FREE_GRID;
+        let free = (0..g * g)
+            .filter(|&i| {
+                let p = lo
+                    + Vec2::new(
+                        size.x * ((i % g) as f64 + 0.5) / g as f64,
+                        size.y * ((i / g) as f64 + 0.5) / g as f64,
+                    );
+                self.is_free(p)
+            })
+            .count();
+        free as f64 / (g * g) as f64
+    }
+
+    /// The free fraction of a disc (grid points of its bounding square that fall in the
+    /// disc; same grid as [`Geometry::arena_free_fraction`]).
+    pub fn disc_free_fraction(&self, disc: &Disc) -> f64 {
+        let g = FREE_GRID;
+        let (mut inside, mut free) = (0usize, 0usize);
+        for i in 0..g * g {
+            let u = ((i % g) as f64 + 0.5) / g as f64 * 2.0 - 1.0;
+            let v = ((i / g) as f64 + 0.5) / g as f64 * 2.0 - 1.0;
+            if u * u + v * v > 1.0 {
+                continue;
+            }
+            inside += 1;
+            if self.is_free(disc.centre + Vec2::new(u, v) * disc.radius) {
+                free += 1;
+            }
+        }
+        free as f64 / inside.max(1) as f64
     }
 
     /// A uniformly random free point of a disc.
     pub fn sample_disc<R: Rng>(&self, disc: &Disc, rng: &mut R) -> Vec2 {
-        for _ in 0..10_000 {
+        for _ in 0..MAX_DISC_ATTEMPTS {
             let r = disc.radius * rng.random::<f64>().sqrt();
             let a = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let p = disc.centre + Vec2::new(a.cos(), a.sin()) * r;

@@ -29,9 +29,9 @@ impl NeighbourGrid {
         let max_cells = 1usize << 22;
         let mut cell_size = cell;
         loop {
-            let nx = ((2.0 * half.x) / cell_size).ceil() as usize + 2;
-            let ny = ((2.0 * half.y) / cell_size).ceil() as usize + 2;
-            if nx * ny <= max_cells {
+            let nx = (((2.0 * half.x) / cell_size).ceil() as usize).saturating_add(2);
+            let ny = (((2.0 * half.y) / cell_size).ceil() as usize).saturating_add(2);
+            if nx.saturating_mul(ny) <= max_cells {
                 self.nx = nx;
                 self.ny = ny;
                 break;
