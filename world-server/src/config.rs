@@ -198,16 +198,19 @@ pub mod limits {
     /// `run.duration / run.tau`: the per-step counters take 4 bytes a step (40 MB at the
     /// limit); 10⁷ steps are 116 days at τ = 1 s, 28 h at τ = 10 ms.
     pub const MAX_STEPS: u64 = 10_000_000;
-    /// Obstacle vertices in total (`world.obstacles`): the lower bound's visibility graph is
-    /// O(V³) in the worst case; at 2000 vertices it stays within seconds per run.
+    /// Obstacle vertices in total (`world.obstacles`; one polygon has at most
+    /// [`crate::geometry::MAX_POLYGON_VERTICES`]): the lower bound's visibility graph is
+    /// O(V³) in the worst case (obstacles shaped as combs: 2000 vertices ≈ 8 s in the test
+    /// profile); scattered or round obstacles cost milliseconds.
     pub const MAX_OBSTACLE_VERTICES: usize = 2000;
     /// `metrics.entropy_max_agents`: the entropy is O(n²) per placement.
     pub const MAX_ENTROPY_AGENTS: u32 = 20_000;
     /// `metrics.entropy_samples`: random placements for S_max.
     pub const MAX_ENTROPY_SAMPLES: u32 = 1000;
     /// (entropy_samples + 1) · n² for n = min(swarm.agents, entropy_max_agents): the point
-    /// pairs the final entropy and S_max visit (≈ 10–30 s at the limit).
-    pub const MAX_ENTROPY_PAIRS: u128 = 10_000_000_000;
+    /// pairs the final entropy and S_max visit. The defaults need at most 21 · 5000² ≈
+    /// 5 · 10⁸ (≈ 22 s of CPU in a debug build); the limit is 8 times that.
+    pub const MAX_ENTROPY_PAIRS: u128 = 4_000_000_000;
     /// Elisa-3 physics ticks per control step (τ / physics_dt).
     pub const MAX_PHYSICS_TICKS_PER_STEP: u64 = 10_000;
     /// Elisa-3 physics ticks of a whole run (steps · τ / physics_dt).

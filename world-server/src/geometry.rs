@@ -572,15 +572,33 @@ impl Geometry {
     /// Length of the shortest obstacle-free path between the centres of the nest and the
     /// food (visibility graph over obstacle vertices, searched by A* with the straight-line
     /// distance as heuristic; edges are tested lazily). `None` if none exists.
+    ///
+    /// Only tangent edges are tested for visibility: a shortest path bends at an obstacle
+    /// vertex v only if both of v's polygon neighbours lie on one side of the line from the
+    /// previous node to v (otherwise the line runs on into the obstacle and the path could
+    /// be shortened), so such v are skipped without the O(segments) visibility test. Round
+    /// obstacles with many vertices then cost O(V²) cheap tests instead of O(V³).
     pub fn shortest_path_centres(&self) -> Option<f64> {
         let mut nodes = vec![self.nest.centre, self.food.centre];
+        // polygon neighbours (previous, next) of each obstacle vertex
+        let mut nbrs: Vec<Option<(Vec2, Vec2)>> = vec![None, None];
         for o in &self.obstacles {
-            for &p in &o.pts {
+            let m = o.pts.len();
+            for (i, &p) in o.pts.iter().enumerate() {
                 if self.in_arena(p) {
                     nodes.push(p);
+                    nbrs.push(Some((o.pts[(i + m - 1) % m], o.pts[(i + 1) % m])));
                 }
             }
         }
+        let tangent = |u: Vec2, v: usize| match nbrs[v] {
+            None => true,
+            Some((a, b)) => {
+                let d = nodes[v] - u;
+                let (ca, cb) = (cross(d, a - nodes[v]), cross(d, b - nodes[v]));
+                !((ca > 0.0 && cb < 0.0) || (ca < 0.0 && cb > 0.0))
+            }
+        };
         let n = nodes.len();
         let goal = nodes[1];
         let h: Vec<f64> = nodes.iter().map(|p| (goal - p).norm()).collect();
@@ -609,7 +627,7 @@ impl Geometry {
                     continue;
                 }
                 let nd = dist[u] + (nodes[v] - nodes[u]).norm();
-                if nd < dist[v] && self.visible(nodes[u], nodes[v]) {
+                if nd < dist[v] && tangent(nodes[u], v) && self.visible(nodes[u], nodes[v]) {
                     dist[v] = nd;
                 }
             }
