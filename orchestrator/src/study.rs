@@ -203,6 +203,11 @@ fn default_metrics() -> Vec<String> {
 /// computed with checked arithmetic before anything is expanded, also for `--dry-run`.
 pub const MAX_STUDY_JOBS: u64 = 100_000;
 
+/// The most point pairs the entropy series of one job may visit (10 × the single-entropy
+/// limit [`swarm_world::config::limits::MAX_ENTROPY_PAIRS`]: S_max is computed once per
+/// distinct forager count of the series).
+pub const MAX_SERIES_ENTROPY_PAIRS: u128 = 10 * swarm_world::config::limits::MAX_ENTROPY_PAIRS;
+
 /// The name of the synthetic block holding the random-swarm reference jobs.
 pub const RANDOM_BLOCK: &str = "random-baseline";
 
@@ -807,6 +812,19 @@ impl Study {
                     let trace_every = self.trace_every(&cfg, 0);
                     cfg.check_trace(trace_every, 1)
                         .map_err(|rule| anyhow!("{ctx}: `entropy_every`/`trace_every`: {rule}"))?;
+                    if let Some(e) = self.entropy_steps(&cfg) {
+                        // one entropy (and at worst one S_max) per snapshot of the series
+                        let pairs = (cfg.steps() / e + 1) as u128 * cfg.entropy_pairs();
+                        if pairs > MAX_SERIES_ENTROPY_PAIRS {
+                            bail!(
+                                "{ctx}: `entropy_every`: {} snapshots of the entropy series \
+                                 visit up to {pairs:.3e} point pairs; at most {:.0e} (a larger \
+                                 entropy_every or fewer metrics.entropy_samples)",
+                                cfg.steps() / e + 1,
+                                MAX_SERIES_ENTROPY_PAIRS as f64
+                            );
+                        }
+                    }
                     for s in 0..runs {
                         let mut cfg = cfg.clone();
                         cfg.run.seed = self.file.seed0.wrapping_add(s as u64);

@@ -472,7 +472,7 @@ impl Config {
                 ),
             ));
         }
-        if (q - q.round()).abs() > 1e-6 * q.max(1.0) {
+        if (q - q.round()).abs() > 1e-6 * q.max(1.0) || (run.duration > 0.0 && q.round() < 1.0) {
             return Err(err(
                 file,
                 "run.duration",
@@ -516,8 +516,8 @@ impl Config {
                 format!("at most {}", limits::MAX_ENTROPY_SAMPLES),
             ));
         }
-        let n_eff = self.swarm.agents.min(m.entropy_max_agents) as u128;
-        let pairs = (m.entropy_samples as u128 + 1) * n_eff * n_eff;
+        let n_eff = self.swarm.agents.min(m.entropy_max_agents);
+        let pairs = self.entropy_pairs();
         if pairs > limits::MAX_ENTROPY_PAIRS {
             return Err(err(
                 file,
@@ -612,6 +612,13 @@ impl Config {
             .filter_map(|o| Polygon::new(o.iter().map(|p| Vec2::new(p[0], p[1])).collect()).ok())
             .collect();
         self.geometry_from(polys)
+    }
+
+    /// Point pairs one entropy evaluation with its S_max normalisation visits at most:
+    /// (entropy_samples + 1) · n² with n = min(swarm.agents, metrics.entropy_max_agents).
+    pub fn entropy_pairs(&self) -> u128 {
+        let n = self.swarm.agents.min(self.metrics.entropy_max_agents) as u128;
+        (self.metrics.entropy_samples as u128 + 1) * n * n
     }
 
     /// Trace rows of one run snapshotting every agent every `every` steps (0 = none).

@@ -790,6 +790,71 @@ mod tests {
         assert!((d - expect).abs() < 1e-9, "{d} vs {expect}");
     }
 
+    #[test]
+    fn the_lower_bound_around_a_1000_vertex_disc_is_the_tangent_and_arc_path() {
+        let (r, d, n) = (0.9, 1.3, 1000);
+        let disc = Polygon::new(
+            (0..n)
+                .map(|i| {
+                    let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                    v(r * a.cos(), r * a.sin())
+                })
+                .collect(),
+        )
+        .unwrap();
+        let g = Geometry::new(
+            v(3.0, 2.5),
+            vec![disc],
+            Disc {
+                centre: v(-d, 0.0),
+                radius: 0.1,
+            },
+            Disc {
+                centre: v(d, 0.0),
+                radius: 0.1,
+            },
+        );
+        let expect =
+            2.0 * (d * d - r * r).sqrt() + r * (std::f64::consts::PI - 2.0 * (r / d).acos());
+        // the inscribed polygon is shorter than the circle by ≈ R·Θ·(2π/n)²/24 ≈ 2e-6 m
+        let got = g.shortest_path_centres().unwrap();
+        assert!((got - expect).abs() < 1e-5, "{got} vs {expect}");
+    }
+
+    #[test]
+    fn sampling_a_world_without_free_space_gives_up_after_bounded_attempts() {
+        // an obstacle over the whole arena (validation refuses it; sampling must still end)
+        let g = Geometry::new(
+            v(1.0, 1.0),
+            vec![square(0.0, 0.0, 1.0)],
+            Disc {
+                centre: v(0.1, 0.1),
+                radius: 0.05,
+            },
+            Disc {
+                centre: v(-0.1, -0.1),
+                radius: 0.05,
+            },
+        );
+        let mut rng = <rand_pcg::Pcg64 as rand::SeedableRng>::seed_from_u64(1);
+        assert_eq!(g.sample_free(&mut rng), g.nest.centre);
+        assert_eq!(g.sample_disc(&g.nest, &mut rng), g.nest.centre);
+        assert_eq!(g.arena_free_fraction(), 0.0);
+        assert_eq!(g.disc_free_fraction(&g.nest), 0.0);
+    }
+
+    #[test]
+    fn a_polygon_with_too_many_vertices_is_refused_before_the_quadratic_check() {
+        let n = MAX_POLYGON_VERTICES + 1;
+        let pts = (0..n)
+            .map(|i| {
+                let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                v(a.cos(), a.sin())
+            })
+            .collect();
+        assert_eq!(Polygon::new(pts), Err(PolygonError::TooManyVertices(n)));
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(2000))]
         #[test]
