@@ -460,12 +460,12 @@ impl Config {
             return Err(err(file, "run.duration", "must be >= 0 and finite"));
         }
         let q = run.duration / run.tau;
-        if !(q <= limits::MAX_STEPS as f64) {
+        if q > limits::MAX_STEPS as f64 {
             return Err(err(
                 file,
                 "run.duration",
                 format!(
-                    "{} s at τ = {} s is {q:.3e} control steps; at most {}",
+                    "{:?} s at τ = {:?} s is {q:.3e} control steps; at most {}",
                     run.duration,
                     run.tau,
                     limits::MAX_STEPS
@@ -477,7 +477,7 @@ impl Config {
                 file,
                 "run.duration",
                 format!(
-                    "must be a whole number of control periods τ = {} s ({} s is {q} τ)",
+                    "must be a whole number of control periods τ = {:?} s ({:?} s is {q:?} τ)",
                     run.tau, run.duration
                 ),
             ));
