@@ -66,6 +66,8 @@ pub struct Polygon {
 pub enum PolygonError {
     #[error("a polygon needs at least 3 vertices, got {0}")]
     TooFewVertices(usize),
+    #[error("a polygon has at most {MAX_POLYGON_VERTICES} vertices (the simplicity check is O(n²)), got {0}")]
+    TooManyVertices(usize),
     #[error("vertex {0} is not finite")]
     NotFinite(usize),
     #[error("the polygon is degenerate (area {0:e} m²)")]
@@ -80,6 +82,9 @@ impl Polygon {
         let n = pts.len();
         if n < 3 {
             return Err(PolygonError::TooFewVertices(n));
+        }
+        if n > MAX_POLYGON_VERTICES {
+            return Err(PolygonError::TooManyVertices(n));
         }
         if let Some(i) = pts
             .iter()
@@ -297,6 +302,19 @@ pub struct MoveResult {
     pub bounces: u32,
 }
 
+/// The most draws [`Geometry::sample_free`] makes before it gives up.
+pub const MAX_SAMPLE_ATTEMPTS: u32 = 1_000_000;
+/// The draws [`Geometry::sample_disc`] makes before it falls back to the disc's centre.
+pub const MAX_DISC_ATTEMPTS: u32 = 10_000;
+/// The least free fraction of the arena, and of the nest disc, that a configuration may
+/// have (estimated on a grid, see [`Geometry::arena_free_fraction`]): below it rejection
+/// sampling of start positions and of the entropy normalisation S_max is too likely to fail.
+pub const MIN_FREE_FRACTION: f64 = 1e-3;
+/// Side of the grid on which free fractions are estimated (128² = 16 384 points).
+pub const FREE_GRID: usize = 128;
+/// The most vertices of one obstacle polygon (the simplicity check is O(n²)).
+pub const MAX_POLYGON_VERTICES: usize = 1000;
+
 /// Gap kept between an agent and a wall after a reflection (m).
 const SKIN: f64 = 1e-9;
 const MAX_BOUNCES: u32 = 32;
@@ -464,9 +482,12 @@ impl Geometry {
         MoveResult { pos, dir, bounces }
     }
 
-    /// A uniformly random point of the free space (rejection sampling).
+    /// A uniformly random point of the free space (rejection sampling, at most
+    /// [`MAX_SAMPLE_ATTEMPTS`] draws; then the nest centre, which validation keeps free).
+    /// A validated configuration has at least [`MIN_FREE_FRACTION`] of its arena free, so
+    /// the fallback has probability below `(1 − 10⁻³)^(10⁶)` ≈ e⁻¹⁰⁰⁰.
     pub fn sample_free<R: Rng>(&self, rng: &mut R) -> Vec2 {
-        loop {
+        for _ in 0..MAX_SAMPLE_ATTEMPTS {
             let p = Vec2::new(
                 rng.random_range(-self.half.x..self.half.x),
                 rng.random_range(-self.half.y..self.half.y),
@@ -475,11 +496,49 @@ impl Geometry {
                 return p;
             }
         }
+        self.nest.centre
+    }
+
+    /// The free fraction of the arena, estimated on a fixed [`FREE_GRID`] × [`FREE_GRID`]
+    /// grid of cell centres (deterministic; O(FREE_GRID²) point queries).
+    pub fn arena_free_fraction(&self) -> f64 {
+        let (lo, size) = (-self.half, self.half * 2.0);
+        let g = FREE_GRID;
+        let free = (0..g * g)
+            .filter(|&i| {
+                let p = lo
+                    + Vec2::new(
+                        size.x * ((i % g) as f64 + 0.5) / g as f64,
+                        size.y * ((i / g) as f64 + 0.5) / g as f64,
+                    );
+                self.is_free(p)
+            })
+            .count();
+        free as f64 / (g * g) as f64
+    }
+
+    /// The free fraction of a disc (grid points of its bounding square that fall in the
+    /// disc; same grid as [`Geometry::arena_free_fraction`]).
+    pub fn disc_free_fraction(&self, disc: &Disc) -> f64 {
+        let g = FREE_GRID;
+        let (mut inside, mut free) = (0usize, 0usize);
+        for i in 0..g * g {
+            let u = ((i % g) as f64 + 0.5) / g as f64 * 2.0 - 1.0;
+            let v = ((i / g) as f64 + 0.5) / g as f64 * 2.0 - 1.0;
+            if u * u + v * v > 1.0 {
+                continue;
+            }
+            inside += 1;
+            if self.is_free(disc.centre + Vec2::new(u, v) * disc.radius) {
+                free += 1;
+            }
+        }
+        free as f64 / inside.max(1) as f64
     }
 
     /// A uniformly random free point of a disc.
     pub fn sample_disc<R: Rng>(&self, disc: &Disc, rng: &mut R) -> Vec2 {
-        for _ in 0..10_000 {
+        for _ in 0..MAX_DISC_ATTEMPTS {
             let r = disc.radius * rng.random::<f64>().sqrt();
             let a = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
             let p = disc.centre + Vec2::new(a.cos(), a.sin()) * r;
@@ -513,15 +572,33 @@ impl Geometry {
     /// Length of the shortest obstacle-free path between the centres of the nest and the
     /// food (visibility graph over obstacle vertices, searched by A* with the straight-line
     /// distance as heuristic; edges are tested lazily). `None` if none exists.
+    ///
+    /// Only tangent edges are tested for visibility: a shortest path bends at an obstacle
+    /// vertex v only if both of v's polygon neighbours lie on one side of the line from the
+    /// previous node to v (otherwise the line runs on into the obstacle and the path could
+    /// be shortened), so such v are skipped without the O(segments) visibility test. Round
+    /// obstacles with many vertices then cost O(V²) cheap tests instead of O(V³).
     pub fn shortest_path_centres(&self) -> Option<f64> {
         let mut nodes = vec![self.nest.centre, self.food.centre];
+        // polygon neighbours (previous, next) of each obstacle vertex
+        let mut nbrs: Vec<Option<(Vec2, Vec2)>> = vec![None, None];
         for o in &self.obstacles {
-            for &p in &o.pts {
+            let m = o.pts.len();
+            for (i, &p) in o.pts.iter().enumerate() {
                 if self.in_arena(p) {
                     nodes.push(p);
+                    nbrs.push(Some((o.pts[(i + m - 1) % m], o.pts[(i + 1) % m])));
                 }
             }
         }
+        let tangent = |u: Vec2, v: usize| match nbrs[v] {
+            None => true,
+            Some((a, b)) => {
+                let d = nodes[v] - u;
+                let (ca, cb) = (cross(d, a - nodes[v]), cross(d, b - nodes[v]));
+                !((ca > 0.0 && cb < 0.0) || (ca < 0.0 && cb > 0.0))
+            }
+        };
         let n = nodes.len();
         let goal = nodes[1];
         let h: Vec<f64> = nodes.iter().map(|p| (goal - p).norm()).collect();
@@ -550,7 +627,7 @@ impl Geometry {
                     continue;
                 }
                 let nd = dist[u] + (nodes[v] - nodes[u]).norm();
-                if nd < dist[v] && self.visible(nodes[u], nodes[v]) {
+                if nd < dist[v] && tangent(nodes[u], v) && self.visible(nodes[u], nodes[v]) {
                     dist[v] = nd;
                 }
             }
@@ -711,6 +788,71 @@ mod tests {
         let expect =
             (v(-0.6, 0.4) - v(0.0, 0.0)).norm() + 0.2 + 1.2 + (v(1.0, 0.0) - v(0.6, 0.6)).norm();
         assert!((d - expect).abs() < 1e-9, "{d} vs {expect}");
+    }
+
+    #[test]
+    fn the_lower_bound_around_a_1000_vertex_disc_is_the_tangent_and_arc_path() {
+        let (r, d, n) = (0.9, 1.3, 1000);
+        let disc = Polygon::new(
+            (0..n)
+                .map(|i| {
+                    let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                    v(r * a.cos(), r * a.sin())
+                })
+                .collect(),
+        )
+        .unwrap();
+        let g = Geometry::new(
+            v(3.0, 2.5),
+            vec![disc],
+            Disc {
+                centre: v(-d, 0.0),
+                radius: 0.1,
+            },
+            Disc {
+                centre: v(d, 0.0),
+                radius: 0.1,
+            },
+        );
+        let expect =
+            2.0 * (d * d - r * r).sqrt() + r * (std::f64::consts::PI - 2.0 * (r / d).acos());
+        // the inscribed polygon is shorter than the circle by ≈ R·Θ·(2π/n)²/24 ≈ 2e-6 m
+        let got = g.shortest_path_centres().unwrap();
+        assert!((got - expect).abs() < 1e-5, "{got} vs {expect}");
+    }
+
+    #[test]
+    fn sampling_a_world_without_free_space_gives_up_after_bounded_attempts() {
+        // an obstacle over the whole arena (validation refuses it; sampling must still end)
+        let g = Geometry::new(
+            v(1.0, 1.0),
+            vec![square(0.0, 0.0, 1.0)],
+            Disc {
+                centre: v(0.1, 0.1),
+                radius: 0.05,
+            },
+            Disc {
+                centre: v(-0.1, -0.1),
+                radius: 0.05,
+            },
+        );
+        let mut rng = <rand_pcg::Pcg64 as rand::SeedableRng>::seed_from_u64(1);
+        assert_eq!(g.sample_free(&mut rng), g.nest.centre);
+        assert_eq!(g.sample_disc(&g.nest, &mut rng), g.nest.centre);
+        assert_eq!(g.arena_free_fraction(), 0.0);
+        assert_eq!(g.disc_free_fraction(&g.nest), 0.0);
+    }
+
+    #[test]
+    fn a_polygon_with_too_many_vertices_is_refused_before_the_quadratic_check() {
+        let n = MAX_POLYGON_VERTICES + 1;
+        let pts = (0..n)
+            .map(|i| {
+                let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                v(a.cos(), a.sin())
+            })
+            .collect();
+        assert_eq!(Polygon::new(pts), Err(PolygonError::TooManyVertices(n)));
     }
 
     proptest! {
