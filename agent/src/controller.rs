@@ -11,7 +11,7 @@
 
 use crate::equations;
 use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
-use crate::params::{ControllerParams, RandomTurn, VelocitySource};
+use crate::params::{ControllerParams, Evaporation, RandomTurn, Reversal, VelocitySource};
 use crate::seeding::{rng_for, Stream, SwarmRng};
 use crate::Vec2;
 use rand::Rng;
@@ -82,6 +82,9 @@ pub struct Agent {
     v: [Vec2; 2],
     /// Steps spent as a forager since it last became one.
     forager_steps: u32,
+    /// It reached its goal in its last move (3.12): with `reversal = "next_move"` its next
+    /// move is the reversed velocity.
+    just_reversed: bool,
     rng: SwarmRng,
 }
 
@@ -101,6 +104,7 @@ impl Agent {
             w: [0.0; 2],
             v: [Vec2::zeros(); 2],
             forager_steps: 0,
+            just_reversed: false,
             rng: rng_for(seed, Stream::Agent, id, 0),
         }
     }
@@ -143,6 +147,7 @@ impl Agent {
         self.w = [0.0; 2];
         self.v = [Vec2::zeros(); 2];
         self.forager_steps = 0;
+        self.just_reversed = false;
         f
     }
 
@@ -181,6 +186,13 @@ impl Agent {
             v: arrived_with,
             in_region: region.any(),
         };
+        let reversed = std::mem::take(&mut self.just_reversed);
+        if reversed && p.reversal == Reversal::NextMove {
+            return Some(ForagerAction::Move {
+                broadcast,
+                velocity: self.dir * p.v0,
+            });
+        }
         // Motion (3.10, 3.11, R1): follow the field of the inverse state.
         let (g, max_w) = equations::guiding_vector(beacons, s.inverse());
         let explore = self.rng.random::<f64>() < p.epsilon;
@@ -224,6 +236,7 @@ impl Agent {
         self.state = State::Forager(to);
         self.heading = wrap_angle(self.heading + PI);
         self.dir = -self.dir;
+        self.just_reversed = true;
         Some(Trip { from: s, to })
     }
 
@@ -238,7 +251,7 @@ impl Agent {
         if !self.state.is_beacon() {
             return None;
         }
-        equations::beacon_update(
+        let updated = equations::beacon_update(
             &mut self.w,
             &mut self.v,
             foragers,
@@ -246,6 +259,11 @@ impl Agent {
             p.rho_v,
             p.double_update,
         );
+        if p.evaporation == Evaporation::EveryStep {
+            for (w, _) in self.w.iter_mut().zip(updated).filter(|(_, u)| !u) {
+                *w = equations::smooth(*w, p.rho_w, 0.0);
+            }
+        }
         let mut velocity = None;
         if p.moving_beacons && !foragers.iter().any(|f| f.in_region) {
             let vb = equations::moving_beacon_velocity(&self.v, p.vb0);

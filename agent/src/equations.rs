@@ -63,7 +63,8 @@ where
 }
 
 /// The beacon memory update (3.8, 3.9; with double updating 3.17, 3.18, ruling R8). Each
-/// field is updated only when at least one forager contributed to it (R5).
+/// field is updated only when at least one forager contributed to it (R5); returns which
+/// fields were updated.
 pub fn beacon_update(
     w: &mut [f64; 2],
     v: &mut [Vec2; 2],
@@ -71,7 +72,8 @@ pub fn beacon_update(
     rho_w: f64,
     rho_v: f64,
     double: DoubleUpdate,
-) {
+) -> [bool; 2] {
+    let mut updated = [false; 2];
     for field in [Foraging::F1, Foraging::F2] {
         let i = field.idx();
         let mut n = 0usize;
@@ -94,8 +96,10 @@ pub fn beacon_update(
             let inv = 1.0 / n as f64;
             w[i] = smooth(w[i], rho_w, sum_delta * inv);
             v[i] = smooth(v[i], rho_v, sum_v * inv);
+            updated[i] = true;
         }
     }
+    updated
 }
 
 /// The moving-beacon velocity (3.15, ruling R7): v_b0 · (v^{F1}/|v^{F1}| + v^{F2}/|v^{F2}|),

@@ -27,7 +27,9 @@ pub mod wire;
 
 pub use controller::{initial_state, Agent, BeaconAction, ForagerAction, Trip};
 pub use messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
-pub use params::{ControllerParams, DoubleUpdate, ParamError, RandomTurn, VelocitySource};
+pub use params::{
+    ControllerParams, DoubleUpdate, Evaporation, ParamError, RandomTurn, Reversal, VelocitySource,
+};
 
 /// Planar vector type used throughout (metres, metres per second).
 pub type Vec2 = nalgebra::Vector2<f64>;

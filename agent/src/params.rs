@@ -35,6 +35,31 @@ pub enum VelocitySource {
     Compass,
 }
 
+/// When a beacon's weights evaporate (3.8).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Evaporation {
+    /// Only in a step in which the beacon heard a forager of that field (R5; the SPEC).
+    #[default]
+    OnUpdate,
+    /// Every step: a field no forager updated decays as ω ← (1 − ρ_w)·ω (the thesis author's
+    /// code evaporates every beacon's weights every step; thesis 6.3 "evaporate … even if no
+    /// update is received"). Guiding velocities still change only when updated.
+    EveryStep,
+}
+
+/// What the reversal on reaching the goal (3.12) acts on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reversal {
+    /// The heading and the broadcast velocity; the next move follows the field as usual.
+    #[default]
+    Heading,
+    /// As `heading`, and the next move is the reversed velocity itself (no field, no random
+    /// draw): the agent leaves the goal the way it came (the author's Webots supervisor).
+    NextMove,
+}
+
 /// Parameters of the swarm controller. Velocities in m/s, rates dimensionless.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -73,6 +98,10 @@ pub struct ControllerParams {
     pub velocity_source: VelocitySource,
     /// `false` gives the random-swarm baseline of 5.2.1: no agent is or becomes a beacon.
     pub beacons: bool,
+    /// When weights evaporate (`"on_update"`, the SPEC, or `"every_step"`).
+    pub evaporation: Evaporation,
+    /// What 3.12's reversal changes (`"heading"`, the SPEC, or `"next_move"`).
+    pub reversal: Reversal,
 }
 
 impl Default for ControllerParams {
@@ -95,6 +124,8 @@ impl Default for ControllerParams {
             g_zero: 1e-12,
             beacons: true,
             velocity_source: VelocitySource::Commanded,
+            evaporation: Evaporation::OnUpdate,
+            reversal: Reversal::Heading,
         }
     }
 }

@@ -1,7 +1,7 @@
 //! Run configuration: one TOML file (see `configs/`), every key checked. Unknown keys are
 //! rejected; every error names the file, the key and the rule broken.
 
-use crate::geometry::{Disc, Geometry, Polygon};
+use crate::geometry::{CompassReading, Disc, Geometry, ParticleLaw, Polygon, WallLaw};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use swarm_agent::{ControllerParams, Vec2};
@@ -36,6 +36,14 @@ pub struct WorldConfig {
     /// Obstacles: simple polygons, each a list of corners [x, y].
     #[serde(default)]
     pub obstacles: Vec<Vec<[f64; 2]>>,
+    /// Particle world: what a particle does at a wall ("reflect", the mirror law on every
+    /// surface, or "mirror_or_reverse", the thesis author's code).
+    #[serde(default)]
+    pub wall: WallLaw,
+    /// Particle world: what the compass reads after a move ("travel": the direction of travel
+    /// after the last reflection; "displacement": the direction from start to end point).
+    #[serde(default)]
+    pub compass: CompassReading,
 }
 
 fn default_model() -> WorldModel {
@@ -429,6 +437,10 @@ impl Config {
                 radius: w.region_radius,
             },
         )
+        .with_law(ParticleLaw {
+            wall: w.wall,
+            compass: w.compass,
+        })
     }
 
     /// The world geometry (the configuration must have been validated).

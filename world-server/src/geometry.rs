@@ -200,6 +200,8 @@ pub struct Geometry {
     /// All walls: the 4 arena sides, then every obstacle edge.
     segments: Vec<Segment>,
     grid: SegmentGrid,
+    /// What a particle does at a wall and what its compass reads (see [`ParticleLaw`]).
+    pub law: ParticleLaw,
 }
 
 /// Uniform grid of segment indices for fast "which walls can this move hit" queries.
@@ -329,6 +331,7 @@ impl Geometry {
             food,
             segments,
             grid,
+            law: ParticleLaw::default(),
         }
     }
 
@@ -563,6 +566,118 @@ impl Geometry {
     pub fn shortest_path_between_regions(&self) -> Option<f64> {
         self.shortest_path_centres()
             .map(|d| (d - self.nest.radius - self.food.radius).max(0.0))
+    }
+}
+
+/// What a particle does when its step meets a wall (`world.wall`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WallLaw {
+    /// The mirror law of 5.1.2 applied to every surface the step meets, repeatedly (SPEC 6).
+    #[default]
+    Reflect,
+    /// The thesis author's particle code (`domain.py`, `obstacle_avoidance`): mirror the end
+    /// point once about the first wall hit; when that point is not free (or the reflected leg
+    /// crosses another wall), "move the opposite direction" (p − d); when that is blocked too,
+    /// stay.
+    MirrorOrReverse,
+}
+
+/// What a particle's compass reads after a move (`world.compass`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CompassReading {
+    /// The direction of travel at the end of the move (after the last reflection).
+    #[default]
+    Travel,
+    /// The direction of the displacement from the start to the end point of the move (the
+    /// author's Webots supervisor: `move = pt[1] − pt[0]`); unchanged when it did not move.
+    Displacement,
+}
+
+/// The particle world's wall law and compass reading.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ParticleLaw {
+    pub wall: WallLaw,
+    pub compass: CompassReading,
+}
+
+impl Geometry {
+    /// This geometry with particle law `law`.
+    pub fn with_law(mut self, law: ParticleLaw) -> Geometry {
+        self.law = law;
+        self
+    }
+
+    /// A particle's move from `p` by `d` under this geometry's [`ParticleLaw`]; with the
+    /// default law exactly [`Geometry::mirror_move`].
+    pub fn particle_move(&self, p: Vec2, d: Vec2) -> MoveResult {
+        let mut r = match self.law.wall {
+            WallLaw::Reflect => self.mirror_move(p, d),
+            WallLaw::MirrorOrReverse => self.mirror_or_reverse_move(p, d),
+        };
+        if self.law.compass == CompassReading::Displacement {
+            let moved = r.pos - p;
+            let n = moved.norm();
+            if n > 1e-12 && n.is_finite() {
+                r.dir = moved / n;
+            }
+        }
+        r
+    }
+
+    /// [`WallLaw::MirrorOrReverse`]: one mirror of the end point about the first wall hit,
+    /// else the opposite move, else stay.
+    pub fn mirror_or_reverse_move(&self, p: Vec2, d: Vec2) -> MoveResult {
+        let len = d.norm();
+        if len.is_nan() || len <= 0.0 || !len.is_finite() {
+            return self.mirror_move(p, d);
+        }
+        let back = MoveResult {
+            pos: p,
+            dir: -d / len,
+            bounces: 1,
+        };
+        let Some((t, k)) = self.first_hit(p, d, None) else {
+            if self.is_free(p + d) {
+                return MoveResult {
+                    pos: p + d,
+                    dir: d / len,
+                    bounces: 0,
+                };
+            }
+            return back;
+        };
+        let s = self.segments[k];
+        let e = (s.b - s.a).normalize();
+        let n = Vec2::new(-e.y, e.x);
+        let hit = p + d * t;
+        let remaining = d * (1.0 - t);
+        let reflected = remaining - n * (2.0 * remaining.dot(&n));
+        let end = hit + reflected;
+        // the reflected leg, started a hair off the wall on the side we came from
+        let side = if n.dot(&d) > 0.0 { -n } else { n };
+        let start = hit + side * SKIN;
+        if self.is_free(end) && self.is_free(start) && self.first_hit(start, end - start, Some(k)).is_none() {
+            let dir = if reflected.norm() > 0.0 {
+                reflected.normalize()
+            } else {
+                -d / len
+            };
+            return MoveResult {
+                pos: end,
+                dir,
+                bounces: 1,
+            };
+        }
+        if !self.blocked(p, -d) {
+            return MoveResult {
+                pos: p - d,
+                dir: -d / len,
+                bounces: 1,
+            };
+        }
+        back
     }
 }
 

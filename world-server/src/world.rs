@@ -72,7 +72,7 @@ impl World for ParticleWorld {
     fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64, _motor: &mut MotorFn) {
         let geo = &self.geo;
         let pos = &self.pos;
-        let step = |&(i, v): &(u32, Vec2)| geo.mirror_move(pos[i as usize], v * tau);
+        let step = |&(i, v): &(u32, Vec2)| geo.particle_move(pos[i as usize], v * tau);
         let results: Vec<MoveResult> = if moves.len() >= 4096 {
             moves.par_iter().map(step).collect()
         } else {

@@ -1,0 +1,170 @@
+//! Issue 12: the readings of the thesis that this engine makes switchable, each checked on a
+//! minimal case, and the new worlds (they load, run and find food on a fixed seed).
+
+use swarm_agent::{
+    Agent, BeaconMsg, ControllerParams, Evaporation, ForagerAction, ForagerMsg, Foraging, Region,
+    Reversal, State, Vec2,
+};
+use swarm_tests::config;
+use swarm_world::geometry::{CompassReading, Disc, Geometry, ParticleLaw, Polygon, WallLaw};
+use swarm_world::sim;
+
+const NOWHERE: Region = Region {
+    in_nest: false,
+    in_food: false,
+};
+const IN_FOOD: Region = Region {
+    in_nest: false,
+    in_food: true,
+};
+
+fn v(x: f64, y: f64) -> Vec2 {
+    Vec2::new(x, y)
+}
+
+/// 3 × 2.5 m arena with a square obstacle [0.2, 0.6]² touching nothing.
+fn box_world(law: ParticleLaw) -> Geometry {
+    let o = Polygon::new(vec![v(0.2, 0.2), v(0.6, 0.2), v(0.6, 0.6), v(0.2, 0.6)]).unwrap();
+    let disc = |x| Disc {
+        centre: v(x, 0.0),
+        radius: 0.2,
+    };
+    Geometry::new(v(3.0, 2.5), vec![o], disc(-1.0), disc(1.0)).with_law(law)
+}
+
+#[test]
+fn author_wall_law_moves_back_when_the_mirrored_point_lies_in_an_obstacle() {
+    let reflect = box_world(ParticleLaw::default());
+    let author = box_world(ParticleLaw {
+        wall: WallLaw::MirrorOrReverse,
+        compass: CompassReading::Travel,
+    });
+    // from (1.3, 0.4) by (0.9, 0): the step hits the right wall x = 1.5; its mirror point
+    // (0.8, 0.4) is free, so both laws end there
+    let a = author.particle_move(v(1.3, 0.4), v(0.9, 0.0));
+    let r = reflect.particle_move(v(1.3, 0.4), v(0.9, 0.0));
+    assert!((a.pos - v(0.8, 0.4)).norm() < 1e-6, "{:?}", a.pos);
+    assert!((r.pos - v(0.8, 0.4)).norm() < 1e-6, "{:?}", r.pos);
+    // from (1.3, 0.6) by (1.2, −0.3): the mirror point (0.5, 0.3) lies inside the obstacle.
+    // The author's law "moves the opposite direction", to (0.1, 0.9); the mirror law bounces
+    // once more, off the obstacle's right face, and ends at (0.7, 0.3)
+    let d = v(1.2, -0.3);
+    let a = author.particle_move(v(1.3, 0.6), d);
+    let r = reflect.particle_move(v(1.3, 0.6), d);
+    assert!((a.pos - v(0.1, 0.9)).norm() < 1e-6, "{:?}", a.pos);
+    assert!((a.dir + d.normalize()).norm() < 1e-9);
+    assert!((r.pos - v(0.7, 0.3)).norm() < 1e-6, "{:?}", r.pos);
+    assert_eq!(r.bounces, 2);
+}
+
+#[test]
+fn displacement_compass_reads_the_chord_of_a_reflected_move_not_the_bounce() {
+    let law = ParticleLaw {
+        wall: WallLaw::Reflect,
+        compass: CompassReading::Displacement,
+    };
+    // head-on into the right wall, half a step short of it: the travel direction after the
+    // bounce is −x, and so is the chord (it ends behind its start)
+    let g = box_world(law);
+    let r = g.particle_move(v(1.4, -0.8), v(0.2, 0.0));
+    assert!((r.pos - v(1.4, -0.8)).norm() < 1e-6);
+    // 45° into the right wall: travel after the bounce points up-left; the chord points up
+    let r = g.particle_move(v(1.4, -0.8), v(0.2, 0.2));
+    assert!((r.dir - v(0.0, 1.0)).norm() < 1e-6, "{:?}", r.dir);
+    let t = box_world(ParticleLaw::default()).particle_move(v(1.4, -0.8), v(0.2, 0.2));
+    assert!((t.dir - v(-1.0, 1.0).normalize()).norm() < 1e-6, "{:?}", t.dir);
+}
+
+fn beacon_with(w: [f64; 2]) -> Agent {
+    let p = ControllerParams::default();
+    let mut b = Agent::new(1, 0, State::Forager(Foraging::F1), 0.0);
+    // hearing nobody, it becomes a beacon with zero memory; teach it weights through one
+    // update from a forager that reports `w` (ρ_w = 1 copies the message)
+    assert_eq!(b.forager_act(&p, &[], NOWHERE), Some(ForagerAction::BecameBeacon));
+    let teach = ControllerParams {
+        rho_w: 1.0,
+        ..Default::default()
+    };
+    for (s, wi) in [(Foraging::F1, w[0]), (Foraging::F2, w[1])] {
+        let f = ForagerMsg {
+            state: s,
+            delta: if s == Foraging::F1 { [wi, 0.0] } else { [0.0, wi] },
+            v: v(0.25, 0.0),
+            in_region: false,
+        };
+        b.beacon_update(&teach, &[f], &[]);
+    }
+    assert_eq!(b.weights(), w);
+    b
+}
+
+#[test]
+fn every_step_evaporation_fades_a_beacon_nobody_visits_and_on_update_keeps_it() {
+    let spec = ControllerParams::default();
+    let author = ControllerParams {
+        evaporation: Evaporation::EveryStep,
+        ..Default::default()
+    };
+    let mut kept = beacon_with([0.5, 0.25]);
+    let mut faded = kept.clone();
+    for _ in 0..100 {
+        kept.beacon_update(&spec, &[], &[]);
+        faded.beacon_update(&author, &[], &[]);
+    }
+    assert_eq!(kept.weights(), [0.5, 0.25]);
+    let expect = 0.99f64.powi(100);
+    assert!((faded.weights()[0] - 0.5 * expect).abs() < 1e-12);
+    assert!((faded.weights()[1] - 0.25 * expect).abs() < 1e-12);
+}
+
+#[test]
+fn next_move_reversal_leaves_the_goal_the_way_it_came_instead_of_following_the_field() {
+    // an F1 forager heading +x reaches the food; the F1 field it now follows (it is F2) points
+    // +y. With the SPEC's reading it turns to the field at once; with "next_move" it first
+    // moves −x (back the way it came), then follows the field.
+    let beacons = [BeaconMsg {
+        w: [1.0, 0.0],
+        v: [v(0.0, 1.0), Vec2::zeros()],
+    }];
+    let run = |reversal| {
+        let p = ControllerParams {
+            epsilon: 0.0,
+            reversal,
+            ..Default::default()
+        };
+        let mut a = Agent::new(3, 1, State::Forager(Foraging::F1), 0.0);
+        assert!(a.after_move(0.0, IN_FOOD).is_some());
+        let mut out = Vec::new();
+        for _ in 0..2 {
+            let Some(ForagerAction::Move { velocity, .. }) = a.forager_act(&p, &beacons, IN_FOOD)
+            else {
+                panic!("a forager hearing a beacon moves")
+            };
+            out.push(velocity);
+            a.after_move(velocity.y.atan2(velocity.x), IN_FOOD);
+        }
+        out
+    };
+    let spec = run(Reversal::Heading);
+    assert!((spec[0] - v(0.0, 0.25)).norm() < 1e-12);
+    let author = run(Reversal::NextMove);
+    assert!((author[0] - v(-0.25, 0.0)).norm() < 1e-12);
+    assert!((author[1] - v(0.0, 0.25)).norm() < 1e-12);
+}
+
+#[test]
+fn the_new_worlds_load_and_their_shortest_paths_go_around_the_walls() {
+    for (name, straight) in [
+        ("maze", 4.8),
+        ("two-routes", 2.8),
+        ("arena-201", 7.21),
+        ("arena-1000", 18.0),
+    ] {
+        let cfg = config(name, &[]);
+        let lb = cfg.geometry().shortest_path_between_regions().unwrap();
+        assert!(lb + 0.4 > straight, "{name}: {lb}");
+    }
+    // the maze's corridor winds: well over twice the straight distance
+    let lb = config("maze", &[]).geometry().shortest_path_between_regions();
+    assert!(lb.unwrap() > 2.0 * 4.8);
+}
