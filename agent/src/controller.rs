@@ -85,6 +85,10 @@ pub struct Agent {
     /// It reached its goal in its last move (3.12): with `reversal = "next_move"` its next
     /// move is the reversed velocity.
     just_reversed: bool,
+    /// Stall escape: the strongest weight of the followed field heard since the last trip,
+    /// and the steps since it last grew.
+    best_w: f64,
+    stalled: u32,
     rng: SwarmRng,
 }
 
@@ -105,6 +109,8 @@ impl Agent {
             v: [Vec2::zeros(); 2],
             forager_steps: 0,
             just_reversed: false,
+            best_w: 0.0,
+            stalled: 0,
             rng: rng_for(seed, Stream::Agent, id, 0),
         }
     }
@@ -148,7 +154,28 @@ impl Agent {
         self.v = [Vec2::zeros(); 2];
         self.forager_steps = 0;
         self.just_reversed = false;
+        self.reset_stall();
         f
+    }
+
+    fn reset_stall(&mut self) {
+        self.best_w = 0.0;
+        self.stalled = 0;
+    }
+
+    /// Stall escape: has the followed field's strongest weight `max_w` not grown for
+    /// `p.stall_steps` steps? Always `false` with the extension off.
+    fn stalled(&mut self, p: &ControllerParams, max_w: f64) -> bool {
+        if p.stall_steps == 0 {
+            return false;
+        }
+        if max_w > self.best_w {
+            self.best_w = max_w;
+            self.stalled = 0;
+        } else {
+            self.stalled = self.stalled.saturating_add(1);
+        }
+        self.stalled >= p.stall_steps
     }
 
     /// Phase B for a forager that heard `beacons` (the set B_f) while sensing `region`.
@@ -164,7 +191,11 @@ impl Agent {
         };
         let may_become_beacon = !p.switching || self.forager_steps >= p.min_forager_steps;
         self.forager_steps = self.forager_steps.saturating_add(1);
-        if beacons.is_empty() && may_become_beacon && p.beacons {
+        if beacons.is_empty()
+            && may_become_beacon
+            && p.beacons
+            && (p.beacon_probability >= 1.0 || self.rng.random::<f64>() < p.beacon_probability)
+        {
             self.become_beacon(s);
             return Some(ForagerAction::BecameBeacon);
         }
@@ -197,7 +228,7 @@ impl Agent {
         let (g, max_w) = equations::guiding_vector(beacons, s.inverse());
         let explore = self.rng.random::<f64>() < p.epsilon;
         let g_norm = g.norm();
-        if explore || g_norm.is_nan() || g_norm <= p.g_zero || max_w < p.eta_w {
+        if explore || self.stalled(p, max_w) || g_norm.is_nan() || g_norm <= p.g_zero || max_w < p.eta_w {
             let turn = match p.random_turn {
                 RandomTurn::Uniform => self.rng.random_range(-PI..PI),
                 RandomTurn::Normal => Normal::new(0.0, p.sigma_p)
@@ -237,6 +268,7 @@ impl Agent {
         self.heading = wrap_angle(self.heading + PI);
         self.dir = -self.dir;
         self.just_reversed = true;
+        self.reset_stall();
         Some(Trip { from: s, to })
     }
 

@@ -102,6 +102,18 @@ pub struct ControllerParams {
     pub evaporation: Evaporation,
     /// What 3.12's reversal changes (`"heading"`, the SPEC, or `"next_move"`).
     pub reversal: Reversal,
+    /// Extension "stall escape" (issue 12; 0 = off, the thesis): a forager whose strongest
+    /// heard weight of the field it follows has not grown for this many steps moves at
+    /// random (3.11's random move) until it hears a stronger one. The weights grow towards the
+    /// goal (λ per hop), so a forager held by a field that points into a wall or in a circle
+    /// stops seeing them grow.
+    pub stall_steps: u32,
+    /// Extension "beacon lottery" (issue 12; 1 = off, the thesis): a forager that hears no
+    /// beacon becomes one only with this probability, else it moves on at random. Of a crowd
+    /// that all hear no beacon in the same step (R9) only a few become beacons, and the others
+    /// hear them next step — the effect of the author's code, which turns foragers into
+    /// beacons one at a time.
+    pub beacon_probability: f64,
 }
 
 impl Default for ControllerParams {
@@ -126,6 +138,8 @@ impl Default for ControllerParams {
             velocity_source: VelocitySource::Commanded,
             evaporation: Evaporation::OnUpdate,
             reversal: Reversal::Heading,
+            stall_steps: 0,
+            beacon_probability: 1.0,
         }
     }
 }
@@ -158,6 +172,12 @@ impl ControllerParams {
         check(&mut e, "rho_v", unit(self.rho_v), "must be in [0, 1]");
         check(&mut e, "lambda", unit(self.lambda), "must be in [0, 1]");
         check(&mut e, "epsilon", unit(self.epsilon), "must be in [0, 1]");
+        check(
+            &mut e,
+            "beacon_probability",
+            unit(self.beacon_probability) && self.beacon_probability > 0.0,
+            "must be in (0, 1]",
+        );
         check(&mut e, "reward", pos(self.reward), "must be > 0 and finite");
         check(
             &mut e,

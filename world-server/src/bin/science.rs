@@ -53,6 +53,10 @@ struct Args {
     /// Configuration overrides, `dotted.key=value` (repeatable).
     #[arg(long = "set")]
     sets: Vec<String>,
+    /// Print an ASCII map of the first seed at the last sampled time: `#` wall, `b` beacon,
+    /// `1` / `2` F1 / F2 foragers (the most numerous in the cell), `N` / `F` nest / food.
+    #[arg(long)]
+    ascii: bool,
     /// Threads (default 2).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -96,6 +100,55 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+fn print_map(cfg: &Config, trace: &[swarm_world::lockstep::TraceRow]) {
+    let Some(last) = trace.last().map(|r| r.time_s) else {
+        return;
+    };
+    let g = cfg.geometry();
+    let cell = 0.125 * (cfg.world.size[0] / 3.0).max(1.0);
+    let (nx, ny) = (
+        (cfg.world.size[0] / cell).ceil() as usize,
+        (cfg.world.size[1] / cell).ceil() as usize,
+    );
+    let mut counts = vec![[0u32; 3]; nx * ny];
+    for r in trace.iter().filter(|r| r.time_s == last) {
+        let x = ((r.pos.x + g.half.x) / cell) as usize;
+        let y = ((r.pos.y + g.half.y) / cell) as usize;
+        let k = match r.snap.state {
+            swarm_agent::State::Beacon => 0,
+            swarm_agent::State::Forager(swarm_agent::Foraging::F1) => 1,
+            swarm_agent::State::Forager(swarm_agent::Foraging::F2) => 2,
+        };
+        counts[y.min(ny - 1) * nx + x.min(nx - 1)][k] += 1;
+    }
+    eprintln!("t = {last} s, seed {}", cfg.run.seed);
+    for y in (0..ny).rev() {
+        let line: String = (0..nx)
+            .map(|x| {
+                let c = counts[y * nx + x];
+                let p = swarm_agent::Vec2::new(
+                    (x as f64 + 0.5) * cell - g.half.x,
+                    (y as f64 + 0.5) * cell - g.half.y,
+                );
+                if c[1] + c[2] > 0 {
+                    if c[1] >= c[2] { '1' } else { '2' }
+                } else if c[0] > 0 {
+                    'b'
+                } else if !g.is_free(p) {
+                    '#'
+                } else if g.nest.contains(p) {
+                    'N'
+                } else if g.food.contains(p) {
+                    'F'
+                } else {
+                    '.'
+                }
+            })
+            .collect();
+        eprintln!("{line}");
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let a = Args::parse();
     let mut sets = a.sets.clone();
@@ -116,7 +169,7 @@ fn main() -> anyhow::Result<()> {
             .map(|&seed| {
                 let mut cfg = base.clone();
                 cfg.run.seed = seed;
-                let count = short.is_some() || long.is_some();
+                let count = short.is_some() || long.is_some() || a.ascii;
                 let o = sim::run(&cfg, if count { a.every } else { 0 }, |_| {});
                 let (mut ns, mut nl) = (0, 0);
                 for r in o.trace.iter().filter(|r| r.time_s >= a.from) {
@@ -129,6 +182,9 @@ fn main() -> anyhow::Result<()> {
                     if long.is_some_and(|l| inside(&l, r.pos.x, r.pos.y)) {
                         nl += 1;
                     }
+                }
+                if a.ascii && seed == a.seed0 {
+                    print_map(&cfg, &o.trace);
                 }
                 let s = &o.summary;
                 let random_delay = if a.random {
