@@ -168,3 +168,128 @@ fn the_new_worlds_load_and_their_shortest_paths_go_around_the_walls() {
     let lb = config("maze", &[]).geometry().shortest_path_between_regions();
     assert!(lb.unwrap() > 2.0 * 4.8);
 }
+
+#[test]
+fn stall_escape_frees_a_forager_held_by_a_field_whose_weights_do_not_grow() {
+    // The same beacon heard every step (as at a wall the field points into): with ε = 0 the
+    // thesis's forager follows it for ever; with stall escape it turns at random once the
+    // strongest weight has not grown for `stall_steps` steps.
+    let trap = [BeaconMsg {
+        w: [0.0, 0.3],
+        v: [Vec2::zeros(), v(1.0, 0.0)],
+    }];
+    let moves = |stall_steps| {
+        let p = ControllerParams {
+            epsilon: 0.0,
+            stall_steps,
+            ..Default::default()
+        };
+        let mut a = Agent::new(5, 1, State::Forager(Foraging::F1), 0.0);
+        (0..20)
+            .filter(|_| {
+                let Some(ForagerAction::Move { velocity, .. }) = a.forager_act(&p, &trap, NOWHERE)
+                else {
+                    panic!("a forager hearing a beacon moves")
+                };
+                (velocity - v(0.25, 0.0)).norm() > 1e-9
+            })
+            .count()
+    };
+    assert_eq!(moves(0), 0, "the thesis's forager never leaves the field");
+    // steps 1..=4 see no growth after the first; from the 4th on every move is random
+    assert!(moves(4) >= 15, "{}", moves(4));
+}
+
+#[test]
+fn beacon_lottery_turns_only_a_few_of_a_crowd_hearing_no_beacon_into_beacons() {
+    let crowd = |p: f64| {
+        let params = ControllerParams {
+            beacon_probability: p,
+            ..Default::default()
+        };
+        (1..=100u64)
+            .filter(|&id| {
+                let mut a = Agent::new(9, id, State::Forager(Foraging::F1), 0.0);
+                a.forager_act(&params, &[], NOWHERE) == Some(ForagerAction::BecameBeacon)
+            })
+            .count()
+    };
+    assert_eq!(crowd(1.0), 100, "R9: all of them, as the thesis's rule says");
+    // binomial(100, 0.2): mean 20, sd 4; the fixed seed gives one value, tolerance ±3 sd
+    let n = crowd(0.2);
+    assert!((8..=32).contains(&n), "{n}");
+}
+
+const EXTENDED: [&str; 2] = ["controller.random_turn=\"normal\"", "controller.stall_steps=10"];
+
+fn with(extra: &[&str], base: &[&str]) -> Vec<String> {
+    base.iter().chain(extra).map(|s| s.to_string()).collect()
+}
+
+/// Asymmetric world, N = 101, 600 s, seeds 1–8, forager positions in the two gaps from 300 s
+/// on. With the thesis's defaults the short route is the busier one in 5 of these 8 seeds;
+/// with persistent random turns and stall escape in all 8 (tolerance: at least 7), and the
+/// median forager delay falls by more than half.
+#[test]
+fn persistent_turns_and_stall_escape_make_the_asymmetric_swarm_keep_the_short_route() {
+    let run = |sets: &[String], seed: u64| {
+        let mut s: Vec<&str> = sets.iter().map(String::as_str).collect();
+        let seed = format!("run.seed={seed}");
+        s.extend(["run.duration=600", "run.metric_window=[300, 600]", &seed]);
+        let o = sim::run(&config("asymmetric", &s), 10, |_| {});
+        let (mut short, mut long) = (0, 0);
+        for r in o.trace.iter().filter(|r| r.time_s >= 300.0 && !r.snap.state.is_beacon()) {
+            if r.pos.x.abs() <= 0.3 && r.pos.y > 0.15 {
+                short += 1;
+            } else if r.pos.x.abs() <= 0.3 && r.pos.y < -0.75 {
+                long += 1;
+            }
+        }
+        (short > long, o.summary.nav_delay_foragers_s.unwrap_or(f64::INFINITY))
+    };
+    let tally = |sets: Vec<String>| {
+        let rs: Vec<_> = (1..=8).map(|s| run(&sets, s)).collect();
+        let wins = rs.iter().filter(|r| r.0).count();
+        let delay = swarm_tests::median(rs.iter().map(|r| r.1).collect()).unwrap_or(f64::INFINITY);
+        (wins, delay)
+    };
+    let (w0, d0) = tally(vec![]);
+    let (w1, d1) = tally(with(&[], &EXTENDED));
+    assert!(w1 >= 7, "extended: short route busier in {w1}/8 (thesis defaults: {w0}/8)");
+    assert!(w1 > w0, "extended {w1}/8 against defaults {w0}/8");
+    assert!(d1 < 0.5 * d0, "forager delay {d1:.0} s against {d0:.0} s");
+}
+
+/// Every new world, and the demonstration world with the author's radio range: a fixed-seed
+/// run with the extensions finds food, which the thesis's controller does not in the maze
+/// and the arenas (all its agents end as beacons or wander).
+#[test]
+fn the_new_worlds_and_the_demonstration_world_find_food_with_the_extensions() {
+    let author_range = ["radio.range=1.2"];
+    for (name, duration, extra) in [
+        ("maze", 800, &[][..]),
+        ("two-routes", 300, &[][..]),
+        ("arena-201", 600, &[][..]),
+        ("arena-1000", 500, &author_range[..]),
+        ("demonstration", 400, &author_range[..]),
+    ] {
+        let d = format!("run.duration={duration}");
+        let w = format!("run.metric_window=[{}, {duration}]", duration / 2);
+        let sets = with(&[&d, &w], &with(extra, &EXTENDED).iter().map(String::as_str).collect::<Vec<_>>());
+        let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+        let o = sim::run(&config(name, &sets), 0, |_| {});
+        assert!(
+            o.summary.first_food_time_s.is_some() && o.summary.trips > 0,
+            "{name}: no food in {duration} s ({} beacons)",
+            o.summary.beacons_final
+        );
+    }
+    // the thesis's controller: no food in the maze and the 201-agent arena, and in the
+    // demonstration world (δ = 0.4) every agent ends as a beacon
+    for name in ["maze", "arena-201"] {
+        let o = sim::run(&config(name, &["run.duration=800"]), 0, |_| {});
+        assert_eq!(o.summary.first_food_time_s, None, "{name}");
+    }
+    let o = sim::run(&config("demonstration", &["run.duration=1000"]), 0, |_| {});
+    assert_eq!((o.summary.trips, o.summary.beacons_final), (0, 101));
+}
