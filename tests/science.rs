@@ -72,7 +72,11 @@ fn displacement_compass_reads_the_chord_of_a_reflected_move_not_the_bounce() {
     let r = g.particle_move(v(1.4, -0.8), v(0.2, 0.2));
     assert!((r.dir - v(0.0, 1.0)).norm() < 1e-6, "{:?}", r.dir);
     let t = box_world(ParticleLaw::default()).particle_move(v(1.4, -0.8), v(0.2, 0.2));
-    assert!((t.dir - v(-1.0, 1.0).normalize()).norm() < 1e-6, "{:?}", t.dir);
+    assert!(
+        (t.dir - v(-1.0, 1.0).normalize()).norm() < 1e-6,
+        "{:?}",
+        t.dir
+    );
 }
 
 fn beacon_with(w: [f64; 2]) -> Agent {
@@ -80,7 +84,10 @@ fn beacon_with(w: [f64; 2]) -> Agent {
     let mut b = Agent::new(1, 0, State::Forager(Foraging::F1), 0.0);
     // hearing nobody, it becomes a beacon with zero memory; teach it weights through one
     // update from a forager that reports `w` (ρ_w = 1 copies the message)
-    assert_eq!(b.forager_act(&p, &[], NOWHERE), Some(ForagerAction::BecameBeacon));
+    assert_eq!(
+        b.forager_act(&p, &[], NOWHERE),
+        Some(ForagerAction::BecameBeacon)
+    );
     let teach = ControllerParams {
         rho_w: 1.0,
         ..Default::default()
@@ -88,7 +95,11 @@ fn beacon_with(w: [f64; 2]) -> Agent {
     for (s, wi) in [(Foraging::F1, w[0]), (Foraging::F2, w[1])] {
         let f = ForagerMsg {
             state: s,
-            delta: if s == Foraging::F1 { [wi, 0.0] } else { [0.0, wi] },
+            delta: if s == Foraging::F1 {
+                [wi, 0.0]
+            } else {
+                [0.0, wi]
+            },
             v: v(0.25, 0.0),
             in_region: false,
         };
@@ -165,7 +176,9 @@ fn the_new_worlds_load_and_their_shortest_paths_go_around_the_walls() {
         assert!(lb + 0.4 > straight, "{name}: {lb}");
     }
     // the maze's corridor winds: well over twice the straight distance
-    let lb = config("maze", &[]).geometry().shortest_path_between_regions();
+    let lb = config("maze", &[])
+        .geometry()
+        .shortest_path_between_regions();
     assert!(lb.unwrap() > 2.0 * 4.8);
 }
 
@@ -214,13 +227,20 @@ fn beacon_lottery_turns_only_a_few_of_a_crowd_hearing_no_beacon_into_beacons() {
             })
             .count()
     };
-    assert_eq!(crowd(1.0), 100, "R9: all of them, as the thesis's rule says");
+    assert_eq!(
+        crowd(1.0),
+        100,
+        "R9: all of them, as the thesis's rule says"
+    );
     // binomial(100, 0.2): mean 20, sd 4; the fixed seed gives one value, tolerance ±3 sd
     let n = crowd(0.2);
     assert!((8..=32).contains(&n), "{n}");
 }
 
-const EXTENDED: [&str; 2] = ["controller.random_turn=\"normal\"", "controller.stall_steps=10"];
+const EXTENDED: [&str; 2] = [
+    "controller.random_turn=\"normal\"",
+    "controller.stall_steps=10",
+];
 
 fn with(extra: &[&str], base: &[&str]) -> Vec<String> {
     base.iter().chain(extra).map(|s| s.to_string()).collect()
@@ -238,14 +258,21 @@ fn persistent_turns_and_stall_escape_make_the_asymmetric_swarm_keep_the_short_ro
         s.extend(["run.duration=600", "run.metric_window=[300, 600]", &seed]);
         let o = sim::run(&config("asymmetric", &s), 10, |_| {});
         let (mut short, mut long) = (0, 0);
-        for r in o.trace.iter().filter(|r| r.time_s >= 300.0 && !r.snap.state.is_beacon()) {
+        for r in o
+            .trace
+            .iter()
+            .filter(|r| r.time_s >= 300.0 && !r.snap.state.is_beacon())
+        {
             if r.pos.x.abs() <= 0.3 && r.pos.y > 0.15 {
                 short += 1;
             } else if r.pos.x.abs() <= 0.3 && r.pos.y < -0.75 {
                 long += 1;
             }
         }
-        (short > long, o.summary.nav_delay_foragers_s.unwrap_or(f64::INFINITY))
+        (
+            short > long,
+            o.summary.nav_delay_foragers_s.unwrap_or(f64::INFINITY),
+        )
     };
     let tally = |sets: Vec<String>| {
         let rs: Vec<_> = (1..=8).map(|s| run(&sets, s)).collect();
@@ -255,7 +282,10 @@ fn persistent_turns_and_stall_escape_make_the_asymmetric_swarm_keep_the_short_ro
     };
     let (w0, d0) = tally(vec![]);
     let (w1, d1) = tally(with(&[], &EXTENDED));
-    assert!(w1 >= 7, "extended: short route busier in {w1}/8 (thesis defaults: {w0}/8)");
+    assert!(
+        w1 >= 7,
+        "extended: short route busier in {w1}/8 (thesis defaults: {w0}/8)"
+    );
     assert!(w1 > w0, "extended {w1}/8 against defaults {w0}/8");
     assert!(d1 < 0.5 * d0, "forager delay {d1:.0} s against {d0:.0} s");
 }
@@ -275,7 +305,13 @@ fn the_new_worlds_and_the_demonstration_world_find_food_with_the_extensions() {
     ] {
         let d = format!("run.duration={duration}");
         let w = format!("run.metric_window=[{}, {duration}]", duration / 2);
-        let sets = with(&[&d, &w], &with(extra, &EXTENDED).iter().map(String::as_str).collect::<Vec<_>>());
+        let sets = with(
+            &[&d, &w],
+            &with(extra, &EXTENDED)
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+        );
         let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
         let o = sim::run(&config(name, &sets), 0, |_| {});
         assert!(

@@ -228,7 +228,12 @@ impl Agent {
         let (g, max_w) = equations::guiding_vector(beacons, s.inverse());
         let explore = self.rng.random::<f64>() < p.epsilon;
         let g_norm = g.norm();
-        if explore || self.stalled(p, max_w) || g_norm.is_nan() || g_norm <= p.g_zero || max_w < p.eta_w {
+        if explore
+            || self.stalled(p, max_w)
+            || g_norm.is_nan()
+            || g_norm <= p.g_zero
+            || max_w < p.eta_w
+        {
             let turn = match p.random_turn {
                 RandomTurn::Uniform => self.rng.random_range(-PI..PI),
                 RandomTurn::Normal => Normal::new(0.0, p.sigma_p)

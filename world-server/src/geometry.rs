@@ -658,7 +658,10 @@ impl Geometry {
         // the reflected leg, started a hair off the wall on the side we came from
         let side = if n.dot(&d) > 0.0 { -n } else { n };
         let start = hit + side * SKIN;
-        if self.is_free(end) && self.is_free(start) && self.first_hit(start, end - start, Some(k)).is_none() {
+        if self.is_free(end)
+            && self.is_free(start)
+            && self.first_hit(start, end - start, Some(k)).is_none()
+        {
             let dir = if reflected.norm() > 0.0 {
                 reflected.normalize()
             } else {

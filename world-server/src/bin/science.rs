@@ -131,7 +131,11 @@ fn print_map(cfg: &Config, trace: &[swarm_world::lockstep::TraceRow]) {
                     (y as f64 + 0.5) * cell - g.half.y,
                 );
                 if c[1] + c[2] > 0 {
-                    if c[1] >= c[2] { '1' } else { '2' }
+                    if c[1] >= c[2] {
+                        '1'
+                    } else {
+                        '2'
+                    }
                 } else if c[0] > 0 {
                     'b'
                 } else if !g.is_free(p) {
@@ -213,7 +217,9 @@ fn main() -> anyhow::Result<()> {
             })
             .collect()
     });
-    println!("seed\tshort\tlong\tfirst_food_s\tforager_delay_s\tdmin_s\ttrips\tbeacons\trandom_delay_s");
+    println!(
+        "seed\tshort\tlong\tfirst_food_s\tforager_delay_s\tdmin_s\ttrips\tbeacons\trandom_delay_s"
+    );
     for r in &rows {
         println!(
             "{}\t{}\t{}\t{}\t{:.1}\t{:.1}\t{}\t{}\t{:.1}",
