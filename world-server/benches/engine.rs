@@ -76,13 +76,14 @@ fn main() {
     let dt = t.elapsed().as_secs_f64();
     let rss1 = peak_rss_kib().unwrap_or(0);
     println!(
-        "N={} large world, {} s: {:.3e} agent-steps/s on {} threads ({:.2} s wall; {} beacons at end)",
+        "N={} large world, {} s: {:.3e} agent-steps/s on {} threads ({:.2} s wall; {} beacons at end, {} trips)",
         big.swarm.agents,
         big.run.duration,
         big.swarm.agents as f64 * big.steps() as f64 / dt,
         rayon::current_num_threads(),
         dt,
-        out.summary.beacons_final
+        out.summary.beacons_final,
+        out.summary.trips
     );
     println!(
         "peak RSS {:.1} MiB (before the large run {:.1} MiB): {:.0} bytes per agent",
