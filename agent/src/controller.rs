@@ -11,7 +11,7 @@
 
 use crate::equations;
 use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
-use crate::params::{ControllerParams, RandomTurn, VelocitySource};
+use crate::params::{ControllerParams, Evaporation, RandomTurn, Reversal, VelocitySource};
 use crate::seeding::{rng_for, Stream, SwarmRng};
 use crate::Vec2;
 use rand::Rng;
@@ -82,6 +82,13 @@ pub struct Agent {
     v: [Vec2; 2],
     /// Steps spent as a forager since it last became one.
     forager_steps: u32,
+    /// It reached its goal in its last move (3.12): with `reversal = "next_move"` its next
+    /// move is the reversed velocity.
+    just_reversed: bool,
+    /// Stall escape: the strongest weight of the followed field heard since the last trip,
+    /// and the steps since it last grew.
+    best_w: f64,
+    stalled: u32,
     rng: SwarmRng,
 }
 
@@ -101,6 +108,9 @@ impl Agent {
             w: [0.0; 2],
             v: [Vec2::zeros(); 2],
             forager_steps: 0,
+            just_reversed: false,
+            best_w: 0.0,
+            stalled: 0,
             rng: rng_for(seed, Stream::Agent, id, 0),
         }
     }
@@ -143,7 +153,29 @@ impl Agent {
         self.w = [0.0; 2];
         self.v = [Vec2::zeros(); 2];
         self.forager_steps = 0;
+        self.just_reversed = false;
+        self.reset_stall();
         f
+    }
+
+    fn reset_stall(&mut self) {
+        self.best_w = 0.0;
+        self.stalled = 0;
+    }
+
+    /// Stall escape: has the followed field's strongest weight `max_w` not grown for
+    /// `p.stall_steps` steps? Always `false` with the extension off.
+    fn stalled(&mut self, p: &ControllerParams, max_w: f64) -> bool {
+        if p.stall_steps == 0 {
+            return false;
+        }
+        if max_w > self.best_w {
+            self.best_w = max_w;
+            self.stalled = 0;
+        } else {
+            self.stalled = self.stalled.saturating_add(1);
+        }
+        self.stalled >= p.stall_steps
     }
 
     /// Phase B for a forager that heard `beacons` (the set B_f) while sensing `region`.
@@ -159,7 +191,11 @@ impl Agent {
         };
         let may_become_beacon = !p.switching || self.forager_steps >= p.min_forager_steps;
         self.forager_steps = self.forager_steps.saturating_add(1);
-        if beacons.is_empty() && may_become_beacon && p.beacons {
+        if beacons.is_empty()
+            && may_become_beacon
+            && p.beacons
+            && (p.beacon_probability >= 1.0 || self.rng.random::<f64>() < p.beacon_probability)
+        {
             self.become_beacon(s);
             return Some(ForagerAction::BecameBeacon);
         }
@@ -181,11 +217,23 @@ impl Agent {
             v: arrived_with,
             in_region: region.any(),
         };
+        let reversed = std::mem::take(&mut self.just_reversed);
+        if reversed && p.reversal == Reversal::NextMove {
+            return Some(ForagerAction::Move {
+                broadcast,
+                velocity: self.dir * p.v0,
+            });
+        }
         // Motion (3.10, 3.11, R1): follow the field of the inverse state.
         let (g, max_w) = equations::guiding_vector(beacons, s.inverse());
         let explore = self.rng.random::<f64>() < p.epsilon;
         let g_norm = g.norm();
-        if explore || g_norm.is_nan() || g_norm <= p.g_zero || max_w < p.eta_w {
+        if explore
+            || self.stalled(p, max_w)
+            || g_norm.is_nan()
+            || g_norm <= p.g_zero
+            || max_w < p.eta_w
+        {
             let turn = match p.random_turn {
                 RandomTurn::Uniform => self.rng.random_range(-PI..PI),
                 RandomTurn::Normal => Normal::new(0.0, p.sigma_p)
@@ -224,6 +272,8 @@ impl Agent {
         self.state = State::Forager(to);
         self.heading = wrap_angle(self.heading + PI);
         self.dir = -self.dir;
+        self.just_reversed = true;
+        self.reset_stall();
         Some(Trip { from: s, to })
     }
 
@@ -242,7 +292,7 @@ impl Agent {
         // (before this update) with the sums the others broadcast, so of two beacons that
         // hear each other at most one leaves (the larger stays; equal sums: both stay).
         let broadcast_sum = self.w[0] + self.w[1];
-        equations::beacon_update(
+        let updated = equations::beacon_update(
             &mut self.w,
             &mut self.v,
             foragers,
@@ -250,6 +300,11 @@ impl Agent {
             p.rho_v,
             p.double_update,
         );
+        if p.evaporation == Evaporation::EveryStep {
+            for (w, _) in self.w.iter_mut().zip(updated).filter(|(_, u)| !u) {
+                *w = equations::smooth(*w, p.rho_w, 0.0);
+            }
+        }
         let mut velocity = None;
         if p.moving_beacons && !foragers.iter().any(|f| f.in_region) {
             let vb = equations::moving_beacon_velocity(&self.v, p.vb0);

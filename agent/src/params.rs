@@ -35,6 +35,31 @@ pub enum VelocitySource {
     Compass,
 }
 
+/// When a beacon's weights evaporate (3.8).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Evaporation {
+    /// Only in a step in which the beacon heard a forager of that field (R5; the SPEC).
+    #[default]
+    OnUpdate,
+    /// Every step: a field no forager updated decays as ω ← (1 − ρ_w)·ω (the thesis author's
+    /// code evaporates every beacon's weights every step; thesis 6.3 "evaporate … even if no
+    /// update is received"). Guiding velocities still change only when updated.
+    EveryStep,
+}
+
+/// What the reversal on reaching the goal (3.12) acts on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reversal {
+    /// The heading and the broadcast velocity; the next move follows the field as usual.
+    #[default]
+    Heading,
+    /// As `heading`, and the next move is the reversed velocity itself (no field, no random
+    /// draw): the agent leaves the goal the way it came (the author's Webots supervisor).
+    NextMove,
+}
+
 /// Parameters of the swarm controller. Velocities in m/s, rates dimensionless.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -73,6 +98,22 @@ pub struct ControllerParams {
     pub velocity_source: VelocitySource,
     /// `false` gives the random-swarm baseline of 5.2.1: no agent is or becomes a beacon.
     pub beacons: bool,
+    /// When weights evaporate (`"on_update"`, the SPEC, or `"every_step"`).
+    pub evaporation: Evaporation,
+    /// What 3.12's reversal changes (`"heading"`, the SPEC, or `"next_move"`).
+    pub reversal: Reversal,
+    /// Extension "stall escape" (issue 12; 0 = off, the thesis): a forager whose strongest
+    /// heard weight of the field it follows has not grown for this many steps moves at
+    /// random (3.11's random move) until it hears a stronger one. The weights grow towards the
+    /// goal (λ per hop), so a forager held by a field that points into a wall or in a circle
+    /// stops seeing them grow.
+    pub stall_steps: u32,
+    /// Extension "beacon lottery" (issue 12; 1 = off, the thesis): a forager that hears no
+    /// beacon becomes one only with this probability, else it moves on at random. Of a crowd
+    /// that all hear no beacon in the same step (R9) only a few become beacons, and the others
+    /// hear them next step — the effect of the author's code, which turns foragers into
+    /// beacons one at a time.
+    pub beacon_probability: f64,
 }
 
 impl Default for ControllerParams {
@@ -95,6 +136,10 @@ impl Default for ControllerParams {
             g_zero: 1e-12,
             beacons: true,
             velocity_source: VelocitySource::Commanded,
+            evaporation: Evaporation::OnUpdate,
+            reversal: Reversal::Heading,
+            stall_steps: 0,
+            beacon_probability: 1.0,
         }
     }
 }
@@ -127,6 +172,12 @@ impl ControllerParams {
         check(&mut e, "rho_v", unit(self.rho_v), "must be in [0, 1]");
         check(&mut e, "lambda", unit(self.lambda), "must be in [0, 1]");
         check(&mut e, "epsilon", unit(self.epsilon), "must be in [0, 1]");
+        check(
+            &mut e,
+            "beacon_probability",
+            unit(self.beacon_probability) && self.beacon_probability > 0.0,
+            "must be in (0, 1]",
+        );
         check(&mut e, "reward", pos(self.reward), "must be > 0 and finite");
         check(
             &mut e,
