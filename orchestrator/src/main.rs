@@ -12,6 +12,7 @@ mod sim_cmd;
 mod stats;
 mod study;
 mod sweep;
+mod view; // [view hook]
 
 use clap::{Parser, Subcommand};
 
@@ -44,6 +45,8 @@ enum Cmd {
     Report(report::ReportArgs),
     /// Draw a run's trace (trace.csv + config.toml) as a PNG snapshot and/or a GIF.
     Render(render::RenderArgs),
+    /// Replay a finished run's trace (trace.csv + config.toml) in the browser.
+    View(view::replay::ReplayArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -60,6 +63,7 @@ fn main() -> std::process::ExitCode {
         Cmd::Sweep(a) => sweep::run(a),
         Cmd::Report(a) => report::run(a),
         Cmd::Render(a) => render::run(a),
+        Cmd::View(a) => view::replay::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

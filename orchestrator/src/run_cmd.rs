@@ -50,6 +50,9 @@ pub struct RunArgs {
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]
     pub misbehave: Option<usize>,
+    // [view hook] --view flags
+    #[command(flatten)]
+    pub view: crate::view::ViewArgs,
 }
 
 /// The fleet's binaries: next to this executable, built on demand from the workspace.
@@ -223,6 +226,27 @@ async fn run_async(args: RunArgs) -> Result<()> {
     // tests and tools find the run's processes and files by this id
     std::fs::write(out.join("run-id"), run.as_str())?;
     tracing::info!(run = run.as_str(), "starting the fleet");
+    // [view hook] run --view: the page, the world-server's frames, the page's commands
+    let mut view = match crate::view::parse_addr(&args.view)? {
+        Some(addr) => {
+            let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+            let hub = std::sync::Arc::new(crate::view::Hub::new(
+                &cfg,
+                crate::view::Mode::Run,
+                crate::view::Pacing::Max,
+                args.view.view_fps,
+                Some(tx),
+            )?);
+            if args.clock == ClockArg::Lockstep {
+                crate::view::fleet::bridge(hub.clone(), &dir.join("view.sock"))?;
+            } else {
+                tracing::warn!("--view with --clock realtime: robot commands only, no frames");
+            }
+            crate::view::serve(&hub, addr)?;
+            Some((hub, rx))
+        }
+        None => None,
+    };
     let ready = dir.join("ready");
     let pids_file = dir.join("pids");
     let n = cfg.swarm.agents as usize;
@@ -257,6 +281,13 @@ async fn run_async(args: RunArgs) -> Result<()> {
             },
         ])
         .args(["--speed", &args.speed.to_string()])
+        .args(
+            view.as_ref()
+                .filter(|_| args.clock == ClockArg::Lockstep)
+                .map(|_| ["--view-socket".into(), dir.join("view.sock")])
+                .into_iter()
+                .flatten(),
+        )
         .stdin(Stdio::null())
         .kill_on_drop(true)
         .spawn()
@@ -277,6 +308,7 @@ async fn run_async(args: RunArgs) -> Result<()> {
         &ready,
         &pids_file,
         t_spawn,
+        &mut view,
     )
     .await;
     fleet.stop_all(Duration::from_secs(2)).await;
@@ -320,6 +352,7 @@ async fn supervise(
     ready: &Path,
     pids_file: &Path,
     t_spawn: Instant,
+    view: &mut Option<crate::view::ViewCtl>,
 ) -> Result<bool> {
     // 1. wait until the world-server has created every service
     let t0 = Instant::now();
@@ -394,10 +427,7 @@ async fn supervise(
                 use rand::seq::IteratorRandom;
                 let alive: Vec<usize> = (0..n).filter(|&i| fleet.agents[i].is_some()).collect();
                 for &i in alive.iter().choose_multiple(&mut chaos_rng, args.kill) {
-                    if let Some(mut c) = fleet.agents[i].take() {
-                        let _ = c.start_kill();
-                        let _ = c.wait().await;
-                        tracing::info!(agent = i, "killed");
+                    if kill_agent(fleet, i).await {
                         if let Some(after) = args.respawn_after {
                             respawns.push((Instant::now() + Duration::from_secs_f64(after), i));
                         }
@@ -419,6 +449,73 @@ async fn supervise(
                     tracing::info!(agent = i, "respawned");
                 }
             }
+            // [view hook] the page's commands: the same kill / respawn as --kill
+            Some(c) = crate::view::next_control(view) => {
+                use crate::view::Control;
+                use swarm_world::view_frame::{LIVE_ALIVE, LIVE_DEAD, LIVE_PAUSED};
+                let hub = view.as_ref().map(|(h, _)| h.clone());
+                let mark = |i: usize, live: u8| {
+                    if let Some(h) = &hub {
+                        h.set_override(i as u32, live);
+                    }
+                };
+                let pid_of = |fleet: &Fleet, i: usize| fleet.agents.get(i).and_then(|a| a.as_ref()).and_then(|c| c.id());
+                match c {
+                    Control::Kill(i) if (i as usize) < fleet.agents.len() => {
+                        if kill_agent(fleet, i as usize).await {
+                            mark(i as usize, LIVE_DEAD);
+                        }
+                    }
+                    Control::Freeze(i, stop) => {
+                        if let Some(pid) = pid_of(fleet, i as usize) {
+                            kill(pid, if stop { libc::SIGSTOP } else { libc::SIGCONT });
+                            mark(i as usize, if stop { LIVE_PAUSED } else { LIVE_ALIVE });
+                            tracing::info!(agent = i, stop, "robot paused/resumed from the view");
+                        }
+                    }
+                    Control::Respawn(i) if (i as usize) < fleet.agents.len() && fleet.agents[i as usize].is_none() => {
+                        let i = i as usize;
+                        fleet.agents[i] = Some(spawn_agent(
+                            agent_bin,
+                            run,
+                            i,
+                            config,
+                            world_pid,
+                            false,
+                            realtime_speed(args),
+                        )?);
+                        mark(i, LIVE_ALIVE);
+                        tracing::info!(agent = i, "respawned from the view");
+                    }
+                    Control::Pause(p) => {
+                        let sig = if p { libc::SIGSTOP } else { libc::SIGCONT };
+                        let frozen: Vec<u32> = hub.iter().flat_map(|h| h.overrides()).filter(|&(_, l)| l == LIVE_PAUSED).map(|(i, _)| i).collect();
+                        kill(world_pid, sig);
+                        for (i, a) in fleet.agents.iter().enumerate() {
+                            if let Some(pid) = a.as_ref().and_then(|c| c.id()) {
+                                if !frozen.contains(&(i as u32)) {
+                                    kill(pid, sig);
+                                }
+                            }
+                        }
+                        tracing::info!(paused = p, "run paused/resumed from the view");
+                    }
+                    _ => tracing::warn!(?c, "view command ignored (no such robot, or not applicable)"),
+                }
+            }
         }
+    }
+}
+
+/// SIGKILL agent `i` and reap it; false if it was not running.
+async fn kill_agent(fleet: &mut Fleet, i: usize) -> bool {
+    match fleet.agents[i].take() {
+        Some(mut c) => {
+            let _ = c.start_kill();
+            let _ = c.wait().await;
+            tracing::info!(agent = i, "killed");
+            true
+        }
+        None => false,
     }
 }

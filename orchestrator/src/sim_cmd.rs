@@ -54,6 +54,9 @@ pub struct SimArgs {
     /// of thesis 5.2.1.
     #[arg(long, value_name = "KIND")]
     pub baseline: Option<String>,
+    // [view hook] --view flags
+    #[command(flatten)]
+    pub view: crate::view::ViewArgs,
 }
 
 impl CommonArgs {
@@ -237,7 +240,29 @@ pub fn run(args: SimArgs) -> Result<()> {
         })
         .collect();
     let trace_every = args.common.trace_every;
-    let outs: Vec<RunOutput> = if cfgs.len() == 1 {
+    // [view hook] sim --view: serve the page, observe every step
+    let view = match crate::view::parse_addr(&args.view)? {
+        Some(_) if cfgs.len() > 1 => bail!("--view shows one run: drop --runs"),
+        Some(addr) => {
+            let pacing = crate::view::Pacing::parse(&args.view.view_speed)?;
+            let hub = std::sync::Arc::new(crate::view::Hub::new(
+                &cfgs[0],
+                crate::view::Mode::Sim,
+                pacing,
+                args.view.view_fps,
+                None,
+            )?);
+            crate::view::serve(&hub, addr)?;
+            Some(crate::view::SimObserver::new(hub))
+        }
+        None => None,
+    };
+    let outs: Vec<RunOutput> = if let Some(mut obs) = view {
+        vec![
+            sim::try_run_observed(&cfgs[0], trace_every, |_| {}, |ls| obs.after_step(ls))
+                .context("building the world")?,
+        ]
+    } else if cfgs.len() == 1 {
         let steps = cfgs[0].steps();
         let bar = if steps * cfgs[0].swarm.agents as u64 > 20_000_000 {
             ProgressBar::new(steps)

@@ -15,4 +15,6 @@ pub mod output;
 pub mod radio;
 pub mod realtime;
 pub mod sim;
+pub mod view_frame; // live view (orchestrator --view)
+pub mod view_link; // live view: the fleet side
 pub mod world;

@@ -60,6 +60,9 @@ struct Args {
     /// How long to wait for every agent's hand-shake.
     #[arg(long, default_value_t = 60)]
     ready_timeout_s: u64,
+    /// Live view: send frames to the orchestrator over this Unix socket (lockstep clock).
+    #[arg(long)]
+    view_socket: Option<PathBuf>,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -155,6 +158,14 @@ fn run(args: Args) -> Result<()> {
     let (world, agents) = sim::build_start(&cfg).context("building the world")?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
+    // [view hook] frames for orchestrator run --view
+    let mut view = match &args.view_socket {
+        Some(p) => Some(
+            swarm_world::view_link::ViewLink::connect(p)
+                .with_context(|| format!("connecting the view socket {}", p.display()))?,
+        ),
+        None => None,
+    };
     let t0 = Instant::now();
     let mut interrupted = false;
     let mut rt_stats: Option<realtime::RealtimeStats> = None;
@@ -167,6 +178,9 @@ fn run(args: Args) -> Result<()> {
                 }
                 ls.step(&mut host);
                 host.poll_respawns();
+                if let Some(v) = &mut view {
+                    v.after_step(&ls, |i| host.is_dead(i), &host.counters); // [view hook]
+                }
             }
         }
         Clock::Realtime => {

@@ -116,12 +116,28 @@ pub fn try_run(
     trace_every: u64,
     progress: impl FnMut(u64),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
+    try_run_observed(cfg, trace_every, progress, |_| {})
+}
+
+/// [`try_run`] with `observe(&driver)` called after every step (the live view's hook: it may
+/// block, which pauses the run).
+pub fn try_run_observed(
+    cfg: &Config,
+    trace_every: u64,
+    mut progress: impl FnMut(u64),
+    mut observe: impl FnMut(&Lockstep),
+) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start(cfg)?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut host = InProcessHost::new(cfg, agents);
     let mut ls = Lockstep::new(cfg, world, snaps, trace_every);
-    ls.run(&mut host, progress);
+    // [view hook] Lockstep::run with an observer after each step
+    while ls.step < ls.steps {
+        ls.step(&mut host);
+        progress(ls.step);
+        observe(&ls);
+    }
     let mut summary = summarise(cfg, &ls);
     let wall = t0.elapsed().as_secs_f64();
     summary.timing = Timing {

@@ -1,0 +1,451 @@
+//! The live view in a real browser: headless Chromium opens the page of a running
+//! `sim --view` and of `view RUN_DIR`, and the screenshot shows the robots and obstacles
+//! where they are; killing a robot through the page's control call counts it dead in a
+//! `run --view` fleet; requests without the token are refused.
+//!
+//! Chromium must be installed (`.ci/run` installs Debian's `chromium`): these tests fail,
+//! they do not skip, without it.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+use swarm_tests::{leftovers, orchestrator, root};
+use swarm_world::view_frame::{
+    decode, FrameHead, FrameRobot, FLAG_PAUSED, LIVE_ALIVE, LIVE_DEAD, STATE_BEACON, STATE_F1,
+    STATE_F2, STATE_UNRELEASED,
+};
+
+const WINDOW: (u32, u32) = (900, 700);
+const F1: [u8; 3] = [40, 170, 40];
+const F2: [u8; 3] = [235, 185, 0];
+const OBSTACLE: [u8; 3] = [150, 150, 150];
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("swarm-view-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// The Chromium binary, or a loud failure.
+fn chromium() -> PathBuf {
+    for c in ["chromium", "chromium-browser"] {
+        if let Ok(o) = std::process::Command::new("sh")
+            .args(["-c", &format!("command -v {c}")])
+            .output()
+        {
+            let p = String::from_utf8_lossy(&o.stdout).trim().to_string();
+            if o.status.success() && !p.is_empty() {
+                return PathBuf::from(p);
+            }
+        }
+    }
+    panic!(
+        "chromium is not installed: these browser tests need it \
+         (`apt-get install -y chromium`; .ci/run installs it)"
+    );
+}
+
+/// A child process killed and reaped on drop.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Spawn `orchestrator ARGS` and wait for the view's URL on its stderr.
+fn spawn_view(args: &[&str]) -> (Proc, String, String, String) {
+    let mut child = orchestrator()
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("orchestrator starts");
+    let err = child.stderr.take().expect("stderr");
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            if let Some(url) = line.strip_prefix("view: ") {
+                let _ = tx.send(url.to_string());
+            }
+        }
+    });
+    let p = Proc(child);
+    let url = rx
+        .recv_timeout(Duration::from_secs(120))
+        .expect("the orchestrator prints the view's URL");
+    let rest = url.strip_prefix("http://").expect("an http URL");
+    let (addr, q) = rest.split_once("/?token=").expect("URL with a token");
+    (p, url.clone(), addr.to_string(), q.to_string())
+}
+
+/// One HTTP request: (status, x-seq header, body).
+fn http(addr: &str, method: &str, path: &str) -> (u16, Option<u64>, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).expect("connect to the view");
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok();
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: 0\r\n\r\n"
+    )
+    .expect("send");
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).expect("read the response");
+    let end = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("headers end");
+    let head = String::from_utf8_lossy(&buf[..end]).to_string();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .expect("status");
+    let seq = head
+        .lines()
+        .find_map(|l| l.strip_prefix("x-seq: "))
+        .and_then(|v| v.trim().parse().ok());
+    (status, seq, buf[end + 4..].to_vec())
+}
+
+/// The latest live frame, waiting for one newer than `after`.
+fn frame(addr: &str, token: &str, after: u64) -> Option<(u64, FrameHead, Vec<FrameRobot>)> {
+    let (st, seq, body) = http(
+        addr,
+        "GET",
+        &format!("/api/frame?token={token}&after={after}&wait=2000"),
+    );
+    if st != 200 {
+        return None;
+    }
+    let (h, r) = decode(&body).expect("a well-formed frame");
+    Some((seq.expect("x-seq"), h, r))
+}
+
+/// Run headless Chromium on `url` with `mode` (`--dump-dom` or `--screenshot=FILE`).
+fn browse(url: &str, mode: &str) -> String {
+    let out = std::process::Command::new(chromium())
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+            "--force-device-scale-factor=1",
+            &format!("--window-size={},{}", WINDOW.0, WINDOW.1),
+            "--virtual-time-budget=1500",
+            mode,
+            url,
+        ])
+        .output()
+        .expect("chromium runs");
+    assert!(
+        out.status.success(),
+        "chromium failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+/// The text of element `id` and the value of attribute `attr` of element `attr_id`.
+fn dom_text(dom: &str, id: &str) -> String {
+    let at = dom
+        .find(&format!("id=\"{id}\""))
+        .unwrap_or_else(|| panic!("no #{id} in the page"));
+    let rest = &dom[at..];
+    let s = rest.find('>').expect(">") + 1;
+    let e = rest[s..].find('<').expect("<");
+    rest[s..s + e].to_string()
+}
+
+fn dom_attr(dom: &str, id: &str, attr: &str) -> String {
+    let at = dom
+        .find(&format!("id=\"{id}\""))
+        .unwrap_or_else(|| panic!("no #{id} in the page"));
+    let tag = &dom[dom[..at].rfind('<').expect("<")..];
+    let tag = &tag[..tag.find('>').expect(">")];
+    let k = tag
+        .find(&format!("{attr}=\""))
+        .unwrap_or_else(|| panic!("#{id} has no {attr}"))
+        + attr.len()
+        + 2;
+    tag[k..k + tag[k..].find('"').expect("\"")].to_string()
+}
+
+/// A decoded screenshot.
+struct Image {
+    w: u32,
+    h: u32,
+    rgb: Vec<[u8; 3]>,
+}
+
+impl Image {
+    fn load(p: &Path) -> Image {
+        let dec = png::Decoder::new(std::io::BufReader::new(
+            std::fs::File::open(p).expect("the screenshot exists"),
+        ));
+        let mut rd = dec.read_info().expect("a PNG");
+        let mut buf = vec![0; rd.output_buffer_size()];
+        let info = rd.next_frame(&mut buf).expect("a frame");
+        let ch = info.color_type.samples();
+        let rgb = buf[..info.buffer_size()]
+            .chunks(ch)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
+        Image {
+            w: info.width,
+            h: info.height,
+            rgb,
+        }
+    }
+    fn at(&self, x: f64, y: f64) -> [u8; 3] {
+        let (x, y) = (x.floor() as u32, y.floor() as u32);
+        assert!(
+            x < self.w && y < self.h,
+            "pixel {x},{y} outside the screenshot"
+        );
+        self.rgb[(y * self.w + x) as usize]
+    }
+}
+
+fn near(a: [u8; 3], b: [u8; 3]) -> bool {
+    a.iter()
+        .zip(b)
+        .all(|(x, y)| (*x as i32 - y as i32).abs() <= 24)
+}
+
+/// Check the screenshot against the robots of a frame: robots drawn in their state's colour
+/// where they are (at least 80 %: robots overlap), and the obstacle grey at its centre.
+fn check_pixels(
+    img: &Image,
+    scale: f64,
+    size: [f64; 2],
+    robots: &[FrameRobot],
+    obstacle: [f64; 2],
+) {
+    let px = |x: f64| (x + size[0] / 2.0) * scale;
+    let py = |y: f64| (size[1] / 2.0 - y) * scale;
+    let shown: Vec<&FrameRobot> = robots
+        .iter()
+        .filter(|r| r.state != STATE_UNRELEASED && r.live == LIVE_ALIVE)
+        .collect();
+    assert!(shown.len() > 5, "too few robots to check: {}", shown.len());
+    let ok = shown
+        .iter()
+        .filter(|r| {
+            let c = img.at(px(r.x as f64), py(r.y as f64));
+            match r.state {
+                STATE_BEACON => c.iter().all(|&v| v < 60),
+                STATE_F1 => near(c, F1),
+                STATE_F2 => near(c, F2),
+                _ => false,
+            }
+        })
+        .count();
+    assert!(
+        ok * 10 >= shown.len() * 8,
+        "only {ok} of {} robots drawn in their colour where they are",
+        shown.len()
+    );
+    let o = img.at(px(obstacle[0]), py(obstacle[1]));
+    assert!(near(o, OBSTACLE), "obstacle centre is {o:?}, not grey");
+    // and the canvas is not one colour: the arena's corner is white
+    assert!(near(
+        img.at(px(-size[0] / 2.0) + 4.0, py(size[1] / 2.0) + 4.0),
+        [255, 255, 255]
+    ));
+}
+
+#[test]
+fn a_running_sim_is_drawn_in_the_browser_with_every_robot() {
+    let n = 41;
+    let (_p, url, addr, token) = spawn_view(&[
+        "sim",
+        "configs/symmetric.toml",
+        "--agents",
+        &n.to_string(),
+        "--duration",
+        "100000",
+        "--view",
+        "127.0.0.1:0",
+        "--view-speed",
+        "40",
+    ]);
+    // no token, no data and no control
+    assert_eq!(http(&addr, "GET", "/api/world").0, 403);
+    assert_eq!(http(&addr, "GET", "/api/frame?token=wrong").0, 403);
+    assert_eq!(http(&addr, "POST", "/api/control?cmd=pause").0, 403);
+    // let every robot out of the nest, then pause the run where the page will draw it
+    let t0 = Instant::now();
+    let mut seq = 0;
+    loop {
+        let (s, h, _) = frame(&addr, &token, seq).expect("frames come");
+        seq = s;
+        if h.time_s >= 40.0 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the run does not advance"
+        );
+    }
+    assert_eq!(
+        http(
+            &addr,
+            "POST",
+            &format!("/api/control?token={token}&cmd=pause")
+        )
+        .0,
+        200
+    );
+    let robots = loop {
+        let (s, h, r) = frame(&addr, &token, seq).expect("the paused frame comes");
+        seq = s;
+        if h.flags & FLAG_PAUSED != 0 {
+            assert_eq!(h.n, n);
+            break r;
+        }
+    };
+    let page = format!("{url}&poll=100");
+    let dom = browse(&page, "--dump-dom");
+    assert_eq!(
+        dom_text(&dom, "robots"),
+        n.to_string(),
+        "robots the page reports"
+    );
+    let scale: f64 = dom_attr(&dom, "arena", "data-scale")
+        .parse()
+        .expect("scale");
+    let shot = tmp("sim").join("shot.png");
+    browse(&page, &format!("--screenshot={}", shot.display()));
+    let img = Image::load(&shot);
+    check_pixels(&img, scale, [3.0, 2.5], &robots, [0.0, 0.0]);
+    let _ = std::fs::remove_dir_all(shot.parent().expect("dir"));
+}
+
+#[test]
+fn a_finished_run_replays_in_the_browser() {
+    let n = 31;
+    let dir = tmp("replay");
+    let st = orchestrator()
+        .args(["sim", "configs/symmetric.toml", "--agents", &n.to_string()])
+        .args(["--duration", "60", "--trace-every", "10", "--out"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .status()
+        .expect("sim runs");
+    assert!(st.success());
+    // the last snapshot of the trace
+    let text = std::fs::read_to_string(dir.join("trace.csv")).expect("trace.csv");
+    let rows: Vec<Vec<String>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    let t_last = rows.last().expect("rows")[0].clone();
+    let robots: Vec<FrameRobot> = rows
+        .iter()
+        .filter(|r| r[0] == t_last)
+        .map(|r| FrameRobot {
+            x: r[3].parse().expect("x"),
+            y: r[4].parse().expect("y"),
+            state: match r[2].as_str() {
+                "B" => STATE_BEACON,
+                "F2" => STATE_F2,
+                _ => STATE_F1,
+            },
+            live: LIVE_ALIVE,
+            ..FrameRobot::default()
+        })
+        .collect();
+    assert_eq!(robots.len(), n as usize, "every robot is out by the end");
+    let d = dir.to_string_lossy().to_string();
+    let (_p, url, addr, _token) = spawn_view(&["view", &d, "--view", "127.0.0.1:0"]);
+    assert_eq!(http(&addr, "GET", "/api/frame?index=0").0, 403);
+    let page = format!("{url}&index=last&paused=1");
+    let dom = browse(&page, "--dump-dom");
+    assert_eq!(
+        dom_text(&dom, "robots"),
+        n.to_string(),
+        "robots the page reports"
+    );
+    assert_eq!(
+        dom_text(&dom, "time"),
+        format!("{:.1}", t_last.parse::<f64>().expect("t"))
+    );
+    let scale: f64 = dom_attr(&dom, "arena", "data-scale")
+        .parse()
+        .expect("scale");
+    let shot = dir.join("shot.png");
+    browse(&page, &format!("--screenshot={}", shot.display()));
+    check_pixels(&Image::load(&shot), scale, [3.0, 2.5], &robots, [0.0, 0.0]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
+    let out = tmp("fleet");
+    let o = out.to_string_lossy().to_string();
+    let (mut p, _url, addr, token) = spawn_view(&[
+        "run",
+        "configs/symmetric.toml",
+        "--agents",
+        "6",
+        "--duration",
+        "400",
+        "--deadline-ms",
+        "100",
+        "--json",
+        "--out",
+        &o,
+        "--view",
+        "127.0.0.1:0",
+    ]);
+    // the fleet is stepping once frames come
+    let (mut seq, _, _) = frame(&addr, &token, 0).expect("the fleet sends frames");
+    // the page's calls: pause the whole run, kill robot 3, resume
+    let ctl = |q: &str| http(&addr, "POST", &format!("/api/control?{q}")).0;
+    assert_eq!(
+        ctl("cmd=kill&id=3"),
+        403,
+        "a kill without the token is refused"
+    );
+    assert_eq!(ctl(&format!("token={token}&cmd=pause")), 200);
+    assert_eq!(ctl(&format!("token={token}&cmd=kill&id=3")), 200);
+    assert_eq!(ctl(&format!("token={token}&cmd=resume")), 200);
+    // the page shows it dead
+    let t0 = Instant::now();
+    loop {
+        match frame(&addr, &token, seq) {
+            Some((_, _, r)) if r[3].live == LIVE_DEAD => break,
+            Some((s, _, _)) => seq = s,
+            None => {}
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "robot 3 never shown dead"
+        );
+    }
+    let st = p.0.wait().expect("the run ends");
+    assert!(st.success(), "the run failed");
+    let mut json = String::new();
+    p.0.stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut json)
+        .expect("summary");
+    let v: serde_json::Value = serde_json::from_str(&json).expect("summary JSON");
+    assert_eq!(v[0]["counters"]["dead_agents"], 1, "summary: {json}");
+    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
+    let (procs, files) = leftovers(run.trim());
+    assert!(
+        procs.is_empty() && files.is_empty(),
+        "left behind: {procs:?} {files:?}"
+    );
+    let _ = root();
+    let _ = std::fs::remove_dir_all(&out);
+}
