@@ -396,7 +396,7 @@ fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
         "--agents",
         "6",
         "--duration",
-        "400",
+        "3000",
         "--deadline-ms",
         "100",
         "--json",
