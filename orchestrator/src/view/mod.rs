@@ -446,3 +446,65 @@ impl SimObserver {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hub() -> Hub {
+        let cfg = Config::from_toml_str(
+            &std::fs::read_to_string(
+                swarm_world::config::workspace_configs_dir().join("symmetric.toml"),
+            )
+            .expect("the symmetric config"),
+            "symmetric.toml",
+            &[],
+        )
+        .expect("a valid config");
+        Hub::new(&cfg, Mode::Sim, Pacing::Max, 1000.0, None).expect("a hub")
+    }
+
+    #[test]
+    fn a_page_that_lags_gets_the_latest_frame_and_the_rest_are_dropped() {
+        let h = hub();
+        assert!(!h.watching(), "nobody watches before a page asks");
+        assert!(!h.wants_frame(), "no page: no frame is built");
+        for k in 0..3u8 {
+            h.publish(vec![k]);
+        }
+        let (seq, f) = h.take_frame(0, Duration::ZERO).expect("a frame");
+        assert_eq!((seq, f.as_slice()), (3, &[2u8][..]));
+        assert!(h.watching());
+        std::thread::sleep(Duration::from_millis(2));
+        assert!(h.wants_frame(), "the page took the last frame");
+        h.publish(vec![9]);
+        assert!(!h.wants_frame(), "the page has not taken the new frame yet");
+        assert!(h.take_frame(3, Duration::ZERO).is_some());
+        assert!(h.take_frame(4, Duration::ZERO).is_none(), "no newer frame");
+    }
+
+    #[test]
+    fn the_view_binds_loopback_unless_asked_for_more() {
+        let args = |a: &str, public: bool| ViewArgs {
+            view: Some(a.into()),
+            view_public: public,
+            ..ViewArgs::default()
+        };
+        assert!(parse_addr(&args("127.0.0.1:0", false)).is_ok());
+        assert!(parse_addr(&args("[::1]:0", false)).is_ok());
+        let e = parse_addr(&args("0.0.0.0:8080", false)).expect_err("refused");
+        assert!(e.to_string().contains("--view-public"), "{e}");
+        assert!(parse_addr(&args("0.0.0.0:8080", true)).is_ok());
+        assert!(parse_addr(&args("localhost", false)).is_err());
+    }
+
+    #[test]
+    fn robot_commands_are_refused_by_the_in_process_engine() {
+        let h = hub();
+        assert!(h.control(Control::Kill(1)).is_err());
+        assert!(h.control(Control::Pause(true)).is_ok());
+        assert!(h.paused.load(Ordering::SeqCst));
+        assert!(h.control(Control::Speed(Pacing::Speed(10.0))).is_ok());
+        assert_eq!(h.pacing(), Pacing::Speed(10.0));
+    }
+}

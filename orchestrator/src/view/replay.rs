@@ -49,7 +49,10 @@ struct TripRow {
 
 /// Encode every snapshot of `trace` (robots `0..n`; absent ones unreleased); `trip_times`
 /// sorted. Returns the snapshot times and frames.
-fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<(Vec<f64>, Vec<Arc<Vec<u8>>>)> {
+/// Snapshot times and their encoded frames.
+type Snapshots = (Vec<f64>, Vec<Arc<Vec<u8>>>);
+
+fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
     let mut rd = csv::Reader::from_path(trace)
         .with_context(|| format!("cannot read the trace {}", trace.display()))?;
     let mut times = Vec::new();
