@@ -54,6 +54,9 @@ pub struct RunArgs {
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]
     pub misbehave: Option<usize>,
+    // [view hook] --view flags
+    #[command(flatten)]
+    pub view: crate::view::ViewArgs,
 }
 
 /// The fleet's binaries: next to this executable, built on demand from the workspace.
@@ -269,6 +272,27 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         write_config(&out, cfg)?;
     }
     tracing::info!(run = run.as_str(), "starting the fleet");
+    // [view hook] run --view: the page, the world-server's frames, the page's commands
+    let mut view = match crate::view::parse_addr(&args.view)? {
+        Some(addr) => {
+            let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+            let hub = std::sync::Arc::new(crate::view::Hub::new(
+                cfg,
+                crate::view::Mode::Run,
+                crate::view::Pacing::Max,
+                args.view.view_fps,
+                Some(tx),
+            )?);
+            if args.clock == ClockArg::Lockstep {
+                crate::view::fleet::bridge(hub.clone(), &dir.path().join("view.sock"))?;
+            } else {
+                tracing::warn!("--view with --clock realtime: robot commands only, no frames");
+            }
+            crate::view::serve(&hub, addr)?;
+            Some((hub, rx))
+        }
+        None => None,
+    };
     let ready = dir.path().join("ready");
     let progress = dir.path().join("progress");
     let n = cfg.swarm.agents as usize;
@@ -294,6 +318,13 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     };
     world_args.extend(["--clock".into(), clock.into()]);
     world_args.extend(["--speed".into(), args.speed.to_string().into()]);
+    if view.is_some() && args.clock == ClockArg::Lockstep {
+        // [view hook] the world-server streams frames to the view's socket
+        world_args.extend([
+            "--view-socket".into(),
+            dir.path().join("view.sock").into_os_string(),
+        ]);
+    }
     // the agents read what they need of the validated configuration, nothing else
     let agent_setup = dir.path().join("agent.json");
     std::fs::write(&agent_setup, serde_json::to_string(&cfg.agent_setup())?)?;
@@ -316,6 +347,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         &ready,
         &progress,
         t_spawn,
+        &mut view,
     )
     .await;
     // did the world-server fail on its own (before we stop it)?
@@ -387,6 +419,7 @@ async fn supervise(
     ready: &Path,
     progress: &Path,
     t_spawn: Instant,
+    view: &mut Option<crate::view::ViewCtl>,
 ) -> Result<bool> {
     // 1. wait until the world-server has created every service
     let t0 = Instant::now();
@@ -487,6 +520,48 @@ async fn supervise(
                 respawns.retain(|(t, _)| *t > now);
                 for i in due {
                     fleet.respawn_agent(i).await?;
+                }
+            }
+            // [view hook] the page's commands: the same kill / pause / respawn as --kill
+            Some(c) = crate::view::next_control(view) => {
+                use crate::view::Control;
+                use swarm_world::view_frame::{LIVE_ALIVE, LIVE_DEAD, LIVE_PAUSED};
+                let hub = view.as_ref().map(|(h, _)| h.clone());
+                let mark = |i: usize, live: u8| {
+                    if let Some(h) = &hub {
+                        h.set_override(i as u32, live);
+                    }
+                };
+                let n = fleet.n_agents();
+                match c {
+                    Control::Kill(i) if (i as usize) < n => {
+                        if fleet.kill_agent(i as usize).await {
+                            tracing::info!(agent = i, "killed from the view");
+                            mark(i as usize, LIVE_DEAD);
+                        }
+                    }
+                    Control::Freeze(i, stop) if (i as usize) < n => {
+                        if fleet.pause_agent(i as usize, stop) {
+                            mark(i as usize, if stop { LIVE_PAUSED } else { LIVE_ALIVE });
+                            tracing::info!(agent = i, stop, "robot paused/resumed from the view");
+                        }
+                    }
+                    Control::Respawn(i) if (i as usize) < n && !fleet.is_running(i as usize) => {
+                        fleet.respawn_agent(i as usize).await?;
+                        mark(i as usize, LIVE_ALIVE);
+                        tracing::info!(agent = i, "respawned from the view");
+                    }
+                    Control::Pause(p) => {
+                        let frozen: Vec<u32> = hub.iter().flat_map(|h| h.overrides()).filter(|&(_, l)| l == LIVE_PAUSED).map(|(i, _)| i).collect();
+                        fleet.pause_world(p);
+                        for i in fleet.running() {
+                            if !frozen.contains(&(i as u32)) {
+                                fleet.pause_agent(i, p);
+                            }
+                        }
+                        tracing::info!(paused = p, "run paused/resumed from the view");
+                    }
+                    _ => tracing::warn!(?c, "view command ignored (no such robot, or not applicable)"),
                 }
             }
         }

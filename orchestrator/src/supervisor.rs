@@ -265,6 +265,14 @@ impl Fleet {
         running
     }
 
+    /// Pauses (SIGSTOP) or resumes (SIGCONT) the world-server (the whole run, with
+    /// [`Fleet::pause_agent`] for every agent).
+    pub fn pause_world(&mut self, pause: bool) {
+        if matches!(self.world.try_wait(), Ok(None)) {
+            signal(self.world_pid, if pause { libc::SIGSTOP } else { libc::SIGCONT });
+        }
+    }
+
     /// Pauses (SIGSTOP) or resumes (SIGCONT) `slot`'s running process. Returns whether it had
     /// one.
     pub fn pause_agent(&mut self, slot: usize, pause: bool) -> bool {

@@ -19,4 +19,6 @@ pub mod radio;
 pub mod realtime;
 pub mod run_state;
 pub mod sim;
+pub mod view_frame; // live view (orchestrator --view)
+pub mod view_link; // live view: the fleet side
 pub mod world;

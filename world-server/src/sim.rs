@@ -117,7 +117,7 @@ pub fn try_run(
     trace_every: u64,
     progress: impl FnMut(u64),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_with(cfg, trace_every, None, progress)
+    run_observed(cfg, trace_every, None, progress, |_| {})
 }
 
 /// [`try_run`], streaming the trace into `sink` (when given) instead of keeping it in
@@ -128,6 +128,27 @@ pub fn run_with(
     sink: Option<Box<dyn TraceSink>>,
     progress: impl FnMut(u64),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
+    run_observed(cfg, trace_every, sink, progress, |_| {})
+}
+
+/// [`try_run`] with `observe(&driver)` called after every step (the live view's hook: it may
+/// block, which pauses the run).
+pub fn try_run_observed(
+    cfg: &Config,
+    trace_every: u64,
+    progress: impl FnMut(u64),
+    observe: impl FnMut(&Lockstep),
+) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
+    run_observed(cfg, trace_every, None, progress, observe)
+}
+
+fn run_observed(
+    cfg: &Config,
+    trace_every: u64,
+    sink: Option<Box<dyn TraceSink>>,
+    mut progress: impl FnMut(u64),
+    mut observe: impl FnMut(&Lockstep),
+) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start(cfg)?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
@@ -136,7 +157,11 @@ pub fn run_with(
     if let Some(sink) = sink {
         ls.rs.stream_trace(sink);
     }
-    ls.run(&mut host, progress);
+    while ls.rs.step < ls.rs.steps {
+        ls.step(&mut host);
+        progress(ls.rs.step);
+        observe(&ls);
+    }
     let mut summary = summarise(cfg, &ls);
     let wall = t0.elapsed().as_secs_f64();
     summary.timing = Timing {
