@@ -21,6 +21,16 @@ pub enum ClockArg {
     Realtime,
 }
 
+/// Which process plays the world of a fleet run.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum WorldArg {
+    /// The simulated world (`world-server`).
+    Server,
+    /// The hardware gateway (`gateway`): Elisa-3 robots through the base station, poses from
+    /// a tracker; needs the configuration's `[lab]` section (see configs/lab-elisa3.toml).
+    Gateway,
+}
+
 #[derive(Args, Debug)]
 pub struct RunArgs {
     #[command(flatten)]
@@ -47,6 +57,9 @@ pub struct RunArgs {
     /// Respawn a killed agent as a fresh process (memory lost) after this many wall seconds.
     #[arg(long)]
     pub respawn_after: Option<f64>,
+    /// Who plays the world: the simulated world-server or the hardware gateway.
+    #[arg(long, value_enum, default_value_t = WorldArg::Server)]
+    pub world: WorldArg,
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]
     pub misbehave: Option<usize>,
@@ -103,6 +116,24 @@ fn fleet_binaries() -> Result<(PathBuf, PathBuf)> {
         }
     }
     Ok((agent, world))
+}
+
+/// The binary that plays the world: the world-server, or the hardware gateway built next to
+/// it (`cargo build -p swarm-hardware`).
+fn world_binary(kind: WorldArg, world_server: PathBuf) -> Result<PathBuf> {
+    match kind {
+        WorldArg::Server => Ok(world_server),
+        WorldArg::Gateway => {
+            let gw = world_server.with_file_name("gateway");
+            if !gw.exists() {
+                bail!(
+                    "{} is missing; build it with `cargo build -p swarm-hardware`",
+                    gw.display()
+                );
+            }
+            Ok(gw)
+        }
+    }
 }
 
 fn kill(pid: u32, sig: libc::c_int) {
@@ -210,6 +241,7 @@ async fn run_async(args: RunArgs) -> Result<()> {
         bail!("--speed must be a positive number, got {}", args.speed);
     }
     let (agent_bin, world_bin) = fleet_binaries()?;
+    let world_bin = world_binary(args.world, world_bin)?;
     let run = RunId::generate();
     let dir = std::env::temp_dir().join(format!("swarm-run-{}", run.as_str()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;

@@ -186,6 +186,10 @@ pub struct Config {
     /// The Elisa-3 world's physical parameters (used when `world.model = "elisa3"`).
     #[serde(default)]
     pub elisa3: crate::elisa3::Elisa3Params,
+    /// The hardware gateway's `[lab]` section (roster, tracker, base station, emulator),
+    /// carried through unread here and validated by `swarm-hardware`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lab: Option<toml::Table>,
 }
 
 /// A configuration error: which file, which key, which rule.

@@ -1,0 +1,390 @@
+//! The hardware path end to end without hardware: `elisa3-emulator` (base station + robots +
+//! tracker), `orchestrator run --world gateway` (the gateway in the world-server's place)
+//! and the unchanged agent processes. The emulator runs at `lab.time_scale` simulated
+//! seconds per wall second so each run takes seconds, not minutes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use swarm_tests::{leftovers, root};
+
+/// The lab runs share the machine's cores (and the emulator's timing): one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn target_debug() -> PathBuf {
+    std::env::var("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or(root().join("target"))
+        .join("debug")
+}
+
+fn build() {
+    static BUILT: std::sync::Once = std::sync::Once::new();
+    BUILT.call_once(|| {
+        let st = Command::new(env!("CARGO"))
+            .args([
+                "build",
+                "-q",
+                "-p",
+                "orchestrator",
+                "-p",
+                "swarm-agent",
+                "-p",
+                "swarm-world",
+                "-p",
+                "swarm-hardware",
+                "--bins",
+            ])
+            .current_dir(root())
+            .status()
+            .expect("cargo build runs");
+        assert!(st.success(), "building the binaries failed");
+    });
+}
+
+fn unix_s() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// One lab: a scratch directory, the `--set`s both processes get, the emulator process.
+struct Lab {
+    dir: PathBuf,
+    sets: Vec<String>,
+    emulator: Option<Child>,
+}
+
+impl Lab {
+    fn new(name: &str, extra: &[&str]) -> Lab {
+        build();
+        let dir = std::env::temp_dir().join(format!("swarm-lab-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut sets = vec![
+            format!("lab.socket={}", dir.join("bs.sock").display()),
+            format!("lab.pose_listen=\"127.0.0.1:{}\"", free_udp_port()),
+        ];
+        sets.extend(extra.iter().map(|s| s.to_string()));
+        let mut lab = Lab {
+            dir,
+            sets,
+            emulator: None,
+        };
+        lab.start_emulator();
+        lab
+    }
+
+    fn start_emulator(&mut self) {
+        let ready = self.dir.join("emulator.ready");
+        let mut c = Command::new(target_debug().join("elisa3-emulator"));
+        c.arg("--config")
+            .arg(root().join("configs/lab-elisa3.toml"));
+        for s in &self.sets {
+            c.args(["--set", s]);
+        }
+        c.arg("--log")
+            .arg(self.dir.join("commands.csv"))
+            .arg("--report")
+            .arg(self.dir.join("emulator.json"))
+            .arg("--ready-file")
+            .arg(&ready)
+            .args(["--max-wall-s", "300"])
+            .stdout(Stdio::null());
+        self.emulator = Some(c.spawn().expect("the emulator starts"));
+        let t0 = Instant::now();
+        while !ready.exists() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(20),
+                "the emulator did not start"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn orchestrator(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(target_debug().join("orchestrator"));
+        c.current_dir(root())
+            .arg("run")
+            .arg("configs/lab-elisa3.toml")
+            .args(["--world", "gateway", "--deadline-ms", "200"])
+            .args(args)
+            .arg("--out")
+            .arg(self.dir.join("out"));
+        for s in &self.sets {
+            c.args(["--set", s]);
+        }
+        c.stdout(Stdio::null());
+        c
+    }
+
+    /// SIGTERM the emulator, wait for it, read its report.
+    fn finish(&mut self) -> serde_json::Value {
+        if let Some(mut e) = self.emulator.take() {
+            unsafe {
+                libc::kill(e.id() as i32, libc::SIGTERM);
+            }
+            let st = e.wait().unwrap();
+            assert!(st.success(), "the emulator failed: {st}");
+        }
+        json(&self.dir.join("emulator.json"))
+    }
+
+    /// `(unix_s, robot, [left, right], cause)` of every command change the emulator applied.
+    fn commands(&self) -> Vec<(f64, usize, [i32; 2], String)> {
+        let text = std::fs::read_to_string(self.dir.join("commands.csv")).unwrap_or_default();
+        text.lines()
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                Some((
+                    f.first()?.parse().ok()?,
+                    f.get(2)?.parse().ok()?,
+                    [f.get(3)?.parse().ok()?, f.get(4)?.parse().ok()?],
+                    f.get(5)?.to_string(),
+                ))
+            })
+            .collect()
+    }
+
+    fn out(&self) -> PathBuf {
+        self.dir.join("out")
+    }
+}
+
+impl Drop for Lab {
+    fn drop(&mut self) {
+        if let Some(mut e) = self.emulator.take() {
+            let _ = e.kill();
+            let _ = e.wait();
+        }
+    }
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn assert_clean(out: &Path) {
+    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id written at start");
+    let t0 = Instant::now();
+    loop {
+        let (procs, files) = leftovers(&run);
+        if procs.is_empty() && files.is_empty() {
+            return;
+        }
+        if t0.elapsed() > Duration::from_secs(3) {
+            panic!("run {run} left processes {procs:?} and files {files:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Agent id → pid of the run's agent processes (from their command lines).
+fn agent_pids(out: &Path, n: usize, timeout: Duration) -> Vec<(usize, u32)> {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(run) = std::fs::read_to_string(out.join("run-id")) {
+            let (procs, _) = leftovers(&run);
+            let agents: Vec<(usize, u32)> = procs
+                .iter()
+                .filter(|p| p.contains("swarm-agent"))
+                .filter_map(|p| {
+                    let (pid, cmd) = p.split_once(':')?;
+                    let mut it = cmd.split_whitespace();
+                    it.find(|w| *w == "--id")?;
+                    Some((it.next()?.parse().ok()?, pid.trim().parse().ok()?))
+                })
+                .collect();
+            if agents.len() >= n {
+                return agents;
+            }
+        }
+        assert!(t0.elapsed() < timeout, "the fleet did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The food close to the nest (beside the obstacle) so that a short run finds it.
+const NEAR_FOOD: &str = "world.food=[-0.2, 0.85]";
+const SCALE: &str = "lab.time_scale=4";
+
+/// 20 robots, 120 s simulated at ×4: the swarm finds the food and records trips, no robot
+/// centre ever leaves the free space, and every process and shared-memory file is gone.
+/// A killed agent's robot is stopped within one base-station cycle (5 packets = 20 ms
+/// simulated, 5 ms wall at ×4; the test allows 100 ms of wall for the scheduler of a loaded
+/// CI machine) and stays stopped.
+#[test]
+fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut lab = Lab::new(
+        "forage",
+        &[NEAR_FOOD, SCALE, "lab.emulator.command_timeout_s=1000"],
+    );
+    let mut child = lab
+        .orchestrator(&["--duration", "120"])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let agents = agent_pids(&lab.out(), 20, Duration::from_secs(60));
+    // robot 5 is released at step 2; let it drive a while (wall seconds at ×4)
+    std::thread::sleep(Duration::from_secs(6));
+    let (victim, pid) = *agents.iter().find(|(id, _)| *id == 5).unwrap();
+    let t_kill = unix_s();
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    let st = child.wait().unwrap();
+    assert!(st.success(), "the lab run failed: {st}");
+    let report = lab.finish();
+    assert_clean(&lab.out());
+
+    let summary = json(&lab.out().join("summary.json"));
+    assert!(
+        summary[0]["first_food_time_s"].is_number(),
+        "food not found: {}",
+        summary[0]
+    );
+    let trips = std::fs::read_to_string(lab.out().join("trips.csv")).unwrap();
+    assert!(trips.lines().count() > 1, "no trips recorded");
+    assert_eq!(report["outside_free"], 0, "a robot left the free space");
+    assert_eq!(report["bad_packets"], 0);
+    assert!(report["packets"].as_u64().unwrap() > 1000);
+
+    // the victim's robot: its command at t_kill + one cycle + slack is a stop, and it never
+    // moves again
+    let cmds = lab.commands();
+    let allow = 0.020 / 4.0 + 0.100;
+    let mut state = [0, 0];
+    let mut moved_before = false;
+    for (t, r, w, cause) in &cmds {
+        if *r != victim {
+            continue;
+        }
+        if *t <= t_kill {
+            moved_before |= *w != [0, 0];
+        }
+        if *t <= t_kill + allow {
+            state = *w;
+        } else {
+            assert_eq!(*w, [0, 0], "the dead agent's robot moved again ({cause})");
+        }
+    }
+    assert!(
+        moved_before,
+        "the victim's robot never moved before the kill"
+    );
+    assert_eq!(
+        state,
+        [0, 0],
+        "the dead agent's robot still drove after one cycle"
+    );
+    let fleet = json(&lab.out().join("fleet.json"));
+    assert!(fleet["gateway"]["dead_agent_stops"].as_u64().unwrap() >= 1);
+    // at the end every robot was sent stops
+    assert!(fleet["gateway"]["shutdown_packets"].as_u64().unwrap() >= 10);
+    assert!(report["final_wheels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|w| w[0] == 0 && w[1] == 0));
+}
+
+/// 20 % of the robots' transfers fail (status 2): the swarm still finds food, and the
+/// gateway counts the failures (close to 20 % of its slots; tolerance ±5 points).
+#[test]
+fn with_20_percent_packet_loss_the_run_still_forages_and_the_loss_is_counted() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut lab = Lab::new("loss", &[NEAR_FOOD, SCALE, "lab.emulator.drop=0.2"]);
+    let st = lab
+        .orchestrator(&["--duration", "120"])
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "the lab run failed: {st}");
+    let report = lab.finish();
+    assert_clean(&lab.out());
+    let summary = json(&lab.out().join("summary.json"));
+    assert!(
+        summary[0]["first_food_time_s"].is_number(),
+        "food not found: {}",
+        summary[0]
+    );
+    let fleet = json(&lab.out().join("fleet.json"));
+    let g = &fleet["gateway"];
+    let (failed, slots) = (
+        g["slots_failed"].as_u64().unwrap(),
+        g["slots"].as_u64().unwrap(),
+    );
+    let rate = failed as f64 / slots as f64;
+    assert!(
+        (0.15..=0.25).contains(&rate),
+        "loss rate {rate} ({failed}/{slots})"
+    );
+    assert!(report["slots_dropped"].as_u64().unwrap() > 0);
+}
+
+/// SIGTERM to the gateway mid-run: it sends every robot stops before it exits, the run ends
+/// (the orchestrator reports the failure) and leaves nothing behind. The emulator's own
+/// command timeout is off here, so the stops can only be the gateway's.
+#[test]
+fn sigterm_to_the_gateway_stops_every_emulated_robot() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut lab = Lab::new(
+        "sigterm",
+        &[
+            SCALE,
+            "swarm.agents=8",
+            "lab.emulator.command_timeout_s=1000",
+            "lab.addresses=[3301, 3302, 3303, 3304, 3305, 3306, 3307, 3308]",
+        ],
+    );
+    let mut child = lab
+        .orchestrator(&["--duration", "300", "--agents", "8"])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let out = lab.out();
+    agent_pids(&out, 8, Duration::from_secs(60));
+    std::thread::sleep(Duration::from_secs(4));
+    let run = std::fs::read_to_string(out.join("run-id")).unwrap();
+    let (procs, _) = leftovers(&run);
+    let gw: u32 = procs
+        .iter()
+        .find(|p| p.contains("/gateway "))
+        .and_then(|p| p.split(':').next()?.parse().ok())
+        .expect("a gateway process");
+    let moving_before = {
+        let mut w = [[0, 0]; 8];
+        for (_, r, c, _) in lab.commands() {
+            w[r] = c;
+        }
+        w.iter().filter(|c| **c != [0, 0]).count()
+    };
+    unsafe {
+        libc::kill(gw as i32, libc::SIGTERM);
+    }
+    let _ = child.wait().unwrap();
+    let report = lab.finish();
+    assert_clean(&out);
+    assert!(moving_before > 0, "no robot was moving before the SIGTERM");
+    let wheels = report["final_wheels"].as_array().unwrap();
+    assert_eq!(wheels.len(), 8);
+    for (i, w) in wheels.iter().enumerate() {
+        assert!(w[0] == 0 && w[1] == 0, "robot {i} still drives {w}");
+    }
+    assert_eq!(
+        report["timeout_stops"], 0,
+        "the stops came from the emulator's timeout"
+    );
+}
