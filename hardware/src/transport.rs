@@ -10,7 +10,7 @@ use std::time::Duration;
 /// Why an exchange with the base station failed.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    #[error("base-station link: {0}")]
+    #[error("base-station link I/O")]
     Io(#[from] std::io::Error),
     #[error("base-station link: {0}")]
     Usb(String),

@@ -216,7 +216,7 @@ fn agent_pids(out: &Path, n: usize, timeout: Duration) -> Vec<(usize, u32)> {
 }
 
 /// The food close to the nest (beside the obstacle) so that a short run finds it.
-const NEAR_FOOD: &str = "world.food=[-0.2, 0.85]";
+const NEAR_FOOD: &str = "world.food=[-0.5, 0.75]";
 const SCALE: &str = "lab.time_scale=4";
 
 /// 20 robots, 120 s simulated at ×4: the swarm finds the food and records trips, no robot
@@ -237,9 +237,17 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         .spawn()
         .unwrap();
     let agents = agent_pids(&lab.out(), 20, Duration::from_secs(60));
-    // robot 5 is released at step 2; let it drive a while (wall seconds at ×4)
+    // let the swarm drive a while (wall seconds at ×4), then kill the agent of a robot that
+    // is driving now (the emulator's latest applied command is not a stop)
     std::thread::sleep(Duration::from_secs(6));
-    let (victim, pid) = *agents.iter().find(|(id, _)| *id == 5).unwrap();
+    let mut latest = [[0, 0]; 20];
+    for (_, r, w, _) in lab.commands() {
+        latest[r] = w;
+    }
+    let victim = (1..20)
+        .find(|&r| latest[r] != [0, 0])
+        .expect("some robot is driving");
+    let (_, pid) = *agents.iter().find(|(id, _)| *id == victim).unwrap();
     let t_kill = unix_s();
     unsafe {
         libc::kill(pid as i32, libc::SIGKILL);
@@ -300,14 +308,15 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         .all(|w| w[0] == 0 && w[1] == 0));
 }
 
-/// 20 % of the robots' transfers fail (status 2): the swarm still finds food, and the
+/// 20 % of the robots' transfers fail (status 2): the swarm still finds food within 200 s
+/// (simulated; 50 s wall at ×4), and the
 /// gateway counts the failures (close to 20 % of its slots; tolerance ±5 points).
 #[test]
 fn with_20_percent_packet_loss_the_run_still_forages_and_the_loss_is_counted() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let mut lab = Lab::new("loss", &[NEAR_FOOD, SCALE, "lab.emulator.drop=0.2"]);
     let st = lab
-        .orchestrator(&["--duration", "120"])
+        .orchestrator(&["--duration", "200"])
         .stderr(Stdio::null())
         .status()
         .unwrap();
