@@ -69,7 +69,13 @@ fn take_credential(fd: i32) -> Result<swarm_protocol::Credential> {
     let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
     let cred = swarm_protocol::Credential::from_line(&line)
         .context("the slot credential is not `<generation> <pid> <proof>`")?;
-    process::watch_parent(fd, parent, &ORCHESTRATOR_GONE, Duration::from_millis(300), None);
+    process::watch_parent(
+        fd,
+        parent,
+        &ORCHESTRATOR_GONE,
+        Duration::from_millis(300),
+        None,
+    );
     Ok(cred)
 }
 

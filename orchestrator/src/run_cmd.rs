@@ -23,6 +23,16 @@ pub enum ClockArg {
     Realtime,
 }
 
+/// Which process plays the world of a fleet run.
+#[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
+pub enum WorldArg {
+    /// The simulated world (`world-server`).
+    Server,
+    /// The hardware gateway (`gateway`): Elisa-3 robots through the base station, poses from
+    /// a tracker; needs the configuration's `[lab]` section (see configs/lab-elisa3.toml).
+    Gateway,
+}
+
 #[derive(Args, Debug)]
 pub struct RunArgs {
     #[command(flatten)]
@@ -51,6 +61,9 @@ pub struct RunArgs {
     /// takes the slot over.
     #[arg(long, allow_negative_numbers = true)]
     pub respawn_after: Option<f64>,
+    /// Who plays the world: the simulated world-server or the hardware gateway.
+    #[arg(long, value_enum, default_value_t = WorldArg::Server)]
+    pub world: WorldArg,
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]
     pub misbehave: Option<usize>,
@@ -118,6 +131,24 @@ struct Plan {
     deadline_ms: u64,
     kill_every: Duration,
     respawn_after: Option<Duration>,
+}
+
+/// The binary that plays the world: the world-server, or the hardware gateway built next to
+/// it (`cargo build -p swarm-hardware`).
+fn world_binary(kind: WorldArg, world_server: PathBuf) -> Result<PathBuf> {
+    match kind {
+        WorldArg::Server => Ok(world_server),
+        WorldArg::Gateway => {
+            let gw = world_server.with_file_name("gateway");
+            if !gw.exists() {
+                bail!(
+                    "{} is missing; build it with `cargo build -p swarm-hardware`",
+                    gw.display()
+                );
+            }
+            Ok(gw)
+        }
+    }
 }
 
 /// Every flag and the configuration, validated before any process is started: a bad value is
@@ -252,6 +283,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     }
     let cfg = &plan.cfg;
     let (agent_bin, world_bin) = fleet_binaries()?;
+    let world_bin = world_binary(args.world, world_bin)?;
     let run = RunId::generate();
     let dir = RunDir::create(&run)?;
     let config_path = dir.path().join("config.toml");
@@ -411,6 +443,7 @@ fn progress_step(args: &RunArgs, tau: f64, progress: &Path, started: Option<Inst
         .unwrap_or(0)
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn supervise(
     args: &RunArgs,
     plan: &Plan,

@@ -269,7 +269,10 @@ impl Fleet {
     /// [`Fleet::pause_agent`] for every agent).
     pub fn pause_world(&mut self, pause: bool) {
         if matches!(self.world.try_wait(), Ok(None)) {
-            signal(self.world_pid, if pause { libc::SIGSTOP } else { libc::SIGCONT });
+            signal(
+                self.world_pid,
+                if pause { libc::SIGSTOP } else { libc::SIGCONT },
+            );
         }
     }
 

@@ -163,3 +163,25 @@ pub fn process_state(pid: u32) -> Option<char> {
 pub fn process_alive(pid: u32) -> bool {
     !matches!(process_state(pid), None | Some('Z') | Some('X'))
 }
+
+/// The world side's hand-over (world-server and hardware gateway alike): sets the
+/// parent-death signal, reads the run secret (one hex line) from `fd`, then watches the pipe
+/// ([`watch_parent`]): the lines after the secret (the control channel's answers) go to
+/// `lines`; end of file sets `stop`.
+pub fn take_run_secret(
+    fd: RawFd,
+    stop: &'static AtomicBool,
+    grace: Duration,
+    lines: std::sync::mpsc::Sender<String>,
+) -> std::io::Result<crate::RunSecret> {
+    let parent = set_parent_death_signal(libc::SIGTERM);
+    let line = read_line_from_fd(fd)?;
+    let secret = crate::RunSecret::from_hex(&line).ok_or_else(|| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            "the run secret is not 64 hex digits",
+        )
+    })?;
+    watch_parent(fd, parent, stop, grace, Some(lines));
+    Ok(secret)
+}

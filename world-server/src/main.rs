@@ -6,7 +6,7 @@ use clap::{Parser, ValueEnum};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use swarm_protocol::{Limits, RunId, RunSecret, TransportOptions, WorldTransport};
+use swarm_protocol::{Limits, RunId, TransportOptions, WorldTransport};
 use swarm_world::config::{Config, WorldModel};
 use swarm_world::fleet::FleetHost;
 use swarm_world::lockstep::{AgentSnapshot, Lockstep};
@@ -99,18 +99,6 @@ fn report_progress(path: &PathBuf, step: u64, last: &mut Instant) {
     }
 }
 
-/// The run secret from the orchestrator's pipe, and from then on a watch on that pipe: when
-/// the orchestrator is gone, STOP is set (and the process exits 1.8 s later at the latest).
-/// Later lines on the pipe (the control channel's answers) go to `lines`.
-fn take_secret(fd: i32, lines: std::sync::mpsc::Sender<String>) -> Result<RunSecret> {
-    use swarm_protocol::process;
-    let parent = process::set_parent_death_signal(libc::SIGTERM);
-    let line = process::read_line_from_fd(fd).context("reading the run secret")?;
-    let secret = RunSecret::from_hex(&line).context("the run secret is not 64 hex digits")?;
-    process::watch_parent(fd, parent, &STOP, Duration::from_millis(1800), Some(lines));
-    Ok(secret)
-}
-
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
@@ -133,7 +121,15 @@ fn run(args: Args) -> Result<()> {
     let (answers_tx, answers) = std::sync::mpsc::channel();
     let secret = args
         .secret_fd
-        .map(|fd| take_secret(fd, answers_tx))
+        .map(|fd| {
+            swarm_protocol::process::take_run_secret(
+                fd,
+                &STOP,
+                Duration::from_millis(1800),
+                answers_tx,
+            )
+            .context("reading the run secret")
+        })
         .transpose()?;
     let answers = if secret.is_some() {
         answers

@@ -176,12 +176,7 @@ pub fn decode(buf: &[u8]) -> Option<(FrameHead, Vec<FrameRobot>)> {
 
 /// Encode the driver's current step (liveness from the run state); `extra`: host counters
 /// the run state does not keep (the fleet's rejected uplinks).
-pub fn encode_lockstep(
-    ls: &Lockstep,
-    extra: &Counters,
-    wall_s: f64,
-    buf: &mut Vec<u8>,
-) {
+pub fn encode_lockstep(ls: &Lockstep, extra: &Counters, wall_s: f64, buf: &mut Vec<u8>) {
     let rs = &ls.rs;
     let n = rs.snaps.len();
     let (mut beacons, mut foragers) = (0u32, 0u32);

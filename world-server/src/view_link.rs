@@ -65,12 +65,7 @@ impl ViewLink {
             return;
         }
         let mut buf = Vec::new();
-        crate::view_frame::encode_lockstep(
-            ls,
-            extra,
-            self.t0.elapsed().as_secs_f64(),
-            &mut buf,
-        );
+        crate::view_frame::encode_lockstep(ls, extra, self.t0.elapsed().as_secs_f64(), &mut buf);
         let _ = self.tx.try_send(buf);
     }
 }
