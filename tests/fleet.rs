@@ -910,17 +910,17 @@ fn an_impostor_hello_is_refused_and_counted() {
         assert!(t0.elapsed() < Duration::from_secs(30), "no run id");
         std::thread::sleep(Duration::from_millis(2));
     };
+    // the impostor reads the run's own agent set-up (a process of the same user can)
+    let setup = std::env::temp_dir().join(format!("swarm-run-{run}/agent.json"));
+    while !setup.exists() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no agent set-up");
+        std::thread::sleep(Duration::from_millis(2));
+    }
     let bin = orchestrator().get_program().to_owned();
     let agent_bin = Path::new(&bin).with_file_name("swarm-agent");
     let mut impostor = std::process::Command::new(agent_bin)
-        .args([
-            "--run",
-            &run,
-            "--id",
-            "1",
-            "--config",
-            "configs/symmetric.toml",
-        ])
+        .args(["--run", &run, "--id", "1", "--config"])
+        .arg(&setup)
         .current_dir(swarm_tests::root())
         .stdin(Stdio::null())
         .stderr(Stdio::null())

@@ -510,7 +510,8 @@ impl WorldTransport {
         self.stop = Some(stop);
     }
 
-    fn stopped(&self) -> bool {
+    /// Whether the stop flag ([`set_stop_flag`](Self::set_stop_flag)) is set.
+    pub fn stopped(&self) -> bool {
         self.stop.is_some_and(|s| s.load(Ordering::SeqCst))
     }
 

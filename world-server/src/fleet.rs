@@ -138,7 +138,10 @@ impl FleetHost {
                     }
                 }
             }
-            if Instant::now() >= until || (g.missing.is_empty() && again.is_empty()) {
+            if Instant::now() >= until
+                || (g.missing.is_empty() && again.is_empty())
+                || self.link.stopped()
+            {
                 break;
             }
             waiting = again;

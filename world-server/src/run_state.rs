@@ -360,7 +360,9 @@ impl RunState {
                 self.counters.revived_agents += 1;
                 self.set_live(i, Liveness::Alive, world);
             }
-            (HostEvent::Respawned, Liveness::Stalled | Liveness::Dead { .. }) => {
+            // a fresh process took the slot over, also one that replaced a killed process
+            // before the host counted it dead (wall-clock chaos: `--kill --respawn-after`)
+            (HostEvent::Respawned, Liveness::Alive | Liveness::Stalled | Liveness::Dead { .. }) => {
                 let compass = world.compass(i);
                 self.respawned(i, compass, world);
             }
