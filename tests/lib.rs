@@ -48,17 +48,10 @@ pub fn orchestrator() -> std::process::Command {
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
         let status = std::process::Command::new(env!("CARGO"))
-            .args([
-                "build",
-                "-q",
-                "-p",
-                "orchestrator",
-                "-p",
-                "swarm-agent",
-                "-p",
-                "swarm-world",
-                "--bins",
-            ])
+            // the same package set as every other in-repo build of the binaries (the lab
+            // tests', the orchestrator's own): another set unifies dependency features
+            // differently and rebuilds them
+            .args(["build", "-q", "--workspace", "--bins"])
             .current_dir(root())
             .status()
             .expect("cargo build runs");

@@ -23,19 +23,8 @@ fn build() {
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
         let st = Command::new(env!("CARGO"))
-            .args([
-                "build",
-                "-q",
-                "-p",
-                "orchestrator",
-                "-p",
-                "swarm-agent",
-                "-p",
-                "swarm-world",
-                "-p",
-                "swarm-hardware",
-                "--bins",
-            ])
+            // the same package set as swarm-tests' and the orchestrator's own builds
+            .args(["build", "-q", "--workspace", "--bins"])
             .current_dir(root())
             .status()
             .expect("cargo build runs");

@@ -101,17 +101,10 @@ fn fleet_binaries() -> Result<(PathBuf, PathBuf)> {
         tracing::info!("building the fleet binaries (swarm-agent, world-server)");
         let mut cmd =
             std::process::Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args([
-            "build",
-            "-q",
-            "-p",
-            "swarm-agent",
-            "-p",
-            "swarm-world",
-            "--bins",
-            "--manifest-path",
-        ])
-        .arg(&manifest);
+        // the whole workspace's binaries: the same package set as the tests' builds, so
+        // that dependency features unify alike and nothing is rebuilt back and forth
+        cmd.args(["build", "-q", "--workspace", "--bins", "--manifest-path"])
+            .arg(&manifest);
         if release {
             cmd.arg("--release");
         }
