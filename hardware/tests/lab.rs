@@ -362,13 +362,13 @@ fn sigterm_to_the_gateway_stops_every_emulated_robot() {
         .find(|p| p.contains("/gateway "))
         .and_then(|p| p.split(':').next()?.parse().ok())
         .expect("a gateway process");
-    let moving_before = {
-        let mut w = [[0, 0]; 8];
-        for (_, r, c, _) in lab.commands() {
-            w[r] = c;
-        }
-        w.iter().filter(|c| **c != [0, 0]).count()
-    };
+    // robots drove before the SIGTERM (so that stopping them is not trivially true); the
+    // latest command of each may be a stop between two phases
+    let moving_before = lab
+        .commands()
+        .iter()
+        .filter(|(_, _, c, _)| *c != [0, 0])
+        .count();
     unsafe {
         libc::kill(gw as i32, libc::SIGTERM);
     }
