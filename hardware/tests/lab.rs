@@ -204,8 +204,14 @@ fn agent_pids(out: &Path, n: usize, timeout: Duration) -> Vec<(usize, u32)> {
     }
 }
 
-/// The food close to the nest (beside the obstacle) so that a short run finds it.
-const NEAR_FOOD: &str = "world.food=[-0.5, 0.75]";
+/// The food close to the nest (straight above it, clear of the obstacle) and both regions
+/// wider, so that a short run finds it whatever the wall-clock timing does: in the engine
+/// (`orchestrator sim configs/lab-elisa3.toml --set world.food=[-1.0,0.8] --set
+/// world.region_radius=0.3 --duration 150`, seeds 1–100) the food is found by 61 s in
+/// every seed, 32 s in 97 of them. (Beside the obstacle, at [-0.5, 0.75] with δ = 0.2, 5 of
+/// 60 seeds took over 120 s and one never found it: a flaky lab test.)
+const NEAR_FOOD: &str = "world.food=[-1.0, 0.8]";
+const WIDE_REGIONS: &str = "world.region_radius=0.3";
 const SCALE: &str = "lab.time_scale=4";
 
 /// 20 robots, 120 s simulated at ×4: the swarm finds the food and records trips, no robot
@@ -218,7 +224,12 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let mut lab = Lab::new(
         "forage",
-        &[NEAR_FOOD, SCALE, "lab.emulator.command_timeout_s=1000"],
+        &[
+            NEAR_FOOD,
+            WIDE_REGIONS,
+            SCALE,
+            "lab.emulator.command_timeout_s=1000",
+        ],
     );
     let mut child = lab
         .orchestrator(&["--duration", "120"])
@@ -297,15 +308,18 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         .all(|w| w[0] == 0 && w[1] == 0));
 }
 
-/// 20 % of the robots' transfers fail (status 2): the swarm still finds food within 200 s
-/// (simulated; 50 s wall at ×4), and the
+/// 20 % of the robots' transfers fail (status 2): the swarm still finds food within 160 s
+/// (simulated; 40 s wall at ×4), and the
 /// gateway counts the failures (close to 20 % of its slots; tolerance ±5 points).
 #[test]
 fn with_20_percent_packet_loss_the_run_still_forages_and_the_loss_is_counted() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let mut lab = Lab::new("loss", &[NEAR_FOOD, SCALE, "lab.emulator.drop=0.2"]);
+    let mut lab = Lab::new(
+        "loss",
+        &[NEAR_FOOD, WIDE_REGIONS, SCALE, "lab.emulator.drop=0.2"],
+    );
     let st = lab
-        .orchestrator(&["--duration", "200"])
+        .orchestrator(&["--duration", "160"])
         .stderr(Stdio::null())
         .status()
         .unwrap();
