@@ -14,7 +14,8 @@ use swarm_agent::step::{step, Input, Output};
 use swarm_agent::wire::*;
 use swarm_agent::{initial_state, Agent, BeaconMsg, ControllerParams, ForagerMsg};
 use swarm_protocol::{
-    kind, phase, AgentTransport, DownlinkFrame, RunId, TransportOptions, UplinkFrame,
+    kind, phase, AgentTransport, DownlinkFrame, DownlinkHeader, RunId, TransportOptions,
+    UplinkFrame,
 };
 
 #[derive(Parser, Debug)]
@@ -109,6 +110,19 @@ fn uplink(run_step: u64, ph: u8, a: &Agent, out: &Output) -> UplinkFrame {
     up
 }
 
+/// The robot side's answer to a `MOTOR` frame: one tick of its motor loop towards the
+/// controller's last command (heading, speed), from the frame's compass and IR readings.
+fn motor_uplink(
+    agent: &Agent,
+    robot: &mut Reflex,
+    (heading, speed): (f64, f64),
+    h: &DownlinkHeader,
+) -> UplinkFrame {
+    let mut up = uplink(h.run_step, phase::MOTOR, agent, &Output::default());
+    up.velocity = robot.tick_at(heading, h.compass, &h.ir, speed);
+    up
+}
+
 /// Answer one lockstep frame: decode it into the step's input, run the agent step (or the
 /// robot side's motor tick), encode the answer.
 fn handle(
@@ -135,12 +149,7 @@ fn handle(
             foragers: &foragers,
             beacons: &beacons,
         },
-        phase::MOTOR => {
-            let (heading, speed) = *command;
-            let mut up = uplink(h.run_step, h.phase, agent, &Output::default());
-            up.velocity = robot.tick_at(heading, h.compass, &h.ir, speed);
-            return up;
-        }
+        phase::MOTOR => return motor_uplink(agent, robot, *command, h),
         _ => return uplink(h.run_step, h.phase, agent, &Output::default()),
     };
     let out = step(agent, p, &input);
@@ -257,7 +266,9 @@ impl Inbox {
 
 /// Realtime mode: the agent steps on its own timer of τ/speed wall seconds (first step one
 /// period plus a per-agent phase offset within τ after its first frame, so it has listened
-/// for a whole period) and drains every frame between steps.
+/// for a whole period) and drains every frame between steps. In a world with bodies the
+/// robot side answers each `MOTOR` frame at once (its motor loop driving the controller's
+/// last command), as in lockstep.
 fn run_realtime(args: &Args, s: &AgentSetup, link: &mut AgentTransport) -> Result<()> {
     let period = Duration::from_secs_f64((s.tau / args.speed.max(1e-6)).max(1e-4));
     let offset = {
@@ -268,6 +279,8 @@ fn run_realtime(args: &Args, s: &AgentSetup, link: &mut AgentTransport) -> Resul
         period + period.mul_f64((u >> 11) as f64 / (1u64 << 53) as f64)
     };
     let mut agent: Option<Agent> = None;
+    let mut robot = Reflex::new(s.reflex.clone());
+    let mut command = (0.0, 0.0);
     let mut inbox = Inbox::default();
     let mut frame = DownlinkFrame::default();
     let mut next: Option<Instant> = None;
@@ -299,7 +312,7 @@ fn run_realtime(args: &Args, s: &AgentSetup, link: &mut AgentTransport) -> Resul
                 );
                 return Ok(());
             }
-            if frame.header.phase == phase::ASYNC {
+            if matches!(frame.header.phase, phase::ASYNC | phase::MOTOR) {
                 let a = agent.get_or_insert_with(|| {
                     Agent::new(
                         s.seed,
@@ -309,7 +322,14 @@ fn run_realtime(args: &Args, s: &AgentSetup, link: &mut AgentTransport) -> Resul
                     )
                 });
                 next.get_or_insert_with(|| Instant::now() + offset);
-                inbox.take(&frame, a.state().is_beacon(), s.n_buf);
+                if frame.header.phase == phase::MOTOR {
+                    let up = motor_uplink(a, &mut robot, command, &frame.header);
+                    if !link.send_and_notify(&up)? {
+                        tracing::debug!(agent = args.id, "motor answer not taken");
+                    }
+                } else {
+                    inbox.take(&frame, a.state().is_beacon(), s.n_buf);
+                }
             }
         }
         let (Some(a), Some(t)) = (agent.as_mut(), next) else {
@@ -326,6 +346,7 @@ fn run_realtime(args: &Args, s: &AgentSetup, link: &mut AgentTransport) -> Resul
             foragers: &inbox.foragers,
         };
         let out = step(a, &s.controller, &input);
+        command = out.command();
         let mut up = uplink(k, phase::ASYNC, a, &out);
         if args.misbehave && k.is_multiple_of(2) {
             up.velocity = [f64::NAN, 0.0];

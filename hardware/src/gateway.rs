@@ -127,6 +127,14 @@ impl GatewayHandle {
         *lock(&self.shared.counters)
     }
 
+    /// The agent processes' ids (index = agent id); a gone process has its robot stopped.
+    pub fn set_pids(&self, pids: &[Option<u32>]) {
+        let mut p = lock(&self.shared.pids);
+        for (i, &pid) in pids.iter().enumerate().take(p.len()) {
+            p[i] = pid;
+        }
+    }
+
     /// Send every robot stops (two whole roster cycles); true once they are sent, false if
     /// `timeout` passed first.
     pub fn stop_and_wait(&self, timeout: Duration) -> bool {
@@ -149,8 +157,10 @@ pub struct GatewayWorld {
     shared: Arc<Shared>,
     pos: Vec<Vec2>,
     heading: Vec<f64>,
-    ticks_per_step: u64,
     physics_dt: f64,
+    /// Phase B paces its motor ticks on wall time (lockstep); off when a driver ticks the
+    /// world on wall time itself (realtime).
+    self_paced: bool,
     tick: u64,
     next_tick: Option<Instant>,
     reqs: Vec<MotorReq>,
@@ -225,8 +235,8 @@ impl GatewayWorld {
             shared,
             pos: vec![Vec2::zeros(); n],
             heading: vec![0.0; n],
-            ticks_per_step: (cfg.run.tau / cfg.elisa3.physics_dt).round().max(1.0) as u64,
             physics_dt: cfg.elisa3.physics_dt,
+            self_paced: true,
             tick: 0,
             next_tick: None,
             reqs: Vec::with_capacity(n),
@@ -258,10 +268,13 @@ impl GatewayWorld {
 
     /// The agent processes' ids (index = agent id); a gone process has its robot stopped.
     pub fn set_pids(&self, pids: &[Option<u32>]) {
-        let mut p = lock(&self.shared.pids);
-        for (i, &pid) in pids.iter().enumerate().take(p.len()) {
-            p[i] = pid;
-        }
+        self.handle().set_pids(pids)
+    }
+
+    /// Whether [`World::move_foragers`] paces its motor ticks on wall time / time scale
+    /// (the default, for the lockstep driver); the realtime driver paces the world itself.
+    pub fn set_self_paced(&mut self, on: bool) {
+        self.self_paced = on;
     }
 
     pub fn counters(&self) -> GatewayCounters {
@@ -369,13 +382,21 @@ impl World for GatewayWorld {
     fn compass(&self, i: usize) -> f64 {
         self.heading[i]
     }
-    /// τ of wall time (/ time scale) of motor ticks at the physics rate: the robots drive
-    /// what their motor loops command.
-    fn move_foragers(&mut self, _moves: &[(u32, Vec2)], _tau: f64, motor: &mut MotorFn) {
+    /// `tau` (τ in lockstep, one tick in realtime) of motor ticks at the physics rate, on
+    /// wall time / time scale when self-paced: the robots drive what their motor loops
+    /// command.
+    fn move_foragers(&mut self, _moves: &[(u32, Vec2)], tau: f64, motor: &mut MotorFn) {
         let tick_wall = Duration::from_secs_f64(self.physics_dt / self.lab.time_scale);
-        for _ in 0..self.ticks_per_step {
+        let ticks = (tau / self.physics_dt).round().max(1.0) as u64;
+        for _ in 0..ticks {
             if self.interrupt.load(Ordering::SeqCst) {
                 break;
+            }
+            if !self.self_paced {
+                self.refresh_poses();
+                self.motor_tick(motor);
+                self.tick += 1;
+                continue;
             }
             let now = Instant::now();
             let due = *self.next_tick.get_or_insert(now);
@@ -402,6 +423,9 @@ impl World for GatewayWorld {
     fn move_beacon(&mut self, _i: usize, velocity: Vec2, _tau: f64) -> bool {
         let speed = velocity.norm();
         speed.is_finite() && speed > 0.0
+    }
+    fn motor_dt(&self) -> Option<f64> {
+        Some(self.physics_dt)
     }
     fn set_active(&mut self, i: usize, active: bool) {
         let mut robots = lock(&self.shared.robots);

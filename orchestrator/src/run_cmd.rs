@@ -148,14 +148,6 @@ fn world_binary(kind: WorldArg, world_server: PathBuf) -> Result<PathBuf> {
 /// refused with a message naming the flag.
 fn plan(args: &RunArgs) -> Result<Plan> {
     let cfg = args.common.load_config()?;
-    if args.clock == ClockArg::Realtime
-        && cfg.world.model == swarm_world::config::WorldModel::Elisa3
-    {
-        bail!(
-            "--clock realtime is not supported with world.model = \"elisa3\" \
-             (the Elisa-3 world runs only in lockstep); use --clock lockstep"
-        );
-    }
     if !(args.speed.is_finite() && args.speed > 0.0) {
         bail!("--speed must be a positive number, got {}", args.speed);
     }

@@ -18,6 +18,8 @@ pub mod radio;
 #[cfg(feature = "fleet")]
 pub mod realtime;
 pub mod run_state;
+#[cfg(feature = "fleet")]
+pub mod serve; // the fleet-world host loop (world-server, gateway)
 pub mod sim;
 pub mod view_frame; // live view (orchestrator --view)
 pub mod view_link; // live view: the fleet side

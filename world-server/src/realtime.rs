@@ -6,6 +6,13 @@
 //! moves the agents at their last commanded velocities, and sends each agent one
 //! `phase::ASYNC` frame: compass, region flags and everything it heard this tick.
 //!
+//! A world with bodies (the Elisa-3 world, the hardware gateway) ticks instead at its motor
+//! tick ([`World::motor_dt`](crate::world::World::motor_dt), `elisa3.physics_dt`: the
+//! configurable motor rate, which the gateway checks against the base station's
+//! 250/⌈N/4⌉ Hz). Each tick every enabled robot gets a `phase::MOTOR` frame (compass, IR) and
+//! its process's motor loop answers wheel speeds at once; the physics tick drives each robot
+//! with the last wheel speeds its motor loop answered (stopped until the first).
+//!
 //! Releases, failures, liveness, snapshots, trips, the trace and the counters are the same
 //! [`RunState`](crate::run_state::RunState) the lockstep driver uses (inside the
 //! [`Lockstep`] value, which also holds the world and the radio), so the summary is built by
@@ -14,6 +21,7 @@
 use crate::fleet::FleetHost;
 use crate::lockstep::{HostEvent, Liveness, Lockstep};
 use crate::radio::NeighbourGrid;
+use crate::world::MotorReq;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
@@ -48,6 +56,9 @@ pub struct RealtimeStats {
     pub interrupted: bool,
     /// Agents counted dead that sent a valid uplink later (late, not dead): taken back.
     pub revived: u64,
+    /// Bodies: `MOTOR` frames sent, and wheel-speed answers taken.
+    pub motor_frames: u64,
+    pub motor_answers: u64,
 }
 
 /// The driver's per-agent state and scratch buffers.
@@ -70,6 +81,13 @@ struct Realtime<'a> {
     recv_pos: Vec<Vec2>,
     grid: NeighbourGrid,
     moves: Vec<(u32, Vec2)>,
+    /// Bodies: the last wheel speeds each robot's motor loop answered.
+    motor: Option<Motor>,
+}
+
+/// The realtime driver's motor part (worlds with bodies).
+struct Motor {
+    wheels: Vec<[f64; 2]>,
 }
 
 /// Run the whole configured duration in real time (`speed` simulated s per wall s), or
@@ -83,8 +101,16 @@ pub fn run(
     let n = ls.rs.len();
     let speed = speed.max(1e-6);
     let tau = ls.rs.tau;
-    let dt = tau / TICKS_PER_STEP as f64;
-    let total_ticks = ls.rs.steps * TICKS_PER_STEP;
+    // world ticks per τ: TICKS_PER_STEP, or τ / the motor tick with bodies
+    let ticks_per_step = match ls.world.motor_dt() {
+        Some(d) => (tau / d).round().max(1.0) as u64,
+        None => TICKS_PER_STEP,
+    };
+    let motor = ls.world.motor_dt().map(|_| Motor {
+        wheels: vec![[0.0, 0.0]; n],
+    });
+    let dt = tau / ticks_per_step as f64;
+    let total_ticks = ls.rs.steps * ticks_per_step;
     let mut rt = Realtime {
         ls,
         host,
@@ -103,6 +129,7 @@ pub fn run(
         recv_pos: Vec::new(),
         grid: NeighbourGrid::default(),
         moves: Vec::new(),
+        motor,
     };
     let t0 = Instant::now();
     let tick_wall = dt / speed;
@@ -120,12 +147,12 @@ pub fn run(
             rt.st.late_ticks += 1;
         }
         rt.st.world_ticks += 1;
-        if j.is_multiple_of(TICKS_PER_STEP) {
-            rt.step_boundary(j / TICKS_PER_STEP, t);
+        if j.is_multiple_of(ticks_per_step) {
+            rt.step_boundary(j / ticks_per_step, t);
         }
         rt.uplinks(j, t);
         rt.radio();
-        rt.physics();
+        rt.physics(j);
         rt.downlinks(j);
         rt.deaths(t);
     }
@@ -139,7 +166,7 @@ pub fn run(
         }
         ls.rs.end_step(&*ls.world);
     } else {
-        ls.rs.step = (st.world_ticks.saturating_sub(1)) / TICKS_PER_STEP;
+        ls.rs.step = (st.world_ticks.saturating_sub(1)) / ticks_per_step;
     }
     st.wall_s = t0.elapsed().as_secs_f64();
     ls.rs.counters.downlink_overflow = st.downlink_overflow;
@@ -201,7 +228,14 @@ impl Realtime<'_> {
                     .rs
                     .apply(i, HostEvent::Respawned, &mut *self.ls.world);
                 self.last_heard[i] = t;
+                if let Some(m) = &mut self.motor {
+                    m.wheels[i] = [0.0, 0.0];
+                }
             }
+            return;
+        }
+        if up.phase == phase::MOTOR {
+            self.motor_answer(i, up);
             return;
         }
         if up.phase != phase::ASYNC {
@@ -294,8 +328,9 @@ impl Realtime<'_> {
         }
     }
 
-    /// One world tick of physics at the alive agents' last commanded velocities.
-    fn physics(&mut self) {
+    /// One world tick of physics at the alive agents' last commanded velocities (with
+    /// bodies: at the wheel speeds their motor loops answered, see [`Motor`]).
+    fn physics(&mut self, j: u64) {
         self.moves.clear();
         for i in 0..self.ls.rs.len() {
             if !self.ls.rs.is_active(i) {
@@ -317,12 +352,33 @@ impl Realtime<'_> {
                 }
             }
         }
-        self.ls
-            .world
-            .move_foragers(&self.moves, self.dt, &mut |_, r, o| {
-                o.clear();
-                o.resize(r.len(), [0.0, 0.0]);
-            });
+        match &self.motor {
+            Some(m) => {
+                let (host, st) = (&mut *self.host, &mut self.st);
+                self.ls
+                    .world
+                    .move_foragers(&self.moves, self.dt, &mut |_, r, o| {
+                        m.round(host, st, j, r, o)
+                    });
+            }
+            None => self
+                .ls
+                .world
+                .move_foragers(&self.moves, self.dt, &mut |_, r, o| {
+                    o.clear();
+                    o.resize(r.len(), [0.0, 0.0]);
+                }),
+        }
+    }
+
+    /// A robot's motor loop answered wheel speeds (validated by the transport).
+    fn motor_answer(&mut self, i: usize, up: &UplinkFrame) {
+        if let Some(m) = &mut self.motor {
+            if self.ls.rs.is_active(i) {
+                m.wheels[i] = up.velocity;
+                self.st.motor_answers += 1;
+            }
+        }
     }
 
     /// One ASYNC frame per alive agent: compass, region flags, what it heard this tick.
@@ -359,8 +415,43 @@ impl Realtime<'_> {
             if self.ls.rs.is_active(i) && t - self.last_heard[i] > self.dead_after + 1e-9 {
                 self.forager_vel[i] = None;
                 self.beacon_vel[i] = None;
+                if let Some(m) = &mut self.motor {
+                    m.wheels[i] = [0.0, 0.0];
+                }
                 self.ls.rs.apply(i, HostEvent::Stalled, &mut *self.ls.world);
             }
+        }
+    }
+}
+
+impl Motor {
+    /// One motor round of world tick `j`: each robot asked gets its compass and IR readings
+    /// in a `MOTOR` frame (its motor loop answers by the next tick) and drives the wheel
+    /// speeds it answered last.
+    fn round(
+        &self,
+        host: &mut FleetHost,
+        st: &mut RealtimeStats,
+        j: u64,
+        reqs: &[MotorReq],
+        out: &mut Vec<[f64; 2]>,
+    ) {
+        out.clear();
+        for r in reqs {
+            let mut h = DownlinkHeader::new(j, phase::MOTOR);
+            h.compass = r.compass;
+            h.ir = r.ir;
+            h.flags = downlink_flags::RELEASED | downlink_flags::ENABLED;
+            match host.link.send_frame(r.id as usize, &h, &[], &[]) {
+                Ok(o) => {
+                    st.motor_frames += 1;
+                    if !o.delivered {
+                        st.downlink_overflow += 1;
+                    }
+                }
+                Err(e) => tracing::warn!(agent = r.id, error = %e, "sending a motor frame failed"),
+            }
+            out.push(self.wheels[r.id as usize]);
         }
     }
 }

@@ -38,6 +38,11 @@ pub trait World: Send + Sync {
     /// Agent `i` is released and enabled (`true`) or not yet released / disabled: a world
     /// with bodies keeps inactive robots as fixed obstacles.
     fn set_active(&mut self, _i: usize, _active: bool) {}
+    /// Worlds with bodies: the motor tick (s), whose motor loops run once per tick (the
+    /// realtime driver ticks the world at it). `None`: a world without motor loops.
+    fn motor_dt(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// The particle world.

@@ -29,7 +29,6 @@ pub struct Elisa3Model {
     ir: Vec<[f64; 8]>,
     reqs: Vec<MotorReq>,
     wheels: Vec<[f64; 2]>,
-    ticks_per_step: u64,
     tick: u64,
 }
 
@@ -39,7 +38,7 @@ impl Elisa3Model {
         geo: &Geometry,
         n: usize,
         params: &Elisa3Params,
-        tau: f64,
+        _tau: f64,
         seed: u64,
     ) -> Result<Self, Elisa3Error> {
         let mut world = Elisa3World::new(geo, n, params, seed)?;
@@ -51,7 +50,6 @@ impl Elisa3Model {
             ir: Vec::with_capacity(n),
             reqs: Vec::with_capacity(n),
             wheels: Vec::with_capacity(n),
-            ticks_per_step: (tau / params.physics_dt).round().max(1.0) as u64,
             tick: 0,
         })
     }
@@ -75,9 +73,11 @@ impl World for Elisa3Model {
     }
     /// Phase B: τ of physics; the robots drive what their motor loops command (the movers
     /// their new headings, moving beacons their phase-C command of the previous step).
-    fn move_foragers(&mut self, _moves: &[(u32, Vec2)], _tau: f64, motor: &mut MotorFn) {
+    /// `tau` is τ in lockstep, one physics tick in realtime.
+    fn move_foragers(&mut self, _moves: &[(u32, Vec2)], tau: f64, motor: &mut MotorFn) {
         let n = self.world.len();
-        for _ in 0..self.ticks_per_step {
+        let ticks = (tau / self.world.params().physics_dt).round().max(1.0) as u64;
+        for _ in 0..ticks {
             self.world.read_ir_all(self.tick, &mut self.ir);
             self.reqs.clear();
             for i in 0..n {
@@ -105,5 +105,8 @@ impl World for Elisa3Model {
     }
     fn set_active(&mut self, i: usize, active: bool) {
         self.world.set_enabled(i, active);
+    }
+    fn motor_dt(&self) -> Option<f64> {
+        Some(self.world.params().physics_dt)
     }
 }
