@@ -9,9 +9,12 @@
 //! A world with bodies (the Elisa-3 world, the hardware gateway) ticks instead at its motor
 //! tick ([`World::motor_dt`](crate::world::World::motor_dt), `elisa3.physics_dt`: the
 //! configurable motor rate, which the gateway checks against the base station's
-//! 250/⌈N/4⌉ Hz). Each tick every enabled robot gets a `phase::MOTOR` frame (compass, IR) and
-//! its process's motor loop answers wheel speeds at once; the physics tick drives each robot
-//! with the last wheel speeds its motor loop answered (stopped until the first).
+//! 250/⌈N/4⌉ Hz). Each tick every enabled robot gets a `phase::MOTOR` frame (compass, IR);
+//! its process's motor loop answers wheel speeds at once, and the world waits for the
+//! answers at most half a tick of wall time ([`MOTOR_WAIT`]): the motor loop turns on the
+//! spot assuming its command drives this tick, so an answer applied a tick late would make
+//! it oscillate. A robot whose answer is late keeps its last wheel speeds (stopped until
+//! its first); late answers are counted and dropped.
 //!
 //! Releases, failures, liveness, snapshots, trips, the trace and the counters are the same
 //! [`RunState`](crate::run_state::RunState) the lockstep driver uses (inside the
@@ -27,8 +30,8 @@ use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
 use swarm_agent::{BeaconMsg, State, Vec2};
 use swarm_protocol::{
-    downlink_flags, flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, TransportError,
-    UplinkFrame,
+    downlink_flags, flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, RejectReason,
+    TransportError, UplinkFrame,
 };
 
 /// World ticks per control step τ.
@@ -56,9 +59,10 @@ pub struct RealtimeStats {
     pub interrupted: bool,
     /// Agents counted dead that sent a valid uplink later (late, not dead): taken back.
     pub revived: u64,
-    /// Bodies: `MOTOR` frames sent, and wheel-speed answers taken.
+    /// Bodies: `MOTOR` frames sent, wheel-speed answers taken in their tick, answers late.
     pub motor_frames: u64,
     pub motor_answers: u64,
+    pub motor_late: u64,
 }
 
 /// The driver's per-agent state and scratch buffers.
@@ -85,9 +89,17 @@ struct Realtime<'a> {
     motor: Option<Motor>,
 }
 
+/// The share of a tick's wall time the world waits for the motor loops' answers.
+pub const MOTOR_WAIT: f64 = 0.5;
+
 /// The realtime driver's motor part (worlds with bodies).
 struct Motor {
     wheels: Vec<[f64; 2]>,
+    /// How long a motor round waits for the answers.
+    wait: Duration,
+    /// Other uplinks that arrived while waiting (handled at the next tick's uplinks).
+    stash: Vec<(usize, Result<UplinkFrame, RejectReason>)>,
+    waiting: Vec<usize>,
 }
 
 /// Run the whole configured duration in real time (`speed` simulated s per wall s), or
@@ -106,10 +118,13 @@ pub fn run(
         Some(d) => (tau / d).round().max(1.0) as u64,
         None => TICKS_PER_STEP,
     };
+    let dt = tau / ticks_per_step as f64;
     let motor = ls.world.motor_dt().map(|_| Motor {
         wheels: vec![[0.0, 0.0]; n],
+        wait: Duration::from_secs_f64(MOTOR_WAIT * dt / speed),
+        stash: Vec::new(),
+        waiting: Vec::new(),
     });
-    let dt = tau / ticks_per_step as f64;
     let total_ticks = ls.rs.steps * ticks_per_step;
     let mut rt = Realtime {
         ls,
@@ -197,17 +212,24 @@ impl Realtime<'_> {
     fn uplinks(&mut self, j: u64, t: f64) {
         self.on_air_b.clear();
         self.on_air_f.clear();
+        let stash = self
+            .motor
+            .as_mut()
+            .map(|m| std::mem::take(&mut m.stash))
+            .unwrap_or_default();
+        for (i, up) in stash {
+            match up {
+                Ok(up) => self.uplink(i, j, t, &up),
+                Err(reason) => self.rejected(i, t, reason),
+            }
+        }
         for i in 0..self.ls.rs.len() {
             loop {
                 let up = match self.host.link.try_recv_from(i) {
                     Ok(Some(up)) => up,
                     Ok(None) => break,
                     Err(TransportError::Rejected { reason, .. }) => {
-                        self.host.counters.rejected_messages += 1;
-                        tracing::warn!(agent = i, reason = reason.name(), "uplink rejected");
-                        if self.ls.rs.is_active(i) {
-                            self.last_heard[i] = t;
-                        }
+                        self.rejected(i, t, reason);
                         continue;
                     }
                     Err(e) => {
@@ -217,6 +239,15 @@ impl Realtime<'_> {
                 };
                 self.uplink(i, j, t, &up);
             }
+        }
+    }
+
+    /// A rejected uplink: counted; its sender is alive.
+    fn rejected(&mut self, i: usize, t: f64, reason: RejectReason) {
+        self.host.counters.rejected_messages += 1;
+        tracing::warn!(agent = i, reason = reason.name(), "uplink rejected");
+        if self.ls.rs.is_active(i) {
+            self.last_heard[i] = t;
         }
     }
 
@@ -235,7 +266,8 @@ impl Realtime<'_> {
             return;
         }
         if up.phase == phase::MOTOR {
-            self.motor_answer(i, up);
+            // an answer that missed its tick's wait: the robot drove its last wheels
+            self.st.motor_late += 1;
             return;
         }
         if up.phase != phase::ASYNC {
@@ -352,7 +384,7 @@ impl Realtime<'_> {
                 }
             }
         }
-        match &self.motor {
+        match &mut self.motor {
             Some(m) => {
                 let (host, st) = (&mut *self.host, &mut self.st);
                 self.ls
@@ -368,16 +400,6 @@ impl Realtime<'_> {
                     o.clear();
                     o.resize(r.len(), [0.0, 0.0]);
                 }),
-        }
-    }
-
-    /// A robot's motor loop answered wheel speeds (validated by the transport).
-    fn motor_answer(&mut self, i: usize, up: &UplinkFrame) {
-        if let Some(m) = &mut self.motor {
-            if self.ls.rs.is_active(i) {
-                m.wheels[i] = up.velocity;
-                self.st.motor_answers += 1;
-            }
         }
     }
 
@@ -426,10 +448,10 @@ impl Realtime<'_> {
 
 impl Motor {
     /// One motor round of world tick `j`: each robot asked gets its compass and IR readings
-    /// in a `MOTOR` frame (its motor loop answers by the next tick) and drives the wheel
-    /// speeds it answered last.
+    /// in a `MOTOR` frame; its motor loop's answer (validated by the transport) drives it
+    /// this tick if it comes within [`Motor::wait`], else its last wheel speeds do.
     fn round(
-        &self,
+        &mut self,
         host: &mut FleetHost,
         st: &mut RealtimeStats,
         j: u64,
@@ -451,7 +473,40 @@ impl Motor {
                 }
                 Err(e) => tracing::warn!(agent = r.id, error = %e, "sending a motor frame failed"),
             }
-            out.push(self.wheels[r.id as usize]);
         }
+        let until = Instant::now() + self.wait;
+        self.waiting.clear();
+        self.waiting.extend(reqs.iter().map(|r| r.id as usize));
+        while !self.waiting.is_empty() && !host.link.stopped() {
+            let left = until.saturating_duration_since(Instant::now());
+            let g = match host.link.gather(&self.waiting, left) {
+                Ok(g) => g,
+                Err(e) => {
+                    tracing::warn!(error = %e, "gathering motor answers failed");
+                    break;
+                }
+            };
+            // an agent that sent something else first is waited for again
+            self.waiting.clear();
+            for (a, answer) in g.answers {
+                match answer {
+                    Ok(up) if up.phase == phase::MOTOR && up.run_step == j => {
+                        self.wheels[a] = up.velocity;
+                        st.motor_answers += 1;
+                    }
+                    other => {
+                        self.stash.push((a, other));
+                        self.waiting.push(a);
+                    }
+                }
+            }
+            if Instant::now() >= until {
+                break;
+            }
+            self.waiting.extend(g.missing);
+            self.waiting.sort_unstable();
+            self.waiting.dedup();
+        }
+        out.extend(reqs.iter().map(|r| self.wheels[r.id as usize]));
     }
 }

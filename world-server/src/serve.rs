@@ -274,6 +274,7 @@ pub fn serve(
             "revived": s.revived,
             "motor_frames": s.motor_frames,
             "motor_answers": s.motor_answers,
+            "motor_late": s.motor_late,
         })),
         "impostors_refused": host.link.stats().impostors_refused,
         "slots": host.link.slot_reports(),
