@@ -506,25 +506,74 @@ fn realtime_fleet_runs_barrier_free_at_the_requested_speed() {
     assert_clean(&out);
 }
 
+/// The realtime clock with bodies: 20 Elisa-3 robots, 40 s at 5× (8 s of wall time). The
+/// world ticks at the motor rate (1/elisa3.physics_dt) and each robot's own process answers
+/// its motor frames: robots drive away from the nest, never leave the free space, the motor
+/// loops answer in their tick, and nothing is left behind. (Seen: seed 1 finds the food at
+/// 24 s with the food beside the nest; the test does not ask for it, a loaded machine may
+/// be slower.)
 #[test]
-fn realtime_is_refused_for_the_elisa3_world() {
+fn realtime_elisa3_fleet_drives_its_bodies_on_wall_time_in_free_space() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tmp("realtime-elisa3");
+    let sets = ["world.food=[-1.0, 0.8]", "world.region_radius=0.3"];
     let st = orchestrator()
         .args([
             "run",
             "configs/symmetric-elisa3.toml",
             "--agents",
-            "5",
+            "20",
             "--clock",
             "realtime",
-            "--duration",
+            "--speed",
             "5",
+            "--duration",
+            "40",
+            "--trace-every",
+            "5",
+            "--set",
+            sets[0],
+            "--set",
+            sets[1],
+            "--out",
         ])
+        .arg(&out)
         .output()
         .unwrap();
-    assert!(!st.status.success());
-    let err = String::from_utf8_lossy(&st.stderr);
-    assert!(err.contains("elisa3") && err.contains("realtime"), "{err}");
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let fleet = fleet_json(&out);
+    assert_eq!(fleet["clock"], "realtime");
+    let rt = &fleet["realtime"];
+    let (frames, answers) = (
+        rt["motor_frames"].as_u64().unwrap(),
+        rt["motor_answers"].as_u64().unwrap(),
+    );
+    assert!(
+        frames > 3000 && answers * 2 > frames,
+        "motor frames {frames}, answered in their tick {answers}"
+    );
+    let cfg = swarm_tests::config("symmetric-elisa3", &sets);
+    let geo = cfg.geometry();
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let mut far = std::collections::BTreeSet::new();
+    for l in trace.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        let p = swarm_agent::Vec2::new(f[3].parse().unwrap(), f[4].parse().unwrap());
+        assert!(geo.is_free(p), "robot {} at {p:?} at t = {}", f[1], f[0]);
+        if (p - geo.nest.centre).norm() > 0.3 {
+            far.insert(f[1].to_string());
+        }
+    }
+    assert!(
+        far.len() >= 5,
+        "only {} robots got 0.3 m from the nest",
+        far.len()
+    );
+    assert_clean(&out);
 }
 
 /// `configs/symmetric.toml` with `extra` appended, written to a temporary file.

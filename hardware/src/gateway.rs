@@ -52,6 +52,10 @@ pub struct GatewayCounters {
     pub dead_agent_stops: u64,
     /// Robot motor ticks skipped because its pose was stale (robot stopped, agent not asked).
     pub stale_pose_ticks: u64,
+    /// Active robots found off the radio at a pose refresh (once per step in lockstep, per
+    /// tick in realtime) because their pose was stale: silent, unheard and still until a
+    /// fresh pose comes.
+    pub stale_pose_off_air: u64,
     pub pose_datagrams: u64,
     pub pose_rejected: u64,
     /// Pose records for an id not on the roster.
@@ -157,6 +161,8 @@ pub struct GatewayWorld {
     shared: Arc<Shared>,
     pos: Vec<Vec2>,
     heading: Vec<f64>,
+    /// Robots whose pose was stale at the last refresh: off the radio.
+    off_air: Vec<bool>,
     physics_dt: f64,
     /// Phase B paces its motor ticks on wall time (lockstep); off when a driver ticks the
     /// world on wall time itself (realtime).
@@ -235,6 +241,7 @@ impl GatewayWorld {
             shared,
             pos: vec![Vec2::zeros(); n],
             heading: vec![0.0; n],
+            off_air: vec![false; n],
             physics_dt: cfg.elisa3.physics_dt,
             self_paced: true,
             tick: 0,
@@ -301,6 +308,25 @@ impl GatewayWorld {
     fn pose_fresh(&self, at: Instant, now: Instant) -> bool {
         now.saturating_duration_since(at).as_secs_f64() * self.lab.time_scale
             <= self.lab.pose_timeout_s
+    }
+
+    /// Which robots are off the radio (stale pose), counted for the active ones; called
+    /// once per [`World::move_foragers`], before the next radio decisions.
+    fn refresh_radio(&mut self) {
+        let now = Instant::now();
+        let flags: Vec<(bool, bool)> = lock(&self.shared.robots)
+            .iter()
+            .map(|r| {
+                let stale = !r.pose.is_some_and(|(_, _, at)| self.pose_fresh(at, now));
+                (stale, r.active)
+            })
+            .collect();
+        let mut off = 0u64;
+        for (i, (stale, active)) in flags.into_iter().enumerate() {
+            self.off_air[i] = stale;
+            off += u64::from(stale && active);
+        }
+        lock(&self.shared.counters).stale_pose_off_air += off;
     }
 
     /// Copy the tracked poses into the world's view.
@@ -417,6 +443,7 @@ impl World for GatewayWorld {
             self.tick += 1;
         }
         self.refresh_poses();
+        self.refresh_radio();
     }
     /// A moving beacon's command is kept by its robot side and driven during the next
     /// interval (as in the simulated Elisa-3 world).
@@ -426,6 +453,9 @@ impl World for GatewayWorld {
     }
     fn motor_dt(&self) -> Option<f64> {
         Some(self.physics_dt)
+    }
+    fn on_air(&self, i: usize) -> bool {
+        !self.off_air[i]
     }
     fn set_active(&mut self, i: usize, active: bool) {
         let mut robots = lock(&self.shared.robots);

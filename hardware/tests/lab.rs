@@ -400,3 +400,48 @@ fn sigterm_to_the_gateway_stops_every_emulated_robot() {
         "the stops came from the emulator's timeout"
     );
 }
+
+/// The realtime clock with robots: 20 robots, 40 s simulated at ×4 (10 s wall). Every
+/// physics tick the gateway sends each tracked robot's agent a `MOTOR` frame and the base
+/// station drives the answer: the robots drive (the emulator applied moving commands to
+/// most of them), none leaves the free space, the motor loops answered in their tick, every
+/// robot is stopped at the end and nothing is left behind.
+#[test]
+fn the_realtime_gateway_drives_the_robots_from_their_motor_loops_on_wall_time() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut lab = Lab::new("realtime", &[NEAR_FOOD, WIDE_REGIONS, SCALE]);
+    let st = lab
+        .orchestrator(&["--duration", "40", "--clock", "realtime", "--speed", "4"])
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "the realtime lab run failed: {st}");
+    let report = lab.finish();
+    assert_clean(&lab.out());
+    assert_eq!(report["outside_free"], 0, "a robot left the free space");
+    assert_eq!(report["bad_packets"], 0);
+    assert!(report["final_wheels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|w| w[0] == 0 && w[1] == 0));
+    let mut drove = [false; 20];
+    for (_, r, w, _) in lab.commands() {
+        drove[r] |= w != [0, 0];
+    }
+    let drove = drove.iter().filter(|d| **d).count();
+    assert!(drove >= 10, "only {drove} of 20 robots ever drove");
+    let fleet = json(&lab.out().join("fleet.json"));
+    assert_eq!(fleet["clock"], "realtime");
+    assert_eq!(fleet["world"], "gateway");
+    let rt = &fleet["realtime"];
+    let (frames, answers) = (
+        rt["motor_frames"].as_u64().unwrap(),
+        rt["motor_answers"].as_u64().unwrap(),
+    );
+    // a loaded machine may miss some ticks' waits, never most of them
+    assert!(
+        frames > 3000 && answers * 2 > frames,
+        "motor frames {frames}, answered in their tick {answers}"
+    );
+}

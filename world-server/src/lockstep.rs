@@ -259,7 +259,7 @@ impl Lockstep {
         self.beacon_pos.clear();
         self.beacon_air.clear();
         for i in 0..self.rs.len() {
-            if !self.rs.is_active(i) {
+            if !self.rs.is_active(i) || !self.world.on_air(i) {
                 continue;
             }
             if let Some(m) = self.rs.snaps[i].broadcast() {
@@ -279,7 +279,7 @@ impl Lockstep {
         let range = self.radio.range;
         self.ids.clear();
         for i in 0..self.rs.len() {
-            if self.rs.is_active(i) && !self.rs.snaps[i].state.is_beacon() {
+            if self.rs.is_active(i) && !self.rs.snaps[i].state.is_beacon() && self.world.on_air(i) {
                 self.ids.push(i as u32);
             }
         }

@@ -327,13 +327,16 @@ impl Realtime<'_> {
         }
     }
 
-    /// Every broadcast reaches every alive agent within δ of the sender.
+    /// Every broadcast reaches every alive agent within δ of the sender (both on air).
     fn radio(&mut self) {
         let (range, half) = (self.ls.radio.range, self.ls.world.geometry().half);
+        let world = &*self.ls.world;
+        self.on_air_b.retain(|&(s, ..)| world.on_air(s as usize));
+        self.on_air_f.retain(|&(s, ..)| world.on_air(s as usize));
         self.receivers.clear();
         self.recv_pos.clear();
         for i in 0..self.ls.rs.len() {
-            if self.ls.rs.is_active(i) {
+            if self.ls.rs.is_active(i) && self.ls.world.on_air(i) {
                 self.receivers.push(i as u32);
                 self.recv_pos.push(self.ls.world.position(i));
             }

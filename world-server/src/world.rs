@@ -43,6 +43,12 @@ pub trait World: Send + Sync {
     fn motor_dt(&self) -> Option<f64> {
         None
     }
+    /// Whether robot `i` takes part in the radio now: `false` (the hardware gateway: a robot
+    /// whose tracked pose is stale) makes it silent, unheard and still, as a robot that
+    /// missed its deadline, until it is back.
+    fn on_air(&self, _i: usize) -> bool {
+        true
+    }
 }
 
 /// The particle world.
