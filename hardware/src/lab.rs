@@ -217,6 +217,21 @@ impl LabConfig {
                 "an address like \"127.0.0.1:47011\"",
             ));
         }
+        // the motor rate: every motor tick's command must reach its robot before the next
+        // (the motor loop turns on the spot assuming its command drives one tick)
+        let (motor_hz, radio_hz) = (1.0 / cfg.elisa3.physics_dt, crate::packet::refresh_hz(n));
+        if motor_hz > radio_hz * (1.0 + 1e-9) {
+            return Err(ConfigError {
+                file: file.to_string(),
+                key: "elisa3.physics_dt".into(),
+                rule: format!(
+                    "the motor rate 1/physics_dt = {motor_hz} Hz is faster than the base \
+                     station refreshes each of {n} robots (250/⌈N/4⌉ = {radio_hz} Hz): use a \
+                     physics_dt of at least {} s that divides τ",
+                    1.0 / radio_hz
+                ),
+            });
+        }
         if self.link == LinkKind::Emulator && self.socket.is_empty() {
             return Err(err(file, "socket", "the emulator's socket path"));
         }

@@ -38,3 +38,24 @@ fn lab_errors_name_the_key() {
     let e = load(&["world.model=particle"]).unwrap_err();
     assert!(e.contains("`world.model`"), "{e}");
 }
+
+/// The motor rate is `elisa3.physics_dt`'s: it may be as fast as the base station refreshes
+/// every robot (250/⌈N/4⌉ Hz: 50 Hz for 20 robots), not faster.
+#[test]
+fn the_motor_rate_may_reach_the_base_stations_rate_and_no_more() {
+    assert!(
+        load(&["elisa3.physics_dt=0.02"]).is_ok(),
+        "50 Hz for 20 robots"
+    );
+    let e = load(&["elisa3.physics_dt=0.01"]).unwrap_err();
+    assert!(
+        e.contains("`elisa3.physics_dt`") && e.contains("50 Hz"),
+        "{e}"
+    );
+    // 100 robots: 10 Hz, so the default 16 Hz is refused and 0.1 s accepted
+    let addresses: Vec<String> = (1..=100).map(|a| a.to_string()).collect();
+    let roster = format!("lab.addresses=[{}]", addresses.join(","));
+    let e = load(&["swarm.agents=100", &roster]).unwrap_err();
+    assert!(e.contains("`elisa3.physics_dt`"), "{e}");
+    assert!(load(&["swarm.agents=100", &roster, "elisa3.physics_dt=0.1"]).is_ok());
+}

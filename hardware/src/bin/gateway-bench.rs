@@ -35,9 +35,10 @@ struct Args {
     /// Wall seconds per roster size.
     #[arg(long, default_value_t = 3.0)]
     seconds: f64,
-    /// The motor tick (`elisa3.physics_dt`, s; must divide τ = 1 s).
-    #[arg(long, default_value_t = 0.0625)]
-    physics_dt: f64,
+    /// The motor tick (`elisa3.physics_dt`, s; must divide τ = 1 s). Default: 1/16 s, or
+    /// the shortest divisor of τ the base station can refresh every robot in (250/⌈N/4⌉ Hz).
+    #[arg(long)]
+    physics_dt: Option<f64>,
     /// Tracking frames per second sent to the gateway.
     #[arg(long, default_value_t = 100.0)]
     tracking_hz: f64,
@@ -94,7 +95,11 @@ fn bench(args: &Args, n: usize) -> Result<()> {
         format!("swarm.agents={n}"),
         format!("lab.addresses=[{}]", addresses.join(",")),
         format!("lab.pose_listen=\"127.0.0.1:{port}\""),
-        format!("elisa3.physics_dt={}", args.physics_dt),
+        format!(
+            "elisa3.physics_dt={}",
+            args.physics_dt
+                .unwrap_or_else(|| 1.0 / refresh_hz(n).min(16.0).floor())
+        ),
         "world.size=[30.0, 30.0]".into(),
     ];
     let cfg = Config::load(&path, &sets)?;
