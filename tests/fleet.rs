@@ -545,17 +545,7 @@ fn realtime_elisa3_fleet_drives_its_bodies_on_wall_time_in_free_space() {
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
-    let fleet = fleet_json(&out);
-    assert_eq!(fleet["clock"], "realtime");
-    let rt = &fleet["realtime"];
-    let (frames, answers) = (
-        rt["motor_frames"].as_u64().unwrap(),
-        rt["motor_answers"].as_u64().unwrap(),
-    );
-    assert!(
-        frames > 3000 && answers * 2 > frames,
-        "motor frames {frames}, answered in their tick {answers}"
-    );
+    swarm_tests::assert_realtime_motor_loops_answered(&fleet_json(&out), 3000);
     let cfg = swarm_tests::config("symmetric-elisa3", &sets);
     let geo = cfg.geometry();
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();

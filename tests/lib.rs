@@ -101,3 +101,19 @@ pub fn leftovers(run: &str) -> (Vec<String>, Vec<String>) {
     }
     (procs, files)
 }
+
+/// A realtime run with bodies (`fleet.json`): more than `min_frames` motor frames went out
+/// and most were answered in their own tick (a loaded machine may miss some ticks' waits,
+/// never most of them).
+pub fn assert_realtime_motor_loops_answered(fleet: &serde_json::Value, min_frames: u64) {
+    assert_eq!(fleet["clock"], "realtime", "{fleet}");
+    let rt = &fleet["realtime"];
+    let (frames, answers) = (
+        rt["motor_frames"].as_u64().unwrap_or(0),
+        rt["motor_answers"].as_u64().unwrap_or(0),
+    );
+    assert!(
+        frames > min_frames && answers * 2 > frames,
+        "motor frames {frames}, answered in their tick {answers}"
+    );
+}

@@ -8,6 +8,10 @@
 //!   time / `lab.time_scale`) each released, enabled robot with a fresh pose gets a motor
 //!   round through the agent host (its own motor loop answers wheel speeds), and the
 //!   base-station thread sends the speeds: four robots per 4 ms packet, cycling the roster.
+//!   The lockstep driver asks for τ of ticks (the world paces them); the realtime driver
+//!   ticks the world itself on wall time, one tick per call (`set_self_paced(false)`).
+//! * **Stale poses**: a robot whose pose was stale at the last refresh is off the air
+//!   ([`World::on_air`]): the drivers treat it as silent, unheard and still; counted.
 //!
 //! Safety, all in the base-station thread so it holds whatever the driver does: a robot is
 //! sent a stop when it is not active, its command is older than `lab.command_timeout_s`, its

@@ -432,16 +432,6 @@ fn the_realtime_gateway_drives_the_robots_from_their_motor_loops_on_wall_time() 
     let drove = drove.iter().filter(|d| **d).count();
     assert!(drove >= 10, "only {drove} of 20 robots ever drove");
     let fleet = json(&lab.out().join("fleet.json"));
-    assert_eq!(fleet["clock"], "realtime");
     assert_eq!(fleet["world"], "gateway");
-    let rt = &fleet["realtime"];
-    let (frames, answers) = (
-        rt["motor_frames"].as_u64().unwrap(),
-        rt["motor_answers"].as_u64().unwrap(),
-    );
-    // a loaded machine may miss some ticks' waits, never most of them
-    assert!(
-        frames > 3000 && answers * 2 > frames,
-        "motor frames {frames}, answered in their tick {answers}"
-    );
+    swarm_tests::assert_realtime_motor_loops_answered(&fleet, 3000);
 }
