@@ -435,3 +435,26 @@ fn the_realtime_gateway_drives_the_robots_from_their_motor_loops_on_wall_time() 
     assert_eq!(fleet["world"], "gateway");
     swarm_tests::assert_realtime_motor_loops_answered(&fleet, 3000);
 }
+
+/// With robots the realtime clock runs at the lab's time scale: another `--speed` is refused
+/// before anything starts, naming the key.
+#[test]
+fn the_realtime_gateway_refuses_a_speed_other_than_the_labs_time_scale() {
+    build();
+    let out = std::env::temp_dir().join(format!("swarm-lab-{}-speed", std::process::id()));
+    let st = Command::new(target_debug().join("gateway"))
+        .current_dir(root())
+        .args(["--run", "speedcheck", "--config", "configs/lab-elisa3.toml"])
+        .arg("--out")
+        .arg(&out)
+        .args(["--clock", "realtime", "--speed", "3"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!st.status.success());
+    let err = String::from_utf8_lossy(&st.stderr);
+    assert!(
+        err.contains("`lab.time_scale`") && err.contains("--speed 3"),
+        "{err}"
+    );
+}
