@@ -278,20 +278,37 @@ impl Agent {
     }
 
     /// Phase C for a beacon that heard `foragers` (at most n_buf of them) in phase B and
-    /// `beacons` in phase A. Returns `None` when called on a forager.
+    /// `beacons` in phase A. Returns `None` when called on a forager. The outranking rule
+    /// (3.16) compares the others' sums with this beacon's own exact phase-A sum: right for
+    /// a noiseless radio; with 5.9 noise use [`Agent::beacon_update_heard`].
     pub fn beacon_update(
         &mut self,
         p: &ControllerParams,
         foragers: &[ForagerMsg],
         beacons: &[BeaconMsg],
     ) -> Option<BeaconAction> {
+        self.beacon_update_heard(p, foragers, beacons, None)
+    }
+
+    /// [`Agent::beacon_update`], with `own_on_air` the summed weights of this beacon's
+    /// phase-A broadcast as the others heard it (with the 5.9 noise; the world tells it).
+    /// `None`: its exact sum.
+    pub fn beacon_update_heard(
+        &mut self,
+        p: &ControllerParams,
+        foragers: &[ForagerMsg],
+        beacons: &[BeaconMsg],
+        own_on_air: Option<f64>,
+    ) -> Option<BeaconAction> {
         if !self.state.is_beacon() {
             return None;
         }
-        // 3.16 compares phase-A quantities on both sides: the sum this beacon broadcast
-        // (before this update) with the sums the others broadcast, so of two beacons that
-        // hear each other at most one leaves (the larger stays; equal sums: both stay).
-        let broadcast_sum = self.w[0] + self.w[1];
+        // 3.16 compares phase-A quantities on both sides, as they went on air: the sum this
+        // beacon broadcast (before this update, as the others heard it) with the sums the
+        // others broadcast (as it heard them). Every receiver hears the same perturbed
+        // values of a broadcast, so of two beacons that hear each other at most one leaves
+        // (the larger stays; equal sums: both stay), with or without radio noise.
+        let broadcast_sum = own_on_air.unwrap_or(self.w[0] + self.w[1]);
         let updated = equations::beacon_update(
             &mut self.w,
             &mut self.v,

@@ -134,6 +134,7 @@ fn handle(
         phase::BEACON_UPDATE => Input::BeaconUpdate {
             foragers: &foragers,
             beacons: &beacons,
+            own_on_air: Some(h.own_on_air),
         },
         phase::MOTOR => {
             let (heading, speed) = *command;

@@ -51,6 +51,9 @@ pub enum Input<'a> {
     BeaconUpdate {
         foragers: &'a [ForagerMsg],
         beacons: &'a [BeaconMsg],
+        /// The summed weights of its own phase-A broadcast as the others heard it (3.16
+        /// with 5.9 noise); `None`: its exact sum.
+        own_on_air: Option<f64>,
     },
     /// Real-time clock: everything in the receive buffer since the last step. A forager
     /// first checks its region (a trip), then acts; a beacon updates.
@@ -89,9 +92,11 @@ pub fn step(a: &mut Agent, p: &ControllerParams, input: &Input) -> Output {
     match *input {
         Input::ForagerAct { region, beacons } => out.forager = a.forager_act(p, beacons, region),
         Input::PostMove { compass, region } => out.trip = a.after_move(compass, region),
-        Input::BeaconUpdate { foragers, beacons } => {
-            out.beacon = a.beacon_update(p, foragers, beacons)
-        }
+        Input::BeaconUpdate {
+            foragers,
+            beacons,
+            own_on_air,
+        } => out.beacon = a.beacon_update_heard(p, foragers, beacons, own_on_air),
         Input::Async {
             compass,
             region,

@@ -383,7 +383,7 @@ impl HeardWire {
 /// `WorldTransport::publish_to`; whatever the caller puts there is overwritten.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("swarm/DownlinkHeader/v2")]
+#[type_name("swarm/DownlinkHeader/v3")]
 pub struct DownlinkHeader {
     /// Control step counter k.
     pub run_step: u64,
@@ -393,6 +393,10 @@ pub struct DownlinkHeader {
     pub ir: [f64; 8],
     /// Compass: the agent's heading α (rad).
     pub compass: f64,
+    /// [`phase::BEACON_UPDATE`] only: the summed weights of the beacon's own phase-A
+    /// broadcast as the others heard it (with the 5.9 noise), for the outranking rule 3.16
+    /// (zero in every other frame).
+    pub own_on_air: f64,
     /// Heard beacon broadcasts in the payload (they come first).
     pub n_beacons: u32,
     /// Heard forager broadcasts in the payload (after the beacons).
@@ -706,7 +710,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<HeardWire>(), 56);
         assert_eq!(std::mem::size_of::<BeaconWire>(), 48);
         assert_eq!(std::mem::size_of::<ForagerWire>(), 40);
-        assert_eq!(std::mem::size_of::<DownlinkHeader>(), 104);
+        assert_eq!(std::mem::size_of::<DownlinkHeader>(), 112);
         assert_eq!(std::mem::size_of::<HelloWire>(), 32);
         assert_eq!(std::mem::size_of::<UplinkFrame>(), 168);
     }

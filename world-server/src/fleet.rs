@@ -277,7 +277,8 @@ impl AgentHost for FleetHost {
             self.send(r.id, &h, &[], &[]);
         }
         for r in reqs {
-            let h = Self::header(step, phase::BEACON_UPDATE, r.compass, 0);
+            let mut h = Self::header(step, phase::BEACON_UPDATE, r.compass, 0);
+            h.own_on_air = r.own_on_air;
             self.send(
                 r.id,
                 &h,

@@ -147,10 +147,11 @@ impl AgentHost for InProcessHost {
         let after = |r: &PostMoveReq, a: &mut Agent| Some(a.after_move(r.compass, r.region));
         answer(&mut self.agents, post, |r| r.id, after, post_out);
         let update = |r: &BeaconReq, a: &mut Agent| {
-            a.beacon_update(
+            a.beacon_update_heard(
                 p,
                 &heard_f[r.foragers.0 as usize..r.foragers.1 as usize],
                 &heard_b[r.beacons.0 as usize..r.beacons.1 as usize],
+                Some(r.own_on_air),
             )
         };
         answer(&mut self.agents, reqs, |r| r.id, update, out);

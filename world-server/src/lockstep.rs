@@ -36,13 +36,16 @@ pub struct PostMoveReq {
 }
 
 /// Phase C request to beacon `id`: the forager broadcasts (`foragers[a..b]`) and beacon
-/// broadcasts (`beacons[a..b]`) it heard.
+/// broadcasts (`beacons[a..b]`) it heard, and the summed weights of its own phase-A
+/// broadcast as it went on air (`own_on_air`, with the 5.9 noise: what the others compare
+/// their sums with, so that 3.16 compares like with like).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BeaconReq {
     pub id: u32,
     pub compass: f64,
     pub foragers: (u32, u32),
     pub beacons: (u32, u32),
+    pub own_on_air: f64,
 }
 
 /// A reply; `None` means the agent did not answer in time (silent and still this step).
@@ -412,6 +415,7 @@ impl Lockstep {
                 compass: self.world.compass(id as usize),
                 foragers: self.dropped[slot].1,
                 beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
+                own_on_air: self.beacon_air[slot].weight_sum(),
             });
         }
     }

@@ -387,6 +387,43 @@ fn two_beacons_with_equal_sums_both_stay() {
     assert_eq!(outranking([0.25, 0.25], [0.125, 0.375]), (false, false));
 }
 
+/// One lockstep step of two beacons with equal weights within δ of each other (moving
+/// beacons, 5.9 noise σ_ω = 0.5, run seed `seed`): which of them left (became a forager).
+fn noisy_pair_step(seed: u64) -> (bool, bool) {
+    let cfg = config(&[
+        "swarm.agents=2",
+        "run.duration=1",
+        "swarm.release_per_step=10",
+        "controller.switching=true",
+        "controller.moving_beacons=true",
+        "radio.sigma_w=0.5",
+        &format!("run.seed={seed}"),
+    ]);
+    let agents = vec![beacon_with([0.25, 0.25]), beacon_with([0.25, 0.25])];
+    let snaps = agents.iter().map(Snapshot::of).collect();
+    let pos = vec![Vec2::new(-1.0, 0.0), Vec2::new(-0.9, 0.0)];
+    let world = ParticleWorld::new(cfg.geometry(), pos, vec![0.0; 2]);
+    let mut ls = Lockstep::new(&cfg, Box::new(world), snaps, 0);
+    let mut host = InProcessHost::new(&cfg, agents);
+    ls.step(&mut host);
+    let left = |i: usize| !ls.rs.snaps[i].state.is_beacon();
+    (left(0), left(1))
+}
+
+#[test]
+fn with_radio_noise_of_two_beacons_that_hear_each_other_at_most_one_leaves() {
+    // 3.16 with 5.9 noise: each beacon compares the other's noisy on-air sum with its own
+    // on-air sum (as the others heard it), never with its exact one; with the exact one
+    // both leave whenever each heard the other larger (about a quarter of these seeds)
+    let outcomes: Vec<(bool, bool)> = (1..=40).map(noisy_pair_step).collect();
+    assert!(
+        outcomes.iter().all(|&(a, b)| !(a && b)),
+        "both left: {outcomes:?}"
+    );
+    // and the rule still acts: the one heard smaller leaves in some runs
+    assert!(outcomes.iter().any(|&(a, b)| a != b), "{outcomes:?}");
+}
+
 /// Trips and final snapshots of a short run of 600 agents with the world's parallel
 /// threshold lowered to 32, on `threads` threads.
 fn run_on(threads: usize, parallel_from: usize) -> (Vec<(u32, u64)>, Vec<Snapshot>) {
