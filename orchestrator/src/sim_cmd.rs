@@ -243,6 +243,24 @@ pub fn write_config(dir: &Path, cfg: &Config) -> Result<()> {
         .with_context(|| format!("writing {}", dir.join("config.toml").display()))
 }
 
+/// Where the trace of a run goes: streamed into `dir/name` while the run goes (so memory
+/// does not grow with the trace) when there is an output directory and a trace; `None`
+/// otherwise (the rows, if any, stay in memory).
+fn trace_sink(
+    dir: Option<&Path>,
+    trace_every: u64,
+    name: &str,
+) -> Result<Option<Box<dyn swarm_world::run_state::TraceSink>>> {
+    let Some(dir) = dir.filter(|_| trace_every > 0) else {
+        return Ok(None);
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(name);
+    let w = output::TraceWriter::create(&path)
+        .with_context(|| format!("creating {}", path.display()))?;
+    Ok(Some(Box::new(w)))
+}
+
 pub fn run(args: SimArgs) -> Result<()> {
     let mut cfg = args.common.load_config()?;
     match args.baseline.as_deref() {
@@ -287,11 +305,17 @@ pub fn run(args: SimArgs) -> Result<()> {
         }
         None => None,
     };
+    let out_dir = args.common.out.as_deref();
     let outs: Vec<RunOutput> = if let Some(mut obs) = view {
-        vec![
-            sim::try_run_observed(&seeded(0), trace_every, |_| {}, |ls| obs.after_step(ls))
-                .context("building the world")?,
-        ]
+        let sink = trace_sink(out_dir, trace_every, "trace.csv")?;
+        vec![sim::run_observed_with(
+            &seeded(0),
+            trace_every,
+            sink,
+            |_| {},
+            |ls| obs.after_step(ls),
+        )
+        .context("running the world")?]
     } else if args.runs == 1 {
         let c = seeded(0);
         let steps = c.steps();
@@ -304,7 +328,9 @@ pub fn run(args: SimArgs) -> Result<()> {
             ProgressStyle::with_template("{bar:40} {pos}/{len} steps  eta {eta}")
                 .unwrap_or(ProgressStyle::default_bar()),
         );
-        let o = sim::run(&c, trace_every, |k| bar.set_position(k));
+        let sink = trace_sink(out_dir, trace_every, "trace.csv")?;
+        let o = sim::run_with(&c, trace_every, sink, |k| bar.set_position(k))
+            .context("running the world")?;
         bar.finish_and_clear();
         vec![o]
     } else {
@@ -317,23 +343,27 @@ pub fn run(args: SimArgs) -> Result<()> {
             ProgressStyle::with_template("{bar:40} {pos}/{len} runs  eta {eta}")
                 .unwrap_or(ProgressStyle::default_bar()),
         );
-        let outs = pool.install(|| {
+        let outs: Result<Vec<RunOutput>> = pool.install(|| {
             (0..args.runs as u64)
                 .into_par_iter()
                 .map(|i| {
-                    let mut o = sim::run(&seeded(i), trace_every, |_| {});
+                    let c = seeded(i);
+                    let name = format!("trace-{}.csv", c.run.seed);
+                    let sink = trace_sink(out_dir, trace_every, &name)?;
+                    let mut o = sim::run_with(&c, trace_every, sink, |_| {})
+                        .with_context(|| format!("run with seed {}", c.run.seed))?;
                     if !keep_files {
                         // only the summaries are printed: do not hold every run's rows
                         o.trips = Vec::new();
                         o.trace = Vec::new();
                     }
                     bar.inc(1);
-                    o
+                    Ok(o)
                 })
                 .collect()
         });
         bar.finish_and_clear();
-        outs
+        outs?
     };
     if let Some(dir) = &args.common.out {
         write_outputs(dir, &outs, &seeded(0))?;

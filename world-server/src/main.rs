@@ -184,6 +184,15 @@ fn run(args: Args) -> Result<()> {
     let (world, agents) = sim::build_start(&cfg).context("building the world")?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
+    if args.trace_every > 0 {
+        // trace.csv is written while the run goes: memory does not grow with the trace
+        let path = args.out.join("trace.csv");
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        let w = output::TraceWriter::create(&path)
+            .with_context(|| format!("creating {}", path.display()))?;
+        ls.rs.stream_trace(Box::new(w));
+    }
     // [view hook] frames for orchestrator run --view
     let mut view = match &args.view_socket {
         Some(p) => Some(
@@ -226,6 +235,8 @@ fn run(args: Args) -> Result<()> {
     let wall = rt_stats
         .map(|s| s.wall_s)
         .unwrap_or_else(|| t0.elapsed().as_secs_f64());
+    // reported after the fleet is shut down
+    let trace_done = ls.rs.finish_trace();
     let mut summary = sim::summarise(&cfg, &ls);
     summary.counters.rejected_messages += host.counters.rejected_messages;
     summary.timing = sim::Timing {
@@ -268,6 +279,7 @@ fn run(args: Args) -> Result<()> {
     if !clean {
         tracing::warn!("some of the run's iceoryx2 files could not be removed");
     }
+    trace_done.with_context(|| format!("writing {}", args.out.join("trace.csv").display()))?;
     if interrupted {
         bail!("interrupted at step {}", ls.rs.step);
     }

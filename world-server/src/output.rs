@@ -35,31 +35,46 @@ pub fn trace_csv(rows: &[TraceRow]) -> String {
 }
 
 /// Streams trace rows into a `trace.csv` as they are recorded (a [`TraceSink`] for
-/// [`crate::sim::run_with`]): memory stays bounded whatever the duration. The file is the
-/// same as [`trace_csv`] of all rows.
+/// [`crate::sim::run_with`] and the world-server): memory stays bounded whatever the
+/// duration. The file is the same as [`trace_csv`] of all rows. The first write error is
+/// kept and returned by [`TraceSink::finish`] (later rows are not written).
 pub struct TraceWriter {
     out: io::BufWriter<std::fs::File>,
     buf: String,
+    error: Option<io::Error>,
 }
 
 impl TraceWriter {
+    /// Create (truncate) `path` and write the header line.
     pub fn create(path: &Path) -> io::Result<TraceWriter> {
         let mut out = io::BufWriter::new(std::fs::File::create(path)?);
         io::Write::write_all(&mut out, TRACE_HEADER.as_bytes())?;
         Ok(TraceWriter {
             out,
             buf: String::new(),
+            error: None,
         })
     }
 }
 
 impl TraceSink for TraceWriter {
     fn rows(&mut self, rows: &[TraceRow]) {
+        if self.error.is_some() {
+            return;
+        }
         self.buf.clear();
         trace_rows(&mut self.buf, rows);
         if let Err(e) = io::Write::write_all(&mut self.out, self.buf.as_bytes()) {
             tracing::error!(error = %e, "writing trace rows failed");
+            self.error = Some(e);
         }
+    }
+
+    fn finish(&mut self) -> io::Result<()> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        io::Write::flush(&mut self.out)
     }
 }
 
@@ -180,5 +195,35 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         let _ = std::fs::remove_file(&path);
         assert_eq!(text, trace_csv(&kept.trace));
+    }
+
+    #[test]
+    fn a_streamed_trace_is_on_disk_while_the_run_goes() {
+        // 20 agents, a snapshot every step: ~2 kB per step, far more than the writer's
+        // buffer by the middle of the run
+        let cfg = crate::config::Config::load(
+            &crate::config::workspace_configs_dir().join("symmetric.toml"),
+            &["swarm.agents=20".into(), "run.duration=40".into()],
+        )
+        .unwrap();
+        let kept = crate::sim::run(&cfg, 1, |_| {});
+        let full = trace_csv(&kept.trace);
+        let path = std::env::temp_dir().join(format!("trace-live-{}.csv", std::process::id()));
+        let w = TraceWriter::create(&path).unwrap();
+        let mut mid = 0;
+        crate::sim::run_with(&cfg, 1, Some(Box::new(w)), |k| {
+            if k == 20 {
+                mid = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+            }
+        })
+        .unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        assert_eq!(text, full);
+        assert!(
+            mid as usize > full.len() / 4 && (mid as usize) < full.len(),
+            "{mid} of {} bytes on disk at half time",
+            full.len()
+        );
     }
 }

@@ -66,6 +66,10 @@ pub struct TraceRow {
 /// Where trace rows go: kept in memory, or streamed (see [`crate::output::TraceWriter`]).
 pub trait TraceSink: Send {
     fn rows(&mut self, rows: &[TraceRow]);
+    /// The end of the run: write out what is buffered; the first error of the run, if any.
+    fn finish(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
 }
 
 /// Counters of one run; each means one thing.
@@ -192,6 +196,14 @@ impl RunState {
     /// Stream trace rows into `sink` instead of keeping them in memory.
     pub fn stream_trace(&mut self, sink: Box<dyn TraceSink>) {
         self.sink = Some(sink);
+    }
+
+    /// Finish the streamed trace (if any): flush it and report the first write error.
+    pub fn finish_trace(&mut self) -> std::io::Result<()> {
+        match self.sink.take() {
+            Some(mut sink) => sink.finish(),
+            None => Ok(()),
+        }
     }
 
     pub fn len(&self) -> usize {

@@ -117,7 +117,16 @@ pub fn try_run(
     trace_every: u64,
     progress: impl FnMut(u64),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_observed(cfg, trace_every, None, progress, |_| {})
+    run_observed(cfg, trace_every, None, progress, |_| {}).map(|(out, _)| out)
+}
+
+/// Why a run with a streamed trace failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    World(#[from] crate::elisa3::Elisa3Error),
+    #[error("writing the trace: {0}")]
+    Trace(#[from] std::io::Error),
 }
 
 /// [`try_run`], streaming the trace into `sink` (when given) instead of keeping it in
@@ -127,8 +136,8 @@ pub fn run_with(
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
     progress: impl FnMut(u64),
-) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_observed(cfg, trace_every, sink, progress, |_| {})
+) -> Result<RunOutput, RunError> {
+    run_observed_with(cfg, trace_every, sink, progress, |_| {})
 }
 
 /// [`try_run`] with `observe(&driver)` called after every step (the live view's hook: it may
@@ -139,16 +148,30 @@ pub fn try_run_observed(
     progress: impl FnMut(u64),
     observe: impl FnMut(&Lockstep),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_observed(cfg, trace_every, None, progress, observe)
+    run_observed(cfg, trace_every, None, progress, observe).map(|(out, _)| out)
 }
 
+/// [`try_run_observed`] streaming the trace into `sink` as [`run_with`] does.
+pub fn run_observed_with(
+    cfg: &Config,
+    trace_every: u64,
+    sink: Option<Box<dyn TraceSink>>,
+    progress: impl FnMut(u64),
+    observe: impl FnMut(&Lockstep),
+) -> Result<RunOutput, RunError> {
+    let (out, trace) = run_observed(cfg, trace_every, sink, progress, observe)?;
+    trace?;
+    Ok(out)
+}
+
+/// A run, and how finishing its streamed trace went (always `Ok` without a sink).
 fn run_observed(
     cfg: &Config,
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
     mut progress: impl FnMut(u64),
     mut observe: impl FnMut(&Lockstep),
-) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
+) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start(cfg)?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
@@ -162,17 +185,19 @@ fn run_observed(
         progress(ls.rs.step);
         observe(&ls);
     }
+    let trace = ls.rs.finish_trace();
     let mut summary = summarise(cfg, &ls);
     let wall = t0.elapsed().as_secs_f64();
     summary.timing = Timing {
         wall_time_s: wall,
         agent_steps_per_s: (cfg.swarm.agents as f64 * ls.rs.steps as f64) / wall.max(1e-12),
     };
-    Ok(RunOutput {
+    let out = RunOutput {
         summary,
         trips: std::mem::take(&mut ls.rs.trips),
         trace: std::mem::take(&mut ls.rs.trace),
-    })
+    };
+    Ok((out, trace))
 }
 
 /// The metrics of a finished run (SPEC section 7).
