@@ -507,6 +507,38 @@ fn realtime_fleet_runs_barrier_free_at_the_requested_speed() {
 }
 
 #[test]
+fn a_scheduled_crash_with_respawn_in_realtime_kills_the_agent_and_its_fresh_process_acts() {
+    // agent 3 crashes at 10 s (a real SIGKILL) and is respawned 5 s later; 40 s at 20× real
+    // time (2 s of wall time): the fresh process (generation 1) holds the slot at the end
+    // and has sent its uplinks for the steps after the respawn (~25 at 1 per τ)
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = config_with(
+        "rt-crash",
+        "[[failures.crash]]\nat = 10.0\nagents = [3]\nrespawn_after = 5.0\n",
+    );
+    let out = tmp("rt-crash");
+    let st = orchestrator()
+        .args(["run", cfg.to_str().unwrap()])
+        .args(["--agents", "10", "--clock", "realtime", "--speed", "20"])
+        .args(["--duration", "40", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let c = summary_counters(&out);
+    assert_eq!(c["respawned_agents"], 1, "{c}");
+    assert!(c["dead_agents"].as_u64().unwrap() >= 1, "{c}");
+    let slot = &fleet_json(&out)["slots"][3];
+    assert_eq!(slot["generation"], 1, "{slot}");
+    assert!(slot["uplinks"].as_u64().unwrap() > 5, "{slot}");
+    assert_clean(&out);
+}
+
+#[test]
 fn realtime_is_refused_for_the_elisa3_world() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let st = orchestrator()
@@ -568,7 +600,12 @@ fn scheduled_crashes_and_respawns_give_the_same_run_in_sim_and_fleet() {
 }
 
 #[test]
-fn a_stalled_agent_is_taken_back_in_lockstep_when_it_answers_again() {
+fn an_agent_sigstopped_for_10_s_in_lockstep_is_back_after_sigcont() {
+    // the case, with the default deadline (2 s): after 3 missed deadlines (6 s) the
+    // stopped agent counts dead and is no longer waited for; 10 s after SIGSTOP, SIGCONT: it
+    // answers again and the world takes it back (memory kept). The run is far longer than
+    // the test: it is stopped by SIGINT once the agent had 2 s to come back (the world
+    // still writes its summary).
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let (mut child, out) = spawn_run(
         "stall",
@@ -577,9 +614,7 @@ fn a_stalled_agent_is_taken_back_in_lockstep_when_it_answers_again() {
             "--agents",
             "10",
             "--duration",
-            "100000",
-            "--deadline-ms",
-            "200",
+            "1000000",
         ],
     );
     let agents = wait_for_agents(&out, 10, Duration::from_secs(30));
@@ -588,17 +623,23 @@ fn a_stalled_agent_is_taken_back_in_lockstep_when_it_answers_again() {
     unsafe {
         libc::kill(a, libc::SIGSTOP);
     }
-    std::thread::sleep(Duration::from_secs(3));
+    std::thread::sleep(Duration::from_secs(10));
     unsafe {
         libc::kill(a, libc::SIGCONT);
     }
+    std::thread::sleep(Duration::from_secs(2));
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
     let st = child.wait().unwrap();
-    assert!(st.success());
+    assert!(!st.success(), "interrupted");
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let c = &v[0]["counters"];
     assert_eq!(c["dead_agents"], 1, "{c}");
     assert_eq!(c["revived_agents"], 1, "{c}");
+    // the misses before it counted dead (3), at most one more at the moment it came back:
+    // back means answering again, not stalled once more
     assert!(c["missed_deadlines"].as_u64().unwrap() <= 4, "{c}");
     assert_clean(&out);
 }
