@@ -129,6 +129,9 @@ fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
                 "radio.n_buf=3",
                 "--set",
                 "radio.sigma_v=0.2",
+                // 3.16 with noise: each beacon's own on-air sum travels in its frame
+                "--set",
+                "radio.sigma_w=0.2",
             ],
         ),
     ] {
