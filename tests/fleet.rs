@@ -641,9 +641,10 @@ fn an_agent_sigstopped_for_10_s_in_lockstep_is_back_after_sigcont() {
     let c = &v[0]["counters"];
     assert_eq!(c["dead_agents"], 1, "{c}");
     assert_eq!(c["revived_agents"], 1, "{c}");
-    // the misses before it counted dead (3), at most one more at the moment it came back:
-    // back means answering again, not stalled once more
-    assert!(c["missed_deadlines"].as_u64().unwrap() <= 4, "{c}");
+    // taken back and not stalled again; the misses: 3 before it counted dead, at most one
+    // as it came back, and at most one per agent at the interruption (the agents get
+    // SIGTERM as the world does)
+    assert!(c["missed_deadlines"].as_u64().unwrap() <= 3 + 1 + 10, "{c}");
     assert_clean(&out);
 }
 
