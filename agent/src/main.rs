@@ -148,6 +148,7 @@ fn handle(
         phase::BEACON_UPDATE => Input::BeaconUpdate {
             foragers: &foragers,
             beacons: &beacons,
+            own_on_air: Some(h.own_on_air),
         },
         phase::MOTOR => return motor_uplink(agent, robot, *command, h),
         _ => return uplink(h.run_step, h.phase, agent, &Output::default()),
