@@ -116,3 +116,48 @@ fn listening_buffer_limits_and_counts() {
     );
     assert!(o.summary.counters.buffer_dropped > 0);
 }
+
+/// Event-triggered updates (issue 13): on the same seeds, foragers with θ = 0.5 send fewer
+/// messages in every run (at least 20 % fewer in total), beacons receive fewer, and the swarm
+/// keeps foraging: over the 8 seeds, at least 60 % of the trips of the swarm without the
+/// option and a median forager delay at most twice its median. (The swarm is chaotic: one
+/// seed's trips differ by ±50 % between the two; the engine study in EXPERIMENTS.md gives the
+/// spread.)
+#[test]
+fn event_triggered_updates_send_fewer_messages_and_the_swarm_still_forages() {
+    let (mut sent, mut trips, mut delay) = ([0u64; 2], [0u64; 2], [Vec::new(), Vec::new()]);
+    for s in 1..=8u64 {
+        let mut per = [0u64; 2];
+        for (k, th) in ["0", "0.5"].iter().enumerate() {
+            let cfg = config(
+                "symmetric",
+                &[
+                    &format!("run.seed={s}"),
+                    &format!("controller.event_threshold={th}"),
+                ],
+            );
+            let o = sim::run(&cfg, 0, |_| {});
+            let m = o.summary.messages;
+            assert!(m.forager_delivered > 0 && m.beacon_sent > 0, "{m:?}");
+            per[k] = m.forager_sent;
+            sent[k] += m.forager_sent;
+            trips[k] += o.summary.trips_in_window;
+            delay[k].push(o.summary.nav_delay_foragers_s.unwrap_or(f64::INFINITY));
+        }
+        assert!(
+            per[1] < per[0],
+            "seed {s}: {} messages with, {} without",
+            per[1],
+            per[0]
+        );
+    }
+    assert!(sent[1] * 5 <= sent[0] * 4, "messages {sent:?}");
+    assert!(trips[1] * 10 >= trips[0] * 6, "trips {trips:?}");
+    let med = |v: &Vec<f64>| {
+        let mut v = v.clone();
+        v.sort_by(f64::total_cmp);
+        (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0
+    };
+    let (off, on) = (med(&delay[0]), med(&delay[1]));
+    assert!(on <= 2.0 * off, "median delay {on} s with, {off} s without");
+}

@@ -131,6 +131,20 @@ fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
                 "radio.sigma_v=0.2",
             ],
         ),
+        (
+            "event",
+            vec![
+                "configs/symmetric.toml",
+                "--agents",
+                "20",
+                "--duration",
+                "60",
+                "--trace-every",
+                "5",
+                "--set",
+                "controller.event_threshold=0.5",
+            ],
+        ),
     ] {
         let (sim, run) = sim_and_run(name, &args);
         same(&sim.1, &run.1, &format!("{name}: trips"));

@@ -23,9 +23,10 @@ use std::f64::consts::PI;
 pub enum ForagerAction {
     /// It heard no beacon: it became a beacon on the spot (zeroed memory) and does not move.
     BecameBeacon,
-    /// It broadcasts `broadcast` and moves with `velocity` for τ.
+    /// It broadcasts `broadcast` (`None`: it stays silent, event-triggered updates) and
+    /// moves with `velocity` for τ.
     Move {
-        broadcast: ForagerMsg,
+        broadcast: Option<ForagerMsg>,
         velocity: Vec2,
     },
 }
@@ -54,6 +55,20 @@ pub fn initial_state(id: u64, p: &ControllerParams) -> State {
     } else {
         State::Forager(Foraging::F1)
     }
+}
+
+/// Event-triggered updates: whether forager message `m` goes on air, given the beacons it
+/// heard: when the mean [`equations::novelty`] over them exceeds θ. Always with the
+/// extension off, and always inside S or T.
+fn worth_sending(p: &ControllerParams, m: &ForagerMsg, beacons: &[BeaconMsg]) -> bool {
+    if p.event_threshold <= 0.0 || m.in_region || beacons.is_empty() {
+        return true;
+    }
+    let total: f64 = beacons
+        .iter()
+        .map(|b| equations::novelty(m, b, p.double_update, p.eta_w))
+        .sum();
+    total > p.event_threshold * beacons.len() as f64
 }
 
 /// Wrap an angle to (−π, π].
@@ -211,12 +226,13 @@ impl Agent {
             VelocitySource::Commanded => self.dir * p.v0,
             VelocitySource::Compass => Vec2::new(self.heading.cos(), self.heading.sin()) * p.v0,
         };
-        let broadcast = ForagerMsg {
+        let msg = ForagerMsg {
             state: s,
             delta,
             v: arrived_with,
             in_region: region.any(),
         };
+        let broadcast = worth_sending(p, &msg, beacons).then_some(msg);
         let reversed = std::mem::take(&mut self.just_reversed);
         if reversed && p.reversal == Reversal::NextMove {
             return Some(ForagerAction::Move {
@@ -399,10 +415,56 @@ mod tests {
             panic!("expected a move")
         };
         assert!((velocity - Vec2::new(0.0, 0.25)).norm() < 1e-12);
+        let broadcast = broadcast.expect("the extension is off: it always broadcasts");
         // it broadcasts the velocity it arrived with (heading 0) and Δ^{F1} = 0 + 0.8·0
         assert!((broadcast.v - Vec2::new(0.25, 0.0)).norm() < 1e-12);
         assert_eq!(broadcast.delta, [0.0, 0.0]);
         assert_eq!(broadcast.state, Foraging::F1);
+    }
+
+    /// What an F1 forager arriving with heading 0 sends after hearing two beacons whose F1
+    /// memory holds its report (Δ^{F1} = 0.8·0.5 = 0.4, −v_f along −x), the second with its
+    /// weight shifted by `off` (≤ 0.1, so Δ stays 0.4): novelties 0.2 (0.5 vs 0.4) and
+    /// |off| / max(0.4, 0.4 + off).
+    fn event_run(threshold: f64, off: f64, region: Region) -> Option<ForagerMsg> {
+        let p = ControllerParams {
+            epsilon: 0.0,
+            event_threshold: threshold,
+            ..Default::default()
+        };
+        let b = BeaconMsg {
+            w: [0.5, 0.5],
+            v: [Vec2::new(-0.1, 0.0), Vec2::new(0.0, 1.0)],
+        };
+        let stored = BeaconMsg {
+            w: [0.4 + off, 0.5],
+            ..b
+        };
+        match f1(1).forager_act(&p, &[b, stored], region) {
+            Some(ForagerAction::Move { broadcast, .. }) => broadcast,
+            other => panic!("expected a move, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn event_triggered_forager_is_silent_when_the_beacons_already_store_its_report() {
+        // mean novelty (0.2 + 0) / 2 = 0.1: news at θ = 0.05, not at θ = 0.15
+        assert!(event_run(0.05, 0.0, NOWHERE).is_some());
+        assert!(event_run(0.15, 0.0, NOWHERE).is_none());
+        // a second beacon storing 0.1 (novelty 0.75): mean 0.475 is news at θ = 0.3
+        assert!(event_run(0.3, -0.3, NOWHERE).is_some());
+        // the extension off: always on air
+        assert!(event_run(0.0, 0.0, NOWHERE).is_some());
+    }
+
+    #[test]
+    fn event_triggered_forager_always_broadcasts_inside_a_region() {
+        let in_nest = Region {
+            in_nest: true,
+            in_food: false,
+        };
+        assert!(event_run(10.0, 0.0, in_nest).is_some());
+        assert!(event_run(10.0, 0.0, NOWHERE).is_none());
     }
 
     #[test]

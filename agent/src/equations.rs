@@ -62,6 +62,47 @@ where
     x * (1.0 - rho) + mean * rho
 }
 
+/// What forager message `f` contributes to the guiding velocity of `field` (3.9; with
+/// double updating 3.18, ruling R8), or `None` when it does not update that field.
+#[inline]
+pub fn contribution(f: &ForagerMsg, field: Foraging, double: DoubleUpdate) -> Option<Vec2> {
+    match double {
+        DoubleUpdate::Off if f.state != field => None,
+        DoubleUpdate::Off | DoubleUpdate::Thesis => Some(-f.v),
+        DoubleUpdate::Mirrored if f.state == field => Some(-f.v),
+        DoubleUpdate::Mirrored => Some(f.v),
+    }
+}
+
+/// Event-triggered updates (thesis 6.3, issue 13; not a thesis equation): how much forager
+/// message `f` would tell a beacon that stores `b`, in [0, 1]. For each field `f` updates
+/// (see [`contribution`]): the weight's relative difference |Δ − ω| / max(|Δ|, |ω|) (0 when
+/// both are below `floor`) and half the distance between the unit directions of the velocity
+/// contribution and of the stored guiding velocity (1 when either is zero); the largest.
+pub fn novelty(f: &ForagerMsg, b: &BeaconMsg, double: DoubleUpdate, floor: f64) -> f64 {
+    let unit = |v: Vec2| {
+        let n = v.norm();
+        (n > 0.0 && n.is_finite()).then(|| v / n)
+    };
+    let mut most = 0.0_f64;
+    for field in [Foraging::F1, Foraging::F2] {
+        let i = field.idx();
+        let Some(dv) = contribution(f, field, double) else {
+            continue;
+        };
+        let scale = f.delta[i].abs().max(b.w[i].abs());
+        if scale > floor {
+            most = most.max(((f.delta[i] - b.w[i]).abs() / scale).min(1.0));
+        }
+        let turn = match (unit(dv), unit(b.v[i])) {
+            (Some(a), Some(c)) => (a - c).norm() * 0.5,
+            _ => 1.0,
+        };
+        most = most.max(turn);
+    }
+    most
+}
+
 /// The beacon memory update (3.8, 3.9; with double updating 3.17, 3.18, ruling R8). Each
 /// field is updated only when at least one forager contributed to it (R5); returns which
 /// fields were updated.
@@ -80,13 +121,7 @@ pub fn beacon_update(
         let mut sum_delta = 0.0;
         let mut sum_v = Vec2::zeros();
         for f in foragers {
-            let contribution = match double {
-                DoubleUpdate::Off if f.state != field => None,
-                DoubleUpdate::Off | DoubleUpdate::Thesis => Some(-f.v),
-                DoubleUpdate::Mirrored if f.state == field => Some(-f.v),
-                DoubleUpdate::Mirrored => Some(f.v),
-            };
-            if let Some(dv) = contribution {
+            if let Some(dv) = contribution(f, field, double) {
                 n += 1;
                 sum_delta += f.delta[i];
                 sum_v += dv;

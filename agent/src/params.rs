@@ -114,6 +114,14 @@ pub struct ControllerParams {
     /// hear them next step — the effect of the author's code, which turns foragers into
     /// beacons one at a time.
     pub beacon_probability: f64,
+    /// Extension "event-triggered updates" (thesis 6.3, issue 13; 0 = off, the thesis): a
+    /// forager outside S and T broadcasts only when what it would report differs enough from
+    /// what the beacons it heard this step store: when their mean novelty (in [0, 1], see
+    /// `equations::novelty`: relative weight difference, or half the distance between the
+    /// unit directions of its velocity contribution and the stored guiding velocity) exceeds
+    /// this threshold. Inside S or T it always broadcasts (its in-region flag is news no
+    /// beacon stores). Values ≥ 1 silence every forager outside S and T.
+    pub event_threshold: f64,
 }
 
 impl Default for ControllerParams {
@@ -140,6 +148,7 @@ impl Default for ControllerParams {
             reversal: Reversal::Heading,
             stall_steps: 0,
             beacon_probability: 1.0,
+            event_threshold: 0.0,
         }
     }
 }
@@ -198,6 +207,12 @@ impl ControllerParams {
             "g_zero",
             nonneg(self.g_zero),
             "must be >= 0 and finite",
+        );
+        check(
+            &mut e,
+            "event_threshold",
+            nonneg(self.event_threshold),
+            "must be >= 0 and finite (0 = every forager always broadcasts)",
         );
         check(
             &mut e,

@@ -112,8 +112,10 @@ pub fn encode_output(up: &mut UplinkFrame, out: &Output) {
         }) => {
             up.kind = kind::FORAGER_MOVED;
             up.velocity = vec_to_wire(velocity);
-            up.forager = forager_to_wire(&broadcast);
-            up.flags |= flags::FORAGER_BROADCAST;
+            if let Some(m) = broadcast {
+                up.forager = forager_to_wire(&m);
+                up.flags |= flags::FORAGER_BROADCAST;
+            }
         }
         None => {}
     }
@@ -162,12 +164,16 @@ pub fn decode_snapshot(up: &UplinkFrame) -> Option<Snapshot> {
 pub fn decode_forager_action(up: &UplinkFrame) -> Option<ForagerAction> {
     match up.kind {
         kind::BECAME_BEACON => Some(ForagerAction::BecameBeacon),
-        kind::FORAGER_MOVED => {
-            forager_from_wire(&up.forager).map(|broadcast| ForagerAction::Move {
-                broadcast,
+        kind::FORAGER_MOVED if up.flags & flags::FORAGER_BROADCAST == 0 => {
+            Some(ForagerAction::Move {
+                broadcast: None,
                 velocity: vec_from_wire(up.velocity),
             })
         }
+        kind::FORAGER_MOVED => forager_from_wire(&up.forager).map(|m| ForagerAction::Move {
+            broadcast: Some(m),
+            velocity: vec_from_wire(up.velocity),
+        }),
         _ => None,
     }
 }

@@ -10,12 +10,16 @@
 //!   [`social_entropy`] (S, exact via the minimum spanning tree), [`mst_edge_lengths`],
 //!   [`max_random_entropy`] (S_max) and [`normalised_entropy`] (S / S_max).
 //!
+//! * Cover time of a random walk on a grid polygon against Theorem 1 (thesis chapter 4):
+//!   [`cover`].
+//!
 //! Points are `[f64; 2]` positions in metres. Non-finite input never panics; see each
 //! function for what it returns.
 
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod cover;
 mod delay;
 mod entropy;
 

@@ -3,8 +3,10 @@
 //! * `orchestrator sim CONFIG` — the in-process engine (one or many seeds).
 //! * `orchestrator run CONFIG` — the process fleet over iceoryx2.
 //! * `orchestrator sweep STUDY`, `report DIR`, `render RUN` — the experiments (EXPERIMENTS.md).
+//! * `orchestrator cover` — cover time on grid polygons against Theorem 1 (chapter 4).
 
 mod control;
+mod cover_cmd;
 mod plot;
 mod render;
 mod report;
@@ -48,6 +50,9 @@ enum Cmd {
     Report(report::ReportArgs),
     /// Draw a run's trace (trace.csv + config.toml) as a PNG snapshot and/or a GIF.
     Render(render::RenderArgs),
+    /// Cover time of the exploring walk on grid polygons against the thesis's Theorem 1
+    /// (chapter 4): CSV, table and figures.
+    Cover(cover_cmd::CoverArgs),
     /// Replay a finished run's trace (trace.csv + config.toml) in the browser.
     View(view::replay::ReplayArgs),
 }
@@ -67,6 +72,7 @@ fn main() -> std::process::ExitCode {
         Cmd::Report(a) => report::run(a),
         Cmd::Render(a) => render::run(a),
         Cmd::View(a) => view::replay::run(a),
+        Cmd::Cover(a) => cover_cmd::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

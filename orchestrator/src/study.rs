@@ -229,6 +229,14 @@ pub const METRICS: &[(&str, &str, bool)] = &[
         "normalised forager entropy at the end",
         false,
     ),
+    ("messages_sent", "radio messages sent", true),
+    ("messages_delivered", "radio messages delivered", true),
+    ("forager_messages_sent", "forager messages sent", true),
+    (
+        "forager_messages_delivered",
+        "forager messages delivered",
+        true,
+    ),
 ];
 
 /// Figure label and log-scale flag of a metric column.

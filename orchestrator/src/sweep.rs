@@ -79,6 +79,10 @@ const METRIC_COLS: &[&str] = &[
     "entropy_raw_final",
     "lower_bound_m",
     "lower_bound_s",
+    "messages_sent",
+    "messages_delivered",
+    "forager_messages_sent",
+    "forager_messages_delivered",
 ];
 /// The columns after the d_min columns.
 const TAIL_COLS: &[&str] = &[
@@ -155,6 +159,13 @@ fn metric_fields(
     put("entropy_raw_final", opt(s.entropy_raw_final));
     put("lower_bound_m", opt(s.lower_bound_m));
     put("lower_bound_s", opt(s.lower_bound_s));
+    put("messages_sent", s.messages.sent().to_string());
+    put("messages_delivered", s.messages.delivered().to_string());
+    put("forager_messages_sent", s.messages.forager_sent.to_string());
+    put(
+        "forager_messages_delivered",
+        s.messages.forager_delivered.to_string(),
+    );
     for d in &s.dmin {
         put(&format!("dmin_{}_{}_s", d.n, d.m), opt(d.value_s));
     }

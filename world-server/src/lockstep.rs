@@ -12,7 +12,7 @@ use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Region, Trip, Vec2};
 
 pub use crate::run_state::{
-    release_step, Counters, HostEvent, Liveness, RunState, TraceRow, TripRecord,
+    release_step, Counters, HostEvent, Liveness, MessageCounts, RunState, TraceRow, TripRecord,
 };
 /// What the world knows of an agent's controller: what the agent last reported.
 pub use swarm_agent::step::Snapshot as AgentSnapshot;
@@ -270,6 +270,7 @@ impl Lockstep {
             }
         }
         self.rs.count_foragers();
+        self.rs.messages.beacon_sent += self.beacon_air.len() as u64;
         let half = self.world.geometry().half;
         self.bgrid.build(half, self.radio.range, &self.beacon_pos);
     }
@@ -311,6 +312,7 @@ impl Lockstep {
                         heard,
                     }),
             );
+        self.rs.messages.beacon_delivered += self.heard_b.len() as u64;
         self.frep.clear();
         host.forager_round(self.rs.step, &self.freq, &self.heard_b, &mut self.frep);
     }
@@ -329,9 +331,11 @@ impl Lockstep {
                 velocity,
             }) = self.rs.take_reply(i, rep.out, rep.snap)
             {
-                self.forager_pos.push(self.world.position(i));
-                self.forager_air
-                    .push(self.radio.on_air_forager(seed, k, req.id, broadcast));
+                if let Some(m) = broadcast {
+                    self.forager_pos.push(self.world.position(i));
+                    self.forager_air
+                        .push(self.radio.on_air_forager(seed, k, req.id, m));
+                }
                 self.moves.push((req.id, velocity));
             }
         }
@@ -386,7 +390,11 @@ impl Lockstep {
                 &mut self.heard_f,
             );
         }
-        self.rs.counters.buffer_dropped += self.dropped.iter().map(|d| d.0).sum::<u64>();
+        let dropped = self.dropped.iter().map(|d| d.0).sum::<u64>();
+        self.rs.counters.buffer_dropped += dropped;
+        let m = &mut self.rs.messages;
+        m.forager_sent += self.forager_air.len() as u64;
+        m.forager_delivered += self.heard_f.len() as u64 + dropped;
         self.heard_bb.clear();
         self.beacon_ranges.clear();
         if self.rs.params.moving_beacons {
@@ -404,6 +412,7 @@ impl Lockstep {
                 &mut self.beacon_ranges,
                 &mut self.heard_bb,
             );
+            self.rs.messages.beacon_delivered += self.heard_bb.len() as u64;
         }
         self.breq.clear();
         for (slot, &id) in self.beacon_ids.iter().enumerate() {

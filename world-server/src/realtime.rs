@@ -275,12 +275,16 @@ impl Realtime<'_> {
         self.grid.build(half, range, &self.recv_pos);
         self.st.broadcasts += (self.on_air_b.len() + self.on_air_f.len()) as u64;
         let (grid, receivers) = (&self.grid, &self.receivers);
+        let msgs = &mut self.ls.rs.messages;
+        msgs.beacon_sent += self.on_air_b.len() as u64;
+        msgs.forager_sent += self.on_air_f.len() as u64;
         for &(s, p, m) in &self.on_air_b {
             let w = beacon_to_wire(&m);
             grid.for_each_within(p, range, |slot| {
                 let r = receivers[slot as usize];
                 if r != s {
                     self.bw[r as usize].push(w);
+                    msgs.beacon_delivered += 1;
                 }
             });
         }
@@ -289,6 +293,7 @@ impl Realtime<'_> {
                 let r = receivers[slot as usize];
                 if r != s {
                     self.fw[r as usize].push(m);
+                    msgs.forager_delivered += 1;
                 }
             });
         }

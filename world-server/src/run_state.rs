@@ -91,6 +91,29 @@ pub struct Counters {
     pub downlink_overflow: u64,
 }
 
+/// Radio messages of one run (issue 13, event-triggered updates): broadcasts sent, and
+/// deliveries (one per sender–receiver pair within δ, counted before a listening buffer
+/// drops any). Beacons send in phase A (heard by foragers, and by beacons with moving
+/// beacons), foragers in phase B (heard by beacons).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct MessageCounts {
+    pub beacon_sent: u64,
+    pub beacon_delivered: u64,
+    pub forager_sent: u64,
+    pub forager_delivered: u64,
+}
+
+impl MessageCounts {
+    /// All broadcasts sent.
+    pub fn sent(&self) -> u64 {
+        self.beacon_sent + self.forager_sent
+    }
+    /// All deliveries.
+    pub fn delivered(&self) -> u64 {
+        self.beacon_delivered + self.forager_delivered
+    }
+}
+
 /// The step at which agent `id` is released.
 pub fn release_step(id: usize, per_step: u32) -> u64 {
     if id == 0 {
@@ -137,6 +160,8 @@ pub struct RunState {
     /// |F(k)|: alive foragers at the start of each step.
     pub foragers_per_step: Vec<u32>,
     pub counters: Counters,
+    /// Radio messages sent and delivered.
+    pub messages: MessageCounts,
     trace_every: u64,
     /// Trace rows kept in memory (when no [`TraceSink`] streams them).
     pub trace: Vec<TraceRow>,
@@ -182,6 +207,7 @@ impl RunState {
             trips: Vec::new(),
             foragers_per_step: Vec::new(),
             counters: Counters::default(),
+            messages: MessageCounts::default(),
             trace_every,
             trace: Vec::new(),
             sink: None,

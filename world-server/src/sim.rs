@@ -2,7 +2,9 @@
 
 use crate::config::{Config, WorldModel};
 use crate::host::InProcessHost;
-use crate::lockstep::{initial_poses, AgentSnapshot, Counters, Lockstep, TraceRow, TripRecord};
+use crate::lockstep::{
+    initial_poses, AgentSnapshot, Counters, Lockstep, MessageCounts, TraceRow, TripRecord,
+};
 use crate::run_state::{RunState, TraceSink};
 use crate::world::{ParticleWorld, World};
 use serde::{Deserialize, Serialize};
@@ -47,6 +49,9 @@ pub struct Summary {
     pub lower_bound_s: Option<f64>,
     pub dmin: Vec<DminValue>,
     pub counters: Counters,
+    /// Radio messages sent and delivered (issue 13).
+    #[serde(default)]
+    pub messages: MessageCounts,
     pub timing: Timing,
 }
 
@@ -271,6 +276,7 @@ pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summar
             })
             .collect(),
         counters: rs.counters,
+        messages: rs.messages,
         timing: Timing::default(),
     }
 }
