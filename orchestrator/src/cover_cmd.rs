@@ -30,12 +30,12 @@ use swarm_world::geometry::{Disc, Geometry, Polygon};
 
 #[derive(Args, Debug)]
 pub struct CoverArgs {
-    /// Largest side of the a × a squares (a = 2 … this) and of the 2 × k strips (k = 2 …
+    /// Largest side of the a × a squares (a = 2 … this) and of the 2 × k strips (k = 4 …
     /// 4 × this).
     #[arg(long, default_value_t = 10)]
     pub max_side: u32,
     /// Walks per polygon and walker (each gives one cover time).
-    #[arg(long, default_value_t = 400)]
+    #[arg(long, default_value_t = 2000)]
     pub runs: u32,
     /// Step length of the fixed-step walk, in cell sides (v0·τ / cell side); also the r of
     /// Theorem 1's bounds. Must be in (0, 1].
@@ -155,7 +155,7 @@ fn cases(max_side: u32) -> Vec<Case> {
             });
         }
     }
-    let mut k = 2;
+    let mut k = 4;
     while k <= 4 * max_side {
         if let Some(poly) = GridPolygon::rectangle(k, 2) {
             v.push(Case {
@@ -214,7 +214,7 @@ pub fn run(a: CoverArgs) -> Result<()> {
                 bounds,
                 walk: moments(&walk),
                 graph: moments(&graph),
-                exact: cover::exact_cover_time(&c.poly, 0).filter(|_| c.poly.len() <= 12),
+                exact: cover::exact_cover_time(&c.poly, 0),
                 unfinished: unfinished + a.runs - graph.len() as u32,
             })
         })
