@@ -297,6 +297,9 @@ fn write_tables(a: &CoverArgs, rows: &[Row], wall: f64) -> Result<()> {
     Ok(())
 }
 
+/// A named, coloured polyline.
+type Series = (&'static str, RGBColor, Vec<(f64, f64)>);
+
 /// Cover time against n on log–log axes: the walks' means (± 2 se) and the two bounds.
 struct CoverFigure<'a> {
     title: String,
@@ -361,7 +364,7 @@ impl Figure for CoverFigure<'_> {
                 .map(|r| (l(r.bounds.n as f64), l(f(r))))
                 .collect()
         };
-        let series: [(&str, RGBColor, Vec<(f64, f64)>); 4] = [
+        let series: [Series; 4] = [
             ("upper 8nρ ln n / r²", colour(3), line(&|r| r.bounds.upper)),
             ("lower 4nρ / r²", colour(2), line(&|r| r.bounds.lower)),
             ("E[T], fixed-step walk", colour(0), line(&|r| r.walk.mean)),
