@@ -322,6 +322,19 @@ impl Agent {
         })
     }
 
+    /// Dynamic worlds, instead of phase C's update: a beacon that an obstacle pushed aside
+    /// returns to its last foraging state, memory reset (thesis 6.3: beacons "touched by
+    /// moving obstacles" switch to foragers). Returns `None` when called on a forager.
+    pub fn pushed_by_obstacle(&mut self) -> Option<BeaconAction> {
+        if !self.state.is_beacon() {
+            return None;
+        }
+        Some(BeaconAction {
+            velocity: None,
+            became_forager: Some(self.become_forager()),
+        })
+    }
+
     /// The velocity it commanded last, v_f = v0 · dir.
     #[inline]
     pub fn velocity(&self, v0: f64) -> Vec2 {

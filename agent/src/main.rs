@@ -131,6 +131,9 @@ fn handle(
             compass: h.compass,
             region,
         },
+        phase::BEACON_UPDATE if h.flags & swarm_protocol::downlink_flags::PUSHED != 0 => {
+            Input::Pushed
+        }
         phase::BEACON_UPDATE => Input::BeaconUpdate {
             foragers: &foragers,
             beacons: &beacons,

@@ -52,6 +52,9 @@ pub enum Input<'a> {
         foragers: &'a [ForagerMsg],
         beacons: &'a [BeaconMsg],
     },
+    /// Lockstep phase C (a beacon) in a dynamic world: an obstacle pushed it aside this
+    /// step (it switches to foraging instead of updating).
+    Pushed,
     /// Real-time clock: everything in the receive buffer since the last step. A forager
     /// first checks its region (a trip), then acts; a beacon updates.
     Async {
@@ -92,6 +95,7 @@ pub fn step(a: &mut Agent, p: &ControllerParams, input: &Input) -> Output {
         Input::BeaconUpdate { foragers, beacons } => {
             out.beacon = a.beacon_update(p, foragers, beacons)
         }
+        Input::Pushed => out.beacon = a.pushed_by_obstacle(),
         Input::Async {
             compass,
             region,

@@ -107,6 +107,9 @@ pub mod downlink_flags {
     pub const ENABLED: u8 = 1 << 1;
     /// The run is over: the agent should exit cleanly (no reply expected).
     pub const SHUTDOWN: u8 = 1 << 2;
+    /// Phase C in a dynamic world: an obstacle pushed this beacon aside (it switches to
+    /// foraging instead of updating).
+    pub const PUSHED: u8 = 1 << 3;
 }
 
 /// Why an uplink was rejected. Small and `Copy`; [`RejectReason::name`] gives a stable

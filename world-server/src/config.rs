@@ -46,6 +46,10 @@ pub struct WorldConfig {
     /// after the last reflection; "displacement": the direction from start to end point).
     #[serde(default)]
     pub compass: CompassReading,
+    /// Dynamic worlds: what a beacon pushed out of an obstacle (added or moving, see
+    /// `[[events]]`) does: "stays" a beacon, or returns to foraging ("forager", thesis 6.3).
+    #[serde(default)]
+    pub pushed_beacon: crate::events::PushedBeacon,
 }
 
 fn default_model() -> WorldModel {
@@ -198,6 +202,9 @@ pub struct MetricsConfig {
     pub entropy_max_agents: u32,
     /// d_min(n, m) to report, as [n, m] pairs.
     pub dmin: Vec<[u32; 2]>,
+    /// Dynamic worlds: the window W (s) of the per-event metrics (trips and delay before
+    /// and after, recovery time; see [`crate::events::EventSummary`]).
+    pub event_window: f64,
 }
 
 impl Default for MetricsConfig {
@@ -207,6 +214,7 @@ impl Default for MetricsConfig {
             entropy_samples: 20,
             entropy_max_agents: 5000,
             dmin: Vec::new(),
+            event_window: 50.0,
         }
     }
 }
@@ -235,6 +243,10 @@ pub struct Config {
     /// carried through unread here and validated by `swarm-hardware`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lab: Option<toml::Table>,
+    /// Dynamic worlds: `[[events]]` that change the world at given times (see
+    /// [`crate::events`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub events: Vec<crate::events::EventConfig>,
 }
 
 /// Size limits: a configuration (or flag) above one is refused with a message naming the
@@ -628,6 +640,10 @@ impl Config {
                 ),
             ));
         }
+        if !(fin(m.event_window) && m.event_window > 0.0) {
+            return Err(err(file, "metrics.event_window", "must be > 0 and finite"));
+        }
+        crate::events::validate(self, file)?;
         if m.dmin.iter().any(|[n, k]| *n == 0 || *k == 0) {
             return Err(err(
                 file,

@@ -277,7 +277,10 @@ impl AgentHost for FleetHost {
             self.send(r.id, &h, &[], &[]);
         }
         for r in reqs {
-            let h = Self::header(step, phase::BEACON_UPDATE, r.compass, 0);
+            let mut h = Self::header(step, phase::BEACON_UPDATE, r.compass, 0);
+            if r.pushed {
+                h.flags |= downlink_flags::PUSHED;
+            }
             self.send(
                 r.id,
                 &h,

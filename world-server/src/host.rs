@@ -147,6 +147,9 @@ impl AgentHost for InProcessHost {
         let after = |r: &PostMoveReq, a: &mut Agent| Some(a.after_move(r.compass, r.region));
         answer(&mut self.agents, post, |r| r.id, after, post_out);
         let update = |r: &BeaconReq, a: &mut Agent| {
+            if r.pushed {
+                return a.pushed_by_obstacle();
+            }
             a.beacon_update(
                 p,
                 &heard_f[r.foragers.0 as usize..r.foragers.1 as usize],

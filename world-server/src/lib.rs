@@ -8,6 +8,7 @@
 pub mod config;
 pub mod control;
 pub mod elisa3;
+pub mod events;
 #[cfg(feature = "fleet")]
 pub mod fleet;
 pub mod geometry;

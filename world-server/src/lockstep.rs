@@ -43,6 +43,9 @@ pub struct BeaconReq {
     pub compass: f64,
     pub foragers: (u32, u32),
     pub beacons: (u32, u32),
+    /// Dynamic worlds: an obstacle pushed this beacon aside at the start of the step (with
+    /// `world.pushed_beacon = "forager"`): it switches to foraging instead of updating.
+    pub pushed: bool,
 }
 
 /// A reply; `None` means the agent did not answer in time (silent and still this step).
@@ -412,6 +415,7 @@ impl Lockstep {
                 compass: self.world.compass(id as usize),
                 foragers: self.dropped[slot].1,
                 beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
+                pushed: !self.rs.pushed.is_empty() && self.rs.pushed.binary_search(&id).is_ok(),
             });
         }
     }

@@ -142,6 +142,11 @@ pub struct RunState {
     pub trace: Vec<TraceRow>,
     sink: Option<Box<dyn TraceSink>>,
     scratch: Vec<TraceRow>,
+    /// Dynamic worlds: the `[[events]]` schedule and what it applied (`None` without).
+    pub dynamics: Option<crate::events::Dynamics>,
+    /// Beacons an obstacle pushed aside at the start of this step that are to switch to
+    /// foraging in phase C (ascending ids).
+    pub pushed: Vec<u32>,
 }
 
 impl RunState {
@@ -186,6 +191,8 @@ impl RunState {
             trace: Vec::new(),
             sink: None,
             scratch: Vec::new(),
+            dynamics: crate::events::Dynamics::new(cfg),
+            pushed: Vec::new(),
         }
     }
 
@@ -227,9 +234,22 @@ impl RunState {
         self.pauses(world, host);
         self.crashes_due(world, host);
         self.respawns_due(world, host);
+        self.events_due(world);
         if self.trace_every > 0 && self.step == 0 {
             self.record_trace(world);
         }
+    }
+
+    /// Dynamic worlds: the events and motions due at this step change the world; the alive
+    /// beacons an obstacle pushed aside are noted in `self.pushed`.
+    fn events_due(&mut self, world: &mut dyn World) {
+        let t = self.time();
+        let Some(d) = self.dynamics.as_mut() else {
+            return;
+        };
+        let (live, snaps) = (&self.live, &self.snaps);
+        let is_beacon = |i: usize| live[i] == Liveness::Alive && snaps[i].state.is_beacon();
+        d.apply(self.step, t, world, is_beacon, &mut self.pushed);
     }
 
     /// Agents whose release step has come are released.

@@ -47,6 +47,9 @@ pub struct Summary {
     pub lower_bound_s: Option<f64>,
     pub dmin: Vec<DminValue>,
     pub counters: Counters,
+    /// Dynamic worlds: one entry per applied `[[events]]` entry (absent without events).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub events: Vec<crate::events::EventSummary>,
     pub timing: Timing,
 }
 
@@ -271,6 +274,20 @@ pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summar
             })
             .collect(),
         counters: rs.counters,
+        events: match &rs.dynamics {
+            Some(d) => {
+                let times: Vec<f64> = rs.trips.iter().map(|t| t.time_s).collect();
+                crate::events::summaries(
+                    &d.records,
+                    &times,
+                    &rs.foragers_per_step,
+                    tau,
+                    rs.step as f64 * tau,
+                    cfg.metrics.event_window,
+                )
+            }
+            None => Vec::new(),
+        },
         timing: Timing::default(),
     }
 }

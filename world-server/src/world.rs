@@ -38,6 +38,13 @@ pub trait World: Send + Sync {
     /// Agent `i` is released and enabled (`true`) or not yet released / disabled: a world
     /// with bodies keeps inactive robots as fixed obstacles.
     fn set_active(&mut self, _i: usize, _active: bool) {}
+    /// Dynamic worlds ([`crate::events`]): the geometry to change; `None` for a world that
+    /// does not support changes (the configuration refuses events for it).
+    fn geometry_mut(&mut self) -> Option<&mut Geometry> {
+        None
+    }
+    /// Dynamic worlds: put robot `i` at the free point `p` (pushed out of an obstacle).
+    fn place(&mut self, _i: usize, _p: Vec2) {}
 }
 
 /// The particle world.
@@ -82,6 +89,12 @@ impl World for ParticleWorld {
             self.pos[i as usize] = r.pos;
             self.heading[i as usize] = r.dir.y.atan2(r.dir.x);
         }
+    }
+    fn geometry_mut(&mut self) -> Option<&mut Geometry> {
+        Some(&mut self.geo)
+    }
+    fn place(&mut self, i: usize, p: Vec2) {
+        self.pos[i] = p;
     }
     fn move_beacon(&mut self, i: usize, velocity: Vec2, tau: f64) -> bool {
         let d = velocity * tau;

@@ -1,0 +1,685 @@
+//! Dynamic worlds (issue 13; thesis 6.2 "shifting target regions", 6.3 item 2): the
+//! `[[events]]` of a configuration, checked, and applied to the world at control steps.
+//!
+//! At the start of the step k = round(at / τ) (after releases and failures, before phase A)
+//! an event moves the food or the nest, adds or removes an obstacle, or starts a continuous
+//! motion of a region or an obstacle along a path of waypoints at a given speed. A robot
+//! whose place an obstacle takes (added or moving) is pushed to the nearest free point and
+//! counted; with `world.pushed_beacon = "forager"` a pushed beacon is told so in phase C and
+//! returns to foraging (thesis 6.3: "beacons … touched by moving obstacles switch to
+//! foragers"). The schedule lives in the run state ([`crate::run_state::RunState`]), so the
+//! in-process engine and the process fleet apply the same changes at the same steps.
+
+use crate::config::{Config, ConfigError, WorldModel};
+use crate::geometry::{point_segment_distance, Disc, Geometry, Polygon};
+use crate::world::World;
+use serde::{Deserialize, Serialize};
+use swarm_agent::Vec2;
+
+/// What an event does.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// The food centre jumps to `to`.
+    MoveFood,
+    /// The nest centre jumps to `to`.
+    MoveNest,
+    /// The food centre moves from where it is through `path` at `speed` (m/s).
+    FoodPath,
+    /// The nest centre moves from where it is through `path` at `speed` (m/s).
+    NestPath,
+    /// A new obstacle `polygon`; it gets the next obstacle id.
+    AddObstacle,
+    /// Obstacle `obstacle` is removed.
+    RemoveObstacle,
+    /// Obstacle `obstacle` is translated through the displacements `path` (relative to where
+    /// it is at `at`) at `speed` (m/s).
+    ObstaclePath,
+}
+
+impl EventKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EventKind::MoveFood => "move_food",
+            EventKind::MoveNest => "move_nest",
+            EventKind::FoodPath => "food_path",
+            EventKind::NestPath => "nest_path",
+            EventKind::AddObstacle => "add_obstacle",
+            EventKind::RemoveObstacle => "remove_obstacle",
+            EventKind::ObstaclePath => "obstacle_path",
+        }
+    }
+}
+
+/// What a path does at its last waypoint.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PathEnd {
+    /// It stays there.
+    #[default]
+    Stop,
+    /// It goes back along the path, and forth again, for ever.
+    Reverse,
+    /// It goes straight back to where it started and round again, for ever.
+    Loop,
+}
+
+/// What a beacon pushed by an obstacle does (`world.pushed_beacon`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PushedBeacon {
+    /// It stays a beacon where it was pushed to, memory kept.
+    #[default]
+    Stays,
+    /// It returns to its last foraging state, memory reset (thesis 6.3).
+    Forager,
+}
+
+/// One `[[events]]` entry. Which keys a kind takes: see `configs/symmetric.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EventConfig {
+    /// Simulated time (s), rounded to a control step.
+    pub at: f64,
+    pub kind: EventKind,
+    /// move_food, move_nest: the new centre.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub to: Option<[f64; 2]>,
+    /// *_path: waypoints (regions: centres; obstacle: displacements).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<Vec<[f64; 2]>>,
+    /// *_path: speed along the path (m/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed: Option<f64>,
+    /// *_path: what happens at the last waypoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub end: Option<PathEnd>,
+    /// add_obstacle: the polygon's corners.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub polygon: Option<Vec<[f64; 2]>>,
+    /// remove_obstacle, obstacle_path: the obstacle id (`world.obstacles` are 0, 1, …;
+    /// each add_obstacle takes the next id, in list order).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<u32>,
+}
+
+fn cerr(file: &str, key: impl Into<String>, rule: impl Into<String>) -> ConfigError {
+    ConfigError {
+        file: file.to_string(),
+        key: key.into(),
+        rule: rule.into(),
+    }
+}
+
+fn v(p: [f64; 2]) -> Vec2 {
+    Vec2::new(p[0], p[1])
+}
+
+/// Check `cfg.events` (called by [`Config::validate`] after the world).
+pub fn validate(cfg: &Config, file: &str) -> Result<(), ConfigError> {
+    if cfg.events.is_empty() {
+        return Ok(());
+    }
+    if cfg.world.model != WorldModel::Particle {
+        return Err(cerr(
+            file,
+            "events",
+            "events are supported in the particle world only (world.model = \"particle\")",
+        ));
+    }
+    let half = v(cfg.world.size) * 0.5;
+    let inside = |p: [f64; 2]| {
+        p[0].is_finite() && p[1].is_finite() && p[0].abs() < half.x && p[1].abs() < half.y
+    };
+    let mut alive: Vec<bool> = vec![true; cfg.world.obstacles.len()];
+    let mut vertices: usize = cfg.world.obstacles.iter().map(Vec::len).sum();
+    let mut last_at = 0.0;
+    for (i, e) in cfg.events.iter().enumerate() {
+        let key = |k: &str| format!("events[{i}].{k}");
+        if !(e.at.is_finite() && e.at >= 0.0 && e.at <= cfg.run.duration) {
+            return Err(cerr(
+                file,
+                key("at"),
+                format!("must be in [0, run.duration = {}] s", cfg.run.duration),
+            ));
+        }
+        if e.at < last_at {
+            return Err(cerr(file, key("at"), "events must be listed in time order"));
+        }
+        last_at = e.at;
+        let takes: &[&str] = match e.kind {
+            EventKind::MoveFood | EventKind::MoveNest => &["to"],
+            EventKind::FoodPath | EventKind::NestPath => &["path", "speed", "end"],
+            EventKind::AddObstacle => &["polygon"],
+            EventKind::RemoveObstacle => &["obstacle"],
+            EventKind::ObstaclePath => &["obstacle", "path", "speed", "end"],
+        };
+        let given = [
+            ("to", e.to.is_some()),
+            ("path", e.path.is_some()),
+            ("speed", e.speed.is_some()),
+            ("end", e.end.is_some()),
+            ("polygon", e.polygon.is_some()),
+            ("obstacle", e.obstacle.is_some()),
+        ];
+        for (k, is) in given {
+            if is && !takes.contains(&k) {
+                return Err(cerr(
+                    file,
+                    key(k),
+                    format!("does not apply to kind = \"{}\"", e.kind.name()),
+                ));
+            }
+            if !is && takes.contains(&k) && k != "end" {
+                return Err(cerr(
+                    file,
+                    key(k),
+                    format!("is required with kind = \"{}\"", e.kind.name()),
+                ));
+            }
+        }
+        if let Some(to) = e.to {
+            if !inside(to) {
+                return Err(cerr(file, key("to"), "must lie inside the arena"));
+            }
+        }
+        if let Some(s) = e.speed {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(cerr(file, key("speed"), "must be > 0 and finite (m/s)"));
+            }
+        }
+        if let Some(path) = &e.path {
+            if path.is_empty() {
+                return Err(cerr(file, key("path"), "needs at least one waypoint"));
+            }
+            let region = matches!(e.kind, EventKind::FoodPath | EventKind::NestPath);
+            for (j, p) in path.iter().enumerate() {
+                let ok = if region {
+                    inside(*p)
+                } else {
+                    p[0].is_finite() && p[1].is_finite()
+                };
+                if !ok {
+                    return Err(cerr(
+                        file,
+                        format!("events[{i}].path[{j}]"),
+                        if region {
+                            "a region waypoint must lie inside the arena"
+                        } else {
+                            "a displacement must be finite"
+                        },
+                    ));
+                }
+            }
+        }
+        if let Some(poly) = &e.polygon {
+            let p = Polygon::new(poly.iter().map(|&p| v(p)).collect())
+                .map_err(|er| cerr(file, key("polygon"), er.to_string()))?;
+            let (lo, hi) = p.bbox();
+            if lo.x >= half.x || lo.y >= half.y || hi.x <= -half.x || hi.y <= -half.y {
+                return Err(cerr(
+                    file,
+                    key("polygon"),
+                    "the obstacle lies entirely outside the arena",
+                ));
+            }
+            vertices += poly.len();
+            if vertices > crate::config::limits::MAX_OBSTACLE_VERTICES {
+                return Err(cerr(
+                    file,
+                    key("polygon"),
+                    format!(
+                        "{vertices} obstacle vertices in all; at most {}",
+                        crate::config::limits::MAX_OBSTACLE_VERTICES
+                    ),
+                ));
+            }
+            alive.push(true);
+        }
+        if let Some(o) = e.obstacle {
+            match alive.get(o as usize) {
+                None => {
+                    return Err(cerr(
+                        file,
+                        key("obstacle"),
+                        format!(
+                            "no obstacle {o}: ids 0..{} exist here (world.obstacles, then the \
+                             add_obstacle events listed before)",
+                            alive.len()
+                        ),
+                    ))
+                }
+                Some(false) => {
+                    return Err(cerr(
+                        file,
+                        key("obstacle"),
+                        format!("obstacle {o} was removed by an earlier event"),
+                    ))
+                }
+                Some(true) => {}
+            }
+            if e.kind == EventKind::RemoveObstacle {
+                alive[o as usize] = false;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// What an event moves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Target {
+    Food,
+    Nest,
+    Obstacle(usize),
+}
+
+/// A motion along a polyline at constant speed.
+#[derive(Clone, Debug)]
+struct Path {
+    /// The event that started it.
+    event: usize,
+    target: Target,
+    /// Waypoints, the first one where the target was when the motion started.
+    pts: Vec<Vec2>,
+    /// Cumulative length at each waypoint.
+    cum: Vec<f64>,
+    speed: f64,
+    end: PathEnd,
+    start_s: f64,
+    /// Obstacle paths: the corners when the motion started.
+    corners: Vec<Vec2>,
+}
+
+impl Path {
+    fn new(
+        event: usize,
+        target: Target,
+        mut pts: Vec<Vec2>,
+        speed: f64,
+        end: PathEnd,
+        start_s: f64,
+    ) -> Path {
+        if end == PathEnd::Loop {
+            pts.push(pts[0]);
+        }
+        let mut cum = vec![0.0];
+        for w in pts.windows(2) {
+            let l = cum[cum.len() - 1] + (w[1] - w[0]).norm();
+            cum.push(l);
+        }
+        Path {
+            event,
+            target,
+            pts,
+            cum,
+            speed,
+            end,
+            start_s,
+            corners: Vec::new(),
+        }
+    }
+
+    /// Where the target is at time `t` (s), and whether the motion is over.
+    fn at(&self, t: f64) -> (Vec2, bool) {
+        let total = self.cum[self.cum.len() - 1];
+        let s = (t - self.start_s).max(0.0) * self.speed;
+        if total <= 0.0 {
+            return (self.pts[0], true);
+        }
+        let (s, done) = match self.end {
+            PathEnd::Stop => (s.min(total), s >= total),
+            PathEnd::Loop => (s % total, false),
+            PathEnd::Reverse => {
+                let r = s % (2.0 * total);
+                (if r > total { 2.0 * total - r } else { r }, false)
+            }
+        };
+        let j = self
+            .cum
+            .partition_point(|&c| c <= s)
+            .clamp(1, self.pts.len() - 1);
+        let (a, b) = (self.pts[j - 1], self.pts[j]);
+        let seg = self.cum[j] - self.cum[j - 1];
+        let f = if seg > 0.0 {
+            ((s - self.cum[j - 1]) / seg).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        (a + (b - a) * f, done)
+    }
+}
+
+/// One applied event, as `summary.json` reports it (with [`EventMetrics`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EventRecord {
+    pub index: usize,
+    pub kind: EventKind,
+    pub time_s: f64,
+    /// Robots pushed out of an obstacle (added, or moving: counted at every step it moves).
+    pub pushed_agents: u64,
+    /// Of those, beacons told so (with `world.pushed_beacon = "forager"`).
+    pub pushed_beacons: u64,
+}
+
+/// The event schedule of a run and the state of the changing world.
+#[derive(Clone, Debug)]
+pub struct Dynamics {
+    events: Vec<(u64, EventConfig)>,
+    next: usize,
+    /// Every obstacle by id; `None` once removed.
+    obstacles: Vec<Option<Polygon>>,
+    paths: Vec<Path>,
+    pushed_beacon: PushedBeacon,
+    pub records: Vec<EventRecord>,
+}
+
+impl Dynamics {
+    /// The schedule of `cfg` (validated); `None` without events.
+    pub fn new(cfg: &Config) -> Option<Dynamics> {
+        if cfg.events.is_empty() {
+            return None;
+        }
+        let tau = cfg.run.tau;
+        Some(Dynamics {
+            events: cfg
+                .events
+                .iter()
+                .map(|e| ((e.at / tau).round() as u64, e.clone()))
+                .collect(),
+            next: 0,
+            obstacles: cfg.geometry().obstacles.into_iter().map(Some).collect(),
+            paths: Vec::new(),
+            pushed_beacon: cfg.world.pushed_beacon,
+            records: Vec::new(),
+        })
+    }
+
+    /// Apply what is due at `step` (time `t` s) to `world`: events scheduled now, then every
+    /// running motion. Robots an obstacle now covers are pushed out; the beacons among them
+    /// (`is_beacon`) that are to switch are appended to `pushed` (ascending ids).
+    pub fn apply(
+        &mut self,
+        step: u64,
+        t: f64,
+        world: &mut dyn World,
+        is_beacon: impl Fn(usize) -> bool,
+        pushed: &mut Vec<u32>,
+    ) {
+        pushed.clear();
+        let mut reshaped: Vec<usize> = Vec::new();
+        let mut regions_moved = false;
+        if world.geometry_mut().is_none() {
+            return;
+        }
+        let (mut food, mut nest) = {
+            let g = world.geometry();
+            (g.food.centre, g.nest.centre)
+        };
+        while self.next < self.events.len() && self.events[self.next].0 <= step {
+            let idx = self.next;
+            self.next += 1;
+            let e = self.events[idx].1.clone();
+            self.records.push(EventRecord {
+                index: idx,
+                kind: e.kind,
+                time_s: t,
+                pushed_agents: 0,
+                pushed_beacons: 0,
+            });
+            let target = match e.kind {
+                EventKind::MoveFood | EventKind::FoodPath => Target::Food,
+                EventKind::MoveNest | EventKind::NestPath => Target::Nest,
+                _ => Target::Obstacle(e.obstacle.unwrap_or(u32::MAX) as usize),
+            };
+            // a new event on a target ends its running motion
+            self.paths.retain(|p| p.target != target);
+            match e.kind {
+                EventKind::MoveFood => food = v(e.to.unwrap_or([food.x, food.y])),
+                EventKind::MoveNest => nest = v(e.to.unwrap_or([nest.x, nest.y])),
+                EventKind::AddObstacle => {
+                    let pts = e.polygon.iter().flatten().map(|&p| v(p)).collect();
+                    self.obstacles.push(Polygon::new(pts).ok());
+                    reshaped.push(idx);
+                }
+                EventKind::RemoveObstacle => {
+                    if let Some(o) = self.obstacles.get_mut(e.obstacle.unwrap_or(0) as usize) {
+                        *o = None;
+                    }
+                    reshaped.push(idx);
+                }
+                EventKind::FoodPath | EventKind::NestPath | EventKind::ObstaclePath => {
+                    let from = match target {
+                        Target::Food => food,
+                        Target::Nest => nest,
+                        Target::Obstacle(_) => Vec2::zeros(),
+                    };
+                    let pts: Vec<Vec2> = std::iter::once(from)
+                        .chain(e.path.iter().flatten().map(|&p| v(p)))
+                        .collect();
+                    let speed = e.speed.unwrap_or(1.0);
+                    let mut path = Path::new(idx, target, pts, speed, e.end.unwrap_or_default(), t);
+                    if let Target::Obstacle(o) = target {
+                        path.corners = self.obstacles[o]
+                            .as_ref()
+                            .map(|p| p.pts.clone())
+                            .unwrap_or_default();
+                    }
+                    self.paths.push(path);
+                }
+            }
+            regions_moved |= matches!(target, Target::Food | Target::Nest);
+        }
+        let mut finished = Vec::new();
+        for (k, p) in self.paths.iter().enumerate() {
+            let (at, done) = p.at(t);
+            match p.target {
+                Target::Food => food = at,
+                Target::Nest => nest = at,
+                Target::Obstacle(o) => {
+                    let moved: Vec<Vec2> = p.corners.iter().map(|&c| c + at).collect();
+                    if let Some(poly) = self.obstacles[o].as_mut() {
+                        if poly.pts != moved {
+                            poly.pts = moved;
+                            reshaped.push(p.event);
+                        }
+                    }
+                }
+            }
+            regions_moved |= matches!(p.target, Target::Food | Target::Nest);
+            if done {
+                finished.push(k);
+            }
+        }
+        for k in finished.into_iter().rev() {
+            self.paths.remove(k);
+        }
+        let Some(geo) = world.geometry_mut() else {
+            return;
+        };
+        if regions_moved {
+            geo.food.centre = food;
+            geo.nest.centre = nest;
+        }
+        if reshaped.is_empty() {
+            return;
+        }
+        let rebuilt = Geometry::new(
+            geo.size(),
+            self.obstacles.iter().flatten().cloned().collect(),
+            Disc {
+                centre: nest,
+                radius: geo.nest.radius,
+            },
+            Disc {
+                centre: food,
+                radius: geo.food.radius,
+            },
+        )
+        .with_law(geo.law);
+        *geo = rebuilt;
+        let (mut agents, mut beacons) = (0u64, 0u64);
+        for i in 0..world.len() {
+            let p = world.position(i);
+            if world.geometry().is_free(p) {
+                continue;
+            }
+            let q = nearest_free(world.geometry(), p);
+            world.place(i, q);
+            agents += 1;
+            if is_beacon(i) && self.pushed_beacon == PushedBeacon::Forager {
+                beacons += 1;
+                pushed.push(i as u32);
+            }
+        }
+        // the pushes are counted for the last event that changed the obstacles this step
+        let last = reshaped.iter().copied().max().unwrap_or(0);
+        if let Some(r) = self.records.iter_mut().rev().find(|r| r.index == last) {
+            r.pushed_agents += agents;
+            r.pushed_beacons += beacons;
+        }
+    }
+}
+
+/// Gap kept between a pushed robot and the obstacle edge (m).
+const PUSH_GAP: f64 = 1e-6;
+
+/// The free point nearest to `p` (which lies inside an obstacle or outside the arena): just
+/// outside the nearest obstacle edge if that is free, else the nearest free point of a ring
+/// search (2° steps, radii growing by 1 cm); `p` itself if nothing is free.
+pub fn nearest_free(geo: &Geometry, p: Vec2) -> Vec2 {
+    let mut cands: Vec<(f64, Vec2)> = Vec::new();
+    for o in &geo.obstacles {
+        let ccw = o.signed_area() > 0.0;
+        for s in o.edges() {
+            let d = point_segment_distance(p, &s);
+            let e = s.b - s.a;
+            let l2 = e.norm_squared();
+            let t = if l2 > 0.0 {
+                ((p - s.a).dot(&e) / l2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let c = s.a + e * t;
+            // outward normal of the edge (counter-clockwise polygon: to the right of a→b)
+            let n = if l2 > 0.0 {
+                let n = Vec2::new(e.y, -e.x) / l2.sqrt();
+                if ccw {
+                    n
+                } else {
+                    -n
+                }
+            } else {
+                Vec2::zeros()
+            };
+            cands.push((d, c + n * PUSH_GAP));
+        }
+    }
+    cands.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if let Some(&(_, q)) = cands.iter().find(|(_, q)| geo.is_free(*q)) {
+        return q;
+    }
+    let diag = geo.size().norm();
+    let mut r = 0.01;
+    while r < diag {
+        for k in 0..180 {
+            let a = (k as f64) * std::f64::consts::PI / 90.0;
+            let q = p + Vec2::new(a.cos(), a.sin()) * r;
+            if geo.is_free(q) {
+                return q;
+            }
+        }
+        r += 0.01;
+    }
+    p
+}
+
+/// The metrics of one applied event (`summary.json`, `events`). With W =
+/// `metrics.event_window` (clipped to the time before the event, W_b = min(W, t_e), and to
+/// the run's end after it) and t_e the event's time:
+/// * `trips_before`: trips completed in (t_e − W_b, t_e]; `trips_after`: in (t_e, t_e + W];
+/// * `delay_before_s`, `delay_after_s`: the forager navigation delay (SPEC 7,
+///   Σ_k |F(k)|·τ / trips) over [t_e − W_b, t_e) and [t_e, t_e + W);
+/// * `recovery_time_s`: the least r ≥ 0 (a multiple of τ) such that the window
+///   (t_e + r, t_e + r + W_b] holds at least `trips_before` trips — the time until trips
+///   resume at the pre-event rate; null if no such window ends within the run, or if there
+///   were no trips before the event (nothing to recover).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EventSummary {
+    pub index: u32,
+    pub kind: EventKind,
+    pub time_s: f64,
+    pub pushed_agents: u64,
+    pub pushed_beacons: u64,
+    pub window_s: f64,
+    pub trips_before: u64,
+    pub trips_after: u64,
+    pub delay_before_s: Option<f64>,
+    pub delay_after_s: Option<f64>,
+    pub recovery_time_s: Option<f64>,
+}
+
+/// The metrics of every applied event, from the trip times (non-decreasing), |F(k)| per step,
+/// τ, the run's end and W.
+pub fn summaries(
+    records: &[EventRecord],
+    trip_times: &[f64],
+    foragers_per_step: &[u32],
+    tau: f64,
+    end_s: f64,
+    window: f64,
+) -> Vec<EventSummary> {
+    // trips in (a, b]
+    let count = |a: f64, b: f64| {
+        (trip_times.partition_point(|&t| t <= b) - trip_times.partition_point(|&t| t <= a)) as u64
+    };
+    // Σ |F(k)|·τ over steps with kτ in [a, b)
+    let forager_s = |a: f64, b: f64| -> f64 {
+        let k0 = (a / tau).round().max(0.0) as usize;
+        let k1 = ((b / tau).round().max(0.0) as usize).min(foragers_per_step.len());
+        foragers_per_step
+            .get(k0..k1.max(k0))
+            .unwrap_or(&[])
+            .iter()
+            .map(|&f| f as f64 * tau)
+            .sum()
+    };
+    records
+        .iter()
+        .map(|r| {
+            let te = r.time_s;
+            let wb = window.min(te);
+            let wa_end = (te + window).min(end_s);
+            let before = count(te - wb, te);
+            let after = count(te, wa_end);
+            let recovery = if before == 0 || wb <= 0.0 {
+                None
+            } else {
+                let mut k = 0u64;
+                loop {
+                    let t = te + k as f64 * tau;
+                    if t + wb > end_s + 1e-9 {
+                        break None;
+                    }
+                    if count(t, t + wb) >= before {
+                        break Some(k as f64 * tau);
+                    }
+                    k += 1;
+                }
+            };
+            EventSummary {
+                index: r.index as u32,
+                kind: r.kind,
+                time_s: te,
+                pushed_agents: r.pushed_agents,
+                pushed_beacons: r.pushed_beacons,
+                window_s: window,
+                trips_before: before,
+                trips_after: after,
+                delay_before_s: swarm_metrics::nav_delay_foragers(forager_s(te - wb, te), before),
+                delay_after_s: swarm_metrics::nav_delay_foragers(forager_s(te, wa_end), after),
+                recovery_time_s: recovery,
+            }
+        })
+        .collect()
+}
