@@ -358,7 +358,8 @@ pub struct EventRecord {
     pub time_s: f64,
     /// Robots pushed out of an obstacle (added, or moving: counted at every step it moves).
     pub pushed_agents: u64,
-    /// Of those, beacons told so (with `world.pushed_beacon = "forager"`).
+    /// Of those, alive beacons (they switch to foraging with `world.pushed_beacon =
+    /// "forager"`).
     pub pushed_beacons: u64,
 }
 
@@ -527,9 +528,11 @@ impl Dynamics {
             let q = nearest_free(world.geometry(), p);
             world.place(i, q);
             agents += 1;
-            if is_beacon(i) && self.pushed_beacon == PushedBeacon::Forager {
+            if is_beacon(i) {
                 beacons += 1;
-                pushed.push(i as u32);
+                if self.pushed_beacon == PushedBeacon::Forager {
+                    pushed.push(i as u32);
+                }
             }
         }
         // the pushes are counted for the last event that changed the obstacles this step
