@@ -538,11 +538,19 @@ fn config_with(name: &str, extra: &str) -> PathBuf {
 #[test]
 fn scheduled_crashes_and_respawns_give_the_same_run_in_sim_and_fleet() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    // agent 0 (the first beacon) and 3 foragers crash at 20 s; two of them come back at 35 s
+    // agent 0 (the first beacon) and 3 foragers crash at 20 s; two of them come back at 35 s.
+    // Dynamic world (issue 13) in the same run: at 10 s an obstacle covers the nest centre
+    // (the first beacon is pushed out and, with pushed_beacon = "forager", turns forager), at
+    // 30 s the food moves, from 40 s the central obstacle slides up over the swarm.
     let cfg = config_with(
         "crash",
         "[[failures.crash]]\nat = 20.0\nagents = [0, 5]\n\n\
-         [[failures.crash]]\nat = 20.0\ncount = 2\nrole = \"forager\"\nrespawn_after = 15.0\n",
+         [[failures.crash]]\nat = 20.0\ncount = 2\nrole = \"forager\"\nrespawn_after = 15.0\n\n\
+         [[events]]\nat = 10.0\nkind = \"add_obstacle\"\n\
+         polygon = [[-1.05, -0.05], [-0.95, -0.05], [-0.95, 0.05], [-1.05, 0.05]]\n\n\
+         [[events]]\nat = 30.0\nkind = \"move_food\"\nto = [1.0, 0.8]\n\n\
+         [[events]]\nat = 40.0\nkind = \"obstacle_path\"\nobstacle = 0\n\
+         path = [[0.0, 0.5]]\nspeed = 0.05\nend = \"reverse\"\n",
     );
     let cfg = cfg.to_str().unwrap();
     let (sim, run) = sim_and_run(
@@ -555,6 +563,8 @@ fn scheduled_crashes_and_respawns_give_the_same_run_in_sim_and_fleet() {
             "60",
             "--trace-every",
             "5",
+            "--set",
+            "world.pushed_beacon=\"forager\"",
         ],
     );
     same(&sim.1, &run.1, "crash: trips");
@@ -565,6 +575,9 @@ fn scheduled_crashes_and_respawns_give_the_same_run_in_sim_and_fleet() {
     assert_eq!(c["dead_agents"], 4, "{c}");
     assert_eq!(c["respawned_agents"], 2, "{c}");
     assert_eq!(c["missed_deadlines"], 0, "{c}");
+    let ev = &v[0]["events"];
+    assert_eq!(ev.as_array().map(Vec::len), Some(3), "{ev}");
+    assert!(ev[0]["pushed_beacons"].as_u64() >= Some(1), "{ev}");
 }
 
 #[test]
