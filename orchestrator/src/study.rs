@@ -229,6 +229,31 @@ pub const METRICS: &[(&str, &str, bool)] = &[
         "normalised forager entropy at the end",
         false,
     ),
+    // dynamic worlds: the first `[[events]]` entry's metrics (swarm_world::events)
+    (
+        "event_recovery_time_s",
+        "recovery time after the event (s)",
+        false,
+    ),
+    (
+        "event_delay_before_s",
+        "forager delay in the window before the event (s)",
+        true,
+    ),
+    (
+        "event_delay_after_s",
+        "forager delay in the window after the event (s)",
+        true,
+    ),
+    ("event_trips_after", "trips in the window after the event", false),
+];
+
+/// The runs.csv columns of a study with events (a subset of [`METRICS`]).
+pub const EVENT_METRICS: &[&str] = &[
+    "event_recovery_time_s",
+    "event_delay_before_s",
+    "event_delay_after_s",
+    "event_trips_after",
 ];
 
 /// Figure label and log-scale flag of a metric column.
@@ -343,6 +368,9 @@ pub struct Study {
     pub axis_columns: Vec<String>,
     /// d_min (n, m) pairs over all jobs, in order of first appearance.
     pub dmin: Vec<[u32; 2]>,
+    /// Some job has `[[events]]` (dynamic worlds): runs.csv gets the first event's metrics
+    /// ([`EVENT_METRICS`]).
+    pub events: bool,
 }
 
 /// FNV-1a, 64 bit: a stable, dependency-free hash for job keys.
@@ -450,7 +478,9 @@ fn check_structure(sf: &StudyFile, file: &str) -> Result<()> {
                 bail!("{file}: `{at}.axes[{j}].key`: give at least one key");
             }
             for k in &list {
-                if k.split('.').count() < 2 || k.split('.').any(|p| p.is_empty()) {
+                // `events` (the `[[events]]` list of a dynamic world) is the one top-level key
+                let top_level = *k == "events";
+                if !top_level && (k.split('.').count() < 2 || k.split('.').any(|p| p.is_empty())) {
                     bail!("{file}: `{at}.axes[{j}].key`: `{k}` is not a dotted key like `controller.epsilon`");
                 }
                 if !keys.insert(k.clone()) {
@@ -660,6 +690,7 @@ impl Study {
             jobs: Vec::new(),
             axis_columns: Vec::new(),
             dmin: Vec::new(),
+            events: false,
         };
         for bi in 0..study.blocks.len() {
             study.expand_block(bi, &worlds, &models, only_models)?;
@@ -781,6 +812,7 @@ impl Study {
                     if block.baseline == Some(Baseline::Random) {
                         cfg = sim::random_baseline(&cfg);
                     }
+                    self.events |= !cfg.events.is_empty();
                     for [n, mm] in &cfg.metrics.dmin {
                         if !self.dmin.contains(&[*n, *mm]) {
                             self.dmin.push([*n, *mm]);

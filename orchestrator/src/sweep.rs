@@ -98,6 +98,9 @@ pub fn header(study: &Study) -> Vec<String> {
     for [n, m] in &study.dmin {
         h.push(format!("dmin_{n}_{m}_s"));
     }
+    if study.events {
+        h.extend(crate::study::EVENT_METRICS.iter().map(|s| s.to_string()));
+    }
     h.extend(TAIL_COLS.iter().map(|s| s.to_string()));
     h
 }
@@ -157,6 +160,12 @@ fn metric_fields(
     put("lower_bound_s", opt(s.lower_bound_s));
     for d in &s.dmin {
         put(&format!("dmin_{}_{}_s", d.n, d.m), opt(d.value_s));
+    }
+    if let Some(e) = s.events.first() {
+        put("event_recovery_time_s", opt(e.recovery_time_s));
+        put("event_delay_before_s", opt(e.delay_before_s));
+        put("event_delay_after_s", opt(e.delay_after_s));
+        put("event_trips_after", e.trips_after.to_string());
     }
     put("missed_deadlines", s.counters.missed_deadlines.to_string());
     put("buffer_dropped", s.counters.buffer_dropped.to_string());

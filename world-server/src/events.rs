@@ -686,3 +686,108 @@ pub fn summaries(
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn path(end: PathEnd) -> Path {
+        // (0,0) → (1,0) → (1,1) at 0.1 m/s from t = 10 s: 2 m long
+        let pts = vec![Vec2::zeros(), Vec2::new(1.0, 0.0), Vec2::new(1.0, 1.0)];
+        Path::new(0, Target::Food, pts, 0.1, end, 10.0)
+    }
+
+    fn close(a: Vec2, b: [f64; 2]) -> bool {
+        (a - Vec2::new(b[0], b[1])).norm() < 1e-9
+    }
+
+    #[test]
+    fn a_path_is_followed_at_its_speed_and_its_end_rule_applies() {
+        let p = path(PathEnd::Stop);
+        assert!(close(p.at(5.0).0, [0.0, 0.0]), "not started yet");
+        assert!(close(p.at(15.0).0, [0.5, 0.0]));
+        assert!(close(p.at(25.0).0, [1.0, 0.5]));
+        assert_eq!(p.at(40.0), (Vec2::new(1.0, 1.0), true));
+        // reverse: 2.5 m travelled is 0.5 m back from the end
+        assert!(close(path(PathEnd::Reverse).at(35.0).0, [1.0, 0.5]));
+        // loop: back to the start along the closing edge (√2 m), then round again
+        let l = path(PathEnd::Loop);
+        let half_diag = 2.0 + 2f64.sqrt() / 2.0;
+        assert!(close(l.at(10.0 + half_diag * 10.0).0, [0.5, 0.5]));
+        assert!(close(l.at(10.0 + (2.0 + 2f64.sqrt()) * 10.0 + 5.0).0, [0.5, 0.0]));
+    }
+
+    #[test]
+    fn a_robot_inside_an_obstacle_goes_just_outside_its_nearest_edge() {
+        let sq = |x0: f64, y0: f64, x1: f64, y1: f64| {
+            Polygon::new(vec![
+                Vec2::new(x0, y0),
+                Vec2::new(x1, y0),
+                Vec2::new(x1, y1),
+                Vec2::new(x0, y1),
+            ])
+            .unwrap()
+        };
+        let disc = |x| Disc {
+            centre: Vec2::new(x, 0.0),
+            radius: 0.2,
+        };
+        for obstacle in [sq(-0.3, -0.45, 0.3, 0.45), {
+            let mut p = sq(-0.3, -0.45, 0.3, 0.45);
+            p.pts.reverse();
+            p
+        }] {
+            let geo = Geometry::new(Vec2::new(3.0, 2.5), vec![obstacle], disc(-1.0), disc(1.0));
+            let q = nearest_free(&geo, Vec2::new(0.25, 0.1));
+            assert!(geo.is_free(q), "{q:?}");
+            assert!((q - Vec2::new(0.3, 0.1)).norm() < 1e-5, "{q:?}");
+        }
+        // between two touching obstacles the edge points are not free: the ring search
+        let geo = Geometry::new(
+            Vec2::new(3.0, 2.5),
+            vec![sq(-0.3, -0.3, 0.0, 0.3), sq(0.0, -0.3, 0.3, 0.3), sq(-0.3, 0.3, 0.3, 0.6)],
+            disc(-1.0),
+            disc(1.0),
+        );
+        let q = nearest_free(&geo, Vec2::new(-0.01, 0.29));
+        assert!(geo.is_free(q), "{q:?}");
+    }
+
+    #[test]
+    fn recovery_is_the_first_window_after_the_event_with_the_pre_event_trip_count() {
+        // 10 trips in (50, 100], none in (100, 130], then one per second
+        let mut times: Vec<f64> = (0..10).map(|k| 55.0 + 5.0 * k as f64).collect();
+        times.extend((131..=200).map(|t| t as f64));
+        let rec = EventRecord {
+            index: 0,
+            kind: EventKind::MoveFood,
+            time_s: 100.0,
+            pushed_agents: 0,
+            pushed_beacons: 0,
+        };
+        let f = vec![4u32; 200];
+        let s = &summaries(&[rec], &times, &f, 1.0, 200.0, 50.0)[0];
+        assert_eq!((s.trips_before, s.trips_after), (10, 20));
+        // (100, 150] already holds 20 ≥ 10 trips: recovered at once in the 50 s window sense
+        assert_eq!(s.recovery_time_s, Some(0.0));
+        assert_eq!(s.delay_before_s, Some(4.0 * 50.0 / 10.0));
+        assert_eq!(s.delay_after_s, Some(4.0 * 50.0 / 20.0));
+        // with W = 20: 4 trips in (80, 100]; (100 + r, 120 + r] holds ≥ 4 from r = 14
+        let s = &summaries(&[rec_at(100.0)], &times, &f, 1.0, 200.0, 20.0)[0];
+        assert_eq!(s.trips_before, 4);
+        assert_eq!(s.recovery_time_s, Some(14.0));
+        // never recovered within the run
+        let s = &summaries(&[rec_at(100.0)], &times[..10], &f, 1.0, 200.0, 20.0)[0];
+        assert_eq!(s.recovery_time_s, None);
+    }
+
+    fn rec_at(t: f64) -> EventRecord {
+        EventRecord {
+            index: 0,
+            kind: EventKind::MoveFood,
+            time_s: t,
+            pushed_agents: 0,
+            pushed_beacons: 0,
+        }
+    }
+}
