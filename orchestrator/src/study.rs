@@ -245,7 +245,11 @@ pub const METRICS: &[(&str, &str, bool)] = &[
         "forager delay in the window after the event (s)",
         true,
     ),
-    ("event_trips_after", "trips in the window after the event", false),
+    (
+        "event_trips_after",
+        "trips in the window after the event",
+        false,
+    ),
 ];
 
 /// The runs.csv columns of a study with events (a subset of [`METRICS`]).

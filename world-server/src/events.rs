@@ -714,7 +714,10 @@ mod tests {
         let l = path(PathEnd::Loop);
         let half_diag = 2.0 + 2f64.sqrt() / 2.0;
         assert!(close(l.at(10.0 + half_diag * 10.0).0, [0.5, 0.5]));
-        assert!(close(l.at(10.0 + (2.0 + 2f64.sqrt()) * 10.0 + 5.0).0, [0.5, 0.0]));
+        assert!(close(
+            l.at(10.0 + (2.0 + 2f64.sqrt()) * 10.0 + 5.0).0,
+            [0.5, 0.0]
+        ));
     }
 
     #[test]
@@ -745,7 +748,11 @@ mod tests {
         // between two touching obstacles the edge points are not free: the ring search
         let geo = Geometry::new(
             Vec2::new(3.0, 2.5),
-            vec![sq(-0.3, -0.3, 0.0, 0.3), sq(0.0, -0.3, 0.3, 0.3), sq(-0.3, 0.3, 0.3, 0.6)],
+            vec![
+                sq(-0.3, -0.3, 0.0, 0.3),
+                sq(0.0, -0.3, 0.3, 0.3),
+                sq(-0.3, 0.3, 0.3, 0.6),
+            ],
             disc(-1.0),
             disc(1.0),
         );
