@@ -11,7 +11,7 @@
 //! in-process engine and the process fleet apply the same changes at the same steps.
 
 use crate::config::{Config, ConfigError, WorldModel};
-use crate::geometry::{point_segment_distance, Disc, Geometry, Polygon};
+use crate::geometry::{closest_point_on_segment, Disc, Geometry, Polygon};
 use crate::world::World;
 use serde::{Deserialize, Serialize};
 use swarm_agent::Vec2;
@@ -555,15 +555,10 @@ pub fn nearest_free(geo: &Geometry, p: Vec2) -> Vec2 {
     for o in &geo.obstacles {
         let ccw = o.signed_area() > 0.0;
         for s in o.edges() {
-            let d = point_segment_distance(p, &s);
+            let c = closest_point_on_segment(p, &s);
+            let d = (c - p).norm();
             let e = s.b - s.a;
             let l2 = e.norm_squared();
-            let t = if l2 > 0.0 {
-                ((p - s.a).dot(&e) / l2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let c = s.a + e * t;
             // outward normal of the edge (counter-clockwise polygon: to the right of a→b)
             let n = if l2 > 0.0 {
                 let n = Vec2::new(e.y, -e.x) / l2.sqrt();

@@ -168,8 +168,8 @@ impl Polygon {
     }
 }
 
-/// Distance from `p` to segment `s`.
-pub fn point_segment_distance(p: Vec2, s: &Segment) -> f64 {
+/// The point of segment `s` nearest to `p`.
+pub fn closest_point_on_segment(p: Vec2, s: &Segment) -> Vec2 {
     let e = s.b - s.a;
     let l2 = e.norm_squared();
     let t = if l2 > 0.0 {
@@ -177,7 +177,12 @@ pub fn point_segment_distance(p: Vec2, s: &Segment) -> f64 {
     } else {
         0.0
     };
-    (s.a + e * t - p).norm()
+    s.a + e * t
+}
+
+/// Distance from `p` to segment `s`.
+pub fn point_segment_distance(p: Vec2, s: &Segment) -> f64 {
+    (closest_point_on_segment(p, s) - p).norm()
 }
 
 /// A disc region (nest S or food T).
