@@ -55,6 +55,9 @@ pub enum Input<'a> {
         /// with 5.9 noise); `None`: its exact sum.
         own_on_air: Option<f64>,
     },
+    /// Lockstep phase C (a beacon) in a dynamic world: an obstacle pushed it aside this
+    /// step (it switches to foraging instead of updating).
+    Pushed,
     /// Real-time clock: everything in the receive buffer since the last step. A forager
     /// first checks its region (a trip), then acts; a beacon updates.
     Async {
@@ -97,6 +100,7 @@ pub fn step(a: &mut Agent, p: &ControllerParams, input: &Input) -> Output {
             beacons,
             own_on_air,
         } => out.beacon = a.beacon_update_heard(p, foragers, beacons, own_on_air),
+        Input::Pushed => out.beacon = a.pushed_by_obstacle(),
         Input::Async {
             compass,
             region,

@@ -279,6 +279,9 @@ impl AgentHost for FleetHost {
         for r in reqs {
             let mut h = Self::header(step, phase::BEACON_UPDATE, r.compass, 0);
             h.own_on_air = r.own_on_air;
+            if r.pushed {
+                h.flags |= downlink_flags::PUSHED;
+            }
             self.send(
                 r.id,
                 &h,

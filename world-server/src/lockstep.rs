@@ -46,6 +46,9 @@ pub struct BeaconReq {
     pub foragers: (u32, u32),
     pub beacons: (u32, u32),
     pub own_on_air: f64,
+    /// Dynamic worlds: an obstacle pushed this beacon aside at the start of the step (with
+    /// `world.pushed_beacon = "forager"`): it switches to foraging instead of updating.
+    pub pushed: bool,
 }
 
 /// A reply; `None` means the agent did not answer in time (silent and still this step).
@@ -425,6 +428,7 @@ impl Lockstep {
                 foragers: self.dropped[slot].1,
                 beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
                 own_on_air: self.beacon_air[slot].weight_sum(),
+                pushed: !self.rs.pushed.is_empty() && self.rs.pushed.binary_search(&id).is_ok(),
             });
         }
     }

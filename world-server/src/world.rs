@@ -49,6 +49,13 @@ pub trait World: Send + Sync {
     fn on_air(&self, _i: usize) -> bool {
         true
     }
+    /// Dynamic worlds ([`crate::events`]): the geometry to change; `None` for a world that
+    /// does not support changes (the configuration refuses events for it).
+    fn geometry_mut(&mut self) -> Option<&mut Geometry> {
+        None
+    }
+    /// Dynamic worlds: put robot `i` at the free point `p` (pushed out of an obstacle).
+    fn place(&mut self, _i: usize, _p: Vec2) {}
 }
 
 /// The particle world.
@@ -93,6 +100,12 @@ impl World for ParticleWorld {
             self.pos[i as usize] = r.pos;
             self.heading[i as usize] = r.dir.y.atan2(r.dir.x);
         }
+    }
+    fn geometry_mut(&mut self) -> Option<&mut Geometry> {
+        Some(&mut self.geo)
+    }
+    fn place(&mut self, i: usize, p: Vec2) {
+        self.pos[i] = p;
     }
     fn move_beacon(&mut self, i: usize, velocity: Vec2, tau: f64) -> bool {
         let d = velocity * tau;
