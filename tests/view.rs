@@ -85,8 +85,8 @@ fn spawn_view(args: &[&str]) -> (Proc, String, String, String) {
     (p, url.clone(), addr.to_string(), q.to_string())
 }
 
-/// One HTTP request: (status, x-seq header, body).
-fn http(addr: &str, method: &str, path: &str) -> (u16, Option<u64>, Vec<u8>) {
+/// One HTTP request: (status, body).
+fn http(addr: &str, method: &str, path: &str) -> (u16, Vec<u8>) {
     let mut s = TcpStream::connect(addr).expect("connect to the view");
     s.set_read_timeout(Some(Duration::from_secs(10))).ok();
     write!(
@@ -106,25 +106,36 @@ fn http(addr: &str, method: &str, path: &str) -> (u16, Option<u64>, Vec<u8>) {
         .nth(1)
         .and_then(|c| c.parse().ok())
         .expect("status");
-    let seq = head
-        .lines()
-        .find_map(|l| l.strip_prefix("x-seq: "))
-        .and_then(|v| v.trim().parse().ok());
-    (status, seq, buf[end + 4..].to_vec())
+    (status, buf[end + 4..].to_vec())
 }
 
-/// The latest live frame, waiting for one newer than `after`.
-fn frame(addr: &str, token: &str, after: u64) -> Option<(u64, FrameHead, Vec<FrameRobot>)> {
-    let (st, seq, body) = http(
-        addr,
-        "GET",
-        &format!("/api/frame?token={token}&after={after}&wait=2000"),
-    );
-    if st != 200 {
-        return None;
+/// A page stand-in: the view's WebSocket of pushed frames.
+struct Live(tungstenite::WebSocket<TcpStream>);
+
+impl Live {
+    /// Open `/api/live` with `token`; `Err(status)` when the server refuses the upgrade.
+    fn open(addr: &str, token: &str) -> Result<Live, u16> {
+        let s = TcpStream::connect(addr).expect("connect to the view");
+        s.set_read_timeout(Some(Duration::from_secs(10))).ok();
+        match tungstenite::client(format!("ws://{addr}/api/live?token={token}"), s) {
+            Ok((ws, _)) => Ok(Live(ws)),
+            Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(r))) => {
+                Err(r.status().as_u16())
+            }
+            Err(e) => panic!("the WebSocket handshake failed: {e}"),
+        }
     }
-    let (h, r) = decode(&body).expect("a well-formed frame");
-    Some((seq.expect("x-seq"), h, r))
+
+    /// The next frame the server pushes.
+    fn next(&mut self) -> (FrameHead, Vec<FrameRobot>) {
+        loop {
+            match self.0.read().expect("a frame comes") {
+                tungstenite::Message::Binary(b) => return decode(&b).expect("a well-formed frame"),
+                tungstenite::Message::Close(_) => panic!("the view closed the connection"),
+                _ => {}
+            }
+        }
+    }
 }
 
 /// Run headless Chromium on `url` with `mode` (`--dump-dom` or `--screenshot=FILE`).
@@ -275,16 +286,16 @@ fn a_running_sim_is_drawn_in_the_browser_with_every_robot() {
         "--view-speed",
         "40",
     ]);
-    // no token, no data and no control
+    // no token, no data, no frames and no control
     assert_eq!(http(&addr, "GET", "/api/world").0, 403);
-    assert_eq!(http(&addr, "GET", "/api/frame?token=wrong").0, 403);
+    assert_eq!(Live::open(&addr, "wrong").err(), Some(403));
+    assert_eq!(Live::open(&addr, "").err(), Some(403));
     assert_eq!(http(&addr, "POST", "/api/control?cmd=pause").0, 403);
     // let every robot out of the nest, then pause the run where the page will draw it
+    let mut live = Live::open(&addr, &token).expect("the view takes the token");
     let t0 = Instant::now();
-    let mut seq = 0;
     loop {
-        let (s, h, _) = frame(&addr, &token, seq).expect("frames come");
-        seq = s;
+        let (h, _) = live.next();
         if h.time_s >= 40.0 {
             break;
         }
@@ -303,14 +314,14 @@ fn a_running_sim_is_drawn_in_the_browser_with_every_robot() {
         200
     );
     let robots = loop {
-        let (s, h, r) = frame(&addr, &token, seq).expect("the paused frame comes");
-        seq = s;
+        let (h, r) = live.next();
         if h.flags & FLAG_PAUSED != 0 {
             assert_eq!(h.n, n);
             break r;
         }
     };
-    let page = format!("{url}&poll=100");
+    drop(live);
+    let page = url.clone();
     let dom = browse(&page, "--dump-dom");
     assert_eq!(
         dom_text(&dom, "robots"),
@@ -366,6 +377,7 @@ fn a_finished_run_replays_in_the_browser() {
     let d = dir.to_string_lossy().to_string();
     let (_p, url, addr, _token) = spawn_view(&["view", &d, "--view", "127.0.0.1:0"]);
     assert_eq!(http(&addr, "GET", "/api/frame?index=0").0, 403);
+    assert_eq!(Live::open(&addr, "").err(), Some(403));
     let page = format!("{url}&index=last&paused=1");
     let dom = browse(&page, "--dump-dom");
     assert_eq!(
@@ -406,7 +418,8 @@ fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
         "127.0.0.1:0",
     ]);
     // the fleet is stepping once frames come
-    let (mut seq, _, _) = frame(&addr, &token, 0).expect("the fleet sends frames");
+    let mut live = Live::open(&addr, &token).expect("the view takes the token");
+    assert_eq!(live.next().0.n, 6);
     // the page's calls: pause the whole run, kill robot 3, resume
     let ctl = |q: &str| http(&addr, "POST", &format!("/api/control?{q}")).0;
     assert_eq!(
@@ -419,17 +432,13 @@ fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
     assert_eq!(ctl(&format!("token={token}&cmd=resume")), 200);
     // the page shows it dead
     let t0 = Instant::now();
-    loop {
-        match frame(&addr, &token, seq) {
-            Some((_, _, r)) if r[3].live == LIVE_DEAD => break,
-            Some((s, _, _)) => seq = s,
-            None => {}
-        }
+    while live.next().1[3].live != LIVE_DEAD {
         assert!(
             t0.elapsed() < Duration::from_secs(30),
             "robot 3 never shown dead"
         );
     }
+    drop(live);
     let st = p.0.wait().expect("the run ends");
     assert!(st.success(), "the run failed");
     let mut json = String::new();
@@ -447,5 +456,96 @@ fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
         "left behind: {procs:?} {files:?}"
     );
     let _ = root();
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Simulated seconds per wall second over frames reporting `speed`, `wall_s` seconds of the
+/// world's clock long (first and last frame of the window).
+fn rate_at(live: &mut Live, speed: f64, wall_s: f64) -> f64 {
+    let t0 = Instant::now();
+    let mut first: Option<FrameHead> = None;
+    loop {
+        let (h, _) = live.next();
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no frames at speed {speed} (last: {h:?})"
+        );
+        if h.speed != speed {
+            continue;
+        }
+        match first {
+            None => first = Some(h),
+            Some(f) if h.wall_s - f.wall_s >= wall_s => {
+                return (h.time_s - f.time_s) / (h.wall_s - f.wall_s)
+            }
+            Some(_) => {}
+        }
+    }
+}
+
+#[test]
+fn a_realtime_fleet_streams_frames_and_the_page_changes_its_speed() {
+    let n = 4;
+    let out = tmp("realtime");
+    let o = out.to_string_lossy().to_string();
+    let (mut p, _url, addr, token) = spawn_view(&[
+        "run",
+        "configs/symmetric.toml",
+        "--agents",
+        &n.to_string(),
+        "--clock",
+        "realtime",
+        "--speed",
+        "10",
+        "--duration",
+        "60",
+        "--json",
+        "--out",
+        &o,
+        "--view",
+        "127.0.0.1:0",
+    ]);
+    assert_eq!(Live::open(&addr, "wrong").err(), Some(403));
+    let ctl = |q: &str| http(&addr, "POST", &format!("/api/control?{q}")).0;
+    assert_eq!(ctl("cmd=speed&value=2"), 403, "no token, no speed change");
+    let mut live = Live::open(&addr, &token).expect("the view takes the token");
+    let (h, robots) = live.next();
+    assert_eq!((h.n, robots.len()), (n, n as usize), "robots in the frame");
+    let fast = rate_at(&mut live, 10.0, 1.5);
+    assert_eq!(
+        ctl(&format!("token={token}&cmd=speed&value=20")),
+        409,
+        "faster than the robots' timers is refused"
+    );
+    assert_eq!(ctl(&format!("token={token}&cmd=speed&value=2")), 200);
+    // acknowledged: frames carry the new speed, and the world ticks at it (it never runs
+    // ahead of its schedule; τ = 1 s steps over 3 wall s at 2× are 6 ± 1)
+    let slow = rate_at(&mut live, 2.0, 3.0);
+    assert!(
+        slow <= 2.0 * 1.4 && fast > 2.0 * slow,
+        "simulated s per wall s: {fast:.2} at 10×, {slow:.2} at 2×"
+    );
+    assert_eq!(ctl(&format!("token={token}&cmd=speed&value=10")), 200);
+    drop(live);
+    let st = p.0.wait().expect("the run ends");
+    assert!(st.success(), "the run failed");
+    let mut json = String::new();
+    p.0.stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut json)
+        .expect("summary");
+    let v: serde_json::Value = serde_json::from_str(&json).expect("summary JSON");
+    assert_eq!(v[0]["agents"], n, "summary: {json}");
+    let fleet: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("fleet.json")).expect("fleet.json"))
+            .expect("fleet JSON");
+    assert_eq!(fleet["interrupted"], false, "the run went to its end");
+    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
+    let (procs, files) = leftovers(run.trim());
+    assert!(
+        procs.is_empty() && files.is_empty(),
+        "left behind: {procs:?} {files:?}"
+    );
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -301,18 +301,19 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     let mut view = match crate::view::parse_addr(&args.view)? {
         Some(addr) => {
             let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
-            let hub = std::sync::Arc::new(crate::view::Hub::new(
+            let hub = crate::view::Hub::new(
                 cfg,
                 crate::view::Mode::Run,
                 crate::view::Pacing::Max,
                 args.view.view_fps,
                 Some(tx),
-            )?);
-            if args.clock == ClockArg::Lockstep {
-                crate::view::fleet::bridge(hub.clone(), &dir.path().join("view.sock"))?;
-            } else {
-                tracing::warn!("--view with --clock realtime: robot commands only, no frames");
-            }
+            )?;
+            let hub = match realtime_speed(&args) {
+                Some(v) => hub.with_realtime(cfg, v),
+                None => hub,
+            };
+            let hub = std::sync::Arc::new(hub);
+            crate::view::fleet::bridge(hub.clone(), &dir.path().join("view.sock"))?;
             crate::view::serve(&hub, addr)?;
             Some((hub, rx))
         }
@@ -343,7 +344,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     };
     world_args.extend(["--clock".into(), clock.into()]);
     world_args.extend(["--speed".into(), args.speed.to_string().into()]);
-    if view.is_some() && args.clock == ClockArg::Lockstep {
+    if view.is_some() {
         // [view hook] the world-server streams frames to the view's socket
         world_args.extend([
             "--view-socket".into(),

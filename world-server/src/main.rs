@@ -72,7 +72,8 @@ struct Args {
     /// How long to wait for every agent's hand-shake.
     #[arg(long, default_value_t = 60)]
     ready_timeout_s: u64,
-    /// Live view: send frames to the orchestrator over this Unix socket (lockstep clock).
+    /// Live view: send frames to the orchestrator over this Unix socket (and, with the
+    /// realtime clock, take speed changes from it).
     #[arg(long)]
     view_socket: Option<PathBuf>,
 }
@@ -218,7 +219,18 @@ fn run(args: Args) -> Result<()> {
         }
         Clock::Realtime => {
             // Barrier-free: agents step on their own τ timers, the world ticks at τ/4.
-            let st = realtime::run(&mut ls, &mut host, args.speed, &STOP);
+            // [view hook] frames and speed changes (at most the agents' --speed) per tick
+            let launch_speed = args.speed;
+            let mut observe = |ls: &Lockstep, host: &FleetHost, speed: f64| {
+                let v = view.as_mut()?;
+                let extra = swarm_world::run_state::Counters {
+                    rejected_messages: host.counters.rejected_messages,
+                    ..Default::default()
+                };
+                v.after_tick(ls, &extra, speed);
+                v.take_speed().map(|s| s.min(launch_speed))
+            };
+            let st = realtime::run_observed(&mut ls, &mut host, args.speed, &STOP, &mut observe);
             interrupted = st.interrupted;
             rt_stats = Some(st);
         }

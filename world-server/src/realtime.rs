@@ -80,6 +80,22 @@ pub fn run(
     speed: f64,
     stop: &AtomicBool,
 ) -> RealtimeStats {
+    run_observed(ls, host, speed, stop, &mut |_, _, _| None)
+}
+
+/// The live view's hook (`orchestrator run --view`): called after every world tick with the
+/// current speed; a `Some(v)` paces the rest of the run at `v` simulated s per wall s.
+pub type TickObserver<'o> = dyn FnMut(&Lockstep, &FleetHost, f64) -> Option<f64> + 'o;
+
+/// [`run`] with `observe` called after every world tick (its speed changes take effect from
+/// the next tick on; the dead-after period stays the one of the starting speed).
+pub fn run_observed(
+    ls: &mut Lockstep,
+    host: &mut FleetHost,
+    speed: f64,
+    stop: &AtomicBool,
+    observe: &mut TickObserver<'_>,
+) -> RealtimeStats {
     let n = ls.rs.len();
     let speed = speed.max(1e-6);
     let tau = ls.rs.tau;
@@ -105,14 +121,17 @@ pub fn run(
         moves: Vec::new(),
     };
     let t0 = Instant::now();
-    let tick_wall = dt / speed;
+    let mut speed = speed;
+    let mut tick_wall = dt / speed;
+    // the pace: simulated time `anchor.1` is due at wall time `anchor.0` (s since t0)
+    let mut anchor = (0.0, 0.0);
     for j in 0..total_ticks {
         if stop.load(Ordering::SeqCst) {
             rt.st.interrupted = true;
             break;
         }
         let t = j as f64 * dt;
-        let due = t / speed;
+        let due = anchor.0 + (t - anchor.1) / speed;
         let now = t0.elapsed().as_secs_f64();
         if due > now {
             std::thread::sleep(Duration::from_secs_f64(due - now));
@@ -128,11 +147,19 @@ pub fn run(
         rt.physics();
         rt.downlinks(j);
         rt.deaths(t);
+        if let Some(v) = observe(&*rt.ls, &*rt.host, speed) {
+            // the next tick is due on the old schedule, or now if behind it (no catching up)
+            let next = t + dt;
+            let on_time = anchor.0 + (next - anchor.1) / speed;
+            anchor = (on_time.max(t0.elapsed().as_secs_f64()), next);
+            speed = v.max(1e-6);
+            tick_wall = dt / speed;
+        }
     }
     let Realtime { ls, mut st, .. } = rt;
     if !st.interrupted {
         // the run ends at T: wait for the last tick's simulated time to pass
-        let due = ls.rs.steps as f64 * tau / speed;
+        let due = anchor.0 + (ls.rs.steps as f64 * tau - anchor.1) / speed;
         let now = t0.elapsed().as_secs_f64();
         if due > now {
             std::thread::sleep(Duration::from_secs_f64(due - now));

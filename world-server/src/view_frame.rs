@@ -16,7 +16,7 @@
 //! | 16 | f64 | wall time since the run started (s) |
 //! | 24..52 | u32 × 7 | trips, beacons, foragers, dead, respawned, rejected, downlink overflow |
 //! | 52 | u32 | flags ([`FLAG_PAUSED`]) |
-//! | 56 | u64 | reserved |
+//! | 56 | f64 | `--clock realtime`: the world's current speed (simulated s per wall s); else 0 |
 
 use crate::lockstep::Lockstep;
 use crate::run_state::{Counters, Liveness};
@@ -28,6 +28,10 @@ pub const MAGIC: u32 = 0x3156_5753;
 pub const HEADER: usize = 64;
 /// Bytes per robot.
 pub const PER_ROBOT: usize = 8 * 4 + 2;
+/// Byte offset of the header's flags ([`FLAG_PAUSED`]).
+pub const FLAGS_OFFSET: usize = 52;
+/// Byte offset of the header's speed (`f64`).
+pub const SPEED_OFFSET: usize = 56;
 /// Header flag: the whole run is paused.
 pub const FLAG_PAUSED: u32 = 1;
 
@@ -57,6 +61,8 @@ pub struct FrameHead {
     pub rejected: u32,
     pub overflow: u32,
     pub flags: u32,
+    /// Realtime fleet: the world's pacing speed (0: not paced on the wall clock).
+    pub speed: f64,
 }
 
 /// One robot of a frame.
@@ -116,6 +122,7 @@ pub fn encode(head: &FrameHead, robot: impl Fn(usize) -> FrameRobot, buf: &mut V
     for (k, c) in counts.iter().enumerate() {
         buf[24 + 4 * k..28 + 4 * k].copy_from_slice(&c.to_le_bytes());
     }
+    buf[SPEED_OFFSET..SPEED_OFFSET + 8].copy_from_slice(&head.speed.to_le_bytes());
     let f = |arr: usize, i: usize| HEADER + 4 * (arr * n + i);
     for i in 0..n {
         let r = robot(i);
@@ -155,6 +162,7 @@ pub fn decode(buf: &[u8]) -> Option<(FrameHead, Vec<FrameRobot>)> {
         rejected: c(5)?,
         overflow: c(6)?,
         flags: c(7)?,
+        speed: f64_at(SPEED_OFFSET)?,
     };
     let f = |arr: usize, i: usize| {
         let o = HEADER + 4 * (arr * n + i);
@@ -202,6 +210,7 @@ pub fn encode_lockstep(ls: &Lockstep, extra: &Counters, wall_s: f64, buf: &mut V
         rejected: (c.rejected_messages + extra.rejected_messages) as u32,
         overflow: (c.downlink_overflow + extra.downlink_overflow) as u32,
         flags: 0,
+        speed: 0.0,
     };
     encode(
         &head,
@@ -251,6 +260,7 @@ mod tests {
             rejected: 4,
             overflow: 9,
             flags: FLAG_PAUSED,
+            speed: 4.0,
         };
         let robot = |i: usize| FrameRobot {
             x: i as f32,

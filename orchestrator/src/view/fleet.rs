@@ -1,16 +1,17 @@
 //! `run --view`: the bridge between the world-server's frames (a Unix socket in the run's
 //! private directory, see `swarm_world::view_link`) and the page, and the robot commands
-//! the supervisor carries out.
+//! the supervisor carries out (speed requests go to the world-server over the same link).
 
 use super::Hub;
 use anyhow::{Context, Result};
-use std::io::{Read, Write};
+use std::io::Read;
 use std::os::unix::net::UnixListener;
 use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
-use swarm_world::view_frame::{live_offset, FLAG_PAUSED, HEADER, LIVE_ALIVE, MAGIC};
+use swarm_world::view_frame::{live_offset, FLAGS_OFFSET, FLAG_PAUSED, HEADER, LIVE_ALIVE, MAGIC};
+use swarm_world::view_link::WANT;
 
 /// Listen on `path`; once the world-server connects, ask it for a frame whenever a page
 /// wants one and publish what it sends (with the supervisor's own knowledge of killed and
@@ -24,9 +25,10 @@ pub fn bridge(hub: Arc<Hub>, path: &Path) -> Result<()> {
             let Ok((mut rd, _)) = listener.accept() else {
                 return;
             };
-            let Ok(mut wr) = rd.try_clone() else { return };
+            let Ok(wr) = rd.try_clone() else { return };
+            hub.set_link(wr);
             let h = hub.clone();
-            // the pump: one byte per wanted frame
+            // the pump: one WANT per wanted frame
             let _ = std::thread::Builder::new()
                 .name("view-pump".into())
                 .spawn(move || loop {
@@ -36,7 +38,7 @@ pub fn bridge(hub: Arc<Hub>, path: &Path) -> Result<()> {
                         continue;
                     }
                     let seq = h.seq();
-                    if wr.write_all(&[1]).is_err() {
+                    if h.send_link(&[WANT]).is_err() {
                         return;
                     }
                     h.wait_for_newer(seq, Duration::from_secs(1));
@@ -57,7 +59,7 @@ pub fn bridge(hub: Arc<Hub>, path: &Path) -> Result<()> {
                     }
                 }
                 if hub.paused.load(Ordering::SeqCst) {
-                    f[52..56].copy_from_slice(&FLAG_PAUSED.to_le_bytes());
+                    f[FLAGS_OFFSET..FLAGS_OFFSET + 4].copy_from_slice(&FLAG_PAUSED.to_le_bytes());
                 }
                 hub.publish(f);
             }

@@ -1,25 +1,31 @@
 //! The live view: `sim|run CONFIG --view ADDR` serve a page that draws the running swarm
-//! (and takes pause / kill / respawn clicks); `orchestrator view RUN_DIR` replays a trace.
+//! (and takes pause / kill / respawn / speed clicks); `orchestrator view RUN_DIR` replays a
+//! trace.
 //!
 //! The page is one HTML file and one script embedded in the binary (no build, no CDN), a
-//! plain canvas. It pulls frames (see [`swarm_world::view_frame`]) with `GET /api/frame`;
-//! the request is the page's ack, so the engine publishes a new frame only when the page has
-//! taken the last one: a lagging page loses frames, never slows the run (unless asked to:
-//! `--view-speed page`, the default of `sim`, steps only as fast as the page draws). With no
-//! page polling, the per-step cost is one clock read.
+//! plain canvas. The server ([`server`], axum) pushes frames (see
+//! [`swarm_world::view_frame`]) over a WebSocket, latest only: the engine publishes into a
+//! `tokio::sync::watch` slot, each connection sends whatever is newest when its socket takes
+//! more, so a lagging page loses frames and never slows the run (unless asked to:
+//! `--view-speed page`, the default of `sim`, steps only as fast as the page draws — the
+//! page acks each frame it drew). With no page connected nothing is encoded: the per-step
+//! cost is a receiver count.
 
 pub mod fleet;
 pub mod replay;
 pub mod server;
 
 use anyhow::{bail, Context, Result};
+use axum::body::Bytes;
 use clap::Args;
 use std::net::SocketAddr;
+use std::os::unix::net::UnixStream;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 use swarm_world::config::Config;
 use swarm_world::lockstep::{Counters, Lockstep};
+use swarm_world::view_frame::{FLAGS_OFFSET, FLAG_PAUSED, SPEED_OFFSET};
 
 /// `--view` flags of `sim` and `run`.
 #[derive(Args, Debug, Clone, Default)]
@@ -34,7 +40,8 @@ pub struct ViewArgs {
     pub view_public: bool,
     /// `sim --view` pacing: `page` (default: one step per frame the page draws, at most
     /// --view-fps), `max` (full speed, frames dropped), or a number of simulated seconds per
-    /// wall second. Without a page connected the run goes at full speed.
+    /// wall second. Without a page connected the run goes at full speed. (`run --clock
+    /// realtime` is paced by --speed; the page can slow it down and back up to --speed.)
     #[arg(long, value_name = "SPEED", default_value = "page")]
     pub view_speed: String,
     /// Most frames per second sent to the page.
@@ -77,7 +84,7 @@ pub enum Control {
     Freeze(u32, bool),
     /// Respawn robot `id` as a fresh process.
     Respawn(u32),
-    /// `sim`: change the pacing.
+    /// `sim`: change the pacing; `run --clock realtime`: the world's speed.
     Speed(Pacing),
 }
 
@@ -99,14 +106,16 @@ impl Mode {
     }
 }
 
+/// A published frame: its sequence number (from 1) and bytes.
+pub type Frame = Option<(u64, Bytes)>;
+
 #[derive(Default)]
-struct Slot {
-    frame: Option<Arc<Vec<u8>>>,
-    /// Sequence number of `frame` (0: none yet).
+struct Pace {
+    /// Sequence number of the latest frame (0: none yet).
     seq: u64,
     /// Highest sequence number a page has taken.
     taken: u64,
-    /// When `frame` was published.
+    /// When the latest frame was published.
     published: Option<Instant>,
 }
 
@@ -115,25 +124,25 @@ pub struct Hub {
     pub token: String,
     pub mode: Mode,
     world_json: String,
-    slot: Mutex<Slot>,
+    /// The latest frame; every connected page holds a receiver.
+    frames: tokio::sync::watch::Sender<Frame>,
+    pace: Mutex<Pace>,
     cv: Condvar,
-    t0: Instant,
-    /// Milliseconds since `t0` of the last frame request + 1 (0: never).
-    last_poll_ms: AtomicU64,
     pub paused: AtomicBool,
     pacing: Mutex<Pacing>,
     min_interval: Duration,
-    /// Frames the pages took.
-    pub frames_taken: AtomicU64,
+    /// Frames sent to pages.
+    pub frames_sent: AtomicU64,
     controls: Option<tokio::sync::mpsc::UnboundedSender<Control>>,
     /// Replay: every snapshot, encoded.
-    pub replay: Vec<Arc<Vec<u8>>>,
+    pub replay: Vec<Bytes>,
     /// `run`: liveness the supervisor knows before the world does (killed, stopped robots).
     overrides: Mutex<Vec<(u32, u8)>>,
+    /// `run`: the world-server's end of the view link (frame and speed requests).
+    link: Mutex<Option<UnixStream>>,
+    /// `run --clock realtime`: the agents' --speed, the most the page may ask for.
+    realtime: Option<f64>,
 }
-
-/// A page counts as watching for this long after its last frame request.
-const WATCH_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl Hub {
     pub fn new(
@@ -149,35 +158,45 @@ impl Hub {
         Ok(Hub {
             token: new_token()?,
             mode,
-            world_json: world_json(cfg, mode),
-            slot: Mutex::new(Slot::default()),
+            world_json: world_json(cfg, mode, None),
+            frames: tokio::sync::watch::Sender::new(None),
+            pace: Mutex::new(Pace::default()),
             cv: Condvar::new(),
-            t0: Instant::now(),
-            last_poll_ms: AtomicU64::new(0),
             paused: AtomicBool::new(false),
             pacing: Mutex::new(pacing),
             min_interval: Duration::from_secs_f64(1.0 / max_fps),
-            frames_taken: AtomicU64::new(0),
+            frames_sent: AtomicU64::new(0),
             controls,
             replay: Vec::new(),
             overrides: Mutex::new(Vec::new()),
+            link: Mutex::new(None),
+            realtime: None,
         })
+    }
+
+    /// `run --clock realtime --speed V`: the page may change the world's speed up to `V`.
+    pub fn with_realtime(mut self, cfg: &Config, speed: f64) -> Hub {
+        self.realtime = Some(speed);
+        self.world_json = world_json(cfg, self.mode, Some(speed));
+        self
     }
 
     pub fn world_json(&self) -> &str {
         &self.world_json
     }
 
-    /// Has a page asked for a frame lately?
+    /// Is a page connected?
     pub fn watching(&self) -> bool {
-        let last = self.last_poll_ms.load(Ordering::Relaxed);
-        last > 0
-            && self.t0.elapsed().as_millis() as u64 + 1 - last < WATCH_TIMEOUT.as_millis() as u64
+        self.frames.receiver_count() > 0
     }
 
-    fn mark_poll(&self) {
-        self.last_poll_ms
-            .store(self.t0.elapsed().as_millis() as u64 + 1, Ordering::Relaxed);
+    /// A new page's receiver of frames.
+    pub fn subscribe(&self) -> tokio::sync::watch::Receiver<Frame> {
+        self.frames.subscribe()
+    }
+
+    fn pace(&self) -> std::sync::MutexGuard<'_, Pace> {
+        self.pace.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// Would a frame published now reach a page: one watches, took the last frame, and the
@@ -186,14 +205,14 @@ impl Hub {
         if !self.watching() {
             return false;
         }
-        let s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        let s = self.pace();
         s.taken >= s.seq && s.published.is_none_or(|t| t.elapsed() >= self.min_interval)
     }
 
     /// Block until [`Hub::wants_frame`] or no page watches any more.
     pub fn wait_until_wanted(&self) {
         while self.watching() && !self.wants_frame() {
-            let s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+            let s = self.pace();
             let wait = match s.published {
                 Some(t) if s.taken >= s.seq => self.min_interval.saturating_sub(t.elapsed()),
                 _ => Duration::from_millis(50),
@@ -204,52 +223,32 @@ impl Hub {
         }
     }
 
-    /// Publish a frame (replacing an untaken one).
+    /// Publish a frame (replacing one no page has taken yet).
     pub fn publish(&self, frame: Vec<u8>) {
-        let mut s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        let mut s = self.pace();
         s.seq += 1;
-        s.frame = Some(Arc::new(frame));
         s.published = Some(Instant::now());
+        self.frames.send_replace(Some((s.seq, Bytes::from(frame))));
+        drop(s);
         self.cv.notify_all();
     }
 
-    /// A page asks for a frame newer than `after`: wait up to `timeout` for one.
-    pub fn take_frame(&self, after: u64, timeout: Duration) -> Option<(u64, Arc<Vec<u8>>)> {
-        self.mark_poll();
-        let until = Instant::now() + timeout;
-        let mut s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
-        loop {
-            if s.seq > after {
-                if let Some(f) = s.frame.clone() {
-                    s.taken = s.taken.max(s.seq);
-                    self.frames_taken.fetch_add(1, Ordering::Relaxed);
-                    let seq = s.seq;
-                    drop(s);
-                    self.cv.notify_all();
-                    return Some((seq, f));
-                }
-            }
-            let now = Instant::now();
-            if now >= until {
-                return None;
-            }
-            s = self
-                .cv
-                .wait_timeout(s, until - now)
-                .unwrap_or_else(|e| e.into_inner())
-                .0;
-            self.mark_poll();
-        }
+    /// A page has taken (sent, or drawn and acked) frame `seq`.
+    pub fn mark_taken(&self, seq: u64) {
+        let mut s = self.pace();
+        s.taken = s.taken.max(seq);
+        drop(s);
+        self.cv.notify_all();
     }
 
     /// The sequence number of the latest frame.
     pub fn seq(&self) -> u64 {
-        self.slot.lock().unwrap_or_else(|e| e.into_inner()).seq
+        self.pace().seq
     }
 
     /// Wait up to `timeout` for a frame newer than `seq`.
     pub fn wait_for_newer(&self, seq: u64, timeout: Duration) {
-        let s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+        let s = self.pace();
         let _ = self.cv.wait_timeout_while(s, timeout, |s| s.seq <= seq);
     }
 
@@ -273,6 +272,22 @@ impl Hub {
         *self.pacing.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    /// `run`: the world-server connected its end of the view link.
+    pub fn set_link(&self, link: UnixStream) {
+        *self.link.lock().unwrap_or_else(|e| e.into_inner()) = Some(link);
+    }
+
+    /// `run`: write a request to the world-server (see `swarm_world::view_link`).
+    pub fn send_link(&self, msg: &[u8]) -> std::result::Result<(), String> {
+        use std::io::Write;
+        match &mut *self.link.lock().unwrap_or_else(|e| e.into_inner()) {
+            Some(l) => l
+                .write_all(msg)
+                .map_err(|e| format!("the world-server is gone: {e}")),
+            None => Err("the world-server has not connected its view link yet".into()),
+        }
+    }
+
     /// Apply a page's command; `Err` is the reason it cannot be done here.
     pub fn control(&self, c: Control) -> std::result::Result<(), String> {
         match (c, self.mode) {
@@ -280,7 +295,23 @@ impl Hub {
                 *self.pacing.lock().unwrap_or_else(|e| e.into_inner()) = p;
                 Ok(())
             }
-            (Control::Speed(_), _) => Err("changing the speed works in sim --view only".into()),
+            (Control::Speed(p), Mode::Run) => {
+                let Some(top) = self.realtime else {
+                    return Err("changing the speed of a fleet needs --clock realtime".into());
+                };
+                match p {
+                    Pacing::Speed(v) if v <= top * (1.0 + 1e-9) => {
+                        let mut msg = vec![swarm_world::view_link::SPEED];
+                        msg.extend_from_slice(&v.to_le_bytes());
+                        self.send_link(&msg)
+                    }
+                    Pacing::Speed(v) => Err(format!(
+                        "speed {v}: at most the run's --speed {top} (the robots' timers keep it)"
+                    )),
+                    _ => Err("a realtime fleet's speed is a number".into()),
+                }
+            }
+            (Control::Speed(_), Mode::Replay) => Err("the replay's speed is the page's".into()),
             (Control::Pause(p), Mode::Sim) => {
                 self.paused.store(p, Ordering::SeqCst);
                 self.cv.notify_all();
@@ -325,8 +356,9 @@ fn new_token() -> Result<String> {
 }
 
 /// The static world the page draws (arena, obstacles, nest, food) as JSON.
-fn world_json(cfg: &Config, mode: Mode) -> String {
+fn world_json(cfg: &Config, mode: Mode, realtime_speed: Option<f64>) -> String {
     serde_json::json!({
+        "realtime_speed": realtime_speed,
         "mode": mode.name(),
         "name": cfg.world.name,
         "size": cfg.world.size,
@@ -393,7 +425,10 @@ impl SimObserver {
             &mut self.buf,
         );
         if paused {
-            self.buf[52..56].copy_from_slice(&swarm_world::view_frame::FLAG_PAUSED.to_le_bytes());
+            self.buf[FLAGS_OFFSET..FLAGS_OFFSET + 4].copy_from_slice(&FLAG_PAUSED.to_le_bytes());
+        }
+        if let Pacing::Speed(v) = self.last_pacing {
+            self.buf[SPEED_OFFSET..SPEED_OFFSET + 8].copy_from_slice(&v.to_le_bytes());
         }
         self.hub.publish(self.buf.clone());
     }
@@ -466,20 +501,29 @@ mod tests {
     #[test]
     fn a_page_that_lags_gets_the_latest_frame_and_the_rest_are_dropped() {
         let h = hub();
-        assert!(!h.watching(), "nobody watches before a page asks");
+        assert!(!h.watching(), "nobody watches before a page connects");
         assert!(!h.wants_frame(), "no page: no frame is built");
+        let mut page = h.subscribe();
+        assert!(h.watching());
         for k in 0..3u8 {
             h.publish(vec![k]);
         }
-        let (seq, f) = h.take_frame(0, Duration::ZERO).expect("a frame");
-        assert_eq!((seq, f.as_slice()), (3, &[2u8][..]));
-        assert!(h.watching());
+        let (seq, f) = page.borrow_and_update().clone().expect("a frame");
+        assert_eq!(
+            (seq, &f[..]),
+            (3, &[2u8][..]),
+            "only the latest frame is kept"
+        );
+        assert!(!h.wants_frame(), "the page has not taken the frame yet");
+        h.mark_taken(seq);
         std::thread::sleep(Duration::from_millis(2));
         assert!(h.wants_frame(), "the page took the last frame");
         h.publish(vec![9]);
         assert!(!h.wants_frame(), "the page has not taken the new frame yet");
-        assert!(h.take_frame(3, Duration::ZERO).is_some());
-        assert!(h.take_frame(4, Duration::ZERO).is_none(), "no newer frame");
+        assert!(page.has_changed().expect("the hub lives"));
+        drop(page);
+        assert!(!h.watching(), "the page went away");
+        h.wait_until_wanted(); // returns at once: nobody to wait for
     }
 
     #[test]
@@ -505,5 +549,42 @@ mod tests {
         assert!(h.paused.load(Ordering::SeqCst));
         assert!(h.control(Control::Speed(Pacing::Speed(10.0))).is_ok());
         assert_eq!(h.pacing(), Pacing::Speed(10.0));
+    }
+
+    #[test]
+    fn a_realtime_fleet_takes_speeds_up_to_its_launch_speed_only() {
+        let cfg = Config::from_toml_str(
+            &std::fs::read_to_string(
+                swarm_world::config::workspace_configs_dir().join("symmetric.toml"),
+            )
+            .expect("the symmetric config"),
+            "symmetric.toml",
+            &[],
+        )
+        .expect("a valid config");
+        let lockstep = Hub::new(&cfg, Mode::Run, Pacing::Max, 30.0, None).expect("a hub");
+        let e = lockstep
+            .control(Control::Speed(Pacing::Speed(1.0)))
+            .expect_err("a lockstep fleet has no speed");
+        assert!(e.contains("--clock realtime"), "{e}");
+        let h = Hub::new(&cfg, Mode::Run, Pacing::Max, 30.0, None)
+            .expect("a hub")
+            .with_realtime(&cfg, 4.0);
+        assert!(h.world_json().contains("\"realtime_speed\":4.0"));
+        let e = h
+            .control(Control::Speed(Pacing::Speed(8.0)))
+            .expect_err("faster than the robots' timers");
+        assert!(e.contains("at most"), "{e}");
+        assert!(h.control(Control::Speed(Pacing::Max)).is_err());
+        let (a, mut b) = UnixStream::pair().expect("a socket pair");
+        h.set_link(a);
+        assert_eq!(h.control(Control::Speed(Pacing::Speed(2.0))), Ok(()));
+        let mut msg = [0u8; 9];
+        std::io::Read::read_exact(&mut b, &mut msg).expect("the request");
+        assert_eq!(msg[0], swarm_world::view_link::SPEED);
+        assert_eq!(
+            f64::from_le_bytes(msg[1..].try_into().expect("8 bytes")),
+            2.0
+        );
     }
 }

@@ -1,10 +1,8 @@
-// The live view page: pulls binary frames (see world-server/src/view_frame.rs) and draws
-// them on a canvas with the conventions of `orchestrator render`.
+// The live view page: takes binary frames (see world-server/src/view_frame.rs) pushed over a
+// WebSocket and draws them on a canvas with the conventions of `orchestrator render`.
 "use strict";
 const params = new URLSearchParams(location.search);
 const TOKEN = params.get("token") || "";
-// long-poll wait (ms); headless tests shorten it (virtual time stands still during a fetch)
-const WAIT = Number(params.get("poll")) || 1000;
 const $ = (id) => document.getElementById(id);
 const api = (path, extra) => `/api/${path}?token=${encodeURIComponent(TOKEN)}${extra || ""}`;
 const HEADER = 64;
@@ -26,7 +24,7 @@ function decode(buf) {
   return {
     n, time: dv.getFloat64(8, true), wall: dv.getFloat64(16, true),
     trips: u(0), beacons: u(1), foragers: u(2), dead: u(3), respawned: u(4),
-    rejected: u(5), overflow: u(6), flags: u(7),
+    rejected: u(5), overflow: u(6), flags: u(7), speed: dv.getFloat64(56, true),
     x: f(0), y: f(1), heading: f(2), w: f(3), v1x: f(4), v1y: f(5), v2x: f(6), v2y: f(7),
     state: new Uint8Array(buf, HEADER + 32 * n, n), live: new Uint8Array(buf, HEADER + 33 * n, n),
   };
@@ -159,6 +157,7 @@ function show(F) {
   $("dead").textContent = `${F.dead} / ${F.respawned}`;
   $("rejected").textContent = F.rejected;
   $("overflow").textContent = F.overflow;
+  if (F.speed > 0) $("speed-now").textContent = `${+F.speed.toPrecision(3)}×`;
   if (world.mode !== "replay") {
     paused = (F.flags & 1) !== 0;
     $("pause").textContent = paused ? "resume" : "pause";
@@ -179,24 +178,17 @@ async function control(cmd, extra) {
   return r.ok;
 }
 
-async function pollLive() {
-  for (;;) {
-    try {
-      const r = await fetch(api("frame", `&after=${lastSeq}&wait=${WAIT}`));
-      if (r.status === 200) {
-        lastSeq = Number(r.headers.get("x-seq")) || lastSeq + 1;
-        show(decode(await r.arrayBuffer()));
-      } else if (r.status === 204) {
-        if (WAIT < 1000) await new Promise((ok) => setTimeout(ok, WAIT));
-      } else {
-        $("msg").textContent = `frame: HTTP ${r.status}`;
-        await new Promise((ok) => setTimeout(ok, 1000));
-      }
-    } catch (e) {
-      $("msg").textContent = "the run has ended (or the server is gone)";
-      return;
-    }
-  }
+// live frames: pushed by the server, newest only; each drawn frame is acked (`ack`), which
+// is what `sim --view-speed page` steps by
+function live() {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  const ws = new WebSocket(`${proto}//${location.host}${api("live")}`);
+  ws.binaryType = "arraybuffer";
+  ws.onmessage = (ev) => {
+    show(decode(ev.data));
+    ws.send("ack");
+  };
+  ws.onclose = () => { $("msg").textContent = "the run has ended (or the server is gone)"; };
 }
 
 // replay: snapshot times come with the world; the page walks them on its own clock
@@ -259,7 +251,16 @@ async function main() {
     playReplay();
     return;
   }
-  if (world.mode !== "sim") $("speed-box").style.display = "none";
+  if (world.mode === "run") {
+    if (world.realtime_speed) {
+      // a realtime fleet: slow down and back up to its --speed (the robots' timers keep it)
+      const top = world.realtime_speed;
+      $("speed").innerHTML = [1, 0.5, 0.25, 0.1, 0.01]
+        .map((f) => `<option value="${top * f}">${+(top * f).toPrecision(3)}×</option>`).join("");
+    } else {
+      $("speed-box").style.display = "none";
+    }
+  }
   $("hint").textContent = world.mode === "run" ? "click a robot to kill, pause or respawn it" : "";
   $("pause").onclick = async () => {
     if (await control(paused ? "resume" : "pause")) {
@@ -282,6 +283,6 @@ async function main() {
       if (b.dataset.cmd !== "close" && target >= 0) control(b.dataset.cmd, `&id=${target}`);
     };
   }
-  pollLive();
+  live();
 }
 main();

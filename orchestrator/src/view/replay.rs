@@ -50,7 +50,7 @@ struct TripRow {
 /// Encode every snapshot of `trace` (robots `0..n`; absent ones unreleased); `trip_times`
 /// sorted. Returns the snapshot times and frames.
 /// Snapshot times and their encoded frames.
-type Snapshots = (Vec<f64>, Vec<Arc<Vec<u8>>>);
+type Snapshots = (Vec<f64>, Vec<axum::body::Bytes>);
 
 fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
     let mut rd = csv::Reader::from_path(trace)
@@ -72,7 +72,7 @@ fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
         let mut buf = Vec::new();
         encode(&head, |i| cur[i], &mut buf);
         times.push(t);
-        frames.push(Arc::new(buf));
+        frames.push(axum::body::Bytes::from(buf));
     };
     let blank = FrameRobot {
         state: STATE_UNRELEASED,

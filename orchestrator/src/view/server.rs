@@ -1,250 +1,219 @@
-//! The view's HTTP server: a few routes over HTTP/1.1 keep-alive, one thread per
-//! connection (a page opens one or two). No framework: the routes are four, and the
-//! orchestrator already has every dependency it needs.
+//! The view's HTTP server (axum, on a current-thread tokio runtime of its own thread, so the
+//! run's own runtime — or the lack of one in `sim` — is untouched).
 //!
 //! * `GET /`, `GET /page.js` — the page (no token needed: it carries no data).
 //! * `GET /api/world?token=T` — the static world (JSON).
-//! * `GET /api/frame?token=T&after=SEQ` — the next frame newer than SEQ (binary, sequence
-//!   number in the `x-seq` header), waiting up to `wait` ms (default 1000); 204 when none
-//!   came. Replay:
-//!   `&index=I` — snapshot I.
+//! * `GET /api/live?token=T` — WebSocket: the server pushes each new frame (binary message,
+//!   see `swarm_world::view_frame`), latest only: while a send is under way newer frames
+//!   replace each other and only the newest goes next. The client may answer `ack` (text)
+//!   after drawing each frame; from its first ack on, a frame counts as taken when acked
+//!   rather than when sent (what `--view-speed page` waits for).
+//! * `GET /api/frame?token=T&index=I` — replay: snapshot I (binary).
 //! * `POST /api/control?token=T&cmd=C[&id=I][&value=V]` — C: `pause`, `resume`, `kill`,
 //!   `freeze`, `thaw`, `respawn`, `speed`.
 //!
 //! Every `/api` request without the run's token is refused with 403.
 
-use super::{Control, Hub, Pacing};
+use super::{Control, Hub, Mode, Pacing};
 use anyhow::{Context, Result};
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::http::{header, StatusCode};
+use axum::response::{Html, IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::Router;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::Duration;
 
 const PAGE_HTML: &str = include_str!("page.html");
 const PAGE_JS: &str = include_str!("page.js");
 
-/// Bind `addr` and serve `hub` on background threads; returns the bound address.
+type Params = Query<HashMap<String, String>>;
+
+/// Bind `addr` and serve `hub` on a background thread; returns the bound address.
 pub fn start(hub: Arc<Hub>, addr: SocketAddr) -> Result<SocketAddr> {
-    let listener = TcpListener::bind(addr).with_context(|| format!("--view: binding {addr}"))?;
+    let listener =
+        std::net::TcpListener::bind(addr).with_context(|| format!("--view: binding {addr}"))?;
     let local = listener.local_addr()?;
+    listener.set_nonblocking(true)?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("starting the view server's runtime")?;
     std::thread::Builder::new()
-        .name("view-accept".into())
+        .name("view-server".into())
         .spawn(move || {
-            for conn in listener.incoming().flatten() {
-                let hub = hub.clone();
-                let _ = std::thread::Builder::new()
-                    .name("view-conn".into())
-                    .spawn(move || {
-                        if let Err(e) = serve_conn(&hub, conn) {
-                            tracing::debug!("view connection: {e}");
-                        }
-                    });
+            let res = rt.block_on(async move {
+                let l = tokio::net::TcpListener::from_std(listener)?;
+                axum::serve(l, router(hub)).await
+            });
+            if let Err(e) = res {
+                tracing::warn!("the view server stopped: {e}");
             }
         })
         .context("starting the view server thread")?;
     Ok(local)
 }
 
-/// A parsed request.
-struct Request {
-    close: bool,
-    method: String,
-    path: String,
-    query: Vec<(String, String)>,
+fn router(hub: Arc<Hub>) -> Router {
+    Router::new()
+        .route("/", get(|| async { Html(PAGE_HTML) }))
+        .route("/index.html", get(|| async { Html(PAGE_HTML) }))
+        .route(
+            "/page.js",
+            get(|| async {
+                (
+                    [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
+                    PAGE_JS,
+                )
+            }),
+        )
+        .route("/api/world", get(world))
+        .route("/api/live", get(live))
+        .route("/api/frame", get(snapshot))
+        .route("/api/control", post(control))
+        .with_state(hub)
 }
 
-impl Request {
-    fn param(&self, key: &str) -> Option<&str> {
-        self.query
-            .iter()
-            .find(|(k, _)| k == key)
-            .map(|(_, v)| v.as_str())
+fn text(status: StatusCode, body: impl Into<String>) -> Response {
+    (status, [(header::CACHE_CONTROL, "no-store")], body.into()).into_response()
+}
+
+/// `Err(403)` unless the request carries the run's token.
+fn authorize(hub: &Hub, q: &Params) -> std::result::Result<(), Response> {
+    match q.get("token") {
+        Some(t) if *t == hub.token => Ok(()),
+        _ => Err(text(StatusCode::FORBIDDEN, "missing or wrong token")),
     }
 }
 
-/// The response: status, content type, extra headers, body.
-type Response = (u16, &'static str, Vec<(String, String)>, Arc<Vec<u8>>);
-
-fn text(status: u16, body: &str) -> Response {
+async fn world(State(hub): State<Arc<Hub>>, q: Params) -> Response {
+    if let Err(r) = authorize(&hub, &q) {
+        return r;
+    }
     (
-        status,
-        "text/plain; charset=utf-8",
-        Vec::new(),
-        Arc::new(body.as_bytes().to_vec()),
+        [
+            (header::CONTENT_TYPE, "application/json"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        hub.world_json().to_string(),
     )
+        .into_response()
 }
 
-fn read_request(rd: &mut BufReader<TcpStream>) -> std::io::Result<Option<Request>> {
-    let mut line = String::new();
-    if rd.read_line(&mut line)? == 0 {
-        return Ok(None);
+async fn live(
+    State(hub): State<Arc<Hub>>,
+    q: Params,
+    ws: std::result::Result<
+        WebSocketUpgrade,
+        axum::extract::ws::rejection::WebSocketUpgradeRejection,
+    >,
+) -> Response {
+    if let Err(r) = authorize(&hub, &q) {
+        return r;
     }
-    let mut parts = line.split_whitespace();
-    let method = parts.next().unwrap_or("").to_string();
-    let target = parts.next().unwrap_or("/").to_string();
-    let mut content_length = 0usize;
-    let mut close = false;
-    loop {
-        let mut h = String::new();
-        if rd.read_line(&mut h)? == 0 || h == "\r\n" || h == "\n" {
-            break;
-        }
-        if let Some((k, v)) = h.split_once(':') {
-            if k.trim().eq_ignore_ascii_case("content-length") {
-                content_length = v.trim().parse().unwrap_or(0).min(1 << 16);
-            }
-            if k.trim().eq_ignore_ascii_case("connection") && v.trim().eq_ignore_ascii_case("close")
-            {
-                close = true;
-            }
-        }
-    }
-    if content_length > 0 {
-        let mut body = vec![0u8; content_length];
-        rd.read_exact(&mut body)?;
-    }
-    let (path, q) = target.split_once('?').unwrap_or((&target, ""));
-    let query = q
-        .split('&')
-        .filter(|s| !s.is_empty())
-        .map(|kv| {
-            let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
-            (k.to_string(), v.to_string())
-        })
-        .collect();
-    Ok(Some(Request {
-        close,
-        method,
-        path: path.to_string(),
-        query,
-    }))
-}
-
-fn serve_conn(hub: &Hub, conn: TcpStream) -> std::io::Result<()> {
-    conn.set_read_timeout(Some(Duration::from_secs(30)))?;
-    let _ = conn.set_nodelay(true);
-    let mut out = conn.try_clone()?;
-    let mut rd = BufReader::new(conn);
-    while let Some(req) = read_request(&mut rd)? {
-        let (status, ctype, headers, body) = route(hub, &req);
-        let reason = match status {
-            200 => "OK",
-            204 => "No Content",
-            400 => "Bad Request",
-            403 => "Forbidden",
-            404 => "Not Found",
-            _ => "Conflict",
-        };
-        let mut head = format!(
-            "HTTP/1.1 {status} {reason}\r\ncontent-type: {ctype}\r\ncontent-length: {}\r\n\
-             cache-control: no-store\r\n",
-            body.len()
+    if hub.mode == Mode::Replay {
+        return text(
+            StatusCode::CONFLICT,
+            "a replay has no live frames: use /api/frame?index=I",
         );
-        for (k, v) in headers {
-            head.push_str(&format!("{k}: {v}\r\n"));
-        }
-        head.push_str("\r\n");
-        out.write_all(head.as_bytes())?;
-        out.write_all(&body)?;
-        out.flush()?;
-        if req.close {
-            break;
-        }
     }
-    Ok(())
-}
-
-fn route(hub: &Hub, req: &Request) -> Response {
-    match (req.method.as_str(), req.path.as_str()) {
-        ("GET", "/") | ("GET", "/index.html") => (
-            200,
-            "text/html; charset=utf-8",
-            Vec::new(),
-            Arc::new(PAGE_HTML.as_bytes().to_vec()),
-        ),
-        ("GET", "/page.js") => (
-            200,
-            "text/javascript; charset=utf-8",
-            Vec::new(),
-            Arc::new(PAGE_JS.as_bytes().to_vec()),
-        ),
-        (_, p) if p.starts_with("/api/") => {
-            if req.param("token") != Some(hub.token.as_str()) {
-                return text(403, "missing or wrong token");
-            }
-            api(hub, req)
-        }
-        _ => text(404, "not found"),
+    match ws {
+        Ok(ws) => ws.on_upgrade(move |s| push(s, hub)),
+        Err(e) => e.into_response(),
     }
 }
 
-fn api(hub: &Hub, req: &Request) -> Response {
-    match (req.method.as_str(), req.path.as_str()) {
-        ("GET", "/api/world") => (
-            200,
-            "application/json",
-            Vec::new(),
-            Arc::new(hub.world_json().as_bytes().to_vec()),
-        ),
-        ("GET", "/api/frame") => {
-            if let Some(i) = req.param("index") {
-                let Ok(i) = i.parse::<usize>() else {
-                    return text(400, "index: expected a number");
-                };
-                return match hub.replay.get(i) {
-                    Some(f) => (
-                        200,
-                        "application/octet-stream",
-                        vec![("x-seq".into(), i.to_string())],
-                        f.clone(),
-                    ),
-                    None => text(404, "no such snapshot"),
-                };
+/// One page's connection: push the newest frame whenever the socket can take one.
+async fn push(mut ws: WebSocket, hub: Arc<Hub>) {
+    let mut rx = hub.subscribe();
+    rx.mark_changed(); // the current frame, if any, goes at once
+    let (mut acks, mut sent) = (false, 0u64);
+    loop {
+        tokio::select! {
+            r = rx.changed() => {
+                if r.is_err() {
+                    break;
+                }
+                let frame = rx.borrow_and_update().clone();
+                if let Some((seq, bytes)) = frame {
+                    if ws.send(Message::Binary(bytes)).await.is_err() {
+                        break;
+                    }
+                    sent = seq;
+                    hub.frames_sent.fetch_add(1, Ordering::Relaxed);
+                    if !acks {
+                        hub.mark_taken(seq);
+                    }
+                }
             }
-            let after = req
-                .param("after")
-                .and_then(|a| a.parse().ok())
-                .unwrap_or(0u64);
-            let wait_ms = req
-                .param("wait")
-                .and_then(|w| w.parse().ok())
-                .unwrap_or(1000u64)
-                .min(5000);
-            match hub.take_frame(after, Duration::from_millis(wait_ms)) {
-                Some((seq, f)) => (
-                    200,
-                    "application/octet-stream",
-                    vec![("x-seq".into(), seq.to_string())],
-                    f,
-                ),
-                None => (204, "text/plain", Vec::new(), Arc::new(Vec::new())),
-            }
-        }
-        ("POST", "/api/control") => match parse_control(req) {
-            Err(e) => text(400, &e),
-            Ok(c) => match hub.control(c) {
-                Ok(()) => text(200, "ok"),
-                Err(e) => text(409, &e),
+            m = ws.recv() => match m {
+                Some(Ok(Message::Text(t))) if t.as_str() == "ack" => {
+                    acks = true;
+                    hub.mark_taken(sent);
+                }
+                Some(Ok(Message::Close(_))) | Some(Err(_)) | None => break,
+                Some(Ok(_)) => {}
             },
-        },
-        _ => text(404, "not found"),
+        }
     }
 }
 
-fn parse_control(req: &Request) -> std::result::Result<Control, String> {
+async fn snapshot(State(hub): State<Arc<Hub>>, q: Params) -> Response {
+    if let Err(r) = authorize(&hub, &q) {
+        return r;
+    }
+    let Some(i) = q.get("index") else {
+        return text(
+            StatusCode::BAD_REQUEST,
+            "index: expected a snapshot number (live frames come over /api/live)",
+        );
+    };
+    let Ok(i) = i.parse::<usize>() else {
+        return text(StatusCode::BAD_REQUEST, "index: expected a number");
+    };
+    match hub.replay.get(i) {
+        Some(f) => (
+            [
+                (header::CONTENT_TYPE, "application/octet-stream"),
+                (header::CACHE_CONTROL, "no-store"),
+            ],
+            f.clone(),
+        )
+            .into_response(),
+        None => text(StatusCode::NOT_FOUND, "no such snapshot"),
+    }
+}
+
+async fn control(State(hub): State<Arc<Hub>>, q: Params) -> Response {
+    if let Err(r) = authorize(&hub, &q) {
+        return r;
+    }
+    match parse_control(&q) {
+        Err(e) => text(StatusCode::BAD_REQUEST, e),
+        Ok(c) => match hub.control(c) {
+            Ok(()) => text(StatusCode::OK, "ok"),
+            Err(e) => text(StatusCode::CONFLICT, e),
+        },
+    }
+}
+
+fn parse_control(q: &Params) -> std::result::Result<Control, String> {
     let id = || -> std::result::Result<u32, String> {
-        req.param("id")
+        q.get("id")
             .and_then(|i| i.parse().ok())
             .ok_or_else(|| "id: expected a robot number".to_string())
     };
-    match req.param("cmd").unwrap_or("") {
+    match q.get("cmd").map(String::as_str).unwrap_or("") {
         "pause" => Ok(Control::Pause(true)),
         "resume" => Ok(Control::Pause(false)),
         "kill" => Ok(Control::Kill(id()?)),
         "freeze" => Ok(Control::Freeze(id()?, true)),
         "thaw" => Ok(Control::Freeze(id()?, false)),
         "respawn" => Ok(Control::Respawn(id()?)),
-        "speed" => Pacing::parse(req.param("value").unwrap_or(""))
+        "speed" => Pacing::parse(q.get("value").map(String::as_str).unwrap_or(""))
             .map(Control::Speed)
             .map_err(|e| e.to_string()),
         c => Err(format!(
