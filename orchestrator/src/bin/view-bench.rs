@@ -1,8 +1,8 @@
 //! `view-bench`: what `--view` with a page open costs a run. Runs the same configuration
 //! without and with `--view 127.0.0.1:0 --view-speed max`, the second with a page stand-in
-//! that pulls frames as fast as the server gives them (one keep-alive connection, as the
-//! page), and prints both engine wall times (summary `timing.wall_time_s`), their ratio and
-//! the frames per second the "page" received.
+//! that takes the frames the server pushes over the WebSocket (and acks each, as the page
+//! does after drawing), and prints both engine wall times (summary `timing.wall_time_s`),
+//! their ratio and the frames per second the "page" received.
 //!
 //! ```sh
 //! cargo build --release -p orchestrator -p swarm-agent -p swarm-world --bins
@@ -13,7 +13,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufRead, BufReader, Read};
 use std::net::TcpStream;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -106,51 +106,23 @@ fn one(args: &Args, view: bool) -> Result<(f64, u64, u64)> {
     ))
 }
 
-/// The page stand-in: pull frames until the server goes away.
+/// The page stand-in: take pushed frames (acking each) until the server goes away.
 fn page(addr: &str, token: &str, frames: &AtomicU64, bytes: &AtomicU64) {
     let Ok(s) = TcpStream::connect(addr) else {
         return;
     };
     let _ = s.set_nodelay(true);
-    let Ok(mut w) = s.try_clone() else { return };
-    let mut r = BufReader::new(s);
-    let mut seq = 0u64;
-    loop {
-        let req =
-            format!("GET /api/frame?token={token}&after={seq} HTTP/1.1\r\nHost: {addr}\r\n\r\n");
-        if w.write_all(req.as_bytes()).is_err() {
-            return;
-        }
-        let (mut len, mut status) = (0usize, 0u16);
-        loop {
-            let mut line = String::new();
-            if r.read_line(&mut line).unwrap_or(0) == 0 {
+    let Ok((mut ws, _)) = tungstenite::client(format!("ws://{addr}/api/live?token={token}"), s)
+    else {
+        return;
+    };
+    while let Ok(m) = ws.read() {
+        if let tungstenite::Message::Binary(b) = m {
+            frames.fetch_add(1, Ordering::Relaxed);
+            bytes.fetch_add(b.len() as u64, Ordering::Relaxed);
+            if ws.send(tungstenite::Message::text("ack")).is_err() {
                 return;
             }
-            if line == "\r\n" {
-                break;
-            }
-            if line.starts_with("HTTP/") {
-                status = line
-                    .split_whitespace()
-                    .nth(1)
-                    .and_then(|c| c.parse().ok())
-                    .unwrap_or(0);
-            } else if let Some((k, v)) = line.split_once(':') {
-                match k.to_ascii_lowercase().as_str() {
-                    "content-length" => len = v.trim().parse().unwrap_or(0),
-                    "x-seq" => seq = v.trim().parse().unwrap_or(seq),
-                    _ => {}
-                }
-            }
-        }
-        let mut body = vec![0u8; len];
-        if r.read_exact(&mut body).is_err() {
-            return;
-        }
-        if status == 200 {
-            frames.fetch_add(1, Ordering::Relaxed);
-            bytes.fetch_add(len as u64, Ordering::Relaxed);
         }
     }
 }
