@@ -485,8 +485,8 @@ impl SimObserver {
 mod tests {
     use super::*;
 
-    fn hub() -> Hub {
-        let cfg = Config::from_toml_str(
+    fn symmetric() -> Config {
+        Config::from_toml_str(
             &std::fs::read_to_string(
                 swarm_world::config::workspace_configs_dir().join("symmetric.toml"),
             )
@@ -494,8 +494,11 @@ mod tests {
             "symmetric.toml",
             &[],
         )
-        .expect("a valid config");
-        Hub::new(&cfg, Mode::Sim, Pacing::Max, 1000.0, None).expect("a hub")
+        .expect("a valid config")
+    }
+
+    fn hub() -> Hub {
+        Hub::new(&symmetric(), Mode::Sim, Pacing::Max, 1000.0, None).expect("a hub")
     }
 
     #[test]
@@ -553,15 +556,7 @@ mod tests {
 
     #[test]
     fn a_realtime_fleet_takes_speeds_up_to_its_launch_speed_only() {
-        let cfg = Config::from_toml_str(
-            &std::fs::read_to_string(
-                swarm_world::config::workspace_configs_dir().join("symmetric.toml"),
-            )
-            .expect("the symmetric config"),
-            "symmetric.toml",
-            &[],
-        )
-        .expect("a valid config");
+        let cfg = symmetric();
         let lockstep = Hub::new(&cfg, Mode::Run, Pacing::Max, 30.0, None).expect("a hub");
         let e = lockstep
             .control(Control::Speed(Pacing::Speed(1.0)))
