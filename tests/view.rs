@@ -398,6 +398,26 @@ fn a_finished_run_replays_in_the_browser() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Wait for a `run --json` fleet to end: it succeeded and left no process or file behind;
+/// its summary (JSON).
+fn finish_run(p: &mut Proc, out: &Path) -> serde_json::Value {
+    let st = p.0.wait().expect("the run ends");
+    assert!(st.success(), "the run failed");
+    let mut json = String::new();
+    p.0.stdout
+        .take()
+        .expect("stdout")
+        .read_to_string(&mut json)
+        .expect("summary");
+    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
+    let (procs, files) = leftovers(run.trim());
+    assert!(
+        procs.is_empty() && files.is_empty(),
+        "left behind: {procs:?} {files:?}"
+    );
+    serde_json::from_str(&json).expect("summary JSON")
+}
+
 #[test]
 fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
     let out = tmp("fleet");
@@ -439,22 +459,8 @@ fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
         );
     }
     drop(live);
-    let st = p.0.wait().expect("the run ends");
-    assert!(st.success(), "the run failed");
-    let mut json = String::new();
-    p.0.stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut json)
-        .expect("summary");
-    let v: serde_json::Value = serde_json::from_str(&json).expect("summary JSON");
-    assert_eq!(v[0]["counters"]["dead_agents"], 1, "summary: {json}");
-    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
-    let (procs, files) = leftovers(run.trim());
-    assert!(
-        procs.is_empty() && files.is_empty(),
-        "left behind: {procs:?} {files:?}"
-    );
+    let v = finish_run(&mut p, &out);
+    assert_eq!(v[0]["counters"]["dead_agents"], 1, "summary: {v}");
     let _ = root();
     let _ = std::fs::remove_dir_all(&out);
 }
@@ -527,25 +533,11 @@ fn a_realtime_fleet_streams_frames_and_the_page_changes_its_speed() {
     );
     assert_eq!(ctl(&format!("token={token}&cmd=speed&value=10")), 200);
     drop(live);
-    let st = p.0.wait().expect("the run ends");
-    assert!(st.success(), "the run failed");
-    let mut json = String::new();
-    p.0.stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut json)
-        .expect("summary");
-    let v: serde_json::Value = serde_json::from_str(&json).expect("summary JSON");
-    assert_eq!(v[0]["agents"], n, "summary: {json}");
+    let v = finish_run(&mut p, &out);
+    assert_eq!(v[0]["agents"], n, "summary: {v}");
     let fleet: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("fleet.json")).expect("fleet.json"))
             .expect("fleet JSON");
     assert_eq!(fleet["interrupted"], false, "the run went to its end");
-    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
-    let (procs, files) = leftovers(run.trim());
-    assert!(
-        procs.is_empty() && files.is_empty(),
-        "left behind: {procs:?} {files:?}"
-    );
     let _ = std::fs::remove_dir_all(&out);
 }
