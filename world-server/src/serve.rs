@@ -75,7 +75,8 @@ pub struct FleetArgs {
     /// How long to wait for every agent's hand-shake.
     #[arg(long, default_value_t = 60)]
     pub ready_timeout_s: u64,
-    /// Live view: send frames to the orchestrator over this Unix socket (lockstep clock).
+    /// Live view: send frames to the orchestrator over this Unix socket (and, with the
+    /// realtime clock, take speed changes from it).
     #[arg(long)]
     pub view_socket: Option<PathBuf>,
 }
@@ -241,7 +242,18 @@ pub fn serve(
         }
         Clock::Realtime => {
             // Barrier-free: agents step on their own τ timers, the world ticks on wall time.
-            let st = realtime::run(&mut ls, &mut host, args.speed, stop);
+            // [view hook] frames and speed changes (at most the agents' --speed) per tick
+            let launch_speed = args.speed;
+            let mut observe = |ls: &Lockstep, host: &FleetHost, speed: f64| {
+                let v = view.as_mut()?;
+                let extra = crate::run_state::Counters {
+                    rejected_messages: host.counters.rejected_messages,
+                    ..Default::default()
+                };
+                v.after_tick(ls, &extra, speed);
+                v.take_speed().map(|s| s.min(launch_speed))
+            };
+            let st = realtime::run_observed(&mut ls, &mut host, args.speed, stop, &mut observe);
             interrupted = st.interrupted;
             rt_stats = Some(st);
         }
