@@ -294,6 +294,13 @@ pub struct CleanupReport {
 
 /// Lists the nodes of the run's iceoryx2 domain and removes the stale resources of dead ones.
 pub(crate) fn cleanup_dead_nodes_with(config: &Config) -> Result<CleanupReport> {
+    sweep_nodes(config, true)
+}
+
+/// Lists the nodes of the run's domain; with `remove_stale`, removes each dead node's stale
+/// resources (iceoryx2 walks every service per dead node: costly for a thousand dead nodes,
+/// and needless when the whole run's files go anyway, see [`purge_run`]).
+fn sweep_nodes(config: &Config, remove_stale: bool) -> Result<CleanupReport> {
     let mut report = CleanupReport::default();
     let mut dead = Vec::new();
     Node::<ipc::Service>::list(config, |state| {
@@ -308,6 +315,22 @@ pub(crate) fn cleanup_dead_nodes_with(config: &Config) -> Result<CleanupReport> 
     })
     .map_err(|e| iox_err("listing nodes", e))?;
     report.dead = dead.len();
+    if !remove_stale {
+        for view in dead {
+            use iceoryx2::node::NodeView;
+            if let Some(i) = view.details().as_ref().and_then(|d| {
+                d.name()
+                    .as_str()
+                    .strip_prefix("agent-")?
+                    .parse::<usize>()
+                    .ok()
+            }) {
+                report.dead_agents.push(i);
+            }
+        }
+        report.dead_agents.sort_unstable();
+        return Ok(report);
+    }
     for view in dead {
         use iceoryx2::node::NodeView;
         let name = view
@@ -462,8 +485,17 @@ pub struct PurgeReport {
 /// [`shm_leftovers`]). Refuses to delete files while a node of the run is alive.
 pub fn purge_run(run: &RunId, opts: &TransportOptions) -> Result<PurgeReport> {
     let config = iceoryx_config(run, opts, Role::Agent)?;
+    // survey first: with a node alive only dead nodes' stale resources may go (node by
+    // node); with none alive every file of the run is stale and goes below in one pass
+    // (O(files), where iceoryx2's per-node removal is O(dead nodes × services) listings of
+    // /dev/shm: minutes for a 1000-agent fleet after a Ctrl-C)
+    let survey = sweep_nodes(&config, false)?;
     let mut report = PurgeReport {
-        cleanup: cleanup_dead_nodes_with(&config)?,
+        cleanup: if survey.alive > 0 {
+            cleanup_dead_nodes_with(&config)?
+        } else {
+            survey
+        },
         removed_files: 0,
     };
     if report.cleanup.alive > 0 {
