@@ -155,3 +155,25 @@ fn single_run_writes_documented_files_and_summary_keys() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The README's first command (`cargo run --release -p orchestrator -- run …`) works only if
+/// cargo knows which of the package's binaries to run: the package names its default.
+#[test]
+fn the_readme_main_command_picks_the_orchestrator_binary() {
+    let readme = std::fs::read_to_string(swarm_tests::root().join("README.md")).unwrap();
+    let first_block = readme.split("```").nth(1).expect("a code block");
+    assert!(
+        first_block.contains("cargo run --release -p orchestrator -- run configs/"),
+        "the README's first screen changed: {first_block}"
+    );
+    let manifest =
+        std::fs::read_to_string(swarm_tests::root().join("orchestrator/Cargo.toml")).unwrap();
+    let bins = manifest.matches("[[bin]]").count()
+        + std::fs::read_dir(swarm_tests::root().join("orchestrator/src/bin"))
+            .map(|d| d.count())
+            .unwrap_or(0);
+    assert!(
+        bins <= 1 || manifest.contains("default-run = \"orchestrator\""),
+        "orchestrator has {bins} binaries and no default-run: `cargo run -p orchestrator` fails"
+    );
+}
