@@ -16,6 +16,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use swarm_world::config::Config;
+use swarm_world::events::GeometryReplay;
+use swarm_world::geometry::Geometry;
 
 #[derive(Args, Debug)]
 pub struct RenderArgs {
@@ -116,6 +118,7 @@ pub fn frame_size(cfg: &Config, width: u32) -> (u32, u32) {
 pub fn draw_frame<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     cfg: &Config,
+    geo: &Geometry,
     frame: &Frame,
     ranges: bool,
 ) -> Result<()> {
@@ -151,11 +154,12 @@ pub fn draw_frame<DB: DrawingBackend>(
         .axis_desc_style((FONT, 13))
         .draw()
         .map_err(pe)?;
-    let r = cfg.world.region_radius;
-    for (c, col, name) in [
-        (cfg.world.nest, RGBColor(220, 40, 40), "nest S"),
-        (cfg.world.food, RGBColor(40, 170, 40), "food T"),
+    // the regions and obstacles as they were at `t` (dynamic worlds change them)
+    for (d, col, name) in [
+        (&geo.nest, RGBColor(220, 40, 40), "nest S"),
+        (&geo.food, RGBColor(40, 170, 40), "food T"),
     ] {
+        let (c, r) = ([d.centre.x, d.centre.y], d.radius);
         chart
             .draw_series(std::iter::once(Polygon::new(
                 disc(c, r),
@@ -180,8 +184,8 @@ pub fn draw_frame<DB: DrawingBackend>(
             )))
             .map_err(pe)?;
     }
-    for o in &cfg.world.obstacles {
-        let pts: Vec<(f64, f64)> = o.iter().map(|p| (p[0], p[1])).collect();
+    for o in &geo.obstacles {
+        let pts: Vec<(f64, f64)> = o.pts.iter().map(|p| (p.x, p.y)).collect();
         chart
             .draw_series(std::iter::once(Polygon::new(
                 pts,
@@ -315,7 +319,7 @@ pub fn render_png(
     init_fonts()?;
     let f = &frames[nearest(frames, t)];
     let root = BitMapBackend::new(out, frame_size(cfg, width)).into_drawing_area();
-    draw_frame(&root, cfg, f, ranges)?;
+    draw_frame(&root, cfg, GeometryReplay::new(cfg).at(f.0), f, ranges)?;
     root.present().map_err(pe)?;
     Ok(f.0)
 }
@@ -346,8 +350,9 @@ pub fn render_gif(
             .unwrap_or(indicatif::ProgressStyle::default_bar()),
     );
     let mut n = 0;
+    let mut geo = GeometryReplay::new(cfg);
     for f in frames.iter().step_by(every.max(1)) {
-        draw_frame(&root, cfg, f, ranges)?;
+        draw_frame(&root, cfg, geo.at(f.0), f, ranges)?;
         root.present().map_err(pe)?;
         n += 1;
         bar.inc(1);

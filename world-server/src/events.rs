@@ -544,6 +544,79 @@ impl Dynamics {
     }
 }
 
+/// The world's geometry over time without its robots — what `render` and the live view
+/// draw at a snapshot's time: the run's own [`Dynamics`], replayed step by step on an empty
+/// particle world (events refuse other world models, so the geometry is the same).
+#[derive(Clone, Debug)]
+pub struct GeometryReplay {
+    start: (Option<Dynamics>, crate::world::ParticleWorld),
+    dynamics: Option<Dynamics>,
+    world: crate::world::ParticleWorld,
+    /// The next step to apply.
+    next: u64,
+    tau: f64,
+}
+
+impl GeometryReplay {
+    /// The replay of `cfg` (validated).
+    pub fn new(cfg: &Config) -> GeometryReplay {
+        let world = crate::world::ParticleWorld::new(cfg.geometry(), Vec::new(), Vec::new());
+        let dynamics = Dynamics::new(cfg);
+        GeometryReplay {
+            start: (dynamics.clone(), world.clone()),
+            dynamics,
+            world,
+            next: 0,
+            tau: cfg.run.tau,
+        }
+    }
+
+    /// Whether the geometry changes at all (the configuration has events).
+    pub fn is_dynamic(&self) -> bool {
+        self.start.0.is_some()
+    }
+
+    /// The geometry at time `t` (s): after every step k ≤ round(t / τ). Cheapest when the
+    /// times of successive calls do not decrease (an earlier time replays from the start).
+    pub fn at(&mut self, t: f64) -> &Geometry {
+        if self.dynamics.is_some() {
+            let step = if t.is_finite() && t > 0.0 {
+                (t / self.tau).round().min(u64::MAX as f64 / 2.0) as u64
+            } else {
+                0
+            };
+            if step + 1 < self.next {
+                (self.dynamics, self.world) = self.start.clone();
+                self.next = 0;
+            }
+            let mut pushed = Vec::new();
+            while self.next <= step {
+                let k = self.next;
+                let Some(d) = self.dynamics.as_mut() else {
+                    break;
+                };
+                if d.paths.is_empty() {
+                    // nothing moves: the geometry stays until the next scheduled event
+                    let due = d.events.get(d.next).map_or(u64::MAX, |e| e.0);
+                    if due > k {
+                        self.next = due.min(step + 1);
+                        continue;
+                    }
+                }
+                d.apply(
+                    k,
+                    k as f64 * self.tau,
+                    &mut self.world,
+                    |_| false,
+                    &mut pushed,
+                );
+                self.next += 1;
+            }
+        }
+        self.world.geometry()
+    }
+}
+
 /// Gap kept between a pushed robot and the obstacle edge (m).
 const PUSH_GAP: f64 = 1e-6;
 

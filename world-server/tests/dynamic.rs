@@ -247,3 +247,46 @@ fn event_config_errors_name_the_key() {
     )
     .unwrap();
 }
+
+#[test]
+fn the_geometry_replay_draws_the_world_as_the_run_changed_it() {
+    // food jumps at 10 s, an obstacle is added at 20 s, the nest walks 0.1 m/s from 30 s
+    let extra = "[run]\nduration = 60.0\n\
+        [[events]]\nat = 10.0\nkind = \"move_food\"\nto = [1.0, 0.8]\n\
+        [[events]]\nat = 20.0\nkind = \"add_obstacle\"\npolygon = [[0.8, -1.0], [0.8, -0.8], [1.0, -0.8], [1.0, -1.0]]\n\
+        [[events]]\nat = 30.0\nkind = \"nest_path\"\npath = [[-1.0, 1.0]]\nspeed = 0.1\n";
+    let cfg = load(SYMMETRIC, extra, &[]).unwrap();
+    let mut r = swarm_world::events::GeometryReplay::new(&cfg);
+    assert!(r.is_dynamic());
+    let food = |g: &swarm_world::geometry::Geometry| [g.food.centre.x, g.food.centre.y];
+    assert_eq!(food(r.at(9.0)), [1.0, 0.0], "before the move");
+    assert_eq!(r.at(9.0).obstacles.len(), 1);
+    assert_eq!(food(r.at(10.0)), [1.0, 0.8], "from the event's step on");
+    assert_eq!(r.at(25.0).obstacles.len(), 2, "the added obstacle");
+    let n = r.at(35.0).nest.centre;
+    assert!(
+        (n - Vec2::new(-1.0, 0.5)).norm() < 0.011,
+        "5 s at 0.1 m/s: {n:?}"
+    );
+    // an earlier time replays from the start
+    assert_eq!(food(r.at(5.0)), [1.0, 0.0]);
+    assert_eq!(r.at(5.0).obstacles.len(), 1);
+    // the replay ends where the run's own world ends
+    let out = sim::run(&cfg, 0, |_| {});
+    assert_eq!(out.summary.events.len(), 3);
+    let g = r.at(60.0);
+    assert!(
+        (g.nest.centre - Vec2::new(-1.0, 1.0)).norm() < 1e-9,
+        "the path's end"
+    );
+    assert_eq!(food(g), [1.0, 0.8]);
+}
+
+#[test]
+fn a_world_without_events_replays_as_its_configuration() {
+    let cfg = load(SYMMETRIC, "", &[]).unwrap();
+    let mut r = swarm_world::events::GeometryReplay::new(&cfg);
+    assert!(!r.is_dynamic());
+    assert_eq!(r.at(1e9).obstacles.len(), 1);
+    assert_eq!(r.at(f64::NAN).food.centre, Vec2::new(1.0, 0.0));
+}

@@ -24,6 +24,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 use swarm_world::config::Config;
+use swarm_world::events::GeometryReplay;
 use swarm_world::lockstep::{Counters, Lockstep};
 use swarm_world::view_frame::{FLAGS_OFFSET, FLAG_PAUSED, SPEED_OFFSET};
 
@@ -142,6 +143,8 @@ pub struct Hub {
     link: Mutex<Option<UnixStream>>,
     /// `run --clock realtime`: the agents' --speed, the most the page may ask for.
     realtime: Option<f64>,
+    /// Dynamic worlds: the geometry at a frame's time, for `/api/geometry` (`None`: static).
+    geometry: Option<Mutex<GeometryReplay>>,
 }
 
 impl Hub {
@@ -171,6 +174,9 @@ impl Hub {
             overrides: Mutex::new(Vec::new()),
             link: Mutex::new(None),
             realtime: None,
+            geometry: Some(GeometryReplay::new(cfg))
+                .filter(GeometryReplay::is_dynamic)
+                .map(Mutex::new),
         })
     }
 
@@ -183,6 +189,31 @@ impl Hub {
 
     pub fn world_json(&self) -> &str {
         &self.world_json
+    }
+
+    /// Dynamic worlds: the regions and obstacles at time `t` (s) as JSON; `None` for a
+    /// world whose geometry never changes (the page draws `world_json`'s).
+    pub fn geometry_json(&self, t: f64) -> Option<String> {
+        let mut replay = self
+            .geometry
+            .as_ref()?
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let g = replay.at(t);
+        let xy = |v: swarm_agent::Vec2| [v.x, v.y];
+        Some(
+            serde_json::json!({
+                "time": t,
+                "nest": xy(g.nest.centre),
+                "food": xy(g.food.centre),
+                "obstacles": g
+                    .obstacles
+                    .iter()
+                    .map(|o| o.pts.iter().map(|&p| xy(p)).collect::<Vec<_>>())
+                    .collect::<Vec<_>>(),
+            })
+            .to_string(),
+        )
     }
 
     /// Is a page connected?
@@ -365,6 +396,8 @@ fn world_json(cfg: &Config, mode: Mode, realtime_speed: Option<f64>) -> String {
         "nest": cfg.world.nest,
         "food": cfg.world.food,
         "region_radius": cfg.world.region_radius,
+        // the geometry changes during the run (`[[events]]`): the page asks /api/geometry
+        "dynamic": !cfg.events.is_empty(),
         "obstacles": cfg.world.obstacles,
         "range": cfg.radio.range,
         "agents": cfg.swarm.agents,
@@ -527,6 +560,32 @@ mod tests {
         drop(page);
         assert!(!h.watching(), "the page went away");
         h.wait_until_wanted(); // returns at once: nobody to wait for
+    }
+
+    #[test]
+    fn a_dynamic_world_serves_its_geometry_at_the_frames_time() {
+        let mut toml = std::fs::read_to_string(
+            swarm_world::config::workspace_configs_dir().join("symmetric.toml"),
+        )
+        .expect("the symmetric config");
+        toml.push_str("\n[[events]]\nat = 10.0\nkind = \"move_food\"\nto = [1.0, 0.8]\n");
+        let cfg = Config::from_toml_str(&toml, "moving.toml", &[]).expect("a valid config");
+        let h = Hub::new(&cfg, Mode::Sim, Pacing::Max, 1000.0, None).expect("a hub");
+        assert!(h.world_json().contains("\"dynamic\":true"));
+        let at = |t: f64| -> serde_json::Value {
+            serde_json::from_str(&h.geometry_json(t).expect("dynamic")).expect("JSON")
+        };
+        assert_eq!(at(5.0)["food"], serde_json::json!([1.0, 0.0]));
+        assert_eq!(at(12.0)["food"], serde_json::json!([1.0, 0.8]));
+        assert_eq!(
+            at(3.0)["food"],
+            serde_json::json!([1.0, 0.0]),
+            "back in time"
+        );
+        assert_eq!(at(12.0)["obstacles"].as_array().map(Vec::len), Some(1));
+        // a static world has none: the page keeps /api/world's
+        assert!(hub().geometry_json(5.0).is_none());
+        assert!(hub().world_json().contains("\"dynamic\":false"));
     }
 
     #[test]

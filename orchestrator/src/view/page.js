@@ -138,8 +138,27 @@ function drawPlot() {
   g.fillText(`${ymax}`, c.width - 30, 24);
 }
 
+// dynamic worlds ([[events]]): the regions and obstacles at the frame's time, asked at most
+// every 200 ms of wall time (one request at a time)
+let geoAsked = 0, geoBusy = false, geoTime = -1;
+async function follow(t) {
+  if (!world.dynamic || geoBusy || t === geoTime || performance.now() - geoAsked < 200) return;
+  geoBusy = true; geoAsked = performance.now();
+  try {
+    const r = await fetch(api("geometry", `&t=${t}`));
+    if (r.ok) {
+      const g = await r.json();
+      world.nest = g.nest; world.food = g.food; world.obstacles = g.obstacles;
+      geoTime = t;
+      document.body.dataset.geometryTime = t;
+      draw();
+    }
+  } finally { geoBusy = false; }
+}
+
 function show(F) {
   frame = F;
+  follow(F.time);
   let released = 0;
   for (let i = 0; i < F.n; i++) if (F.state[i] !== 3) released++;
   $("time").textContent = F.time.toFixed(1);

@@ -71,6 +71,7 @@ fn router(hub: Arc<Hub>) -> Router {
             }),
         )
         .route("/api/world", get(world))
+        .route("/api/geometry", get(geometry))
         .route("/api/live", get(live))
         .route("/api/frame", get(snapshot))
         .route("/api/control", post(control))
@@ -101,6 +102,36 @@ async fn world(State(hub): State<Arc<Hub>>, q: Params) -> Response {
         hub.world_json().to_string(),
     )
         .into_response()
+}
+
+/// Dynamic worlds: the regions and obstacles at `?t=SECONDS` (404 for a static world).
+async fn geometry(State(hub): State<Arc<Hub>>, q: Params) -> Response {
+    if let Err(r) = authorize(&hub, &q) {
+        return r;
+    }
+    let t = match q.get("t").map(|t| t.parse::<f64>()) {
+        Some(Ok(t)) if t.is_finite() && t >= 0.0 => t,
+        _ => {
+            return text(
+                StatusCode::BAD_REQUEST,
+                "t must be a time in seconds, t >= 0",
+            )
+        }
+    };
+    match hub.geometry_json(t) {
+        Some(j) => (
+            [
+                (header::CONTENT_TYPE, "application/json"),
+                (header::CACHE_CONTROL, "no-store"),
+            ],
+            j,
+        )
+            .into_response(),
+        None => text(
+            StatusCode::NOT_FOUND,
+            "this world has no [[events]]: its geometry is /api/world's",
+        ),
+    }
 }
 
 async fn live(
