@@ -12,10 +12,12 @@ use swarm_world::sim;
 const NOWHERE: Region = Region {
     in_nest: false,
     in_food: false,
+    waypoints: 0,
 };
 const IN_FOOD: Region = Region {
     in_nest: false,
     in_food: true,
+    waypoints: 0,
 };
 
 fn v(x: f64, y: f64) -> Vec2 {
@@ -95,17 +97,14 @@ fn beacon_with(w: [f64; 2]) -> Agent {
     for (s, wi) in [(Foraging::F1, w[0]), (Foraging::F2, w[1])] {
         let f = ForagerMsg {
             state: s,
-            delta: if s == Foraging::F1 {
-                [wi, 0.0]
-            } else {
-                [0.0, wi]
-            },
+            // Δ is [own leg, next leg]
+            delta: [wi, 0.0],
             v: v(0.25, 0.0),
             in_region: false,
         };
         b.beacon_update(&teach, &[f], &[]);
     }
-    assert_eq!(b.weights(), w);
+    assert_eq!(b.weights()[..2], w);
     b
 }
 
@@ -122,7 +121,7 @@ fn every_step_evaporation_fades_a_beacon_nobody_visits_and_on_update_keeps_it() 
         kept.beacon_update(&spec, &[], &[]);
         faded.beacon_update(&author, &[], &[]);
     }
-    assert_eq!(kept.weights(), [0.5, 0.25]);
+    assert_eq!(kept.weights()[..2], [0.5, 0.25]);
     let expect = 0.99f64.powi(100);
     assert!((faded.weights()[0] - 0.5 * expect).abs() < 1e-12);
     assert!((faded.weights()[1] - 0.25 * expect).abs() < 1e-12);
@@ -133,10 +132,7 @@ fn next_move_reversal_leaves_the_goal_the_way_it_came_instead_of_following_the_f
     // an F1 forager heading +x reaches the food; the F1 field it now follows (it is F2) points
     // +y. With the SPEC's reading it turns to the field at once; with "next_move" it first
     // moves −x (back the way it came), then follows the field.
-    let beacons = [BeaconMsg {
-        w: [1.0, 0.0],
-        v: [v(0.0, 1.0), Vec2::zeros()],
-    }];
+    let beacons = [BeaconMsg::two([1.0, 0.0], [v(0.0, 1.0), Vec2::zeros()])];
     let run = |reversal| {
         let p = ControllerParams {
             epsilon: 0.0,
@@ -144,7 +140,7 @@ fn next_move_reversal_leaves_the_goal_the_way_it_came_instead_of_following_the_f
             ..Default::default()
         };
         let mut a = Agent::new(3, 1, State::Forager(Foraging::F1), 0.0);
-        assert!(a.after_move(0.0, IN_FOOD).is_some());
+        assert!(a.after_move(0.0, IN_FOOD, 2).is_some());
         let mut out = Vec::new();
         for _ in 0..2 {
             let Some(ForagerAction::Move { velocity, .. }) = a.forager_act(&p, &beacons, IN_FOOD)
@@ -152,7 +148,7 @@ fn next_move_reversal_leaves_the_goal_the_way_it_came_instead_of_following_the_f
                 panic!("a forager hearing a beacon moves")
             };
             out.push(velocity);
-            a.after_move(velocity.y.atan2(velocity.x), IN_FOOD);
+            a.after_move(velocity.y.atan2(velocity.x), IN_FOOD, 2);
         }
         out
     };
@@ -187,10 +183,7 @@ fn stall_escape_frees_a_forager_held_by_a_field_whose_weights_do_not_grow() {
     // The same beacon heard every step (as at a wall the field points into): with ε = 0 the
     // thesis's forager follows it for ever; with stall escape it turns at random once the
     // strongest weight has not grown for `stall_steps` steps.
-    let trap = [BeaconMsg {
-        w: [0.0, 0.3],
-        v: [Vec2::zeros(), v(1.0, 0.0)],
-    }];
+    let trap = [BeaconMsg::two([0.0, 0.3], [Vec2::zeros(), v(1.0, 0.0)])];
     let moves = |stall_steps| {
         let p = ControllerParams {
             epsilon: 0.0,

@@ -10,7 +10,7 @@
 //! In the real-time mode a host calls the same functions on each agent's own timer.
 
 use crate::equations;
-use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
+use crate::messages::{weight_sum, BeaconMsg, ForagerMsg, Foraging, Region, State, MAX_LEGS};
 use crate::params::{ControllerParams, Evaporation, RandomTurn, Reversal, VelocitySource};
 use crate::seeding::{rng_for, Stream, SwarmRng};
 use crate::Vec2;
@@ -40,7 +40,8 @@ pub struct BeaconAction {
     pub became_forager: Option<Foraging>,
 }
 
-/// A completed trip (R6): F1→F2 inside T, or F2→F1 inside S.
+/// A completed trip (R6): F1→F2 inside T, or F2→F1 inside S; on a tour a completed leg
+/// F_j→F_{(j mod K)+1} inside R_{j mod K}.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Trip {
     pub from: Foraging,
@@ -66,7 +67,7 @@ fn worth_sending(p: &ControllerParams, m: &ForagerMsg, beacons: &[BeaconMsg]) ->
     }
     let total: f64 = beacons
         .iter()
-        .map(|b| equations::novelty(m, b, p.double_update, p.eta_w))
+        .map(|b| equations::novelty(m, b, p.double_update, p.eta_w, p.legs))
         .sum();
     total > p.event_threshold * beacons.len() as f64
 }
@@ -93,8 +94,9 @@ pub struct Agent {
     heading: f64,
     /// Direction of the velocity it commanded last (unit vector), v_f = v0 · dir.
     dir: Vec2,
-    w: [f64; 2],
-    v: [Vec2; 2],
+    /// One weight ω^{F_j} and one guiding velocity v^{F_j} per leg (legs beyond K stay 0).
+    w: [f64; MAX_LEGS],
+    v: [Vec2; MAX_LEGS],
     /// Steps spent as a forager since it last became one.
     forager_steps: u32,
     /// It reached its goal in its last move (3.12): with `reversal = "next_move"` its next
@@ -120,8 +122,8 @@ impl Agent {
             last_foraging,
             heading: wrap_angle(heading),
             dir: Vec2::new(heading.cos(), heading.sin()),
-            w: [0.0; 2],
-            v: [Vec2::zeros(); 2],
+            w: [0.0; MAX_LEGS],
+            v: [Vec2::zeros(); MAX_LEGS],
             forager_steps: 0,
             just_reversed: false,
             best_w: 0.0,
@@ -136,17 +138,18 @@ impl Agent {
     pub fn heading(&self) -> f64 {
         self.heading
     }
-    pub fn weights(&self) -> [f64; 2] {
+    pub fn weights(&self) -> [f64; MAX_LEGS] {
         self.w
     }
-    pub fn guiding(&self) -> [Vec2; 2] {
+    pub fn guiding(&self) -> [Vec2; MAX_LEGS] {
         self.v
     }
     pub fn last_foraging(&self) -> Foraging {
         self.last_foraging
     }
 
-    /// Phase A: a beacon's broadcast (ω^{F1}, ω^{F2}, v^{F1}, v^{F2}); `None` for a forager.
+    /// Phase A: a beacon's broadcast (ω^{F1}, ω^{F2}, v^{F1}, v^{F2}; on a tour every leg's);
+    /// `None` for a forager.
     pub fn beacon_broadcast(&self) -> Option<BeaconMsg> {
         self.state.is_beacon().then_some(BeaconMsg {
             w: self.w,
@@ -157,16 +160,16 @@ impl Agent {
     fn become_beacon(&mut self, from: Foraging) {
         self.state = State::Beacon;
         self.last_foraging = from;
-        self.w = [0.0; 2];
-        self.v = [Vec2::zeros(); 2];
+        self.w = [0.0; MAX_LEGS];
+        self.v = [Vec2::zeros(); MAX_LEGS];
     }
 
     fn become_forager(&mut self) -> Foraging {
         let f = self.last_foraging;
         self.state = State::Forager(f);
         self.dir = Vec2::new(self.heading.cos(), self.heading.sin());
-        self.w = [0.0; 2];
-        self.v = [Vec2::zeros(); 2];
+        self.w = [0.0; MAX_LEGS];
+        self.v = [Vec2::zeros(); MAX_LEGS];
         self.forager_steps = 0;
         self.just_reversed = false;
         self.reset_stall();
@@ -214,13 +217,15 @@ impl Agent {
             self.become_beacon(s);
             return Some(ForagerAction::BecameBeacon);
         }
-        // Reward message (3.6): for its own state, or for both with double updating.
-        let mut delta = [0.0; 2];
-        for field in [Foraging::F1, Foraging::F2] {
-            if field == s || p.double_update != crate::DoubleUpdate::Off {
-                delta[field.idx()] =
-                    equations::reward_message(field, region, beacons, p.reward, p.lambda);
-            }
+        // Reward message (3.6): for its own state, and with double updating also for the
+        // field it follows (the next leg's; with two regions: both states).
+        let next = s.next(p.legs);
+        let mut delta = [
+            equations::reward_message(s, region, beacons, p.reward, p.lambda),
+            0.0,
+        ];
+        if p.double_update != crate::DoubleUpdate::Off {
+            delta[1] = equations::reward_message(next, region, beacons, p.reward, p.lambda);
         }
         let arrived_with = match p.velocity_source {
             VelocitySource::Commanded => self.dir * p.v0,
@@ -240,8 +245,9 @@ impl Agent {
                 velocity: self.dir * p.v0,
             });
         }
-        // Motion (3.10, 3.11, R1): follow the field of the inverse state.
-        let (g, max_w) = equations::guiding_vector(beacons, s.inverse());
+        // Motion (3.10, 3.11, R1): follow the field of the inverse state (on a tour: of the
+        // next leg, laid by foragers that left the region this one heads for).
+        let (g, max_w) = equations::guiding_vector(beacons, next);
         let explore = self.rng.random::<f64>() < p.epsilon;
         let g_norm = g.norm();
         if explore
@@ -268,23 +274,20 @@ impl Agent {
     }
 
     /// After a forager moved: its compass heading now (the world may have reflected it) and
-    /// its region flags. Inside its goal region it switches state and reverses (3.4, 3.12)
-    /// and the trip is returned (R6).
-    pub fn after_move(&mut self, compass: f64, region: Region) -> Option<Trip> {
+    /// its region flags. Inside its goal region (F_j: R_{j mod K}; any other region does
+    /// nothing) it switches state and reverses (3.4, 3.12) and the trip is returned (R6).
+    /// `legs` is the tour's K (2: the thesis).
+    pub fn after_move(&mut self, compass: f64, region: Region, legs: usize) -> Option<Trip> {
         let State::Forager(s) = self.state else {
             return None;
         };
         if compass.is_finite() {
             self.heading = wrap_angle(compass);
         }
-        let arrived = match s {
-            Foraging::F1 => region.in_food,
-            Foraging::F2 => region.in_nest,
-        };
-        if !arrived {
+        let to = s.next(legs);
+        if !region.inside(to.idx()) {
             return None;
         }
-        let to = s.inverse();
         self.state = State::Forager(to);
         self.heading = wrap_angle(self.heading + PI);
         self.dir = -self.dir;
@@ -324,7 +327,7 @@ impl Agent {
         // others broadcast (as it heard them). Every receiver hears the same perturbed
         // values of a broadcast, so of two beacons that hear each other at most one leaves
         // (the larger stays; equal sums: both stay), with or without radio noise.
-        let broadcast_sum = own_on_air.unwrap_or(self.w[0] + self.w[1]);
+        let broadcast_sum = own_on_air.unwrap_or(weight_sum(&self.w));
         let updated = equations::beacon_update(
             &mut self.w,
             &mut self.v,
@@ -332,6 +335,7 @@ impl Agent {
             p.rho_w,
             p.rho_v,
             p.double_update,
+            p.legs,
         );
         if p.evaporation == Evaporation::EveryStep {
             for (w, _) in self.w.iter_mut().zip(updated).filter(|(_, u)| !u) {
@@ -340,12 +344,12 @@ impl Agent {
         }
         let mut velocity = None;
         if p.moving_beacons && !foragers.iter().any(|f| f.in_region) {
-            let vb = equations::moving_beacon_velocity(&self.v, p.vb0);
+            let vb = equations::moving_beacon_velocity(&self.v, p.vb0, p.legs);
             if vb != Vec2::zeros() {
                 velocity = Some(vb);
             }
         }
-        let own = self.w[0] + self.w[1];
+        let own = weight_sum(&self.w);
         let starved = p.switching && own < p.eta_w && foragers.is_empty();
         let outranked = p.moving_beacons && beacons.iter().any(|b| b.weight_sum() > broadcast_sum);
         let became_forager = (starved || outranked).then(|| self.become_forager());
@@ -382,6 +386,7 @@ mod tests {
     const NOWHERE: Region = Region {
         in_nest: false,
         in_food: false,
+        waypoints: 0,
     };
 
     fn f1(seed: u64) -> Agent {
@@ -389,10 +394,7 @@ mod tests {
     }
 
     fn beacon_msg(w: [f64; 2], v2: [f64; 2]) -> BeaconMsg {
-        BeaconMsg {
-            w,
-            v: [Vec2::zeros(), Vec2::new(v2[0], v2[1])],
-        }
+        BeaconMsg::two(w, [Vec2::zeros(), Vec2::new(v2[0], v2[1])])
     }
 
     #[test]
@@ -404,7 +406,7 @@ mod tests {
             Some(ForagerAction::BecameBeacon)
         );
         assert_eq!(a.state(), State::Beacon);
-        assert_eq!(a.weights(), [0.0; 2]);
+        assert_eq!(a.weights(), [0.0; MAX_LEGS]);
         assert_eq!(a.last_foraging(), Foraging::F1);
     }
 
@@ -462,14 +464,8 @@ mod tests {
             event_threshold: threshold,
             ..Default::default()
         };
-        let b = BeaconMsg {
-            w: [0.5, 0.5],
-            v: [Vec2::new(-0.1, 0.0), Vec2::new(0.0, 1.0)],
-        };
-        let stored = BeaconMsg {
-            w: [0.4 + off, 0.5],
-            ..b
-        };
+        let b = BeaconMsg::two([0.5, 0.5], [Vec2::new(-0.1, 0.0), Vec2::new(0.0, 1.0)]);
+        let stored = BeaconMsg::two([0.4 + off, 0.5], [b.v[0], b.v[1]]);
         match f1(1).forager_act(&p, &[b, stored], region) {
             Some(ForagerAction::Move { broadcast, .. }) => broadcast,
             other => panic!("expected a move, got {other:?}"),
@@ -492,6 +488,7 @@ mod tests {
         let in_nest = Region {
             in_nest: true,
             in_food: false,
+            waypoints: 0,
         };
         assert!(event_run(10.0, 0.0, in_nest).is_some());
         assert!(event_run(10.0, 0.0, NOWHERE).is_none());
@@ -542,18 +539,20 @@ mod tests {
         let food = Region {
             in_nest: false,
             in_food: true,
+            waypoints: 0,
         };
         let nest = Region {
             in_nest: true,
             in_food: false,
+            waypoints: 0,
         };
-        assert_eq!(a.after_move(0.5, nest), None);
-        let t = a.after_move(0.5, food).unwrap();
+        assert_eq!(a.after_move(0.5, nest, 2), None);
+        let t = a.after_move(0.5, food, 2).unwrap();
         assert_eq!((t.from, t.to), (Foraging::F1, Foraging::F2));
         assert!((a.heading() - wrap_angle(0.5 + PI)).abs() < 1e-12);
-        assert_eq!(a.after_move(a.heading(), food), None);
+        assert_eq!(a.after_move(a.heading(), food, 2), None);
         assert_eq!(
-            a.after_move(a.heading(), nest).map(|t| t.to),
+            a.after_move(a.heading(), nest, 2).map(|t| t.to),
             Some(Foraging::F1)
         );
     }
@@ -580,8 +579,8 @@ mod tests {
             ..Default::default()
         };
         let mut b = Agent::new(1, 0, State::Beacon, 0.0);
-        b.w = [0.3, 0.3];
-        b.v = [Vec2::new(1.0, 0.0), Vec2::new(0.0, 1.0)];
+        b.w = [0.3, 0.3, 0.0, 0.0];
+        b.v = [Vec2::new(1.0, 0.0), Vec2::new(0.0, 1.0), Vec2::zeros(), Vec2::zeros()];
         let fmsg = ForagerMsg {
             state: Foraging::F1,
             delta: [0.6, 0.0],
@@ -600,13 +599,10 @@ mod tests {
             b.beacon_update(&p, &[near_region], &[]).unwrap().velocity,
             None
         );
-        let heavier = BeaconMsg {
-            w: [1.0, 1.0],
-            v: [Vec2::zeros(); 2],
-        };
+        let heavier = BeaconMsg::two([1.0, 1.0], [Vec2::zeros(); 2]);
         let act = b.beacon_update(&p, &[fmsg], &[heavier]).unwrap();
         assert_eq!(act.became_forager, Some(Foraging::F1));
-        assert_eq!(b.weights(), [0.0; 2]);
+        assert_eq!(b.weights(), [0.0; MAX_LEGS]);
     }
 
     #[test]

@@ -1,19 +1,15 @@
 //! The update rules of the self-guided swarm, each implemented exactly once.
 //! Equation numbers are the thesis's.
 
-use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region};
+use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region, MAX_LEGS};
 use crate::params::DoubleUpdate;
 use crate::Vec2;
 
 /// γ_f^s (3.7): the reward `r` when a forager in state `s` is in its start region
-/// (F1 inside S, F2 inside T), else 0.
+/// (F1 inside S, F2 inside T; on a tour F_j inside R_{j−1}), else 0.
 #[inline]
 pub fn gamma(s: Foraging, region: Region, r: f64) -> f64 {
-    let inside = match s {
-        Foraging::F1 => region.in_nest,
-        Foraging::F2 => region.in_food,
-    };
-    if inside {
+    if region.inside(s.idx()) {
         r
     } else {
         0.0
@@ -62,16 +58,35 @@ where
     x * (1.0 - rho) + mean * rho
 }
 
-/// What forager message `f` contributes to the guiding velocity of `field` (3.9; with
-/// double updating 3.18, ruling R8), or `None` when it does not update that field.
+/// What forager message `f` contributes to the field of leg `field` in a tour of `legs`
+/// legs (3.8, 3.9; with double updating 3.17, 3.18, ruling R8): its Δ and its velocity
+/// contribution, or `None` when it does not update that field. A forager updates its own
+/// leg's field and, with double updating, the field it follows (the next leg's; with two
+/// regions the other state's).
 #[inline]
-pub fn contribution(f: &ForagerMsg, field: Foraging, double: DoubleUpdate) -> Option<Vec2> {
-    match double {
-        DoubleUpdate::Off if f.state != field => None,
-        DoubleUpdate::Off | DoubleUpdate::Thesis => Some(-f.v),
-        DoubleUpdate::Mirrored if f.state == field => Some(-f.v),
-        DoubleUpdate::Mirrored => Some(f.v),
+pub fn contribution(
+    f: &ForagerMsg,
+    field: Foraging,
+    double: DoubleUpdate,
+    legs: usize,
+) -> Option<(f64, Vec2)> {
+    if field == f.state {
+        return Some((f.delta[0], -f.v));
     }
+    if field != f.state.next(legs) {
+        return None;
+    }
+    match double {
+        DoubleUpdate::Off => None,
+        DoubleUpdate::Thesis => Some((f.delta[1], -f.v)),
+        DoubleUpdate::Mirrored => Some((f.delta[1], f.v)),
+    }
+}
+
+/// The fields of a tour of `legs` legs, in leg order.
+#[inline]
+pub fn fields(legs: usize) -> impl Iterator<Item = Foraging> {
+    (0..legs.min(MAX_LEGS)).filter_map(Foraging::leg)
 }
 
 /// Event-triggered updates (thesis 6.3, issue 13; not a thesis equation): how much forager
@@ -79,20 +94,26 @@ pub fn contribution(f: &ForagerMsg, field: Foraging, double: DoubleUpdate) -> Op
 /// (see [`contribution`]): the weight's relative difference |Δ − ω| / max(|Δ|, |ω|) (0 when
 /// both are below `floor`) and half the distance between the unit directions of the velocity
 /// contribution and of the stored guiding velocity (1 when either is zero); the largest.
-pub fn novelty(f: &ForagerMsg, b: &BeaconMsg, double: DoubleUpdate, floor: f64) -> f64 {
+pub fn novelty(
+    f: &ForagerMsg,
+    b: &BeaconMsg,
+    double: DoubleUpdate,
+    floor: f64,
+    legs: usize,
+) -> f64 {
     let unit = |v: Vec2| {
         let n = v.norm();
         (n > 0.0 && n.is_finite()).then(|| v / n)
     };
     let mut most = 0.0_f64;
-    for field in [Foraging::F1, Foraging::F2] {
+    for field in fields(legs) {
         let i = field.idx();
-        let Some(dv) = contribution(f, field, double) else {
+        let Some((delta, dv)) = contribution(f, field, double, legs) else {
             continue;
         };
-        let scale = f.delta[i].abs().max(b.w[i].abs());
+        let scale = delta.abs().max(b.w[i].abs());
         if scale > floor {
-            most = most.max(((f.delta[i] - b.w[i]).abs() / scale).min(1.0));
+            most = most.max(((delta - b.w[i]).abs() / scale).min(1.0));
         }
         let turn = match (unit(dv), unit(b.v[i])) {
             (Some(a), Some(c)) => (a - c).norm() * 0.5,
@@ -103,27 +124,28 @@ pub fn novelty(f: &ForagerMsg, b: &BeaconMsg, double: DoubleUpdate, floor: f64) 
     most
 }
 
-/// The beacon memory update (3.8, 3.9; with double updating 3.17, 3.18, ruling R8). Each
-/// field is updated only when at least one forager contributed to it (R5); returns which
-/// fields were updated.
+/// The beacon memory update (3.8, 3.9; with double updating 3.17, 3.18, ruling R8) of the
+/// `legs` fields. Each field is updated only when at least one forager contributed to it
+/// (R5); returns which fields were updated.
 pub fn beacon_update(
-    w: &mut [f64; 2],
-    v: &mut [Vec2; 2],
+    w: &mut [f64; MAX_LEGS],
+    v: &mut [Vec2; MAX_LEGS],
     foragers: &[ForagerMsg],
     rho_w: f64,
     rho_v: f64,
     double: DoubleUpdate,
-) -> [bool; 2] {
-    let mut updated = [false; 2];
-    for field in [Foraging::F1, Foraging::F2] {
+    legs: usize,
+) -> [bool; MAX_LEGS] {
+    let mut updated = [false; MAX_LEGS];
+    for field in fields(legs) {
         let i = field.idx();
         let mut n = 0usize;
         let mut sum_delta = 0.0;
         let mut sum_v = Vec2::zeros();
         for f in foragers {
-            if let Some(dv) = contribution(f, field, double) {
+            if let Some((delta, dv)) = contribution(f, field, double, legs) {
                 n += 1;
-                sum_delta += f.delta[i];
+                sum_delta += delta;
                 sum_v += dv;
             }
         }
@@ -138,15 +160,19 @@ pub fn beacon_update(
 }
 
 /// The moving-beacon velocity (3.15, ruling R7): v_b0 · (v^{F1}/|v^{F1}| + v^{F2}/|v^{F2}|),
-/// zero when either guiding velocity is zero.
+/// zero when either guiding velocity is zero; on a tour the sum runs over the `legs` fields
+/// (zero when any is zero).
 #[inline]
-pub fn moving_beacon_velocity(v: &[Vec2; 2], vb0: f64) -> Vec2 {
-    let (n1, n2) = (v[0].norm(), v[1].norm());
-    if n1 > 0.0 && n2 > 0.0 && n1.is_finite() && n2.is_finite() {
-        (v[0] / n1 + v[1] / n2) * vb0
-    } else {
-        Vec2::zeros()
+pub fn moving_beacon_velocity(v: &[Vec2; MAX_LEGS], vb0: f64, legs: usize) -> Vec2 {
+    let mut sum = Vec2::zeros();
+    for (k, x) in v.iter().take(legs.clamp(1, MAX_LEGS)).enumerate() {
+        let n = x.norm();
+        if !(n > 0.0 && n.is_finite()) {
+            return Vec2::zeros();
+        }
+        sum = if k == 0 { x / n } else { sum + x / n };
     }
+    sum * vb0
 }
 
 #[cfg(test)]
@@ -154,10 +180,7 @@ mod tests {
     use super::*;
 
     fn beacon(w: [f64; 2], v1: [f64; 2], v2: [f64; 2]) -> BeaconMsg {
-        BeaconMsg {
-            w,
-            v: [Vec2::new(v1[0], v1[1]), Vec2::new(v2[0], v2[1])],
-        }
+        BeaconMsg::two(w, [Vec2::new(v1[0], v1[1]), Vec2::new(v2[0], v2[1])])
     }
 
     fn forager(state: Foraging, delta: [f64; 2], v: [f64; 2]) -> ForagerMsg {
@@ -174,10 +197,12 @@ mod tests {
         let nest = Region {
             in_nest: true,
             in_food: false,
+            waypoints: 0,
         };
         let food = Region {
             in_nest: false,
             in_food: true,
+            waypoints: 0,
         };
         assert_eq!(gamma(Foraging::F1, nest, 1.0), 1.0);
         assert_eq!(gamma(Foraging::F1, food, 1.0), 0.0);
@@ -194,6 +219,7 @@ mod tests {
         let nest = Region {
             in_nest: true,
             in_food: false,
+            waypoints: 0,
         };
         // F1 in S: 1 + 0.8 * 0.5
         assert!((reward_message(Foraging::F1, nest, &bs, 1.0, 0.8) - 1.4).abs() < 1e-15);
@@ -215,13 +241,13 @@ mod tests {
 
     #[test]
     fn beacon_update_smooths_towards_mean_of_own_state_foragers() {
-        let mut w = [0.5, 0.2];
-        let mut v = [Vec2::new(1.0, 0.0), Vec2::zeros()];
+        let mut w = [0.5, 0.2, 0.0, 0.0];
+        let mut v = [Vec2::new(1.0, 0.0), Vec2::zeros(), Vec2::zeros(), Vec2::zeros()];
         let fs = [
             forager(Foraging::F1, [1.0, 0.0], [0.25, 0.0]),
             forager(Foraging::F1, [0.0, 0.0], [0.0, 0.25]),
         ];
-        beacon_update(&mut w, &mut v, &fs, 0.1, 0.2, DoubleUpdate::Off);
+        beacon_update(&mut w, &mut v, &fs, 0.1, 0.2, DoubleUpdate::Off, 2);
         // ω1 = 0.9*0.5 + 0.1*0.5 = 0.5 ; v1 = 0.8*(1,0) + 0.2*(-0.125,-0.125)
         assert!((w[0] - 0.5).abs() < 1e-15);
         assert!((v[0] - Vec2::new(0.8 - 0.025, -0.025)).norm() < 1e-15);
@@ -233,23 +259,44 @@ mod tests {
     #[test]
     fn double_update_variants_differ_only_in_opposite_state_sign() {
         let fs = [forager(Foraging::F1, [0.4, 0.6], [0.25, 0.0])];
-        let (mut w, mut v) = ([0.0; 2], [Vec2::zeros(); 2]);
-        beacon_update(&mut w, &mut v, &fs, 0.5, 0.5, DoubleUpdate::Thesis);
-        assert_eq!(w, [0.2, 0.3]);
-        assert_eq!(v, [Vec2::new(-0.125, 0.0), Vec2::new(-0.125, 0.0)]);
-        let (mut w, mut v) = ([0.0; 2], [Vec2::zeros(); 2]);
-        beacon_update(&mut w, &mut v, &fs, 0.5, 0.5, DoubleUpdate::Mirrored);
-        assert_eq!(w, [0.2, 0.3]);
-        assert_eq!(v, [Vec2::new(-0.125, 0.0), Vec2::new(0.125, 0.0)]);
+        let z = Vec2::zeros();
+        let (mut w, mut v) = ([0.0; MAX_LEGS], [z; MAX_LEGS]);
+        beacon_update(&mut w, &mut v, &fs, 0.5, 0.5, DoubleUpdate::Thesis, 2);
+        assert_eq!(w, [0.2, 0.3, 0.0, 0.0]);
+        assert_eq!(v, [Vec2::new(-0.125, 0.0), Vec2::new(-0.125, 0.0), z, z]);
+        let (mut w, mut v) = ([0.0; MAX_LEGS], [z; MAX_LEGS]);
+        beacon_update(&mut w, &mut v, &fs, 0.5, 0.5, DoubleUpdate::Mirrored, 2);
+        assert_eq!(w, [0.2, 0.3, 0.0, 0.0]);
+        assert_eq!(v, [Vec2::new(-0.125, 0.0), Vec2::new(0.125, 0.0), z, z]);
+    }
+
+    #[test]
+    fn on_a_three_leg_tour_a_forager_updates_its_own_leg_and_the_one_it_follows_only() {
+        // a forager on leg 3 (heading for S) with double updating: its own field F3 and the
+        // field it follows, F1's (laid by foragers that left S); never F2's
+        let f3 = Foraging::leg(2).unwrap();
+        let fs = [forager(f3, [0.4, 0.6], [0.25, 0.0])];
+        let z = Vec2::zeros();
+        let (mut w, mut v) = ([0.0; MAX_LEGS], [z; MAX_LEGS]);
+        let up = beacon_update(&mut w, &mut v, &fs, 0.5, 0.5, DoubleUpdate::Mirrored, 3);
+        assert_eq!(up, [true, false, true, false]);
+        assert_eq!(w, [0.3, 0.0, 0.2, 0.0]);
+        assert_eq!(v, [Vec2::new(0.125, 0.0), z, Vec2::new(-0.125, 0.0), z]);
+        assert_eq!(f3.next(3), Foraging::F1);
+        assert_eq!(Foraging::F2.next(3), f3);
+        assert_eq!(Foraging::F2.next(2), Foraging::F1);
     }
 
     #[test]
     fn moving_beacon_velocity_sums_normalised_fields() {
-        let v = [Vec2::new(2.0, 0.0), Vec2::new(0.0, 0.5)];
-        assert!((moving_beacon_velocity(&v, 0.02) - Vec2::new(0.02, 0.02)).norm() < 1e-15);
+        let z = Vec2::zeros();
+        let v = [Vec2::new(2.0, 0.0), Vec2::new(0.0, 0.5), z, z];
+        assert!((moving_beacon_velocity(&v, 0.02, 2) - Vec2::new(0.02, 0.02)).norm() < 1e-15);
         assert_eq!(
-            moving_beacon_velocity(&[Vec2::new(1.0, 0.0), Vec2::zeros()], 0.02),
+            moving_beacon_velocity(&[Vec2::new(1.0, 0.0), z, z, z], 0.02, 2),
             Vec2::zeros()
         );
+        // on a three-leg tour a zero third field stops it
+        assert_eq!(moving_beacon_velocity(&v, 0.02, 3), Vec2::zeros());
     }
 }

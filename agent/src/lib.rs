@@ -11,7 +11,8 @@
 //!
 //! * [`equations`] — the update rules (3.6)–(3.18), each implemented once.
 //! * [`controller`] — the agent state machine (beacon, F1, F2) and the phases of one step.
-//! * [`messages`] — the two broadcasts (≤ 6 scalars each) and the region flags.
+//! * [`messages`] — the two broadcasts (≤ 6 scalars each with two regions; one weight and
+//!   velocity per leg on a tour) and the region flags.
 //! * [`params`] — the controller parameters (Table 5.1) and their validation.
 //! * [`seeding`] — deterministic derivation of independent random streams.
 //! * [`reflex`] — the Elisa-3 motor loop: turn, drive, Algorithm 6 collision avoidance.
@@ -30,7 +31,7 @@ pub mod step;
 pub mod wire;
 
 pub use controller::{initial_state, Agent, BeaconAction, ForagerAction, Trip};
-pub use messages::{BeaconMsg, ForagerMsg, Foraging, Region, State};
+pub use messages::{BeaconMsg, ForagerMsg, Foraging, Region, State, MAX_LEGS};
 pub use params::{
     ControllerParams, DoubleUpdate, Evaporation, ParamError, RandomTurn, Reversal, VelocitySource,
 };

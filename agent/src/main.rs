@@ -230,7 +230,7 @@ fn run(args: Args) -> Result<()> {
             if frame.header.run_step % 2 == 0 {
                 up.velocity = [f64::NAN, 0.0];
             } else {
-                up.beacon.w = [-1.0, 0.0];
+                up.beacon.w = [-1.0, 0.0, 0.0, 0.0];
             }
         }
         if !link.send_and_notify(&up)? {

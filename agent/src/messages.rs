@@ -1,37 +1,70 @@
-//! What agents say and sense. Both broadcasts carry at most six scalars (SPEC section 1).
+//! What agents say and sense. With the thesis's two regions both broadcasts carry at most six
+//! scalars (SPEC section 1); a tour of K regions (thesis 6.2, issue 13) has a beacon carry one
+//! weight and one guiding velocity per leg.
 
 use crate::Vec2;
 use serde::{Deserialize, Serialize};
 
-/// A foraging state: F1 looks for the food T, F2 looks for the nest S.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Foraging {
-    F1,
-    F2,
-}
+/// The most legs (regions) of a tour: the nest and up to three further regions. The
+/// per-leg memories are fixed-size arrays of this length (no allocation per step); legs
+/// beyond a run's K stay zero.
+pub const MAX_LEGS: usize = 4;
+
+/// A foraging state F_j, j = 1..K: "on leg j, heading for region R_{j mod K}" (R_0 is the
+/// nest S, R_1 the food T, R_2.. the further waypoints of a tour). With the thesis's two
+/// regions F1 looks for the food T and F2 for the nest S.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Foraging(u8);
 
 impl Foraging {
-    /// The inverse state s̄ (F̄1 = F2, F̄2 = F1).
+    /// Leg 1: from the nest to the food.
+    pub const F1: Foraging = Foraging(0);
+    /// Leg 2: from the food to the nest (K = 2) or to the next waypoint.
+    pub const F2: Foraging = Foraging(1);
+
+    /// The state of leg `idx + 1` (`None` beyond [`MAX_LEGS`]).
     #[inline]
-    pub fn inverse(self) -> Foraging {
-        match self {
-            Foraging::F1 => Foraging::F2,
-            Foraging::F2 => Foraging::F1,
-        }
+    pub fn leg(idx: usize) -> Option<Foraging> {
+        (idx < MAX_LEGS).then_some(Foraging(idx as u8))
     }
-    /// Index into the per-state arrays `[F1, F2]`.
+    /// The next leg's state F_{(j mod K)+1} in a tour of `legs` legs; with two legs the
+    /// inverse state s̄ (F̄1 = F2, F̄2 = F1).
+    #[inline]
+    pub fn next(self, legs: usize) -> Foraging {
+        let n = self.0 as usize + 1;
+        Foraging(if n >= legs { 0 } else { n as u8 })
+    }
+    /// The previous leg's state (the inverse of [`Foraging::next`]).
+    #[inline]
+    pub fn prev(self, legs: usize) -> Foraging {
+        Foraging(if self.0 == 0 { legs.saturating_sub(1) as u8 } else { self.0 - 1 })
+    }
+    /// Index into the per-leg arrays (F1 → 0, F2 → 1, …). It is also the index of the
+    /// region this leg starts from; the next leg's index is the region it heads for.
     #[inline]
     pub fn idx(self) -> usize {
-        match self {
-            Foraging::F1 => 0,
-            Foraging::F2 => 1,
-        }
+        self.0 as usize
     }
     pub fn name(self) -> &'static str {
-        match self {
-            Foraging::F1 => "F1",
-            Foraging::F2 => "F2",
-        }
+        ["F1", "F2", "F3", "F4"][self.idx()]
+    }
+}
+
+impl From<Foraging> for String {
+    fn from(f: Foraging) -> String {
+        f.name().to_string()
+    }
+}
+
+impl TryFrom<String> for Foraging {
+    type Error = String;
+    fn try_from(s: String) -> Result<Foraging, String> {
+        s.strip_prefix('F')
+            .and_then(|n| n.parse::<usize>().ok())
+            .and_then(|n| n.checked_sub(1))
+            .and_then(Foraging::leg)
+            .ok_or_else(|| format!("unknown foraging state `{s}`"))
     }
 }
 
@@ -54,44 +87,72 @@ impl State {
     }
 }
 
-/// The region flags a robot senses: inside the nest S, inside the food T.
+/// The region flags a robot senses: inside the nest S (R_0), inside the food T (R_1), and,
+/// on a tour, inside its further waypoints R_2.. (`waypoints` bit i: inside R_{i+2}).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Region {
     pub in_nest: bool,
     pub in_food: bool,
+    #[serde(default)]
+    pub waypoints: u8,
 }
 
 impl Region {
-    /// Inside S or T: the flag foragers broadcast.
+    /// Inside any region (S, T or a waypoint): the flag foragers broadcast.
     #[inline]
     pub fn any(self) -> bool {
-        self.in_nest || self.in_food
+        self.in_nest || self.in_food || self.waypoints != 0
+    }
+    /// Inside region R_`r` (R_0 = S, R_1 = T, R_2.. the waypoints).
+    #[inline]
+    pub fn inside(self, r: usize) -> bool {
+        match r {
+            0 => self.in_nest,
+            1 => self.in_food,
+            _ => r < 2 + 8 && self.waypoints & (1 << (r - 2)) != 0,
+        }
     }
 }
 
-/// A beacon broadcast (phase A): ω^{F1}, ω^{F2}, v^{F1}, v^{F2} — six scalars.
+/// A beacon broadcast (phase A): one weight ω^{F_j} and one guiding velocity v^{F_j} per
+/// leg; with two regions ω^{F1}, ω^{F2}, v^{F1}, v^{F2} — six scalars. Legs beyond the
+/// run's K are zero.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct BeaconMsg {
-    pub w: [f64; 2],
-    pub v: [Vec2; 2],
+    pub w: [f64; MAX_LEGS],
+    pub v: [Vec2; MAX_LEGS],
 }
 
 impl BeaconMsg {
-    /// ω^{F1} + ω^{F2}.
+    /// A broadcast of a two-region run: ω^{F1}, ω^{F2}, v^{F1}, v^{F2}.
+    pub fn two(w: [f64; 2], v: [Vec2; 2]) -> BeaconMsg {
+        let mut m = BeaconMsg::default();
+        m.w[..2].copy_from_slice(&w);
+        m.v[..2].copy_from_slice(&v);
+        m
+    }
+    /// Σ_j ω^{F_j} (ω^{F1} + ω^{F2} with two regions; the unused legs add zero).
     #[inline]
     pub fn weight_sum(&self) -> f64 {
-        self.w[0] + self.w[1]
+        weight_sum(&self.w)
     }
 }
 
-/// A forager broadcast (phase B): state, Δ (for its own state; for both states with double
-/// updating), the velocity it arrived with, and whether it is inside S or T — at most six
-/// scalars.
+/// Σ_j ω_j, in leg order (the unused legs are zero and leave the sum's bits unchanged).
+#[inline]
+pub fn weight_sum(w: &[f64; MAX_LEGS]) -> f64 {
+    w.iter().skip(1).fold(w[0], |s, &x| s + x)
+}
+
+/// A forager broadcast (phase B): state, Δ (for its own leg; with double updating also for
+/// the leg whose field it follows), the velocity it arrived with, and whether it is inside a
+/// region — at most six scalars.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ForagerMsg {
     pub state: Foraging,
-    /// Δ^{F1}, Δ^{F2}. Without double updating only the entry of `state` is meaningful
-    /// (the other is zero).
+    /// `[Δ^{s}, Δ^{next(s)}]`: its own leg's Δ and, with double updating, that of the leg
+    /// it follows (the next leg; with two regions the other state). Without double updating
+    /// the second entry is zero.
     pub delta: [f64; 2],
     pub v: Vec2,
     pub in_region: bool,

@@ -122,6 +122,10 @@ pub struct ControllerParams {
     /// this threshold. Inside S or T it always broadcasts (its in-region flag is news no
     /// beacon stores). Values ≥ 1 silence every forager outside S and T.
     pub event_threshold: f64,
+    /// Tours between waypoints (thesis 6.2, issue 13): K, the number of regions visited in
+    /// order R_0 = S → R_1 = T → R_2 … → S, one leg (foraging state F_j) and one field per
+    /// leg. Set by the world configuration (`world.waypoints`); 2 = the thesis.
+    pub legs: usize,
 }
 
 impl Default for ControllerParams {
@@ -149,6 +153,7 @@ impl Default for ControllerParams {
             stall_steps: 0,
             beacon_probability: 1.0,
             event_threshold: 0.0,
+            legs: 2,
         }
     }
 }
@@ -213,6 +218,12 @@ impl ControllerParams {
             "event_threshold",
             nonneg(self.event_threshold),
             "must be >= 0 and finite (0 = every forager always broadcasts)",
+        );
+        check(
+            &mut e,
+            "legs",
+            (2..=crate::MAX_LEGS).contains(&self.legs),
+            format!("a tour has 2 to {} regions", crate::MAX_LEGS),
         );
         check(
             &mut e,

@@ -4,7 +4,7 @@
 //! clocks) and a hardware gateway sequence the controller through this one function.
 
 use crate::controller::{Agent, BeaconAction, ForagerAction, Trip};
-use crate::messages::{BeaconMsg, ForagerMsg, Region, State};
+use crate::messages::{BeaconMsg, ForagerMsg, Region, State, MAX_LEGS};
 use crate::params::ControllerParams;
 use crate::reflex::command_of;
 use crate::Vec2;
@@ -14,8 +14,8 @@ use crate::Vec2;
 pub struct Snapshot {
     pub state: State,
     pub heading: f64,
-    pub w: [f64; 2],
-    pub v: [Vec2; 2],
+    pub w: [f64; MAX_LEGS],
+    pub v: [Vec2; MAX_LEGS],
 }
 
 impl Snapshot {
@@ -94,7 +94,7 @@ pub fn step(a: &mut Agent, p: &ControllerParams, input: &Input) -> Output {
     let mut out = Output::default();
     match *input {
         Input::ForagerAct { region, beacons } => out.forager = a.forager_act(p, beacons, region),
-        Input::PostMove { compass, region } => out.trip = a.after_move(compass, region),
+        Input::PostMove { compass, region } => out.trip = a.after_move(compass, region, p.legs),
         Input::BeaconUpdate {
             foragers,
             beacons,
@@ -108,7 +108,7 @@ pub fn step(a: &mut Agent, p: &ControllerParams, input: &Input) -> Output {
             foragers,
         } => match a.state() {
             State::Forager(_) => {
-                out.trip = a.after_move(compass, region);
+                out.trip = a.after_move(compass, region, p.legs);
                 out.forager = a.forager_act(p, beacons, region);
             }
             State::Beacon => out.beacon = a.beacon_update(p, foragers, beacons),

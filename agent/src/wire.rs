@@ -4,7 +4,9 @@
 
 use crate::step::{Output, Snapshot};
 use crate::{Agent, BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Foraging, Region, State};
-use crate::{Trip, Vec2};
+use crate::{Trip, Vec2, MAX_LEGS};
+
+const _: () = assert!(MAX_LEGS == swarm_protocol::MAX_LEGS);
 use swarm_protocol::{flags, kind, region, state, BeaconWire, ForagerWire, UplinkFrame};
 
 #[inline]
@@ -19,30 +21,23 @@ fn arr(v: Vec2) -> [f64; 2] {
 pub fn beacon_to_wire(m: &BeaconMsg) -> BeaconWire {
     BeaconWire {
         w: m.w,
-        v: [arr(m.v[0]), arr(m.v[1])],
+        v: m.v.map(arr),
     }
 }
 
 pub fn beacon_from_wire(w: &BeaconWire) -> BeaconMsg {
     BeaconMsg {
         w: w.w,
-        v: [v2(w.v[0]), v2(w.v[1])],
+        v: w.v.map(v2),
     }
 }
 
 pub fn foraging_to_wire(f: Foraging) -> u8 {
-    match f {
-        Foraging::F1 => state::F1,
-        Foraging::F2 => state::F2,
-    }
+    state::FORAGER[f.idx()]
 }
 
 pub fn foraging_from_wire(s: u8) -> Option<Foraging> {
-    match s {
-        state::F1 => Some(Foraging::F1),
-        state::F2 => Some(Foraging::F2),
-        _ => None,
-    }
+    state::leg(s).and_then(Foraging::leg)
 }
 
 pub fn state_to_wire(s: State) -> u8 {
@@ -74,13 +69,16 @@ pub fn forager_from_wire(w: &ForagerWire) -> Option<ForagerMsg> {
 }
 
 pub fn region_to_wire(r: Region) -> u8 {
-    (if r.in_nest { region::IN_NEST } else { 0 }) | (if r.in_food { region::IN_FOOD } else { 0 })
+    (if r.in_nest { region::IN_NEST } else { 0 })
+        | (if r.in_food { region::IN_FOOD } else { 0 })
+        | r.waypoints.wrapping_mul(region::IN_WAYPOINT)
 }
 
 pub fn region_from_wire(bits: u8) -> Region {
     Region {
         in_nest: bits & region::IN_NEST != 0,
         in_food: bits & region::IN_FOOD != 0,
+        waypoints: bits / region::IN_WAYPOINT,
     }
 }
 
@@ -142,9 +140,8 @@ pub fn encode_output(up: &mut UplinkFrame, out: &Output) {
 pub fn encode_snapshot(up: &mut UplinkFrame, a: &Agent) {
     up.state = state_to_wire(a.state());
     up.heading = a.heading();
-    let v = a.guiding();
     up.beacon.w = a.weights();
-    up.beacon.v = [vec_to_wire(v[0]), vec_to_wire(v[1])];
+    up.beacon.v = a.guiding().map(vec_to_wire);
     if a.state() == State::Beacon {
         up.flags |= flags::BEACON_BROADCAST;
     }
@@ -156,7 +153,7 @@ pub fn decode_snapshot(up: &UplinkFrame) -> Option<Snapshot> {
         state: state_from_wire(up.state)?,
         heading: up.heading,
         w: up.beacon.w,
-        v: [vec_from_wire(up.beacon.v[0]), vec_from_wire(up.beacon.v[1])],
+        v: up.beacon.v.map(vec_from_wire),
     })
 }
 
@@ -200,13 +197,14 @@ pub fn claims_trip(up: &UplinkFrame) -> bool {
     up.flags & flags::TRIP != 0 || up.kind == kind::TRIP
 }
 
-/// The trip a forager that was in `before` claims; `None` when `before` is a beacon (a
-/// beacon makes no trips: the claim is rejected).
-pub fn trip_from(before: State) -> Option<Trip> {
+/// The trip a forager that was in `before` claims on a tour of `legs` legs (2: the
+/// thesis); `None` when `before` is a beacon (a beacon makes no trips: the claim is
+/// rejected).
+pub fn trip_from(before: State, legs: usize) -> Option<Trip> {
     match before {
         State::Forager(from) => Some(Trip {
             from,
-            to: from.inverse(),
+            to: from.next(legs),
         }),
         State::Beacon => None,
     }
@@ -219,8 +217,13 @@ mod tests {
     #[test]
     fn messages_round_trip_bit_exactly() {
         let b = BeaconMsg {
-            w: [0.1, 1e-300],
-            v: [Vec2::new(-0.3, 0.7), Vec2::new(1.0 / 3.0, 0.0)],
+            w: [0.1, 1e-300, 0.5, 0.0],
+            v: [
+                Vec2::new(-0.3, 0.7),
+                Vec2::new(1.0 / 3.0, 0.0),
+                Vec2::new(0.0, -0.1),
+                Vec2::zeros(),
+            ],
         };
         assert_eq!(beacon_from_wire(&beacon_to_wire(&b)), b);
         let f = ForagerMsg {
@@ -234,13 +237,21 @@ mod tests {
             State::Beacon,
             State::Forager(Foraging::F1),
             State::Forager(Foraging::F2),
+            State::Forager(Foraging::leg(3).unwrap()),
         ] {
             assert_eq!(state_from_wire(state_to_wire(s)), Some(s));
         }
-        let r = Region {
-            in_nest: true,
-            in_food: false,
-        };
-        assert_eq!(region_from_wire(region_to_wire(r)), r);
+        for r in [
+            Region {
+                in_nest: true,
+                ..Default::default()
+            },
+            Region {
+                waypoints: 0b10,
+                ..Default::default()
+            },
+        ] {
+            assert_eq!(region_from_wire(region_to_wire(r)), r);
+        }
     }
 }

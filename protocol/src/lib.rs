@@ -151,6 +151,6 @@ pub use iceoryx2::prelude::LogLevel;
 pub use links::{DownlinkFrame, TransportStats};
 pub use wire::{
     downlink_flags, flags, kind, phase, region, state, BeaconWire, DownlinkHeader, ForagerWire,
-    HeardWire, HelloWire, Limits, RejectReason, UplinkFrame,
+    HeardWire, HelloWire, Limits, RejectReason, UplinkFrame, MAX_LEGS,
 };
 pub use world::{Gathered, PublishOutcome, SlotReport, WaitOutcome, WorldTransport};

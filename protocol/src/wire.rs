@@ -23,9 +23,23 @@ pub mod state {
     pub const BEACON: u8 = 3;
     /// Not released from the nest yet, or disabled: takes no part.
     pub const INACTIVE: u8 = 4;
+    /// Forager on leg 3 of a tour (issue 13, tours between waypoints).
+    pub const F3: u8 = 5;
+    /// Forager on leg 4 of a tour.
+    pub const F4: u8 = 6;
     /// Highest known value.
-    pub const MAX: u8 = INACTIVE;
+    pub const MAX: u8 = F4;
+    /// The forager state of each leg, in leg order (`FORAGER[0]` = F1).
+    pub const FORAGER: [u8; super::MAX_LEGS] = [F1, F2, F3, F4];
+    /// The leg index (0 = F1) of forager state `s`; `None` for any other value.
+    pub fn leg(s: u8) -> Option<usize> {
+        FORAGER.iter().position(|&f| f == s)
+    }
 }
+
+/// The most legs of a tour (issue 13): every per-leg array on the wire has this length;
+/// legs beyond a run's K are zero.
+pub const MAX_LEGS: usize = 4;
 
 /// Protocol phases of one lock-step control step (SPEC §3).
 pub mod phase {
@@ -97,6 +111,8 @@ pub mod region {
     pub const IN_NEST: u8 = 1 << 0;
     /// The agent is inside the food region T.
     pub const IN_FOOD: u8 = 1 << 1;
+    /// The agent is inside waypoint region R_{i+2} of a tour: bit `IN_WAYPOINT << i`.
+    pub const IN_WAYPOINT: u8 = 1 << 2;
 }
 
 /// `DownlinkHeader::flags` bits.
@@ -224,23 +240,25 @@ fn check_finite(values: &[f64]) -> Result<(), RejectReason> {
     }
 }
 
-/// A beacon broadcast: weights ω^{F1}, ω^{F2} and guiding velocities v^{F1}, v^{F2}.
+/// A beacon broadcast: weights ω^{F1}, ω^{F2} and guiding velocities v^{F1}, v^{F2}; on a
+/// tour one weight and one guiding velocity per leg (legs beyond K are zero).
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("swarm/BeaconWire/v1")]
+#[type_name("swarm/BeaconWire/v2")]
 pub struct BeaconWire {
-    /// `[ω^{F1}, ω^{F2}]`.
-    pub w: [f64; 2],
-    /// `[v^{F1}, v^{F2}]`.
-    pub v: [[f64; 2]; 2],
+    /// `[ω^{F1}, ω^{F2}, …]`.
+    pub w: [f64; MAX_LEGS],
+    /// `[v^{F1}, v^{F2}, …]`.
+    pub v: [[f64; 2]; MAX_LEGS],
 }
 
 impl BeaconWire {
     /// Checks finiteness first (a NaN anywhere is `NonFinite`), then weights, then speeds.
     pub fn validate(&self, limits: &Limits) -> Result<(), RejectReason> {
         check_finite(&self.w)?;
-        check_finite(&self.v[0])?;
-        check_finite(&self.v[1])?;
+        for v in &self.v {
+            check_finite(v)?;
+        }
         for w in self.w {
             limits.check_weight(w)?;
         }
@@ -281,10 +299,10 @@ impl ForagerWire {
         }
     }
 
-    /// Checks a forager broadcast: state must be F1 or F2.
+    /// Checks a forager broadcast: state must be a forager state (F1, F2, or a tour's F3, F4).
     pub fn validate(&self, limits: &Limits) -> Result<(), RejectReason> {
         self.validate_values(limits)?;
-        if self.state != state::F1 && self.state != state::F2 {
+        if state::leg(self.state).is_none() {
             return Err(RejectReason::UnknownState);
         }
         Ok(())
@@ -306,7 +324,7 @@ impl ForagerWire {
 }
 
 /// One heard message inside a downlink frame: a tagged, compact union of [`BeaconWire`] and
-/// [`ForagerWire`] (56 bytes instead of 96 for a struct holding both). Use
+/// [`ForagerWire`] (104 bytes instead of 136 for a struct holding both). Use
 /// [`HeardWire::beacon`]/[`HeardWire::forager`] to build and
 /// [`HeardWire::as_beacon`]/[`HeardWire::as_forager`] to read.
 ///
@@ -314,7 +332,7 @@ impl ForagerWire {
 /// `state`/`in_region` used.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("swarm/HeardWire/v1")]
+#[type_name("swarm/HeardWire/v2")]
 pub struct HeardWire {
     /// [`HeardWire::TAG_BEACON`] or [`HeardWire::TAG_FORAGER`].
     pub tag: u8,
@@ -324,10 +342,10 @@ pub struct HeardWire {
     pub in_region: u8,
     /// Explicit padding (zero).
     pub _pad: [u8; 5],
-    /// Beacon ω or forager Δ.
-    pub a: [f64; 2],
-    /// Beacon guiding velocities, or `[v_f, 0]` for a forager.
-    pub b: [[f64; 2]; 2],
+    /// Beacon ω, or forager Δ in the first two entries.
+    pub a: [f64; MAX_LEGS],
+    /// Beacon guiding velocities, or `[v_f, 0, …]` for a forager.
+    pub b: [[f64; 2]; MAX_LEGS],
 }
 
 impl HeardWire {
@@ -355,8 +373,8 @@ impl HeardWire {
             state: f.state,
             in_region: f.in_region,
             _pad: [0; 5],
-            a: f.delta,
-            b: [f.v, [0.0; 2]],
+            a: [f.delta[0], f.delta[1], 0.0, 0.0],
+            b: [f.v, [0.0; 2], [0.0; 2], [0.0; 2]],
         }
     }
 
@@ -373,7 +391,7 @@ impl HeardWire {
         (self.tag == Self::TAG_FORAGER).then_some(ForagerWire::new(
             self.state,
             self.in_region != 0,
-            self.a,
+            [self.a[0], self.a[1]],
             self.b[0],
         ))
     }
@@ -460,7 +478,7 @@ impl DownlinkHeader {
 /// `beacon.w` and `beacon.v` for the trace.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("swarm/UplinkFrame/v2")]
+#[type_name("swarm/UplinkFrame/v3")]
 pub struct UplinkFrame {
     /// The step this answers (echo of `DownlinkHeader::run_step`).
     pub run_step: u64,
@@ -526,8 +544,9 @@ impl UplinkFrame {
         check_finite(&self.forager.delta)?;
         check_finite(&self.forager.v)?;
         check_finite(&self.beacon.w)?;
-        check_finite(&self.beacon.v[0])?;
-        check_finite(&self.beacon.v[1])?;
+        for v in &self.beacon.v {
+            check_finite(v)?;
+        }
         if !kind::is_known(self.kind) {
             return Err(RejectReason::UnknownKind);
         }
@@ -545,7 +564,7 @@ impl UplinkFrame {
             self.forager.validate(limits)?;
         } else {
             self.forager.validate_values(limits)?;
-            if self.forager.state > state::F2 {
+            if self.forager.state != state::NONE && state::leg(self.forager.state).is_none() {
                 return Err(RejectReason::UnknownState);
             }
         }
@@ -566,8 +585,8 @@ mod tests {
         f.flags = flags::FORAGER_BROADCAST;
         f.forager = ForagerWire::new(state::F1, true, [1.0, 0.5], [0.0, -1.0]);
         f.beacon = BeaconWire {
-            w: [0.0, 3.0],
-            v: [[0.1, 0.0], [0.0, 0.0]],
+            w: [0.0, 3.0, 0.0, 0.0],
+            v: [[0.1, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
         };
         f
     }
@@ -672,8 +691,8 @@ mod tests {
         let l = Limits::default();
         assert_eq!(
             BeaconWire {
-                w: [-1.0, 0.0],
-                v: [[0.0; 2]; 2]
+                w: [-1.0, 0.0, 0.0, 0.0],
+                v: [[0.0; 2]; MAX_LEGS]
             }
             .validate(&l),
             Err(RejectReason::NegativeWeight)
@@ -702,19 +721,19 @@ mod tests {
     #[test]
     fn heard_round_trip_and_sizes() {
         let b = BeaconWire {
-            w: [1.0, 2.0],
-            v: [[0.1, 0.2], [0.3, 0.4]],
+            w: [1.0, 2.0, 3.0, 0.0],
+            v: [[0.1, 0.2], [0.3, 0.4], [0.5, 0.6], [0.0; 2]],
         };
         let f = ForagerWire::new(state::F2, true, [0.5, 0.25], [0.7, -0.7]);
         assert_eq!(HeardWire::beacon(&b).as_beacon(), Some(b));
         assert_eq!(HeardWire::beacon(&b).as_forager(), None);
         assert_eq!(HeardWire::forager(&f).as_forager(), Some(f));
         assert_eq!(HeardWire::forager(&f).as_beacon(), None);
-        assert_eq!(std::mem::size_of::<HeardWire>(), 56);
-        assert_eq!(std::mem::size_of::<BeaconWire>(), 48);
+        assert_eq!(std::mem::size_of::<HeardWire>(), 104);
+        assert_eq!(std::mem::size_of::<BeaconWire>(), 96);
         assert_eq!(std::mem::size_of::<ForagerWire>(), 40);
         assert_eq!(std::mem::size_of::<DownlinkHeader>(), 112);
         assert_eq!(std::mem::size_of::<HelloWire>(), 32);
-        assert_eq!(std::mem::size_of::<UplinkFrame>(), 168);
+        assert_eq!(std::mem::size_of::<UplinkFrame>(), 216);
     }
 }

@@ -94,8 +94,8 @@ fn heard(agent: usize, step: u64) -> (Vec<BeaconWire>, Vec<ForagerWire>) {
     let nf = (step % 3) as usize;
     let beacons = (0..nb)
         .map(|k| BeaconWire {
-            w: [k as f64 + 0.5, 1.0],
-            v: [[0.1, 0.0], [0.0, -0.1]],
+            w: [k as f64 + 0.5, 1.0, 0.0, 0.0],
+            v: [[0.1, 0.0], [0.0, -0.1], [0.0; 2], [0.0; 2]],
         })
         .collect();
     let foragers = (0..nf)
@@ -130,7 +130,7 @@ fn check_echo(agent: usize, step: u64, u: &UplinkFrame) {
     assert_eq!(u.velocity, [0.5 * c.cos(), 0.5 * c.sin()]);
     assert_eq!(u.forager.delta, [b.len() as f64, f.len() as f64]);
     let sum_w: f64 = b.iter().map(|b| b.w[0]).sum();
-    assert_eq!(u.beacon.w, [sum_w, agent as f64]);
+    assert_eq!(u.beacon.w, [sum_w, agent as f64, 0.0, 0.0]);
 }
 
 fn round(world: &mut WorldTransport, agents: &[usize], step: u64, timeout: Duration) {
@@ -465,8 +465,8 @@ fn overflow_truncation_and_loss_are_counted() {
 
     // truncation: 3 beacons + 1 forager into a capacity of 2
     let b = BeaconWire {
-        w: [1.0, 2.0],
-        v: [[0.0; 2]; 2],
+        w: [1.0, 2.0, 0.0, 0.0],
+        v: [[0.0; 2]; 4],
     };
     let f = ForagerWire::new(1, false, [0.0; 2], [0.0; 2]);
     let out = world

@@ -37,6 +37,8 @@ pub struct FleetHost {
     bw: Vec<BeaconWire>,
     fw: Vec<ForagerWire>,
     answers: Vec<Option<UplinkFrame>>,
+    /// The tour's K (`controller.legs`; 2: the thesis): which leg a reported switch ended.
+    pub legs: usize,
 }
 
 impl FleetHost {
@@ -56,6 +58,7 @@ impl FleetHost {
             bw: Vec::new(),
             fw: Vec::new(),
             answers: vec![None; n],
+            legs: 2,
         }
     }
 
@@ -312,7 +315,9 @@ impl AgentHost for FleetHost {
                     // the trip a forager that switched into `snap.state` made; a beacon
                     // makes none (the world rejects the claim)
                     let trip = claims_trip(&up).then(|| match snap.map(|s| s.state) {
-                        Some(State::Forager(to)) => trip_from(State::Forager(to.inverse())),
+                        Some(State::Forager(to)) => {
+                            trip_from(State::Forager(to.prev(self.legs)), self.legs)
+                        }
                         _ => None,
                     });
                     let trip = match trip {

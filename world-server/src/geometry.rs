@@ -207,6 +207,9 @@ pub struct Geometry {
     pub obstacles: Vec<Polygon>,
     pub nest: Disc,
     pub food: Disc,
+    /// Tours between waypoints (issue 13): the regions R_2, R_3, … visited after the food
+    /// (empty: the thesis's two regions).
+    pub waypoints: Vec<Disc>,
     /// All walls: the 4 arena sides, then every obstacle edge.
     segments: Vec<Segment>,
     grid: SegmentGrid,
@@ -352,6 +355,7 @@ impl Geometry {
             obstacles,
             nest,
             food,
+            waypoints: Vec::new(),
             segments,
             grid,
             law: ParticleLaw::default(),
@@ -388,9 +392,16 @@ impl Geometry {
     /// The region flags at `p`.
     #[inline]
     pub fn region(&self, p: Vec2) -> Region {
+        let mut waypoints = 0u8;
+        for (i, d) in self.waypoints.iter().enumerate() {
+            if d.contains(p) {
+                waypoints |= 1 << i;
+            }
+        }
         Region {
             in_nest: self.nest.contains(p),
             in_food: self.food.contains(p),
+            waypoints,
         }
     }
 

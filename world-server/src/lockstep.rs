@@ -215,6 +215,7 @@ impl Lockstep {
                 n_buf: cfg.radio.n_buf,
                 sigma_w: cfg.radio.sigma_w,
                 sigma_v: cfg.radio.sigma_v,
+                legs: cfg.controller.legs,
             },
             world,
             parallel_from: PARALLEL_FROM,

@@ -110,6 +110,9 @@ pub struct RadioParams {
     pub n_buf: Option<u32>,
     pub sigma_w: f64,
     pub sigma_v: f64,
+    /// The tour's K (`controller.legs`; 2: the thesis): how many per-leg fields a beacon
+    /// broadcast carries.
+    pub legs: usize,
 }
 
 /// ω̃ = ω·|μ|, μ ~ N(1, σ_ω²) (5.9).
@@ -147,7 +150,7 @@ impl RadioParams {
         }
         let mut rng = rng_for(seed, Stream::RadioNoise, step * 2, sender as u64);
         let mut out = m;
-        for i in 0..2 {
+        for i in 0..self.legs.min(swarm_agent::MAX_LEGS) {
             if self.sigma_w > 0.0 {
                 out.w[i] = perturb_weight(m.w[i], self.sigma_w, &mut rng);
             }
@@ -166,7 +169,14 @@ impl RadioParams {
         let mut rng = rng_for(seed, Stream::RadioNoise, step * 2 + 1, sender as u64);
         let mut out = m;
         if self.sigma_w > 0.0 {
-            for i in 0..2 {
+            // Δ is [own leg, next leg]; the draws go in leg order (the last leg's next is
+            // leg 1), so a two-region run perturbs Δ^{F1} first whatever the state
+            let order = if m.state.idx() + 1 >= self.legs {
+                [1, 0]
+            } else {
+                [0, 1]
+            };
+            for i in order {
                 out.delta[i] = perturb_weight(m.delta[i], self.sigma_w, &mut rng);
             }
         }
@@ -239,6 +249,7 @@ mod tests {
             n_buf: Some(3),
             sigma_w: 0.0,
             sigma_v: 0.0,
+            legs: 2,
         };
         let mut a: Vec<u32> = (0..10).collect();
         let mut b = a.clone();
@@ -256,11 +267,9 @@ mod tests {
             n_buf: None,
             sigma_w: 0.1,
             sigma_v: 0.5,
+            legs: 2,
         };
-        let m = BeaconMsg {
-            w: [1.0, 2.0],
-            v: [Vec2::new(0.3, 0.4), Vec2::new(-1.0, 0.0)],
-        };
+        let m = BeaconMsg::two([1.0, 2.0], [Vec2::new(0.3, 0.4), Vec2::new(-1.0, 0.0)]);
         let mut mean = 0.0;
         for s in 0..2000 {
             let p = r.on_air_beacon(7, s, 1, m);

@@ -325,7 +325,7 @@ impl Realtime<'_> {
         }
         self.heard_since[i] = 0;
         if claims_trip(up) {
-            match trip_from(prev.state) {
+            match trip_from(prev.state, rs.params.legs) {
                 Some(trip) => rs.claim_trip(i, t, prev.state, trip),
                 None => rs.counters.rejected_messages += 1,
             }

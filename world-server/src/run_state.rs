@@ -467,7 +467,7 @@ impl RunState {
     /// in before (`before`): only a forager in `trip.from` makes that trip; anything else is
     /// rejected and counted.
     pub fn claim_trip(&mut self, i: usize, time_s: f64, before: State, trip: Trip) {
-        if before != State::Forager(trip.from) || trip.to != trip.from.inverse() {
+        if before != State::Forager(trip.from) || trip.to != trip.from.next(self.params.legs) {
             tracing::warn!(agent = i, "a trip claimed by a non-forager: rejected");
             self.counters.rejected_messages += 1;
             return;

@@ -195,6 +195,7 @@ pub fn serve(
     let pids: Vec<Option<u32>> = (0..n).map(|i| link.agent_pid(i)).collect();
     hooks.agents_ready(&pids);
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
+    host.legs = cfg.controller.legs;
     if args.control {
         host.spawner = Some(control::spawner(answers));
     }

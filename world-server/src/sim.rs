@@ -236,7 +236,7 @@ pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summar
     let first_food = rs
         .trips
         .iter()
-        .find(|t| t.to == Foraging::F2)
+        .find(|t| t.from == Foraging::F1)
         .map(|t| t.time_s);
     let mut saw_food = vec![false; n];
     let mut convergence = None;
@@ -244,10 +244,11 @@ pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summar
     for t in &rs.trips {
         let a = t.agent as usize;
         per_agent[a].push(t.time_s);
-        match t.to {
-            Foraging::F2 => saw_food[a] = true,
-            Foraging::F1 if saw_food[a] && convergence.is_none() => convergence = Some(t.time_s),
-            Foraging::F1 => {}
+        // leg 1 ends in the food; a trip back into the nest (F1 again) closes the tour
+        if t.from == Foraging::F1 {
+            saw_food[a] = true;
+        } else if t.to == Foraging::F1 && saw_food[a] && convergence.is_none() {
+            convergence = Some(t.time_s);
         }
     }
     let geo = world.geometry();

@@ -82,7 +82,8 @@ pub fn state_code(s: State) -> u8 {
     match s {
         State::Beacon => STATE_BEACON,
         State::Forager(Foraging::F1) => STATE_F1,
-        State::Forager(Foraging::F2) => STATE_F2,
+        // a tour's later legs draw as F2 (not heading out from the nest)
+        State::Forager(_) => STATE_F2,
     }
 }
 

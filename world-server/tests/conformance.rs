@@ -347,10 +347,11 @@ fn beacon_with(w: [f64; 2]) -> Agent {
     };
     a.beacon_update(
         &p,
-        &[m(Foraging::F1, [w[0], 0.0]), m(Foraging::F2, [0.0, w[1]])],
+        // Δ is [own leg, next leg]
+        &[m(Foraging::F1, [w[0], 0.0]), m(Foraging::F2, [w[1], 0.0])],
         &[],
     );
-    assert_eq!(a.weights(), w);
+    assert_eq!(a.weights()[..2], w);
     a
 }
 

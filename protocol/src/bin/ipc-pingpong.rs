@@ -353,8 +353,8 @@ fn cmd_fanout(
     );
     let beacons: Vec<BeaconWire> = (0..heard)
         .map(|k| BeaconWire {
-            w: [k as f64, 1.0],
-            v: [[0.1, 0.0], [0.0, 0.1]],
+            w: [k as f64, 1.0, 0.0, 0.0],
+            v: [[0.1, 0.0], [0.0, 0.1], [0.0; 2], [0.0; 2]],
         })
         .collect();
     let all: Vec<usize> = (0..n).collect();

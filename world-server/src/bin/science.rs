@@ -117,7 +117,7 @@ fn print_map(cfg: &Config, trace: &[swarm_world::lockstep::TraceRow]) {
         let k = match r.snap.state {
             swarm_agent::State::Beacon => 0,
             swarm_agent::State::Forager(swarm_agent::Foraging::F1) => 1,
-            swarm_agent::State::Forager(swarm_agent::Foraging::F2) => 2,
+            swarm_agent::State::Forager(_) => 2,
         };
         counts[y.min(ny - 1) * nx + x.min(nx - 1)][k] += 1;
     }
