@@ -10,6 +10,8 @@
 //!   [`social_entropy`] (S, exact via the minimum spanning tree), [`mst_edge_lengths`],
 //!   [`max_random_entropy`] (S_max) and [`normalised_entropy`] (S / S_max).
 //!
+//! * Tours between waypoints (thesis 6.2): [`count_tours`].
+//!
 //! * Cover time of a random walk on a grid polygon against Theorem 1 (thesis chapter 4):
 //!   [`cover`].
 //!
@@ -22,8 +24,10 @@
 pub mod cover;
 mod delay;
 mod entropy;
+mod tours;
 
 pub use delay::{d_min, nav_delay_all, nav_delay_foragers};
+pub use tours::count_tours;
 pub use entropy::{
     entropy_at, max_random_entropy, mst_edge_lengths, normalised_entropy, social_entropy,
 };

@@ -30,8 +30,15 @@ pub struct WorldConfig {
     pub size: [f64; 2],
     /// Centre of the nest S.
     pub nest: [f64; 2],
-    /// Centre of the food T.
+    /// Centre of the food T (R_1). With `waypoints` it may be left out (it is the first
+    /// waypoint).
     pub food: [f64; 2],
+    /// Tours between waypoints (thesis 6.2, issue 13): the centres of R_1, R_2, … in visiting
+    /// order (S → R_1 → R_2 → … → S), each of radius `region_radius`; R_1 is the food T.
+    /// Empty (absent): the thesis's two regions, S and T = `food`. At most
+    /// [`swarm_agent::MAX_LEGS`] − 1 entries.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub waypoints: Vec<[f64; 2]>,
     /// δ_S,T: radius of both regions (m).
     #[serde(default = "default_region_radius")]
     pub region_radius: f64,
@@ -294,6 +301,57 @@ pub struct ConfigError {
     pub rule: String,
 }
 
+/// Tours: `world.waypoints` (if given) fills in `world.food` (the first waypoint; if both
+/// are given they must agree) and fixes `controller.legs` (K, if both are given they must
+/// agree). Returns K when the table has waypoints.
+fn tour_legs(table: &mut toml::Table, file: &str) -> Result<Option<usize>, ConfigError> {
+    let Some(toml::Value::Table(world)) = table.get_mut("world") else {
+        return Ok(None);
+    };
+    let Some(wps) = world.get("waypoints") else {
+        return Ok(None);
+    };
+    let toml::Value::Array(list) = wps else {
+        return Err(err(file, "world.waypoints", "must be a list of [x, y] centres"));
+    };
+    let Some(first) = list.first().cloned() else {
+        return Err(err(
+            file,
+            "world.waypoints",
+            "must list at least one region (leave the key out for the thesis's two regions)",
+        ));
+    };
+    let legs = 1 + list.len();
+    match world.get("food") {
+        None => {
+            world.insert("food".into(), first);
+        }
+        Some(food) if *food == first => {}
+        Some(_) => {
+            return Err(err(
+                file,
+                "world.food",
+                "with world.waypoints the food is the first waypoint: leave world.food out",
+            ))
+        }
+    }
+    if let Some(toml::Value::Table(c)) = table.get("controller") {
+        if let Some(v) = c.get("legs") {
+            if v.as_integer() != Some(legs as i64) {
+                return Err(err(
+                    file,
+                    "controller.legs",
+                    format!(
+                        "is the number of regions of the tour ({legs}, from world.waypoints); \
+                         leave it out"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(Some(legs))
+}
+
 fn err(file: &str, key: impl Into<String>, rule: impl Into<String>) -> ConfigError {
     ConfigError {
         file: file.to_string(),
@@ -416,9 +474,10 @@ impl Config {
     }
 
     /// Deserialize a TOML table and validate it.
-    pub fn from_table(table: toml::Table, file: &str) -> Result<Config, ConfigError> {
+    pub fn from_table(mut table: toml::Table, file: &str) -> Result<Config, ConfigError> {
+        let legs = tour_legs(&mut table, file)?;
         let value = toml::Value::Table(table);
-        let cfg: Config = serde_path_to_error::deserialize(value).map_err(|e| {
+        let mut cfg: Config = serde_path_to_error::deserialize(value).map_err(|e| {
             let key = e.path().to_string();
             err(
                 file,
@@ -426,8 +485,16 @@ impl Config {
                 e.into_inner().message().to_string(),
             )
         })?;
+        if let Some(legs) = legs {
+            cfg.controller.legs = legs;
+        }
         cfg.validate(file)?;
         Ok(cfg)
+    }
+
+    /// K, the number of regions of a tour (2: the thesis's S and T).
+    pub fn legs(&self) -> usize {
+        1 + self.world.waypoints.len().max(1)
     }
 
     /// Check every rule; the first broken one is returned.
@@ -490,6 +557,7 @@ impl Config {
         if d <= 2.0 * w.region_radius {
             return Err(err(file, "world.food", "nest and food regions overlap"));
         }
+        self.validate_waypoints(file, &geo)?;
         let free = geo.arena_free_fraction();
         if free < MIN_FREE_FRACTION {
             return Err(err(
@@ -701,8 +769,69 @@ impl Config {
         Ok(())
     }
 
+    /// Tours: at most `MAX_LEGS − 1` waypoints, each centre in the arena and free, no two
+    /// regions (the nest included) overlapping, `controller.legs` = K.
+    fn validate_waypoints(&self, file: &str, geo: &Geometry) -> Result<(), ConfigError> {
+        let w = &self.world;
+        let max = swarm_agent::MAX_LEGS - 1;
+        if w.waypoints.len() > max {
+            return Err(err(
+                file,
+                "world.waypoints",
+                format!(
+                    "{} waypoints; a tour visits at most {max} regions besides the nest",
+                    w.waypoints.len()
+                ),
+            ));
+        }
+        if self.controller.legs != self.legs() {
+            return Err(err(
+                file,
+                "controller.legs",
+                format!(
+                    "is the number of regions of the tour ({}, from world.waypoints); leave it \
+                     out",
+                    self.legs()
+                ),
+            ));
+        }
+        let centre = |c: [f64; 2]| Vec2::new(c[0], c[1]);
+        let mut seen = vec![("world.nest".to_string(), centre(w.nest))];
+        for (i, &c) in w.waypoints.iter().enumerate() {
+            let key = format!("world.waypoints[{i}]");
+            let p = centre(c);
+            if !(c[0].is_finite() && c[1].is_finite() && geo.in_arena(p)) {
+                return Err(err(file, key, "the region centre must lie inside the arena"));
+            }
+            if !geo.is_free(p) {
+                return Err(err(file, key, "the region centre lies inside an obstacle"));
+            }
+            if let Some((other, _)) = seen
+                .iter()
+                .find(|(_, q)| (p - q).norm() <= 2.0 * w.region_radius)
+            {
+                return Err(err(
+                    file,
+                    key,
+                    format!("overlaps the region of {other} (centres closer than 2·region_radius)"),
+                ));
+            }
+            seen.push((key, p));
+        }
+        Ok(())
+    }
+
     fn geometry_from(&self, obstacles: Vec<Polygon>) -> Geometry {
         let w = &self.world;
+        let waypoints = w
+            .waypoints
+            .iter()
+            .skip(1)
+            .map(|c| Disc {
+                centre: Vec2::new(c[0], c[1]),
+                radius: w.region_radius,
+            })
+            .collect();
         Geometry::new(
             Vec2::new(w.size[0], w.size[1]),
             obstacles,
@@ -719,6 +848,7 @@ impl Config {
             wall: w.wall,
             compass: w.compass,
         })
+        .with_waypoints(waypoints)
     }
 
     /// The world geometry (the configuration must have been validated).

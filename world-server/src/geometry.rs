@@ -362,6 +362,12 @@ impl Geometry {
         }
     }
 
+    /// Tours: the regions R_2, R_3, … after the food (validated by `config`).
+    pub fn with_waypoints(mut self, waypoints: Vec<Disc>) -> Geometry {
+        self.waypoints = waypoints;
+        self
+    }
+
     pub fn size(&self) -> Vec2 {
         self.half * 2.0
     }

@@ -55,6 +55,13 @@ pub struct Summary {
     /// Dynamic worlds: one entry per applied `[[events]]` entry (absent without events).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub events: Vec<crate::events::EventSummary>,
+    /// Tours between waypoints (K > 2 only, absent for the thesis's two regions): tours
+    /// completed (legs 1..K in order by one agent, see `swarm_metrics::count_tours`), in
+    /// all and in the metric window.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tours: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tours_in_window: Option<u64>,
     pub timing: Timing,
 }
 
@@ -320,6 +327,19 @@ pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summar
             }
             None => Vec::new(),
         },
+        tours: (cfg.controller.legs > 2).then(|| count_tours_until(rs, cfg, f64::INFINITY)),
+        tours_in_window: (cfg.controller.legs > 2)
+            .then(|| count_tours_until(rs, cfg, t_end) - count_tours_until(rs, cfg, k0)),
         timing: Timing::default(),
     }
+}
+
+/// Tours completed by `t` (a tour counts when its last leg ends).
+fn count_tours_until(rs: &RunState, cfg: &Config, t: f64) -> u64 {
+    let legs = rs
+        .trips
+        .iter()
+        .take_while(|r| r.time_s <= t)
+        .map(|r| (r.agent, r.from.idx(), r.to.idx()));
+    swarm_metrics::count_tours(legs, cfg.swarm.agents as usize, cfg.controller.legs)
 }
