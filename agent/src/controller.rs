@@ -558,6 +558,54 @@ mod tests {
     }
 
     #[test]
+    fn a_forager_entering_a_region_out_of_order_completes_no_leg() {
+        // a three-region tour S → T → W → S: only the region a leg heads for ends it
+        let at = |r: usize| Region {
+            in_nest: r == 0,
+            in_food: r == 1,
+            waypoints: if r >= 2 { 1 << (r - 2) } else { 0 },
+        };
+        let f3 = Foraging::leg(2).unwrap();
+        let mut a = f1(1);
+        // F1 (heading for T): the nest and the waypoint do nothing
+        assert_eq!(a.after_move(0.0, at(0), 3), None);
+        assert_eq!(a.after_move(0.0, at(2), 3), None);
+        assert_eq!(a.state(), State::Forager(Foraging::F1));
+        let t = a.after_move(0.0, at(1), 3).unwrap();
+        assert_eq!((t.from, t.to), (Foraging::F1, Foraging::F2));
+        // F2 (heading for W): the nest (where a two-region F2 would go) and T do nothing
+        assert_eq!(a.after_move(0.0, at(0), 3), None);
+        assert_eq!(a.after_move(0.0, at(1), 3), None);
+        assert_eq!(a.state(), State::Forager(Foraging::F2));
+        let t = a.after_move(0.0, at(2), 3).unwrap();
+        assert_eq!((t.from, t.to), (Foraging::F2, f3));
+        // F3 (heading for S): T and W do nothing, S closes the tour
+        assert_eq!(a.after_move(0.0, at(1), 3), None);
+        assert_eq!(a.after_move(0.0, at(2), 3), None);
+        let t = a.after_move(0.0, at(0), 3).unwrap();
+        assert_eq!((t.from, t.to), (f3, Foraging::F1));
+    }
+
+    #[test]
+    fn on_a_tour_a_forager_follows_the_field_of_the_leg_that_leaves_its_target() {
+        // a leg-2 forager of a three-region tour heads for W: it follows field F3 (laid by
+        // foragers that left W), not F1 (which a two-region F2 follows)
+        let p = ControllerParams {
+            epsilon: 0.0,
+            legs: 3,
+            ..Default::default()
+        };
+        let mut m = BeaconMsg::default();
+        m.w = [0.5, 0.0, 0.5, 0.0];
+        m.v = [Vec2::new(1.0, 0.0), Vec2::zeros(), Vec2::new(0.0, 1.0), Vec2::zeros()];
+        let mut a = Agent::new(1, 1, State::Forager(Foraging::F2), 0.0);
+        let Some(ForagerAction::Move { velocity, .. }) = a.forager_act(&p, &[m], NOWHERE) else {
+            panic!("expected a move")
+        };
+        assert!((velocity - Vec2::new(0.0, 0.25)).norm() < 1e-12);
+    }
+
+    #[test]
     fn starved_beacon_returns_to_last_foraging_state_only_with_switching() {
         let mut p = ControllerParams::default();
         let mut b = Agent::new(1, 0, State::Forager(Foraging::F2), 0.0);

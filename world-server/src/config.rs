@@ -979,6 +979,39 @@ obstacles = [[[-0.3, -0.45], [-0.3, 0.45], [0.3, 0.45], [0.3, -0.45]]]
     }
 
     #[test]
+    fn bad_waypoints_are_rejected_naming_the_key() {
+        let tour = |wps: &str, extra: &str| {
+            let text = BASE.replace("food = [1.0, 0.0]", &format!("waypoints = {wps}"));
+            Config::from_toml_str(&format!("{text}{extra}"), "tour.toml", &[])
+        };
+        let c = tour("[[1.0, 0.0], [0.0, 0.9]]", "").unwrap();
+        assert_eq!((c.controller.legs, c.world.food), (3, [1.0, 0.0]));
+        assert_eq!(c.geometry().waypoints.len(), 1);
+        let cases = [
+            ("[[1.0, 0.0], [1.1, 0.1]]", "", "world.waypoints[1]", "overlaps"),
+            ("[[1.0, 0.0], [-0.9, 0.2]]", "", "world.waypoints[1]", "overlaps"),
+            ("[[1.0, 0.0], [5.0, 0.0]]", "", "world.waypoints[1]", "inside the arena"),
+            ("[[1.0, 0.0], [0.0, 0.0]]", "", "world.waypoints[1]", "obstacle"),
+            ("[[1.0, 0.0], [0.0, 0.9], [0.0, -0.9], [1.0, 0.9]]", "", "world.waypoints", "at most"),
+            ("[]", "", "world.waypoints", "at least one"),
+            ("3", "", "world.waypoints", "list"),
+            ("[[1.0, 0.0], [0.0, 0.9]]", "food = [1.0, 0.1]\n", "world.food", "first waypoint"),
+            ("[[1.0, 0.0], [0.0, 0.9]]", "[controller]\nlegs = 2\n", "controller.legs", "tour"),
+            ("[[1.0, 0.0], [0.0, \"a\"]]", "", "world.waypoints[1][1]", "invalid type"),
+        ];
+        for (wps, extra, key, rule) in cases {
+            let e = tour(wps, extra).unwrap_err();
+            assert_eq!((e.file.as_str(), e.key.as_str()), ("tour.toml", key), "{wps}: {e}");
+            assert!(e.rule.contains(rule), "{wps}: {e}");
+        }
+        // legs without waypoints, and a misspelt key
+        let e = load("[controller]\nlegs = 3\n", &[]).unwrap_err();
+        assert_eq!(e.key, "controller.legs", "{e}");
+        let e = load("", &["world.waypionts=[[1.0, 0.0]]"]).unwrap_err();
+        assert!(e.key.starts_with("world") && e.rule.contains("unknown field"), "{e}");
+    }
+
+    #[test]
     fn bad_polygons_are_rejected() {
         let e = load("", &["world.obstacles=[[[0,0],[1,1],[1,0],[0,1.5]]]"]).unwrap_err();
         assert_eq!(e.key, "world.obstacles[0]");

@@ -1,0 +1,92 @@
+//! Tours between waypoints (thesis 6.2, issue 13) in the in-process engine.
+
+use swarm_tests::{root, strip_timing};
+use swarm_world::config::Config;
+use swarm_world::output;
+use swarm_world::sim;
+
+/// The small three-region tour of these tests (S → A → B → S, no obstacle), also used by
+/// `tests/fleet.rs`: about 40 trips and 9 tours in 300 s with N = 30 (seed 1).
+pub const SMALL_TOUR: &str = r#"
+[world]
+name = "small-tour"
+size = [2.0, 2.0]
+nest = [-0.6, -0.3]
+waypoints = [[0.6, -0.3], [0.0, 0.6]]
+region_radius = 0.2
+
+[swarm]
+agents = 30
+
+[run]
+duration = 300.0
+seed = 1
+metric_window = [100.0, 300.0]
+"#;
+
+fn files(cfg: &Config) -> (String, String, String) {
+    let o = sim::run(cfg, 5, |_| {});
+    (
+        strip_timing(&output::summary_json(std::slice::from_ref(&o.summary))),
+        output::trips_csv(&o.trips),
+        output::trace_csv(&o.trace),
+    )
+}
+
+#[test]
+fn a_two_region_tour_spelled_out_reproduces_the_default_run_byte_for_byte() {
+    let text = std::fs::read_to_string(root().join("configs/symmetric.toml")).unwrap();
+    let food = "food = [1.0, 0.0]";
+    assert!(text.contains(food), "configs/symmetric.toml changed its food line");
+    let tour = text.replacen(food, "waypoints = [[1.0, 0.0]]", 1);
+    for sets in [
+        vec!["run.duration=200"],
+        // the per-leg paths of the extensions and the radio noise
+        vec![
+            "run.duration=150",
+            "controller.switching=true",
+            "controller.moving_beacons=true",
+            "controller.double_update=\"mirrored\"",
+            "radio.sigma_w=0.1",
+            "radio.sigma_v=0.1",
+        ],
+    ] {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let a = Config::from_toml_str(&text, "symmetric.toml", &sets).unwrap();
+        let b = Config::from_toml_str(&tour, "tour.toml", &sets).unwrap();
+        assert_eq!(b.controller.legs, 2);
+        let (fa, fb) = (files(&a), files(&b));
+        assert!(fa.1.lines().count() > 10, "{sets:?}: too few trips to compare");
+        assert_eq!(fa.1, fb.1, "{sets:?}: trips differ");
+        assert_eq!(fa.2, fb.2, "{sets:?}: traces differ");
+        assert_eq!(fa.0, fb.0, "{sets:?}: summaries differ");
+        assert!(!fb.0.contains("tours"), "a two-region summary has no tours field");
+    }
+}
+
+#[test]
+fn a_three_waypoint_tour_completes_tours_in_order() {
+    let cfg = Config::from_toml_str(SMALL_TOUR, "small-tour.toml", &[]).unwrap();
+    assert_eq!(cfg.controller.legs, 3);
+    let o = sim::run(&cfg, 0, |_| {});
+    // every agent's legs come in the order 1, 2, 3, 1, 2, 3, …, starting with leg 1
+    let n = cfg.swarm.agents as usize;
+    let mut next = vec![0usize; n];
+    let mut closing = 0;
+    for t in &o.trips {
+        let a = t.agent as usize;
+        assert_eq!(t.from.idx(), next[a], "agent {a} at {} s: leg out of order", t.time_s);
+        assert_eq!(t.to.idx(), (t.from.idx() + 1) % 3, "agent {a}: a trip skips a leg");
+        next[a] = t.to.idx();
+        closing += usize::from(t.to.idx() == 0);
+    }
+    let tours = o.summary.tours.expect("a three-region summary counts tours");
+    assert!(tours > 0, "no tour completed in {} trips", o.trips.len());
+    // each leg 3 closes a tour of legs done in order
+    assert_eq!(tours, closing as u64);
+    let in_window = o.summary.tours_in_window.unwrap();
+    assert!(in_window > 0 && in_window <= tours);
+    // trips.csv names the legs
+    let csv = output::trips_csv(&o.trips);
+    assert!(csv.contains(",F2,F3\n") && csv.contains(",F3,F1\n"), "{csv}");
+}
