@@ -88,6 +88,8 @@ fn sim_and_run(name: &str, args: &[&str]) -> ((String, String, String), (String,
 #[test]
 fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let tour = std::env::temp_dir().join(format!("swarm-fleet-{}-tour.toml", std::process::id()));
+    std::fs::write(&tour, swarm_tests::SMALL_TOUR).unwrap();
     for (name, args) in [
         (
             "n30",
@@ -148,11 +150,28 @@ fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
                 "controller.event_threshold=0.5",
             ],
         ),
+        // a three-region tour (issue 13): legs F3 on the wire, per-leg beacon memory
+        (
+            "tour",
+            vec![
+                tour.to_str().unwrap(),
+                "--duration",
+                "120",
+                "--trace-every",
+                "5",
+            ],
+        ),
     ] {
         let (sim, run) = sim_and_run(name, &args);
         same(&sim.1, &run.1, &format!("{name}: trips"));
         same(&sim.2, &run.2, &format!("{name}: traces"));
         same(&sim.0, &run.0, &format!("{name}: summaries"));
+        if name == "tour" {
+            assert!(
+                sim.1.contains(",F3,F1\n"),
+                "tour: no leg 3 completed in 120 s"
+            );
+        }
     }
 }
 

@@ -117,3 +117,28 @@ pub fn assert_realtime_motor_loops_answered(fleet: &serde_json::Value, min_frame
         "motor frames {frames}, answered in their tick {answers}"
     );
 }
+
+/// A small three-region tour (S → T → R2 → S, no obstacle, N = 30, 300 s) with the extended
+/// controller of issue 12 (normal random turns, stall escape), which keeps a swarm this small
+/// foraging (the thesis's controller traps it after ≈ 100 s, on two regions as on three).
+/// Seed 1: 33 trips, 9 tours, 5 of them in [100, 300] s. Used by `tours.rs` and `fleet.rs`.
+pub const SMALL_TOUR: &str = r#"
+[world]
+name = "small-tour"
+size = [2.0, 2.0]
+nest = [-0.6, -0.3]
+waypoints = [[0.6, -0.3], [0.0, 0.6]]
+region_radius = 0.2
+
+[swarm]
+agents = 30
+
+[controller]
+random_turn = "normal"
+stall_steps = 10
+
+[run]
+duration = 300.0
+seed = 1
+metric_window = [100.0, 300.0]
+"#;

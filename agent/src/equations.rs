@@ -242,7 +242,12 @@ mod tests {
     #[test]
     fn beacon_update_smooths_towards_mean_of_own_state_foragers() {
         let mut w = [0.5, 0.2, 0.0, 0.0];
-        let mut v = [Vec2::new(1.0, 0.0), Vec2::zeros(), Vec2::zeros(), Vec2::zeros()];
+        let mut v = [
+            Vec2::new(1.0, 0.0),
+            Vec2::zeros(),
+            Vec2::zeros(),
+            Vec2::zeros(),
+        ];
         let fs = [
             forager(Foraging::F1, [1.0, 0.0], [0.25, 0.0]),
             forager(Foraging::F1, [0.0, 0.0], [0.0, 0.25]),

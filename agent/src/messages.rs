@@ -38,7 +38,11 @@ impl Foraging {
     /// The previous leg's state (the inverse of [`Foraging::next`]).
     #[inline]
     pub fn prev(self, legs: usize) -> Foraging {
-        Foraging(if self.0 == 0 { legs.saturating_sub(1) as u8 } else { self.0 - 1 })
+        Foraging(if self.0 == 0 {
+            legs.saturating_sub(1) as u8
+        } else {
+            self.0 - 1
+        })
     }
     /// Index into the per-leg arrays (F1 → 0, F2 → 1, …). It is also the index of the
     /// region this leg starts from; the next leg's index is the region it heads for.

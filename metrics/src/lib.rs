@@ -27,7 +27,7 @@ mod entropy;
 mod tours;
 
 pub use delay::{d_min, nav_delay_all, nav_delay_foragers};
-pub use tours::count_tours;
 pub use entropy::{
     entropy_at, max_random_entropy, mst_edge_lengths, normalised_entropy, social_entropy,
 };
+pub use tours::count_tours;

@@ -43,14 +43,24 @@ mod tests {
     #[test]
     fn tours_are_counted_only_for_legs_done_in_order_by_one_agent() {
         // agent 0: 1, 2, 3 → one tour; then 1, 2, 3 again → two
-        let ok = [(0, 0, 1), (0, 1, 2), (0, 2, 0), (0, 0, 1), (0, 1, 2), (0, 2, 0)];
+        let ok = [
+            (0, 0, 1),
+            (0, 1, 2),
+            (0, 2, 0),
+            (0, 0, 1),
+            (0, 1, 2),
+            (0, 2, 0),
+        ];
         assert_eq!(count_tours(ok, 1, 3), 2);
         // legs spread over two agents make no tour
         assert_eq!(count_tours([(0, 0, 1), (1, 1, 2), (0, 2, 0)], 2, 3), 0);
         // a skipped leg (1, 3), a repeated leg (1, 1, 2, 3 counts once: the second 1
         // restarts), a tour not starting with leg 1
         assert_eq!(count_tours([(0, 0, 1), (0, 2, 0)], 1, 3), 0);
-        assert_eq!(count_tours([(0, 0, 1), (0, 0, 1), (0, 1, 2), (0, 2, 0)], 1, 3), 1);
+        assert_eq!(
+            count_tours([(0, 0, 1), (0, 0, 1), (0, 1, 2), (0, 2, 0)], 1, 3),
+            1
+        );
         assert_eq!(count_tours([(0, 1, 2), (0, 2, 0)], 1, 3), 0);
         // a trip whose end is not the next leg breaks the run
         assert_eq!(count_tours([(0, 0, 1), (0, 1, 0), (0, 2, 0)], 1, 3), 0);

@@ -105,6 +105,19 @@ const F1_COLOUR: RGBColor = RGBColor(40, 170, 40);
 const F2_COLOUR: RGBColor = RGBColor(235, 185, 0);
 const V1_COLOUR: RGBColor = RGBColor(0, 0, 0);
 const V2_COLOUR: RGBColor = RGBColor(30, 90, 230);
+/// Tours (`world.waypoints`): the foragers of legs 3 and 4 and the regions R_2, R_3.
+const F3_COLOUR: RGBColor = RGBColor(150, 60, 200);
+const F4_COLOUR: RGBColor = RGBColor(0, 160, 170);
+
+/// A forager's colour by its state in trace.csv (F1, F2, F3, F4).
+fn forager_colour(state: &str) -> RGBColor {
+    match state {
+        "F2" => F2_COLOUR,
+        "F3" => F3_COLOUR,
+        "F4" => F4_COLOUR,
+        _ => F1_COLOUR,
+    }
+}
 
 /// Image size for an arena.
 pub fn frame_size(cfg: &Config, width: u32) -> (u32, u32) {
@@ -125,15 +138,36 @@ pub fn draw_frame<DB: DrawingBackend>(
     let (t, agents) = frame;
     root.fill(&WHITE).map_err(pe)?;
     let beacons: Vec<&TraceAgent> = agents.iter().filter(|a| a.state == "B").collect();
-    let f1 = agents.iter().filter(|a| a.state == "F1").count();
-    let f2 = agents.iter().filter(|a| a.state == "F2").count();
-    let title = format!(
-        "t = {} s   ·   {} beacons   ·   {} F1 (to food)   ·   {} F2 (to nest)",
-        crate::plot::fmt_tick(*t),
-        beacons.len(),
-        f1,
-        f2
-    );
+    let count = |s: &str| agents.iter().filter(|a| a.state == s).count();
+    let legs = cfg.controller.legs;
+    let title = if legs > 2 {
+        // a tour: leg j heads for R_j (R_K = the nest S)
+        let mut t = format!(
+            "t = {} s   ·   {} beacons",
+            crate::plot::fmt_tick(*t),
+            beacons.len()
+        );
+        for j in 1..=legs {
+            let to = match j {
+                1 => "T".to_string(),
+                j if j == legs => "S".to_string(),
+                j => format!("R{j}"),
+            };
+            t.push_str(&format!(
+                "   ·   {} F{j} (to {to})",
+                count(&format!("F{j}"))
+            ));
+        }
+        t
+    } else {
+        format!(
+            "t = {} s   ·   {} beacons   ·   {} F1 (to food)   ·   {} F2 (to nest)",
+            crate::plot::fmt_tick(*t),
+            beacons.len(),
+            count("F1"),
+            count("F2")
+        )
+    };
     let area = root.titled(&title, (FONT, 17)).map_err(pe)?;
     let (_, ah) = area.dim_in_pixel();
     let (area, strip) = area.split_vertically(ah.saturating_sub(26));
@@ -155,10 +189,16 @@ pub fn draw_frame<DB: DrawingBackend>(
         .draw()
         .map_err(pe)?;
     // the regions and obstacles as they were at `t` (dynamic worlds change them)
-    for (d, col, name) in [
-        (&geo.nest, RGBColor(220, 40, 40), "nest S"),
-        (&geo.food, RGBColor(40, 170, 40), "food T"),
-    ] {
+    let food_name = if legs > 2 { "food T = R1" } else { "food T" };
+    let mut regions = vec![
+        (&geo.nest, RGBColor(220, 40, 40), "nest S".to_string()),
+        (&geo.food, RGBColor(40, 170, 40), food_name.to_string()),
+    ];
+    for (i, d) in geo.waypoints.iter().enumerate() {
+        let col = [F2_COLOUR, F3_COLOUR][i.min(1)];
+        regions.push((d, col, format!("R{}", i + 2)));
+    }
+    for (d, col, name) in regions {
         let (c, r) = ([d.centre.x, d.centre.y], d.radius);
         chart
             .draw_series(std::iter::once(Polygon::new(
@@ -178,7 +218,7 @@ pub fn draw_frame<DB: DrawingBackend>(
             .map_err(pe)?;
         chart
             .draw_series(std::iter::once(Text::new(
-                name,
+                name.clone(),
                 (c[0] - r, c[1] + r * 1.15),
                 (FONT, 12).into_font().color(&col),
             )))
@@ -255,23 +295,34 @@ pub fn draw_frame<DB: DrawingBackend>(
         }))
         .map_err(pe)?;
     chart
-        .draw_series(agents.iter().filter(|a| a.state != "B").map(|a| {
-            let col = if a.state == "F2" {
-                F2_COLOUR
-            } else {
-                F1_COLOUR
-            };
-            Circle::new((a.x, a.y), 3, col.filled())
-        }))
+        .draw_series(
+            agents
+                .iter()
+                .filter(|a| a.state != "B")
+                .map(|a| Circle::new((a.x, a.y), 3, forager_colour(&a.state).filled())),
+        )
         .map_err(pe)?;
     // Legend, in the strip below the plot.
-    let legend: [(&str, RGBColor, bool); 5] = [
-        ("beacon (dot size: ω^F1 + ω^F2)", BLACK, false),
-        ("forager F1", F1_COLOUR, false),
-        ("forager F2", F2_COLOUR, false),
-        ("v^F1 (guides F2 to the nest)", V1_COLOUR, true),
-        ("v^F2 (guides F1 to the food)", V2_COLOUR, true),
-    ];
+    let mut legend: Vec<(&str, RGBColor, bool)> = Vec::new();
+    if legs > 2 {
+        // a tour (short labels: up to four foraging states); trace.csv holds the first two
+        // legs' memories (see README, Known gaps)
+        legend.push(("beacon (size: ω^F1 + ω^F2)", BLACK, false));
+        legend.push(("F1", F1_COLOUR, false));
+        legend.push(("F2", F2_COLOUR, false));
+        legend.push(("F3", F3_COLOUR, false));
+        if legs > 3 {
+            legend.push(("F4", F4_COLOUR, false));
+        }
+        legend.push(("v^F1", V1_COLOUR, true));
+        legend.push(("v^F2", V2_COLOUR, true));
+    } else {
+        legend.push(("beacon (dot size: ω^F1 + ω^F2)", BLACK, false));
+        legend.push(("forager F1", F1_COLOUR, false));
+        legend.push(("forager F2", F2_COLOUR, false));
+        legend.push(("v^F1 (guides F2 to the nest)", V1_COLOUR, true));
+        legend.push(("v^F2 (guides F1 to the food)", V2_COLOUR, true));
+    }
     let font = TextStyle::from((FONT, 12).into_font());
     let mut x = 50i32;
     let y = 12i32;

@@ -258,6 +258,9 @@ pub const METRICS: &[(&str, &str, bool)] = &[
         "trips in the window after the event",
         false,
     ),
+    // tours between waypoints (K > 2 regions)
+    ("tours", "tours completed", false),
+    ("tours_in_window", "tours completed in the window", false),
 ];
 
 /// The runs.csv columns of a study with events (a subset of [`METRICS`]).
@@ -267,6 +270,10 @@ pub const EVENT_METRICS: &[&str] = &[
     "event_delay_after_s",
     "event_trips_after",
 ];
+
+/// The runs.csv columns of a study with a tour of more than two regions (a subset of
+/// [`METRICS`]).
+pub const TOUR_METRICS: &[&str] = &["tours", "tours_in_window"];
 
 /// Figure label and log-scale flag of a metric column.
 pub fn metric_label(col: &str) -> (String, bool) {
@@ -383,6 +390,9 @@ pub struct Study {
     /// Some job has `[[events]]` (dynamic worlds): runs.csv gets the first event's metrics
     /// ([`EVENT_METRICS`]).
     pub events: bool,
+    /// Some job is a tour of more than two regions (`world.waypoints`): runs.csv gets
+    /// [`TOUR_METRICS`].
+    pub tours: bool,
 }
 
 /// FNV-1a, 64 bit: a stable, dependency-free hash for job keys.
@@ -703,6 +713,7 @@ impl Study {
             axis_columns: Vec::new(),
             dmin: Vec::new(),
             events: false,
+            tours: false,
         };
         for bi in 0..study.blocks.len() {
             study.expand_block(bi, &worlds, &models, only_models)?;
@@ -825,6 +836,7 @@ impl Study {
                         cfg = sim::random_baseline(&cfg);
                     }
                     self.events |= !cfg.events.is_empty();
+                    self.tours |= cfg.controller.legs > 2;
                     for [n, mm] in &cfg.metrics.dmin {
                         if !self.dmin.contains(&[*n, *mm]) {
                             self.dmin.push([*n, *mm]);

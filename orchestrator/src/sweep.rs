@@ -105,6 +105,9 @@ pub fn header(study: &Study) -> Vec<String> {
     if study.events {
         h.extend(crate::study::EVENT_METRICS.iter().map(|s| s.to_string()));
     }
+    if study.tours {
+        h.extend(crate::study::TOUR_METRICS.iter().map(|s| s.to_string()));
+    }
     h.extend(TAIL_COLS.iter().map(|s| s.to_string()));
     h
 }
@@ -177,6 +180,10 @@ fn metric_fields(
         put("event_delay_before_s", opt(e.delay_before_s));
         put("event_delay_after_s", opt(e.delay_after_s));
         put("event_trips_after", e.trips_after.to_string());
+    }
+    if let (Some(t), Some(w)) = (s.tours, s.tours_in_window) {
+        put("tours", t.to_string());
+        put("tours_in_window", w.to_string());
     }
     put("missed_deadlines", s.counters.missed_deadlines.to_string());
     put("buffer_dropped", s.counters.buffer_dropped.to_string());

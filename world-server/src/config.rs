@@ -312,7 +312,11 @@ fn tour_legs(table: &mut toml::Table, file: &str) -> Result<Option<usize>, Confi
         return Ok(None);
     };
     let toml::Value::Array(list) = wps else {
-        return Err(err(file, "world.waypoints", "must be a list of [x, y] centres"));
+        return Err(err(
+            file,
+            "world.waypoints",
+            "must be a list of [x, y] centres",
+        ));
     };
     let Some(first) = list.first().cloned() else {
         return Err(err(
@@ -801,7 +805,11 @@ impl Config {
             let key = format!("world.waypoints[{i}]");
             let p = centre(c);
             if !(c[0].is_finite() && c[1].is_finite() && geo.in_arena(p)) {
-                return Err(err(file, key, "the region centre must lie inside the arena"));
+                return Err(err(
+                    file,
+                    key,
+                    "the region centre must lie inside the arena",
+                ));
             }
             if !geo.is_free(p) {
                 return Err(err(file, key, "the region centre lies inside an obstacle"));
@@ -988,27 +996,74 @@ obstacles = [[[-0.3, -0.45], [-0.3, 0.45], [0.3, 0.45], [0.3, -0.45]]]
         assert_eq!((c.controller.legs, c.world.food), (3, [1.0, 0.0]));
         assert_eq!(c.geometry().waypoints.len(), 1);
         let cases = [
-            ("[[1.0, 0.0], [1.1, 0.1]]", "", "world.waypoints[1]", "overlaps"),
-            ("[[1.0, 0.0], [-0.9, 0.2]]", "", "world.waypoints[1]", "overlaps"),
-            ("[[1.0, 0.0], [5.0, 0.0]]", "", "world.waypoints[1]", "inside the arena"),
-            ("[[1.0, 0.0], [0.0, 0.0]]", "", "world.waypoints[1]", "obstacle"),
-            ("[[1.0, 0.0], [0.0, 0.9], [0.0, -0.9], [1.0, 0.9]]", "", "world.waypoints", "at most"),
+            (
+                "[[1.0, 0.0], [1.1, 0.1]]",
+                "",
+                "world.waypoints[1]",
+                "overlaps",
+            ),
+            (
+                "[[1.0, 0.0], [-0.9, 0.2]]",
+                "",
+                "world.waypoints[1]",
+                "overlaps",
+            ),
+            (
+                "[[1.0, 0.0], [5.0, 0.0]]",
+                "",
+                "world.waypoints[1]",
+                "inside the arena",
+            ),
+            (
+                "[[1.0, 0.0], [0.0, 0.0]]",
+                "",
+                "world.waypoints[1]",
+                "obstacle",
+            ),
+            (
+                "[[1.0, 0.0], [0.0, 0.9], [0.0, -0.9], [1.0, 0.9]]",
+                "",
+                "world.waypoints",
+                "at most",
+            ),
             ("[]", "", "world.waypoints", "at least one"),
             ("3", "", "world.waypoints", "list"),
-            ("[[1.0, 0.0], [0.0, 0.9]]", "food = [1.0, 0.1]\n", "world.food", "first waypoint"),
-            ("[[1.0, 0.0], [0.0, 0.9]]", "[controller]\nlegs = 2\n", "controller.legs", "tour"),
-            ("[[1.0, 0.0], [0.0, \"a\"]]", "", "world.waypoints[1][1]", "invalid type"),
+            (
+                "[[1.0, 0.0], [0.0, 0.9]]",
+                "food = [1.0, 0.1]\n",
+                "world.food",
+                "first waypoint",
+            ),
+            (
+                "[[1.0, 0.0], [0.0, 0.9]]",
+                "[controller]\nlegs = 2\n",
+                "controller.legs",
+                "tour",
+            ),
+            (
+                "[[1.0, 0.0], [0.0, \"a\"]]",
+                "",
+                "world.waypoints[1][1]",
+                "invalid type",
+            ),
         ];
         for (wps, extra, key, rule) in cases {
             let e = tour(wps, extra).unwrap_err();
-            assert_eq!((e.file.as_str(), e.key.as_str()), ("tour.toml", key), "{wps}: {e}");
+            assert_eq!(
+                (e.file.as_str(), e.key.as_str()),
+                ("tour.toml", key),
+                "{wps}: {e}"
+            );
             assert!(e.rule.contains(rule), "{wps}: {e}");
         }
         // legs without waypoints, and a misspelt key
         let e = load("[controller]\nlegs = 3\n", &[]).unwrap_err();
         assert_eq!(e.key, "controller.legs", "{e}");
         let e = load("", &["world.waypionts=[[1.0, 0.0]]"]).unwrap_err();
-        assert!(e.key.starts_with("world") && e.rule.contains("unknown field"), "{e}");
+        assert!(
+            e.key.starts_with("world") && e.rule.contains("unknown field"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -144,7 +144,8 @@ impl AgentHost for InProcessHost {
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
         let p = &self.params;
-        let after = |r: &PostMoveReq, a: &mut Agent| Some(a.after_move(r.compass, r.region, p.legs));
+        let after =
+            |r: &PostMoveReq, a: &mut Agent| Some(a.after_move(r.compass, r.region, p.legs));
         answer(&mut self.agents, post, |r| r.id, after, post_out);
         let update = |r: &BeaconReq, a: &mut Agent| {
             if r.pushed {

@@ -395,6 +395,8 @@ fn world_json(cfg: &Config, mode: Mode, realtime_speed: Option<f64>) -> String {
         "size": cfg.world.size,
         "nest": cfg.world.nest,
         "food": cfg.world.food,
+        // a tour's further regions R_2, R_3 (the first waypoint is the food)
+        "waypoints": cfg.world.waypoints.iter().skip(1).collect::<Vec<_>>(),
         "region_radius": cfg.world.region_radius,
         // the geometry changes during the run (`[[events]]`): the page asks /api/geometry
         "dynamic": !cfg.events.is_empty(),

@@ -8,7 +8,7 @@ const api = (path, extra) => `/api/${path}?token=${encodeURIComponent(TOKEN)}${e
 const HEADER = 64;
 const COL = {
   F1: "rgb(40,170,40)", F2: "rgb(235,185,0)", V1: "rgb(0,0,0)", V2: "rgb(30,90,230)",
-  nest: [220, 40, 40], food: [40, 170, 40], obstacle: "rgb(150,150,150)",
+  nest: [220, 40, 40], food: [40, 170, 40], waypoint: [150, 60, 200], obstacle: "rgb(150,150,150)",
   paused: "rgb(160,80,220)", dead: "rgb(210,30,30)",
 };
 let world = null, scale = 1, frame = null, framesDrawn = 0, lastSeq = 0;
@@ -50,10 +50,17 @@ function draw() {
   g.strokeStyle = "#000"; g.lineWidth = 1;
   g.strokeRect(0.5, 0.5, c.width - 1, c.height - 1);
   const r = world.region_radius * scale;
-  for (const [ctr, col] of [[world.nest, COL.nest], [world.food, COL.food]]) {
+  const regions = [[world.nest, COL.nest, "S"], [world.food, COL.food, "T"]];
+  // a tour's further regions R2, R3 (labelled in visiting order)
+  (world.waypoints || []).forEach((w, i) => regions.push([w, COL.waypoint, "R" + (i + 2)]));
+  for (const [ctr, col, name] of regions) {
     g.beginPath(); g.arc(px(ctr[0]), py(ctr[1]), r, 0, 2 * Math.PI);
     g.fillStyle = `rgba(${col},0.25)`; g.fill();
     g.strokeStyle = `rgb(${col})`; g.lineWidth = 2; g.stroke();
+    if (regions.length > 2) {
+      g.fillStyle = `rgb(${col})`; g.font = "12px sans-serif";
+      g.fillText(name, px(ctr[0]) - r, py(ctr[1]) - r - 4);
+    }
   }
   g.fillStyle = COL.obstacle;
   for (const o of world.obstacles) {

@@ -73,7 +73,12 @@ fn reply(agent: usize, f: &DownlinkFrame) -> UplinkFrame {
         [f.beacons.len() as f64, f.foragers.len() as f64],
         u.velocity,
     );
-    u.beacon.w = [f.beacons.iter().map(|b| b.w[0]).sum(), agent as f64, 0.0, 0.0];
+    u.beacon.w = [
+        f.beacons.iter().map(|b| b.w[0]).sum(),
+        agent as f64,
+        0.0,
+        0.0,
+    ];
     u
 }
 
