@@ -239,31 +239,28 @@ fn with(extra: &[&str], base: &[&str]) -> Vec<String> {
     base.iter().chain(extra).map(|s| s.to_string()).collect()
 }
 
-/// Asymmetric world, N = 101, 600 s, seeds 1–8, forager positions in the two gaps from 300 s
-/// on. With the thesis's defaults the short route is the busier one in 5 of these 8 seeds;
-/// with persistent random turns and stall escape in all 8 (tolerance: at least 7), and the
-/// median forager delay falls by more than half.
+/// The two gaps of the asymmetric world: above the obstacle (the short route) and below it.
+const ROUTES: &str = "metrics.routes=[[-0.3, 0.15, 0.3, 1.25], [-0.3, -1.25, 0.3, -0.75]]";
+
+/// Asymmetric world, N = 101, 600 s, seeds 1–8, route occupancy (forager-steps in the two
+/// gaps over [300, 600] s, `metrics.routes`). With the thesis's defaults the short route is
+/// the busier one in 5 of these 8 seeds; with persistent random turns and stall escape in all
+/// 8 (tolerance: at least 7), and the median forager delay falls by more than half.
 #[test]
 fn persistent_turns_and_stall_escape_make_the_asymmetric_swarm_keep_the_short_route() {
     let run = |sets: &[String], seed: u64| {
         let mut s: Vec<&str> = sets.iter().map(String::as_str).collect();
         let seed = format!("run.seed={seed}");
-        s.extend(["run.duration=600", "run.metric_window=[300, 600]", &seed]);
-        let o = sim::run(&config("asymmetric", &s), 10, |_| {});
-        let (mut short, mut long) = (0, 0);
-        for r in o
-            .trace
-            .iter()
-            .filter(|r| r.time_s >= 300.0 && !r.snap.state.is_beacon())
-        {
-            if r.pos.x.abs() <= 0.3 && r.pos.y > 0.15 {
-                short += 1;
-            } else if r.pos.x.abs() <= 0.3 && r.pos.y < -0.75 {
-                long += 1;
-            }
-        }
+        s.extend([
+            "run.duration=600",
+            "run.metric_window=[300, 600]",
+            &seed,
+            ROUTES,
+        ]);
+        let o = sim::run(&config("asymmetric", &s), 0, |_| {});
+        let r = &o.summary.route_occupancy;
         (
-            short > long,
+            r[0] > r[1],
             o.summary.nav_delay_foragers_s.unwrap_or(f64::INFINITY),
         )
     };
@@ -322,4 +319,44 @@ fn the_new_worlds_and_the_demonstration_world_find_food_with_the_extensions() {
     let o = sim::run(&config("demonstration", &["run.duration=1000"]), 0, |_| {});
     assert_eq!(o.summary.trips, 0);
     assert!(o.summary.beacons_final >= 95, "{}", o.summary.beacons_final);
+}
+
+/// `metrics.routes` counts, at the end of every step of the metric window (k0, T], the alive
+/// foragers inside each rectangle: the same count as the every-step trace gives, with a
+/// point on a rectangle's edge inside it and a forager inside two rectangles counted in both.
+#[test]
+fn route_occupancy_counts_the_foragers_inside_each_rectangle_over_the_window() {
+    let rects = [
+        [-0.3, 0.15, 0.3, 1.25],
+        [-0.3, -1.25, 0.3, -0.75],
+        [-1.5, -1.25, 0.0, 1.25],
+    ];
+    let sets = format!("metrics.routes={rects:?}");
+    let cfg = config(
+        "asymmetric",
+        &["run.duration=200", "run.metric_window=[100, 200]", &sets],
+    );
+    let o = sim::run(&cfg, 1, |_| {});
+    let mut want = [0u64; 3];
+    for r in o
+        .trace
+        .iter()
+        .filter(|r| r.time_s > 100.0 && r.time_s <= 200.0 && !r.snap.state.is_beacon())
+    {
+        for (c, q) in want.iter_mut().zip(&rects) {
+            if r.pos.x >= q[0] && r.pos.x <= q[2] && r.pos.y >= q[1] && r.pos.y <= q[3] {
+                *c += 1;
+            }
+        }
+    }
+    assert!(
+        want.iter().all(|&c| c > 0),
+        "{want:?}: a rectangle nobody visits tests nothing"
+    );
+    assert_eq!(o.summary.route_occupancy, want.to_vec());
+    // without the key the summary has no such field
+    let plain = sim::run(&config("asymmetric", &["run.duration=50"]), 0, |_| {});
+    assert!(plain.summary.route_occupancy.is_empty());
+    let json = swarm_world::output::summary_json(std::slice::from_ref(&plain.summary));
+    assert!(!json.contains("route_occupancy"));
 }

@@ -807,6 +807,11 @@ fn block_report(
         for c in &cols {
             let _ = write!(head, " {} |", metric_label(c).0);
         }
+        // route occupancy: in how many runs the first route was the busier one
+        let routes = cols.iter().any(|c| c == "route_share");
+        if routes {
+            let _ = write!(head, " first route busier (runs) |");
+        }
         writeln!(md, "{head}")?;
         writeln!(
             md,
@@ -845,6 +850,11 @@ fn block_report(
                             let _ = write!(line, " – |");
                         }
                     }
+                }
+                if routes {
+                    let v: Vec<f64> = rs.iter().filter_map(|r| value(r, "route_share")).collect();
+                    let busier = v.iter().filter(|&&x| x > 0.5).count();
+                    let _ = write!(line, " {busier}/{} |", v.len());
                 }
                 writeln!(md, "{line}")?;
             }

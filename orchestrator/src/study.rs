@@ -261,6 +261,12 @@ pub const METRICS: &[(&str, &str, bool)] = &[
     // tours between waypoints (K > 2 regions)
     ("tours", "tours completed", false),
     ("tours_in_window", "tours completed in the window", false),
+    // route occupancy (`metrics.routes`): the first rectangle's share of the forager-steps
+    (
+        "route_share",
+        "share of route forager-steps on the first route",
+        false,
+    ),
 ];
 
 /// The runs.csv columns of a study with events (a subset of [`METRICS`]).
@@ -274,6 +280,9 @@ pub const EVENT_METRICS: &[&str] = &[
 /// The runs.csv columns of a study with a tour of more than two regions (a subset of
 /// [`METRICS`]).
 pub const TOUR_METRICS: &[&str] = &["tours", "tours_in_window"];
+
+/// The runs.csv columns of a study with `metrics.routes` (a subset of [`METRICS`]).
+pub const ROUTE_METRICS: &[&str] = &["route_share"];
 
 /// Figure label and log-scale flag of a metric column.
 pub fn metric_label(col: &str) -> (String, bool) {
@@ -393,6 +402,8 @@ pub struct Study {
     /// Some job is a tour of more than two regions (`world.waypoints`): runs.csv gets
     /// [`TOUR_METRICS`].
     pub tours: bool,
+    /// Some job counts route occupancy (`metrics.routes`): runs.csv gets [`ROUTE_METRICS`].
+    pub routes: bool,
 }
 
 /// FNV-1a, 64 bit: a stable, dependency-free hash for job keys.
@@ -714,6 +725,7 @@ impl Study {
             dmin: Vec::new(),
             events: false,
             tours: false,
+            routes: false,
         };
         for bi in 0..study.blocks.len() {
             study.expand_block(bi, &worlds, &models, only_models)?;
@@ -837,6 +849,7 @@ impl Study {
                     }
                     self.events |= !cfg.events.is_empty();
                     self.tours |= cfg.controller.legs > 2;
+                    self.routes |= !cfg.metrics.routes.is_empty();
                     for [n, mm] in &cfg.metrics.dmin {
                         if !self.dmin.contains(&[*n, *mm]) {
                             self.dmin.push([*n, *mm]);

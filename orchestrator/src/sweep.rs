@@ -108,6 +108,9 @@ pub fn header(study: &Study) -> Vec<String> {
     if study.tours {
         h.extend(crate::study::TOUR_METRICS.iter().map(|s| s.to_string()));
     }
+    if study.routes {
+        h.extend(crate::study::ROUTE_METRICS.iter().map(|s| s.to_string()));
+    }
     h.extend(TAIL_COLS.iter().map(|s| s.to_string()));
     h
 }
@@ -184,6 +187,13 @@ fn metric_fields(
     if let (Some(t), Some(w)) = (s.tours, s.tours_in_window) {
         put("tours", t.to_string());
         put("tours_in_window", w.to_string());
+    }
+    let route_total: u64 = s.route_occupancy.iter().sum();
+    if route_total > 0 {
+        put(
+            "route_share",
+            (s.route_occupancy[0] as f64 / route_total as f64).to_string(),
+        );
     }
     put("missed_deadlines", s.counters.missed_deadlines.to_string());
     put("buffer_dropped", s.counters.buffer_dropped.to_string());

@@ -212,6 +212,11 @@ pub struct MetricsConfig {
     /// Dynamic worlds: the window W (s) of the per-event metrics (trips and delay before
     /// and after, recovery time; see [`crate::events::EventSummary`]).
     pub event_window: f64,
+    /// Route occupancy (issue 12): rectangles `[x0, y0, x1, y1]` (m), e.g. the gaps of the
+    /// two routes of a double bridge. At the end of every step in the metric window each
+    /// alive forager inside a rectangle adds one to its count (summary `route_occupancy`);
+    /// the sweep's `route_share` is the first rectangle's share of the total.
+    pub routes: Vec<[f64; 4]>,
 }
 
 impl Default for MetricsConfig {
@@ -222,6 +227,7 @@ impl Default for MetricsConfig {
             entropy_max_agents: 5000,
             dmin: Vec::new(),
             event_window: 50.0,
+            routes: Vec::new(),
         }
     }
 }
@@ -279,6 +285,8 @@ pub mod limits {
     /// pairs the final entropy and S_max visit. The defaults need at most 21 · 5000² ≈
     /// 5 · 10⁸ (≈ 22 s of CPU in a debug build); the limit is 8 times that.
     pub const MAX_ENTROPY_PAIRS: u128 = 4_000_000_000;
+    /// The most `metrics.routes` rectangles (each costs a test per forager and step).
+    pub const MAX_ROUTES: usize = 8;
     /// Elisa-3 physics ticks per control step (τ / physics_dt).
     pub const MAX_PHYSICS_TICKS_PER_STEP: u64 = 10_000;
     /// Elisa-3 physics ticks of a whole run (steps · τ / physics_dt).
@@ -716,6 +724,26 @@ impl Config {
             return Err(err(file, "metrics.event_window", "must be > 0 and finite"));
         }
         crate::events::validate(self, file)?;
+        if m.routes.len() > limits::MAX_ROUTES {
+            return Err(err(
+                file,
+                "metrics.routes",
+                format!(
+                    "{} rectangles; at most {}",
+                    m.routes.len(),
+                    limits::MAX_ROUTES
+                ),
+            ));
+        }
+        for (i, r) in m.routes.iter().enumerate() {
+            if !(r.iter().all(|v| fin(*v)) && r[0] < r[2] && r[1] < r[3]) {
+                return Err(err(
+                    file,
+                    format!("metrics.routes[{i}]"),
+                    "must be [x0, y0, x1, y1] with finite x0 < x1 and y0 < y1 (m)",
+                ));
+            }
+        }
         if m.dmin.iter().any(|[n, k]| *n == 0 || *k == 0) {
             return Err(err(
                 file,
@@ -1064,6 +1092,29 @@ obstacles = [[[-0.3, -0.45], [-0.3, 0.45], [0.3, 0.45], [0.3, -0.45]]]
             e.key.starts_with("world") && e.rule.contains("unknown field"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn bad_route_rectangles_are_rejected_naming_the_key() {
+        for (set, key) in [
+            (
+                "metrics.routes=[[0.3, 0.0, -0.3, 1.0]]",
+                "metrics.routes[0]",
+            ),
+            (
+                "metrics.routes=[[0, 0, 1, 1], [0.0, 1.0, 1.0, 1.0]]",
+                "metrics.routes[1]",
+            ),
+            ("metrics.routes=[[0.0, 0.0, 1.0, nan]]", "metrics.routes[0]"),
+            ("metrics.routes=[[0.0, 0.0, 1.0]]", "metrics"),
+        ] {
+            let e = load("", &[set]).unwrap_err();
+            assert!(e.key.starts_with(key), "{set}: {e}");
+        }
+        let many = format!("metrics.routes=[{}]", vec!["[0, 0, 1, 1]"; 9].join(", "));
+        let e = load("", &[&many]).unwrap_err();
+        assert_eq!(e.key, "metrics.routes", "{e}");
+        assert!(load("", &["metrics.routes=[[0, 0, 1, 1]]"]).is_ok());
     }
 
     #[test]

@@ -176,6 +176,11 @@ pub struct RunState {
     /// Beacons an obstacle pushed aside at the start of this step that are to switch to
     /// foraging in phase C (ascending ids).
     pub pushed: Vec<u32>,
+    /// Route occupancy (`metrics.routes`): the rectangles, the metric window in steps
+    /// (ends of steps k0..=t_end), and the forager-steps counted inside each.
+    routes: Vec<[f64; 4]>,
+    route_window: [u64; 2],
+    pub route_counts: Vec<u64>,
 }
 
 impl RunState {
@@ -223,6 +228,9 @@ impl RunState {
             scratch: Vec::new(),
             dynamics: crate::events::Dynamics::new(cfg),
             pushed: Vec::new(),
+            routes: cfg.metrics.routes.clone(),
+            route_window: cfg.window().map(to_steps),
+            route_counts: vec![0; cfg.metrics.routes.len()],
         }
     }
 
@@ -483,8 +491,29 @@ impl RunState {
     /// The end of a step: advance the step counter, trace when due.
     pub fn end_step(&mut self, world: &dyn World) {
         self.step += 1;
+        if !self.routes.is_empty()
+            && self.step > self.route_window[0]
+            && self.step <= self.route_window[1]
+        {
+            self.count_routes(world);
+        }
         if self.trace_every > 0 && self.step.is_multiple_of(self.trace_every) {
             self.record_trace(world);
+        }
+    }
+
+    /// Route occupancy: every alive forager inside a `metrics.routes` rectangle now.
+    fn count_routes(&mut self, world: &dyn World) {
+        for i in 0..self.snaps.len() {
+            if !self.is_active(i) || self.snaps[i].state.is_beacon() {
+                continue;
+            }
+            let p = world.position(i);
+            for (r, c) in self.routes.iter().zip(self.route_counts.iter_mut()) {
+                if p.x >= r[0] && p.x <= r[2] && p.y >= r[1] && p.y <= r[3] {
+                    *c += 1;
+                }
+            }
         }
     }
 

@@ -62,6 +62,10 @@ pub struct Summary {
     pub tours: Option<u64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tours_in_window: Option<u64>,
+    /// Route occupancy (`metrics.routes`, absent without): forager-steps inside each
+    /// rectangle over the metric window.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub route_occupancy: Vec<u64>,
     pub timing: Timing,
 }
 
@@ -330,6 +334,7 @@ pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summar
         tours: (cfg.controller.legs > 2).then(|| count_tours_until(rs, cfg, f64::INFINITY)),
         tours_in_window: (cfg.controller.legs > 2)
             .then(|| count_tours_until(rs, cfg, t_end) - count_tours_until(rs, cfg, k0)),
+        route_occupancy: rs.route_counts.clone(),
         timing: Timing::default(),
     }
 }
