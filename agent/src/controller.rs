@@ -595,14 +595,15 @@ mod tests {
             legs: 3,
             ..Default::default()
         };
-        let mut m = BeaconMsg::default();
-        m.w = [0.5, 0.0, 0.5, 0.0];
-        m.v = [
-            Vec2::new(1.0, 0.0),
-            Vec2::zeros(),
-            Vec2::new(0.0, 1.0),
-            Vec2::zeros(),
-        ];
+        let m = BeaconMsg {
+            w: [0.5, 0.0, 0.5, 0.0],
+            v: [
+                Vec2::new(1.0, 0.0),
+                Vec2::zeros(),
+                Vec2::new(0.0, 1.0),
+                Vec2::zeros(),
+            ],
+        };
         let mut a = Agent::new(1, 1, State::Forager(Foraging::F2), 0.0);
         let Some(ForagerAction::Move { velocity, .. }) = a.forager_act(&p, &[m], NOWHERE) else {
             panic!("expected a move")
@@ -633,12 +634,7 @@ mod tests {
         };
         let mut b = Agent::new(1, 0, State::Beacon, 0.0);
         b.w = [0.3, 0.3, 0.0, 0.0];
-        b.v = [
-            Vec2::new(1.0, 0.0),
-            Vec2::new(0.0, 1.0),
-            Vec2::zeros(),
-            Vec2::zeros(),
-        ];
+        b.v = [Vec2::new(1.0, 0.0), Vec2::new(0.0, 1.0), Vec2::zeros(), Vec2::zeros()];
         let fmsg = ForagerMsg {
             state: Foraging::F1,
             delta: [0.6, 0.0],
