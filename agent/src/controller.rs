@@ -634,7 +634,12 @@ mod tests {
         };
         let mut b = Agent::new(1, 0, State::Beacon, 0.0);
         b.w = [0.3, 0.3, 0.0, 0.0];
-        b.v = [Vec2::new(1.0, 0.0), Vec2::new(0.0, 1.0), Vec2::zeros(), Vec2::zeros()];
+        b.v = [
+            Vec2::new(1.0, 0.0),
+            Vec2::new(0.0, 1.0),
+            Vec2::zeros(),
+            Vec2::zeros(),
+        ];
         let fmsg = ForagerMsg {
             state: Foraging::F1,
             delta: [0.6, 0.0],

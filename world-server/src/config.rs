@@ -1111,7 +1111,7 @@ obstacles = [[[-0.3, -0.45], [-0.3, 0.45], [0.3, 0.45], [0.3, -0.45]]]
             let e = load("", &[set]).unwrap_err();
             assert!(e.key.starts_with(key), "{set}: {e}");
         }
-        let many = format!("metrics.routes=[{}]", vec!["[0, 0, 1, 1]"; 9].join(", "));
+        let many = format!("metrics.routes=[{}]", ["[0, 0, 1, 1]"; 9].join(", "));
         let e = load("", &[&many]).unwrap_err();
         assert_eq!(e.key, "metrics.routes", "{e}");
         assert!(load("", &["metrics.routes=[[0, 0, 1, 1]]"]).is_ok());
