@@ -9,7 +9,7 @@ fn files(cfg: &swarm_world::config::Config) -> (String, String, String) {
     (
         strip_timing(&output::summary_json(std::slice::from_ref(&o.summary))),
         output::trips_csv(&o.trips),
-        output::trace_csv(&o.trace),
+        output::trace_csv(&o.trace, 2),
     )
 }
 

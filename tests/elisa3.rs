@@ -34,7 +34,10 @@ fn elisa3_same_seed_gives_the_same_trace_in_process() {
     let cfg = config("symmetric-elisa3", &["run.duration=60", "swarm.agents=40"]);
     let a = sim::run(&cfg, 2, |_| {});
     let b = sim::run(&cfg, 2, |_| {});
-    assert_eq!(output::trace_csv(&a.trace), output::trace_csv(&b.trace));
+    assert_eq!(
+        output::trace_csv(&a.trace, 2),
+        output::trace_csv(&b.trace, 2)
+    );
     assert_eq!(output::trips_csv(&a.trips), output::trips_csv(&b.trips));
 }
 

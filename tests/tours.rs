@@ -10,7 +10,7 @@ fn files(cfg: &Config) -> (String, String, String) {
     (
         strip_timing(&output::summary_json(std::slice::from_ref(&o.summary))),
         output::trips_csv(&o.trips),
-        output::trace_csv(&o.trace),
+        output::trace_csv(&o.trace, cfg.controller.legs),
     )
 }
 
@@ -140,5 +140,28 @@ fn a_tour_whose_paths_cross_completes_tours_over_both_diagonals() {
                 "seed {seed}: {near} {leg} samples near the crossing"
             );
         }
+        // trace.csv carries every leg's beacon memory: legs 3 and 4 after the first twelve
+        // columns, and the beacons do store weights of those legs
+        let csv = output::trace_csv(&o.trace, cfg.controller.legs);
+        let mut lines = csv.lines();
+        assert_eq!(
+            lines.next(),
+            Some(
+                "time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y,\
+                 w_f3,v_f3x,v_f3y,w_f4,v_f4x,v_f4y"
+            )
+        );
+        for col in [12, 15] {
+            let stored = lines
+                .clone()
+                .filter(|l| l.split(',').nth(2) == Some("B"))
+                .filter(|l| l.split(',').nth(col).and_then(|w| w.parse::<f64>().ok()) > Some(0.0))
+                .count();
+            assert!(
+                stored > 0,
+                "seed {seed}: no beacon stores a weight in column {col}"
+            );
+        }
+        assert!(lines.all(|l| l.split(',').count() == 18));
     }
 }

@@ -69,6 +69,18 @@ pub struct TraceAgent {
     pub v_f1y: f64,
     pub v_f2x: f64,
     pub v_f2y: f64,
+    /// Tours: the further legs' weights (absent with two regions).
+    #[serde(default)]
+    pub w_f3: f64,
+    #[serde(default)]
+    pub w_f4: f64,
+}
+
+impl TraceAgent {
+    /// The beacon's summed weights over every leg (its dot size).
+    pub fn weight_sum(&self) -> f64 {
+        self.w_f1 + self.w_f2 + self.w_f3 + self.w_f4
+    }
 }
 
 /// A snapshot: its time and agents.
@@ -282,12 +294,12 @@ pub fn draw_frame<DB: DrawingBackend>(
     }
     let wmax = beacons
         .iter()
-        .map(|b| b.w_f1 + b.w_f2)
+        .map(|b| b.weight_sum())
         .fold(0.0f64, f64::max);
     chart
         .draw_series(beacons.iter().map(|b| {
             let rel = if wmax > 0.0 {
-                ((b.w_f1 + b.w_f2) / wmax).sqrt()
+                (b.weight_sum() / wmax).sqrt()
             } else {
                 0.0
             };
@@ -305,9 +317,8 @@ pub fn draw_frame<DB: DrawingBackend>(
     // Legend, in the strip below the plot.
     let mut legend: Vec<(&str, RGBColor, bool)> = Vec::new();
     if legs > 2 {
-        // a tour (short labels: up to four foraging states); trace.csv holds the first two
-        // legs' memories (see README, Known gaps)
-        legend.push(("beacon (size: ω^F1 + ω^F2)", BLACK, false));
+        // a tour (short labels: up to four foraging states); arrows for the first two legs
+        legend.push(("beacon (size: Σ_j ω^Fj)", BLACK, false));
         legend.push(("F1", F1_COLOUR, false));
         legend.push(("F2", F2_COLOUR, false));
         legend.push(("F3", F3_COLOUR, false));

@@ -231,7 +231,7 @@ pub fn write_outputs(dir: &Path, outs: &[RunOutput], cfg: &Config) -> Result<()>
     let summaries: Vec<Summary> = outs.iter().map(|o| o.summary.clone()).collect();
     let trips: Vec<_> = outs.iter().map(|o| o.trips.as_slice()).collect();
     let traces: Vec<_> = outs.iter().map(|o| o.trace.as_slice()).collect();
-    output::write_run_files(dir, &summaries, &trips, &traces)
+    output::write_run_files(dir, &summaries, &trips, &traces, cfg.controller.legs)
         .with_context(|| format!("writing results into {}", dir.display()))?;
     write_config(dir, cfg)
 }
@@ -250,13 +250,14 @@ fn trace_sink(
     dir: Option<&Path>,
     trace_every: u64,
     name: &str,
+    legs: usize,
 ) -> Result<Option<Box<dyn swarm_world::run_state::TraceSink>>> {
     let Some(dir) = dir.filter(|_| trace_every > 0) else {
         return Ok(None);
     };
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let path = dir.join(name);
-    let w = output::TraceWriter::create(&path)
+    let w = output::TraceWriter::create(&path, legs)
         .with_context(|| format!("creating {}", path.display()))?;
     Ok(Some(Box::new(w)))
 }
@@ -307,7 +308,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     };
     let out_dir = args.common.out.as_deref();
     let outs: Vec<RunOutput> = if let Some(mut obs) = view {
-        let sink = trace_sink(out_dir, trace_every, "trace.csv")?;
+        let sink = trace_sink(out_dir, trace_every, "trace.csv", cfg.controller.legs)?;
         vec![sim::run_observed_with(
             &seeded(0),
             trace_every,
@@ -328,7 +329,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             ProgressStyle::with_template("{bar:40} {pos}/{len} steps  eta {eta}")
                 .unwrap_or(ProgressStyle::default_bar()),
         );
-        let sink = trace_sink(out_dir, trace_every, "trace.csv")?;
+        let sink = trace_sink(out_dir, trace_every, "trace.csv", cfg.controller.legs)?;
         let o = sim::run_with(&c, trace_every, sink, |k| bar.set_position(k))
             .context("running the world")?;
         bar.finish_and_clear();
@@ -349,7 +350,7 @@ pub fn run(args: SimArgs) -> Result<()> {
                 .map(|i| {
                     let c = seeded(i);
                     let name = format!("trace-{}.csv", c.run.seed);
-                    let sink = trace_sink(out_dir, trace_every, &name)?;
+                    let sink = trace_sink(out_dir, trace_every, &name, cfg.controller.legs)?;
                     let mut o = sim::run_with(&c, trace_every, sink, |_| {})
                         .with_context(|| format!("run with seed {}", c.run.seed))?;
                     if !keep_files {

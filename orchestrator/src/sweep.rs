@@ -447,7 +447,7 @@ impl Exec<'_> {
                     .filter(|r| ((r.time_s / tau).round() as u64).is_multiple_of(k))
                     .copied()
                     .collect();
-                w("trace.csv", output::trace_csv(&rows))?;
+                w("trace.csv", output::trace_csv(&rows, cfg.controller.legs))?;
             }
         }
         let every_s = entropy_steps.map(|e| e as f64 * cfg.run.tau);

@@ -7,6 +7,7 @@ use crate::sim::Summary;
 use std::fmt::Write as _;
 use std::io;
 use std::path::Path;
+use swarm_agent::MAX_LEGS;
 
 /// `agent,time_s,from,to`, one row per completed trip.
 pub fn trips_csv(trips: &[TripRecord]) -> String {
@@ -24,13 +25,26 @@ pub fn trips_csv(trips: &[TripRecord]) -> String {
     s
 }
 
-/// The header line of `trace.csv`.
+/// The header line of `trace.csv` with the thesis's two regions.
 pub const TRACE_HEADER: &str = "time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y\n";
 
-/// `time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y`.
-pub fn trace_csv(rows: &[TraceRow]) -> String {
-    let mut s = String::from(TRACE_HEADER);
-    trace_rows(&mut s, rows);
+/// The header line of `trace.csv` for a run of `legs` legs: [`TRACE_HEADER`], and on a tour
+/// (legs > 2) the further legs' memories after it (`w_f3,v_f3x,v_f3y`, …), so the first twelve
+/// columns mean the same in every trace.
+pub fn trace_header(legs: usize) -> String {
+    let mut h = TRACE_HEADER.trim_end().to_string();
+    for j in 3..=legs.min(MAX_LEGS) {
+        let _ = write!(h, ",w_f{j},v_f{j}x,v_f{j}y");
+    }
+    h.push('\n');
+    h
+}
+
+/// `time_s,agent,state,x,y,heading,w_f1,w_f2,v_f1x,v_f1y,v_f2x,v_f2y` (and on a tour of
+/// `legs` > 2 legs the further legs' `w_fj,v_fjx,v_fjy`).
+pub fn trace_csv(rows: &[TraceRow], legs: usize) -> String {
+    let mut s = trace_header(legs);
+    trace_rows(&mut s, rows, legs);
     s
 }
 
@@ -41,17 +55,19 @@ pub fn trace_csv(rows: &[TraceRow]) -> String {
 pub struct TraceWriter {
     out: io::BufWriter<std::fs::File>,
     buf: String,
+    legs: usize,
     error: Option<io::Error>,
 }
 
 impl TraceWriter {
-    /// Create (truncate) `path` and write the header line.
-    pub fn create(path: &Path) -> io::Result<TraceWriter> {
+    /// Create (truncate) `path` and write the header line for a run of `legs` legs.
+    pub fn create(path: &Path, legs: usize) -> io::Result<TraceWriter> {
         let mut out = io::BufWriter::new(std::fs::File::create(path)?);
-        io::Write::write_all(&mut out, TRACE_HEADER.as_bytes())?;
+        io::Write::write_all(&mut out, trace_header(legs).as_bytes())?;
         Ok(TraceWriter {
             out,
             buf: String::new(),
+            legs,
             error: None,
         })
     }
@@ -63,7 +79,7 @@ impl TraceSink for TraceWriter {
             return;
         }
         self.buf.clear();
-        trace_rows(&mut self.buf, rows);
+        trace_rows(&mut self.buf, rows, self.legs);
         if let Err(e) = io::Write::write_all(&mut self.out, self.buf.as_bytes()) {
             tracing::error!(error = %e, "writing trace rows failed");
             self.error = Some(e);
@@ -84,7 +100,7 @@ impl Drop for TraceWriter {
     }
 }
 
-fn trace_rows(s: &mut String, rows: &[TraceRow]) {
+fn trace_rows(s: &mut String, rows: &[TraceRow], legs: usize) {
     for r in rows {
         let n = &r.snap;
         let _ = writeln!(
@@ -103,6 +119,14 @@ fn trace_rows(s: &mut String, rows: &[TraceRow]) {
             n.v[1].x,
             n.v[1].y
         );
+        if legs > 2 {
+            // the newline of the row above goes after the further legs
+            s.pop();
+            for j in 2..legs.min(MAX_LEGS) {
+                let _ = write!(s, ",{},{},{}", n.w[j], n.v[j].x, n.v[j].y);
+            }
+            s.push('\n');
+        }
     }
 }
 
@@ -146,13 +170,14 @@ pub fn write_run_files(
     summaries: &[Summary],
     trips: &[&[TripRecord]],
     traces: &[&[TraceRow]],
+    legs: usize,
 ) -> io::Result<()> {
     std::fs::create_dir_all(dir)?;
     std::fs::write(dir.join("summary.json"), summary_json(summaries))?;
     if summaries.len() == 1 {
         std::fs::write(dir.join("trips.csv"), trips_csv(trips[0]))?;
         if !traces[0].is_empty() {
-            std::fs::write(dir.join("trace.csv"), trace_csv(traces[0]))?;
+            std::fs::write(dir.join("trace.csv"), trace_csv(traces[0], legs))?;
         }
     } else {
         let mut runs = String::from(RUNS_HEADER);
@@ -167,7 +192,7 @@ pub fn write_run_files(
             if !traces[i].is_empty() {
                 std::fs::write(
                     dir.join(format!("trace-{}.csv", s.seed)),
-                    trace_csv(traces[i]),
+                    trace_csv(traces[i], legs),
                 )?;
             }
         }
@@ -189,12 +214,12 @@ mod tests {
         .unwrap();
         let kept = crate::sim::run(&cfg, 3, |_| {});
         let path = std::env::temp_dir().join(format!("trace-stream-{}.csv", std::process::id()));
-        let w = TraceWriter::create(&path).unwrap();
+        let w = TraceWriter::create(&path, cfg.controller.legs).unwrap();
         let streamed = crate::sim::run_with(&cfg, 3, Some(Box::new(w)), |_| {}).unwrap();
         assert!(streamed.trace.is_empty(), "nothing kept in memory");
         let text = std::fs::read_to_string(&path).unwrap();
         let _ = std::fs::remove_file(&path);
-        assert_eq!(text, trace_csv(&kept.trace));
+        assert_eq!(text, trace_csv(&kept.trace, cfg.controller.legs));
     }
 
     #[test]
@@ -207,9 +232,9 @@ mod tests {
         )
         .unwrap();
         let kept = crate::sim::run(&cfg, 1, |_| {});
-        let full = trace_csv(&kept.trace);
+        let full = trace_csv(&kept.trace, cfg.controller.legs);
         let path = std::env::temp_dir().join(format!("trace-live-{}.csv", std::process::id()));
-        let w = TraceWriter::create(&path).unwrap();
+        let w = TraceWriter::create(&path, cfg.controller.legs).unwrap();
         let mut mid = 0;
         crate::sim::run_with(&cfg, 1, Some(Box::new(w)), |k| {
             if k == 20 {

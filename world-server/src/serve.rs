@@ -205,7 +205,7 @@ pub fn serve(
         let path = args.out.join("trace.csv");
         std::fs::create_dir_all(&args.out)
             .with_context(|| format!("creating {}", args.out.display()))?;
-        let w = output::TraceWriter::create(&path)
+        let w = output::TraceWriter::create(&path, cfg.controller.legs)
             .with_context(|| format!("creating {}", path.display()))?;
         ls.rs.stream_trace(Box::new(w));
     }
@@ -277,6 +277,7 @@ pub fn serve(
         std::slice::from_ref(&summary),
         &[&ls.rs.trips],
         &[&ls.rs.trace],
+        cfg.controller.legs,
     )
     .with_context(|| format!("writing results into {}", args.out.display()))?;
     let mut fleet = serde_json::json!({

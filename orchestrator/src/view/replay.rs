@@ -40,6 +40,11 @@ struct Row {
     v_f1y: f64,
     v_f2x: f64,
     v_f2y: f64,
+    /// Tours: the further legs' weights (absent with two regions).
+    #[serde(default)]
+    w_f3: f64,
+    #[serde(default)]
+    w_f4: f64,
 }
 
 #[derive(serde::Deserialize)]
@@ -99,7 +104,7 @@ fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
             x: r.x as f32,
             y: r.y as f32,
             heading: r.heading as f32,
-            w: (r.w_f1 + r.w_f2) as f32,
+            w: (r.w_f1 + r.w_f2 + r.w_f3 + r.w_f4) as f32,
             v: [
                 [r.v_f1x as f32, r.v_f1y as f32],
                 [r.v_f2x as f32, r.v_f2y as f32],
