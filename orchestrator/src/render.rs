@@ -118,8 +118,8 @@ const F2_COLOUR: RGBColor = RGBColor(235, 185, 0);
 const V1_COLOUR: RGBColor = RGBColor(0, 0, 0);
 const V2_COLOUR: RGBColor = RGBColor(30, 90, 230);
 /// Tours (`world.waypoints`): the foragers of legs 3 and 4 and the regions R_2, R_3.
-const F3_COLOUR: RGBColor = RGBColor(150, 60, 200);
-const F4_COLOUR: RGBColor = RGBColor(0, 160, 170);
+const F3_COLOUR: RGBColor = RGBColor(0, 160, 170);
+const F4_COLOUR: RGBColor = RGBColor(140, 90, 40);
 
 /// A forager's colour by its state in trace.csv (F1, F2, F3, F4).
 fn forager_colour(state: &str) -> RGBColor {

@@ -41,6 +41,9 @@ pub const STATE_F1: u8 = 1;
 pub const STATE_F2: u8 = 2;
 /// Not released yet (not drawn).
 pub const STATE_UNRELEASED: u8 = 3;
+/// Tours: foragers of legs 3 and 4.
+pub const STATE_F3: u8 = 4;
+pub const STATE_F4: u8 = 5;
 
 /// Liveness codes.
 pub const LIVE_ALIVE: u8 = 0;
@@ -81,9 +84,7 @@ pub struct FrameRobot {
 pub fn state_code(s: State) -> u8 {
     match s {
         State::Beacon => STATE_BEACON,
-        State::Forager(Foraging::F1) => STATE_F1,
-        // a tour's later legs draw as F2 (not heading out from the nest)
-        State::Forager(_) => STATE_F2,
+        State::Forager(f) => [STATE_F1, STATE_F2, STATE_F3, STATE_F4][f.idx().min(3)],
     }
 }
 
@@ -92,6 +93,8 @@ pub fn state_code_of_label(s: &str) -> u8 {
     match s {
         "B" => STATE_BEACON,
         "F2" => STATE_F2,
+        "F3" => STATE_F3,
+        "F4" => STATE_F4,
         _ => STATE_F1,
     }
 }
@@ -246,6 +249,20 @@ pub fn encode_lockstep(ls: &Lockstep, extra: &Counters, wall_s: f64, buf: &mut V
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_leg_of_a_tour_has_its_own_state_code_in_frames_and_replays() {
+        let codes: Vec<u8> = (0..4)
+            .map(|j| state_code(State::Forager(Foraging::leg(j).unwrap())))
+            .collect();
+        assert_eq!(codes, [STATE_F1, STATE_F2, STATE_F3, STATE_F4]);
+        for (label, code) in ["F1", "F2", "F3", "F4"].iter().zip(&codes) {
+            assert_eq!(state_code_of_label(label), *code, "{label}");
+        }
+        assert_eq!(state_code(State::Beacon), STATE_BEACON);
+        assert_eq!(state_code_of_label("B"), STATE_BEACON);
+        assert!(!codes.contains(&STATE_UNRELEASED));
+    }
 
     #[test]
     fn a_frame_decodes_to_what_was_encoded() {

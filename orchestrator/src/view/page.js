@@ -7,8 +7,8 @@ const $ = (id) => document.getElementById(id);
 const api = (path, extra) => `/api/${path}?token=${encodeURIComponent(TOKEN)}${extra || ""}`;
 const HEADER = 64;
 const COL = {
-  F1: "rgb(40,170,40)", F2: "rgb(235,185,0)", V1: "rgb(0,0,0)", V2: "rgb(30,90,230)",
-  nest: [220, 40, 40], food: [40, 170, 40], waypoint: [150, 60, 200], obstacle: "rgb(150,150,150)",
+  F1: "rgb(40,170,40)", F2: "rgb(235,185,0)", F3: "rgb(0,160,170)", F4: "rgb(140,90,40)", V1: "rgb(0,0,0)", V2: "rgb(30,90,230)",
+  nest: [220, 40, 40], food: [40, 170, 40], waypoints: [[235, 185, 0], [0, 160, 170]], obstacle: "rgb(150,150,150)",
   paused: "rgb(160,80,220)", dead: "rgb(210,30,30)",
 };
 let world = null, scale = 1, frame = null, framesDrawn = 0, lastSeq = 0;
@@ -52,7 +52,7 @@ function draw() {
   const r = world.region_radius * scale;
   const regions = [[world.nest, COL.nest, "S"], [world.food, COL.food, "T"]];
   // a tour's further regions R2, R3 (labelled in visiting order)
-  (world.waypoints || []).forEach((w, i) => regions.push([w, COL.waypoint, "R" + (i + 2)]));
+  (world.waypoints || []).forEach((w, i) => regions.push([w, COL.waypoints[Math.min(i, 1)], "R" + (i + 2)]));
   for (const [ctr, col, name] of regions) {
     g.beginPath(); g.arc(px(ctr[0]), py(ctr[1]), r, 0, 2 * Math.PI);
     g.fillStyle = `rgba(${col},0.25)`; g.fill();
@@ -107,7 +107,7 @@ function draw() {
   }
   g.fill();
   // foragers, then paused robots, by colour: one path each
-  for (const [st, col] of [[1, COL.F1], [2, COL.F2], [-1, COL.paused]]) {
+  for (const [st, col] of [[1, COL.F1], [2, COL.F2], [4, COL.F3], [5, COL.F4], [-1, COL.paused]]) {
     g.beginPath(); g.fillStyle = col;
     for (let i = 0; i < n; i++) {
       const s = F.state[i];

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use swarm_world::config::Config;
 use swarm_world::view_frame::{
     encode, state_code_of_label, FrameHead, FrameRobot, LIVE_ALIVE, STATE_BEACON, STATE_F1,
-    STATE_F2, STATE_UNRELEASED,
+    STATE_F2, STATE_F3, STATE_F4, STATE_UNRELEASED,
 };
 
 #[derive(Args, Debug)]
@@ -71,7 +71,7 @@ fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
             time_s: t,
             trips: trip_times.partition_point(|&x| x <= t) as u32,
             beacons: count(STATE_BEACON),
-            foragers: count(STATE_F1) + count(STATE_F2),
+            foragers: count(STATE_F1) + count(STATE_F2) + count(STATE_F3) + count(STATE_F4),
             ..FrameHead::default()
         };
         let mut buf = Vec::new();
