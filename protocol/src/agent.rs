@@ -13,8 +13,8 @@ use crate::domain::{
 };
 use crate::error::{iox_err, Result, TransportError};
 use crate::links::{
-    seq_gap, DownService, DownSub, DownlinkFrame, TransportStats, UpPub, UpService, Wake,
-    WakeListener, WakeNotifier,
+    seq_gap, wait_readable, DownService, DownSub, DownlinkFrame, TransportStats, UpPub, UpService,
+    Wake, WakeListener, WakeNotifier,
 };
 use crate::wire::{kind, phase, HeardWire, UplinkFrame};
 
@@ -262,22 +262,26 @@ impl AgentTransport {
                 return Ok(false);
             }
             let listener = &self.inner().wake;
-            // A signal (SIGSTOP/SIGCONT of a paused robot, or any other) interrupts the wait:
-            // that is not an error, just look again.
-            let n = match listener.timed_wait(|_| {}, deadline - now) {
+            // Take a wake-up that is already pending first (it clears the "notified, socket
+            // empty" state iceoryx2 can leave behind, see `WorldTransport::wait_any`), then
+            // sleep on the socket and take the wake-up without blocking (see
+            // `wait_readable`). A signal (SIGSTOP/SIGCONT of a paused robot, or any other)
+            // ends the sleep early: not an error, just look again.
+            match listener.try_wait(|_| {}) {
+                Ok(0) | Err(ListenerWaitError::InterruptSignal) => {}
+                Ok(_) => continue,
+                Err(e) => return Err(iox_err("taking the agent's pending wake-up", e)),
+            }
+            let woke = wait_readable(listener, deadline - now);
+            let n = match listener.try_wait(|_| {}) {
                 Ok(n) => n,
                 Err(ListenerWaitError::InterruptSignal) => 0,
-                Err(e) => return Err(iox_err("waiting on the agent wake listener", e)),
+                Err(e) => return Err(iox_err("taking the agent's wake-up", e)),
             };
-            if n == 0 {
-                let late = listener
-                    .try_wait(|_| {})
-                    .map_err(|e| iox_err("polling the agent wake listener", e))?;
-                if late > 0 {
-                    self.stats.late_events += 1;
-                } else if Instant::now() < deadline {
-                    self.stats.empty_wakeups += 1;
-                }
+            if n > 0 && !woke {
+                self.stats.late_events += 1;
+            } else if n == 0 && Instant::now() < deadline {
+                self.stats.empty_wakeups += 1;
             }
         }
     }

@@ -8,6 +8,8 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
+use std::time::Duration;
+
 use crate::wire::{BeaconWire, DownlinkHeader, ForagerWire, HeardWire, RejectReason, UplinkFrame};
 
 pub(crate) type DownPub = Publisher<ipc::Service, [HeardWire], DownlinkHeader>;
@@ -78,6 +80,43 @@ pub struct DownlinkFrame {
     pub beacons: Vec<BeaconWire>,
     /// Heard forager broadcasts, in the order the world sent them.
     pub foragers: Vec<ForagerWire>,
+}
+
+/// Blocks until `listener`'s socket has a wake-up queued or `timeout` passes, with one
+/// `ppoll(2)` on its descriptor; true if it is readable (or in error). A signal ends the wait
+/// early (false).
+///
+/// Callers take the wake-ups with the non-blocking `Listener::try_wait` before (see below) and
+/// after it, so the socket stays non-blocking for good: `Listener::timed_wait` switches it to
+/// blocking and sets its receive timeout before every wait and back after (two `fcntl` pairs
+/// and a `setsockopt` on top of the receives), which at ~1.6 wake-ups per agent and step was
+/// most of a lockstep fleet's system calls (7 per agent wake-up; now 4: two receives before
+/// the sleep, the poll, one receive).
+///
+/// The `try_wait` before the sleep is not optional. iceoryx2's listener state is "notified"
+/// from a notifier's datagram until the next drain; a notifier that finds it notified sends
+/// no datagram. A drain that takes the datagram of a notifier which marks the state notified
+/// only after the drain began leaves it "notified" with an empty socket, and a `ppoll` then
+/// would sleep through every later notification until its timeout. `timed_wait` checks the
+/// state on entry; `try_wait` does the same and resets it.
+pub(crate) fn wait_readable(listener: &WakeListener, timeout: Duration) -> bool {
+    // SAFETY: the descriptor is the listener's, open for the listener's lifetime (borrowed
+    // here); ppoll only reads it.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let secs = timeout.as_secs().min(i64::MAX as u64 / 2);
+    let ts = libc::timespec {
+        tv_sec: secs as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    let r = unsafe { libc::ppoll(&mut p, 1, &ts, std::ptr::null()) };
+    // an error or hang-up also ends the wait: the caller's `try_wait` reports it
+    r > 0
 }
 
 /// Sequence check shared by both directions: returns how many frames were skipped.

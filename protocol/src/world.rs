@@ -16,8 +16,8 @@ use crate::domain::{
 };
 use crate::error::{iox_err, Result, TransportError};
 use crate::links::{
-    seq_gap, DownPub, DownService, TransportStats, UpService, UpSub, Wake, WakeListener,
-    WakeNotifier,
+    seq_gap, wait_readable, DownPub, DownService, TransportStats, UpService, UpSub, Wake,
+    WakeListener, WakeNotifier,
 };
 use crate::wire::{
     kind, BeaconWire, DownlinkHeader, ForagerWire, HeardWire, RejectReason, UplinkFrame,
@@ -535,21 +535,27 @@ impl WorldTransport {
         };
         let listener = &self.inner().listener;
         let started = Instant::now();
-        let mut notifications = match listener.timed_wait(&mut on_event, timeout) {
+        // Take what is already pending first: iceoryx2 leaves the listener "notified" with an
+        // empty socket when a notifier's datagram is drained together with an earlier one,
+        // and then sends no datagram for the next notifications; `try_wait` clears that state
+        // (as `timed_wait` does on entry). Only then sleep on the socket and take the wake-ups
+        // without blocking (see `wait_readable`); taking them after a timed-out sleep too is
+        // the NOTES' wake workaround.
+        let mut notifications = match listener.try_wait(&mut on_event) {
             Ok(n) => n,
-            // interrupted by a signal: not an error, the caller polls again
             Err(ListenerWaitError::InterruptSignal) => 0,
-            Err(e) => return Err(iox_err("waiting on the world wake listener", e)),
+            Err(e) => return Err(iox_err("taking the world's pending wake-ups", e)),
         };
         let mut timed_out = false;
         if notifications == 0 {
-            // Either the timeout passed or the wake-up was stale (a datagram whose event bit
-            // an earlier wait already consumed). Poll once more either way.
-            let late = listener
-                .try_wait(&mut on_event)
-                .map_err(|e| iox_err("polling the world wake listener", e))?;
-            notifications += late;
-            if late > 0 {
+            let woke = wait_readable(listener, timeout);
+            notifications = match listener.try_wait(&mut on_event) {
+                Ok(n) => n,
+                // interrupted by a signal: not an error, the caller polls again
+                Err(ListenerWaitError::InterruptSignal) => 0,
+                Err(e) => return Err(iox_err("taking the world's wake-ups", e)),
+            };
+            if notifications > 0 && !woke {
                 self.stats.late_events += 1;
             }
             if started.elapsed() >= timeout {
