@@ -54,6 +54,11 @@ pub fn set_parent_death_signal(signal: libc::c_int) -> u32 {
     unsafe { libc::getppid() as u32 }
 }
 
+/// How often [`watch_parent`] looks at the parent pid when nothing arrives on the pipe. It was
+/// 200 ms: with one watch thread per agent that is 5000 wake-ups (and 10000 system calls) a
+/// second in a 1000-agent fleet, ~10 % of a lockstep fleet's context switches.
+pub const PARENT_CHECK: Duration = Duration::from_secs(1);
+
 /// Watches the orchestrator from a background thread: when `fd` (the hand-over pipe) reaches
 /// end of file or reports a hang-up, or the parent pid is no longer `parent`, it sets `stop`
 /// (the process then ends its loop and cleans up) and, if the process is still there
@@ -61,6 +66,10 @@ pub fn set_parent_death_signal(signal: libc::c_int) -> u32 {
 ///
 /// Lines that arrive on the pipe after the secret are passed to `lines` when given (the
 /// world-server's control channel shares the pipe), else discarded.
+///
+/// End of file and lines wake the thread at once; the parent pid is looked at every
+/// [`PARENT_CHECK`] (a fallback only: the pipe's write end is close-on-exec in the
+/// orchestrator, so its end of file is what stops a process).
 pub fn watch_parent(
     fd: RawFd,
     parent: u32,
@@ -78,8 +87,8 @@ pub fn watch_parent(
                     events: libc::POLLIN,
                     revents: 0,
                 };
-                // SAFETY: one valid pollfd, 200 ms timeout.
-                let r = unsafe { libc::poll(&mut p, 1, 200) };
+                // SAFETY: one valid pollfd, a timeout in ms.
+                let r = unsafe { libc::poll(&mut p, 1, PARENT_CHECK.as_millis() as libc::c_int) };
                 let mut gone = false;
                 if r > 0 {
                     if p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0 {
