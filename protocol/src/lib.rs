@@ -104,8 +104,9 @@
 //! ## Waiting
 //! No WaitSet is used: each side sleeps on one iceoryx2 `Listener`'s socket (`ppoll` on its
 //! descriptor) and takes the wake-ups with the non-blocking `try_wait`, once before the sleep
-//! (what is pending; it also clears the "notified, socket empty" state a drain can leave, so
-//! the sleep is never missed) and once after. The socket is thus never switched between
+//! (what is pending; it also clears the "notified, socket empty" state a drain can leave, see
+//! `links::wait_readable`) and once after; it sleeps only after a `try_wait` that found
+//! nothing. The socket is thus never switched between
 //! blocking and non-blocking: `Listener::timed_wait` does that around every wait (7 system
 //! calls per wake-up of an agent, now 4). Following the
 //! NOTES' wake-bug workaround, a timed-out wait is followed by `try_wait`, and the queues are

@@ -98,7 +98,11 @@ pub struct DownlinkFrame {
 /// no datagram. A drain that takes the datagram of a notifier which marks the state notified
 /// only after the drain began leaves it "notified" with an empty socket, and a `ppoll` then
 /// would sleep through every later notification until its timeout. `timed_wait` checks the
-/// state on entry; `try_wait` does the same and resets it.
+/// state on entry; `try_wait` does the same and resets it. A drain that takes such a datagram
+/// also takes that notifier's event (set before the datagram is sent) and so returns a
+/// notification, and callers sleep only after a `try_wait` that returned none; what is left
+/// (a notifier preempted between its event and its datagram across two drains) costs at most
+/// one timeout, never a frame, as the NOTES' wake workaround allows.
 pub(crate) fn wait_readable(listener: &WakeListener, timeout: Duration) -> bool {
     // SAFETY: the descriptor is the listener's, open for the listener's lifetime (borrowed
     // here); ppoll only reads it.
