@@ -20,7 +20,7 @@
 
 use crate::lockstep::Lockstep;
 use crate::run_state::{Counters, Liveness};
-use swarm_agent::{Foraging, State};
+use swarm_agent::State;
 
 /// "SWV1".
 pub const MAGIC: u32 = 0x3156_5753;
@@ -249,6 +249,7 @@ pub fn encode_lockstep(ls: &Lockstep, extra: &Counters, wall_s: f64, buf: &mut V
 #[cfg(test)]
 mod tests {
     use super::*;
+    use swarm_agent::Foraging;
 
     #[test]
     fn every_leg_of_a_tour_has_its_own_state_code_in_frames_and_replays() {
