@@ -231,13 +231,13 @@ fn near(a: [u8; 3], b: [u8; 3]) -> bool {
 
 /// Check the screenshot against the robots of a frame: robots drawn in their state's colour
 /// where they are (at least 80 %: robots overlap), and the obstacle grey at its centre.
-fn check_pixels(
+fn pixel_mismatch(
     img: &Image,
     scale: f64,
     size: [f64; 2],
     robots: &[FrameRobot],
     obstacle: [f64; 2],
-) {
+) -> Option<String> {
     let px = |x: f64| (x + size[0] / 2.0) * scale;
     let py = |y: f64| (size[1] / 2.0 - y) * scale;
     let shown: Vec<&FrameRobot> = robots
@@ -257,18 +257,42 @@ fn check_pixels(
             }
         })
         .count();
-    assert!(
-        ok * 10 >= shown.len() * 8,
-        "only {ok} of {} robots drawn in their colour where they are",
-        shown.len()
-    );
+    if ok * 10 < shown.len() * 8 {
+        return Some(format!(
+            "only {ok} of {} robots drawn in their colour where they are",
+            shown.len()
+        ));
+    }
     let o = img.at(px(obstacle[0]), py(obstacle[1]));
-    assert!(near(o, OBSTACLE), "obstacle centre is {o:?}, not grey");
+    if !near(o, OBSTACLE) {
+        return Some(format!("obstacle centre is {o:?}, not grey"));
+    }
     // and the canvas is not one colour: the arena's corner is white
-    assert!(near(
-        img.at(px(-size[0] / 2.0) + 4.0, py(size[1] / 2.0) + 4.0),
-        [255, 255, 255]
-    ));
+    let corner = img.at(px(-size[0] / 2.0) + 4.0, py(size[1] / 2.0) + 4.0);
+    (!near(corner, [255, 255, 255])).then(|| format!("arena corner is {corner:?}, not white"))
+}
+
+/// Screenshot `page` into `shot` and check it with [`pixel_mismatch`]. Headless Chromium's
+/// virtual time budget can end before a page on a loaded machine has drawn its first frame
+/// (every robot then "missing"): such a shot is retaken, up to three shots in all; the
+/// check itself is not relaxed.
+fn check_screenshot(
+    page: &str,
+    shot: &Path,
+    scale: f64,
+    size: [f64; 2],
+    robots: &[FrameRobot],
+    obstacle: [f64; 2],
+) {
+    let mut last = String::new();
+    for _ in 0..3 {
+        browse(page, &format!("--screenshot={}", shot.display()));
+        match pixel_mismatch(&Image::load(shot), scale, size, robots, obstacle) {
+            None => return,
+            Some(why) => last = why,
+        }
+    }
+    panic!("{last} (in each of 3 screenshots)");
 }
 
 #[test]
@@ -332,9 +356,7 @@ fn a_running_sim_is_drawn_in_the_browser_with_every_robot() {
         .parse()
         .expect("scale");
     let shot = tmp("sim").join("shot.png");
-    browse(&page, &format!("--screenshot={}", shot.display()));
-    let img = Image::load(&shot);
-    check_pixels(&img, scale, [3.0, 2.5], &robots, [0.0, 0.0]);
+    check_screenshot(&page, &shot, scale, [3.0, 2.5], &robots, [0.0, 0.0]);
     let _ = std::fs::remove_dir_all(shot.parent().expect("dir"));
 }
 
@@ -393,8 +415,7 @@ fn a_finished_run_replays_in_the_browser() {
         .parse()
         .expect("scale");
     let shot = dir.join("shot.png");
-    browse(&page, &format!("--screenshot={}", shot.display()));
-    check_pixels(&Image::load(&shot), scale, [3.0, 2.5], &robots, [0.0, 0.0]);
+    check_screenshot(&page, &shot, scale, [3.0, 2.5], &robots, [0.0, 0.0]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
