@@ -372,6 +372,27 @@ fn err(file: &str, key: impl Into<String>, rule: impl Into<String>) -> ConfigErr
     }
 }
 
+/// A region centre (`key`) must be finite, inside the arena and outside every obstacle.
+fn check_region_centre(
+    file: &str,
+    key: &str,
+    c: [f64; 2],
+    geo: &Geometry,
+) -> Result<(), ConfigError> {
+    let p = Vec2::new(c[0], c[1]);
+    if !(c[0].is_finite() && c[1].is_finite() && geo.in_arena(p)) {
+        return Err(err(
+            file,
+            key,
+            "the region centre must lie inside the arena",
+        ));
+    }
+    if !geo.is_free(p) {
+        return Err(err(file, key, "the region centre lies inside an obstacle"));
+    }
+    Ok(())
+}
+
 /// Parse a `--set` value: a TOML value (number, bool, array, quoted string) or, failing that,
 /// a bare string.
 fn parse_set_value(raw: &str) -> toml::Value {
@@ -553,17 +574,7 @@ impl Config {
         }
         let geo = self.geometry_from(polys);
         for (key, c) in [("world.nest", w.nest), ("world.food", w.food)] {
-            let p = Vec2::new(c[0], c[1]);
-            if !(fin(c[0]) && fin(c[1]) && geo.in_arena(p)) {
-                return Err(err(
-                    file,
-                    key,
-                    "the region centre must lie inside the arena",
-                ));
-            }
-            if !geo.is_free(p) {
-                return Err(err(file, key, "the region centre lies inside an obstacle"));
-            }
+            check_region_centre(file, key, c, &geo)?;
         }
         let d = (Vec2::new(w.nest[0], w.nest[1]) - Vec2::new(w.food[0], w.food[1])).norm();
         if d <= 2.0 * w.region_radius {
@@ -832,16 +843,7 @@ impl Config {
         for (i, &c) in w.waypoints.iter().enumerate() {
             let key = format!("world.waypoints[{i}]");
             let p = centre(c);
-            if !(c[0].is_finite() && c[1].is_finite() && geo.in_arena(p)) {
-                return Err(err(
-                    file,
-                    key,
-                    "the region centre must lie inside the arena",
-                ));
-            }
-            if !geo.is_free(p) {
-                return Err(err(file, key, "the region centre lies inside an obstacle"));
-            }
+            check_region_centre(file, &key, c, geo)?;
             if let Some((other, _)) = seen
                 .iter()
                 .find(|(_, q)| (p - q).norm() <= 2.0 * w.region_radius)

@@ -103,7 +103,7 @@ impl Drop for TraceWriter {
 fn trace_rows(s: &mut String, rows: &[TraceRow], legs: usize) {
     for r in rows {
         let n = &r.snap;
-        let _ = writeln!(
+        let _ = write!(
             s,
             "{},{},{},{},{},{},{},{},{},{},{},{}",
             r.time_s,
@@ -119,14 +119,11 @@ fn trace_rows(s: &mut String, rows: &[TraceRow], legs: usize) {
             n.v[1].x,
             n.v[1].y
         );
-        if legs > 2 {
-            // the newline of the row above goes after the further legs
-            s.pop();
-            for j in 2..legs.min(MAX_LEGS) {
-                let _ = write!(s, ",{},{},{}", n.w[j], n.v[j].x, n.v[j].y);
-            }
-            s.push('\n');
+        // on a tour, the further legs' memories after the twelve columns
+        for j in 2..legs.min(MAX_LEGS) {
+            let _ = write!(s, ",{},{},{}", n.w[j], n.v[j].x, n.v[j].y);
         }
+        s.push('\n');
     }
 }
 
