@@ -7,6 +7,8 @@
 
 mod control;
 mod cover_cmd;
+mod host_cmd;
+mod hosts;
 mod plot;
 mod render;
 mod report;
@@ -53,6 +55,9 @@ enum Cmd {
     /// Cover time of the exploring walk on grid polygons against the thesis's Theorem 1
     /// (chapter 4): CSV, table and figures.
     Cover(cover_cmd::CoverArgs),
+    /// The host daemon of a fleet spread over machines: runs the agents that
+    /// `orchestrator run --hosts` places on this machine, relayed over zenoh.
+    Host(host_cmd::HostArgs),
     /// Replay a finished run's trace (trace.csv + config.toml) in the browser.
     View(view::replay::ReplayArgs),
 }
@@ -61,7 +66,8 @@ fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh=error".into()),
         )
         .init();
     let cli = Cli::parse();
@@ -73,6 +79,7 @@ fn main() -> std::process::ExitCode {
         Cmd::Render(a) => render::run(a),
         Cmd::View(a) => view::replay::run(a),
         Cmd::Cover(a) => cover_cmd::run(a),
+        Cmd::Host(a) => host_cmd::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -64,6 +64,12 @@ pub struct RunArgs {
     /// Who plays the world: the simulated world-server or the hardware gateway.
     #[arg(long, value_enum, default_value_t = WorldArg::Server)]
     pub world: WorldArg,
+    /// Spread the agents over other machines: a TOML file of `[[host]]` entries, each with
+    /// `connect = "tcp/ADDR:PORT"` (where `orchestrator host --listen` runs) and `agents = K`
+    /// or `share = F`. The world-server and the remaining agents stay on this machine; the
+    /// hosts' builds are checked before anything is started (README "Several machines").
+    #[arg(long, value_name = "FILE")]
+    pub hosts: Option<PathBuf>,
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]
     pub misbehave: Option<usize>,
@@ -121,6 +127,8 @@ fn fleet_binaries() -> Result<(PathBuf, PathBuf)> {
 /// What `run` checked before anything is spawned.
 struct Plan {
     cfg: swarm_world::config::Config,
+    /// `--hosts`: which slots run where.
+    split: Option<crate::hosts::Split>,
     deadline_ms: u64,
     kill_every: Duration,
     respawn_after: Option<Duration>,
@@ -176,8 +184,16 @@ fn plan(args: &RunArgs) -> Result<Plan> {
         // every phase must fit into its share of a step
         deadline_ms = deadline_ms.min((cfg.run.tau / args.speed * 1000.0 / 3.0).max(1.0) as u64);
     }
+    let split = match &args.hosts {
+        Some(path) => Some(crate::hosts::plan(path, n).context("--hosts")?),
+        None => None,
+    };
+    if split.is_some() && args.world == WorldArg::Gateway {
+        bail!("--hosts works with the simulated world only (not --world gateway)");
+    }
     Ok(Plan {
         cfg,
+        split,
         deadline_ms,
         kill_every: Duration::from_secs_f64(args.kill_every),
         respawn_after,
@@ -269,6 +285,12 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     let cfg = &plan.cfg;
     let (agent_bin, world_bin) = fleet_binaries()?;
     let world_bin = world_binary(args.world, world_bin)?;
+    // the other hosts first: one that cannot be reached or runs another build is refused
+    // before anything is started
+    let mut remote = match &plan.split {
+        Some(split) => Some(crate::hosts::Remote::connect(split)?),
+        None => None,
+    };
     let run = RunId::generate();
     let dir = RunDir::create(&run)?;
     let config_path = dir.path().join("config.toml");
@@ -351,11 +373,18 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     world_args.push("--control".into());
     let launch = AgentLaunch {
         bin: agent_bin,
-        config: agent_setup,
+        config: agent_setup.clone(),
         realtime: realtime_speed(&args),
         misbehave: args.misbehave,
     };
     let mut fleet = Fleet::start(&run, &world_bin, world_args, n, launch)?;
+    if let Some(split) = &plan.split {
+        for (endpoint, slots) in &split.remote {
+            fleet.set_remote(slots);
+            tracing::info!(host = %endpoint, agents = slots.len(), "agents placed on another host");
+        }
+        tracing::info!(agents = split.local.len(), "agents on this machine");
+    }
     tracing::debug!(world_pid = fleet.world_pid(), "world-server started");
     let result = supervise(
         &args,
@@ -366,11 +395,17 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         &progress,
         t_spawn,
         &mut view,
+        &mut remote,
+        &agent_setup,
     )
     .await;
     // did the world-server fail on its own (before we stop it)?
     let world_failed = fleet.world_exited().is_some_and(|s| !s.success());
     fleet.stop_all(Duration::from_secs(2)).await;
+    // the relays' iceoryx2 ports go before the run's files are purged
+    if let Some(r) = remote.take() {
+        r.finish(&out);
+    }
     // Whatever happened: no shared memory of this run may remain.
     let opts = TransportOptions::default();
     let _ = purge_run(&run, &opts);
@@ -439,6 +474,8 @@ async fn supervise(
     progress: &Path,
     t_spawn: Instant,
     view: &mut Option<crate::view::ViewCtl>,
+    remote: &mut Option<crate::hosts::Remote>,
+    agent_setup: &Path,
 ) -> Result<bool> {
     // 1. wait until the world-server has created every service
     let t0 = Instant::now();
@@ -457,9 +494,16 @@ async fn supervise(
             _ = tokio::time::sleep(Duration::from_millis(10)) => {}
         }
     }
-    // 2. one process per robot
+    // 2. one process per robot: the other hosts' first (their relays are up before their
+    //    agents say HELLO), then this machine's
     let n = fleet.n_agents();
+    if let Some(r) = remote.as_mut() {
+        r.start(fleet.run(), n, agent_setup, realtime_speed(args), fleet)?;
+    }
     for id in 0..n {
+        if fleet.is_remote(id) {
+            continue;
+        }
         fleet.spawn_agent(id)?;
         if id % 64 == 63 {
             if let Some(s) = signals.pending().await {
@@ -515,6 +559,9 @@ async fn supervise(
                 bail!("{s}");
             }
             _ = tick.tick() => {
+                if let Some(r) = remote.as_mut() {
+                    r.poll();
+                }
                 if let Some(st) = fleet.world_exited() {
                     break st.success();
                 }

@@ -47,6 +47,8 @@ struct Slot {
     pipe: Option<File>,
     /// Generation of the slot's current (or last) process: 0, then +1 per respawn.
     generation: Option<u32>,
+    /// Run by another host (`--hosts`): nothing is spawned here.
+    remote: bool,
 }
 
 /// The run's processes.
@@ -161,6 +163,11 @@ impl Fleet {
         crate::control::Channel::new(out, to_world)
     }
 
+    /// The run id.
+    pub fn run(&self) -> &RunId {
+        &self.run
+    }
+
     /// The world-server's pid.
     pub fn world_pid(&self) -> u32 {
         self.world_pid
@@ -192,9 +199,33 @@ impl Fleet {
         t.iter().cloned().collect::<Vec<_>>().join("\n")
     }
 
+    /// The run secret (the credentials of agents a remote host spawned: `hosts.rs`).
+    pub fn secret(&self) -> &RunSecret {
+        &self.secret
+    }
+
+    /// Marks `slots` as run by another host: they are never spawned, killed or respawned here.
+    pub fn set_remote(&mut self, slots: &[usize]) {
+        for &s in slots {
+            if let Some(slot) = self.slots.get_mut(s) {
+                slot.remote = true;
+            }
+        }
+    }
+
+    /// Whether `slot` is run by another host.
+    pub fn is_remote(&self, slot: usize) -> bool {
+        self.slots.get(slot).is_some_and(|s| s.remote)
+    }
+
     /// Spawns the next generation of `slot` (0 for its first process) and hands it its
     /// credential. Returns the new pid.
     pub fn spawn_agent(&mut self, slot: usize) -> Result<u32> {
+        if self.is_remote(slot) {
+            anyhow::bail!(
+                "agent {slot} runs on another host: it is not spawned (or respawned) here"
+            );
+        }
         let generation = self.slots[slot].generation.map_or(0, |g| g + 1);
         let l = &self.launch;
         let (r, mut w) = handover_pipe()?;

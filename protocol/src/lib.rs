@@ -142,6 +142,7 @@ pub mod domain;
 pub mod error;
 pub mod links;
 pub mod process;
+pub mod relay;
 pub mod wire;
 pub mod world;
 

@@ -148,16 +148,7 @@ impl WorldTransport {
             .create::<ipc::Service>()
             .map_err(|e| iox_err(format!("creating the world node of run {run}"), e))?;
 
-        let world_wake = node
-            .service_builder(&iox_service_name(run, ServiceKind::WorldWake)?)
-            .event()
-            .max_notifiers(qos.world_wake_notifiers)
-            .max_listeners(qos.world_wake_listeners)
-            .max_nodes(qos.world_wake_nodes)
-            .event_id_max_value(qos.world_event_id_max)
-            .notifier_dead_event(EventId::new(qos.dead_notifier_event()))
-            .create()
-            .map_err(|e| iox_err("creating the world wake service", e))?;
+        let world_wake = create_world_wake(&node, run, &qos)?;
         let listener = world_wake
             .listener_builder()
             .create()
@@ -201,19 +192,8 @@ impl WorldTransport {
         qos: &Qos,
     ) -> Result<AgentLink> {
         let ctx = |what: &str| format!("creating the {what} of agent {agent}");
-        let down_service = node
-            .service_builder(&iox_service_name(run, ServiceKind::Downlink(agent))?)
-            .publish_subscribe::<[HeardWire]>()
-            .user_header::<DownlinkHeader>()
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .max_nodes(qos.max_nodes_per_agent_service)
-            .subscriber_max_buffer_size(qos.downlink_buffer)
-            .subscriber_max_borrowed_samples(qos.max_borrowed)
-            .history_size(qos.history)
-            .enable_safe_overflow(false)
-            .create()
-            .map_err(|e| iox_err(ctx("downlink service"), e))?;
+        let (down_service, up_service, wake_service) =
+            create_agent_services(node, run, agent, qos)?;
         let down = down_service
             .publisher_builder()
             .initial_max_slice_len(qos.max_heard)
@@ -221,34 +201,11 @@ impl WorldTransport {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| iox_err(ctx("downlink publisher"), e))?;
-
-        let up_service = node
-            .service_builder(&iox_service_name(run, ServiceKind::Uplink(agent))?)
-            .publish_subscribe::<UplinkFrame>()
-            .max_publishers(qos.max_publishers)
-            .max_subscribers(qos.max_subscribers)
-            .max_nodes(qos.max_nodes_per_agent_service)
-            .subscriber_max_buffer_size(qos.uplink_buffer)
-            .subscriber_max_borrowed_samples(qos.max_borrowed)
-            .history_size(qos.history)
-            .enable_safe_overflow(false)
-            .create()
-            .map_err(|e| iox_err(ctx("uplink service"), e))?;
         let up = up_service
             .subscriber_builder()
             .buffer_size(qos.uplink_buffer)
             .create()
             .map_err(|e| iox_err(ctx("uplink subscriber"), e))?;
-
-        let wake_service = node
-            .service_builder(&iox_service_name(run, ServiceKind::AgentWake(agent))?)
-            .event()
-            .max_notifiers(qos.agent_wake_ports)
-            .max_listeners(qos.agent_wake_ports)
-            .max_nodes(qos.max_nodes_per_agent_service)
-            .event_id_max_value(1)
-            .create()
-            .map_err(|e| iox_err(ctx("wake service"), e))?;
         let wake = wake_service
             .notifier_builder()
             .create()
@@ -724,6 +681,66 @@ impl WorldTransport {
             None => false,
         }
     }
+}
+
+/// Creates agent `agent`'s three services (downlink, uplink, wake) with the fleet's QoS: the
+/// world's side of the contract, shared with the cross-host relay ([`crate::relay`]) that plays
+/// the world for the agents of a remote host.
+pub(crate) fn create_agent_services(
+    node: &Node<ipc::Service>,
+    run: &RunId,
+    agent: usize,
+    qos: &Qos,
+) -> Result<(DownService, UpService, Wake)> {
+    let ctx = |what: &str| format!("creating the {what} of agent {agent}");
+    let down_service = node
+        .service_builder(&iox_service_name(run, ServiceKind::Downlink(agent))?)
+        .publish_subscribe::<[HeardWire]>()
+        .user_header::<DownlinkHeader>()
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes_per_agent_service)
+        .subscriber_max_buffer_size(qos.downlink_buffer)
+        .subscriber_max_borrowed_samples(qos.max_borrowed)
+        .history_size(qos.history)
+        .enable_safe_overflow(false)
+        .create()
+        .map_err(|e| iox_err(ctx("downlink service"), e))?;
+    let up_service = node
+        .service_builder(&iox_service_name(run, ServiceKind::Uplink(agent))?)
+        .publish_subscribe::<UplinkFrame>()
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes_per_agent_service)
+        .subscriber_max_buffer_size(qos.uplink_buffer)
+        .subscriber_max_borrowed_samples(qos.max_borrowed)
+        .history_size(qos.history)
+        .enable_safe_overflow(false)
+        .create()
+        .map_err(|e| iox_err(ctx("uplink service"), e))?;
+    let wake_service = node
+        .service_builder(&iox_service_name(run, ServiceKind::AgentWake(agent))?)
+        .event()
+        .max_notifiers(qos.agent_wake_ports)
+        .max_listeners(qos.agent_wake_ports)
+        .max_nodes(qos.max_nodes_per_agent_service)
+        .event_id_max_value(1)
+        .create()
+        .map_err(|e| iox_err(ctx("wake service"), e))?;
+    Ok((down_service, up_service, wake_service))
+}
+
+/// Creates the world wake service with the fleet's QoS (see [`create_agent_services`]).
+pub(crate) fn create_world_wake(node: &Node<ipc::Service>, run: &RunId, qos: &Qos) -> Result<Wake> {
+    node.service_builder(&iox_service_name(run, ServiceKind::WorldWake)?)
+        .event()
+        .max_notifiers(qos.world_wake_notifiers)
+        .max_listeners(qos.world_wake_listeners)
+        .max_nodes(qos.world_wake_nodes)
+        .event_id_max_value(qos.world_event_id_max)
+        .notifier_dead_event(EventId::new(qos.dead_notifier_event()))
+        .create()
+        .map_err(|e| iox_err("creating the world wake service", e))
 }
 
 /// Admission of one uplink sample of `agent` from port `origin` (see

@@ -1,0 +1,259 @@
+//! The relay loops: one thread per host and side moves frames between the local iceoryx2
+//! stand-in ([`RelayTap`] or [`RelayHost`]) and zenoh.
+//!
+//! zenoh delivers incoming samples on its own threads; iceoryx2 ports are not `Send`. So a
+//! subscriber callback only queues the bytes and bumps an eventfd, and the loop's thread —
+//! the one that owns the iceoryx2 ports — sleeps in one `ppoll` on that eventfd and the
+//! iceoryx2 listeners' descriptors, so either side's arrival wakes it at once.
+
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
+use std::time::Duration;
+
+use swarm_protocol::relay::{RelayHost, RelayTap};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+use crate::{zerr, BridgeError, Link, Result};
+
+/// Counters of one relay loop (shared with whoever watches it).
+#[derive(Debug, Default)]
+pub struct PumpStats {
+    /// Frames sent out over the link.
+    pub sent: AtomicU64,
+    /// Frames received from the link and injected locally.
+    pub received: AtomicU64,
+    /// Frames that did not decode or could not be injected.
+    pub errors: AtomicU64,
+    /// The other side said its part of the run ended normally ([`swarm_protocol::relay::BYE`]).
+    pub bye: AtomicBool,
+}
+
+/// What a remote host's loop does next ([`pump_host`]'s `keep_going`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Next {
+    /// Go on relaying.
+    Go,
+    /// Stop (the world's side is gone, or the daemon stops).
+    Stop,
+    /// The run ended normally here (every agent ended): say so, then stop.
+    Done,
+}
+
+/// How long one sleep lasts at most (the stop flag and `keep_going` are looked at between).
+const TICK: Duration = Duration::from_millis(50);
+
+struct Inbox {
+    rx: Receiver<Vec<u8>>,
+    efd: Arc<OwnedFd>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+fn eventfd() -> Result<OwnedFd> {
+    // SAFETY: eventfd returns a fresh descriptor or -1.
+    let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
+    if fd < 0 {
+        return Err(BridgeError::Io {
+            what: "creating an eventfd".into(),
+            source: std::io::Error::last_os_error(),
+        });
+    }
+    // SAFETY: the descriptor is fresh and owned by nobody else.
+    Ok(unsafe { OwnedFd::from_raw_fd(fd) })
+}
+
+fn bump(fd: RawFd) {
+    let one: u64 = 1;
+    // SAFETY: writing 8 bytes from a valid u64 to an eventfd.
+    unsafe {
+        libc::write(fd, (&one as *const u64).cast(), 8);
+    }
+}
+
+fn reset(fd: RawFd) {
+    let mut v: u64 = 0;
+    // SAFETY: reading 8 bytes into a valid u64 from a non-blocking eventfd.
+    unsafe {
+        libc::read(fd, (&mut v as *mut u64).cast(), 8);
+    }
+}
+
+impl Inbox {
+    fn new(link: &Link, key: &str) -> Result<Inbox> {
+        let efd = Arc::new(eventfd()?);
+        let (tx, rx): (Sender<Vec<u8>>, Receiver<Vec<u8>>) = channel();
+        let wake = efd.clone();
+        let sub = link
+            .session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let _ = tx.send(sample.payload().to_bytes().into_owned());
+                bump(wake.as_raw_fd());
+            })
+            .wait()
+            .map_err(|e| zerr(format!("subscribing to {key}"), e))?;
+        Ok(Inbox { rx, efd, _sub: sub })
+    }
+}
+
+/// Sleeps until one of `fds` is readable or `TICK` passes; `ready[k]` tells which.
+fn wait(fds: &[RawFd], ready: &mut Vec<bool>) -> bool {
+    let mut p: Vec<libc::pollfd> = fds
+        .iter()
+        .map(|&fd| libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    let ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: TICK.as_nanos() as libc::c_long,
+    };
+    // SAFETY: valid pollfds and timespec, no signal mask change.
+    let r = unsafe {
+        libc::ppoll(
+            p.as_mut_ptr(),
+            p.len() as libc::nfds_t,
+            &ts,
+            std::ptr::null(),
+        )
+    };
+    ready.clear();
+    ready.extend(p.iter().map(|x| x.revents != 0));
+    r > 0
+}
+
+fn publisher<'a>(link: &'a Link, key: &str) -> Result<zenoh::pubsub::Publisher<'a>> {
+    link.session
+        .declare_publisher(key.to_owned())
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| zerr(format!("declaring the publisher {key}"), e))
+}
+
+/// The world host's loop for one remote host: the tap's downlink frames go out on `out_key`,
+/// uplinks arriving on `in_key` are injected. Runs until `stop` is set.
+pub fn pump_tap(
+    link: &Link,
+    mut tap: RelayTap,
+    out_key: &str,
+    in_key: &str,
+    stop: &AtomicBool,
+    stats: &PumpStats,
+) -> Result<()> {
+    let inbox = Inbox::new(link, in_key)?;
+    let publ = publisher(link, out_key)?;
+    let mut fds = vec![inbox.efd.as_raw_fd()];
+    fds.extend(tap.fds());
+    let mut ready = Vec::new();
+    let mut buf = Vec::new();
+    let mut only = Vec::new();
+    let mut put_err: Option<BridgeError> = None;
+    while !stop.load(Ordering::SeqCst) {
+        let woke = wait(&fds, &mut ready);
+        reset(inbox.efd.as_raw_fd());
+        while let Ok(bytes) = inbox.rx.try_recv() {
+            if bytes[..] == swarm_protocol::relay::BYE {
+                stats.bye.store(true, Ordering::SeqCst);
+                continue;
+            }
+            match tap.inject_uplink(&bytes) {
+                Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
+                Err(e) => {
+                    tracing::warn!(error = %e, "a relayed uplink was not injected");
+                    stats.errors.fetch_add(1, Ordering::Relaxed)
+                }
+            };
+        }
+        only.clear();
+        if woke {
+            only.extend((1..ready.len()).filter(|&i| ready[i]).map(|i| i - 1));
+        }
+        let sweep = if woke { Some(only.as_slice()) } else { None };
+        let sent = tap
+            .poll_frames(sweep, &mut buf, |bytes| {
+                if let Err(e) = publ.put(bytes.to_vec()).wait() {
+                    put_err.get_or_insert(zerr(format!("sending on {out_key}"), e));
+                }
+            })
+            .map_err(|source| BridgeError::Relay {
+                what: "taking downlink frames".into(),
+                source,
+            })?;
+        stats.sent.fetch_add(sent as u64, Ordering::Relaxed);
+        if let Some(e) = put_err.take() {
+            tracing::warn!(error = %e, "a frame could not be sent over the link");
+            stats.errors.fetch_add(1, Ordering::Relaxed);
+        }
+        if tap.all_shut() {
+            // every relayed agent got its shutdown frame: release the world's services now,
+            // so that the world-server finds its run's domain idle when it ends
+            tracing::debug!("every relayed agent was shut down: the tap closes");
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// A remote host's loop: uplinks of the relay host's agents go out on `out_key`, downlink
+/// frames arriving on `in_key` are injected. Runs until `stop` is set or `keep_going`
+/// (called every iteration, at least every 50 ms) says otherwise.
+pub fn pump_host(
+    link: &Link,
+    mut relay: RelayHost,
+    out_key: &str,
+    in_key: &str,
+    stop: &AtomicBool,
+    stats: &PumpStats,
+    mut keep_going: impl FnMut() -> Next,
+) -> Result<()> {
+    let inbox = Inbox::new(link, in_key)?;
+    let publ = publisher(link, out_key)?;
+    let fds = vec![inbox.efd.as_raw_fd(), relay.fd()];
+    let mut ready = Vec::new();
+    let mut buf = Vec::new();
+    let mut put_err: Option<BridgeError> = None;
+    while !stop.load(Ordering::SeqCst) {
+        match keep_going() {
+            Next::Go => {}
+            Next::Stop => break,
+            Next::Done => {
+                if let Err(e) = publ.put(swarm_protocol::relay::BYE.to_vec()).wait() {
+                    tracing::debug!(error = %e, "the bye did not go out");
+                }
+                break;
+            }
+        }
+        let woke = wait(&fds, &mut ready);
+        reset(inbox.efd.as_raw_fd());
+        while let Ok(bytes) = inbox.rx.try_recv() {
+            match relay.inject_frame(&bytes) {
+                Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
+                Err(e) => {
+                    tracing::warn!(error = %e, "a relayed frame was not injected");
+                    stats.errors.fetch_add(1, Ordering::Relaxed)
+                }
+            };
+        }
+        let sent = relay
+            .poll_uplinks(!woke, &mut buf, |bytes| {
+                if let Err(e) = publ.put(bytes.to_vec()).wait() {
+                    put_err.get_or_insert(zerr(format!("sending on {out_key}"), e));
+                }
+            })
+            .map_err(|source| BridgeError::Relay {
+                what: "taking uplinks".into(),
+                source,
+            })?;
+        stats.sent.fetch_add(sent as u64, Ordering::Relaxed);
+        if let Some(e) = put_err.take() {
+            tracing::warn!(error = %e, "an uplink could not be sent over the link");
+            stats.errors.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+    Ok(())
+}
