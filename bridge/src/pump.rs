@@ -139,7 +139,7 @@ fn publisher<'a>(link: &'a Link, key: &str) -> Result<zenoh::pubsub::Publisher<'
 /// uplinks arriving on `in_key` are injected. Runs until `stop` is set.
 pub fn pump_tap(
     link: &Link,
-    mut tap: RelayTap,
+    tap: RelayTap,
     out_key: &str,
     in_key: &str,
     stop: &AtomicBool,
@@ -149,6 +149,7 @@ pub fn pump_tap(
     let publ = publisher(link, out_key)?;
     let mut fds = vec![inbox.efd.as_raw_fd()];
     fds.extend(tap.fds());
+    let mut tap = Some(tap);
     let mut ready = Vec::new();
     let mut buf = Vec::new();
     let mut only = Vec::new();
@@ -161,6 +162,7 @@ pub fn pump_tap(
                 stats.bye.store(true, Ordering::SeqCst);
                 continue;
             }
+            let Some(tap) = tap.as_mut() else { continue };
             match tap.inject_uplink(&bytes) {
                 Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
                 Err(e) => {
@@ -169,12 +171,18 @@ pub fn pump_tap(
                 }
             };
         }
+        let Some(t) = tap.as_mut() else {
+            if stats.bye.load(Ordering::SeqCst) {
+                break;
+            }
+            continue;
+        };
         only.clear();
         if woke {
             only.extend((1..ready.len()).filter(|&i| ready[i]).map(|i| i - 1));
         }
         let sweep = if woke { Some(only.as_slice()) } else { None };
-        let sent = tap
+        let sent = t
             .poll_frames(sweep, &mut buf, |bytes| {
                 if let Err(e) = publ.put(bytes.to_vec()).wait() {
                     put_err.get_or_insert(zerr(format!("sending on {out_key}"), e));
@@ -189,11 +197,13 @@ pub fn pump_tap(
             tracing::warn!(error = %e, "a frame could not be sent over the link");
             stats.errors.fetch_add(1, Ordering::Relaxed);
         }
-        if tap.all_shut() {
+        if t.all_shut() {
             // every relayed agent got its shutdown frame: release the world's services now,
-            // so that the world-server finds its run's domain idle when it ends
+            // so that the world-server finds its run's domain idle when it ends; then wait
+            // for the host's bye (or the stop)
             tracing::debug!("every relayed agent was shut down: the tap closes");
-            break;
+            tap = None;
+            fds.truncate(1);
         }
     }
     Ok(())

@@ -71,8 +71,10 @@ pub fn run(args: HostArgs) -> Result<()> {
             agent_bin.display()
         );
     }
-    let mut opts = TransportOptions::default();
-    opts.root_base = args.iox_root.clone();
+    let opts = TransportOptions {
+        root_base: args.iox_root.clone(),
+        ..Default::default()
+    };
     sweep_stale(&opts);
     let mut mine = BuildId::this();
     if let Some(p) = args.pretend_protocol {
