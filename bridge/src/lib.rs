@@ -242,7 +242,7 @@ impl BuildId {
             return Ok(());
         }
         Err(format!(
-            "different build: protocol version {} (wire {:#x}, version {}) here, {} (wire {:#x}, version {}) there; run the same build on every host",
+            "different build: protocol version {} (wire {:#x}, version {}) here, protocol version {} (wire {:#x}, version {}) there; run the same build on every host",
             self.protocol, self.wire, self.version, other.protocol, other.wire, other.version
         ))
     }

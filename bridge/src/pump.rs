@@ -42,6 +42,41 @@ pub enum Next {
     Done,
 }
 
+/// Frames of one loop iteration travel as one zenoh message: each as its length (u32,
+/// little-endian) and its bytes. (The bye is a bare 4-byte message, never a batch: a length
+/// of `u32::MAX` cannot occur.)
+fn push_frame(batch: &mut Vec<u8>, frame: &[u8]) {
+    batch.extend_from_slice(&(frame.len() as u32).to_le_bytes());
+    batch.extend_from_slice(frame);
+}
+
+/// The frames of a batch ([`push_frame`]); `None` for a malformed one.
+fn frames_of(batch: &[u8]) -> Option<Vec<&[u8]>> {
+    let mut out = Vec::new();
+    let mut rest = batch;
+    while !rest.is_empty() {
+        let len = u32::from_le_bytes(rest.get(..4)?.try_into().ok()?) as usize;
+        let frame = rest.get(4..4 + len)?;
+        out.push(frame);
+        rest = &rest[4 + len..];
+    }
+    Some(out)
+}
+
+fn send_batch(
+    publ: &zenoh::pubsub::Publisher<'_>,
+    batch: &mut Vec<u8>,
+    key: &str,
+    err: &mut Option<BridgeError>,
+) {
+    if batch.is_empty() {
+        return;
+    }
+    if let Err(e) = publ.put(std::mem::take(batch)).wait() {
+        err.get_or_insert(zerr(format!("sending on {key}"), e));
+    }
+}
+
 /// How long one sleep lasts at most (the stop flag and `keep_going` are looked at between).
 const TICK: Duration = Duration::from_millis(50);
 
@@ -152,29 +187,44 @@ pub fn pump_tap(
     let mut tap = Some(tap);
     let mut ready = Vec::new();
     let mut buf = Vec::new();
+    let mut batch = Vec::new();
     let mut only = Vec::new();
     let mut put_err: Option<BridgeError> = None;
+    // sleep only after an iteration that found nothing (and swept everything): a sleep on
+    // a listener iceoryx2 left "notified" with an empty socket would last the whole tick
+    // (see swarm_protocol::links::wait_readable)
+    let mut busy = true;
     while !stop.load(Ordering::SeqCst) {
-        let woke = wait(&fds, &mut ready);
+        let woke = if busy { false } else { wait(&fds, &mut ready) };
         reset(inbox.efd.as_raw_fd());
+        let mut work = 0u64;
         while let Ok(bytes) = inbox.rx.try_recv() {
+            work += 1;
             if bytes[..] == swarm_protocol::relay::BYE {
                 stats.bye.store(true, Ordering::SeqCst);
                 continue;
             }
             let Some(tap) = tap.as_mut() else { continue };
-            match tap.inject_uplink(&bytes) {
-                Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
-                Err(e) => {
-                    tracing::warn!(error = %e, "a relayed uplink was not injected");
-                    stats.errors.fetch_add(1, Ordering::Relaxed)
-                }
+            let Some(frames) = frames_of(&bytes) else {
+                tracing::warn!(bytes = bytes.len(), "a malformed batch of uplinks");
+                stats.errors.fetch_add(1, Ordering::Relaxed);
+                continue;
             };
+            for f in frames {
+                match tap.inject_uplink(f) {
+                    Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
+                    Err(e) => {
+                        tracing::warn!(error = %e, "a relayed uplink was not injected");
+                        stats.errors.fetch_add(1, Ordering::Relaxed)
+                    }
+                };
+            }
         }
         let Some(t) = tap.as_mut() else {
             if stats.bye.load(Ordering::SeqCst) {
                 break;
             }
+            busy = false;
             continue;
         };
         only.clear();
@@ -183,16 +233,14 @@ pub fn pump_tap(
         }
         let sweep = if woke { Some(only.as_slice()) } else { None };
         let sent = t
-            .poll_frames(sweep, &mut buf, |bytes| {
-                if let Err(e) = publ.put(bytes.to_vec()).wait() {
-                    put_err.get_or_insert(zerr(format!("sending on {out_key}"), e));
-                }
-            })
+            .poll_frames(sweep, &mut buf, |bytes| push_frame(&mut batch, bytes))
             .map_err(|source| BridgeError::Relay {
                 what: "taking downlink frames".into(),
                 source,
             })?;
+        send_batch(&publ, &mut batch, out_key, &mut put_err);
         stats.sent.fetch_add(sent as u64, Ordering::Relaxed);
+        busy = work + sent as u64 > 0;
         if let Some(e) = put_err.take() {
             tracing::warn!(error = %e, "a frame could not be sent over the link");
             stats.errors.fetch_add(1, Ordering::Relaxed);
@@ -226,7 +274,9 @@ pub fn pump_host(
     let fds = vec![inbox.efd.as_raw_fd(), relay.fd()];
     let mut ready = Vec::new();
     let mut buf = Vec::new();
+    let mut batch = Vec::new();
     let mut put_err: Option<BridgeError> = None;
+    let mut busy = true;
     while !stop.load(Ordering::SeqCst) {
         match keep_going() {
             Next::Go => {}
@@ -238,32 +288,66 @@ pub fn pump_host(
                 break;
             }
         }
-        let woke = wait(&fds, &mut ready);
+        // as in `pump_tap`: sleep only after an iteration that found nothing
+        let woke = if busy { false } else { wait(&fds, &mut ready) };
         reset(inbox.efd.as_raw_fd());
+        let mut work = 0u64;
         while let Ok(bytes) = inbox.rx.try_recv() {
-            match relay.inject_frame(&bytes) {
-                Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
-                Err(e) => {
-                    tracing::warn!(error = %e, "a relayed frame was not injected");
-                    stats.errors.fetch_add(1, Ordering::Relaxed)
-                }
+            work += 1;
+            let Some(frames) = frames_of(&bytes) else {
+                tracing::warn!(bytes = bytes.len(), "a malformed batch of frames");
+                stats.errors.fetch_add(1, Ordering::Relaxed);
+                continue;
             };
+            for f in frames {
+                match relay.inject_frame(f) {
+                    Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
+                    Err(e) => {
+                        tracing::warn!(error = %e, "a relayed frame was not injected");
+                        stats.errors.fetch_add(1, Ordering::Relaxed)
+                    }
+                };
+            }
         }
         let sent = relay
-            .poll_uplinks(!woke, &mut buf, |bytes| {
-                if let Err(e) = publ.put(bytes.to_vec()).wait() {
-                    put_err.get_or_insert(zerr(format!("sending on {out_key}"), e));
-                }
+            .poll_uplinks(busy || !woke, &mut buf, |bytes| {
+                push_frame(&mut batch, bytes)
             })
             .map_err(|source| BridgeError::Relay {
                 what: "taking uplinks".into(),
                 source,
             })?;
+        send_batch(&publ, &mut batch, out_key, &mut put_err);
         stats.sent.fetch_add(sent as u64, Ordering::Relaxed);
+        busy = work + sent as u64 > 0;
         if let Some(e) = put_err.take() {
             tracing::warn!(error = %e, "an uplink could not be sent over the link");
             stats.errors.fetch_add(1, Ordering::Relaxed);
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batches_hold_their_frames_and_bad_ones_are_refused() {
+        let mut b = Vec::new();
+        push_frame(&mut b, &[1, 2, 3]);
+        push_frame(&mut b, &[]);
+        push_frame(&mut b, &[9; 300]);
+        let f = frames_of(&b).unwrap();
+        assert_eq!(f.len(), 3);
+        assert_eq!(f[0], &[1, 2, 3]);
+        assert!(f[1].is_empty());
+        assert_eq!(f[2].len(), 300);
+        assert!(frames_of(&b[..b.len() - 1]).is_none(), "cut");
+        assert!(
+            frames_of(&swarm_protocol::relay::BYE).is_none(),
+            "the bye is no batch"
+        );
+        assert_eq!(frames_of(&[]).map(|f| f.len()), Some(0));
+    }
 }

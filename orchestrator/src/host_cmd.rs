@@ -38,6 +38,10 @@ pub struct HostArgs {
     /// Testing: claim this protocol version in the hand-shake (a host with another build).
     #[arg(long, hide = true)]
     pub pretend_protocol: Option<u32>,
+    /// Internal: the daemon's reaper (waits for end of file on stdin, then removes what the
+    /// daemon's runs left if it died without cleaning up).
+    #[arg(long, hide = true)]
+    pub reaper: bool,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -75,7 +79,11 @@ pub fn run(args: HostArgs) -> Result<()> {
         root_base: args.iox_root.clone(),
         ..Default::default()
     };
+    if args.reaper {
+        return reap(&opts);
+    }
     sweep_stale(&opts);
+    let _reaper = spawn_reaper(&args).context("starting the daemon's reaper")?;
     let mut mine = BuildId::this();
     if let Some(p) = args.pretend_protocol {
         mine.protocol = p;
@@ -131,6 +139,43 @@ pub fn run(args: HostArgs) -> Result<()> {
     swarm_protocol::domain::remove_root_base_if_empty(&opts);
     served?;
     eprintln!("host: stopped");
+    Ok(())
+}
+
+/// A process that outlives the daemon: when the daemon ends, however (even SIGKILL), its
+/// stdin pipe reaches end of file; it then waits for the daemon's agents to end (they watch
+/// the daemon and end within 2 s) and removes the files the daemon's runs left.
+fn spawn_reaper(args: &HostArgs) -> Result<std::fs::File> {
+    let (r, w) = handover_pipe()?;
+    Command::new(std::env::current_exe().context("locating the orchestrator executable")?)
+        .args(["host", "--reaper", "--listen"])
+        .arg(&args.listen)
+        .arg("--iox-root")
+        .arg(&args.iox_root)
+        .stdin(Stdio::from(r))
+        .stdout(Stdio::null())
+        .spawn()
+        .context("spawning the reaper")?;
+    Ok(w)
+}
+
+/// The reaper's life (see [`spawn_reaper`]).
+fn reap(opts: &TransportOptions) -> Result<()> {
+    let mut sink = Vec::new();
+    let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
+    // the agents end within 2 s of the daemon; their nodes must be gone before a purge
+    let t0 = Instant::now();
+    loop {
+        sweep_stale(opts);
+        let left = std::fs::read_dir(&opts.root_base)
+            .map(|d| d.count())
+            .unwrap_or(0);
+        if left == 0 || t0.elapsed() > Duration::from_secs(10) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    swarm_protocol::domain::remove_root_base_if_empty(opts);
     Ok(())
 }
 
