@@ -363,10 +363,21 @@ fn a_fleet_split_over_two_hosts_is_the_same_run_as_sim() {
 
 #[test]
 fn a_cut_link_makes_the_far_agents_dead_and_both_sides_end_clean() {
+    lose_the_far_host(false);
+}
+
+#[test]
+fn a_killed_daemon_makes_the_far_agents_dead_and_both_sides_end_clean() {
+    lose_the_far_host(true);
+}
+
+/// Mid-run the far host goes: its link is cut, or its daemon is SIGKILLed.
+fn lose_the_far_host(kill_daemon: bool) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tmp("cut");
-    let hosts = Hosts::make("cut");
-    let daemon = Daemon::start(&hosts, &dir, &[]);
+    let tag = if kill_daemon { "kill" } else { "cut" };
+    let dir = tmp(tag);
+    let hosts = Hosts::make(tag);
+    let mut daemon = Daemon::start(&hosts, &dir, &[]);
     let run = dir.join("run");
     let mut child = Hosts::exec(&hosts.a, &program())
         .arg("run")
@@ -400,7 +411,12 @@ fn a_cut_link_makes_the_far_agents_dead_and_both_sides_end_clean() {
                 .and_then(|t| t.trim().parse().ok())
                 .unwrap_or(0);
             if step >= 200 {
-                hosts.cut();
+                if kill_daemon {
+                    let _ = daemon.child.kill();
+                    let _ = daemon.child.wait();
+                } else {
+                    hosts.cut();
+                }
                 cut_at = Some(step);
             }
         }
@@ -443,14 +459,17 @@ fn a_cut_link_makes_the_far_agents_dead_and_both_sides_end_clean() {
     );
     let h: serde_json::Value = serde_json::from_str(&read(&run, "hosts.json")).unwrap();
     assert_eq!(h[0]["lost"], true, "{h}");
-    // the far side notices within its lease, stops its agents and removes its files
+    // the far side notices within its lease (or, with the daemon killed, its agents see it
+    // gone and its reaper removes the files), and stops its agents
     assert_clean(&run, Duration::from_secs(15));
-    assert!(
-        daemon.log_text().contains("link is gone"),
-        "the daemon did not see the link go: {}",
-        daemon.log_text()
-    );
-    assert!(daemon.stop().success());
+    if !kill_daemon {
+        assert!(
+            daemon.log_text().contains("link is gone"),
+            "the daemon did not see the link go: {}",
+            daemon.log_text()
+        );
+        assert!(daemon.stop().success());
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
