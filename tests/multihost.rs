@@ -227,11 +227,27 @@ fn program() -> PathBuf {
     PathBuf::from(orchestrator().get_program())
 }
 
-fn tmp(name: &str) -> PathBuf {
+/// A scratch folder, removed on drop (also when a test fails).
+struct TmpDir(PathBuf);
+
+impl std::ops::Deref for TmpDir {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TmpDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn tmp(name: &str) -> TmpDir {
     let d = std::env::temp_dir().join(format!("swarm-mh-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TmpDir(d)
 }
 
 fn hosts_file(dir: &Path) -> PathBuf {
@@ -358,7 +374,6 @@ fn a_fleet_split_over_two_hosts_is_the_same_run_as_sim() {
                 .is_none(),
         "the daemon left its iceoryx2 root"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -470,7 +485,6 @@ fn lose_the_far_host(kill_daemon: bool) {
         );
         assert!(daemon.stop().success());
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -511,5 +525,4 @@ fn a_host_with_another_build_is_refused_before_anything_starts() {
         daemon.log_text()
     );
     assert!(daemon.stop().success());
-    let _ = std::fs::remove_dir_all(&dir);
 }
