@@ -5,7 +5,9 @@
 //! deadline is silent and still for that step; its late answer is discarded. Every uplink is
 //! attributed to the service it arrived on, validated, and rejected (and counted) when bad.
 
-use crate::lockstep::{AgentHost, BeaconReq, Counters, ForagerReq, HostEvent, PostMoveReq, Reply};
+use crate::lockstep::{
+    AgentHost, BeaconReq, Counters, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
+};
 use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
 use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, State, Trip};
@@ -230,9 +232,10 @@ impl AgentHost for FleetHost {
         &mut self,
         step: u64,
         reqs: &[ForagerReq],
-        heard: &[BeaconMsg],
+        heard: Heard<'_, BeaconMsg>,
         out: &mut Vec<Reply<ForagerAction>>,
     ) {
+        let mut beacons = Vec::new();
         for r in reqs {
             let h = Self::header(
                 step,
@@ -240,12 +243,8 @@ impl AgentHost for FleetHost {
                 r.compass,
                 region_to_wire(r.region),
             );
-            self.send(
-                r.id,
-                &h,
-                &heard[r.heard.0 as usize..r.heard.1 as usize],
-                &[],
-            );
+            heard.fill(r.heard, &mut beacons);
+            self.send(r.id, &h, &beacons, &[]);
         }
         let ids: Vec<u32> = reqs.iter().map(|r| r.id).collect();
         self.collect(step, &[phase::FORAGER_ACT], &ids);
@@ -270,11 +269,12 @@ impl AgentHost for FleetHost {
         step: u64,
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
-        heard_f: &[ForagerMsg],
-        heard_b: &[BeaconMsg],
+        heard_f: Heard<'_, ForagerMsg>,
+        heard_b: Heard<'_, BeaconMsg>,
         post_out: &mut Vec<Reply<Option<Trip>>>,
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
+        let (mut beacons, mut foragers) = (Vec::new(), Vec::new());
         for r in post {
             let h = Self::header(step, phase::POST_MOVE, r.compass, region_to_wire(r.region));
             self.send(r.id, &h, &[], &[]);
@@ -285,12 +285,9 @@ impl AgentHost for FleetHost {
             if r.pushed {
                 h.flags |= downlink_flags::PUSHED;
             }
-            self.send(
-                r.id,
-                &h,
-                &heard_b[r.beacons.0 as usize..r.beacons.1 as usize],
-                &heard_f[r.foragers.0 as usize..r.foragers.1 as usize],
-            );
+            heard_b.fill(r.beacons, &mut beacons);
+            heard_f.fill(r.foragers, &mut foragers);
+            self.send(r.id, &h, &beacons, &foragers);
         }
         // one deadline for both kinds of answers (they come from disjoint agents)
         let all: Vec<u32> = post

@@ -3,7 +3,7 @@
 //! depend on the thread count).
 
 use crate::config::Config;
-use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, ForagerReq, PostMoveReq, Reply};
+use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, ForagerReq, Heard, PostMoveReq, Reply};
 use crate::world::MotorReq;
 use rayon::prelude::*;
 use swarm_agent::reflex::{command_of, Reflex};
@@ -58,6 +58,14 @@ fn pick(agents: &mut [Agent], ids: impl Iterator<Item = u32>) -> Vec<&mut Agent>
     out
 }
 
+/// A worker's buffers for the messages one agent heard (the driver hands out slots; the
+/// controller reads slices).
+#[derive(Default)]
+struct Scratch {
+    beacons: Vec<BeaconMsg>,
+    foragers: Vec<ForagerMsg>,
+}
+
 /// Answer one request per agent with `f` (in parallel for large rounds) into `out`, each
 /// reply carrying the agent's snapshot afterwards.
 fn answer<Q, T, F>(
@@ -69,11 +77,11 @@ fn answer<Q, T, F>(
 ) where
     Q: Sync,
     T: Send,
-    F: Fn(&Q, &mut Agent) -> Option<T> + Sync + Send,
+    F: Fn(&Q, &mut Agent, &mut Scratch) -> Option<T> + Sync + Send,
 {
     let mut picked = pick(agents, reqs.iter().map(id));
-    let g = |(r, a): (&Q, &mut &mut Agent)| {
-        let res = f(r, a);
+    let g = |scratch: &mut Scratch, (r, a): (&Q, &mut &mut Agent)| {
+        let res = f(r, a, scratch);
         Reply {
             out: res,
             snap: Some(AgentSnapshot::of(a)),
@@ -82,10 +90,15 @@ fn answer<Q, T, F>(
     if reqs.len() >= PARALLEL_FROM {
         reqs.par_iter()
             .zip(picked.par_iter_mut())
-            .map(g)
+            .map_init(Scratch::default, g)
             .collect_into_vec(out);
     } else {
-        out.extend(reqs.iter().zip(picked.iter_mut()).map(g));
+        let mut scratch = Scratch::default();
+        out.extend(
+            reqs.iter()
+                .zip(picked.iter_mut())
+                .map(|x| g(&mut scratch, x)),
+        );
     }
 }
 
@@ -108,12 +121,13 @@ impl AgentHost for InProcessHost {
         &mut self,
         _step: u64,
         reqs: &[ForagerReq],
-        heard: &[BeaconMsg],
+        heard: Heard<'_, BeaconMsg>,
         out: &mut Vec<Reply<ForagerAction>>,
     ) {
         let p = &self.params;
-        let f = |r: &ForagerReq, a: &mut Agent| {
-            a.forager_act(p, &heard[r.heard.0 as usize..r.heard.1 as usize], r.region)
+        let f = |r: &ForagerReq, a: &mut Agent, s: &mut Scratch| {
+            heard.fill(r.heard, &mut s.beacons);
+            a.forager_act(p, &s.beacons, r.region)
         };
         answer(&mut self.agents, reqs, |r| r.id, f, out);
         for (r, rep) in reqs.iter().zip(out.iter()) {
@@ -138,25 +152,23 @@ impl AgentHost for InProcessHost {
         _step: u64,
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
-        heard_f: &[ForagerMsg],
-        heard_b: &[BeaconMsg],
+        heard_f: Heard<'_, ForagerMsg>,
+        heard_b: Heard<'_, BeaconMsg>,
         post_out: &mut Vec<Reply<Option<Trip>>>,
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
         let p = &self.params;
-        let after =
-            |r: &PostMoveReq, a: &mut Agent| Some(a.after_move(r.compass, r.region, p.legs));
+        let after = |r: &PostMoveReq, a: &mut Agent, _: &mut Scratch| {
+            Some(a.after_move(r.compass, r.region, p.legs))
+        };
         answer(&mut self.agents, post, |r| r.id, after, post_out);
-        let update = |r: &BeaconReq, a: &mut Agent| {
+        let update = |r: &BeaconReq, a: &mut Agent, s: &mut Scratch| {
             if r.pushed {
                 return a.pushed_by_obstacle();
             }
-            a.beacon_update_heard(
-                p,
-                &heard_f[r.foragers.0 as usize..r.foragers.1 as usize],
-                &heard_b[r.beacons.0 as usize..r.beacons.1 as usize],
-                Some(r.own_on_air),
-            )
+            heard_f.fill(r.foragers, &mut s.foragers);
+            heard_b.fill(r.beacons, &mut s.beacons);
+            a.beacon_update_heard(p, &s.foragers, &s.beacons, Some(r.own_on_air))
         };
         answer(&mut self.agents, reqs, |r| r.id, update, out);
         for r in post {

@@ -51,6 +51,33 @@ pub struct BeaconReq {
     pub pushed: bool,
 }
 
+/// What the receivers of a phase heard: for each receiver a range of `slots`, each slot
+/// indexing the phase's messages on air (`air`). The driver hands the hosts slots rather
+/// than copies, so a phase moves 4 bytes per delivery whatever a message's size (a beacon
+/// broadcast carries every leg of a tour).
+#[derive(Clone, Copy, Debug)]
+pub struct Heard<'a, T> {
+    pub air: &'a [T],
+    pub slots: &'a [u32],
+}
+
+impl<'a, T: Copy> Heard<'a, T> {
+    /// The messages of `range` (a request's `(start, end)`), in the order they were heard.
+    #[inline]
+    pub fn get(&self, range: (u32, u32)) -> impl ExactSizeIterator<Item = T> + 'a {
+        let air = self.air;
+        self.slots[range.0 as usize..range.1 as usize]
+            .iter()
+            .map(move |&s| air[s as usize])
+    }
+    /// The messages of `range` copied into `out` (cleared first).
+    #[inline]
+    pub fn fill(&self, range: (u32, u32), out: &mut Vec<T>) {
+        out.clear();
+        out.extend(self.get(range));
+    }
+}
+
 /// A reply; `None` means the agent did not answer in time (silent and still this step).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reply<T> {
@@ -65,7 +92,7 @@ pub trait AgentHost {
         &mut self,
         step: u64,
         reqs: &[ForagerReq],
-        heard: &[BeaconMsg],
+        heard: Heard<'_, BeaconMsg>,
         out: &mut Vec<Reply<ForagerAction>>,
     );
     /// Phase C (and the post-move report of the movers): one reply per request, in order.
@@ -75,8 +102,8 @@ pub trait AgentHost {
         step: u64,
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
-        heard_f: &[ForagerMsg],
-        heard_b: &[BeaconMsg],
+        heard_f: Heard<'_, ForagerMsg>,
+        heard_b: Heard<'_, BeaconMsg>,
         post_out: &mut Vec<Reply<Option<Trip>>>,
         out: &mut Vec<Reply<BeaconAction>>,
     );
@@ -183,18 +210,24 @@ pub struct Lockstep {
     beacon_pos: Vec<Vec2>,
     beacon_air: Vec<BeaconMsg>,
     freq: Vec<ForagerReq>,
-    heard_b: Vec<BeaconMsg>,
+    /// Slots into `beacon_air` (phase B) ...
+    heard_b: Vec<u32>,
     frep: Vec<Reply<ForagerAction>>,
     moves: Vec<(u32, Vec2)>,
     forager_air: Vec<ForagerMsg>,
     forager_pos: Vec<Vec2>,
     post: Vec<PostMoveReq>,
     breq: Vec<BeaconReq>,
-    heard_f: Vec<ForagerMsg>,
-    heard_bb: Vec<BeaconMsg>,
+    /// ... into `forager_air` (phase C) and into `beacon_air` (phase C, moving beacons).
+    heard_f: Vec<u32>,
+    heard_bb: Vec<u32>,
     post_rep: Vec<Reply<Option<Trip>>>,
     brep: Vec<Reply<BeaconAction>>,
     ids: Vec<u32>,
+    /// The agents of a round's replies, in request order.
+    round_ids: Vec<u32>,
+    /// Phase C: the movers' trip claims with the state each moved in.
+    claims: Vec<(usize, swarm_agent::State, Trip)>,
     regions: Vec<(Region, (u32, u32))>,
     dropped: Vec<(u64, (u32, u32))>,
     beacon_ranges: Vec<((), (u32, u32))>,
@@ -237,6 +270,8 @@ impl Lockstep {
             post_rep: Vec::new(),
             brep: Vec::new(),
             ids: Vec::new(),
+            round_ids: Vec::new(),
+            claims: Vec::new(),
             regions: Vec::new(),
             dropped: Vec::new(),
             beacon_ranges: Vec::new(),
@@ -292,13 +327,13 @@ impl Lockstep {
             }
         }
         {
-            let (world, grid, air) = (&*self.world, &self.bgrid, &self.beacon_air);
+            let (world, grid) = (&*self.world, &self.bgrid);
             gather(
                 &self.ids,
                 self.parallel_from,
-                |id, out: &mut Vec<BeaconMsg>| {
+                |id, out: &mut Vec<u32>| {
                     let p = world.position(id as usize);
-                    grid.for_each_within(p, range, |s| out.push(air[s as usize]));
+                    grid.for_each_within(p, range, |s| out.push(s));
                     world.region(id as usize)
                 },
                 &mut self.regions,
@@ -321,7 +356,11 @@ impl Lockstep {
             );
         self.rs.messages.beacon_delivered += self.heard_b.len() as u64;
         self.frep.clear();
-        host.forager_round(self.rs.step, &self.freq, &self.heard_b, &mut self.frep);
+        let heard = Heard {
+            air: &self.beacon_air,
+            slots: &self.heard_b,
+        };
+        host.forager_round(self.rs.step, &self.freq, heard, &mut self.frep);
     }
 
     /// Phase B, acting: the movers' broadcasts go on air (sent before the move), then the
@@ -331,12 +370,17 @@ impl Lockstep {
         self.moves.clear();
         self.forager_air.clear();
         self.forager_pos.clear();
+        self.round_ids.clear();
+        self.round_ids.extend(self.freq.iter().map(|r| r.id));
+        let answered = |r: &Reply<ForagerAction>| (r.out.is_some(), r.snap);
+        self.rs
+            .take_replies(&self.round_ids, &self.frep, self.parallel_from, answered);
         for (req, rep) in self.freq.iter().zip(self.frep.iter()) {
             let i = req.id as usize;
             if let Some(ForagerAction::Move {
                 broadcast,
                 velocity,
-            }) = self.rs.take_reply(i, rep.out, rep.snap)
+            }) = rep.out
             {
                 if let Some(m) = broadcast {
                     self.forager_pos.push(self.world.position(i));
@@ -372,19 +416,14 @@ impl Lockstep {
         self.ids.clear();
         self.ids.extend(0..self.beacon_ids.len() as u32);
         {
-            let (grid, air, pos, bids, radio) = (
-                &self.fgrid,
-                &self.forager_air,
-                &self.beacon_pos,
-                &self.beacon_ids,
-                &self.radio,
-            );
+            let (grid, pos, bids, radio) =
+                (&self.fgrid, &self.beacon_pos, &self.beacon_ids, &self.radio);
             gather(
                 &self.ids,
                 self.parallel_from,
-                |slot, out: &mut Vec<ForagerMsg>| {
+                |slot, out: &mut Vec<u32>| {
                     let start = out.len();
-                    grid.for_each_within(pos[slot as usize], range, |s| out.push(air[s as usize]));
+                    grid.for_each_within(pos[slot as usize], range, |s| out.push(s));
                     if radio.n_buf.is_none_or(|c| out.len() - start <= c as usize) {
                         return 0;
                     }
@@ -405,14 +444,14 @@ impl Lockstep {
         self.heard_bb.clear();
         self.beacon_ranges.clear();
         if self.rs.params.moving_beacons {
-            let (grid, air, pos) = (&self.bgrid, &self.beacon_air, &self.beacon_pos);
+            let (grid, pos) = (&self.bgrid, &self.beacon_pos);
             gather(
                 &self.ids,
                 self.parallel_from,
-                |slot, out: &mut Vec<BeaconMsg>| {
+                |slot, out: &mut Vec<u32>| {
                     grid.for_each_within(pos[slot as usize], range, |s| {
                         if s != slot {
-                            out.push(air[s as usize])
+                            out.push(s)
                         }
                     });
                 },
@@ -440,27 +479,50 @@ impl Lockstep {
         let k = self.rs.step;
         self.post_rep.clear();
         self.brep.clear();
+        let heard_f = Heard {
+            air: &self.forager_air,
+            slots: &self.heard_f,
+        };
+        let heard_b = Heard {
+            air: &self.beacon_air,
+            slots: &self.heard_bb,
+        };
         host.beacon_round(
             k,
             &self.post,
             &self.breq,
-            &self.heard_f,
-            &self.heard_bb,
+            heard_f,
+            heard_b,
             &mut self.post_rep,
             &mut self.brep,
         );
         let t_end = (k + 1) as f64 * self.rs.tau;
+        // a trip is checked against the state the mover moved in: read before its reply
+        // is taken
+        self.claims.clear();
         for (req, rep) in self.post.iter().zip(self.post_rep.iter()) {
-            let i = req.id as usize;
-            let before = self.rs.snaps[i].state;
-            if let Some(Some(trip)) = self.rs.take_reply(i, rep.out, rep.snap) {
-                self.rs.claim_trip(i, t_end, before, trip);
+            if let Some(Some(trip)) = rep.out {
+                let i = req.id as usize;
+                self.claims.push((i, self.rs.snaps[i].state, trip));
             }
         }
+        let pf = self.parallel_from;
+        self.round_ids.clear();
+        self.round_ids.extend(self.post.iter().map(|r| r.id));
+        let answered = |r: &Reply<Option<Trip>>| (r.out.is_some(), r.snap);
+        self.rs
+            .take_replies(&self.round_ids, &self.post_rep, pf, answered);
+        for &(i, before, trip) in &self.claims {
+            self.rs.claim_trip(i, t_end, before, trip);
+        }
+        self.round_ids.clear();
+        self.round_ids.extend(self.breq.iter().map(|r| r.id));
+        let answered = |r: &Reply<BeaconAction>| (r.out.is_some(), r.snap);
+        self.rs
+            .take_replies(&self.round_ids, &self.brep, pf, answered);
         for (req, rep) in self.breq.iter().zip(self.brep.iter()) {
             let i = req.id as usize;
-            let act = self.rs.take_reply(i, rep.out, rep.snap);
-            if let Some(v) = act.and_then(|a| a.velocity) {
+            if let Some(v) = rep.out.and_then(|a| a.velocity) {
                 if !self.world.move_beacon(i, v, self.rs.tau) {
                     self.rs.counters.beacon_moves_blocked += 1;
                 }

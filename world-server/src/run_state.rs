@@ -9,6 +9,7 @@ use crate::config::{Config, CrashRole};
 use crate::lockstep::AgentHost;
 use crate::world::World;
 use rand::seq::SliceRandom;
+use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::step::Snapshot;
 use swarm_agent::{initial_state, Agent, ControllerParams, Foraging, State, Trip, Vec2};
@@ -471,6 +472,44 @@ impl RunState {
         out
     }
 
+    /// The replies of a round at once: `reply(r)` gives whether request `r` was answered
+    /// and the snapshot it carried. Every snapshot is taken and each alive agent that did
+    /// not answer counts one missed deadline, as [`RunState::take_reply`] per reply would;
+    /// large rounds (`parallel_from` and more) write the snapshots on all cores. `ids` are
+    /// the requests' agents, strictly increasing (every driver phase builds them in id
+    /// order; otherwise the round is taken one by one).
+    pub fn take_replies<R: Sync>(
+        &mut self,
+        ids: &[u32],
+        replies: &[R],
+        parallel_from: usize,
+        reply: impl Fn(&R) -> (bool, Option<Snapshot>) + Sync,
+    ) {
+        debug_assert_eq!(ids.len(), replies.len());
+        let live = &self.live;
+        let missed =
+            |(&id, r): (&u32, &R)| usize::from(!reply(r).0 && live[id as usize] == Liveness::Alive);
+        let sorted = ids.windows(2).all(|w| w[0] < w[1]);
+        if ids.len() < parallel_from || !sorted {
+            let missed: usize = ids.iter().zip(replies).map(missed).sum();
+            self.counters.missed_deadlines += missed as u64;
+            for (&id, r) in ids.iter().zip(replies) {
+                if let Some(s) = reply(r).1 {
+                    self.snaps[id as usize] = s;
+                }
+            }
+            return;
+        }
+        let missed: usize = ids.par_iter().zip(replies.par_iter()).map(missed).sum();
+        self.counters.missed_deadlines += missed as u64;
+        let grain = (parallel_from / 4).max(1);
+        scatter(&mut self.snaps, 0, ids, replies, grain, &|slot, r| {
+            if let Some(s) = reply(r).1 {
+                *slot = s;
+            }
+        });
+    }
+
     /// Record a trip claimed by agent `i` at `time_s`, checked against the state it was
     /// in before (`before`): only a forager in `trip.from` makes that trip; anything else is
     /// rejected and counted.
@@ -561,4 +600,31 @@ impl RunState {
             })
             .count()
     }
+}
+
+/// `f(&mut dst[id - base], item)` for each `(id, item)` of `ids` (strictly increasing) and
+/// `items`, splitting `dst` between the halves of the batch so that they run on all cores.
+fn scatter<T: Send, U: Sync>(
+    dst: &mut [T],
+    base: usize,
+    ids: &[u32],
+    items: &[U],
+    grain: usize,
+    f: &(impl Fn(&mut T, &U) + Sync),
+) {
+    if ids.len() <= grain {
+        for (&id, it) in ids.iter().zip(items) {
+            f(&mut dst[id as usize - base], it);
+        }
+        return;
+    }
+    let mid = ids.len() / 2;
+    let cut = ids[mid] as usize - base;
+    let (lo, hi) = dst.split_at_mut(cut);
+    let (ids_lo, ids_hi) = ids.split_at(mid);
+    let (items_lo, items_hi) = items.split_at(mid);
+    rayon::join(
+        || scatter(lo, base, ids_lo, items_lo, grain, f),
+        || scatter(hi, base + cut, ids_hi, items_hi, grain, f),
+    );
 }

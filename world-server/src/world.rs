@@ -90,15 +90,19 @@ impl World for ParticleWorld {
     fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64, _motor: &mut MotorFn) {
         let geo = &self.geo;
         let pos = &self.pos;
-        let step = |&(i, v): &(u32, Vec2)| geo.particle_move(pos[i as usize], v * tau);
-        let results: Vec<MoveResult> = if moves.len() >= 4096 {
+        // the compass reading (its atan2) is worked out with the move, on all cores
+        let step = |&(i, v): &(u32, Vec2)| {
+            let r: MoveResult = geo.particle_move(pos[i as usize], v * tau);
+            (r.pos, r.dir.y.atan2(r.dir.x))
+        };
+        let results: Vec<(Vec2, f64)> = if moves.len() >= 4096 {
             moves.par_iter().map(step).collect()
         } else {
             moves.iter().map(step).collect()
         };
-        for (&(i, _), r) in moves.iter().zip(results) {
-            self.pos[i as usize] = r.pos;
-            self.heading[i as usize] = r.dir.y.atan2(r.dir.x);
+        for (&(i, _), (p, heading)) in moves.iter().zip(results) {
+            self.pos[i as usize] = p;
+            self.heading[i as usize] = heading;
         }
     }
     fn geometry_mut(&mut self) -> Option<&mut Geometry> {

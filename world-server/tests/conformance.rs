@@ -8,7 +8,7 @@ use swarm_agent::{Foraging, State, Trip, Vec2};
 use swarm_world::config::{workspace_configs_dir, Config, CrashConfig, CrashRole};
 use swarm_world::host::InProcessHost;
 use swarm_world::lockstep::{
-    AgentHost, BeaconReq, ForagerReq, HostEvent, Liveness, Lockstep, PostMoveReq, Reply,
+    AgentHost, BeaconReq, ForagerReq, Heard, HostEvent, Liveness, Lockstep, PostMoveReq, Reply,
 };
 use swarm_world::run_state::RunState;
 use swarm_world::sim;
@@ -34,7 +34,7 @@ impl AgentHost for Recorder {
         &mut self,
         step: u64,
         reqs: &[ForagerReq],
-        heard: &[BeaconMsg],
+        heard: Heard<'_, BeaconMsg>,
         out: &mut Vec<Reply<ForagerAction>>,
     ) {
         let ids = reqs
@@ -49,8 +49,8 @@ impl AgentHost for Recorder {
         step: u64,
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
-        heard_f: &[ForagerMsg],
-        heard_b: &[BeaconMsg],
+        heard_f: Heard<'_, ForagerMsg>,
+        heard_b: Heard<'_, BeaconMsg>,
         post_out: &mut Vec<Reply<Option<Trip>>>,
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
