@@ -10,7 +10,7 @@
 //! In the real-time mode a host calls the same functions on each agent's own timer.
 
 use crate::equations;
-use crate::messages::{weight_sum, BeaconMsg, ForagerMsg, Foraging, Region, State, MAX_LEGS};
+use crate::messages::{weight_sum, Beacon, ForagerMsg, Foraging, Region, State, MAX_LEGS};
 use crate::params::{ControllerParams, Evaporation, RandomTurn, Reversal, VelocitySource};
 use crate::seeding::{rng_for, Stream, SwarmRng};
 use crate::Vec2;
@@ -61,7 +61,11 @@ pub fn initial_state(id: u64, p: &ControllerParams) -> State {
 /// Event-triggered updates: whether forager message `m` goes on air, given the beacons it
 /// heard: when the mean [`equations::novelty`] over them exceeds θ. Always with the
 /// extension off, and always inside S or T.
-fn worth_sending(p: &ControllerParams, m: &ForagerMsg, beacons: &[BeaconMsg]) -> bool {
+fn worth_sending<const L: usize>(
+    p: &ControllerParams,
+    m: &ForagerMsg,
+    beacons: &[Beacon<L>],
+) -> bool {
     if p.event_threshold <= 0.0 || m.in_region || beacons.is_empty() {
         return true;
     }
@@ -84,9 +88,11 @@ pub fn wrap_angle(a: f64) -> f64 {
     x
 }
 
-/// One agent of the swarm.
+/// One agent of the swarm. `L` is how many legs its beacon memory holds: [`MAX_LEGS`]
+/// (any tour) unless a host picks a smaller record for a run with fewer legs (the engine
+/// uses 2 for the thesis's runs); the numbers are the same either way.
 #[derive(Clone, Debug)]
-pub struct Agent {
+pub struct Agent<const L: usize = MAX_LEGS> {
     state: State,
     /// s⁻: the foraging state before the agent last became a beacon (3.13).
     last_foraging: Foraging,
@@ -95,8 +101,8 @@ pub struct Agent {
     /// Direction of the velocity it commanded last (unit vector), v_f = v0 · dir.
     dir: Vec2,
     /// One weight ω^{F_j} and one guiding velocity v^{F_j} per leg (legs beyond K stay 0).
-    w: [f64; MAX_LEGS],
-    v: [Vec2; MAX_LEGS],
+    w: [f64; L],
+    v: [Vec2; L],
     /// Steps spent as a forager since it last became one.
     forager_steps: u32,
     /// It reached its goal in its last move (3.12): with `reversal = "next_move"` its next
@@ -113,6 +119,13 @@ impl Agent {
     /// Agent `id` of the run with seed `seed`, in `state`, heading `heading`. Its generator is
     /// derived from `(seed, id)` only, so it is the same in every host.
     pub fn new(seed: u64, id: u64, state: State, heading: f64) -> Agent {
+        Agent::with_legs(seed, id, state, heading)
+    }
+}
+
+impl<const L: usize> Agent<L> {
+    /// [`Agent::new`] with beacon memory for `L` legs.
+    pub fn with_legs(seed: u64, id: u64, state: State, heading: f64) -> Agent<L> {
         let last_foraging = match state {
             State::Forager(f) => f,
             State::Beacon => Foraging::F1,
@@ -122,8 +135,8 @@ impl Agent {
             last_foraging,
             heading: wrap_angle(heading),
             dir: Vec2::new(heading.cos(), heading.sin()),
-            w: [0.0; MAX_LEGS],
-            v: [Vec2::zeros(); MAX_LEGS],
+            w: [0.0; L],
+            v: [Vec2::zeros(); L],
             forager_steps: 0,
             just_reversed: false,
             best_w: 0.0,
@@ -138,10 +151,10 @@ impl Agent {
     pub fn heading(&self) -> f64 {
         self.heading
     }
-    pub fn weights(&self) -> [f64; MAX_LEGS] {
+    pub fn weights(&self) -> [f64; L] {
         self.w
     }
-    pub fn guiding(&self) -> [Vec2; MAX_LEGS] {
+    pub fn guiding(&self) -> [Vec2; L] {
         self.v
     }
     pub fn last_foraging(&self) -> Foraging {
@@ -150,8 +163,8 @@ impl Agent {
 
     /// Phase A: a beacon's broadcast (ω^{F1}, ω^{F2}, v^{F1}, v^{F2}; on a tour every leg's);
     /// `None` for a forager.
-    pub fn beacon_broadcast(&self) -> Option<BeaconMsg> {
-        self.state.is_beacon().then_some(BeaconMsg {
+    pub fn beacon_broadcast(&self) -> Option<Beacon<L>> {
+        self.state.is_beacon().then_some(Beacon {
             w: self.w,
             v: self.v,
         })
@@ -160,16 +173,16 @@ impl Agent {
     fn become_beacon(&mut self, from: Foraging) {
         self.state = State::Beacon;
         self.last_foraging = from;
-        self.w = [0.0; MAX_LEGS];
-        self.v = [Vec2::zeros(); MAX_LEGS];
+        self.w = [0.0; L];
+        self.v = [Vec2::zeros(); L];
     }
 
     fn become_forager(&mut self) -> Foraging {
         let f = self.last_foraging;
         self.state = State::Forager(f);
         self.dir = Vec2::new(self.heading.cos(), self.heading.sin());
-        self.w = [0.0; MAX_LEGS];
-        self.v = [Vec2::zeros(); MAX_LEGS];
+        self.w = [0.0; L];
+        self.v = [Vec2::zeros(); L];
         self.forager_steps = 0;
         self.just_reversed = false;
         self.reset_stall();
@@ -201,7 +214,7 @@ impl Agent {
     pub fn forager_act(
         &mut self,
         p: &ControllerParams,
-        beacons: &[BeaconMsg],
+        beacons: &[Beacon<L>],
         region: Region,
     ) -> Option<ForagerAction> {
         let State::Forager(s) = self.state else {
@@ -304,7 +317,7 @@ impl Agent {
         &mut self,
         p: &ControllerParams,
         foragers: &[ForagerMsg],
-        beacons: &[BeaconMsg],
+        beacons: &[Beacon<L>],
     ) -> Option<BeaconAction> {
         self.beacon_update_heard(p, foragers, beacons, None)
     }
@@ -316,7 +329,7 @@ impl Agent {
         &mut self,
         p: &ControllerParams,
         foragers: &[ForagerMsg],
-        beacons: &[BeaconMsg],
+        beacons: &[Beacon<L>],
         own_on_air: Option<f64>,
     ) -> Option<BeaconAction> {
         if !self.state.is_beacon() {
@@ -382,6 +395,7 @@ impl Agent {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::messages::BeaconMsg;
 
     const NOWHERE: Region = Region {
         in_nest: false,

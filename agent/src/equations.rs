@@ -1,7 +1,7 @@
 //! The update rules of the self-guided swarm, each implemented exactly once.
 //! Equation numbers are the thesis's.
 
-use crate::messages::{BeaconMsg, ForagerMsg, Foraging, Region, MAX_LEGS};
+use crate::messages::{Beacon, ForagerMsg, Foraging, Region, MAX_LEGS};
 use crate::params::DoubleUpdate;
 use crate::Vec2;
 
@@ -18,16 +18,16 @@ pub fn gamma(s: Foraging, region: Region, r: f64) -> f64 {
 
 /// max_{b ∈ B_f} ω_b^s, or 0 for an empty set.
 #[inline]
-pub fn max_weight(beacons: &[BeaconMsg], s: Foraging) -> f64 {
+pub fn max_weight<const L: usize>(beacons: &[Beacon<L>], s: Foraging) -> f64 {
     beacons.iter().map(|b| b.w[s.idx()]).fold(0.0_f64, f64::max)
 }
 
 /// Δ_f^s (3.6): γ_f^s + λ · max_{b ∈ B_f} ω_b^s.
 #[inline]
-pub fn reward_message(
+pub fn reward_message<const L: usize>(
     s: Foraging,
     region: Region,
-    beacons: &[BeaconMsg],
+    beacons: &[Beacon<L>],
     r: f64,
     lambda: f64,
 ) -> f64 {
@@ -37,7 +37,7 @@ pub fn reward_message(
 /// The guiding vector of (3.10) before normalisation, for the field of state `field`:
 /// g = Σ_b ω_b^{field} v_b^{field}; also returns max_b ω_b^{field}.
 #[inline]
-pub fn guiding_vector(beacons: &[BeaconMsg], field: Foraging) -> (Vec2, f64) {
+pub fn guiding_vector<const L: usize>(beacons: &[Beacon<L>], field: Foraging) -> (Vec2, f64) {
     let i = field.idx();
     let mut g = Vec2::zeros();
     let mut max_w = 0.0_f64;
@@ -94,9 +94,9 @@ pub fn fields(legs: usize) -> impl Iterator<Item = Foraging> {
 /// (see [`contribution`]): the weight's relative difference |Δ − ω| / max(|Δ|, |ω|) (0 when
 /// both are below `floor`) and half the distance between the unit directions of the velocity
 /// contribution and of the stored guiding velocity (1 when either is zero); the largest.
-pub fn novelty(
+pub fn novelty<const L: usize>(
     f: &ForagerMsg,
-    b: &BeaconMsg,
+    b: &Beacon<L>,
     double: DoubleUpdate,
     floor: f64,
     legs: usize,
@@ -106,7 +106,7 @@ pub fn novelty(
         (n > 0.0 && n.is_finite()).then(|| v / n)
     };
     let mut most = 0.0_f64;
-    for field in fields(legs) {
+    for field in fields(legs.min(L)) {
         let i = field.idx();
         let Some((delta, dv)) = contribution(f, field, double, legs) else {
             continue;
@@ -127,17 +127,17 @@ pub fn novelty(
 /// The beacon memory update (3.8, 3.9; with double updating 3.17, 3.18, ruling R8) of the
 /// `legs` fields. Each field is updated only when at least one forager contributed to it
 /// (R5); returns which fields were updated.
-pub fn beacon_update(
-    w: &mut [f64; MAX_LEGS],
-    v: &mut [Vec2; MAX_LEGS],
+pub fn beacon_update<const L: usize>(
+    w: &mut [f64; L],
+    v: &mut [Vec2; L],
     foragers: &[ForagerMsg],
     rho_w: f64,
     rho_v: f64,
     double: DoubleUpdate,
     legs: usize,
-) -> [bool; MAX_LEGS] {
-    let mut updated = [false; MAX_LEGS];
-    for field in fields(legs) {
+) -> [bool; L] {
+    let mut updated = [false; L];
+    for field in fields(legs.min(L)) {
         let i = field.idx();
         let mut n = 0usize;
         let mut sum_delta = 0.0;
@@ -163,9 +163,9 @@ pub fn beacon_update(
 /// zero when either guiding velocity is zero; on a tour the sum runs over the `legs` fields
 /// (zero when any is zero).
 #[inline]
-pub fn moving_beacon_velocity(v: &[Vec2; MAX_LEGS], vb0: f64, legs: usize) -> Vec2 {
+pub fn moving_beacon_velocity<const L: usize>(v: &[Vec2; L], vb0: f64, legs: usize) -> Vec2 {
     let mut sum = Vec2::zeros();
-    for (k, x) in v.iter().take(legs.clamp(1, MAX_LEGS)).enumerate() {
+    for (k, x) in v.iter().take(legs.clamp(1, L)).enumerate() {
         let n = x.norm();
         if !(n > 0.0 && n.is_finite()) {
             return Vec2::zeros();
@@ -178,6 +178,7 @@ pub fn moving_beacon_velocity(v: &[Vec2; MAX_LEGS], vb0: f64, legs: usize) -> Ve
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::messages::BeaconMsg;
 
     fn beacon(w: [f64; 2], v1: [f64; 2], v2: [f64; 2]) -> BeaconMsg {
         BeaconMsg::two(w, [Vec2::new(v1[0], v1[1]), Vec2::new(v2[0], v2[1])])
@@ -225,7 +226,10 @@ mod tests {
         assert!((reward_message(Foraging::F1, nest, &bs, 1.0, 0.8) - 1.4).abs() < 1e-15);
         // F2 outside T: 0 + 0.8 * 0.9
         assert!((reward_message(Foraging::F2, nest, &bs, 1.0, 0.8) - 0.72).abs() < 1e-15);
-        assert_eq!(reward_message(Foraging::F2, nest, &[], 1.0, 0.8), 0.0);
+        assert_eq!(
+            reward_message::<MAX_LEGS>(Foraging::F2, nest, &[], 1.0, 0.8),
+            0.0
+        );
     }
 
     #[test]

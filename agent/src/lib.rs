@@ -31,7 +31,7 @@ pub mod step;
 pub mod wire;
 
 pub use controller::{initial_state, Agent, BeaconAction, ForagerAction, Trip};
-pub use messages::{BeaconMsg, ForagerMsg, Foraging, Region, State, MAX_LEGS};
+pub use messages::{Beacon, BeaconMsg, ForagerMsg, Foraging, Region, State, MAX_LEGS};
 pub use params::{
     ControllerParams, DoubleUpdate, Evaporation, ParamError, RandomTurn, Reversal, VelocitySource,
 };

@@ -119,18 +119,34 @@ impl Region {
 }
 
 /// A beacon broadcast (phase A): one weight ω^{F_j} and one guiding velocity v^{F_j} per
-/// leg; with two regions ω^{F1}, ω^{F2}, v^{F1}, v^{F2} — six scalars. Legs beyond the
-/// run's K are zero.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct BeaconMsg {
-    pub w: [f64; MAX_LEGS],
-    pub v: [Vec2; MAX_LEGS],
+/// leg; with two regions ω^{F1}, ω^{F2}, v^{F1}, v^{F2} — six scalars.
+///
+/// `L` is how many legs the record holds: [`MAX_LEGS`] on the wire and in the agent
+/// processes ([`BeaconMsg`]); the in-process engine stores exactly 2 legs when a run has no
+/// tour (its hot records are then half the size). Legs beyond the run's K are zero, so a
+/// run computes the same numbers whatever `L` holds it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Beacon<const L: usize> {
+    pub w: [f64; L],
+    pub v: [Vec2; L],
 }
 
-impl BeaconMsg {
+/// A beacon broadcast with room for every leg of a tour (the wire's and the agents' record).
+pub type BeaconMsg = Beacon<MAX_LEGS>;
+
+impl<const L: usize> Default for Beacon<L> {
+    fn default() -> Self {
+        Beacon {
+            w: [0.0; L],
+            v: [Vec2::zeros(); L],
+        }
+    }
+}
+
+impl<const L: usize> Beacon<L> {
     /// A broadcast of a two-region run: ω^{F1}, ω^{F2}, v^{F1}, v^{F2}.
-    pub fn two(w: [f64; 2], v: [Vec2; 2]) -> BeaconMsg {
-        let mut m = BeaconMsg::default();
+    pub fn two(w: [f64; 2], v: [Vec2; 2]) -> Self {
+        let mut m = Self::default();
         m.w[..2].copy_from_slice(&w);
         m.v[..2].copy_from_slice(&v);
         m
@@ -140,11 +156,46 @@ impl BeaconMsg {
     pub fn weight_sum(&self) -> f64 {
         weight_sum(&self.w)
     }
+    /// The same broadcast in a record of `M` legs: legs beyond `L` are zero, legs beyond
+    /// `M` are dropped (they are zero in any run whose K fits `M`).
+    #[inline]
+    pub fn resize<const M: usize>(&self) -> Beacon<M> {
+        let mut out = Beacon::<M>::default();
+        let n = L.min(M);
+        out.w[..n].copy_from_slice(&self.w[..n]);
+        out.v[..n].copy_from_slice(&self.v[..n]);
+        out
+    }
+}
+
+/// The serde form of a [`BeaconMsg`]: `{ w, v }`.
+#[derive(Serialize, Deserialize)]
+#[serde(rename = "BeaconMsg")]
+struct BeaconSerde {
+    w: [f64; MAX_LEGS],
+    v: [Vec2; MAX_LEGS],
+}
+
+impl Serialize for Beacon<MAX_LEGS> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        BeaconSerde {
+            w: self.w,
+            v: self.v,
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Beacon<MAX_LEGS> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let BeaconSerde { w, v } = BeaconSerde::deserialize(d)?;
+        Ok(Beacon { w, v })
+    }
 }
 
 /// Σ_j ω_j, in leg order (the unused legs are zero and leave the sum's bits unchanged).
 #[inline]
-pub fn weight_sum(w: &[f64; MAX_LEGS]) -> f64 {
+pub fn weight_sum<const L: usize>(w: &[f64; L]) -> f64 {
     w.iter().skip(1).fold(w[0], |s, &x| s + x)
 }
 

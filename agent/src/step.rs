@@ -4,22 +4,23 @@
 //! clocks) and a hardware gateway sequence the controller through this one function.
 
 use crate::controller::{Agent, BeaconAction, ForagerAction, Trip};
-use crate::messages::{BeaconMsg, ForagerMsg, Region, State, MAX_LEGS};
+use crate::messages::{Beacon, ForagerMsg, Region, State, MAX_LEGS};
 use crate::params::ControllerParams;
 use crate::reflex::command_of;
 use crate::Vec2;
 
-/// What the world knows of an agent's controller: what the agent last reported.
+/// What the world knows of an agent's controller: what the agent last reported. `L` is the
+/// number of legs its beacon memory holds (as [`Agent`]'s).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Snapshot {
+pub struct Snapshot<const L: usize = MAX_LEGS> {
     pub state: State,
     pub heading: f64,
-    pub w: [f64; MAX_LEGS],
-    pub v: [Vec2; MAX_LEGS],
+    pub w: [f64; L],
+    pub v: [Vec2; L],
 }
 
-impl Snapshot {
-    pub fn of(a: &Agent) -> Snapshot {
+impl<const L: usize> Snapshot<L> {
+    pub fn of(a: &Agent<L>) -> Snapshot<L> {
         Snapshot {
             state: a.state(),
             heading: a.heading(),
@@ -28,21 +29,35 @@ impl Snapshot {
         }
     }
     /// The phase-A broadcast of a beacon.
-    pub fn broadcast(&self) -> Option<BeaconMsg> {
-        self.state.is_beacon().then_some(BeaconMsg {
+    pub fn broadcast(&self) -> Option<Beacon<L>> {
+        self.state.is_beacon().then_some(Beacon {
             w: self.w,
             v: self.v,
         })
+    }
+    /// The same snapshot in a record of `M` legs (see [`Beacon::resize`]).
+    pub fn resize<const M: usize>(&self) -> Snapshot<M> {
+        let b = Beacon {
+            w: self.w,
+            v: self.v,
+        }
+        .resize::<M>();
+        Snapshot {
+            state: self.state,
+            heading: self.heading,
+            w: b.w,
+            v: b.v,
+        }
     }
 }
 
 /// What one step gives the agent to act on.
 #[derive(Clone, Copy, Debug)]
-pub enum Input<'a> {
+pub enum Input<'a, const L: usize = MAX_LEGS> {
     /// Lockstep phase B (a forager): the beacons it heard and its region flags.
     ForagerAct {
         region: Region,
-        beacons: &'a [BeaconMsg],
+        beacons: &'a [Beacon<L>],
     },
     /// Lockstep, after phase B's move: compass and region flags now.
     PostMove { compass: f64, region: Region },
@@ -50,7 +65,7 @@ pub enum Input<'a> {
     /// the beacon broadcasts of phase A it heard.
     BeaconUpdate {
         foragers: &'a [ForagerMsg],
-        beacons: &'a [BeaconMsg],
+        beacons: &'a [Beacon<L>],
         /// The summed weights of its own phase-A broadcast as the others heard it (3.16
         /// with 5.9 noise); `None`: its exact sum.
         own_on_air: Option<f64>,
@@ -63,7 +78,7 @@ pub enum Input<'a> {
     Async {
         compass: f64,
         region: Region,
-        beacons: &'a [BeaconMsg],
+        beacons: &'a [Beacon<L>],
         foragers: &'a [ForagerMsg],
     },
 }
@@ -90,7 +105,7 @@ impl Output {
 }
 
 /// Run one step of agent `a` on `input`.
-pub fn step(a: &mut Agent, p: &ControllerParams, input: &Input) -> Output {
+pub fn step<const L: usize>(a: &mut Agent<L>, p: &ControllerParams, input: &Input<L>) -> Output {
     let mut out = Output::default();
     match *input {
         Input::ForagerAct { region, beacons } => out.forager = a.forager_act(p, beacons, region),

@@ -8,25 +8,26 @@ use crate::world::MotorReq;
 use rayon::prelude::*;
 use swarm_agent::reflex::{command_of, Reflex};
 use swarm_agent::{
-    Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg, Trip,
+    Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Trip, MAX_LEGS,
 };
 
 /// Below this many requests a round runs on one thread.
 const PARALLEL_FROM: usize = 4096;
 
-pub struct InProcessHost {
+/// `L`: the legs of the agents' beacon memories (see [`swarm_agent::Agent`]).
+pub struct InProcessHost<const L: usize = MAX_LEGS> {
     pub params: ControllerParams,
     seed: u64,
     reflex_params: swarm_agent::reflex::ReflexParams,
-    pub agents: Vec<Agent>,
+    pub agents: Vec<Agent<L>>,
     /// The robot side of worlds with bodies: each agent's motor loop and its command
     /// (heading, speed), set by the agent's own decisions.
     reflex: Vec<Reflex>,
     target: Vec<(f64, f64)>,
 }
 
-impl InProcessHost {
-    pub fn new(cfg: &Config, agents: Vec<Agent>) -> InProcessHost {
+impl<const L: usize> InProcessHost<L> {
+    pub fn new(cfg: &Config, agents: Vec<Agent<L>>) -> InProcessHost<L> {
         let rp = crate::elisa3::reflex_params(cfg);
         let n = agents.len();
         InProcessHost {
@@ -41,7 +42,7 @@ impl InProcessHost {
 }
 
 /// Mutable references to `agents[id]` for increasing, unique `ids`.
-fn pick(agents: &mut [Agent], ids: impl Iterator<Item = u32>) -> Vec<&mut Agent> {
+fn pick<A>(agents: &mut [A], ids: impl Iterator<Item = u32>) -> Vec<&mut A> {
     let mut out = Vec::new();
     let mut rest = agents;
     let mut base = 0usize;
@@ -60,27 +61,35 @@ fn pick(agents: &mut [Agent], ids: impl Iterator<Item = u32>) -> Vec<&mut Agent>
 
 /// A worker's buffers for the messages one agent heard (the driver hands out slots; the
 /// controller reads slices).
-#[derive(Default)]
-struct Scratch {
-    beacons: Vec<BeaconMsg>,
+struct Scratch<const L: usize> {
+    beacons: Vec<Beacon<L>>,
     foragers: Vec<ForagerMsg>,
+}
+
+impl<const L: usize> Scratch<L> {
+    fn new() -> Self {
+        Scratch {
+            beacons: Vec::new(),
+            foragers: Vec::new(),
+        }
+    }
 }
 
 /// Answer one request per agent with `f` (in parallel for large rounds) into `out`, each
 /// reply carrying the agent's snapshot afterwards.
-fn answer<Q, T, F>(
-    agents: &mut [Agent],
+fn answer<const L: usize, Q, T, F>(
+    agents: &mut [Agent<L>],
     reqs: &[Q],
     id: impl Fn(&Q) -> u32,
     f: F,
-    out: &mut Vec<Reply<T>>,
+    out: &mut Vec<Reply<T, L>>,
 ) where
     Q: Sync,
     T: Send,
-    F: Fn(&Q, &mut Agent, &mut Scratch) -> Option<T> + Sync + Send,
+    F: Fn(&Q, &mut Agent<L>, &mut Scratch<L>) -> Option<T> + Sync + Send,
 {
     let mut picked = pick(agents, reqs.iter().map(id));
-    let g = |scratch: &mut Scratch, (r, a): (&Q, &mut &mut Agent)| {
+    let g = |scratch: &mut Scratch<L>, (r, a): (&Q, &mut &mut Agent<L>)| {
         let res = f(r, a, scratch);
         Reply {
             out: res,
@@ -90,10 +99,10 @@ fn answer<Q, T, F>(
     if reqs.len() >= PARALLEL_FROM {
         reqs.par_iter()
             .zip(picked.par_iter_mut())
-            .map_init(Scratch::default, g)
+            .map_init(Scratch::new, g)
             .collect_into_vec(out);
     } else {
-        let mut scratch = Scratch::default();
+        let mut scratch = Scratch::new();
         out.extend(
             reqs.iter()
                 .zip(picked.iter_mut())
@@ -102,7 +111,7 @@ fn answer<Q, T, F>(
     }
 }
 
-impl AgentHost for InProcessHost {
+impl<const L: usize> AgentHost<L> for InProcessHost<L> {
     /// A crash removes the agent's memory: nothing runs for it until a respawn.
     fn crash(&mut self, id: u32) {
         self.target[id as usize] = (0.0, 0.0);
@@ -111,7 +120,7 @@ impl AgentHost for InProcessHost {
     /// A fresh agent (initial state and generator) in the slot, as the agent process does.
     fn respawn(&mut self, id: u32, compass: f64) -> bool {
         let i = id as usize;
-        self.agents[i] = crate::run_state::fresh_agent(self.seed, id, &self.params, compass);
+        self.agents[i] = crate::run_state::fresh_agent::<L>(self.seed, id, &self.params, compass);
         self.reflex[i] = Reflex::new(self.reflex_params.clone());
         self.target[i] = (0.0, 0.0);
         true
@@ -121,11 +130,11 @@ impl AgentHost for InProcessHost {
         &mut self,
         _step: u64,
         reqs: &[ForagerReq],
-        heard: Heard<'_, BeaconMsg>,
-        out: &mut Vec<Reply<ForagerAction>>,
+        heard: Heard<'_, Beacon<L>>,
+        out: &mut Vec<Reply<ForagerAction, L>>,
     ) {
         let p = &self.params;
-        let f = |r: &ForagerReq, a: &mut Agent, s: &mut Scratch| {
+        let f = |r: &ForagerReq, a: &mut Agent<L>, s: &mut Scratch<L>| {
             heard.fill(r.heard, &mut s.beacons);
             a.forager_act(p, &s.beacons, r.region)
         };
@@ -153,16 +162,16 @@ impl AgentHost for InProcessHost {
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
         heard_f: Heard<'_, ForagerMsg>,
-        heard_b: Heard<'_, BeaconMsg>,
-        post_out: &mut Vec<Reply<Option<Trip>>>,
-        out: &mut Vec<Reply<BeaconAction>>,
+        heard_b: Heard<'_, Beacon<L>>,
+        post_out: &mut Vec<Reply<Option<Trip>, L>>,
+        out: &mut Vec<Reply<BeaconAction, L>>,
     ) {
         let p = &self.params;
-        let after = |r: &PostMoveReq, a: &mut Agent, _: &mut Scratch| {
+        let after = |r: &PostMoveReq, a: &mut Agent<L>, _: &mut Scratch<L>| {
             Some(a.after_move(r.compass, r.region, p.legs))
         };
         answer(&mut self.agents, post, |r| r.id, after, post_out);
-        let update = |r: &BeaconReq, a: &mut Agent, s: &mut Scratch| {
+        let update = |r: &BeaconReq, a: &mut Agent<L>, s: &mut Scratch<L>| {
             if r.pushed {
                 return a.pushed_by_obstacle();
             }

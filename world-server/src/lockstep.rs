@@ -9,7 +9,7 @@ use crate::world::World;
 use rand::Rng;
 use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
-use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Region, Trip, Vec2};
+use swarm_agent::{Beacon, BeaconAction, ForagerAction, ForagerMsg, Region, Trip, Vec2, MAX_LEGS};
 
 pub use crate::run_state::{
     release_step, Counters, HostEvent, Liveness, MessageCounts, RunState, TraceRow, TripRecord,
@@ -80,20 +80,22 @@ impl<'a, T: Copy> Heard<'a, T> {
 
 /// A reply; `None` means the agent did not answer in time (silent and still this step).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Reply<T> {
+pub struct Reply<T, const L: usize = MAX_LEGS> {
     pub out: Option<T>,
-    pub snap: Option<AgentSnapshot>,
+    pub snap: Option<AgentSnapshot<L>>,
 }
 
-/// The agents, wherever they run.
-pub trait AgentHost {
+/// The agents, wherever they run. `L`: the legs of the beacon records the host is handed
+/// and answers with ([`MAX_LEGS`] for the process fleet and the gateway; the in-process
+/// engine picks 2 for runs without a tour).
+pub trait AgentHost<const L: usize = MAX_LEGS> {
     /// Phase B: one reply per request, in order.
     fn forager_round(
         &mut self,
         step: u64,
         reqs: &[ForagerReq],
-        heard: Heard<'_, BeaconMsg>,
-        out: &mut Vec<Reply<ForagerAction>>,
+        heard: Heard<'_, Beacon<L>>,
+        out: &mut Vec<Reply<ForagerAction, L>>,
     );
     /// Phase C (and the post-move report of the movers): one reply per request, in order.
     #[allow(clippy::too_many_arguments)]
@@ -103,9 +105,9 @@ pub trait AgentHost {
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
         heard_f: Heard<'_, ForagerMsg>,
-        heard_b: Heard<'_, BeaconMsg>,
-        post_out: &mut Vec<Reply<Option<Trip>>>,
-        out: &mut Vec<Reply<BeaconAction>>,
+        heard_b: Heard<'_, Beacon<L>>,
+        post_out: &mut Vec<Reply<Option<Trip>, L>>,
+        out: &mut Vec<Reply<BeaconAction, L>>,
     );
     /// Failure injection: agent `id` is disabled (`true`) or enabled again.
     fn set_disabled(&mut self, _id: u32, _disabled: bool) {}
@@ -196,9 +198,10 @@ where
 }
 
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
-pub struct Lockstep {
+/// `L`: the legs of its beacon records (see [`AgentHost`]).
+pub struct Lockstep<const L: usize = MAX_LEGS> {
     /// Releases, failures, liveness, snapshots, trips, |F(k)|, trace, counters.
-    pub rs: RunState,
+    pub rs: RunState<L>,
     pub radio: RadioParams,
     pub world: Box<dyn World>,
     /// Phases with at least this many agents run their world side on all cores (tests
@@ -208,11 +211,11 @@ pub struct Lockstep {
     fgrid: NeighbourGrid,
     beacon_ids: Vec<u32>,
     beacon_pos: Vec<Vec2>,
-    beacon_air: Vec<BeaconMsg>,
+    beacon_air: Vec<Beacon<L>>,
     freq: Vec<ForagerReq>,
     /// Slots into `beacon_air` (phase B) ...
     heard_b: Vec<u32>,
-    frep: Vec<Reply<ForagerAction>>,
+    frep: Vec<Reply<ForagerAction, L>>,
     moves: Vec<(u32, Vec2)>,
     forager_air: Vec<ForagerMsg>,
     forager_pos: Vec<Vec2>,
@@ -221,8 +224,8 @@ pub struct Lockstep {
     /// ... into `forager_air` (phase C) and into `beacon_air` (phase C, moving beacons).
     heard_f: Vec<u32>,
     heard_bb: Vec<u32>,
-    post_rep: Vec<Reply<Option<Trip>>>,
-    brep: Vec<Reply<BeaconAction>>,
+    post_rep: Vec<Reply<Option<Trip>, L>>,
+    brep: Vec<Reply<BeaconAction, L>>,
     ids: Vec<u32>,
     /// The agents of a round's replies, in request order.
     round_ids: Vec<u32>,
@@ -233,14 +236,14 @@ pub struct Lockstep {
     beacon_ranges: Vec<((), (u32, u32))>,
 }
 
-impl Lockstep {
+impl<const L: usize> Lockstep<L> {
     /// A driver for `cfg` over `world`; `snaps` are the agents' initial snapshots.
     pub fn new(
         cfg: &Config,
         world: Box<dyn World>,
-        snaps: Vec<AgentSnapshot>,
+        snaps: Vec<AgentSnapshot<L>>,
         trace_every: u64,
-    ) -> Lockstep {
+    ) -> Lockstep<L> {
         Lockstep {
             rs: RunState::new(cfg, snaps, trace_every),
             radio: RadioParams {
@@ -283,7 +286,7 @@ impl Lockstep {
     }
 
     /// Run one control step: the run state's step start, then phases A, B, C.
-    pub fn step(&mut self, host: &mut dyn AgentHost) {
+    pub fn step(&mut self, host: &mut dyn AgentHost<L>) {
         self.rs.poll_host(&mut *self.world, host);
         self.rs.begin_step(&mut *self.world, host);
         self.phase_a_broadcast();
@@ -318,7 +321,7 @@ impl Lockstep {
     }
 
     /// Phase B, listening: every alive forager hears the beacons within δ; the requests.
-    fn phase_b_hear(&mut self, host: &mut dyn AgentHost) {
+    fn phase_b_hear(&mut self, host: &mut dyn AgentHost<L>) {
         let range = self.radio.range;
         self.ids.clear();
         for i in 0..self.rs.len() {
@@ -365,14 +368,14 @@ impl Lockstep {
 
     /// Phase B, acting: the movers' broadcasts go on air (sent before the move), then the
     /// world moves them.
-    fn phase_b_move(&mut self, host: &mut dyn AgentHost) {
+    fn phase_b_move(&mut self, host: &mut dyn AgentHost<L>) {
         let (k, seed) = (self.rs.step, self.rs.seed);
         self.moves.clear();
         self.forager_air.clear();
         self.forager_pos.clear();
         self.round_ids.clear();
         self.round_ids.extend(self.freq.iter().map(|r| r.id));
-        let answered = |r: &Reply<ForagerAction>| (r.out.is_some(), r.snap);
+        let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
         self.rs
             .take_replies(&self.round_ids, &self.frep, self.parallel_from, answered);
         for (req, rep) in self.freq.iter().zip(self.frep.iter()) {
@@ -475,7 +478,7 @@ impl Lockstep {
 
     /// Phase C, acting: trips of the movers (checked against the state they moved in), the
     /// beacons' updates and moves.
-    fn phase_c_update(&mut self, host: &mut dyn AgentHost) {
+    fn phase_c_update(&mut self, host: &mut dyn AgentHost<L>) {
         let k = self.rs.step;
         self.post_rep.clear();
         self.brep.clear();
@@ -509,7 +512,7 @@ impl Lockstep {
         let pf = self.parallel_from;
         self.round_ids.clear();
         self.round_ids.extend(self.post.iter().map(|r| r.id));
-        let answered = |r: &Reply<Option<Trip>>| (r.out.is_some(), r.snap);
+        let answered = |r: &Reply<Option<Trip>, L>| (r.out.is_some(), r.snap);
         self.rs
             .take_replies(&self.round_ids, &self.post_rep, pf, answered);
         for &(i, before, trip) in &self.claims {
@@ -517,7 +520,7 @@ impl Lockstep {
         }
         self.round_ids.clear();
         self.round_ids.extend(self.breq.iter().map(|r| r.id));
-        let answered = |r: &Reply<BeaconAction>| (r.out.is_some(), r.snap);
+        let answered = |r: &Reply<BeaconAction, L>| (r.out.is_some(), r.snap);
         self.rs
             .take_replies(&self.round_ids, &self.brep, pf, answered);
         for (req, rep) in self.breq.iter().zip(self.brep.iter()) {
@@ -531,7 +534,7 @@ impl Lockstep {
     }
 
     /// Run all configured steps.
-    pub fn run(&mut self, host: &mut dyn AgentHost, mut progress: impl FnMut(u64)) {
+    pub fn run(&mut self, host: &mut dyn AgentHost<L>, mut progress: impl FnMut(u64)) {
         while self.rs.step < self.rs.steps {
             self.step(host);
             progress(self.rs.step);

@@ -4,7 +4,7 @@
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 use swarm_agent::seeding::{rng_for, Stream};
-use swarm_agent::{BeaconMsg, ForagerMsg, Vec2};
+use swarm_agent::{Beacon, ForagerMsg, Vec2};
 
 /// A uniform grid over sender positions, rebuilt every phase (counting sort, no per-cell
 /// allocation). Queries visit the 3×3 cells around a point when the cell size is ≥ δ.
@@ -144,13 +144,19 @@ impl RadioParams {
 
     /// The beacon broadcast as it goes on air in `step` from `sender` (perturbed once per
     /// broadcast, so every receiver hears the same values).
-    pub fn on_air_beacon(&self, seed: u64, step: u64, sender: u32, m: BeaconMsg) -> BeaconMsg {
+    pub fn on_air_beacon<const L: usize>(
+        &self,
+        seed: u64,
+        step: u64,
+        sender: u32,
+        m: Beacon<L>,
+    ) -> Beacon<L> {
         if !self.noisy() {
             return m;
         }
         let mut rng = rng_for(seed, Stream::RadioNoise, step * 2, sender as u64);
         let mut out = m;
-        for i in 0..self.legs.min(swarm_agent::MAX_LEGS) {
+        for i in 0..self.legs.min(L) {
             if self.sigma_w > 0.0 {
                 out.w[i] = perturb_weight(m.w[i], self.sigma_w, &mut rng);
             }
@@ -220,6 +226,7 @@ impl RadioParams {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use swarm_agent::BeaconMsg;
 
     #[test]
     fn grid_finds_exactly_the_points_within_range() {

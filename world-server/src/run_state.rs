@@ -12,7 +12,7 @@ use rand::seq::SliceRandom;
 use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::step::Snapshot;
-use swarm_agent::{initial_state, Agent, ControllerParams, Foraging, State, Trip, Vec2};
+use swarm_agent::{initial_state, Agent, ControllerParams, Foraging, State, Trip, Vec2, MAX_LEGS};
 
 /// Where an agent is in its life. Only [`Liveness::Alive`] agents take part in a step:
 /// they broadcast, hear, act, count in |F(k)| and are waited for. Every other agent is
@@ -131,8 +131,13 @@ pub fn release_step(id: usize, per_step: u32) -> u64 {
 /// The agent a (re)started robot runs: its initial state and generator, heading = compass.
 /// The agent process builds the same on its first frame, so a respawn is the same in
 /// every host.
-pub fn fresh_agent(seed: u64, id: u32, params: &ControllerParams, compass: f64) -> Agent {
-    Agent::new(seed, id as u64, initial_state(id as u64, params), compass)
+pub fn fresh_agent<const L: usize>(
+    seed: u64,
+    id: u32,
+    params: &ControllerParams,
+    compass: f64,
+) -> Agent<L> {
+    Agent::with_legs(seed, id as u64, initial_state(id as u64, params), compass)
 }
 
 /// One scheduled crash (from `[[failures.crash]]`), in steps.
@@ -146,8 +151,9 @@ struct CrashPlan {
     respawn_after: Option<u64>,
 }
 
-/// The state of one run.
-pub struct RunState {
+/// The state of one run. `L`: the legs of the agents' snapshots (see
+/// [`swarm_agent::Agent`]).
+pub struct RunState<const L: usize = MAX_LEGS> {
     pub seed: u64,
     pub tau: f64,
     pub steps: u64,
@@ -157,7 +163,7 @@ pub struct RunState {
     off_steps: u64,
     crashes: Vec<CrashPlan>,
     /// The agents' last reported snapshots.
-    pub snaps: Vec<Snapshot>,
+    pub snaps: Vec<Snapshot<L>>,
     live: Vec<Liveness>,
     /// The control step about to run (or running).
     pub step: u64,
@@ -184,9 +190,9 @@ pub struct RunState {
     pub route_counts: Vec<u64>,
 }
 
-impl RunState {
+impl<const L: usize> RunState<L> {
     /// The run state of `cfg` with `snaps` the agents' initial snapshots.
-    pub fn new(cfg: &Config, snaps: Vec<Snapshot>, trace_every: u64) -> RunState {
+    pub fn new(cfg: &Config, snaps: Vec<Snapshot<L>>, trace_every: u64) -> RunState<L> {
         let n = snaps.len();
         let tau = cfg.run.tau;
         let to_steps = |t: f64| (t / tau).round() as u64;
@@ -276,7 +282,7 @@ impl RunState {
     /// The start of control step `self.step`: releases, the end and start of pauses,
     /// crashes and respawns (each told to the world and the host), the first trace
     /// snapshot, and |F(k)|.
-    pub fn begin_step(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    pub fn begin_step(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         self.release_due(world);
         self.pauses(world, host);
         self.crashes_due(world, host);
@@ -317,7 +323,7 @@ impl RunState {
 
     /// Temporary failures (5.5): pauses ending now end; every τ_off, n_off alive agents
     /// chosen at random go off for τ_off (they keep their memory).
-    fn pauses(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    fn pauses(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
         if self.off_steps == 0 || k == 0 {
             return;
@@ -367,7 +373,7 @@ impl RunState {
 
     /// Crash failures scheduled for this step: the agent leaves the run (memory lost), the
     /// host ends it (a fleet host kills the process).
-    fn crashes_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    fn crashes_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
         for idx in 0..self.crashes.len() {
             if self.crashes[idx].step != k {
@@ -387,7 +393,7 @@ impl RunState {
     }
 
     /// Respawns scheduled for this step: a fresh agent where the body stopped.
-    fn respawns_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    fn respawns_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
         for i in 0..self.live.len() {
             if self.live[i]
@@ -408,7 +414,7 @@ impl RunState {
     }
 
     fn respawned(&mut self, i: usize, compass: f64, world: &mut dyn World) {
-        let a = fresh_agent(self.seed, i as u32, &self.params, compass);
+        let a = fresh_agent::<L>(self.seed, i as u32, &self.params, compass);
         self.snaps[i] = Snapshot::of(&a);
         self.counters.respawned_agents += 1;
         self.set_live(i, Liveness::Alive, world);
@@ -438,7 +444,7 @@ impl RunState {
     }
 
     /// Take what a host observed since the last step.
-    pub fn poll_host(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    pub fn poll_host(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let mut evs = Vec::new();
         host.events(&mut evs);
         for (i, ev) in evs {
@@ -461,7 +467,7 @@ impl RunState {
         &mut self,
         i: usize,
         out: Option<T>,
-        snap: Option<Snapshot>,
+        snap: Option<Snapshot<L>>,
     ) -> Option<T> {
         if let Some(s) = snap {
             self.snaps[i] = s;
@@ -483,7 +489,7 @@ impl RunState {
         ids: &[u32],
         replies: &[R],
         parallel_from: usize,
-        reply: impl Fn(&R) -> (bool, Option<Snapshot>) + Sync,
+        reply: impl Fn(&R) -> (bool, Option<Snapshot<L>>) + Sync,
     ) {
         debug_assert_eq!(ids.len(), replies.len());
         let live = &self.live;
@@ -570,7 +576,7 @@ impl RunState {
                 rows.push(TraceRow {
                     time_s: t,
                     agent: i as u32,
-                    snap: self.snaps[i],
+                    snap: self.snaps[i].resize::<MAX_LEGS>(),
                     pos: world.position(i),
                 });
             }

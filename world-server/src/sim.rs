@@ -9,7 +9,7 @@ use crate::run_state::{RunState, TraceSink};
 use crate::world::{ParticleWorld, World};
 use serde::{Deserialize, Serialize};
 use swarm_agent::seeding::{rng_for, Stream};
-use swarm_agent::{initial_state, Agent, Foraging};
+use swarm_agent::{initial_state, Agent, Foraging, MAX_LEGS};
 
 /// d_min(n, m) of a run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -79,10 +79,15 @@ pub struct RunOutput {
 
 /// The starting agents of a run (the same in every host).
 pub fn initial_agents(cfg: &Config, headings: &[f64]) -> Vec<Agent> {
+    initial_agents_with(cfg, headings)
+}
+
+/// [`initial_agents`] with beacon memories of `L` legs.
+fn initial_agents_with<const L: usize>(cfg: &Config, headings: &[f64]) -> Vec<Agent<L>> {
     (0..cfg.swarm.agents as usize)
         .map(|i| {
             let state = initial_state(i as u64, &cfg.controller);
-            Agent::new(cfg.run.seed, i as u64, state, headings[i])
+            Agent::with_legs(cfg.run.seed, i as u64, state, headings[i])
         })
         .collect()
 }
@@ -109,9 +114,16 @@ pub fn build_world(cfg: &Config) -> Result<Box<dyn World>, crate::elisa3::Elisa3
 pub fn build_start(
     cfg: &Config,
 ) -> Result<(Box<dyn World>, Vec<Agent>), crate::elisa3::Elisa3Error> {
+    build_start_with(cfg)
+}
+
+/// [`build_start`] with beacon memories of `L` legs.
+fn build_start_with<const L: usize>(
+    cfg: &Config,
+) -> Result<(Box<dyn World>, Vec<Agent<L>>), crate::elisa3::Elisa3Error> {
     let world = build_world(cfg)?;
     let headings: Vec<f64> = (0..world.len()).map(|i| world.compass(i)).collect();
-    let agents = initial_agents(cfg, &headings);
+    let agents = initial_agents_with(cfg, &headings);
     Ok((world, agents))
 }
 
@@ -136,7 +148,23 @@ pub fn try_run(
     trace_every: u64,
     progress: impl FnMut(u64),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_observed(cfg, trace_every, None, progress, |_| {}).map(|(out, _)| out)
+    run_unobserved(cfg, trace_every, None, progress).map(|(out, _)| out)
+}
+
+/// A run without an observer. Without a tour (K = 2: the thesis's runs) the engine holds
+/// its beacon records with exactly 2 legs instead of [`MAX_LEGS`] (half the memory traffic
+/// of a step); the numbers, and so the outputs, are the same either way (tested).
+fn run_unobserved(
+    cfg: &Config,
+    trace_every: u64,
+    sink: Option<Box<dyn TraceSink>>,
+    progress: impl FnMut(u64),
+) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
+    if cfg.controller.legs <= 2 {
+        run_observed::<2>(cfg, trace_every, sink, progress, |_| {})
+    } else {
+        run_observed::<MAX_LEGS>(cfg, trace_every, sink, progress, |_| {})
+    }
 }
 
 /// Why a run with a streamed trace failed.
@@ -156,7 +184,9 @@ pub fn run_with(
     sink: Option<Box<dyn TraceSink>>,
     progress: impl FnMut(u64),
 ) -> Result<RunOutput, RunError> {
-    run_observed_with(cfg, trace_every, sink, progress, |_| {})
+    let (out, trace) = run_unobserved(cfg, trace_every, sink, progress)?;
+    trace?;
+    Ok(out)
 }
 
 /// [`try_run`] with `observe(&driver)` called after every step (the live view's hook: it may
@@ -184,15 +214,15 @@ pub fn run_observed_with(
 }
 
 /// A run, and how finishing its streamed trace went (always `Ok` without a sink).
-fn run_observed(
+fn run_observed<const L: usize>(
     cfg: &Config,
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
     mut progress: impl FnMut(u64),
-    mut observe: impl FnMut(&Lockstep),
+    mut observe: impl FnMut(&Lockstep<L>),
 ) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
-    let (world, agents) = build_start(cfg)?;
+    let (world, agents) = build_start_with::<L>(cfg)?;
     let snaps = agents.iter().map(AgentSnapshot::of).collect();
     let mut host = InProcessHost::new(cfg, agents);
     let mut ls = Lockstep::new(cfg, world, snaps, trace_every);
@@ -220,12 +250,16 @@ fn run_observed(
 }
 
 /// The metrics of a finished run (SPEC section 7).
-pub fn summarise(cfg: &Config, ls: &Lockstep) -> Summary {
+pub fn summarise<const L: usize>(cfg: &Config, ls: &Lockstep<L>) -> Summary {
     summarise_state(cfg, &ls.rs, &*ls.world)
 }
 
 /// The metrics of a finished run from its run state and world (SPEC section 7).
-pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summary {
+pub fn summarise_state<const L: usize>(
+    cfg: &Config,
+    rs: &RunState<L>,
+    world: &dyn World,
+) -> Summary {
     let n = cfg.swarm.agents as usize;
     let tau = cfg.run.tau;
     let [k0, t_end] = cfg.window();
@@ -340,11 +374,49 @@ pub fn summarise_state(cfg: &Config, rs: &RunState, world: &dyn World) -> Summar
 }
 
 /// Tours completed by `t` (a tour counts when its last leg ends).
-fn count_tours_until(rs: &RunState, cfg: &Config, t: f64) -> u64 {
+fn count_tours_until<const L: usize>(rs: &RunState<L>, cfg: &Config, t: f64) -> u64 {
     let legs = rs
         .trips
         .iter()
         .take_while(|r| r.time_s <= t)
         .map(|r| (r.agent, r.from.idx(), r.to.idx()));
     swarm_metrics::count_tours(legs, cfg.swarm.agents as usize, cfg.controller.legs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::workspace_configs_dir;
+
+    fn without_timing(mut s: Summary) -> Summary {
+        s.timing = Timing::default();
+        s
+    }
+
+    /// Without a tour the engine holds its beacon records with 2 legs: every output is the
+    /// same as with records for every leg (the fleet's), also with radio noise, a listening
+    /// buffer, double updating, switching and moving beacons (3.16's sums, 3.15's velocity).
+    #[test]
+    fn two_leg_records_give_the_same_run_as_records_for_every_leg() {
+        let cases: [&[&str]; 2] = [
+            &["radio.sigma_w=0.1", "radio.sigma_v=0.2", "radio.n_buf=3"],
+            &[
+                "controller.switching=true",
+                "controller.moving_beacons=true",
+                "controller.double_update=\"mirrored\"",
+            ],
+        ];
+        for sets in cases {
+            let mut sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            sets.push("run.duration=150".into());
+            let cfg = Config::load(&workspace_configs_dir().join("symmetric.toml"), &sets)
+                .expect("test config");
+            let (two, _) = run_observed::<2>(&cfg, 10, None, |_| {}, |_| {}).unwrap();
+            let (all, _) = run_observed::<MAX_LEGS>(&cfg, 10, None, |_| {}, |_| {}).unwrap();
+            assert!(!two.trips.is_empty(), "{sets:?}: the run makes trips");
+            assert_eq!(two.trips, all.trips, "{sets:?}");
+            assert_eq!(two.trace, all.trace, "{sets:?}");
+            assert_eq!(without_timing(two.summary), without_timing(all.summary));
+        }
+    }
 }
