@@ -197,6 +197,21 @@ where
     }
 }
 
+/// `out` extended with `f(i)` for `i` in `0..n` where it is `Some`, in order; on all cores when
+/// `parallel` (the result is the same).
+fn fill<C, T, F>(out: &mut C, n: usize, parallel: bool, f: F)
+where
+    C: Extend<T> + ParallelExtend<T>,
+    T: Send,
+    F: Fn(usize) -> Option<T> + Sync + Send,
+{
+    if parallel {
+        out.par_extend((0..n).into_par_iter().filter_map(f));
+    } else {
+        out.extend((0..n).filter_map(f));
+    }
+}
+
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
 /// `L`: the legs of its beacon records (see [`AgentHost`]).
 pub struct Lockstep<const L: usize = MAX_LEGS> {
@@ -300,21 +315,32 @@ impl<const L: usize> Lockstep<L> {
     /// Phase A: every alive beacon's broadcast goes on air (noise of 5.9); |F(k)|.
     fn phase_a_broadcast(&mut self) {
         let (k, seed) = (self.rs.step, self.rs.seed);
-        self.beacon_ids.clear();
-        self.beacon_pos.clear();
-        self.beacon_air.clear();
-        for i in 0..self.rs.len() {
-            if !self.rs.is_active(i) || !self.world.on_air(i) {
-                continue;
-            }
-            if let Some(m) = self.rs.snaps[i].broadcast() {
-                self.beacon_ids.push(i as u32);
-                self.beacon_pos.push(self.world.position(i));
-                self.beacon_air
-                    .push(self.radio.on_air_beacon(seed, k, i as u32, m));
-            }
+        let n = self.rs.len();
+        let parallel = n >= self.parallel_from;
+        let mut on_air = (
+            (
+                std::mem::take(&mut self.beacon_ids),
+                std::mem::take(&mut self.beacon_pos),
+            ),
+            std::mem::take(&mut self.beacon_air),
+        );
+        on_air.0 .0.clear();
+        on_air.0 .1.clear();
+        on_air.1.clear();
+        {
+            let (live, snaps) = (self.rs.liveness_all(), &self.rs.snaps);
+            let (world, radio) = (&*self.world, &self.radio);
+            fill(&mut on_air, n, parallel, |i| {
+                if live[i] != Liveness::Alive || !world.on_air(i) {
+                    return None;
+                }
+                let m = snaps[i].broadcast()?;
+                let id = i as u32;
+                Some(((id, world.position(i)), radio.on_air_beacon(seed, k, id, m)))
+            });
         }
-        self.rs.count_foragers();
+        ((self.beacon_ids, self.beacon_pos), self.beacon_air) = on_air;
+        self.rs.count_foragers(parallel);
         self.rs.messages.beacon_sent += self.beacon_air.len() as u64;
         let half = self.world.geometry().half;
         self.bgrid.build(half, self.radio.range, &self.beacon_pos);
@@ -324,10 +350,14 @@ impl<const L: usize> Lockstep<L> {
     fn phase_b_hear(&mut self, host: &mut dyn AgentHost<L>) {
         let range = self.radio.range;
         self.ids.clear();
-        for i in 0..self.rs.len() {
-            if self.rs.is_active(i) && !self.rs.snaps[i].state.is_beacon() && self.world.on_air(i) {
-                self.ids.push(i as u32);
-            }
+        let n = self.rs.len();
+        {
+            let (live, snaps, world) = (self.rs.liveness_all(), &self.rs.snaps, &*self.world);
+            fill(&mut self.ids, n, n >= self.parallel_from, |i| {
+                let listens =
+                    live[i] == Liveness::Alive && !snaps[i].state.is_beacon() && world.on_air(i);
+                listens.then_some(i as u32)
+            });
         }
         {
             let (world, grid) = (&*self.world, &self.bgrid);
@@ -344,19 +374,23 @@ impl<const L: usize> Lockstep<L> {
             );
         }
         self.freq.clear();
-        let world = &self.world;
-        self.freq
-            .extend(
-                self.ids
-                    .iter()
-                    .zip(self.regions.iter())
-                    .map(|(&id, &(region, heard))| ForagerReq {
+        {
+            let (world, ids, regions) = (&*self.world, &self.ids, &self.regions);
+            fill(
+                &mut self.freq,
+                ids.len(),
+                ids.len() >= self.parallel_from,
+                |j| {
+                    let (id, (region, heard)) = (ids[j], regions[j]);
+                    Some(ForagerReq {
                         id,
                         compass: world.compass(id as usize),
                         region,
                         heard,
-                    }),
+                    })
+                },
             );
+        }
         self.rs.messages.beacon_delivered += self.heard_b.len() as u64;
         self.frep.clear();
         let heard = Heard {
@@ -378,20 +412,30 @@ impl<const L: usize> Lockstep<L> {
         let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
         self.rs
             .take_replies(&self.round_ids, &self.frep, self.parallel_from, answered);
-        for (req, rep) in self.freq.iter().zip(self.frep.iter()) {
-            let i = req.id as usize;
-            if let Some(ForagerAction::Move {
-                broadcast,
-                velocity,
-            }) = rep.out
-            {
-                if let Some(m) = broadcast {
-                    self.forager_pos.push(self.world.position(i));
-                    self.forager_air
-                        .push(self.radio.on_air_forager(seed, k, req.id, m));
+        {
+            let (freq, frep, world, radio) = (&self.freq, &self.frep, &*self.world, &self.radio);
+            let parallel = freq.len() >= self.parallel_from;
+            fill(&mut self.moves, freq.len(), parallel, |j| {
+                match frep[j].out {
+                    Some(ForagerAction::Move { velocity, .. }) => Some((freq[j].id, velocity)),
+                    _ => None,
                 }
-                self.moves.push((req.id, velocity));
-            }
+            });
+            let mut air = (
+                std::mem::take(&mut self.forager_pos),
+                std::mem::take(&mut self.forager_air),
+            );
+            fill(&mut air, freq.len(), parallel, |j| match frep[j].out {
+                Some(ForagerAction::Move {
+                    broadcast: Some(m), ..
+                }) => {
+                    let id = freq[j].id;
+                    let on_air = radio.on_air_forager(seed, k, id, m);
+                    Some((world.position(id as usize), on_air))
+                }
+                _ => None,
+            });
+            (self.forager_pos, self.forager_air) = air;
         }
         let mut motor =
             |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| host.motor_round(t, r, o);
@@ -405,13 +449,22 @@ impl<const L: usize> Lockstep<L> {
     fn phase_c_hear(&mut self) {
         let (k, seed, range) = (self.rs.step, self.rs.seed, self.radio.range);
         self.post.clear();
-        for &(id, _) in &self.moves {
-            let i = id as usize;
-            self.post.push(PostMoveReq {
-                id,
-                compass: self.world.compass(i),
-                region: self.world.region(i),
-            });
+        {
+            let (world, moves) = (&*self.world, &self.moves);
+            fill(
+                &mut self.post,
+                moves.len(),
+                moves.len() >= self.parallel_from,
+                |j| {
+                    let id = moves[j].0;
+                    let i = id as usize;
+                    Some(PostMoveReq {
+                        id,
+                        compass: world.compass(i),
+                        region: world.region(i),
+                    })
+                },
+            );
         }
         let half = self.world.geometry().half;
         self.fgrid.build(half, range, &self.forager_pos);
@@ -464,16 +517,30 @@ impl<const L: usize> Lockstep<L> {
             self.rs.messages.beacon_delivered += self.heard_bb.len() as u64;
         }
         self.breq.clear();
-        for (slot, &id) in self.beacon_ids.iter().enumerate() {
-            self.breq.push(BeaconReq {
-                id,
-                compass: self.world.compass(id as usize),
-                foragers: self.dropped[slot].1,
-                beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
-                own_on_air: self.beacon_air[slot].weight_sum(),
-                pushed: !self.rs.pushed.is_empty() && self.rs.pushed.binary_search(&id).is_ok(),
-            });
-        }
+        let (world, bids, dropped, ranges, air, pushed) = (
+            &*self.world,
+            &self.beacon_ids,
+            &self.dropped,
+            &self.beacon_ranges,
+            &self.beacon_air,
+            &self.rs.pushed,
+        );
+        fill(
+            &mut self.breq,
+            bids.len(),
+            bids.len() >= self.parallel_from,
+            |slot| {
+                let id = bids[slot];
+                Some(BeaconReq {
+                    id,
+                    compass: world.compass(id as usize),
+                    foragers: dropped[slot].1,
+                    beacons: ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
+                    own_on_air: air[slot].weight_sum(),
+                    pushed: !pushed.is_empty() && pushed.binary_search(&id).is_ok(),
+                })
+            },
+        );
     }
 
     /// Phase C, acting: trips of the movers (checked against the state they moved in), the

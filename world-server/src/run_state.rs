@@ -268,6 +268,10 @@ impl<const L: usize> RunState<L> {
     }
     /// Alive: taking part in this step.
     #[inline]
+    /// Every agent's liveness, by id (for phases that scan them on all cores).
+    pub fn liveness_all(&self) -> &[Liveness] {
+        &self.live
+    }
     pub fn is_active(&self, i: usize) -> bool {
         self.live[i] == Liveness::Alive
     }
@@ -453,10 +457,18 @@ impl<const L: usize> RunState<L> {
     }
 
     /// Count |F(k)| (alive foragers) for this step.
-    pub fn count_foragers(&mut self) -> u32 {
-        let n = (0..self.snaps.len())
-            .filter(|&i| self.is_active(i) && !self.snaps[i].state.is_beacon())
-            .count() as u32;
+    /// |F(k)| now (counted on all cores when `parallel`), recorded for the step.
+    pub fn count_foragers(&mut self, parallel: bool) -> u32 {
+        let (live, snaps) = (&self.live, &self.snaps);
+        let forager = |i: usize| live[i] == Liveness::Alive && !snaps[i].state.is_beacon();
+        let n = if parallel {
+            (0..self.snaps.len())
+                .into_par_iter()
+                .filter(|&i| forager(i))
+                .count()
+        } else {
+            (0..self.snaps.len()).filter(|&i| forager(i)).count()
+        } as u32;
         self.foragers_per_step.push(n);
         n
     }
