@@ -61,18 +61,10 @@ fn pick<A>(agents: &mut [A], ids: impl Iterator<Item = u32>) -> Vec<&mut A> {
 
 /// A worker's buffers for the messages one agent heard (the driver hands out slots; the
 /// controller reads slices).
+#[derive(Default)]
 struct Scratch<const L: usize> {
     beacons: Vec<Beacon<L>>,
     foragers: Vec<ForagerMsg>,
-}
-
-impl<const L: usize> Scratch<L> {
-    fn new() -> Self {
-        Scratch {
-            beacons: Vec::new(),
-            foragers: Vec::new(),
-        }
-    }
 }
 
 /// Answer one request per agent with `f` (in parallel for large rounds) into `out`, each
@@ -99,10 +91,10 @@ fn answer<const L: usize, Q, T, F>(
     if reqs.len() >= PARALLEL_FROM {
         reqs.par_iter()
             .zip(picked.par_iter_mut())
-            .map_init(Scratch::new, g)
+            .map_init(Scratch::default, g)
             .collect_into_vec(out);
     } else {
-        let mut scratch = Scratch::new();
+        let mut scratch = Scratch::default();
         out.extend(
             reqs.iter()
                 .zip(picked.iter_mut())

@@ -197,19 +197,37 @@ where
     }
 }
 
-/// `out` extended with `f(i)` for `i` in `0..n` where it is `Some`, in order; on all cores when
-/// `parallel` (the result is the same).
-fn fill<C, T, F>(out: &mut C, n: usize, parallel: bool, f: F)
+/// `out` set to the values `f(i)` that are `Some`, for `i` in `0..n` in order; worked out on
+/// all cores when `parallel` (the result is the same).
+fn collect_some<T, F>(out: &mut Vec<T>, n: usize, parallel: bool, f: F)
 where
-    C: Extend<T> + ParallelExtend<T>,
     T: Send,
     F: Fn(usize) -> Option<T> + Sync + Send,
 {
+    out.clear();
     if parallel {
         out.par_extend((0..n).into_par_iter().filter_map(f));
     } else {
         out.extend((0..n).filter_map(f));
     }
+}
+
+/// [`collect_some`] into two vectors at once: `f(i)` gives a pair.
+fn collect_some_pairs<A, B, F>(a: &mut Vec<A>, b: &mut Vec<B>, n: usize, parallel: bool, f: F)
+where
+    A: Send,
+    B: Send,
+    F: Fn(usize) -> Option<(A, B)> + Sync + Send,
+{
+    let mut both = (std::mem::take(a), std::mem::take(b));
+    both.0.clear();
+    both.1.clear();
+    if parallel {
+        both.par_extend((0..n).into_par_iter().filter_map(f));
+    } else {
+        both.extend((0..n).filter_map(f));
+    }
+    (*a, *b) = both;
 }
 
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
@@ -317,29 +335,26 @@ impl<const L: usize> Lockstep<L> {
         let (k, seed) = (self.rs.step, self.rs.seed);
         let n = self.rs.len();
         let parallel = n >= self.parallel_from;
-        let mut on_air = (
-            (
-                std::mem::take(&mut self.beacon_ids),
-                std::mem::take(&mut self.beacon_pos),
-            ),
-            std::mem::take(&mut self.beacon_air),
-        );
-        on_air.0 .0.clear();
-        on_air.0 .1.clear();
-        on_air.1.clear();
         {
             let (live, snaps) = (self.rs.liveness_all(), &self.rs.snaps);
             let (world, radio) = (&*self.world, &self.radio);
-            fill(&mut on_air, n, parallel, |i| {
-                if live[i] != Liveness::Alive || !world.on_air(i) {
-                    return None;
-                }
-                let m = snaps[i].broadcast()?;
-                let id = i as u32;
-                Some(((id, world.position(i)), radio.on_air_beacon(seed, k, id, m)))
+            collect_some(&mut self.beacon_ids, n, parallel, |i| {
+                let sends = live[i] == Liveness::Alive && snaps[i].state.is_beacon();
+                (sends && world.on_air(i)).then_some(i as u32)
             });
+            let ids = &self.beacon_ids;
+            collect_some_pairs(
+                &mut self.beacon_pos,
+                &mut self.beacon_air,
+                ids.len(),
+                parallel,
+                |j| {
+                    let m = snaps[ids[j] as usize].broadcast()?;
+                    let on_air = radio.on_air_beacon(seed, k, ids[j], m);
+                    Some((world.position(ids[j] as usize), on_air))
+                },
+            );
         }
-        ((self.beacon_ids, self.beacon_pos), self.beacon_air) = on_air;
         self.rs.count_foragers(parallel);
         self.rs.messages.beacon_sent += self.beacon_air.len() as u64;
         let half = self.world.geometry().half;
@@ -349,11 +364,10 @@ impl<const L: usize> Lockstep<L> {
     /// Phase B, listening: every alive forager hears the beacons within δ; the requests.
     fn phase_b_hear(&mut self, host: &mut dyn AgentHost<L>) {
         let range = self.radio.range;
-        self.ids.clear();
         let n = self.rs.len();
         {
             let (live, snaps, world) = (self.rs.liveness_all(), &self.rs.snaps, &*self.world);
-            fill(&mut self.ids, n, n >= self.parallel_from, |i| {
+            collect_some(&mut self.ids, n, n >= self.parallel_from, |i| {
                 let listens =
                     live[i] == Liveness::Alive && !snaps[i].state.is_beacon() && world.on_air(i);
                 listens.then_some(i as u32)
@@ -373,10 +387,9 @@ impl<const L: usize> Lockstep<L> {
                 &mut self.heard_b,
             );
         }
-        self.freq.clear();
         {
             let (world, ids, regions) = (&*self.world, &self.ids, &self.regions);
-            fill(
+            collect_some(
                 &mut self.freq,
                 ids.len(),
                 ids.len() >= self.parallel_from,
@@ -404,9 +417,6 @@ impl<const L: usize> Lockstep<L> {
     /// world moves them.
     fn phase_b_move(&mut self, host: &mut dyn AgentHost<L>) {
         let (k, seed) = (self.rs.step, self.rs.seed);
-        self.moves.clear();
-        self.forager_air.clear();
-        self.forager_pos.clear();
         self.round_ids.clear();
         self.round_ids.extend(self.freq.iter().map(|r| r.id));
         let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
@@ -415,17 +425,14 @@ impl<const L: usize> Lockstep<L> {
         {
             let (freq, frep, world, radio) = (&self.freq, &self.frep, &*self.world, &self.radio);
             let parallel = freq.len() >= self.parallel_from;
-            fill(&mut self.moves, freq.len(), parallel, |j| {
+            collect_some(&mut self.moves, freq.len(), parallel, |j| {
                 match frep[j].out {
                     Some(ForagerAction::Move { velocity, .. }) => Some((freq[j].id, velocity)),
                     _ => None,
                 }
             });
-            let mut air = (
-                std::mem::take(&mut self.forager_pos),
-                std::mem::take(&mut self.forager_air),
-            );
-            fill(&mut air, freq.len(), parallel, |j| match frep[j].out {
+            let (pos, air) = (&mut self.forager_pos, &mut self.forager_air);
+            collect_some_pairs(pos, air, freq.len(), parallel, |j| match frep[j].out {
                 Some(ForagerAction::Move {
                     broadcast: Some(m), ..
                 }) => {
@@ -435,7 +442,6 @@ impl<const L: usize> Lockstep<L> {
                 }
                 _ => None,
             });
-            (self.forager_pos, self.forager_air) = air;
         }
         let mut motor =
             |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| host.motor_round(t, r, o);
@@ -448,10 +454,9 @@ impl<const L: usize> Lockstep<L> {
     /// beacons, the other beacons' phase-A broadcasts.
     fn phase_c_hear(&mut self) {
         let (k, seed, range) = (self.rs.step, self.rs.seed, self.radio.range);
-        self.post.clear();
         {
             let (world, moves) = (&*self.world, &self.moves);
-            fill(
+            collect_some(
                 &mut self.post,
                 moves.len(),
                 moves.len() >= self.parallel_from,
@@ -516,7 +521,6 @@ impl<const L: usize> Lockstep<L> {
             );
             self.rs.messages.beacon_delivered += self.heard_bb.len() as u64;
         }
-        self.breq.clear();
         let (world, bids, dropped, ranges, air, pushed) = (
             &*self.world,
             &self.beacon_ids,
@@ -525,7 +529,7 @@ impl<const L: usize> Lockstep<L> {
             &self.beacon_air,
             &self.rs.pushed,
         );
-        fill(
+        collect_some(
             &mut self.breq,
             bids.len(),
             bids.len() >= self.parallel_from,

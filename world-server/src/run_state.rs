@@ -266,12 +266,12 @@ impl<const L: usize> RunState<L> {
     pub fn liveness(&self, i: usize) -> Liveness {
         self.live[i]
     }
-    /// Alive: taking part in this step.
-    #[inline]
     /// Every agent's liveness, by id (for phases that scan them on all cores).
     pub fn liveness_all(&self) -> &[Liveness] {
         &self.live
     }
+    /// Alive: taking part in this step.
+    #[inline]
     pub fn is_active(&self, i: usize) -> bool {
         self.live[i] == Liveness::Alive
     }
@@ -456,8 +456,7 @@ impl<const L: usize> RunState<L> {
         }
     }
 
-    /// Count |F(k)| (alive foragers) for this step.
-    /// |F(k)| now (counted on all cores when `parallel`), recorded for the step.
+    /// |F(k)| (alive foragers) now (counted on all cores when `parallel`), recorded for the step.
     pub fn count_foragers(&mut self, parallel: bool) -> u32 {
         let (live, snaps) = (&self.live, &self.snaps);
         let forager = |i: usize| live[i] == Liveness::Alive && !snaps[i].state.is_beacon();
@@ -473,29 +472,11 @@ impl<const L: usize> RunState<L> {
         n
     }
 
-    /// A reply of agent `i`: its snapshot (if any) is taken; a missing answer of an alive
-    /// agent is a missed deadline. Returns the answer.
-    pub fn take_reply<T: Copy>(
-        &mut self,
-        i: usize,
-        out: Option<T>,
-        snap: Option<Snapshot<L>>,
-    ) -> Option<T> {
-        if let Some(s) = snap {
-            self.snaps[i] = s;
-        }
-        if out.is_none() && self.is_active(i) {
-            self.counters.missed_deadlines += 1;
-        }
-        out
-    }
-
-    /// The replies of a round at once: `reply(r)` gives whether request `r` was answered
-    /// and the snapshot it carried. Every snapshot is taken and each alive agent that did
-    /// not answer counts one missed deadline, as [`RunState::take_reply`] per reply would;
-    /// large rounds (`parallel_from` and more) write the snapshots on all cores. `ids` are
-    /// the requests' agents, strictly increasing (every driver phase builds them in id
-    /// order; otherwise the round is taken one by one).
+    /// The replies of a round: `reply(r)` gives whether request `r` was answered and the
+    /// snapshot it carried. Every snapshot is taken, and each alive agent that did not
+    /// answer counts one missed deadline. Large rounds (`parallel_from` and more) are taken
+    /// on all cores. `ids` are the requests' agents, strictly increasing (every driver phase
+    /// builds them in id order; otherwise the round is taken on one core).
     pub fn take_replies<R: Sync>(
         &mut self,
         ids: &[u32],
@@ -507,20 +488,19 @@ impl<const L: usize> RunState<L> {
         let live = &self.live;
         let missed =
             |(&id, r): (&u32, &R)| usize::from(!reply(r).0 && live[id as usize] == Liveness::Alive);
-        let sorted = ids.windows(2).all(|w| w[0] < w[1]);
-        if ids.len() < parallel_from || !sorted {
-            let missed: usize = ids.iter().zip(replies).map(missed).sum();
-            self.counters.missed_deadlines += missed as u64;
-            for (&id, r) in ids.iter().zip(replies) {
-                if let Some(s) = reply(r).1 {
-                    self.snaps[id as usize] = s;
-                }
-            }
-            return;
-        }
-        let missed: usize = ids.par_iter().zip(replies.par_iter()).map(missed).sum();
+        let parallel = ids.len() >= parallel_from && ids.windows(2).all(|w| w[0] < w[1]);
+        let missed: usize = if parallel {
+            ids.par_iter().zip(replies.par_iter()).map(missed).sum()
+        } else {
+            ids.iter().zip(replies).map(missed).sum()
+        };
         self.counters.missed_deadlines += missed as u64;
-        let grain = (parallel_from / 4).max(1);
+        // one batch (a plain loop, any id order) unless the round is taken in parallel
+        let grain = if parallel {
+            (parallel_from / 4).max(1)
+        } else {
+            usize::MAX
+        };
         scatter(&mut self.snaps, 0, ids, replies, grain, &|slot, r| {
             if let Some(s) = reply(r).1 {
                 *slot = s;
@@ -620,8 +600,9 @@ impl<const L: usize> RunState<L> {
     }
 }
 
-/// `f(&mut dst[id - base], item)` for each `(id, item)` of `ids` (strictly increasing) and
-/// `items`, splitting `dst` between the halves of the batch so that they run on all cores.
+/// `f(&mut dst[id - base], item)` for each `(id, item)` of `ids` and `items`. A batch of
+/// more than `grain` is split in halves, each with its part of `dst`, run on all cores;
+/// that needs `ids` strictly increasing (a batch within `grain` is one loop, any order).
 fn scatter<T: Send, U: Sync>(
     dst: &mut [T],
     base: usize,
