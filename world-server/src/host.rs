@@ -3,30 +3,31 @@
 //! depend on the thread count).
 
 use crate::config::Config;
-use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, ForagerReq, PostMoveReq, Reply};
+use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, ForagerReq, Heard, PostMoveReq, Reply};
 use crate::world::MotorReq;
 use rayon::prelude::*;
 use swarm_agent::reflex::{command_of, Reflex};
 use swarm_agent::{
-    Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg, Trip,
+    Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Trip, MAX_LEGS,
 };
 
 /// Below this many requests a round runs on one thread.
 const PARALLEL_FROM: usize = 4096;
 
-pub struct InProcessHost {
+/// `L`: the legs of the agents' beacon memories (see [`swarm_agent::Agent`]).
+pub struct InProcessHost<const L: usize = MAX_LEGS> {
     pub params: ControllerParams,
     seed: u64,
     reflex_params: swarm_agent::reflex::ReflexParams,
-    pub agents: Vec<Agent>,
+    pub agents: Vec<Agent<L>>,
     /// The robot side of worlds with bodies: each agent's motor loop and its command
     /// (heading, speed), set by the agent's own decisions.
     reflex: Vec<Reflex>,
     target: Vec<(f64, f64)>,
 }
 
-impl InProcessHost {
-    pub fn new(cfg: &Config, agents: Vec<Agent>) -> InProcessHost {
+impl<const L: usize> InProcessHost<L> {
+    pub fn new(cfg: &Config, agents: Vec<Agent<L>>) -> InProcessHost<L> {
         let rp = crate::elisa3::reflex_params(cfg);
         let n = agents.len();
         InProcessHost {
@@ -41,7 +42,7 @@ impl InProcessHost {
 }
 
 /// Mutable references to `agents[id]` for increasing, unique `ids`.
-fn pick(agents: &mut [Agent], ids: impl Iterator<Item = u32>) -> Vec<&mut Agent> {
+fn pick<A>(agents: &mut [A], ids: impl Iterator<Item = u32>) -> Vec<&mut A> {
     let mut out = Vec::new();
     let mut rest = agents;
     let mut base = 0usize;
@@ -58,22 +59,30 @@ fn pick(agents: &mut [Agent], ids: impl Iterator<Item = u32>) -> Vec<&mut Agent>
     out
 }
 
+/// A worker's buffers for the messages one agent heard (the driver hands out slots; the
+/// controller reads slices).
+#[derive(Default)]
+struct Scratch<const L: usize> {
+    beacons: Vec<Beacon<L>>,
+    foragers: Vec<ForagerMsg>,
+}
+
 /// Answer one request per agent with `f` (in parallel for large rounds) into `out`, each
 /// reply carrying the agent's snapshot afterwards.
-fn answer<Q, T, F>(
-    agents: &mut [Agent],
+fn answer<const L: usize, Q, T, F>(
+    agents: &mut [Agent<L>],
     reqs: &[Q],
     id: impl Fn(&Q) -> u32,
     f: F,
-    out: &mut Vec<Reply<T>>,
+    out: &mut Vec<Reply<T, L>>,
 ) where
     Q: Sync,
     T: Send,
-    F: Fn(&Q, &mut Agent) -> Option<T> + Sync + Send,
+    F: Fn(&Q, &mut Agent<L>, &mut Scratch<L>) -> Option<T> + Sync + Send,
 {
     let mut picked = pick(agents, reqs.iter().map(id));
-    let g = |(r, a): (&Q, &mut &mut Agent)| {
-        let res = f(r, a);
+    let g = |scratch: &mut Scratch<L>, (r, a): (&Q, &mut &mut Agent<L>)| {
+        let res = f(r, a, scratch);
         Reply {
             out: res,
             snap: Some(AgentSnapshot::of(a)),
@@ -82,14 +91,19 @@ fn answer<Q, T, F>(
     if reqs.len() >= PARALLEL_FROM {
         reqs.par_iter()
             .zip(picked.par_iter_mut())
-            .map(g)
+            .map_init(Scratch::default, g)
             .collect_into_vec(out);
     } else {
-        out.extend(reqs.iter().zip(picked.iter_mut()).map(g));
+        let mut scratch = Scratch::default();
+        out.extend(
+            reqs.iter()
+                .zip(picked.iter_mut())
+                .map(|x| g(&mut scratch, x)),
+        );
     }
 }
 
-impl AgentHost for InProcessHost {
+impl<const L: usize> AgentHost<L> for InProcessHost<L> {
     /// A crash removes the agent's memory: nothing runs for it until a respawn.
     fn crash(&mut self, id: u32) {
         self.target[id as usize] = (0.0, 0.0);
@@ -98,7 +112,7 @@ impl AgentHost for InProcessHost {
     /// A fresh agent (initial state and generator) in the slot, as the agent process does.
     fn respawn(&mut self, id: u32, compass: f64) -> bool {
         let i = id as usize;
-        self.agents[i] = crate::run_state::fresh_agent(self.seed, id, &self.params, compass);
+        self.agents[i] = crate::run_state::fresh_agent::<L>(self.seed, id, &self.params, compass);
         self.reflex[i] = Reflex::new(self.reflex_params.clone());
         self.target[i] = (0.0, 0.0);
         true
@@ -108,12 +122,13 @@ impl AgentHost for InProcessHost {
         &mut self,
         _step: u64,
         reqs: &[ForagerReq],
-        heard: &[BeaconMsg],
-        out: &mut Vec<Reply<ForagerAction>>,
+        heard: Heard<'_, Beacon<L>>,
+        out: &mut Vec<Reply<ForagerAction, L>>,
     ) {
         let p = &self.params;
-        let f = |r: &ForagerReq, a: &mut Agent| {
-            a.forager_act(p, &heard[r.heard.0 as usize..r.heard.1 as usize], r.region)
+        let f = |r: &ForagerReq, a: &mut Agent<L>, s: &mut Scratch<L>| {
+            heard.fill(r.heard, &mut s.beacons);
+            a.forager_act(p, &s.beacons, r.region)
         };
         answer(&mut self.agents, reqs, |r| r.id, f, out);
         for (r, rep) in reqs.iter().zip(out.iter()) {
@@ -138,25 +153,23 @@ impl AgentHost for InProcessHost {
         _step: u64,
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
-        heard_f: &[ForagerMsg],
-        heard_b: &[BeaconMsg],
-        post_out: &mut Vec<Reply<Option<Trip>>>,
-        out: &mut Vec<Reply<BeaconAction>>,
+        heard_f: Heard<'_, ForagerMsg>,
+        heard_b: Heard<'_, Beacon<L>>,
+        post_out: &mut Vec<Reply<Option<Trip>, L>>,
+        out: &mut Vec<Reply<BeaconAction, L>>,
     ) {
         let p = &self.params;
-        let after =
-            |r: &PostMoveReq, a: &mut Agent| Some(a.after_move(r.compass, r.region, p.legs));
+        let after = |r: &PostMoveReq, a: &mut Agent<L>, _: &mut Scratch<L>| {
+            Some(a.after_move(r.compass, r.region, p.legs))
+        };
         answer(&mut self.agents, post, |r| r.id, after, post_out);
-        let update = |r: &BeaconReq, a: &mut Agent| {
+        let update = |r: &BeaconReq, a: &mut Agent<L>, s: &mut Scratch<L>| {
             if r.pushed {
                 return a.pushed_by_obstacle();
             }
-            a.beacon_update_heard(
-                p,
-                &heard_f[r.foragers.0 as usize..r.foragers.1 as usize],
-                &heard_b[r.beacons.0 as usize..r.beacons.1 as usize],
-                Some(r.own_on_air),
-            )
+            heard_f.fill(r.foragers, &mut s.foragers);
+            heard_b.fill(r.beacons, &mut s.beacons);
+            a.beacon_update_heard(p, &s.foragers, &s.beacons, Some(r.own_on_air))
         };
         answer(&mut self.agents, reqs, |r| r.id, update, out);
         for r in post {

@@ -9,7 +9,7 @@ use crate::world::World;
 use rand::Rng;
 use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
-use swarm_agent::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, Region, Trip, Vec2};
+use swarm_agent::{Beacon, BeaconAction, ForagerAction, ForagerMsg, Region, Trip, Vec2, MAX_LEGS};
 
 pub use crate::run_state::{
     release_step, Counters, HostEvent, Liveness, MessageCounts, RunState, TraceRow, TripRecord,
@@ -51,22 +51,51 @@ pub struct BeaconReq {
     pub pushed: bool,
 }
 
-/// A reply; `None` means the agent did not answer in time (silent and still this step).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Reply<T> {
-    pub out: Option<T>,
-    pub snap: Option<AgentSnapshot>,
+/// What the receivers of a phase heard: for each receiver a range of `slots`, each slot
+/// indexing the phase's messages on air (`air`). The driver hands the hosts slots rather
+/// than copies, so a phase moves 4 bytes per delivery whatever a message's size (a beacon
+/// broadcast carries every leg of a tour).
+#[derive(Clone, Copy, Debug)]
+pub struct Heard<'a, T> {
+    pub air: &'a [T],
+    pub slots: &'a [u32],
 }
 
-/// The agents, wherever they run.
-pub trait AgentHost {
+impl<'a, T: Copy> Heard<'a, T> {
+    /// The messages of `range` (a request's `(start, end)`), in the order they were heard.
+    #[inline]
+    pub fn get(&self, range: (u32, u32)) -> impl ExactSizeIterator<Item = T> + 'a {
+        let air = self.air;
+        self.slots[range.0 as usize..range.1 as usize]
+            .iter()
+            .map(move |&s| air[s as usize])
+    }
+    /// The messages of `range` copied into `out` (cleared first).
+    #[inline]
+    pub fn fill(&self, range: (u32, u32), out: &mut Vec<T>) {
+        out.clear();
+        out.extend(self.get(range));
+    }
+}
+
+/// A reply; `None` means the agent did not answer in time (silent and still this step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reply<T, const L: usize = MAX_LEGS> {
+    pub out: Option<T>,
+    pub snap: Option<AgentSnapshot<L>>,
+}
+
+/// The agents, wherever they run. `L`: the legs of the beacon records the host is handed
+/// and answers with ([`MAX_LEGS`] for the process fleet and the gateway; the in-process
+/// engine picks 2 for runs without a tour).
+pub trait AgentHost<const L: usize = MAX_LEGS> {
     /// Phase B: one reply per request, in order.
     fn forager_round(
         &mut self,
         step: u64,
         reqs: &[ForagerReq],
-        heard: &[BeaconMsg],
-        out: &mut Vec<Reply<ForagerAction>>,
+        heard: Heard<'_, Beacon<L>>,
+        out: &mut Vec<Reply<ForagerAction, L>>,
     );
     /// Phase C (and the post-move report of the movers): one reply per request, in order.
     #[allow(clippy::too_many_arguments)]
@@ -75,10 +104,10 @@ pub trait AgentHost {
         step: u64,
         post: &[PostMoveReq],
         reqs: &[BeaconReq],
-        heard_f: &[ForagerMsg],
-        heard_b: &[BeaconMsg],
-        post_out: &mut Vec<Reply<Option<Trip>>>,
-        out: &mut Vec<Reply<BeaconAction>>,
+        heard_f: Heard<'_, ForagerMsg>,
+        heard_b: Heard<'_, Beacon<L>>,
+        post_out: &mut Vec<Reply<Option<Trip>, L>>,
+        out: &mut Vec<Reply<BeaconAction, L>>,
     );
     /// Failure injection: agent `id` is disabled (`true`) or enabled again.
     fn set_disabled(&mut self, _id: u32, _disabled: bool) {}
@@ -168,10 +197,44 @@ where
     }
 }
 
+/// `out` set to the values `f(i)` that are `Some`, for `i` in `0..n` in order; worked out on
+/// all cores when `parallel` (the result is the same).
+fn collect_some<T, F>(out: &mut Vec<T>, n: usize, parallel: bool, f: F)
+where
+    T: Send,
+    F: Fn(usize) -> Option<T> + Sync + Send,
+{
+    out.clear();
+    if parallel {
+        out.par_extend((0..n).into_par_iter().filter_map(f));
+    } else {
+        out.extend((0..n).filter_map(f));
+    }
+}
+
+/// [`collect_some`] into two vectors at once: `f(i)` gives a pair.
+fn collect_some_pairs<A, B, F>(a: &mut Vec<A>, b: &mut Vec<B>, n: usize, parallel: bool, f: F)
+where
+    A: Send,
+    B: Send,
+    F: Fn(usize) -> Option<(A, B)> + Sync + Send,
+{
+    let mut both = (std::mem::take(a), std::mem::take(b));
+    both.0.clear();
+    both.1.clear();
+    if parallel {
+        both.par_extend((0..n).into_par_iter().filter_map(f));
+    } else {
+        both.extend((0..n).filter_map(f));
+    }
+    (*a, *b) = both;
+}
+
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
-pub struct Lockstep {
+/// `L`: the legs of its beacon records (see [`AgentHost`]).
+pub struct Lockstep<const L: usize = MAX_LEGS> {
     /// Releases, failures, liveness, snapshots, trips, |F(k)|, trace, counters.
-    pub rs: RunState,
+    pub rs: RunState<L>,
     pub radio: RadioParams,
     pub world: Box<dyn World>,
     /// Phases with at least this many agents run their world side on all cores (tests
@@ -181,33 +244,39 @@ pub struct Lockstep {
     fgrid: NeighbourGrid,
     beacon_ids: Vec<u32>,
     beacon_pos: Vec<Vec2>,
-    beacon_air: Vec<BeaconMsg>,
+    beacon_air: Vec<Beacon<L>>,
     freq: Vec<ForagerReq>,
-    heard_b: Vec<BeaconMsg>,
-    frep: Vec<Reply<ForagerAction>>,
+    /// Slots into `beacon_air` (phase B) ...
+    heard_b: Vec<u32>,
+    frep: Vec<Reply<ForagerAction, L>>,
     moves: Vec<(u32, Vec2)>,
     forager_air: Vec<ForagerMsg>,
     forager_pos: Vec<Vec2>,
     post: Vec<PostMoveReq>,
     breq: Vec<BeaconReq>,
-    heard_f: Vec<ForagerMsg>,
-    heard_bb: Vec<BeaconMsg>,
-    post_rep: Vec<Reply<Option<Trip>>>,
-    brep: Vec<Reply<BeaconAction>>,
+    /// ... into `forager_air` (phase C) and into `beacon_air` (phase C, moving beacons).
+    heard_f: Vec<u32>,
+    heard_bb: Vec<u32>,
+    post_rep: Vec<Reply<Option<Trip>, L>>,
+    brep: Vec<Reply<BeaconAction, L>>,
     ids: Vec<u32>,
+    /// The agents of a round's replies, in request order.
+    round_ids: Vec<u32>,
+    /// Phase C: the movers' trip claims with the state each moved in.
+    claims: Vec<(usize, swarm_agent::State, Trip)>,
     regions: Vec<(Region, (u32, u32))>,
     dropped: Vec<(u64, (u32, u32))>,
     beacon_ranges: Vec<((), (u32, u32))>,
 }
 
-impl Lockstep {
+impl<const L: usize> Lockstep<L> {
     /// A driver for `cfg` over `world`; `snaps` are the agents' initial snapshots.
     pub fn new(
         cfg: &Config,
         world: Box<dyn World>,
-        snaps: Vec<AgentSnapshot>,
+        snaps: Vec<AgentSnapshot<L>>,
         trace_every: u64,
-    ) -> Lockstep {
+    ) -> Lockstep<L> {
         Lockstep {
             rs: RunState::new(cfg, snaps, trace_every),
             radio: RadioParams {
@@ -237,6 +306,8 @@ impl Lockstep {
             post_rep: Vec::new(),
             brep: Vec::new(),
             ids: Vec::new(),
+            round_ids: Vec::new(),
+            claims: Vec::new(),
             regions: Vec::new(),
             dropped: Vec::new(),
             beacon_ranges: Vec::new(),
@@ -248,7 +319,7 @@ impl Lockstep {
     }
 
     /// Run one control step: the run state's step start, then phases A, B, C.
-    pub fn step(&mut self, host: &mut dyn AgentHost) {
+    pub fn step(&mut self, host: &mut dyn AgentHost<L>) {
         self.rs.poll_host(&mut *self.world, host);
         self.rs.begin_step(&mut *self.world, host);
         self.phase_a_broadcast();
@@ -262,89 +333,115 @@ impl Lockstep {
     /// Phase A: every alive beacon's broadcast goes on air (noise of 5.9); |F(k)|.
     fn phase_a_broadcast(&mut self) {
         let (k, seed) = (self.rs.step, self.rs.seed);
-        self.beacon_ids.clear();
-        self.beacon_pos.clear();
-        self.beacon_air.clear();
-        for i in 0..self.rs.len() {
-            if !self.rs.is_active(i) || !self.world.on_air(i) {
-                continue;
-            }
-            if let Some(m) = self.rs.snaps[i].broadcast() {
-                self.beacon_ids.push(i as u32);
-                self.beacon_pos.push(self.world.position(i));
-                self.beacon_air
-                    .push(self.radio.on_air_beacon(seed, k, i as u32, m));
-            }
+        let n = self.rs.len();
+        let parallel = n >= self.parallel_from;
+        {
+            let (live, snaps) = (self.rs.liveness_all(), &self.rs.snaps);
+            let (world, radio) = (&*self.world, &self.radio);
+            collect_some(&mut self.beacon_ids, n, parallel, |i| {
+                let sends = live[i] == Liveness::Alive && snaps[i].state.is_beacon();
+                (sends && world.on_air(i)).then_some(i as u32)
+            });
+            let ids = &self.beacon_ids;
+            collect_some_pairs(
+                &mut self.beacon_pos,
+                &mut self.beacon_air,
+                ids.len(),
+                parallel,
+                |j| {
+                    let m = snaps[ids[j] as usize].broadcast()?;
+                    let on_air = radio.on_air_beacon(seed, k, ids[j], m);
+                    Some((world.position(ids[j] as usize), on_air))
+                },
+            );
         }
-        self.rs.count_foragers();
+        self.rs.count_foragers(parallel);
         self.rs.messages.beacon_sent += self.beacon_air.len() as u64;
         let half = self.world.geometry().half;
         self.bgrid.build(half, self.radio.range, &self.beacon_pos);
     }
 
     /// Phase B, listening: every alive forager hears the beacons within δ; the requests.
-    fn phase_b_hear(&mut self, host: &mut dyn AgentHost) {
+    fn phase_b_hear(&mut self, host: &mut dyn AgentHost<L>) {
         let range = self.radio.range;
-        self.ids.clear();
-        for i in 0..self.rs.len() {
-            if self.rs.is_active(i) && !self.rs.snaps[i].state.is_beacon() && self.world.on_air(i) {
-                self.ids.push(i as u32);
-            }
+        let n = self.rs.len();
+        {
+            let (live, snaps, world) = (self.rs.liveness_all(), &self.rs.snaps, &*self.world);
+            collect_some(&mut self.ids, n, n >= self.parallel_from, |i| {
+                let listens =
+                    live[i] == Liveness::Alive && !snaps[i].state.is_beacon() && world.on_air(i);
+                listens.then_some(i as u32)
+            });
         }
         {
-            let (world, grid, air) = (&*self.world, &self.bgrid, &self.beacon_air);
+            let (world, grid) = (&*self.world, &self.bgrid);
             gather(
                 &self.ids,
                 self.parallel_from,
-                |id, out: &mut Vec<BeaconMsg>| {
+                |id, out: &mut Vec<u32>| {
                     let p = world.position(id as usize);
-                    grid.for_each_within(p, range, |s| out.push(air[s as usize]));
+                    grid.for_each_within(p, range, |s| out.push(s));
                     world.region(id as usize)
                 },
                 &mut self.regions,
                 &mut self.heard_b,
             );
         }
-        self.freq.clear();
-        let world = &self.world;
-        self.freq
-            .extend(
-                self.ids
-                    .iter()
-                    .zip(self.regions.iter())
-                    .map(|(&id, &(region, heard))| ForagerReq {
+        {
+            let (world, ids, regions) = (&*self.world, &self.ids, &self.regions);
+            collect_some(
+                &mut self.freq,
+                ids.len(),
+                ids.len() >= self.parallel_from,
+                |j| {
+                    let (id, (region, heard)) = (ids[j], regions[j]);
+                    Some(ForagerReq {
                         id,
                         compass: world.compass(id as usize),
                         region,
                         heard,
-                    }),
+                    })
+                },
             );
+        }
         self.rs.messages.beacon_delivered += self.heard_b.len() as u64;
         self.frep.clear();
-        host.forager_round(self.rs.step, &self.freq, &self.heard_b, &mut self.frep);
+        let heard = Heard {
+            air: &self.beacon_air,
+            slots: &self.heard_b,
+        };
+        host.forager_round(self.rs.step, &self.freq, heard, &mut self.frep);
     }
 
     /// Phase B, acting: the movers' broadcasts go on air (sent before the move), then the
     /// world moves them.
-    fn phase_b_move(&mut self, host: &mut dyn AgentHost) {
+    fn phase_b_move(&mut self, host: &mut dyn AgentHost<L>) {
         let (k, seed) = (self.rs.step, self.rs.seed);
-        self.moves.clear();
-        self.forager_air.clear();
-        self.forager_pos.clear();
-        for (req, rep) in self.freq.iter().zip(self.frep.iter()) {
-            let i = req.id as usize;
-            if let Some(ForagerAction::Move {
-                broadcast,
-                velocity,
-            }) = self.rs.take_reply(i, rep.out, rep.snap)
-            {
-                if let Some(m) = broadcast {
-                    self.forager_pos.push(self.world.position(i));
-                    self.forager_air
-                        .push(self.radio.on_air_forager(seed, k, req.id, m));
+        self.round_ids.clear();
+        self.round_ids.extend(self.freq.iter().map(|r| r.id));
+        let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
+        self.rs
+            .take_replies(&self.round_ids, &self.frep, self.parallel_from, answered);
+        {
+            let (freq, frep, world, radio) = (&self.freq, &self.frep, &*self.world, &self.radio);
+            let parallel = freq.len() >= self.parallel_from;
+            collect_some(&mut self.moves, freq.len(), parallel, |j| {
+                match frep[j].out {
+                    Some(ForagerAction::Move { velocity, .. }) => Some((freq[j].id, velocity)),
+                    _ => None,
                 }
-                self.moves.push((req.id, velocity));
-            }
+            });
+            let (pos, air) = (&mut self.forager_pos, &mut self.forager_air);
+            collect_some_pairs(pos, air, freq.len(), parallel, |j| match frep[j].out {
+                Some(ForagerAction::Move {
+                    broadcast: Some(m), ..
+                }) => {
+                    let id = freq[j].id;
+                    let on_air = radio.on_air_forager(seed, k, id, m);
+                    Some((world.position(id as usize), on_air))
+                }
+                _ => None,
+            });
         }
         let mut motor =
             |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| host.motor_round(t, r, o);
@@ -357,14 +454,22 @@ impl Lockstep {
     /// beacons, the other beacons' phase-A broadcasts.
     fn phase_c_hear(&mut self) {
         let (k, seed, range) = (self.rs.step, self.rs.seed, self.radio.range);
-        self.post.clear();
-        for &(id, _) in &self.moves {
-            let i = id as usize;
-            self.post.push(PostMoveReq {
-                id,
-                compass: self.world.compass(i),
-                region: self.world.region(i),
-            });
+        {
+            let (world, moves) = (&*self.world, &self.moves);
+            collect_some(
+                &mut self.post,
+                moves.len(),
+                moves.len() >= self.parallel_from,
+                |j| {
+                    let id = moves[j].0;
+                    let i = id as usize;
+                    Some(PostMoveReq {
+                        id,
+                        compass: world.compass(i),
+                        region: world.region(i),
+                    })
+                },
+            );
         }
         let half = self.world.geometry().half;
         self.fgrid.build(half, range, &self.forager_pos);
@@ -372,19 +477,14 @@ impl Lockstep {
         self.ids.clear();
         self.ids.extend(0..self.beacon_ids.len() as u32);
         {
-            let (grid, air, pos, bids, radio) = (
-                &self.fgrid,
-                &self.forager_air,
-                &self.beacon_pos,
-                &self.beacon_ids,
-                &self.radio,
-            );
+            let (grid, pos, bids, radio) =
+                (&self.fgrid, &self.beacon_pos, &self.beacon_ids, &self.radio);
             gather(
                 &self.ids,
                 self.parallel_from,
-                |slot, out: &mut Vec<ForagerMsg>| {
+                |slot, out: &mut Vec<u32>| {
                     let start = out.len();
-                    grid.for_each_within(pos[slot as usize], range, |s| out.push(air[s as usize]));
+                    grid.for_each_within(pos[slot as usize], range, |s| out.push(s));
                     if radio.n_buf.is_none_or(|c| out.len() - start <= c as usize) {
                         return 0;
                     }
@@ -405,14 +505,14 @@ impl Lockstep {
         self.heard_bb.clear();
         self.beacon_ranges.clear();
         if self.rs.params.moving_beacons {
-            let (grid, air, pos) = (&self.bgrid, &self.beacon_air, &self.beacon_pos);
+            let (grid, pos) = (&self.bgrid, &self.beacon_pos);
             gather(
                 &self.ids,
                 self.parallel_from,
-                |slot, out: &mut Vec<BeaconMsg>| {
+                |slot, out: &mut Vec<u32>| {
                     grid.for_each_within(pos[slot as usize], range, |s| {
                         if s != slot {
-                            out.push(air[s as usize])
+                            out.push(s)
                         }
                     });
                 },
@@ -421,46 +521,82 @@ impl Lockstep {
             );
             self.rs.messages.beacon_delivered += self.heard_bb.len() as u64;
         }
-        self.breq.clear();
-        for (slot, &id) in self.beacon_ids.iter().enumerate() {
-            self.breq.push(BeaconReq {
-                id,
-                compass: self.world.compass(id as usize),
-                foragers: self.dropped[slot].1,
-                beacons: self.beacon_ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
-                own_on_air: self.beacon_air[slot].weight_sum(),
-                pushed: !self.rs.pushed.is_empty() && self.rs.pushed.binary_search(&id).is_ok(),
-            });
-        }
+        let (world, bids, dropped, ranges, air, pushed) = (
+            &*self.world,
+            &self.beacon_ids,
+            &self.dropped,
+            &self.beacon_ranges,
+            &self.beacon_air,
+            &self.rs.pushed,
+        );
+        collect_some(
+            &mut self.breq,
+            bids.len(),
+            bids.len() >= self.parallel_from,
+            |slot| {
+                let id = bids[slot];
+                Some(BeaconReq {
+                    id,
+                    compass: world.compass(id as usize),
+                    foragers: dropped[slot].1,
+                    beacons: ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
+                    own_on_air: air[slot].weight_sum(),
+                    pushed: !pushed.is_empty() && pushed.binary_search(&id).is_ok(),
+                })
+            },
+        );
     }
 
     /// Phase C, acting: trips of the movers (checked against the state they moved in), the
     /// beacons' updates and moves.
-    fn phase_c_update(&mut self, host: &mut dyn AgentHost) {
+    fn phase_c_update(&mut self, host: &mut dyn AgentHost<L>) {
         let k = self.rs.step;
         self.post_rep.clear();
         self.brep.clear();
+        let heard_f = Heard {
+            air: &self.forager_air,
+            slots: &self.heard_f,
+        };
+        let heard_b = Heard {
+            air: &self.beacon_air,
+            slots: &self.heard_bb,
+        };
         host.beacon_round(
             k,
             &self.post,
             &self.breq,
-            &self.heard_f,
-            &self.heard_bb,
+            heard_f,
+            heard_b,
             &mut self.post_rep,
             &mut self.brep,
         );
         let t_end = (k + 1) as f64 * self.rs.tau;
+        // a trip is checked against the state the mover moved in: read before its reply
+        // is taken
+        self.claims.clear();
         for (req, rep) in self.post.iter().zip(self.post_rep.iter()) {
-            let i = req.id as usize;
-            let before = self.rs.snaps[i].state;
-            if let Some(Some(trip)) = self.rs.take_reply(i, rep.out, rep.snap) {
-                self.rs.claim_trip(i, t_end, before, trip);
+            if let Some(Some(trip)) = rep.out {
+                let i = req.id as usize;
+                self.claims.push((i, self.rs.snaps[i].state, trip));
             }
         }
+        let pf = self.parallel_from;
+        self.round_ids.clear();
+        self.round_ids.extend(self.post.iter().map(|r| r.id));
+        let answered = |r: &Reply<Option<Trip>, L>| (r.out.is_some(), r.snap);
+        self.rs
+            .take_replies(&self.round_ids, &self.post_rep, pf, answered);
+        for &(i, before, trip) in &self.claims {
+            self.rs.claim_trip(i, t_end, before, trip);
+        }
+        self.round_ids.clear();
+        self.round_ids.extend(self.breq.iter().map(|r| r.id));
+        let answered = |r: &Reply<BeaconAction, L>| (r.out.is_some(), r.snap);
+        self.rs
+            .take_replies(&self.round_ids, &self.brep, pf, answered);
         for (req, rep) in self.breq.iter().zip(self.brep.iter()) {
             let i = req.id as usize;
-            let act = self.rs.take_reply(i, rep.out, rep.snap);
-            if let Some(v) = act.and_then(|a| a.velocity) {
+            if let Some(v) = rep.out.and_then(|a| a.velocity) {
                 if !self.world.move_beacon(i, v, self.rs.tau) {
                     self.rs.counters.beacon_moves_blocked += 1;
                 }
@@ -469,7 +605,7 @@ impl Lockstep {
     }
 
     /// Run all configured steps.
-    pub fn run(&mut self, host: &mut dyn AgentHost, mut progress: impl FnMut(u64)) {
+    pub fn run(&mut self, host: &mut dyn AgentHost<L>, mut progress: impl FnMut(u64)) {
         while self.rs.step < self.rs.steps {
             self.step(host);
             progress(self.rs.step);

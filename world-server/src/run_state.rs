@@ -9,9 +9,10 @@ use crate::config::{Config, CrashRole};
 use crate::lockstep::AgentHost;
 use crate::world::World;
 use rand::seq::SliceRandom;
+use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::step::Snapshot;
-use swarm_agent::{initial_state, Agent, ControllerParams, Foraging, State, Trip, Vec2};
+use swarm_agent::{initial_state, Agent, ControllerParams, Foraging, State, Trip, Vec2, MAX_LEGS};
 
 /// Where an agent is in its life. Only [`Liveness::Alive`] agents take part in a step:
 /// they broadcast, hear, act, count in |F(k)| and are waited for. Every other agent is
@@ -130,8 +131,13 @@ pub fn release_step(id: usize, per_step: u32) -> u64 {
 /// The agent a (re)started robot runs: its initial state and generator, heading = compass.
 /// The agent process builds the same on its first frame, so a respawn is the same in
 /// every host.
-pub fn fresh_agent(seed: u64, id: u32, params: &ControllerParams, compass: f64) -> Agent {
-    Agent::new(seed, id as u64, initial_state(id as u64, params), compass)
+pub fn fresh_agent<const L: usize>(
+    seed: u64,
+    id: u32,
+    params: &ControllerParams,
+    compass: f64,
+) -> Agent<L> {
+    Agent::with_legs(seed, id as u64, initial_state(id as u64, params), compass)
 }
 
 /// One scheduled crash (from `[[failures.crash]]`), in steps.
@@ -145,8 +151,9 @@ struct CrashPlan {
     respawn_after: Option<u64>,
 }
 
-/// The state of one run.
-pub struct RunState {
+/// The state of one run. `L`: the legs of the agents' snapshots (see
+/// [`swarm_agent::Agent`]).
+pub struct RunState<const L: usize = MAX_LEGS> {
     pub seed: u64,
     pub tau: f64,
     pub steps: u64,
@@ -156,7 +163,7 @@ pub struct RunState {
     off_steps: u64,
     crashes: Vec<CrashPlan>,
     /// The agents' last reported snapshots.
-    pub snaps: Vec<Snapshot>,
+    pub snaps: Vec<Snapshot<L>>,
     live: Vec<Liveness>,
     /// The control step about to run (or running).
     pub step: u64,
@@ -183,9 +190,9 @@ pub struct RunState {
     pub route_counts: Vec<u64>,
 }
 
-impl RunState {
+impl<const L: usize> RunState<L> {
     /// The run state of `cfg` with `snaps` the agents' initial snapshots.
-    pub fn new(cfg: &Config, snaps: Vec<Snapshot>, trace_every: u64) -> RunState {
+    pub fn new(cfg: &Config, snaps: Vec<Snapshot<L>>, trace_every: u64) -> RunState<L> {
         let n = snaps.len();
         let tau = cfg.run.tau;
         let to_steps = |t: f64| (t / tau).round() as u64;
@@ -259,6 +266,10 @@ impl RunState {
     pub fn liveness(&self, i: usize) -> Liveness {
         self.live[i]
     }
+    /// Every agent's liveness, by id (for phases that scan them on all cores).
+    pub fn liveness_all(&self) -> &[Liveness] {
+        &self.live
+    }
     /// Alive: taking part in this step.
     #[inline]
     pub fn is_active(&self, i: usize) -> bool {
@@ -275,7 +286,7 @@ impl RunState {
     /// The start of control step `self.step`: releases, the end and start of pauses,
     /// crashes and respawns (each told to the world and the host), the first trace
     /// snapshot, and |F(k)|.
-    pub fn begin_step(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    pub fn begin_step(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         self.release_due(world);
         self.pauses(world, host);
         self.crashes_due(world, host);
@@ -316,7 +327,7 @@ impl RunState {
 
     /// Temporary failures (5.5): pauses ending now end; every τ_off, n_off alive agents
     /// chosen at random go off for τ_off (they keep their memory).
-    fn pauses(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    fn pauses(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
         if self.off_steps == 0 || k == 0 {
             return;
@@ -366,7 +377,7 @@ impl RunState {
 
     /// Crash failures scheduled for this step: the agent leaves the run (memory lost), the
     /// host ends it (a fleet host kills the process).
-    fn crashes_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    fn crashes_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
         for idx in 0..self.crashes.len() {
             if self.crashes[idx].step != k {
@@ -386,7 +397,7 @@ impl RunState {
     }
 
     /// Respawns scheduled for this step: a fresh agent where the body stopped.
-    fn respawns_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    fn respawns_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
         for i in 0..self.live.len() {
             if self.live[i]
@@ -407,7 +418,7 @@ impl RunState {
     }
 
     fn respawned(&mut self, i: usize, compass: f64, world: &mut dyn World) {
-        let a = fresh_agent(self.seed, i as u32, &self.params, compass);
+        let a = fresh_agent::<L>(self.seed, i as u32, &self.params, compass);
         self.snaps[i] = Snapshot::of(&a);
         self.counters.respawned_agents += 1;
         self.set_live(i, Liveness::Alive, world);
@@ -437,7 +448,7 @@ impl RunState {
     }
 
     /// Take what a host observed since the last step.
-    pub fn poll_host(&mut self, world: &mut dyn World, host: &mut dyn AgentHost) {
+    pub fn poll_host(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let mut evs = Vec::new();
         host.events(&mut evs);
         for (i, ev) in evs {
@@ -445,30 +456,56 @@ impl RunState {
         }
     }
 
-    /// Count |F(k)| (alive foragers) for this step.
-    pub fn count_foragers(&mut self) -> u32 {
-        let n = (0..self.snaps.len())
-            .filter(|&i| self.is_active(i) && !self.snaps[i].state.is_beacon())
-            .count() as u32;
+    /// |F(k)| (alive foragers) now (counted on all cores when `parallel`), recorded for the step.
+    pub fn count_foragers(&mut self, parallel: bool) -> u32 {
+        let (live, snaps) = (&self.live, &self.snaps);
+        let forager = |i: usize| live[i] == Liveness::Alive && !snaps[i].state.is_beacon();
+        let n = if parallel {
+            (0..self.snaps.len())
+                .into_par_iter()
+                .filter(|&i| forager(i))
+                .count()
+        } else {
+            (0..self.snaps.len()).filter(|&i| forager(i)).count()
+        } as u32;
         self.foragers_per_step.push(n);
         n
     }
 
-    /// A reply of agent `i`: its snapshot (if any) is taken; a missing answer of an alive
-    /// agent is a missed deadline. Returns the answer.
-    pub fn take_reply<T: Copy>(
+    /// The replies of a round: `reply(r)` gives whether request `r` was answered and the
+    /// snapshot it carried. Every snapshot is taken, and each alive agent that did not
+    /// answer counts one missed deadline. Large rounds (`parallel_from` and more) are taken
+    /// on all cores. `ids` are the requests' agents, strictly increasing (every driver phase
+    /// builds them in id order; otherwise the round is taken on one core).
+    pub fn take_replies<R: Sync>(
         &mut self,
-        i: usize,
-        out: Option<T>,
-        snap: Option<Snapshot>,
-    ) -> Option<T> {
-        if let Some(s) = snap {
-            self.snaps[i] = s;
-        }
-        if out.is_none() && self.is_active(i) {
-            self.counters.missed_deadlines += 1;
-        }
-        out
+        ids: &[u32],
+        replies: &[R],
+        parallel_from: usize,
+        reply: impl Fn(&R) -> (bool, Option<Snapshot<L>>) + Sync,
+    ) {
+        debug_assert_eq!(ids.len(), replies.len());
+        let live = &self.live;
+        let missed =
+            |(&id, r): (&u32, &R)| usize::from(!reply(r).0 && live[id as usize] == Liveness::Alive);
+        let parallel = ids.len() >= parallel_from && ids.windows(2).all(|w| w[0] < w[1]);
+        let missed: usize = if parallel {
+            ids.par_iter().zip(replies.par_iter()).map(missed).sum()
+        } else {
+            ids.iter().zip(replies).map(missed).sum()
+        };
+        self.counters.missed_deadlines += missed as u64;
+        // one batch (a plain loop, any id order) unless the round is taken in parallel
+        let grain = if parallel {
+            (parallel_from / 4).max(1)
+        } else {
+            usize::MAX
+        };
+        scatter(&mut self.snaps, 0, ids, replies, grain, &|slot, r| {
+            if let Some(s) = reply(r).1 {
+                *slot = s;
+            }
+        });
     }
 
     /// Record a trip claimed by agent `i` at `time_s`, checked against the state it was
@@ -531,7 +568,7 @@ impl RunState {
                 rows.push(TraceRow {
                     time_s: t,
                     agent: i as u32,
-                    snap: self.snaps[i],
+                    snap: self.snaps[i].resize::<MAX_LEGS>(),
                     pos: world.position(i),
                 });
             }
@@ -561,4 +598,32 @@ impl RunState {
             })
             .count()
     }
+}
+
+/// `f(&mut dst[id - base], item)` for each `(id, item)` of `ids` and `items`. A batch of
+/// more than `grain` is split in halves, each with its part of `dst`, run on all cores;
+/// that needs `ids` strictly increasing (a batch within `grain` is one loop, any order).
+fn scatter<T: Send, U: Sync>(
+    dst: &mut [T],
+    base: usize,
+    ids: &[u32],
+    items: &[U],
+    grain: usize,
+    f: &(impl Fn(&mut T, &U) + Sync),
+) {
+    if ids.len() <= grain {
+        for (&id, it) in ids.iter().zip(items) {
+            f(&mut dst[id as usize - base], it);
+        }
+        return;
+    }
+    let mid = ids.len() / 2;
+    let cut = ids[mid] as usize - base;
+    let (lo, hi) = dst.split_at_mut(cut);
+    let (ids_lo, ids_hi) = ids.split_at(mid);
+    let (items_lo, items_hi) = items.split_at(mid);
+    rayon::join(
+        || scatter(lo, base, ids_lo, items_lo, grain, f),
+        || scatter(hi, base + cut, ids_hi, items_hi, grain, f),
+    );
 }
