@@ -48,10 +48,17 @@ pub fn orchestrator() -> std::process::Command {
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
         let status = std::process::Command::new(env!("CARGO"))
-            // the same package set as every other in-repo build of the binaries (the lab
-            // tests', the orchestrator's own): another set unifies dependency features
-            // differently and rebuilds them
-            .args(["build", "-q", "--workspace", "--bins"])
+            // the same package set and features as the README's test command and the lab
+            // tests' build (the multi-host orchestrator): another set unifies dependency
+            // features differently and rebuilds them
+            .args([
+                "build",
+                "-q",
+                "--workspace",
+                "--bins",
+                "--features",
+                "orchestrator/multihost",
+            ])
             .current_dir(root())
             .status()
             .expect("cargo build runs");

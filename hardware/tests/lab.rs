@@ -23,8 +23,15 @@ fn build() {
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
         let st = Command::new(env!("CARGO"))
-            // the same package set as swarm-tests' and the orchestrator's own builds
-            .args(["build", "-q", "--workspace", "--bins"])
+            // the same package set and features as swarm-tests' build and the README's test command
+            .args([
+                "build",
+                "-q",
+                "--workspace",
+                "--bins",
+                "--features",
+                "orchestrator/multihost",
+            ])
             .current_dir(root())
             .status()
             .expect("cargo build runs");

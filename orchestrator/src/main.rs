@@ -7,7 +7,11 @@
 
 mod control;
 mod cover_cmd;
+// several machines: the daemon and `run --hosts`; without the `multihost` feature, stand-ins
+// that refuse both with the command that builds them in
+#[cfg_attr(not(feature = "multihost"), path = "host_cmd_off.rs")]
 mod host_cmd;
+#[cfg_attr(not(feature = "multihost"), path = "hosts_off.rs")]
 mod hosts;
 mod plot;
 mod render;
@@ -56,7 +60,8 @@ enum Cmd {
     /// (chapter 4): CSV, table and figures.
     Cover(cover_cmd::CoverArgs),
     /// The host daemon of a fleet spread over machines: runs the agents that
-    /// `orchestrator run --hosts` places on this machine, relayed over zenoh.
+    /// `orchestrator run --hosts` places on this machine, relayed over zenoh (needs a
+    /// build with `--features multihost`).
     Host(host_cmd::HostArgs),
     /// Replay a finished run's trace (trace.csv + config.toml) in the browser.
     View(view::replay::ReplayArgs),

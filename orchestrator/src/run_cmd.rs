@@ -68,6 +68,7 @@ pub struct RunArgs {
     /// `connect = "tcp/ADDR:PORT"` (where `orchestrator host --listen` runs) and `agents = K`
     /// or `share = F`. The world-server and the remaining agents stay on this machine; the
     /// hosts' builds are checked before anything is started (README "Several machines").
+    /// Needs an orchestrator built with `--features multihost`.
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
@@ -107,10 +108,22 @@ fn fleet_binaries() -> Result<(PathBuf, PathBuf)> {
         tracing::info!("building the fleet binaries (swarm-agent, world-server)");
         let mut cmd =
             std::process::Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        // the whole workspace's binaries: the same package set as the tests' builds, so
-        // that dependency features unify alike and nothing is rebuilt back and forth
-        cmd.args(["build", "-q", "--workspace", "--bins", "--manifest-path"])
-            .arg(&manifest);
+        // Only the two fleet binaries (this one may be running), but resolved over the
+        // package set this orchestrator was built in, so that dependency features unify
+        // alike and nothing is rebuilt: the default members (no zenoh), or the whole
+        // workspace with `multihost` (the README's test command, the tests' builds).
+        cmd.args([
+            "build",
+            "-q",
+            "--bin",
+            "swarm-agent",
+            "--bin",
+            "world-server",
+        ]);
+        if cfg!(feature = "multihost") {
+            cmd.args(["--workspace", "--features", "orchestrator/multihost"]);
+        }
+        cmd.arg("--manifest-path").arg(&manifest);
         if release {
             cmd.arg("--release");
         }

@@ -200,6 +200,7 @@ impl Fleet {
     }
 
     /// The run secret (the credentials of agents a remote host spawned: `hosts.rs`).
+    #[cfg(feature = "multihost")]
     pub fn secret(&self) -> &RunSecret {
         &self.secret
     }

@@ -9,7 +9,7 @@
 //!   veth pair): half the round trip of a ping to an echo in the other namespace; compare it
 //!   with the local iceoryx2 floor (`ipc-pingpong latency --wait event`).
 //!
-//! Build everything in release first (`cargo build --release --workspace --bins`); the
+//! Build everything in release first (`cargo build --release --workspace --bins --features orchestrator/multihost`); the
 //! binaries are taken from this executable's folder.
 
 use std::path::{Path, PathBuf};
@@ -148,7 +148,7 @@ fn sibling(name: &str) -> anyhow::Result<PathBuf> {
     let p = std::env::current_exe()?.with_file_name(name);
     anyhow::ensure!(
         p.exists(),
-        "{} is missing: cargo build --release --workspace --bins",
+        "{} is missing: cargo build --release --workspace --bins --features orchestrator/multihost",
         p.display()
     );
     Ok(p)
