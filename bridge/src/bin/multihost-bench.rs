@@ -43,6 +43,10 @@ enum Cmd {
         /// The world (a configs/ file).
         #[arg(long, default_value = "configs/symmetric.toml")]
         config: PathBuf,
+        /// Run the realtime clock at this speed (× real time) instead of lockstep, and
+        /// report its late world ticks and downlink overflow, all local against split.
+        #[arg(long, value_name = "SPEED")]
+        realtime: Option<f64>,
     },
     /// One-way frame latency over the link.
     Latency {
@@ -154,7 +158,15 @@ fn sibling(name: &str) -> anyhow::Result<PathBuf> {
     Ok(p)
 }
 
-fn rtf(agents: &[usize], duration: f64, config: &Path) -> anyhow::Result<()> {
+fn rtf(
+    agents: &[usize],
+    duration: f64,
+    config: &Path,
+    realtime: Option<f64>,
+) -> anyhow::Result<()> {
+    if let Some(v) = realtime {
+        anyhow::ensure!(v.is_finite() && v > 0.0, "--realtime {v}: a speed > 0");
+    }
     let orch = sibling("orchestrator")?;
     let ns = Netns::make()?;
     let dir = std::env::temp_dir().join(format!("multihost-bench-{}", std::process::id()));
@@ -168,8 +180,13 @@ fn rtf(agents: &[usize], duration: f64, config: &Path) -> anyhow::Result<()> {
             .spawn()?,
     );
     std::thread::sleep(Duration::from_secs(2));
-    println!("| N | all local: rtf, wall s | split 50/50 over two namespaces: rtf, wall s | split / local |");
-    println!("|---|---|---|---|");
+    if realtime.is_some() {
+        println!("| N | all local: rtf, late world ticks, downlink overflow / frames | split 50/50: rtf, late ticks, overflow / frames |");
+        println!("|---|---|---|");
+    } else {
+        println!("| N | all local: rtf, wall s | split 50/50 over two namespaces: rtf, wall s | split / local |");
+        println!("|---|---|---|---|");
+    }
     for &n in agents {
         let hosts = dir.join("hosts.toml");
         std::fs::write(
@@ -180,6 +197,7 @@ fn rtf(agents: &[usize], duration: f64, config: &Path) -> anyhow::Result<()> {
             ),
         )?;
         let mut res = Vec::new();
+        let mut cells = Vec::new();
         for split in [false, true] {
             let out = dir.join(format!("n{n}-{split}"));
             let _ = std::fs::remove_dir_all(&out);
@@ -195,6 +213,9 @@ fn rtf(agents: &[usize], duration: f64, config: &Path) -> anyhow::Result<()> {
                 .args(["--set", "swarm.release_per_step=1000", "--out"])
                 .arg(&out)
                 .stdout(Stdio::null());
+            if let Some(v) = realtime {
+                c.args(["--clock", "realtime", "--speed", &v.to_string()]);
+            }
             if split {
                 c.arg("--hosts").arg(&hosts);
             }
@@ -213,6 +234,15 @@ fn rtf(agents: &[usize], duration: f64, config: &Path) -> anyhow::Result<()> {
                 "N = {n} split = {split}: {dead} dead agents, {missed} missed deadlines"
             );
             res.push((r, wall));
+            let rt = &f["realtime"];
+            cells.push(format!(
+                "{r:.1}×, {} of {} late, {} of {}",
+                rt["late_ticks"], rt["world_ticks"], rt["downlink_overflow"], rt["frames_sent"]
+            ));
+        }
+        if realtime.is_some() {
+            println!("| {n} | {} | {} |", cells[0], cells[1]);
+            continue;
         }
         println!(
             "| {n} | {:.1}×, {:.2} s | {:.1}×, {:.2} s | {:.2} |",
@@ -342,7 +372,8 @@ fn main() -> std::process::ExitCode {
             agents,
             duration,
             config,
-        } => rtf(&agents, duration, &config),
+            realtime,
+        } => rtf(&agents, duration, &config, realtime),
         Cmd::Latency { count, size } => latency(count, size),
         Cmd::Echo { listen } => echo(&listen),
         Cmd::Ping {
