@@ -46,7 +46,7 @@ pub struct AgentTransport {
     next_up_seq: u64,
 }
 
-fn retry_open<T, E: std::fmt::Debug>(
+pub(crate) fn retry_open<T, E: std::fmt::Debug>(
     run: &RunId,
     what: &str,
     deadline: Instant,
@@ -68,6 +68,41 @@ fn retry_open<T, E: std::fmt::Debug>(
             }
         }
     }
+}
+
+/// Opens agent `agent`'s three services (downlink, uplink, wake) as the world created them,
+/// retrying until `deadline`: the agent's side of the contract, shared with the cross-host
+/// relay's tap ([`crate::relay`]), which stands in for remote agents.
+pub(crate) fn open_agent_services(
+    node: &Node<ipc::Service>,
+    run: &RunId,
+    agent: usize,
+    deadline: Instant,
+) -> Result<(
+    crate::links::DownService,
+    crate::links::UpService,
+    crate::links::Wake,
+)> {
+    let name = iox_service_name(run, ServiceKind::Downlink(agent))?;
+    let down = retry_open(run, "downlink service", deadline, || {
+        node.service_builder(&name)
+            .publish_subscribe::<[HeardWire]>()
+            .user_header::<crate::wire::DownlinkHeader>()
+            .enable_safe_overflow(false)
+            .open()
+    })?;
+    let name = iox_service_name(run, ServiceKind::Uplink(agent))?;
+    let up = retry_open(run, "uplink service", deadline, || {
+        node.service_builder(&name)
+            .publish_subscribe::<UplinkFrame>()
+            .enable_safe_overflow(false)
+            .open()
+    })?;
+    let name = iox_service_name(run, ServiceKind::AgentWake(agent))?;
+    let wake = retry_open(run, "wake service", deadline, || {
+        node.service_builder(&name).event().open()
+    })?;
+    Ok((down, up, wake))
 }
 
 impl AgentTransport {
@@ -103,25 +138,8 @@ impl AgentTransport {
         let world_wake_service = retry_open(run, "world wake service", deadline, || {
             node.service_builder(&name).event().open()
         })?;
-        let name = iox_service_name(run, ServiceKind::Downlink(agent))?;
-        let down_service = retry_open(run, "downlink service", deadline, || {
-            node.service_builder(&name)
-                .publish_subscribe::<[HeardWire]>()
-                .user_header::<crate::wire::DownlinkHeader>()
-                .enable_safe_overflow(false)
-                .open()
-        })?;
-        let name = iox_service_name(run, ServiceKind::Uplink(agent))?;
-        let up_service = retry_open(run, "uplink service", deadline, || {
-            node.service_builder(&name)
-                .publish_subscribe::<UplinkFrame>()
-                .enable_safe_overflow(false)
-                .open()
-        })?;
-        let name = iox_service_name(run, ServiceKind::AgentWake(agent))?;
-        let wake_service = retry_open(run, "wake service", deadline, || {
-            node.service_builder(&name).event().open()
-        })?;
+        let (down_service, up_service, wake_service) =
+            open_agent_services(&node, run, agent, deadline)?;
 
         let ctx = |what: &str| format!("creating the {what} of agent {agent}");
         let down = down_service

@@ -22,10 +22,11 @@
 //! [`WIRE_FINGERPRINT`] is compared at start-up.
 
 use std::os::fd::RawFd;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use iceoryx2::prelude::*;
 
+use crate::agent::{open_agent_services, retry_open};
 use crate::domain::{
     iceoryx_config, iox_service_name, Qos, Role, RunId, ServiceKind, TransportOptions,
 };
@@ -158,28 +159,6 @@ fn listener_fd(listener: &WakeListener) -> RawFd {
     unsafe { listener.file_descriptor().native_handle() }
 }
 
-fn open_retry<T, E: std::fmt::Debug>(
-    run: &RunId,
-    what: &str,
-    deadline: Instant,
-    mut f: impl FnMut() -> std::result::Result<T, E>,
-) -> Result<T> {
-    let start = Instant::now();
-    loop {
-        match f() {
-            Ok(v) => return Ok(v),
-            Err(e) if Instant::now() >= deadline => {
-                return Err(TransportError::WorldNotFound {
-                    run: run.to_string(),
-                    waited_ms: start.elapsed().as_millis() as u64,
-                    detail: format!("{what}: {e:?}"),
-                })
-            }
-            Err(_) => std::thread::sleep(Duration::from_millis(5)),
-        }
-    }
-}
-
 struct TapSlot {
     /// The world sent this slot its shutdown frame.
     shut: bool,
@@ -226,7 +205,7 @@ impl RelayTap {
             .create::<ipc::Service>()
             .map_err(|e| iox_err(format!("creating the relay tap node of run {run}"), e))?;
         let name = iox_service_name(run, ServiceKind::WorldWake)?;
-        let world_service = open_retry(run, "world wake service", deadline, || {
+        let world_service = retry_open(run, "world wake service", deadline, || {
             node.service_builder(&name).event().open()
         })?;
         let world = world_service
@@ -236,25 +215,8 @@ impl RelayTap {
         let mut ports = Vec::with_capacity(slots.len());
         for &agent in slots {
             let ctx = |what: &str| format!("creating the tap's {what} of agent {agent}");
-            let name = iox_service_name(run, ServiceKind::Downlink(agent))?;
-            let down_service = open_retry(run, "downlink service", deadline, || {
-                node.service_builder(&name)
-                    .publish_subscribe::<[HeardWire]>()
-                    .user_header::<DownlinkHeader>()
-                    .enable_safe_overflow(false)
-                    .open()
-            })?;
-            let name = iox_service_name(run, ServiceKind::Uplink(agent))?;
-            let up_service = open_retry(run, "uplink service", deadline, || {
-                node.service_builder(&name)
-                    .publish_subscribe::<UplinkFrame>()
-                    .enable_safe_overflow(false)
-                    .open()
-            })?;
-            let name = iox_service_name(run, ServiceKind::AgentWake(agent))?;
-            let wake_service = open_retry(run, "wake service", deadline, || {
-                node.service_builder(&name).event().open()
-            })?;
+            let (down_service, up_service, wake_service) =
+                open_agent_services(&node, run, agent, deadline)?;
             let down = down_service
                 .subscriber_builder()
                 .create()
