@@ -35,7 +35,7 @@ use crate::links::{
     DownPub, DownService, DownSub, UpPub, UpService, UpSub, Wake, WakeListener, WakeNotifier,
 };
 use crate::wire::{DownlinkHeader, HeardWire, UplinkFrame};
-use crate::world::{create_agent_services, create_world_wake};
+use crate::world::{create_world_ports, create_world_wake, WorldPorts};
 
 /// Version of the fleet's contract (wire types, services, relay encoding). Bump it with any
 /// change of either; hosts of a run must agree.
@@ -384,25 +384,14 @@ impl RelayHost {
             .map_err(|e| iox_err("creating the relay's world wake listener", e))?;
         let mut ports = Vec::with_capacity(slots.len());
         for &agent in slots {
-            let ctx = |what: &str| format!("creating the relay's {what} of agent {agent}");
-            let (down_service, up_service, wake_service) =
-                create_agent_services(&node, run, agent, &qos)?;
-            let down = down_service
-                .publisher_builder()
-                .initial_max_slice_len(qos.max_heard)
-                .max_loaned_samples(qos.max_loaned)
-                .backpressure_strategy(BackpressureStrategy::DiscardData)
-                .create()
-                .map_err(|e| iox_err(ctx("downlink publisher"), e))?;
-            let up = up_service
-                .subscriber_builder()
-                .buffer_size(qos.uplink_buffer)
-                .create()
-                .map_err(|e| iox_err(ctx("uplink subscriber"), e))?;
-            let wake = wake_service
-                .notifier_builder()
-                .create()
-                .map_err(|e| iox_err(ctx("wake notifier"), e))?;
+            let WorldPorts {
+                down,
+                up,
+                wake,
+                down_service,
+                up_service,
+                wake_service,
+            } = create_world_ports(&node, run, agent, &qos, "relay's ")?;
             ports.push(HostSlot {
                 down,
                 up,

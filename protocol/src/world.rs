@@ -191,26 +191,14 @@ impl WorldTransport {
         agent: usize,
         qos: &Qos,
     ) -> Result<AgentLink> {
-        let ctx = |what: &str| format!("creating the {what} of agent {agent}");
-        let (down_service, up_service, wake_service) =
-            create_agent_services(node, run, agent, qos)?;
-        let down = down_service
-            .publisher_builder()
-            .initial_max_slice_len(qos.max_heard)
-            .max_loaned_samples(qos.max_loaned)
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .create()
-            .map_err(|e| iox_err(ctx("downlink publisher"), e))?;
-        let up = up_service
-            .subscriber_builder()
-            .buffer_size(qos.uplink_buffer)
-            .create()
-            .map_err(|e| iox_err(ctx("uplink subscriber"), e))?;
-        let wake = wake_service
-            .notifier_builder()
-            .create()
-            .map_err(|e| iox_err(ctx("wake notifier"), e))?;
-
+        let WorldPorts {
+            down,
+            up,
+            wake,
+            down_service,
+            up_service,
+            wake_service,
+        } = create_world_ports(node, run, agent, qos, "")?;
         Ok(AgentLink {
             admitted: None,
             down,
@@ -728,6 +716,55 @@ pub(crate) fn create_agent_services(
         .create()
         .map_err(|e| iox_err(ctx("wake service"), e))?;
     Ok((down_service, up_service, wake_service))
+}
+
+/// The world's ends of agent `agent`'s services: downlink publisher, uplink subscriber, wake
+/// notifier, and the services they keep alive.
+pub(crate) struct WorldPorts {
+    pub down: DownPub,
+    pub up: UpSub,
+    pub wake: WakeNotifier,
+    pub down_service: DownService,
+    pub up_service: UpService,
+    pub wake_service: Wake,
+}
+
+/// Creates agent `agent`'s services ([`create_agent_services`]) and the world's ports on them,
+/// for the world-server and for the relay that plays the world on a remote host (`who` names
+/// the latter in errors, e.g. "relay's ").
+pub(crate) fn create_world_ports(
+    node: &Node<ipc::Service>,
+    run: &RunId,
+    agent: usize,
+    qos: &Qos,
+    who: &str,
+) -> Result<WorldPorts> {
+    let ctx = |what: &str| format!("creating the {who}{what} of agent {agent}");
+    let (down_service, up_service, wake_service) = create_agent_services(node, run, agent, qos)?;
+    let down = down_service
+        .publisher_builder()
+        .initial_max_slice_len(qos.max_heard)
+        .max_loaned_samples(qos.max_loaned)
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| iox_err(ctx("downlink publisher"), e))?;
+    let up = up_service
+        .subscriber_builder()
+        .buffer_size(qos.uplink_buffer)
+        .create()
+        .map_err(|e| iox_err(ctx("uplink subscriber"), e))?;
+    let wake = wake_service
+        .notifier_builder()
+        .create()
+        .map_err(|e| iox_err(ctx("wake notifier"), e))?;
+    Ok(WorldPorts {
+        down,
+        up,
+        wake,
+        down_service,
+        up_service,
+        wake_service,
+    })
 }
 
 /// Creates the world wake service with the fleet's QoS (see [`create_agent_services`]).
