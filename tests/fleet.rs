@@ -770,6 +770,24 @@ fn alive(pid: u32) -> bool {
     !matches!(state, None | Some("Z") | Some("X"))
 }
 
+/// A process's command line, state and, per thread, name and kernel wait channel.
+fn describe_process(pid: u32) -> String {
+    let read = |f: &str| std::fs::read_to_string(format!("/proc/{pid}/{f}")).unwrap_or_default();
+    let mut d = format!(
+        "{pid} [{}] {}",
+        state_of(pid).unwrap_or_default(),
+        read("cmdline").replace('\0', " ")
+    );
+    if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
+        for t in tasks.flatten() {
+            let name = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+            let wchan = std::fs::read_to_string(t.path().join("wchan")).unwrap_or_default();
+            d += &format!("; {} waits in {wchan}", name.trim());
+        }
+    }
+    d
+}
+
 fn state_of(pid: u32) -> Option<String> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     Some(
@@ -932,6 +950,8 @@ fn sigkill_of_the_orchestrator_ends_every_child_within_2_s() {
         std::thread::sleep(Duration::from_millis(20));
     }
     let left: Vec<u32> = pids.iter().copied().filter(|&p| alive(p)).collect();
+    // what each leftover is and where it sits, for the failure message
+    let described: Vec<String> = left.iter().map(|&p| describe_process(p)).collect();
     for &p in &left {
         unsafe {
             libc::kill(p as i32, libc::SIGKILL);
@@ -939,7 +959,7 @@ fn sigkill_of_the_orchestrator_ends_every_child_within_2_s() {
     }
     assert!(
         left.is_empty(),
-        "still alive 2 s after the orchestrator: {left:?}"
+        "still alive 2 s after the orchestrator: {described:#?}"
     );
     // the world cleaned up on its way out; the next run sweeps the orphaned run folder (once
     // it is 2 s old: younger ones may be runs whose owner is just starting)

@@ -121,16 +121,37 @@ pub fn watch_parent(
             while t0.elapsed() < grace {
                 std::thread::sleep(Duration::from_millis(20));
             }
-            // never panic here: stderr may be a pipe to the dead orchestrator
-            use std::io::Write;
-            let _ = writeln!(
-                std::io::stderr(),
-                "the orchestrator is gone and the process did not stop in time: exiting"
+            // Never block or panic here: stderr may be a full pipe nobody reads, and the main
+            // thread may hold std's stdout/stderr locks or be inside its own exit (which is
+            // what `std::process::exit` would wait on). So: one short write, only if the pipe
+            // has room, then `_exit` (no handlers, no locks, no flush).
+            write_if_room(
+                2,
+                b"the orchestrator is gone and the process did not stop in time: exiting\n",
             );
-            std::process::exit(3);
+            // SAFETY: _exit ends the process at once; nothing of ours runs after it.
+            unsafe { libc::_exit(3) }
         });
     if let Err(e) = spawned {
         tracing::warn!(error = %e, "could not start the parent watch");
+    }
+}
+
+/// Writes `msg` (at most 512 bytes, POSIX's least `PIPE_BUF`, so one atomic write) to `fd`
+/// only if `fd` can take it at once; otherwise drops it.
+fn write_if_room(fd: RawFd, msg: &[u8]) {
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLOUT,
+        revents: 0,
+    };
+    // SAFETY: one valid pollfd, zero timeout.
+    let ready = unsafe { libc::poll(&mut p, 1, 0) } == 1 && p.revents & libc::POLLOUT != 0;
+    if ready && msg.len() <= 512 {
+        // SAFETY: writing from a valid buffer of the given length.
+        unsafe {
+            libc::write(fd, msg.as_ptr().cast(), msg.len());
+        }
     }
 }
 
@@ -193,4 +214,81 @@ pub fn take_run_secret(
     })?;
     watch_parent(fd, parent, stop, grace, Some(lines));
     Ok(secret)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::{BufRead, Read, Write};
+    use std::process::{Command, Stdio};
+
+    static CHILD_STOP: AtomicBool = AtomicBool::new(false);
+
+    /// Only does something as the child of the test below: watches its stdin as the
+    /// hand-over pipe, then blocks its main thread in a write to a full stderr pipe while
+    /// holding std's stderr lock — the worst a stuck process can do to its watch.
+    #[test]
+    fn watch_child_helper() {
+        if std::env::var_os("SWARM_WATCH_CHILD").is_none() {
+            return;
+        }
+        // SAFETY: getppid cannot fail.
+        let parent = unsafe { libc::getppid() } as u32;
+        watch_parent(0, parent, &CHILD_STOP, Duration::from_millis(200), None);
+        println!("ready");
+        std::io::stdout().flush().unwrap();
+        let mut err = std::io::stderr().lock();
+        let block = [b'x'; 4096];
+        loop {
+            let _ = err.write_all(&block);
+        }
+    }
+
+    #[test]
+    fn a_process_stuck_on_a_full_stderr_still_exits_when_the_orchestrator_is_gone() {
+        let mut child = Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "process::tests::watch_child_helper",
+                "--nocapture",
+            ])
+            .env("SWARM_WATCH_CHILD", "1")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        while !line.contains("ready") {
+            line.clear();
+            assert!(
+                out.read_line(&mut line).unwrap() > 0,
+                "the child ended early"
+            );
+        }
+        // let the child fill its stderr pipe (never read here) and block in it
+        std::thread::sleep(Duration::from_millis(300));
+        let err = child.stderr.take().unwrap();
+        drop(child.stdin.take()); // the "orchestrator" is gone: end of file
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break Some(s);
+            }
+            if t0.elapsed() > Duration::from_secs(3) {
+                let _ = child.kill();
+                let _ = child.wait();
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let mut rest = Vec::new();
+        let _ = std::io::BufReader::new(err)
+            .take(1 << 20)
+            .read_to_end(&mut rest);
+        let status = status.expect("still alive 3 s after its hand-over pipe closed");
+        assert_eq!(status.code(), Some(3), "exited by the watch's deadline");
+        assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+    }
 }

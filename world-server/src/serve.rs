@@ -124,6 +124,14 @@ fn report_progress(path: &PathBuf, step: u64, last: &mut Instant) {
     }
 }
 
+/// How long the world (or gateway) may take to end its run once the orchestrator is gone,
+/// before it is exited with status 3. Once stopped, every wait returns within ~0.1 s, and
+/// robots are stopped first, results next, files last; a normal end takes 40–150 ms. The
+/// contract is "every child gone within 2 s of the orchestrator": this leaves half of it to
+/// the kernel's tear-down and a loaded machine's scheduling. (It was 1.8 s; CI once found a
+/// world or agent still alive at 2 s, and a world held up in its end would explain it.)
+pub const ORCHESTRATOR_GONE_GRACE: Duration = Duration::from_millis(1000);
+
 /// Play one fleet run: `build` makes the world from the loaded configuration (before any
 /// agent may start); `stop` is set by the process's signal handlers.
 pub fn serve(
@@ -136,13 +144,8 @@ pub fn serve(
     let secret = args
         .secret_fd
         .map(|fd| {
-            swarm_protocol::process::take_run_secret(
-                fd,
-                stop,
-                Duration::from_millis(1800),
-                answers_tx,
-            )
-            .context("reading the run secret")
+            swarm_protocol::process::take_run_secret(fd, stop, ORCHESTRATOR_GONE_GRACE, answers_tx)
+                .context("reading the run secret")
         })
         .transpose()?;
     let answers = if secret.is_some() {
