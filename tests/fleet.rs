@@ -1,19 +1,17 @@
 //! The process fleet: one world-server and one process per robot over iceoryx2. These tests
 //! run the real binaries and check outcomes on disk, in /proc and in /dev/shm.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use swarm_tests::{leftovers, orchestrator, strip_timing};
+use swarm_tests::{leftovers, orchestrator, strip_timing, Scratch};
 
 /// Fleet tests share the machine's two cores: run them one at a time.
 static SERIAL: Mutex<()> = Mutex::new(());
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("swarm-fleet-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::new("swarm-fleet", name)
 }
 
 fn run_id(out: &Path) -> String {
@@ -88,7 +86,7 @@ fn sim_and_run(name: &str, args: &[&str]) -> ((String, String, String), (String,
 #[test]
 fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let tour = std::env::temp_dir().join(format!("swarm-fleet-{}-tour.toml", std::process::id()));
+    let tour = Scratch::new("swarm-fleet", "tour.toml");
     std::fs::write(&tour, swarm_tests::SMALL_TOUR).unwrap();
     for (name, args) in [
         (
@@ -219,7 +217,7 @@ fn pause_failures_in_the_fleet_match_the_thesis_model() {
     );
 }
 
-fn spawn_run(name: &str, args: &[&str]) -> (Child, PathBuf) {
+fn spawn_run(name: &str, args: &[&str]) -> (Child, Scratch) {
     let out = tmp(name);
     let child = orchestrator()
         .arg("run")
@@ -635,9 +633,9 @@ fn realtime_elisa3_fleet_drives_its_bodies_on_wall_time_in_free_space() {
 }
 
 /// `configs/symmetric.toml` with `extra` appended, written to a temporary file.
-fn config_with(name: &str, extra: &str) -> PathBuf {
+fn config_with(name: &str, extra: &str) -> Scratch {
     let base = std::fs::read_to_string(swarm_tests::root().join("configs/symmetric.toml")).unwrap();
-    let p = std::env::temp_dir().join(format!("swarm-fleet-{}-{name}.toml", std::process::id()));
+    let p = Scratch::new("swarm-fleet", &format!("{name}.toml"));
     std::fs::write(&p, format!("{base}\n{extra}\n")).unwrap();
     p
 }
@@ -799,7 +797,7 @@ fn state_of(pid: u32) -> Option<String> {
 }
 
 /// Runs a short lockstep fleet with kills and respawns; returns its output folder.
-fn run_with_respawns(name: &str, extra: &[&str]) -> PathBuf {
+fn run_with_respawns(name: &str, extra: &[&str]) -> Scratch {
     let out = tmp(name);
     let st = orchestrator()
         .args([

@@ -149,3 +149,59 @@ duration = 300.0
 seed = 1
 metric_window = [100.0, 300.0]
 "#;
+
+/// A scratch folder (or file) of one test, `<temp>/<prefix>-<pid>-<name>`, removed when
+/// dropped: no test leaves its output behind. It is not created (the commands under test create their
+/// `--out`); one left by an earlier process of the same pid is removed first. When the test
+/// fails (the drop happens while panicking) the folder is kept and named on stderr, for
+/// inspection.
+#[derive(Debug)]
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    /// The folder's path, emptied but not created.
+    pub fn new(prefix: &str, name: &str) -> Self {
+        let d = std::env::temp_dir().join(format!("{prefix}-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let _ = std::fs::remove_file(&d);
+        Scratch(d)
+    }
+
+    /// The folder, created empty.
+    pub fn created(prefix: &str, name: &str) -> Self {
+        let s = Self::new(prefix, name);
+        std::fs::create_dir_all(&s.0).unwrap_or_else(|e| panic!("creating {}: {e}", s.0.display()));
+        s
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::path::Path> for Scratch {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for Scratch {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("kept {} (the test failed)", self.0.display());
+        } else if self.0.is_dir() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        } else {
+            let _ = std::fs::remove_file(&self.0);
+        }
+    }
+}

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use swarm_tests::{leftovers, orchestrator, root, strip_timing};
+use swarm_tests::{leftovers, orchestrator, root, strip_timing, Scratch};
 
 /// The namespaces' tests share the machine's two cores: one at a time.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -227,27 +227,8 @@ fn program() -> PathBuf {
     PathBuf::from(orchestrator().get_program())
 }
 
-/// A scratch folder, removed on drop (also when a test fails).
-struct TmpDir(PathBuf);
-
-impl std::ops::Deref for TmpDir {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TmpDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn tmp(name: &str) -> TmpDir {
-    let d = std::env::temp_dir().join(format!("swarm-mh-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    TmpDir(d)
+fn tmp(name: &str) -> Scratch {
+    Scratch::created("swarm-mh", name)
 }
 
 fn hosts_file(dir: &Path) -> PathBuf {

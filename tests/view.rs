@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-use swarm_tests::{leftovers, orchestrator, root};
+use swarm_tests::{leftovers, orchestrator, root, Scratch};
 use swarm_world::view_frame::{
     decode, FrameHead, FrameRobot, FLAG_PAUSED, LIVE_ALIVE, LIVE_DEAD, STATE_BEACON, STATE_F1,
     STATE_F2, STATE_UNRELEASED,
@@ -23,11 +23,8 @@ const F1: [u8; 3] = [40, 170, 40];
 const F2: [u8; 3] = [235, 185, 0];
 const OBSTACLE: [u8; 3] = [150, 150, 150];
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("swarm-view-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
+fn tmp(name: &str) -> Scratch {
+    Scratch::created("swarm-view-test", name)
 }
 
 /// The Chromium binary, or a loud failure.
@@ -355,9 +352,9 @@ fn a_running_sim_is_drawn_in_the_browser_with_every_robot() {
     let scale: f64 = dom_attr(&dom, "arena", "data-scale")
         .parse()
         .expect("scale");
-    let shot = tmp("sim").join("shot.png");
+    let dir = tmp("sim");
+    let shot = dir.join("shot.png");
     check_screenshot(&page, &shot, scale, [3.0, 2.5], &robots, [0.0, 0.0]);
-    let _ = std::fs::remove_dir_all(shot.parent().expect("dir"));
 }
 
 #[test]

@@ -163,6 +163,10 @@ impl Drop for Lab {
             let _ = e.kill();
             let _ = e.wait();
         }
+        // the scratch folder goes with a passing test (kept for inspection when it fails)
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
     }
 }
 
@@ -464,4 +468,5 @@ fn the_realtime_gateway_refuses_a_speed_other_than_the_labs_time_scale() {
         err.contains("`lab.time_scale`") && err.contains("--speed 3"),
         "{err}"
     );
+    let _ = std::fs::remove_dir_all(&out);
 }

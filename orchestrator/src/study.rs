@@ -1002,7 +1002,11 @@ mod tests {
             base_dir()
         );
         let p = write(&dir, &format!("s{}.toml", fnv1a(extra.as_bytes())), &text);
-        Study::load(&p, &[])
+        let s = Study::load(&p, &[]);
+        // nothing left in the temp folder: the file, then the folder once no test uses it
+        let _ = std::fs::remove_file(&p);
+        let _ = std::fs::remove_dir(&dir);
+        s
     }
 
     #[test]

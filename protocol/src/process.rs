@@ -54,10 +54,12 @@ pub fn set_parent_death_signal(signal: libc::c_int) -> u32 {
     unsafe { libc::getppid() as u32 }
 }
 
-/// How often [`watch_parent`] looks at the parent pid when nothing arrives on the pipe. It was
-/// 200 ms: with one watch thread per agent that is 5000 wake-ups (and 10000 system calls) a
-/// second in a 1000-agent fleet, ~10 % of a lockstep fleet's context switches.
-pub const PARENT_CHECK: Duration = Duration::from_secs(1);
+/// How often [`watch_parent`] looks at the parent pid when nothing arrives on the pipe: a
+/// fallback only (the orchestrator's death closes the pipe, which wakes the watch at once, and
+/// `PR_SET_PDEATHSIG` is the kernel's own backstop). It was 200 ms, then 1 s: with one watch
+/// thread per agent, 1 s is still 1000 wake-ups a second in a 1000-agent fleet — 0.85 % of
+/// the CPU samples of a lockstep N = 1000 run (`perf record -a`).
+pub const PARENT_CHECK: Duration = Duration::from_secs(10);
 
 /// Watches the orchestrator from a background thread: when `fd` (the hand-over pipe) reaches
 /// end of file or reports a hang-up, or the parent pid is no longer `parent`, it sets `stop`
