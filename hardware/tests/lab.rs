@@ -225,7 +225,14 @@ const NEAR_FOOD: &str = "world.food=[-1.0, 0.8]";
 const WIDE_REGIONS: &str = "world.region_radius=0.3";
 const SCALE: &str = "lab.time_scale=4";
 
-/// 20 robots, 120 s simulated at ×4: the swarm finds the food and records trips, no robot
+/// How long the foraging lab runs go (simulated s; 60 s of wall at ×4). Wall-clock runs are
+/// not reproducible, so this is chosen from the engine's tail on the same world: with
+/// 120–200 s, 1 of 200 seeds finds no food (CI met one such run, with 20 % loss, at 160 s);
+/// with 240 s, 0 of 200 (`orchestrator sim configs/lab-elisa3.toml --set
+/// 'world.food=[-1.0, 0.8]' --set world.region_radius=0.3 --duration 240 --runs 200`).
+const FORAGE_S: &str = "240";
+
+/// 20 robots, 240 s simulated at ×4: the swarm finds the food and records trips, no robot
 /// centre ever leaves the free space, and every process and shared-memory file is gone.
 /// A killed agent's robot is stopped within one base-station cycle (5 packets = 20 ms
 /// simulated, 5 ms wall at ×4; the test allows 100 ms of wall for the scheduler of a loaded
@@ -243,7 +250,7 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         ],
     );
     let mut child = lab
-        .orchestrator(&["--duration", "120"])
+        .orchestrator(&["--duration", FORAGE_S])
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
@@ -319,8 +326,8 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         .all(|w| w[0] == 0 && w[1] == 0));
 }
 
-/// 20 % of the robots' transfers fail (status 2): the swarm still finds food within 160 s
-/// (simulated; 40 s wall at ×4), and the
+/// 20 % of the robots' transfers fail (status 2): the swarm still finds food within
+/// [`FORAGE_S`] (simulated; 60 s wall at ×4), and the
 /// gateway counts the failures (close to 20 % of its slots; tolerance ±5 points).
 #[test]
 fn with_20_percent_packet_loss_the_run_still_forages_and_the_loss_is_counted() {
@@ -330,7 +337,7 @@ fn with_20_percent_packet_loss_the_run_still_forages_and_the_loss_is_counted() {
         &[NEAR_FOOD, WIDE_REGIONS, SCALE, "lab.emulator.drop=0.2"],
     );
     let st = lab
-        .orchestrator(&["--duration", "160"])
+        .orchestrator(&["--duration", FORAGE_S])
         .stderr(Stdio::null())
         .status()
         .unwrap();
