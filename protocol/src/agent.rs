@@ -70,21 +70,30 @@ pub(crate) fn retry_open<T, E: std::fmt::Debug>(
     }
 }
 
+/// An agent's ends of its three services: downlink subscriber, uplink publisher, wake
+/// listener, and the services they keep alive.
+pub(crate) struct AgentPorts {
+    pub down: crate::links::DownSub,
+    pub up: crate::links::UpPub,
+    pub wake: crate::links::WakeListener,
+    pub down_service: crate::links::DownService,
+    pub up_service: crate::links::UpService,
+    pub wake_service: crate::links::Wake,
+}
+
 /// Opens agent `agent`'s three services (downlink, uplink, wake) as the world created them,
-/// retrying until `deadline`: the agent's side of the contract, shared with the cross-host
-/// relay's tap ([`crate::relay`]), which stands in for remote agents.
-pub(crate) fn open_agent_services(
+/// retrying until `deadline`, and creates the agent's ports on them: the agent's side of the
+/// contract, shared with the cross-host relay's tap ([`crate::relay`]), which stands in for
+/// remote agents (`who` names the latter in errors, e.g. "tap's ").
+pub(crate) fn open_agent_ports(
     node: &Node<ipc::Service>,
     run: &RunId,
     agent: usize,
     deadline: Instant,
-) -> Result<(
-    crate::links::DownService,
-    crate::links::UpService,
-    crate::links::Wake,
-)> {
+    who: &str,
+) -> Result<AgentPorts> {
     let name = iox_service_name(run, ServiceKind::Downlink(agent))?;
-    let down = retry_open(run, "downlink service", deadline, || {
+    let down_service = retry_open(run, "downlink service", deadline, || {
         node.service_builder(&name)
             .publish_subscribe::<[HeardWire]>()
             .user_header::<crate::wire::DownlinkHeader>()
@@ -92,17 +101,39 @@ pub(crate) fn open_agent_services(
             .open()
     })?;
     let name = iox_service_name(run, ServiceKind::Uplink(agent))?;
-    let up = retry_open(run, "uplink service", deadline, || {
+    let up_service = retry_open(run, "uplink service", deadline, || {
         node.service_builder(&name)
             .publish_subscribe::<UplinkFrame>()
             .enable_safe_overflow(false)
             .open()
     })?;
     let name = iox_service_name(run, ServiceKind::AgentWake(agent))?;
-    let wake = retry_open(run, "wake service", deadline, || {
+    let wake_service = retry_open(run, "wake service", deadline, || {
         node.service_builder(&name).event().open()
     })?;
-    Ok((down, up, wake))
+    let ctx = |what: &str| format!("creating the {who}{what} of agent {agent}");
+    let down = down_service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| iox_err(ctx("downlink subscriber"), e))?;
+    let up = up_service
+        .publisher_builder()
+        .max_loaned_samples(1)
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| iox_err(ctx("uplink publisher"), e))?;
+    let wake = wake_service
+        .listener_builder()
+        .create()
+        .map_err(|e| iox_err(ctx("wake listener"), e))?;
+    Ok(AgentPorts {
+        down,
+        up,
+        wake,
+        down_service,
+        up_service,
+        wake_service,
+    })
 }
 
 impl AgentTransport {
@@ -138,29 +169,20 @@ impl AgentTransport {
         let world_wake_service = retry_open(run, "world wake service", deadline, || {
             node.service_builder(&name).event().open()
         })?;
-        let (down_service, up_service, wake_service) =
-            open_agent_services(&node, run, agent, deadline)?;
+        let AgentPorts {
+            down,
+            up,
+            wake,
+            down_service,
+            up_service,
+            wake_service,
+        } = open_agent_ports(&node, run, agent, deadline, "")?;
 
-        let ctx = |what: &str| format!("creating the {what} of agent {agent}");
-        let down = down_service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| iox_err(ctx("downlink subscriber"), e))?;
-        let up = up_service
-            .publisher_builder()
-            .max_loaned_samples(1)
-            .backpressure_strategy(BackpressureStrategy::DiscardData)
-            .create()
-            .map_err(|e| iox_err(ctx("uplink publisher"), e))?;
-        let wake = wake_service
-            .listener_builder()
-            .create()
-            .map_err(|e| iox_err(ctx("wake listener"), e))?;
         let world_wake = world_wake_service
             .notifier_builder()
             .default_event_id(EventId::new(agent))
             .create()
-            .map_err(|e| iox_err(ctx("world notifier"), e))?;
+            .map_err(|e| iox_err(format!("creating the world notifier of agent {agent}"), e))?;
 
         let mut me = AgentTransport {
             inner: Some(AgentInner {

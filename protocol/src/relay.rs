@@ -26,7 +26,7 @@ use std::time::Instant;
 
 use iceoryx2::prelude::*;
 
-use crate::agent::{open_agent_services, retry_open};
+use crate::agent::{open_agent_ports, retry_open, AgentPorts};
 use crate::domain::{
     iceoryx_config, iox_service_name, Qos, Role, RunId, ServiceKind, TransportOptions,
 };
@@ -214,23 +214,14 @@ impl RelayTap {
             .map_err(|e| iox_err("creating the tap's world notifier", e))?;
         let mut ports = Vec::with_capacity(slots.len());
         for &agent in slots {
-            let ctx = |what: &str| format!("creating the tap's {what} of agent {agent}");
-            let (down_service, up_service, wake_service) =
-                open_agent_services(&node, run, agent, deadline)?;
-            let down = down_service
-                .subscriber_builder()
-                .create()
-                .map_err(|e| iox_err(ctx("downlink subscriber"), e))?;
-            let up = up_service
-                .publisher_builder()
-                .max_loaned_samples(1)
-                .backpressure_strategy(BackpressureStrategy::DiscardData)
-                .create()
-                .map_err(|e| iox_err(ctx("uplink publisher"), e))?;
-            let wake = wake_service
-                .listener_builder()
-                .create()
-                .map_err(|e| iox_err(ctx("wake listener"), e))?;
+            let AgentPorts {
+                down,
+                up,
+                wake,
+                down_service,
+                up_service,
+                wake_service,
+            } = open_agent_ports(&node, run, agent, deadline, "tap's ")?;
             ports.push(TapSlot {
                 shut: false,
                 down,
