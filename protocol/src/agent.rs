@@ -208,12 +208,21 @@ impl AgentTransport {
         if let Some(c) = credential {
             hello.hello = c.hello();
         }
-        if !me.send(&hello)? {
-            return Err(TransportError::WorldNotFound {
-                run: run.to_string(),
-                waited_ms: started.elapsed().as_millis() as u64,
-                detail: "the HELLO uplink reached no world subscriber".into(),
-            });
+        // The world creates its uplink subscriber just after the services: a HELLO that
+        // reached nobody is sent again (as sequence number 0) until the open deadline.
+        loop {
+            me.next_up_seq = 0;
+            if me.send(&hello)? {
+                break;
+            }
+            if Instant::now() >= deadline {
+                return Err(TransportError::WorldNotFound {
+                    run: run.to_string(),
+                    waited_ms: started.elapsed().as_millis() as u64,
+                    detail: "the HELLO uplink reached no world subscriber".into(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
         me.notify_world()?;
         tracing::debug!(
