@@ -173,6 +173,61 @@ fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
     }
 }
 
+/// A post-move report that cannot switch its agent is answered by the world and handed
+/// over with the agent's next frame (`downlink_flags::QUIET_MOVE`); the run must be the one
+/// a frame per report gives, trips (the reports that do switch) included.
+#[test]
+fn post_move_reports_answered_by_the_world_leave_the_run_unchanged() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // a three-leg tour: switching reports in all three goal regions
+    let tour = Scratch::new("swarm-fleet", "quiet-tour.toml");
+    std::fs::write(&tour, swarm_tests::SMALL_TOUR).unwrap();
+    let args = [
+        tour.to_str().unwrap(),
+        "--duration",
+        "150",
+        "--trace-every",
+        "3",
+    ];
+    let (quiet, every) = (tmp("quiet"), tmp("every"));
+    for (dir, extra) in [(&quiet, None), (&every, Some("--every-post-move"))] {
+        let out = orchestrator()
+            .arg("run")
+            .args(args)
+            .args(extra)
+            .arg("--out")
+            .arg(dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_clean(dir);
+    }
+    let (q, e) = (files_of(&quiet), files_of(&every));
+    same(&e.1, &q.1, "trips");
+    same(&e.2, &q.2, "traces");
+    same(&e.0, &q.0, "summaries");
+    assert!(
+        q.1.lines().count() > 3,
+        "too few trips to check the switching reports"
+    );
+    let answered = |dir: &Path| {
+        fleet_json(dir)["post_moves_answered_by_the_world"]
+            .as_u64()
+            .unwrap()
+    };
+    assert_eq!(answered(&every), 0);
+    // most movers are outside their goal region most steps (878 reports here)
+    assert!(
+        answered(&quiet) > 500,
+        "{} reports answered",
+        answered(&quiet)
+    );
+}
+
 #[test]
 fn pause_failures_in_the_fleet_match_the_thesis_model() {
     // n_off agents are SIGSTOPped for τ_off and not asked while paused: they neither move

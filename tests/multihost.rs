@@ -339,7 +339,13 @@ fn a_fleet_split_over_two_hosts_is_the_same_run_as_sim() {
     let h: serde_json::Value = serde_json::from_str(&read(&run, "hosts.json")).unwrap();
     assert_eq!(h[0]["lost"], false, "{h}");
     assert_eq!(h[0]["slots"].as_array().map(|a| a.len()), Some(15), "{h}");
-    assert!(h[0]["uplinks_received"].as_u64().unwrap() > 15 * 60, "{h}");
+    // every relayed frame was answered (a forager's quiet post-move reports ride along in
+    // its next frame, so there is about one frame per far agent and step, not two)
+    let (sent, got) = (
+        h[0]["frames_sent"].as_u64(),
+        h[0]["uplinks_received"].as_u64(),
+    );
+    assert!(sent.unwrap() > 15 * 30 && got >= sent, "{h}");
     assert_clean(&run, Duration::from_secs(5));
     assert!(
         daemon.log_text().contains("the run ended"),

@@ -76,6 +76,23 @@ fn worth_sending<const L: usize>(
     total > p.event_threshold * beacons.len() as f64
 }
 
+/// The post-move rule (3.4, 3.12) on its own: the state a forager in `s` switches to when
+/// its region flags after a move are `region`, if it reached its goal (`F_j`: inside
+/// `R_{j mod K}`; any other region does nothing). `legs` is the tour's K.
+pub fn goal_reached(s: Foraging, region: Region, legs: usize) -> Option<Foraging> {
+    let to = s.next(legs);
+    region.inside(to.idx()).then_some(to)
+}
+
+/// A forager's heading after a move: the compass reading, when it gave one.
+pub fn heading_after_move(heading: f64, compass: f64) -> f64 {
+    if compass.is_finite() {
+        wrap_angle(compass)
+    } else {
+        heading
+    }
+}
+
 /// Wrap an angle to (−π, π].
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
@@ -294,13 +311,8 @@ impl<const L: usize> Agent<L> {
         let State::Forager(s) = self.state else {
             return None;
         };
-        if compass.is_finite() {
-            self.heading = wrap_angle(compass);
-        }
-        let to = s.next(legs);
-        if !region.inside(to.idx()) {
-            return None;
-        }
+        self.heading = heading_after_move(self.heading, compass);
+        let to = goal_reached(s, region, legs)?;
         self.state = State::Forager(to);
         self.heading = wrap_angle(self.heading + PI);
         self.dir = -self.dir;

@@ -123,6 +123,13 @@ fn motor_uplink(
     up
 }
 
+/// The decoded broadcasts of a frame (kept between frames: no allocation per frame).
+#[derive(Default)]
+struct Heard {
+    beacons: Vec<BeaconMsg>,
+    foragers: Vec<ForagerMsg>,
+}
+
 /// Answer one lockstep frame: decode it into the step's input, run the agent step (or the
 /// robot side's motor tick), encode the answer.
 fn handle(
@@ -131,16 +138,26 @@ fn handle(
     command: &mut (f64, f64),
     p: &ControllerParams,
     f: &DownlinkFrame,
+    heard: &mut Heard,
 ) -> UplinkFrame {
     let h = &f.header;
+    if let Some((compass, region)) = h.quiet_move() {
+        // the post-move report the world answered for this agent (it cannot switch)
+        let region = region_from_wire(region);
+        if let Some(trip) = step(agent, p, &Input::PostMove { compass, region }).trip {
+            tracing::warn!(?trip, "a skipped post-move report switched the agent");
+        }
+    }
     let region = region_from_wire(h.region);
-    let beacons: Vec<_> = f.beacons.iter().map(beacon_from_wire).collect();
-    let foragers: Vec<_> = f.foragers.iter().filter_map(forager_from_wire).collect();
+    heard.beacons.clear();
+    heard.beacons.extend(f.beacons.iter().map(beacon_from_wire));
+    heard.foragers.clear();
+    heard
+        .foragers
+        .extend(f.foragers.iter().filter_map(forager_from_wire));
+    let (beacons, foragers) = (&heard.beacons, &heard.foragers);
     let input = match h.phase {
-        phase::FORAGER_ACT => Input::ForagerAct {
-            region,
-            beacons: &beacons,
-        },
+        phase::FORAGER_ACT => Input::ForagerAct { region, beacons },
         phase::POST_MOVE => Input::PostMove {
             compass: h.compass,
             region,
@@ -149,8 +166,8 @@ fn handle(
             Input::Pushed
         }
         phase::BEACON_UPDATE => Input::BeaconUpdate {
-            foragers: &foragers,
-            beacons: &beacons,
+            foragers,
+            beacons,
             own_on_air: Some(h.own_on_air),
         },
         phase::MOTOR => return motor_uplink(agent, robot, *command, h),
@@ -195,6 +212,7 @@ fn run(args: Args) -> Result<()> {
     let mut robot = Reflex::new(setup.reflex.clone());
     let mut command = (0.0, 0.0);
     let mut frame = DownlinkFrame::default();
+    let mut heard = Heard::default();
     let mut last_check = Instant::now();
     loop {
         let got = link.wait_frame_into(&mut frame, Duration::from_millis(200))?;
@@ -225,7 +243,7 @@ fn run(args: Args) -> Result<()> {
                 frame.header.compass,
             )
         });
-        let mut up = handle(a, &mut robot, &mut command, &params, &frame);
+        let mut up = handle(a, &mut robot, &mut command, &params, &frame, &mut heard);
         if args.misbehave {
             if frame.header.run_step % 2 == 0 {
                 up.velocity = [f64::NAN, 0.0];

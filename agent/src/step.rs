@@ -3,7 +3,9 @@
 //! the [`Output`] and the agent's [`Snapshot`]. The in-process engine, the agent process (both
 //! clocks) and a hardware gateway sequence the controller through this one function.
 
-use crate::controller::{Agent, BeaconAction, ForagerAction, Trip};
+use crate::controller::{
+    goal_reached, heading_after_move, Agent, BeaconAction, ForagerAction, Trip,
+};
 use crate::messages::{Beacon, ForagerMsg, Region, State, MAX_LEGS};
 use crate::params::ControllerParams;
 use crate::reflex::command_of;
@@ -35,6 +37,25 @@ impl<const L: usize> Snapshot<L> {
             v: self.v,
         })
     }
+    /// The snapshot after a post-move report ([`Agent::after_move`]) that cannot switch
+    /// the agent's state: a forager outside its goal region only takes the compass as its
+    /// heading, a beacon does nothing. `None` when this post-move may switch (a forager
+    /// inside its goal region): only the agent can tell what happens then. A host that
+    /// knows an agent's last snapshot can answer such a report for it (the process fleet
+    /// does, and hands the agent the report with its next frame).
+    pub fn after_quiet_move(&self, compass: f64, region: Region, legs: usize) -> Option<Self> {
+        match self.state {
+            State::Beacon => Some(*self),
+            State::Forager(s) => match goal_reached(s, region, legs) {
+                Some(_) => None,
+                None => Some(Snapshot {
+                    heading: heading_after_move(self.heading, compass),
+                    ..*self
+                }),
+            },
+        }
+    }
+
     /// The same snapshot in a record of `M` legs (see [`Beacon::resize`]).
     pub fn resize<const M: usize>(&self) -> Snapshot<M> {
         let b = Beacon {
@@ -130,4 +151,56 @@ pub fn step<const L: usize>(a: &mut Agent<L>, p: &ControllerParams, input: &Inpu
         },
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Foraging;
+
+    /// Every region combination of a 4-leg tour (nest, food, two waypoints).
+    fn regions() -> impl Iterator<Item = Region> {
+        (0u8..16).map(|b| Region {
+            in_nest: b & 1 != 0,
+            in_food: b & 2 != 0,
+            waypoints: b >> 2,
+        })
+    }
+
+    #[test]
+    fn a_quiet_post_move_answered_from_the_snapshot_is_what_the_agent_does() {
+        let mut quiet = 0;
+        let mut switching = 0;
+        for legs in 2..=MAX_LEGS {
+            let states = std::iter::once(State::Beacon)
+                .chain((0..legs).filter_map(Foraging::leg).map(State::Forager));
+            for state in states {
+                for region in regions() {
+                    for compass in [0.3, -2.9, 3.5, f64::NAN] {
+                        let mut a = Agent::new(7, 3, state, 1.25);
+                        let before = Snapshot::of(&a);
+                        let trip = a.after_move(compass, region, legs);
+                        match before.after_quiet_move(compass, region, legs) {
+                            Some(s) => {
+                                quiet += 1;
+                                assert_eq!(trip, None, "{state:?} in {region:?}: a trip");
+                                let after = Snapshot::of(&a);
+                                // NaN-free comparison of the heading (bit for bit)
+                                assert_eq!(s.heading.to_bits(), after.heading.to_bits());
+                                assert_eq!((s.state, s.w, s.v), (after.state, after.w, after.v));
+                            }
+                            None => {
+                                switching += 1;
+                                assert!(trip.is_some(), "{state:?} in {region:?}: no trip");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            quiet > 0 && switching > 0,
+            "{quiet} quiet, {switching} switching"
+        );
+    }
 }

@@ -47,6 +47,13 @@ pub struct RunArgs {
     /// for that step).
     #[arg(long, default_value_t = 2000)]
     pub deadline_ms: u64,
+    /// Lockstep: send every mover a POST_MOVE frame of its own. By default a post-move
+    /// report that cannot switch the agent (outside its goal region: it only takes the
+    /// compass as its heading) is answered by the world from the agent's last snapshot and
+    /// handed to the agent with its next frame, which saves a frame and a wake-up per
+    /// forager and step; the run is the same either way (tested).
+    #[arg(long)]
+    pub every_post_move: bool,
     /// Crash test: SIGKILL this many random agents every --kill-every seconds of wall time.
     #[arg(long, default_value_t = 0)]
     pub kill: usize,
@@ -362,6 +369,9 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         "--deadline-ms".into(),
         plan.deadline_ms.to_string().into(),
     ]);
+    if args.every_post_move {
+        world_args.push("--every-post-move".into());
+    }
     world_args.extend(["--ready-file".into(), ready.clone().into_os_string()]);
     world_args.extend(["--progress-file".into(), progress.clone().into_os_string()]);
     let clock = if args.clock == ClockArg::Lockstep {

@@ -126,6 +126,13 @@ pub mod downlink_flags {
     /// Phase C in a dynamic world: an obstacle pushed this beacon aside (it switches to
     /// foraging instead of updating).
     pub const PUSHED: u8 = 1 << 3;
+    /// Before this frame's phase, the agent takes the post-move report of its last move
+    /// (`moved_compass`, `moved_region`, as a [`phase::POST_MOVE`] frame would have carried
+    /// them). The world skips that frame, and answers the report itself, only where the
+    /// report cannot switch the agent's state (outside its goal region, where it only takes
+    /// the compass as its heading: `swarm_agent::step::Snapshot::after_quiet_move`); it
+    /// hands the report over with the agent's next frame, whatever its phase.
+    pub const QUIET_MOVE: u8 = 1 << 4;
 }
 
 /// Why an uplink was rejected. Small and `Copy`; [`RejectReason::name`] gives a stable
@@ -404,7 +411,7 @@ impl HeardWire {
 /// `WorldTransport::publish_to`; whatever the caller puts there is overwritten.
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("swarm/DownlinkHeader/v3")]
+#[type_name("swarm/DownlinkHeader/v4")]
 pub struct DownlinkHeader {
     /// Control step counter k.
     pub run_step: u64,
@@ -431,8 +438,12 @@ pub struct DownlinkHeader {
     pub region: u8,
     /// [`downlink_flags`] bits.
     pub flags: u8,
-    /// Explicit padding (zero).
-    pub _pad: u8,
+    /// With [`downlink_flags::QUIET_MOVE`]: the [`region`] bits of the skipped post-move
+    /// report (else zero).
+    pub moved_region: u8,
+    /// With [`downlink_flags::QUIET_MOVE`]: the compass of the skipped post-move report
+    /// (else zero).
+    pub moved_compass: f64,
 }
 
 impl DownlinkHeader {
@@ -468,6 +479,13 @@ impl DownlinkHeader {
     /// The run is over.
     pub fn shutdown(&self) -> bool {
         self.flags & downlink_flags::SHUTDOWN != 0
+    }
+
+    /// The skipped post-move report this frame hands over (compass, [`region`] bits), if any
+    /// (see [`downlink_flags::QUIET_MOVE`]).
+    pub fn quiet_move(&self) -> Option<(f64, u8)> {
+        (self.flags & downlink_flags::QUIET_MOVE != 0)
+            .then_some((self.moved_compass, self.moved_region))
     }
 }
 
@@ -732,7 +750,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<HeardWire>(), 104);
         assert_eq!(std::mem::size_of::<BeaconWire>(), 96);
         assert_eq!(std::mem::size_of::<ForagerWire>(), 40);
-        assert_eq!(std::mem::size_of::<DownlinkHeader>(), 112);
+        assert_eq!(std::mem::size_of::<DownlinkHeader>(), 120);
         assert_eq!(std::mem::size_of::<HelloWire>(), 32);
         assert_eq!(std::mem::size_of::<UplinkFrame>(), 216);
     }

@@ -6,7 +6,7 @@
 //! attributed to the service it arrived on, validated, and rejected (and counted) when bad.
 
 use crate::lockstep::{
-    AgentHost, BeaconReq, Counters, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
+    AgentHost, AgentSnapshot, BeaconReq, Counters, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
 };
 use std::time::{Duration, Instant};
 use swarm_agent::wire::*;
@@ -41,6 +41,18 @@ pub struct FleetHost {
     answers: Vec<Option<UplinkFrame>>,
     /// The tour's K (`controller.legs`; 2: the thesis): which leg a reported switch ended.
     pub legs: usize,
+    /// Answer the post-move reports that cannot switch an agent (outside its goal region)
+    /// from its last snapshot and hand them over with its next frame
+    /// ([`downlink_flags::QUIET_MOVE`]), instead of a frame and a wake-up of their own
+    /// (most movers, most steps). Off: every mover gets a `POST_MOVE` frame.
+    pub skip_quiet_moves: bool,
+    /// Post-move reports answered that way.
+    pub quiet_moves: u64,
+    /// Each agent's snapshot as of its last answered frame; `None` while a frame is
+    /// unanswered, rejected or late (then its next report gets a frame of its own).
+    last: Vec<Option<AgentSnapshot>>,
+    /// A report answered for the agent and not yet handed over: (compass, region bits).
+    quiet: Vec<Option<(f64, u8)>>,
 }
 
 impl FleetHost {
@@ -61,7 +73,17 @@ impl FleetHost {
             fw: Vec::new(),
             answers: vec![None; n],
             legs: 2,
+            skip_quiet_moves: true,
+            quiet_moves: 0,
+            last: vec![None; n],
+            quiet: vec![None; n],
         }
+    }
+
+    /// A fresh process (or none) in slot `i`: nothing known of it, nothing owed to it.
+    fn forget(&mut self, i: usize) {
+        self.last[i] = None;
+        self.quiet[i] = None;
     }
 
     /// Is agent `id` counted dead now?
@@ -84,14 +106,26 @@ impl FleetHost {
         beacons: &[BeaconMsg],
         foragers: &[ForagerMsg],
     ) {
-        if self.dead[id as usize] {
+        let i = id as usize;
+        if self.dead[i] {
             return;
+        }
+        let mut h = *h;
+        if let Some((compass, region)) = self.quiet[i].take() {
+            h.flags |= downlink_flags::QUIET_MOVE;
+            h.moved_compass = compass;
+            h.moved_region = region;
+        }
+        if h.phase != phase::MOTOR {
+            // what the agent is now is known again once it answers (a motor tick changes
+            // nothing of it)
+            self.last[i] = None;
         }
         self.bw.clear();
         self.bw.extend(beacons.iter().map(beacon_to_wire));
         self.fw.clear();
         self.fw.extend(foragers.iter().map(forager_to_wire));
-        if let Err(e) = self.link.send_frame(id as usize, h, &self.bw, &self.fw) {
+        if let Err(e) = self.link.send_frame(i, &h, &self.bw, &self.fw) {
             tracing::warn!(agent = id, error = %e, "sending a frame failed");
         }
     }
@@ -133,6 +167,7 @@ impl FleetHost {
                         if up.kind == kind::HELLO {
                             // a fresh process in a slot we wait for: its memory is gone
                             self.misses[agent] = 0;
+                            self.forget(agent);
                             self.events.push((agent as u32, HostEvent::Respawned));
                         }
                         again.push(agent);
@@ -180,6 +215,7 @@ impl FleetHost {
             }
             while let Ok(Some(up)) = self.link.try_recv_from(i) {
                 let ev = if up.kind == kind::HELLO {
+                    self.forget(i);
                     HostEvent::Respawned
                 } else if self.crashed[i] {
                     continue;
@@ -260,6 +296,7 @@ impl AgentHost for FleetHost {
                     snap: decode_snapshot(&up),
                 },
             };
+            self.last[r.id as usize] = reply.snap;
             out.push(reply);
         }
     }
@@ -275,8 +312,23 @@ impl AgentHost for FleetHost {
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
         let (mut beacons, mut foragers) = (Vec::new(), Vec::new());
-        for r in post {
-            let h = Self::header(step, phase::POST_MOVE, r.compass, region_to_wire(r.region));
+        // the movers' reports answered here (see `skip_quiet_moves`), by request index
+        let mut answered: Vec<Option<AgentSnapshot>> = vec![None; post.len()];
+        for (j, r) in post.iter().enumerate() {
+            let i = r.id as usize;
+            let region = region_to_wire(r.region);
+            if self.skip_quiet_moves && !self.dead[i] && self.quiet[i].is_none() {
+                let snap =
+                    self.last[i].and_then(|s| s.after_quiet_move(r.compass, r.region, self.legs));
+                if let Some(snap) = snap {
+                    self.quiet[i] = Some((r.compass, region));
+                    self.last[i] = Some(snap);
+                    self.quiet_moves += 1;
+                    answered[j] = Some(snap);
+                    continue;
+                }
+            }
+            let h = Self::header(step, phase::POST_MOVE, r.compass, region);
             self.send(r.id, &h, &[], &[]);
         }
         for r in reqs {
@@ -292,7 +344,9 @@ impl AgentHost for FleetHost {
         // one deadline for both kinds of answers (they come from disjoint agents)
         let all: Vec<u32> = post
             .iter()
-            .map(|r| r.id)
+            .zip(&answered)
+            .filter(|(_, a)| a.is_none())
+            .map(|(r, _)| r.id)
             .chain(reqs.iter().map(|r| r.id))
             .collect();
         self.collect(step, &[phase::POST_MOVE, phase::BEACON_UPDATE], &all);
@@ -301,7 +355,16 @@ impl AgentHost for FleetHost {
             .map(|&i| self.answers[i as usize].take())
             .collect();
         let mut answers = answers.into_iter();
-        for (id, up) in post.iter().map(|r| r.id).zip(answers.by_ref()) {
+        for (r, quiet) in post.iter().zip(answered) {
+            let id = r.id;
+            if let Some(snap) = quiet {
+                post_out.push(Reply {
+                    out: Some(None),
+                    snap: Some(snap),
+                });
+                continue;
+            }
+            let up = answers.next().flatten();
             let reply = match up {
                 None => Reply {
                     out: None,
@@ -332,9 +395,10 @@ impl AgentHost for FleetHost {
                     }
                 }
             };
+            self.last[id as usize] = reply.snap;
             post_out.push(reply);
         }
-        for up in answers {
+        for (r, up) in reqs.iter().zip(answers) {
             let reply = match up {
                 None => Reply {
                     out: None,
@@ -345,6 +409,7 @@ impl AgentHost for FleetHost {
                     snap: decode_snapshot(&up),
                 },
             };
+            self.last[r.id as usize] = reply.snap;
             out.push(reply);
         }
     }
@@ -388,6 +453,7 @@ impl AgentHost for FleetHost {
         self.dead[i] = true;
         self.crashed[i] = true;
         self.pids[i] = None;
+        self.forget(i);
     }
 
     /// A scheduled respawn: the spawner starts a fresh process; wait for its HELLO.
@@ -401,6 +467,7 @@ impl AgentHost for FleetHost {
         };
         let i = id as usize;
         self.pids[i] = Some(pid);
+        self.forget(i);
         let until = Instant::now() + self.respawn_timeout;
         while Instant::now() < until {
             match self.link.try_recv_from(i) {

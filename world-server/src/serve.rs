@@ -45,6 +45,13 @@ pub struct FleetArgs {
     /// Phase deadline: an agent that has not answered by then is silent and still that step.
     #[arg(long, default_value_t = 2000)]
     pub deadline_ms: u64,
+    /// Lockstep: send every mover a POST_MOVE frame of its own. By default a post-move
+    /// report that cannot switch the agent (outside its goal region: it only takes the
+    /// compass as its heading) is answered by the world from the agent's last snapshot and
+    /// handed to the agent with its next frame, which saves a frame and a wake-up per
+    /// forager and step; the run is the same either way (tested).
+    #[arg(long)]
+    pub every_post_move: bool,
     /// Created once every service exists (agents may start then).
     #[arg(long)]
     pub ready_file: Option<PathBuf>,
@@ -198,6 +205,7 @@ pub fn serve(
     let pids: Vec<Option<u32>> = (0..n).map(|i| link.agent_pid(i)).collect();
     hooks.agents_ready(&pids);
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
+    host.skip_quiet_moves = !args.every_post_move;
     host.legs = cfg.controller.legs;
     if args.control {
         host.spawner = Some(control::spawner(answers));
@@ -304,6 +312,7 @@ pub fn serve(
             "motor_answers": s.motor_answers,
             "motor_late": s.motor_late,
         })),
+        "post_moves_answered_by_the_world": host.quiet_moves,
         "impostors_refused": host.link.stats().impostors_refused,
         "slots": host.link.slot_reports(),
         "transport": host.link.stats(),
