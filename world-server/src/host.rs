@@ -8,7 +8,7 @@ use crate::world::MotorReq;
 use rayon::prelude::*;
 use swarm_agent::reflex::{command_of, Reflex};
 use swarm_agent::{
-    Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Trip, MAX_LEGS,
+    Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Trip, Vec2, MAX_LEGS,
 };
 
 /// Below this many requests a round runs on one thread.
@@ -20,10 +20,13 @@ pub struct InProcessHost<const L: usize = MAX_LEGS> {
     seed: u64,
     reflex_params: swarm_agent::reflex::ReflexParams,
     pub agents: Vec<Agent<L>>,
-    /// The robot side of worlds with bodies: each agent's motor loop and its command
-    /// (heading, speed), set by the agent's own decisions.
+    /// The robot side of worlds with bodies: each agent's motor loop and the velocity its
+    /// own last decision commanded (`None`: stand still); the motor command (heading,
+    /// speed) of it is worked out at the first motor tick that needs it (worlds without
+    /// bodies never do).
     reflex: Vec<Reflex>,
-    target: Vec<(f64, f64)>,
+    target: Vec<Option<Vec2>>,
+    command: Vec<Option<(f64, f64)>>,
 }
 
 impl<const L: usize> InProcessHost<L> {
@@ -36,8 +39,17 @@ impl<const L: usize> InProcessHost<L> {
             reflex_params: rp.clone(),
             agents,
             reflex: (0..n).map(|_| Reflex::new(rp.clone())).collect(),
-            target: vec![(0.0, 0.0); n],
+            target: vec![None; n],
+            command: vec![None; n],
         }
+    }
+}
+
+impl<const L: usize> InProcessHost<L> {
+    /// Agent `id` decided to move at `v` (or to stand still).
+    fn set_target(&mut self, id: u32, v: Option<Vec2>) {
+        self.target[id as usize] = v;
+        self.command[id as usize] = None;
     }
 }
 
@@ -106,7 +118,7 @@ fn answer<const L: usize, Q, T, F>(
 impl<const L: usize> AgentHost<L> for InProcessHost<L> {
     /// A crash removes the agent's memory: nothing runs for it until a respawn.
     fn crash(&mut self, id: u32) {
-        self.target[id as usize] = (0.0, 0.0);
+        self.set_target(id, None);
     }
 
     /// A fresh agent (initial state and generator) in the slot, as the agent process does.
@@ -114,7 +126,7 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         let i = id as usize;
         self.agents[i] = crate::run_state::fresh_agent::<L>(self.seed, id, &self.params, compass);
         self.reflex[i] = Reflex::new(self.reflex_params.clone());
-        self.target[i] = (0.0, 0.0);
+        self.set_target(id, None);
         true
     }
 
@@ -132,10 +144,11 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         };
         answer(&mut self.agents, reqs, |r| r.id, f, out);
         for (r, rep) in reqs.iter().zip(out.iter()) {
-            self.target[r.id as usize] = match rep.out {
-                Some(ForagerAction::Move { velocity, .. }) => command_of(velocity.x, velocity.y),
-                _ => (0.0, 0.0),
+            let v = match rep.out {
+                Some(ForagerAction::Move { velocity, .. }) => Some(velocity),
+                _ => None,
             };
+            self.set_target(r.id, v);
         }
     }
 
@@ -143,7 +156,8 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         out.clear();
         for r in reqs {
             let i = r.id as usize;
-            let (heading, speed) = self.target[i];
+            let (heading, speed) = *self.command[i]
+                .get_or_insert_with(|| self.target[i].map_or((0.0, 0.0), |v| command_of(v.x, v.y)));
             out.push(self.reflex[i].tick_at(heading, r.compass, &r.ir, speed));
         }
     }
@@ -173,13 +187,10 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         };
         answer(&mut self.agents, reqs, |r| r.id, update, out);
         for r in post {
-            self.target[r.id as usize] = (0.0, 0.0);
+            self.set_target(r.id, None);
         }
         for (r, rep) in reqs.iter().zip(out.iter()) {
-            self.target[r.id as usize] = match rep.out.and_then(|a| a.velocity) {
-                Some(v) => command_of(v.x, v.y),
-                None => (0.0, 0.0),
-            };
+            self.set_target(r.id, rep.out.and_then(|a| a.velocity));
         }
     }
 }
