@@ -117,8 +117,12 @@ fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
                 "configs/asymmetric.toml",
                 "--agents",
                 "40",
+                // seed 11 by 140 s: a moving beacon that moves and turns forager in the
+                // same update (its move was lost on the wire before `flags::BEACON_MOVED`)
                 "--duration",
-                "80",
+                "140",
+                "--set",
+                "run.seed=11",
                 "--trace-every",
                 "4",
                 "--set",

@@ -132,6 +132,7 @@ pub fn encode_output(up: &mut UplinkFrame, out: &Output) {
         };
         if let Some(v) = velocity {
             up.velocity = vec_to_wire(v);
+            up.flags |= flags::BEACON_MOVED;
         }
     }
 }
@@ -180,7 +181,8 @@ pub fn decode_beacon_action(up: &UplinkFrame) -> Option<BeaconAction> {
     let became_forager = (up.kind == kind::BEACON_BECAME_FORAGER)
         .then(|| foraging_from_wire(up.state))
         .flatten();
-    let velocity = (up.kind == kind::BEACON_MOVES).then(|| vec_from_wire(up.velocity));
+    let moved = up.kind == kind::BEACON_MOVES || up.flags & flags::BEACON_MOVED != 0;
+    let velocity = moved.then(|| vec_from_wire(up.velocity));
     matches!(
         up.kind,
         kind::BEACON_STAYS | kind::BEACON_MOVES | kind::BEACON_BECAME_FORAGER
@@ -213,6 +215,29 @@ pub fn trip_from(before: State, legs: usize) -> Option<Trip> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_beacon_action_survives_the_uplink() {
+        let v = Vec2::new(0.015, -0.005);
+        for velocity in [None, Some(v)] {
+            for became_forager in [None, Some(Foraging::F1), Some(Foraging::F2)] {
+                let act = BeaconAction {
+                    velocity,
+                    became_forager,
+                };
+                let out = Output {
+                    beacon: Some(act),
+                    ..Output::default()
+                };
+                let mut up = UplinkFrame::new(3, swarm_protocol::phase::BEACON_UPDATE, kind::NONE);
+                encode_output(&mut up, &out);
+                // the agent's snapshot after the update: the state it became
+                let state = became_forager.map_or(State::Beacon, State::Forager);
+                up.state = state_to_wire(state);
+                assert_eq!(decode_beacon_action(&up), Some(act), "{act:?}");
+            }
+        }
+    }
 
     #[test]
     fn messages_round_trip_bit_exactly() {

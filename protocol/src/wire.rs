@@ -101,8 +101,12 @@ pub mod flags {
     pub const TRIP: u32 = 1 << 2;
     /// The forager switched F1↔F2 in this phase.
     pub const STATE_SWITCHED: u32 = 1 << 3;
+    /// `velocity` holds a beacon's move (moving beacons), also when the beacon became a
+    /// forager in the same update (`kind::BEACON_BECAME_FORAGER`: it moves, then forages).
+    pub const BEACON_MOVED: u32 = 1 << 4;
     /// All known bits.
-    pub const KNOWN: u32 = FORAGER_BROADCAST | BEACON_BROADCAST | TRIP | STATE_SWITCHED;
+    pub const KNOWN: u32 =
+        FORAGER_BROADCAST | BEACON_BROADCAST | TRIP | STATE_SWITCHED | BEACON_MOVED;
 }
 
 /// `DownlinkHeader::region` bits.
