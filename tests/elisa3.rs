@@ -1,6 +1,6 @@
 //! The Elisa-3 world in the engine and in the fleet.
 
-use swarm_tests::{config, orchestrator, strip_timing};
+use swarm_tests::{config, orchestrator_ok, strip_timing};
 use swarm_world::{output, sim};
 
 /// 101 robots for 400 s in the symmetric world: no robot ever leaves the arena or enters an
@@ -54,18 +54,7 @@ fn elisa3_fleet_gives_the_same_run_as_in_process() {
         "2",
     ];
     for cmd in ["sim", "run"] {
-        let out = orchestrator()
-            .arg(cmd)
-            .args(args)
-            .arg("--out")
-            .arg(dir.join(cmd))
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{cmd}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        orchestrator_ok(cmd, &args, &dir.join(cmd));
     }
     let read = |c: &str, f: &str| std::fs::read_to_string(dir.join(c).join(f)).unwrap();
     assert!(

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::{Child, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use swarm_tests::{leftovers, orchestrator, strip_timing, Scratch};
+use swarm_tests::{leftovers, orchestrator, orchestrator_ok, strip_timing, Scratch};
 
 /// Fleet tests share the machine's two cores: run them one at a time.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -66,18 +66,7 @@ fn files_of(dir: &Path) -> (String, String, String) {
 fn sim_and_run(name: &str, args: &[&str]) -> ((String, String, String), (String, String, String)) {
     let (s, f) = (tmp(&format!("{name}-sim")), tmp(&format!("{name}-run")));
     for (cmd, dir) in [("sim", &s), ("run", &f)] {
-        let out = orchestrator()
-            .arg(cmd)
-            .args(args)
-            .arg("--out")
-            .arg(dir)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{cmd}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        orchestrator_ok(cmd, args, dir);
     }
     assert_clean(&f);
     (files_of(&s), files_of(&f))
@@ -195,19 +184,8 @@ fn post_move_reports_answered_by_the_world_leave_the_run_unchanged() {
     ];
     let (quiet, every) = (tmp("quiet"), tmp("every"));
     for (dir, extra) in [(&quiet, None), (&every, Some("--every-post-move"))] {
-        let out = orchestrator()
-            .arg("run")
-            .args(args)
-            .args(extra)
-            .arg("--out")
-            .arg(dir)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let args: Vec<&str> = args.iter().copied().chain(extra).collect();
+        orchestrator_ok("run", &args, dir);
         assert_clean(dir);
     }
     let (q, e) = (files_of(&quiet), files_of(&every));

@@ -72,6 +72,22 @@ pub fn orchestrator() -> std::process::Command {
     c
 }
 
+/// `orchestrator <cmd> <args> --out <dir>`, which must succeed (else a panic with its stderr).
+pub fn orchestrator_ok(cmd: &str, args: &[&str], dir: &std::path::Path) {
+    let out = orchestrator()
+        .arg(cmd)
+        .args(args)
+        .arg("--out")
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// Processes whose command line mentions `needle`, and /dev/shm entries of iceoryx2 run
 /// `run` (its files are `/dev/shm/iox2_<run>_*` and `/dev/shm/swarm-iox2/<run>/`).
 pub fn leftovers(run: &str) -> (Vec<String>, Vec<String>) {
