@@ -19,13 +19,8 @@ use crate::links::{
 use crate::wire::{kind, phase, HeardWire, UplinkFrame};
 
 struct AgentInner {
-    down: DownSub,
-    up: UpPub,
+    ports: AgentPorts,
     world_wake: WakeNotifier,
-    wake: WakeListener,
-    _down_service: DownService,
-    _up_service: UpService,
-    _wake_service: Wake,
     _world_wake_service: Wake,
     _node: Node<ipc::Service>,
 }
@@ -73,12 +68,13 @@ pub(crate) fn retry_open<T, E: std::fmt::Debug>(
 /// An agent's ends of its three services: downlink subscriber, uplink publisher, wake
 /// listener, and the services they keep alive.
 pub(crate) struct AgentPorts {
-    pub down: crate::links::DownSub,
-    pub up: crate::links::UpPub,
-    pub wake: crate::links::WakeListener,
-    pub down_service: crate::links::DownService,
-    pub up_service: crate::links::UpService,
-    pub wake_service: crate::links::Wake,
+    pub down: DownSub,
+    pub up: UpPub,
+    pub wake: WakeListener,
+    // the services outlive the ports on them (fields drop in order)
+    _down_service: DownService,
+    _up_service: UpService,
+    _wake_service: Wake,
 }
 
 /// Opens agent `agent`'s three services (downlink, uplink, wake) as the world created them,
@@ -130,9 +126,9 @@ pub(crate) fn open_agent_ports(
         down,
         up,
         wake,
-        down_service,
-        up_service,
-        wake_service,
+        _down_service: down_service,
+        _up_service: up_service,
+        _wake_service: wake_service,
     })
 }
 
@@ -169,14 +165,7 @@ impl AgentTransport {
         let world_wake_service = retry_open(run, "world wake service", deadline, || {
             node.service_builder(&name).event().open()
         })?;
-        let AgentPorts {
-            down,
-            up,
-            wake,
-            down_service,
-            up_service,
-            wake_service,
-        } = open_agent_ports(&node, run, agent, deadline, "")?;
+        let ports = open_agent_ports(&node, run, agent, deadline, "")?;
 
         let world_wake = world_wake_service
             .notifier_builder()
@@ -186,13 +175,8 @@ impl AgentTransport {
 
         let mut me = AgentTransport {
             inner: Some(AgentInner {
-                down,
-                up,
+                ports,
                 world_wake,
-                wake,
-                _down_service: down_service,
-                _up_service: up_service,
-                _wake_service: wake_service,
                 _world_wake_service: world_wake_service,
                 _node: node,
             }),
@@ -259,7 +243,7 @@ impl AgentTransport {
     /// Takes the next downlink frame if one is queued (non-blocking; for busy-wait loops).
     pub fn try_frame_into(&mut self, out: &mut DownlinkFrame) -> Result<bool> {
         let sample =
-            self.inner().down.receive().map_err(|e| {
+            self.inner().ports.down.receive().map_err(|e| {
                 iox_err(format!("receiving the downlink of agent {}", self.agent), e)
             })?;
         let Some(sample) = sample else {
@@ -310,7 +294,7 @@ impl AgentTransport {
                 self.stats.wait_timeouts += 1;
                 return Ok(false);
             }
-            let listener = &self.inner().wake;
+            let listener = &self.inner().ports.wake;
             // Take a wake-up that is already pending first (it clears the "notified, socket
             // empty" state iceoryx2 can leave behind, see `WorldTransport::wait_any`), then
             // sleep on the socket and take the wake-up without blocking (see
@@ -350,6 +334,7 @@ impl AgentTransport {
         self.next_up_seq += 1;
         let receivers = self
             .inner()
+            .ports
             .up
             .send_copy(f)
             .map_err(|e| iox_err(format!("sending the uplink of agent {}", self.agent), e))?;

@@ -31,9 +31,7 @@ use crate::domain::{
     iceoryx_config, iox_service_name, Qos, Role, RunId, ServiceKind, TransportOptions,
 };
 use crate::error::{iox_err, Result, TransportError};
-use crate::links::{
-    DownPub, DownService, DownSub, UpPub, UpService, UpSub, Wake, WakeListener, WakeNotifier,
-};
+use crate::links::{Wake, WakeListener, WakeNotifier};
 use crate::wire::{DownlinkHeader, HeardWire, UplinkFrame};
 use crate::world::{create_world_ports, create_world_wake, WorldPorts};
 
@@ -162,12 +160,7 @@ fn listener_fd(listener: &WakeListener) -> RawFd {
 struct TapSlot {
     /// The world sent this slot its shutdown frame.
     shut: bool,
-    down: DownSub,
-    wake: WakeListener,
-    up: UpPub,
-    _down_service: DownService,
-    _up_service: UpService,
-    _wake_service: Wake,
+    io: AgentPorts,
 }
 
 /// The world host's stand-in for the agents of a remote host (see the module doc). Not
@@ -214,22 +207,9 @@ impl RelayTap {
             .map_err(|e| iox_err("creating the tap's world notifier", e))?;
         let mut ports = Vec::with_capacity(slots.len());
         for &agent in slots {
-            let AgentPorts {
-                down,
-                up,
-                wake,
-                down_service,
-                up_service,
-                wake_service,
-            } = open_agent_ports(&node, run, agent, deadline, "tap's ")?;
             ports.push(TapSlot {
                 shut: false,
-                down,
-                wake,
-                up,
-                _down_service: down_service,
-                _up_service: up_service,
-                _wake_service: wake_service,
+                io: open_agent_ports(&node, run, agent, deadline, "tap's ")?,
             });
         }
         Ok(RelayTap {
@@ -250,7 +230,7 @@ impl RelayTap {
 
     /// The wake listeners' descriptors: readable when the world woke a relayed agent.
     pub fn fds(&self) -> Vec<RawFd> {
-        self.ports.iter().map(|p| listener_fd(&p.wake)).collect()
+        self.ports.iter().map(|p| listener_fd(&p.io.wake)).collect()
     }
 
     /// Takes every pending downlink frame of the relayed slots at positions `only` (indices
@@ -276,12 +256,12 @@ impl RelayTap {
                 continue;
             };
             self.ids.clear();
-            drain(&p.wake, &mut self.ids)?;
+            drain(&p.io.wake, &mut self.ids)?;
             let slot = self.slots[k];
-            while let Some(sample) = p
-                .down
-                .receive()
-                .map_err(|e| iox_err(format!("receiving the downlink of agent {slot}"), e))?
+            while let Some(sample) =
+                p.io.down
+                    .receive()
+                    .map_err(|e| iox_err(format!("receiving the downlink of agent {slot}"), e))?
             {
                 let h = sample.user_header();
                 if h.flags & crate::wire::downlink_flags::SHUTDOWN != 0 {
@@ -311,6 +291,7 @@ impl RelayTap {
             ))
         })?;
         let sample = self.ports[k]
+            .io
             .up
             .loan_uninit()
             .map_err(|e| iox_err(format!("loaning an uplink of agent {slot}"), e))?;
@@ -325,20 +306,11 @@ impl RelayTap {
     }
 }
 
-struct HostSlot {
-    down: DownPub,
-    up: UpSub,
-    wake: WakeNotifier,
-    _down_service: DownService,
-    _up_service: UpService,
-    _wake_service: Wake,
-}
-
 /// The remote host's stand-in for the world (see the module doc). Not `Send`.
 pub struct RelayHost {
     slots: Vec<usize>,
     index: Vec<Option<usize>>,
-    ports: Vec<HostSlot>,
+    ports: Vec<WorldPorts>,
     listener: WakeListener,
     _world_service: Wake,
     ids: Vec<usize>,
@@ -375,22 +347,7 @@ impl RelayHost {
             .map_err(|e| iox_err("creating the relay's world wake listener", e))?;
         let mut ports = Vec::with_capacity(slots.len());
         for &agent in slots {
-            let WorldPorts {
-                down,
-                up,
-                wake,
-                down_service,
-                up_service,
-                wake_service,
-            } = create_world_ports(&node, run, agent, &qos, "relay's ")?;
-            ports.push(HostSlot {
-                down,
-                up,
-                wake,
-                _down_service: down_service,
-                _up_service: up_service,
-                _wake_service: wake_service,
-            });
+            ports.push(create_world_ports(&node, run, agent, &qos, "relay's ")?);
         }
         Ok(RelayHost {
             slots: slots.to_vec(),

@@ -85,14 +85,9 @@ enum Admission {
 
 struct AgentLink {
     admitted: Option<Admitted>,
-    down: DownPub,
-    up: UpSub,
-    wake: WakeNotifier,
+    ports: WorldPorts,
     next_down_seq: u64,
     expect_up_seq: u64,
-    _down_service: DownService,
-    _up_service: UpService,
-    _wake_service: Wake,
 }
 
 struct WorldInner {
@@ -191,24 +186,11 @@ impl WorldTransport {
         agent: usize,
         qos: &Qos,
     ) -> Result<AgentLink> {
-        let WorldPorts {
-            down,
-            up,
-            wake,
-            down_service,
-            up_service,
-            wake_service,
-        } = create_world_ports(node, run, agent, qos, "")?;
         Ok(AgentLink {
             admitted: None,
-            down,
-            up,
-            wake,
+            ports: create_world_ports(node, run, agent, qos, "")?,
             next_down_seq: 0,
             expect_up_seq: 0,
-            _down_service: down_service,
-            _up_service: up_service,
-            _wake_service: wake_service,
         })
     }
 
@@ -270,6 +252,7 @@ impl WorldTransport {
         let nf = foragers.len().min(cap - nb);
         let dropped = beacons.len() + foragers.len() - nb - nf;
         let sample = link
+            .ports
             .down
             .loan_slice_uninit(nb + nf)
             .map_err(|e| iox_err(format!("loaning a downlink sample for agent {agent}"), e))?;
@@ -313,7 +296,8 @@ impl WorldTransport {
     /// Wakes `agent` (it may also be polling; a wake-up without a frame is harmless).
     pub fn notify_agent(&mut self, agent: usize) -> Result<()> {
         let link = self.link_mut(agent)?;
-        link.wake
+        link.ports
+            .wake
             .notify()
             .map_err(|e| iox_err(format!("notifying agent {agent}"), e))?;
         Ok(())
@@ -346,6 +330,7 @@ impl WorldTransport {
                 .and_then(|i| i.links.get_mut(agent))
                 .ok_or(TransportError::NoSuchAgent { agent, n_agents })?;
             let sample = link
+                .ports
                 .up
                 .receive()
                 .map_err(|e| iox_err(format!("receiving from agent {agent}"), e))?;
@@ -724,9 +709,10 @@ pub(crate) struct WorldPorts {
     pub down: DownPub,
     pub up: UpSub,
     pub wake: WakeNotifier,
-    pub down_service: DownService,
-    pub up_service: UpService,
-    pub wake_service: Wake,
+    // the services outlive the ports on them (fields drop in order)
+    _down_service: DownService,
+    _up_service: UpService,
+    _wake_service: Wake,
 }
 
 /// Creates agent `agent`'s services ([`create_agent_services`]) and the world's ports on them,
@@ -761,9 +747,9 @@ pub(crate) fn create_world_ports(
         down,
         up,
         wake,
-        down_service,
-        up_service,
-        wake_service,
+        _down_service: down_service,
+        _up_service: up_service,
+        _wake_service: wake_service,
     })
 }
 
