@@ -21,12 +21,10 @@ pub struct InProcessHost<const L: usize = MAX_LEGS> {
     reflex_params: swarm_agent::reflex::ReflexParams,
     pub agents: Vec<Agent<L>>,
     /// The robot side of worlds with bodies: each agent's motor loop and the velocity its
-    /// own last decision commanded (`None`: stand still); the motor command (heading,
-    /// speed) of it is worked out at the first motor tick that needs it (worlds without
-    /// bodies never do).
+    /// own last decision commanded (`None`: stand still), turned into a motor command
+    /// (heading, speed) by the motor ticks (worlds without bodies have none).
     reflex: Vec<Reflex>,
     target: Vec<Option<Vec2>>,
-    command: Vec<Option<(f64, f64)>>,
 }
 
 impl<const L: usize> InProcessHost<L> {
@@ -40,16 +38,7 @@ impl<const L: usize> InProcessHost<L> {
             agents,
             reflex: (0..n).map(|_| Reflex::new(rp.clone())).collect(),
             target: vec![None; n],
-            command: vec![None; n],
         }
-    }
-}
-
-impl<const L: usize> InProcessHost<L> {
-    /// Agent `id` decided to move at `v` (or to stand still).
-    fn set_target(&mut self, id: u32, v: Option<Vec2>) {
-        self.target[id as usize] = v;
-        self.command[id as usize] = None;
     }
 }
 
@@ -118,7 +107,7 @@ fn answer<const L: usize, Q, T, F>(
 impl<const L: usize> AgentHost<L> for InProcessHost<L> {
     /// A crash removes the agent's memory: nothing runs for it until a respawn.
     fn crash(&mut self, id: u32) {
-        self.set_target(id, None);
+        self.target[id as usize] = None;
     }
 
     /// A fresh agent (initial state and generator) in the slot, as the agent process does.
@@ -126,7 +115,7 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         let i = id as usize;
         self.agents[i] = crate::run_state::fresh_agent::<L>(self.seed, id, &self.params, compass);
         self.reflex[i] = Reflex::new(self.reflex_params.clone());
-        self.set_target(id, None);
+        self.target[i] = None;
         true
     }
 
@@ -144,11 +133,10 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         };
         answer(&mut self.agents, reqs, |r| r.id, f, out);
         for (r, rep) in reqs.iter().zip(out.iter()) {
-            let v = match rep.out {
+            self.target[r.id as usize] = match rep.out {
                 Some(ForagerAction::Move { velocity, .. }) => Some(velocity),
                 _ => None,
             };
-            self.set_target(r.id, v);
         }
     }
 
@@ -156,8 +144,7 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         out.clear();
         for r in reqs {
             let i = r.id as usize;
-            let (heading, speed) = *self.command[i]
-                .get_or_insert_with(|| self.target[i].map_or((0.0, 0.0), |v| command_of(v.x, v.y)));
+            let (heading, speed) = self.target[i].map_or((0.0, 0.0), |v| command_of(v.x, v.y));
             out.push(self.reflex[i].tick_at(heading, r.compass, &r.ir, speed));
         }
     }
@@ -187,10 +174,10 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         };
         answer(&mut self.agents, reqs, |r| r.id, update, out);
         for r in post {
-            self.set_target(r.id, None);
+            self.target[r.id as usize] = None;
         }
         for (r, rep) in reqs.iter().zip(out.iter()) {
-            self.set_target(r.id, rep.out.and_then(|a| a.velocity));
+            self.target[r.id as usize] = rep.out.and_then(|a| a.velocity);
         }
     }
 }
