@@ -72,7 +72,11 @@ fn default_region_radius() -> f64 {
 pub enum StartPlacement {
     /// Uniformly in the nest disc (the thesis).
     Nest,
-    /// Uniformly over the whole free space (for scale benchmarks at a fixed density).
+    /// Uniformly over the whole free space (for scale benchmarks at a fixed density). The
+    /// sampled places are handed to the foragers along a Z-order curve, so that agents with
+    /// nearby ids start near each other: ids are exchangeable (every agent's generator is
+    /// derived from its id alone), and the engine's per-agent arrays are then visited in
+    /// roughly spatial order.
     Uniform,
 }
 

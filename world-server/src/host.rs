@@ -4,8 +4,8 @@
 
 use crate::config::Config;
 use crate::lockstep::{AgentHost, AgentSnapshot, BeaconReq, ForagerReq, Heard, PostMoveReq, Reply};
+use crate::par::for_each_by_id;
 use crate::world::MotorReq;
-use rayon::prelude::*;
 use swarm_agent::reflex::{command_of, Reflex};
 use swarm_agent::{
     Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Trip, Vec2, MAX_LEGS,
@@ -42,24 +42,6 @@ impl<const L: usize> InProcessHost<L> {
     }
 }
 
-/// Mutable references to `agents[id]` for increasing, unique `ids`.
-fn pick<A>(agents: &mut [A], ids: impl Iterator<Item = u32>) -> Vec<&mut A> {
-    let mut out = Vec::new();
-    let mut rest = agents;
-    let mut base = 0usize;
-    for id in ids {
-        let id = id as usize;
-        let (_, tail) = std::mem::take(&mut rest).split_at_mut(id - base);
-        let (a, tail) = tail
-            .split_first_mut()
-            .expect("request ids are unique and in range");
-        out.push(a);
-        rest = tail;
-        base = id + 1;
-    }
-    out
-}
-
 /// A worker's buffers for the messages one agent heard (the driver hands out slots; the
 /// controller reads slices).
 #[derive(Default)]
@@ -68,8 +50,9 @@ struct Scratch<const L: usize> {
     foragers: Vec<ForagerMsg>,
 }
 
-/// Answer one request per agent with `f` (in parallel for large rounds) into `out`, each
-/// reply carrying the agent's snapshot afterwards.
+/// Answer one request per agent with `f` (on all cores for large rounds) into `out`, each
+/// reply carrying the agent's snapshot afterwards. Requests are in strictly increasing id
+/// order (the driver builds every round in id order).
 fn answer<const L: usize, Q, T, F>(
     agents: &mut [Agent<L>],
     reqs: &[Q],
@@ -78,30 +61,30 @@ fn answer<const L: usize, Q, T, F>(
     out: &mut Vec<Reply<T, L>>,
 ) where
     Q: Sync,
-    T: Send,
+    T: Send + Copy,
     F: Fn(&Q, &mut Agent<L>, &mut Scratch<L>) -> Option<T> + Sync + Send,
 {
-    let mut picked = pick(agents, reqs.iter().map(id));
-    let g = |scratch: &mut Scratch<L>, (r, a): (&Q, &mut &mut Agent<L>)| {
-        let res = f(r, a, scratch);
+    let ids: Vec<u32> = reqs.iter().map(id).collect();
+    out.truncate(reqs.len());
+    out.resize(
+        reqs.len(),
         Reply {
-            out: res,
-            snap: Some(AgentSnapshot::of(a)),
-        }
-    };
-    if reqs.len() >= PARALLEL_FROM {
-        reqs.par_iter()
-            .zip(picked.par_iter_mut())
-            .map_init(Scratch::default, g)
-            .collect_into_vec(out);
+            out: None,
+            snap: None,
+        },
+    );
+    let grain = if reqs.len() >= PARALLEL_FROM {
+        PARALLEL_FROM / 4
     } else {
-        let mut scratch = Scratch::default();
-        out.extend(
-            reqs.iter()
-                .zip(picked.iter_mut())
-                .map(|x| g(&mut scratch, x)),
-        );
-    }
+        usize::MAX
+    };
+    let g = |s: &mut Scratch<L>, a: &mut Agent<L>, r: &Q, rep: &mut Reply<T, L>| {
+        *rep = Reply {
+            out: f(r, a, s),
+            snap: Some(AgentSnapshot::of(a)),
+        };
+    };
+    for_each_by_id(agents, 0, &ids, reqs, out, grain, &Scratch::default, &g);
 }
 
 impl<const L: usize> AgentHost<L> for InProcessHost<L> {

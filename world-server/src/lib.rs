@@ -15,6 +15,7 @@ pub mod geometry;
 pub mod host;
 pub mod lockstep;
 pub mod output;
+pub mod par;
 pub mod radio;
 #[cfg(feature = "fleet")]
 pub mod realtime;

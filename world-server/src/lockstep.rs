@@ -4,6 +4,7 @@
 //! addresses or hashing.
 
 use crate::config::{Config, StartPlacement};
+use crate::par::{Collected, CollectedPairs, Gathered};
 use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
 use rand::Rng;
@@ -151,84 +152,35 @@ pub fn initial_poses(cfg: &Config) -> (Vec<Vec2>, Vec<f64>) {
         pos.push(p);
         head.push(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
     }
+    if cfg.swarm.start == StartPlacement::Uniform && n > 2 {
+        z_order(geo.half, &mut pos[1..], &mut head[1..]);
+    }
     (pos, head)
+}
+
+/// Reorder `pos` (with `head`) along a Z-order (Morton) curve over the arena of half
+/// extents `half`: 16 bits per axis, ties kept in sampling order.
+fn z_order(half: Vec2, pos: &mut [Vec2], head: &mut [f64]) {
+    fn spread(v: u64) -> u64 {
+        let mut x = v & 0xffff;
+        x = (x | (x << 8)) & 0x00ff_00ff;
+        x = (x | (x << 4)) & 0x0f0f_0f0f;
+        x = (x | (x << 2)) & 0x3333_3333;
+        (x | (x << 1)) & 0x5555_5555
+    }
+    let q = |v: f64, h: f64| (((v + h) / (2.0 * h)).clamp(0.0, 1.0) * 65535.0) as u64;
+    let key = |p: Vec2| spread(q(p.x, half.x)) | (spread(q(p.y, half.y)) << 1);
+    let mut order: Vec<(u64, usize)> = pos.iter().enumerate().map(|(i, &p)| (key(p), i)).collect();
+    order.sort_unstable();
+    let (p0, h0) = (pos.to_vec(), head.to_vec());
+    for (j, &(_, i)) in order.iter().enumerate() {
+        pos[j] = p0[i];
+        head[j] = h0[i];
+    }
 }
 
 /// Above this many agents in a phase, the world side of the phase runs on all cores.
 pub const PARALLEL_FROM: usize = 4096;
-
-/// Values paired with their `(start, end)` range in a heard buffer.
-type Ranged<R> = Vec<(R, (u32, u32))>;
-
-/// For each id, `f(id, buf)` appends what that agent heard to `buf` and returns a value;
-/// the result pairs each value with its `(start, end)` range in the concatenated buffer.
-/// Runs in parallel chunks for large phases; the output is the same either way.
-fn gather<T, R, F>(ids: &[u32], parallel_from: usize, f: F, vals: &mut Ranged<R>, buf: &mut Vec<T>)
-where
-    T: Send,
-    R: Send,
-    F: Fn(u32, &mut Vec<T>) -> R + Sync,
-{
-    vals.clear();
-    buf.clear();
-    let run = |chunk: &[u32], vals: &mut Ranged<R>, buf: &mut Vec<T>| {
-        for &id in chunk {
-            let a = buf.len() as u32;
-            let r = f(id, buf);
-            vals.push((r, (a, buf.len() as u32)));
-        }
-    };
-    if ids.len() < parallel_from {
-        run(ids, vals, buf);
-        return;
-    }
-    let parts: Vec<(Ranged<R>, Vec<T>)> = ids
-        .par_chunks((PARALLEL_FROM / 4).min(parallel_from).max(1))
-        .map(|chunk| {
-            let (mut v, mut b) = (Vec::with_capacity(chunk.len()), Vec::new());
-            run(chunk, &mut v, &mut b);
-            (v, b)
-        })
-        .collect();
-    for (v, b) in parts {
-        let off = buf.len() as u32;
-        vals.extend(v.into_iter().map(|(r, (a, e))| (r, (a + off, e + off))));
-        buf.extend(b);
-    }
-}
-
-/// `out` set to the values `f(i)` that are `Some`, for `i` in `0..n` in order; worked out on
-/// all cores when `parallel` (the result is the same).
-fn collect_some<T, F>(out: &mut Vec<T>, n: usize, parallel: bool, f: F)
-where
-    T: Send,
-    F: Fn(usize) -> Option<T> + Sync + Send,
-{
-    out.clear();
-    if parallel {
-        out.par_extend((0..n).into_par_iter().filter_map(f));
-    } else {
-        out.extend((0..n).filter_map(f));
-    }
-}
-
-/// [`collect_some`] into two vectors at once: `f(i)` gives a pair.
-fn collect_some_pairs<A, B, F>(a: &mut Vec<A>, b: &mut Vec<B>, n: usize, parallel: bool, f: F)
-where
-    A: Send,
-    B: Send,
-    F: Fn(usize) -> Option<(A, B)> + Sync + Send,
-{
-    let mut both = (std::mem::take(a), std::mem::take(b));
-    both.0.clear();
-    both.1.clear();
-    if parallel {
-        both.par_extend((0..n).into_par_iter().filter_map(f));
-    } else {
-        both.extend((0..n).filter_map(f));
-    }
-    (*a, *b) = both;
-}
 
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
 /// `L`: the legs of its beacon records (see [`AgentHost`]).
@@ -242,31 +194,27 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     pub parallel_from: usize,
     bgrid: NeighbourGrid,
     fgrid: NeighbourGrid,
-    beacon_ids: Vec<u32>,
-    beacon_pos: Vec<Vec2>,
-    beacon_air: Vec<Beacon<L>>,
-    freq: Vec<ForagerReq>,
-    /// Slots into `beacon_air` (phase B) ...
-    heard_b: Vec<u32>,
+    /// Phase A: the beacons on air (ids), their positions and broadcasts (slot order).
+    beacon_ids: Collected<u32>,
+    beacon_air: CollectedPairs<Vec2, Beacon<L>>,
+    /// Phase B: the listening foragers, their requests with slots into `beacon_air`.
+    listeners: Collected<u32>,
+    freq: Gathered<ForagerReq, u32>,
     frep: Vec<Reply<ForagerAction, L>>,
-    moves: Vec<(u32, Vec2)>,
-    forager_air: Vec<ForagerMsg>,
-    forager_pos: Vec<Vec2>,
-    post: Vec<PostMoveReq>,
-    breq: Vec<BeaconReq>,
-    /// ... into `forager_air` (phase C) and into `beacon_air` (phase C, moving beacons).
-    heard_f: Vec<u32>,
-    heard_bb: Vec<u32>,
+    moves: Collected<(u32, Vec2)>,
+    /// The movers' broadcasts (positions and messages, sent before the move).
+    forager_air: CollectedPairs<Vec2, ForagerMsg>,
+    post: Collected<PostMoveReq>,
+    /// Phase C: the beacons' requests with slots into `forager_air`, and (moving beacons)
+    /// the ranges of slots into `beacon_air`.
+    breq: Gathered<BeaconReq, u32>,
+    heard_bb: Gathered<(u32, u32), u32>,
     post_rep: Vec<Reply<Option<Trip>, L>>,
     brep: Vec<Reply<BeaconAction, L>>,
-    ids: Vec<u32>,
     /// The agents of a round's replies, in request order.
     round_ids: Vec<u32>,
     /// Phase C: the movers' trip claims with the state each moved in.
     claims: Vec<(usize, swarm_agent::State, Trip)>,
-    regions: Vec<(Region, (u32, u32))>,
-    dropped: Vec<(u64, (u32, u32))>,
-    beacon_ranges: Vec<((), (u32, u32))>,
 }
 
 impl<const L: usize> Lockstep<L> {
@@ -290,27 +238,20 @@ impl<const L: usize> Lockstep<L> {
             parallel_from: PARALLEL_FROM,
             bgrid: NeighbourGrid::default(),
             fgrid: NeighbourGrid::default(),
-            beacon_ids: Vec::new(),
-            beacon_pos: Vec::new(),
-            beacon_air: Vec::new(),
-            freq: Vec::new(),
-            heard_b: Vec::new(),
+            beacon_ids: Collected::default(),
+            beacon_air: CollectedPairs::default(),
+            listeners: Collected::default(),
+            freq: Gathered::default(),
             frep: Vec::new(),
-            moves: Vec::new(),
-            forager_air: Vec::new(),
-            forager_pos: Vec::new(),
-            post: Vec::new(),
-            breq: Vec::new(),
-            heard_f: Vec::new(),
-            heard_bb: Vec::new(),
+            moves: Collected::default(),
+            forager_air: CollectedPairs::default(),
+            post: Collected::default(),
+            breq: Gathered::default(),
+            heard_bb: Gathered::default(),
             post_rep: Vec::new(),
             brep: Vec::new(),
-            ids: Vec::new(),
             round_ids: Vec::new(),
             claims: Vec::new(),
-            regions: Vec::new(),
-            dropped: Vec::new(),
-            beacon_ranges: Vec::new(),
         }
     }
 
@@ -330,137 +271,131 @@ impl<const L: usize> Lockstep<L> {
         self.rs.end_step(&*self.world);
     }
 
+    /// The chunk size of the phases' parallel scans (smaller when tests lower
+    /// `parallel_from`, so that they check that chunking does not change a result).
+    fn grain(&self) -> usize {
+        (PARALLEL_FROM / 4).min(self.parallel_from).max(1)
+    }
+
     /// Phase A: every alive beacon's broadcast goes on air (noise of 5.9); |F(k)|.
     fn phase_a_broadcast(&mut self) {
-        let (k, seed) = (self.rs.step, self.rs.seed);
+        let (k, seed, grain) = (self.rs.step, self.rs.seed, self.grain());
         let n = self.rs.len();
         let parallel = n >= self.parallel_from;
         {
             let (live, snaps) = (self.rs.liveness_all(), &self.rs.snaps);
             let (world, radio) = (&*self.world, &self.radio);
-            collect_some(&mut self.beacon_ids, n, parallel, |i| {
+            self.beacon_ids.collect_some(n, grain, parallel, |i| {
                 let sends = live[i] == Liveness::Alive && snaps[i].state.is_beacon();
                 (sends && world.on_air(i)).then_some(i as u32)
             });
-            let ids = &self.beacon_ids;
-            collect_some_pairs(
-                &mut self.beacon_pos,
-                &mut self.beacon_air,
-                ids.len(),
-                parallel,
-                |j| {
+            let ids = &self.beacon_ids.out;
+            self.beacon_air
+                .collect_some(ids.len(), grain, parallel, |j| {
                     let m = snaps[ids[j] as usize].broadcast()?;
                     let on_air = radio.on_air_beacon(seed, k, ids[j], m);
                     Some((world.position(ids[j] as usize), on_air))
-                },
-            );
+                });
         }
         self.rs.count_foragers(parallel);
-        self.rs.messages.beacon_sent += self.beacon_air.len() as u64;
+        self.rs.messages.beacon_sent += self.beacon_air.b.len() as u64;
         let half = self.world.geometry().half;
-        self.bgrid.build(half, self.radio.range, &self.beacon_pos);
+        self.bgrid.build(half, self.radio.range, &self.beacon_air.a);
     }
 
     /// Phase B, listening: every alive forager hears the beacons within δ; the requests.
     fn phase_b_hear(&mut self, host: &mut dyn AgentHost<L>) {
-        let range = self.radio.range;
+        let (range, grain) = (self.radio.range, self.grain());
         let n = self.rs.len();
         {
             let (live, snaps, world) = (self.rs.liveness_all(), &self.rs.snaps, &*self.world);
-            collect_some(&mut self.ids, n, n >= self.parallel_from, |i| {
-                let listens =
-                    live[i] == Liveness::Alive && !snaps[i].state.is_beacon() && world.on_air(i);
-                listens.then_some(i as u32)
-            });
+            self.listeners
+                .collect_some(n, grain, n >= self.parallel_from, |i| {
+                    let listens = live[i] == Liveness::Alive
+                        && !snaps[i].state.is_beacon()
+                        && world.on_air(i);
+                    listens.then_some(i as u32)
+                });
         }
         {
-            let (world, grid) = (&*self.world, &self.bgrid);
-            gather(
-                &self.ids,
-                self.parallel_from,
-                |id, out: &mut Vec<u32>| {
-                    let p = world.position(id as usize);
-                    grid.for_each_within(p, range, |s| out.push(s));
-                    world.region(id as usize)
-                },
-                &mut self.regions,
-                &mut self.heard_b,
-            );
-        }
-        {
-            let (world, ids, regions) = (&*self.world, &self.ids, &self.regions);
-            collect_some(
-                &mut self.freq,
+            let (world, grid, ids) = (&*self.world, &self.bgrid, &self.listeners.out);
+            self.freq.gather(
                 ids.len(),
+                grain,
                 ids.len() >= self.parallel_from,
-                |j| {
-                    let (id, (region, heard)) = (ids[j], regions[j]);
-                    Some(ForagerReq {
-                        id,
-                        compass: world.compass(id as usize),
-                        region,
-                        heard,
-                    })
+                |j, out: &mut Vec<u32>| {
+                    let id = ids[j];
+                    let i = id as usize;
+                    let p = world.position(i);
+                    grid.for_each_within(p, range, |s| out.push(s));
+                    (id, world.compass(i), world.region(i))
+                },
+                |(id, compass, region), heard| ForagerReq {
+                    id,
+                    compass,
+                    region,
+                    heard,
+                },
+                |r, off| ForagerReq {
+                    heard: (r.heard.0 + off, r.heard.1 + off),
+                    ..r
                 },
             );
         }
-        self.rs.messages.beacon_delivered += self.heard_b.len() as u64;
+        self.rs.messages.beacon_delivered += self.freq.buf.len() as u64;
         self.frep.clear();
         let heard = Heard {
-            air: &self.beacon_air,
-            slots: &self.heard_b,
+            air: &self.beacon_air.b,
+            slots: &self.freq.buf,
         };
-        host.forager_round(self.rs.step, &self.freq, heard, &mut self.frep);
+        host.forager_round(self.rs.step, &self.freq.out, heard, &mut self.frep);
     }
 
     /// Phase B, acting: the movers' broadcasts go on air (sent before the move), then the
     /// world moves them.
     fn phase_b_move(&mut self, host: &mut dyn AgentHost<L>) {
-        let (k, seed) = (self.rs.step, self.rs.seed);
+        let (k, seed, grain) = (self.rs.step, self.rs.seed, self.grain());
+        let freq = &self.freq.out;
         self.round_ids.clear();
-        self.round_ids.extend(self.freq.iter().map(|r| r.id));
+        self.round_ids.extend(freq.iter().map(|r| r.id));
         let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
         self.rs
             .take_replies(&self.round_ids, &self.frep, self.parallel_from, answered);
         {
-            let (freq, frep, world, radio) = (&self.freq, &self.frep, &*self.world, &self.radio);
+            let (frep, world, radio) = (&self.frep, &*self.world, &self.radio);
             let parallel = freq.len() >= self.parallel_from;
-            collect_some(&mut self.moves, freq.len(), parallel, |j| {
-                match frep[j].out {
+            self.moves
+                .collect_some(freq.len(), grain, parallel, |j| match frep[j].out {
                     Some(ForagerAction::Move { velocity, .. }) => Some((freq[j].id, velocity)),
                     _ => None,
-                }
-            });
-            let (pos, air) = (&mut self.forager_pos, &mut self.forager_air);
-            collect_some_pairs(pos, air, freq.len(), parallel, |j| match frep[j].out {
-                Some(ForagerAction::Move {
-                    broadcast: Some(m), ..
-                }) => {
-                    let id = freq[j].id;
-                    let on_air = radio.on_air_forager(seed, k, id, m);
-                    Some((world.position(id as usize), on_air))
-                }
-                _ => None,
-            });
+                });
+            self.forager_air
+                .collect_some(freq.len(), grain, parallel, |j| match frep[j].out {
+                    Some(ForagerAction::Move {
+                        broadcast: Some(m), ..
+                    }) => {
+                        let id = freq[j].id;
+                        let on_air = radio.on_air_forager(seed, k, id, m);
+                        Some((world.position(id as usize), on_air))
+                    }
+                    _ => None,
+                });
         }
         let mut motor =
             |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| host.motor_round(t, r, o);
         self.world
-            .move_foragers(&self.moves, self.rs.tau, &mut motor);
+            .move_foragers(&self.moves.out, self.rs.tau, &mut motor);
     }
 
     /// Phase C, listening: the movers' post-move reports; every beacon hears the forager
     /// broadcasts of phase B within δ (at most n_buf, a random subset) and, with moving
     /// beacons, the other beacons' phase-A broadcasts.
     fn phase_c_hear(&mut self) {
-        let (k, seed, range) = (self.rs.step, self.rs.seed, self.radio.range);
+        let (k, seed, range, grain) = (self.rs.step, self.rs.seed, self.radio.range, self.grain());
         {
-            let (world, moves) = (&*self.world, &self.moves);
-            collect_some(
-                &mut self.post,
-                moves.len(),
-                moves.len() >= self.parallel_from,
-                |j| {
+            let (world, moves) = (&*self.world, &self.moves.out);
+            self.post
+                .collect_some(moves.len(), grain, moves.len() >= self.parallel_from, |j| {
                     let id = moves[j].0;
                     let i = id as usize;
                     Some(PostMoveReq {
@@ -468,83 +403,87 @@ impl<const L: usize> Lockstep<L> {
                         compass: world.compass(i),
                         region: world.region(i),
                     })
-                },
-            );
+                });
         }
         let half = self.world.geometry().half;
-        self.fgrid.build(half, range, &self.forager_pos);
-        // slots 0..beacons, indexing beacon_ids / beacon_pos / beacon_air
-        self.ids.clear();
-        self.ids.extend(0..self.beacon_ids.len() as u32);
+        self.fgrid.build(half, range, &self.forager_air.a);
+        let dropped = std::sync::atomic::AtomicU64::new(0);
+        let bids = &self.beacon_ids.out;
+        let parallel = bids.len() >= self.parallel_from;
         {
-            let (grid, pos, bids, radio) =
-                (&self.fgrid, &self.beacon_pos, &self.beacon_ids, &self.radio);
-            gather(
-                &self.ids,
-                self.parallel_from,
+            let (grid, pos, radio, world) =
+                (&self.fgrid, &self.beacon_air.a, &self.radio, &*self.world);
+            let (air, pushed, dropped) = (&self.beacon_air.b, &self.rs.pushed, &dropped);
+            self.breq.gather(
+                bids.len(),
+                grain,
+                parallel,
                 |slot, out: &mut Vec<u32>| {
                     let start = out.len();
-                    grid.for_each_within(pos[slot as usize], range, |s| out.push(s));
-                    if radio.n_buf.is_none_or(|c| out.len() - start <= c as usize) {
-                        return 0;
+                    grid.for_each_within(pos[slot], range, |s| out.push(s));
+                    let id = bids[slot];
+                    if radio.n_buf.is_some_and(|c| out.len() - start > c as usize) {
+                        let mut heard = out.split_off(start);
+                        let d = radio.limit_buffer(seed, k, id, &mut heard);
+                        out.extend(heard);
+                        dropped.fetch_add(d as u64, std::sync::atomic::Ordering::Relaxed);
                     }
-                    let mut heard = out.split_off(start);
-                    let dropped = radio.limit_buffer(seed, k, bids[slot as usize], &mut heard);
-                    out.extend(heard);
-                    dropped as u64
+                    BeaconReq {
+                        id,
+                        compass: world.compass(id as usize),
+                        foragers: (0, 0),
+                        beacons: (0, 0),
+                        own_on_air: air[slot].weight_sum(),
+                        pushed: !pushed.is_empty() && pushed.binary_search(&id).is_ok(),
+                    }
                 },
-                &mut self.dropped,
-                &mut self.heard_f,
+                |r, foragers| BeaconReq { foragers, ..r },
+                |r, off| BeaconReq {
+                    foragers: (r.foragers.0 + off, r.foragers.1 + off),
+                    ..r
+                },
             );
         }
-        let dropped = self.dropped.iter().map(|d| d.0).sum::<u64>();
+        let dropped = dropped.into_inner();
         self.rs.counters.buffer_dropped += dropped;
         let m = &mut self.rs.messages;
-        m.forager_sent += self.forager_air.len() as u64;
-        m.forager_delivered += self.heard_f.len() as u64 + dropped;
-        self.heard_bb.clear();
-        self.beacon_ranges.clear();
+        m.forager_sent += self.forager_air.b.len() as u64;
+        m.forager_delivered += self.breq.buf.len() as u64 + dropped;
         if self.rs.params.moving_beacons {
-            let (grid, pos) = (&self.bgrid, &self.beacon_pos);
-            gather(
-                &self.ids,
-                self.parallel_from,
+            let (grid, pos) = (&self.bgrid, &self.beacon_air.a);
+            self.heard_bb.gather(
+                bids.len(),
+                grain,
+                parallel,
                 |slot, out: &mut Vec<u32>| {
-                    grid.for_each_within(pos[slot as usize], range, |s| {
-                        if s != slot {
+                    grid.for_each_within(pos[slot], range, |s| {
+                        if s != slot as u32 {
                             out.push(s)
                         }
                     });
                 },
-                &mut self.beacon_ranges,
-                &mut self.heard_bb,
+                |(), r| r,
+                |r, off| (r.0 + off, r.1 + off),
             );
-            self.rs.messages.beacon_delivered += self.heard_bb.len() as u64;
+            self.rs.messages.beacon_delivered += self.heard_bb.buf.len() as u64;
+            let patch = |(q, r): (&mut BeaconReq, &(u32, u32))| q.beacons = *r;
+            if parallel {
+                self.breq
+                    .out
+                    .par_iter_mut()
+                    .zip(self.heard_bb.out.par_iter())
+                    .for_each(patch);
+            } else {
+                self.breq
+                    .out
+                    .iter_mut()
+                    .zip(&self.heard_bb.out)
+                    .for_each(patch);
+            }
+        } else {
+            self.heard_bb.out.clear();
+            self.heard_bb.buf.clear();
         }
-        let (world, bids, dropped, ranges, air, pushed) = (
-            &*self.world,
-            &self.beacon_ids,
-            &self.dropped,
-            &self.beacon_ranges,
-            &self.beacon_air,
-            &self.rs.pushed,
-        );
-        collect_some(
-            &mut self.breq,
-            bids.len(),
-            bids.len() >= self.parallel_from,
-            |slot| {
-                let id = bids[slot];
-                Some(BeaconReq {
-                    id,
-                    compass: world.compass(id as usize),
-                    foragers: dropped[slot].1,
-                    beacons: ranges.get(slot).map(|r| r.1).unwrap_or((0, 0)),
-                    own_on_air: air[slot].weight_sum(),
-                    pushed: !pushed.is_empty() && pushed.binary_search(&id).is_ok(),
-                })
-            },
-        );
     }
 
     /// Phase C, acting: trips of the movers (checked against the state they moved in), the
@@ -554,17 +493,17 @@ impl<const L: usize> Lockstep<L> {
         self.post_rep.clear();
         self.brep.clear();
         let heard_f = Heard {
-            air: &self.forager_air,
-            slots: &self.heard_f,
+            air: &self.forager_air.b,
+            slots: &self.breq.buf,
         };
         let heard_b = Heard {
-            air: &self.beacon_air,
-            slots: &self.heard_bb,
+            air: &self.beacon_air.b,
+            slots: &self.heard_bb.buf,
         };
         host.beacon_round(
             k,
-            &self.post,
-            &self.breq,
+            &self.post.out,
+            &self.breq.out,
             heard_f,
             heard_b,
             &mut self.post_rep,
@@ -574,7 +513,7 @@ impl<const L: usize> Lockstep<L> {
         // a trip is checked against the state the mover moved in: read before its reply
         // is taken
         self.claims.clear();
-        for (req, rep) in self.post.iter().zip(self.post_rep.iter()) {
+        for (req, rep) in self.post.out.iter().zip(self.post_rep.iter()) {
             if let Some(Some(trip)) = rep.out {
                 let i = req.id as usize;
                 self.claims.push((i, self.rs.snaps[i].state, trip));
@@ -582,7 +521,7 @@ impl<const L: usize> Lockstep<L> {
         }
         let pf = self.parallel_from;
         self.round_ids.clear();
-        self.round_ids.extend(self.post.iter().map(|r| r.id));
+        self.round_ids.extend(self.post.out.iter().map(|r| r.id));
         let answered = |r: &Reply<Option<Trip>, L>| (r.out.is_some(), r.snap);
         self.rs
             .take_replies(&self.round_ids, &self.post_rep, pf, answered);
@@ -590,11 +529,11 @@ impl<const L: usize> Lockstep<L> {
             self.rs.claim_trip(i, t_end, before, trip);
         }
         self.round_ids.clear();
-        self.round_ids.extend(self.breq.iter().map(|r| r.id));
+        self.round_ids.extend(self.breq.out.iter().map(|r| r.id));
         let answered = |r: &Reply<BeaconAction, L>| (r.out.is_some(), r.snap);
         self.rs
             .take_replies(&self.round_ids, &self.brep, pf, answered);
-        for (req, rep) in self.breq.iter().zip(self.brep.iter()) {
+        for (req, rep) in self.breq.out.iter().zip(self.brep.iter()) {
             let i = req.id as usize;
             if let Some(v) = rep.out.and_then(|a| a.velocity) {
                 if !self.world.move_beacon(i, v, self.rs.tau) {
@@ -620,5 +559,58 @@ impl<const L: usize> Lockstep<L> {
     /// Number of beacons in the run now.
     pub fn beacon_count(&self) -> usize {
         self.rs.beacon_count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::workspace_configs_dir;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn a_uniform_start_hands_out_places_so_that_neighbouring_ids_start_close() {
+        let sets = [
+            "swarm.start=\"uniform\"".to_string(),
+            "swarm.agents=2000".to_string(),
+        ];
+        let cfg = Config::load(&workspace_configs_dir().join("symmetric.toml"), &sets).unwrap();
+        let (pos, head) = initial_poses(&cfg);
+        let geo = cfg.geometry();
+        assert_eq!(pos.len(), 2000);
+        assert_eq!(
+            pos[0], geo.nest.centre,
+            "the first beacon stays at the nest centre"
+        );
+        assert!(pos.iter().all(|&p| geo.is_free(p)));
+        assert!(head.iter().all(|h| (-PI..PI).contains(h)));
+        // consecutive ids along the curve against the mean distance of two random points
+        // of a 3 × 2.5 m arena (≈ 1.1 m): a Z-order walk of 2000 points steps ~0.1 m
+        let step: f64 = pos[1..]
+            .windows(2)
+            .map(|w| (w[1] - w[0]).norm())
+            .sum::<f64>()
+            / (pos.len() - 2) as f64;
+        assert!(
+            step < 0.2,
+            "mean distance between consecutive ids {step:.3} m"
+        );
+        // the same places as sampled, in another order
+        let mut rng = rng_for(cfg.run.seed, Stream::WorldInit, 0, 0);
+        let mut sampled: Vec<(u64, u64)> = (0..2000)
+            .map(|i| {
+                let p = if i == 0 {
+                    geo.nest.centre
+                } else {
+                    geo.sample_free(&mut rng)
+                };
+                let _: f64 = rng.random_range(-PI..PI);
+                (p.x.to_bits(), p.y.to_bits())
+            })
+            .collect();
+        let mut got: Vec<(u64, u64)> = pos.iter().map(|p| (p.x.to_bits(), p.y.to_bits())).collect();
+        sampled.sort_unstable();
+        got.sort_unstable();
+        assert_eq!(got, sampled);
     }
 }

@@ -7,6 +7,7 @@
 
 use crate::config::{Config, CrashRole};
 use crate::lockstep::AgentHost;
+use crate::par::for_each_by_id;
 use crate::world::World;
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
@@ -501,11 +502,22 @@ impl<const L: usize> RunState<L> {
         } else {
             usize::MAX
         };
-        scatter(&mut self.snaps, 0, ids, replies, grain, &|slot, r| {
+        let mut none = vec![(); ids.len()];
+        let take = |_: &mut (), slot: &mut Snapshot<L>, r: &R, _: &mut ()| {
             if let Some(s) = reply(r).1 {
                 *slot = s;
             }
-        });
+        };
+        for_each_by_id(
+            &mut self.snaps,
+            0,
+            ids,
+            replies,
+            &mut none,
+            grain,
+            &|| (),
+            &take,
+        );
     }
 
     /// Record a trip claimed by agent `i` at `time_s`, checked against the state it was
@@ -598,32 +610,4 @@ impl<const L: usize> RunState<L> {
             })
             .count()
     }
-}
-
-/// `f(&mut dst[id - base], item)` for each `(id, item)` of `ids` and `items`. A batch of
-/// more than `grain` is split in halves, each with its part of `dst`, run on all cores;
-/// that needs `ids` strictly increasing (a batch within `grain` is one loop, any order).
-fn scatter<T: Send, U: Sync>(
-    dst: &mut [T],
-    base: usize,
-    ids: &[u32],
-    items: &[U],
-    grain: usize,
-    f: &(impl Fn(&mut T, &U) + Sync),
-) {
-    if ids.len() <= grain {
-        for (&id, it) in ids.iter().zip(items) {
-            f(&mut dst[id as usize - base], it);
-        }
-        return;
-    }
-    let mid = ids.len() / 2;
-    let cut = ids[mid] as usize - base;
-    let (lo, hi) = dst.split_at_mut(cut);
-    let (ids_lo, ids_hi) = ids.split_at(mid);
-    let (items_lo, items_hi) = items.split_at(mid);
-    rayon::join(
-        || scatter(lo, base, ids_lo, items_lo, grain, f),
-        || scatter(hi, base + cut, ids_hi, items_hi, grain, f),
-    );
 }

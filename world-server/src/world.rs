@@ -64,11 +64,18 @@ pub struct ParticleWorld {
     geo: Geometry,
     pos: Vec<Vec2>,
     heading: Vec<f64>,
+    /// A phase's moves worked out before they are applied (kept from step to step).
+    moved: Vec<(Vec2, f64)>,
 }
 
 impl ParticleWorld {
     pub fn new(geo: Geometry, pos: Vec<Vec2>, heading: Vec<f64>) -> ParticleWorld {
-        ParticleWorld { geo, pos, heading }
+        ParticleWorld {
+            geo,
+            pos,
+            heading,
+            moved: Vec::new(),
+        }
     }
 }
 
@@ -95,12 +102,13 @@ impl World for ParticleWorld {
             let r: MoveResult = geo.particle_move(pos[i as usize], v * tau);
             (r.pos, r.dir.y.atan2(r.dir.x))
         };
-        let results: Vec<(Vec2, f64)> = if moves.len() >= 4096 {
-            moves.par_iter().map(step).collect()
+        if moves.len() >= 4096 {
+            moves.par_iter().map(step).collect_into_vec(&mut self.moved);
         } else {
-            moves.iter().map(step).collect()
-        };
-        for (&(i, _), (p, heading)) in moves.iter().zip(results) {
+            self.moved.clear();
+            self.moved.extend(moves.iter().map(step));
+        }
+        for (&(i, _), &(p, heading)) in moves.iter().zip(&self.moved) {
             self.pos[i as usize] = p;
             self.heading[i as usize] = heading;
         }

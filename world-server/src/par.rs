@@ -1,0 +1,330 @@
+//! Order-preserving parallel building blocks of the lockstep phases: collect into buffers
+//! kept from step to step (no per-step allocation, no serial concatenation), and visit the
+//! agents of a round (strictly increasing ids) on all cores with disjoint mutable access.
+//! Every result is the same on one thread and on many, and whatever the chunk size.
+
+use rayon::prelude::*;
+use std::ops::Range;
+
+/// Chunks of a phase's index range: one per [`Parts::run`] call, each with its own buffers
+/// `P` kept across calls (so a steady phase stops allocating after its first steps).
+#[derive(Debug)]
+pub struct Parts<P> {
+    parts: Vec<P>,
+    /// The index range of each used part, in order.
+    ranges: Vec<Range<usize>>,
+}
+
+impl<P> Default for Parts<P> {
+    fn default() -> Self {
+        Parts {
+            parts: Vec::new(),
+            ranges: Vec::new(),
+        }
+    }
+}
+
+impl<P: Default + Send> Parts<P> {
+    /// Split `0..n` into chunks of `grain` (one chunk unless `parallel`) and call
+    /// `f(range, part)` for each, on all cores when `parallel`. `f` must leave in `part`
+    /// only what its range produced (clear it first).
+    pub fn run(
+        &mut self,
+        n: usize,
+        grain: usize,
+        parallel: bool,
+        f: impl Fn(Range<usize>, &mut P) + Sync + Send,
+    ) {
+        self.ranges.clear();
+        let grain = if parallel { grain.max(1) } else { n.max(1) };
+        let chunks = n.div_ceil(grain).max(1);
+        self.ranges
+            .extend((0..chunks).map(|c| c * grain..((c + 1) * grain).min(n)));
+        if self.parts.len() < self.ranges.len() {
+            self.parts.resize_with(self.ranges.len(), P::default);
+        }
+        let used = &mut self.parts[..self.ranges.len()];
+        if parallel && used.len() > 1 {
+            used.par_iter_mut()
+                .zip(self.ranges.par_iter())
+                .for_each(|(p, r)| f(r.clone(), p));
+        } else {
+            for (p, r) in used.iter_mut().zip(&self.ranges) {
+                f(r.clone(), p);
+            }
+        }
+    }
+
+    /// The parts of the last [`Parts::run`], in index order.
+    pub fn used(&self) -> &[P] {
+        &self.parts[..self.ranges.len()]
+    }
+}
+
+/// `out` set to the concatenation of `parts` (each viewed as a slice by `slice`), every
+/// element passed through `map(part index, element)`; the copy runs on all cores when
+/// `parallel`. `out`'s length is adjusted in place, so a steady phase neither allocates nor
+/// writes an element twice beyond its growth.
+pub fn concat_map<P, S, T>(
+    out: &mut Vec<T>,
+    parts: &[P],
+    parallel: bool,
+    slice: impl Fn(&P) -> &[S] + Sync,
+    map: impl Fn(usize, &S) -> T + Sync,
+) where
+    P: Sync,
+    S: Sync,
+    T: Copy + Send,
+{
+    let total: usize = parts.iter().map(|p| slice(p).len()).sum();
+    let Some(first) = parts
+        .iter()
+        .enumerate()
+        .find_map(|(k, p)| slice(p).first().map(|s| map(k, s)))
+    else {
+        out.clear();
+        return;
+    };
+    out.truncate(total);
+    out.resize(total, first);
+    let mut dst: Vec<(usize, &mut [T])> = Vec::with_capacity(parts.len());
+    let mut rest = out.as_mut_slice();
+    for (k, p) in parts.iter().enumerate() {
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(slice(p).len());
+        dst.push((k, head));
+        rest = tail;
+    }
+    let copy = |(k, d): &mut (usize, &mut [T])| {
+        for (o, s) in d.iter_mut().zip(slice(&parts[*k])) {
+            *o = map(*k, s);
+        }
+    };
+    if parallel && dst.len() > 1 {
+        dst.par_iter_mut().for_each(copy);
+    } else {
+        dst.iter_mut().for_each(copy);
+    }
+}
+
+/// For every `j`: `f(state, &mut dst[ids[j] - base], &a[j], &mut b[j])`, where `ids` are
+/// strictly increasing (checked by the callers' construction; a repeated id would panic on
+/// the split). Halves of the round go to different cores down to `grain` requests, each
+/// leaf with a fresh `init()` state (scratch buffers).
+#[allow(clippy::too_many_arguments)]
+pub fn for_each_by_id<T, A, B, S>(
+    dst: &mut [T],
+    base: usize,
+    ids: &[u32],
+    a: &[A],
+    b: &mut [B],
+    grain: usize,
+    init: &(impl Fn() -> S + Sync),
+    f: &(impl Fn(&mut S, &mut T, &A, &mut B) + Sync),
+) where
+    T: Send,
+    A: Sync,
+    B: Send,
+{
+    debug_assert!(ids.len() == a.len() && a.len() == b.len());
+    if ids.len() <= grain.max(1) {
+        let mut s = init();
+        for ((&id, x), y) in ids.iter().zip(a).zip(b.iter_mut()) {
+            f(&mut s, &mut dst[id as usize - base], x, y);
+        }
+        return;
+    }
+    let mid = ids.len() / 2;
+    let cut = ids[mid] as usize - base;
+    let (lo, hi) = dst.split_at_mut(cut);
+    let (ids_lo, ids_hi) = ids.split_at(mid);
+    let (a_lo, a_hi) = a.split_at(mid);
+    let (b_lo, b_hi) = b.split_at_mut(mid);
+    rayon::join(
+        || for_each_by_id(lo, base, ids_lo, a_lo, b_lo, grain, init, f),
+        || for_each_by_id(hi, base + cut, ids_hi, a_hi, b_hi, grain, init, f),
+    );
+}
+
+/// A vector collected in parallel chunks, with the chunks' buffers kept from step to step.
+#[derive(Debug)]
+pub struct Collected<T> {
+    pub out: Vec<T>,
+    parts: Parts<Vec<T>>,
+}
+
+impl<T> Default for Collected<T> {
+    fn default() -> Self {
+        Collected {
+            out: Vec::new(),
+            parts: Parts::default(),
+        }
+    }
+}
+
+impl<T: Copy + Send + Sync> Collected<T> {
+    /// `out` set to the values `f(i)` that are `Some`, for `i` in `0..n` in order (worked
+    /// out in chunks of `grain` on all cores when `parallel`).
+    pub fn collect_some(
+        &mut self,
+        n: usize,
+        grain: usize,
+        parallel: bool,
+        f: impl Fn(usize) -> Option<T> + Sync + Send,
+    ) {
+        self.parts.run(n, grain, parallel, |r, p| {
+            p.clear();
+            p.extend(r.filter_map(&f));
+        });
+        concat_map(&mut self.out, self.parts.used(), parallel, |p| p, |_, &x| x);
+    }
+}
+
+/// [`Collected`] into two vectors at once.
+#[derive(Debug)]
+pub struct CollectedPairs<A, B> {
+    pub a: Vec<A>,
+    pub b: Vec<B>,
+    parts: Parts<Vec<(A, B)>>,
+}
+
+impl<A, B> Default for CollectedPairs<A, B> {
+    fn default() -> Self {
+        CollectedPairs {
+            a: Vec::new(),
+            b: Vec::new(),
+            parts: Parts::default(),
+        }
+    }
+}
+
+impl<A: Copy + Send + Sync, B: Copy + Send + Sync> CollectedPairs<A, B> {
+    /// [`Collected::collect_some`] where `f(i)` gives a pair: firsts in `a`, seconds in `b`.
+    pub fn collect_some(
+        &mut self,
+        n: usize,
+        grain: usize,
+        parallel: bool,
+        f: impl Fn(usize) -> Option<(A, B)> + Sync + Send,
+    ) {
+        self.parts.run(n, grain, parallel, |r, p| {
+            p.clear();
+            p.extend(r.filter_map(&f));
+        });
+        let used = self.parts.used();
+        concat_map(&mut self.a, used, parallel, |p| p, |_, x| x.0);
+        concat_map(&mut self.b, used, parallel, |p| p, |_, x| x.1);
+    }
+}
+
+/// What a phase's receivers heard: one record `Q` per receiver holding its `(start, end)`
+/// range of `buf`, gathered in parallel chunks whose buffers are kept from step to step.
+#[derive(Debug)]
+pub struct Gathered<Q, T> {
+    pub out: Vec<Q>,
+    pub buf: Vec<T>,
+    parts: Parts<(Vec<Q>, Vec<T>)>,
+}
+
+impl<Q, T> Default for Gathered<Q, T> {
+    fn default() -> Self {
+        Gathered {
+            out: Vec::new(),
+            buf: Vec::new(),
+            parts: Parts::default(),
+        }
+    }
+}
+
+impl<Q: Copy + Send + Sync, T: Copy + Send + Sync> Gathered<Q, T> {
+    /// For each receiver `j` in `0..n`, `f(j, buf)` appends what it heard to `buf` and
+    /// returns a value, `make(value, range)` its record; `shift(record, offset)` moves a record's range
+    /// by `offset` (chunks are gathered apart, then placed one after another).
+    #[allow(clippy::too_many_arguments)]
+    pub fn gather<R>(
+        &mut self,
+        n: usize,
+        grain: usize,
+        parallel: bool,
+        f: impl Fn(usize, &mut Vec<T>) -> R + Sync + Send,
+        make: impl Fn(R, (u32, u32)) -> Q + Sync + Send,
+        shift: impl Fn(Q, u32) -> Q + Sync,
+    ) {
+        self.parts.run(n, grain, parallel, |r, (q, b)| {
+            q.clear();
+            b.clear();
+            for j in r {
+                let a = b.len() as u32;
+                let v = f(j, b);
+                q.push(make(v, (a, b.len() as u32)));
+            }
+        });
+        let used = self.parts.used();
+        let mut offsets = Vec::with_capacity(used.len());
+        let mut off = 0u32;
+        for (_, b) in used {
+            offsets.push(off);
+            off += b.len() as u32;
+        }
+        concat_map(
+            &mut self.out,
+            used,
+            parallel,
+            |p| &p.0,
+            |k, &q| shift(q, offsets[k]),
+        );
+        concat_map(&mut self.buf, used, parallel, |p| &p.1, |_, &x| x);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn evens_squared(n: usize, grain: usize, parallel: bool) -> Vec<u64> {
+        let mut parts: Parts<Vec<u64>> = Parts::default();
+        let mut out = vec![7; 3];
+        for _ in 0..2 {
+            parts.run(n, grain, parallel, |r, p| {
+                p.clear();
+                p.extend(r.filter(|i| i % 2 == 0).map(|i| (i * i) as u64));
+            });
+            concat_map(&mut out, parts.used(), parallel, |p| p, |_, &x| x);
+        }
+        out
+    }
+
+    #[test]
+    fn a_chunked_collect_gives_the_serial_result_for_every_chunk_size() {
+        let want: Vec<u64> = (0..1000).filter(|i| i % 2 == 0).map(|i| i * i).collect();
+        for grain in [1, 3, 64, 999, 1000, 5000] {
+            assert_eq!(evens_squared(1000, grain, true), want, "grain {grain}");
+        }
+        assert_eq!(evens_squared(1000, 7, false), want);
+        assert!(evens_squared(0, 7, true).is_empty());
+    }
+
+    #[test]
+    fn visiting_by_id_reaches_exactly_the_requested_slots() {
+        let mut dst: Vec<u32> = vec![0; 100];
+        let ids: Vec<u32> = (0..100).filter(|i| i % 3 == 1).collect();
+        let a: Vec<u32> = ids.iter().map(|i| i * 10).collect();
+        let mut b = vec![0u32; ids.len()];
+        for_each_by_id(
+            &mut dst,
+            0,
+            &ids,
+            &a,
+            &mut b,
+            2,
+            &|| 1u32,
+            &|one, t, x, y| {
+                *t = *x;
+                *y = *x + *one;
+            },
+        );
+        for (i, &v) in dst.iter().enumerate() {
+            assert_eq!(v, if i % 3 == 1 { i as u32 * 10 } else { 0 });
+        }
+        assert_eq!(b, a.iter().map(|x| x + 1).collect::<Vec<_>>());
+    }
+}
