@@ -78,7 +78,7 @@ fn answer<const L: usize, Q, T, F>(
     } else {
         usize::MAX
     };
-    let g = |s: &mut Scratch<L>, a: &mut Agent<L>, r: &Q, rep: &mut Reply<T, L>| {
+    let g = |s: &mut Scratch<L>, _: u32, a: &mut Agent<L>, r: &Q, rep: &mut Reply<T, L>| {
         *rep = Reply {
             out: f(r, a, s),
             snap: Some(AgentSnapshot::of(a)),

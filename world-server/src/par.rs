@@ -106,7 +106,7 @@ pub fn concat_map<P, S, T>(
     }
 }
 
-/// For every `j`: `f(state, &mut dst[ids[j] - base], &a[j], &mut b[j])`, where `ids` are
+/// For every `j`: `f(state, ids[j], &mut dst[ids[j] - base], &a[j], &mut b[j])`, where `ids` are
 /// strictly increasing (checked by the callers' construction; a repeated id would panic on
 /// the split). Halves of the round go to different cores down to `grain` requests, each
 /// leaf with a fresh `init()` state (scratch buffers).
@@ -119,7 +119,7 @@ pub fn for_each_by_id<T, A, B, S>(
     b: &mut [B],
     grain: usize,
     init: &(impl Fn() -> S + Sync),
-    f: &(impl Fn(&mut S, &mut T, &A, &mut B) + Sync),
+    f: &(impl Fn(&mut S, u32, &mut T, &A, &mut B) + Sync),
 ) where
     T: Send,
     A: Sync,
@@ -129,7 +129,7 @@ pub fn for_each_by_id<T, A, B, S>(
     if ids.len() <= grain.max(1) {
         let mut s = init();
         for ((&id, x), y) in ids.iter().zip(a).zip(b.iter_mut()) {
-            f(&mut s, &mut dst[id as usize - base], x, y);
+            f(&mut s, id, &mut dst[id as usize - base], x, y);
         }
         return;
     }
@@ -317,7 +317,7 @@ mod tests {
             &mut b,
             2,
             &|| 1u32,
-            &|one, t, x, y| {
+            &|one, _, t, x, y| {
                 *t = *x;
                 *y = *x + *one;
             },

@@ -3,6 +3,7 @@
 
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::{Beacon, ForagerMsg, Vec2};
 
@@ -18,6 +19,8 @@ pub struct NeighbourGrid {
     /// Sender slots in cell order, with their positions (for cache-friendly scans).
     slots: Vec<(Vec2, u32)>,
     cursor: Vec<u32>,
+    /// The cell of each point of the last build.
+    cell_of: Vec<u32>,
 }
 
 impl NeighbourGrid {
@@ -41,11 +44,21 @@ impl NeighbourGrid {
         self.origin = -half - Vec2::new(cell_size, cell_size) * 0.5;
         self.inv_cell = 1.0 / cell_size;
         let cells = self.nx * self.ny;
+        // each point's cell once (on all cores for large sets), then a counting sort
+        let mut cell_of = std::mem::take(&mut self.cell_of);
+        let me = &*self;
+        if points.len() >= crate::lockstep::PARALLEL_FROM {
+            let cell = |&p: &Vec2| me.cell_index(p) as u32;
+            points.par_iter().map(cell).collect_into_vec(&mut cell_of);
+        } else {
+            cell_of.clear();
+            cell_of.extend(points.iter().map(|&p| me.cell_index(p) as u32));
+        }
+        self.cell_of = cell_of;
         self.start.clear();
         self.start.resize(cells + 1, 0);
-        for p in points {
-            let c = self.cell_index(*p);
-            self.start[c + 1] += 1;
+        for &c in &self.cell_of {
+            self.start[c as usize + 1] += 1;
         }
         for c in 0..cells {
             self.start[c + 1] += self.start[c];
@@ -54,11 +67,10 @@ impl NeighbourGrid {
         self.cursor.extend_from_slice(&self.start[..cells]);
         self.slots.clear();
         self.slots.resize(points.len(), (Vec2::zeros(), 0));
-        for (k, p) in points.iter().enumerate() {
-            let c = self.cell_index(*p);
-            let at = self.cursor[c] as usize;
+        for (k, (p, &c)) in points.iter().zip(&self.cell_of).enumerate() {
+            let at = self.cursor[c as usize] as usize;
             self.slots[at] = (*p, k as u32);
-            self.cursor[c] += 1;
+            self.cursor[c as usize] += 1;
         }
     }
 

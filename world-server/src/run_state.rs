@@ -11,6 +11,7 @@ use crate::par::for_each_by_id;
 use crate::world::World;
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::step::Snapshot;
 use swarm_agent::{initial_state, Agent, ControllerParams, Foraging, State, Trip, Vec2, MAX_LEGS};
@@ -486,38 +487,27 @@ impl<const L: usize> RunState<L> {
         reply: impl Fn(&R) -> (bool, Option<Snapshot<L>>) + Sync,
     ) {
         debug_assert_eq!(ids.len(), replies.len());
-        let live = &self.live;
-        let missed =
-            |(&id, r): (&u32, &R)| usize::from(!reply(r).0 && live[id as usize] == Liveness::Alive);
         let parallel = ids.len() >= parallel_from && ids.windows(2).all(|w| w[0] < w[1]);
-        let missed: usize = if parallel {
-            ids.par_iter().zip(replies.par_iter()).map(missed).sum()
-        } else {
-            ids.iter().zip(replies).map(missed).sum()
-        };
-        self.counters.missed_deadlines += missed as u64;
         // one batch (a plain loop, any id order) unless the round is taken in parallel
         let grain = if parallel {
             (parallel_from / 4).max(1)
         } else {
             usize::MAX
         };
-        let mut none = vec![(); ids.len()];
-        let take = |_: &mut (), slot: &mut Snapshot<L>, r: &R, _: &mut ()| {
-            if let Some(s) = reply(r).1 {
+        let (live, missed) = (&self.live, AtomicU64::new(0));
+        let take = |_: &mut (), id: u32, slot: &mut Snapshot<L>, r: &R, _: &mut ()| {
+            let (answered, snap) = reply(r);
+            if !answered && live[id as usize] == Liveness::Alive {
+                missed.fetch_add(1, Ordering::Relaxed);
+            }
+            if let Some(s) = snap {
                 *slot = s;
             }
         };
-        for_each_by_id(
-            &mut self.snaps,
-            0,
-            ids,
-            replies,
-            &mut none,
-            grain,
-            &|| (),
-            &take,
-        );
+        let mut none = vec![(); ids.len()];
+        let snaps = &mut self.snaps;
+        for_each_by_id(snaps, 0, ids, replies, &mut none, grain, &|| (), &take);
+        self.counters.missed_deadlines += missed.into_inner();
     }
 
     /// Record a trip claimed by agent `i` at `time_s`, checked against the state it was
