@@ -327,7 +327,7 @@ impl<const L: usize> Lockstep<L> {
                     let id = ids[j];
                     let i = id as usize;
                     let p = world.position(i);
-                    grid.for_each_within(p, range, |s| out.push(s));
+                    grid.append_within(p, range, out);
                     (id, world.compass(i), world.region(i))
                 },
                 |(id, compass, region), heard| ForagerReq {
@@ -420,7 +420,7 @@ impl<const L: usize> Lockstep<L> {
                 parallel,
                 |slot, out: &mut Vec<u32>| {
                     let start = out.len();
-                    grid.for_each_within(pos[slot], range, |s| out.push(s));
+                    grid.append_within(pos[slot], range, out);
                     let id = bids[slot];
                     if radio.n_buf.is_some_and(|c| out.len() - start > c as usize) {
                         let mut heard = out.split_off(start);

@@ -113,6 +113,35 @@ impl NeighbourGrid {
             }
         }
     }
+
+    /// Appends to `out` the slot of every point within `range` of `p`, in the order of
+    /// [`NeighbourGrid::for_each_within`]. Branch-free: each candidate is written and kept
+    /// only when in range, so the scan does not pay a mispredicted branch per candidate.
+    #[inline]
+    pub fn append_within(&self, p: Vec2, range: f64, out: &mut Vec<u32>) {
+        let r2 = range * range;
+        let (cx, cy) = self.cell_xy(p);
+        let reach = (range * self.inv_cell).ceil() as usize;
+        let (x0, x1) = (cx.saturating_sub(reach), (cx + reach).min(self.nx - 1));
+        let (y0, y1) = (cy.saturating_sub(reach), (cy + reach).min(self.ny - 1));
+        for y in y0..=y1 {
+            let row = y * self.nx;
+            let (a, b) = (
+                self.start[row + x0] as usize,
+                self.start[row + x1 + 1] as usize,
+            );
+            let mut len = out.len();
+            out.resize(len + (b - a), 0);
+            let dst = &mut out[len..];
+            let mut kept = 0;
+            for &(q, k) in &self.slots[a..b] {
+                dst[kept] = k;
+                kept += usize::from((q - p).norm_squared() <= r2);
+            }
+            len += kept;
+            out.truncate(len);
+        }
+    }
 }
 
 /// The radio's noise and buffer settings for one run.
@@ -253,6 +282,9 @@ mod tests {
         for p in pts.iter().take(50) {
             let mut got = Vec::new();
             g.for_each_within(*p, 0.4, |k| got.push(k));
+            let mut appended = vec![7];
+            g.append_within(*p, 0.4, &mut appended);
+            assert_eq!(appended[1..], got[..], "append_within keeps the scan order");
             got.sort();
             let want: Vec<u32> = (0..pts.len() as u32)
                 .filter(|&k| (pts[k as usize] - p).norm() <= 0.4)
