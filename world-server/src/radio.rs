@@ -91,22 +91,27 @@ impl NeighbourGrid {
         y * self.nx + x
     }
 
+    /// The candidates of a query around `p`: for each row of cells within `range`, the
+    /// slot range (into `slots`) of its cells, row by row.
+    #[inline]
+    fn rows(&self, p: Vec2, range: f64) -> impl Iterator<Item = &[(Vec2, u32)]> + '_ {
+        let (cx, cy) = self.cell_xy(p);
+        let reach = (range * self.inv_cell).ceil() as usize;
+        let (x0, x1) = (cx.saturating_sub(reach), (cx + reach).min(self.nx - 1));
+        let (y0, y1) = (cy.saturating_sub(reach), (cy + reach).min(self.ny - 1));
+        (y0..=y1).map(move |y| {
+            let row = y * self.nx;
+            &self.slots[self.start[row + x0] as usize..self.start[row + x1 + 1] as usize]
+        })
+    }
+
     /// Calls `f(slot)` for every point within `range` of `p` (‖x_a − x_b‖ ≤ δ), in a fixed
     /// order (cell by cell, then build order).
     #[inline]
     pub fn for_each_within(&self, p: Vec2, range: f64, mut f: impl FnMut(u32)) {
         let r2 = range * range;
-        let (cx, cy) = self.cell_xy(p);
-        let reach = (range * self.inv_cell).ceil() as usize;
-        let (x0, x1) = (cx.saturating_sub(reach), (cx + reach).min(self.nx - 1));
-        let (y0, y1) = (cy.saturating_sub(reach), (cy + reach).min(self.ny - 1));
-        for y in y0..=y1 {
-            let row = y * self.nx;
-            let (a, b) = (
-                self.start[row + x0] as usize,
-                self.start[row + x1 + 1] as usize,
-            );
-            for &(q, k) in &self.slots[a..b] {
+        for row in self.rows(p, range) {
+            for &(q, k) in row {
                 if (q - p).norm_squared() <= r2 {
                     f(k);
                 }
@@ -120,26 +125,16 @@ impl NeighbourGrid {
     #[inline]
     pub fn append_within(&self, p: Vec2, range: f64, out: &mut Vec<u32>) {
         let r2 = range * range;
-        let (cx, cy) = self.cell_xy(p);
-        let reach = (range * self.inv_cell).ceil() as usize;
-        let (x0, x1) = (cx.saturating_sub(reach), (cx + reach).min(self.nx - 1));
-        let (y0, y1) = (cy.saturating_sub(reach), (cy + reach).min(self.ny - 1));
-        for y in y0..=y1 {
-            let row = y * self.nx;
-            let (a, b) = (
-                self.start[row + x0] as usize,
-                self.start[row + x1 + 1] as usize,
-            );
-            let mut len = out.len();
-            out.resize(len + (b - a), 0);
+        for row in self.rows(p, range) {
+            let len = out.len();
+            out.resize(len + row.len(), 0);
             let dst = &mut out[len..];
             let mut kept = 0;
-            for &(q, k) in &self.slots[a..b] {
+            for &(q, k) in row {
                 dst[kept] = k;
                 kept += usize::from((q - p).norm_squared() <= r2);
             }
-            len += kept;
-            out.truncate(len);
+            out.truncate(len + kept);
         }
     }
 }
