@@ -360,3 +360,23 @@ fn route_occupancy_counts_the_foragers_inside_each_rectangle_over_the_window() {
     let json = swarm_world::output::summary_json(std::slice::from_ref(&plain.summary));
     assert!(!json.contains("route_occupancy"));
 }
+
+/// The engine's 100 000-agent benchmark world is a foraging swarm, not a field of idle
+/// beacons (it once ended with 99 995 beacons and no trip): seed 1 finds food at 2 s and
+/// makes 17 trips in its first 10 s (tolerance: at least 5), with about a third of the agents
+/// as beacons (checked between 20 % and 60 %).
+#[test]
+fn the_100k_benchmark_world_forages() {
+    let o = sim::run(
+        &config(
+            "large-100k",
+            &["run.duration=10", "run.metric_window=[0, 10]"],
+        ),
+        0,
+        |_| {},
+    );
+    assert!(o.summary.first_food_time_s.is_some_and(|t| t <= 5.0));
+    assert!(o.summary.trips >= 5, "{} trips", o.summary.trips);
+    let beacons = o.summary.beacons_final as f64 / 100_000.0;
+    assert!((0.2..0.6).contains(&beacons), "beacon fraction {beacons}");
+}
