@@ -4,7 +4,7 @@
 //! addresses or hashing.
 
 use crate::config::{Config, StartPlacement};
-use crate::par::{Collected, CollectedPairs, Gathered};
+use crate::par::{concat_map, Collected, CollectedPairs, Gathered, Parts};
 use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
 use rand::Rng;
@@ -182,6 +182,9 @@ fn z_order(half: Vec2, pos: &mut [Vec2], head: &mut [f64]) {
 /// Above this many agents in a phase, the world side of the phase runs on all cores.
 pub const PARALLEL_FROM: usize = 4096;
 
+/// A chunk of phase B's movers: their moves, and their broadcasts on air with positions.
+type MoverChunk = (Vec<(u32, Vec2)>, Vec<(Vec2, ForagerMsg)>);
+
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
 /// `L`: the legs of its beacon records (see [`AgentHost`]).
 pub struct Lockstep<const L: usize = MAX_LEGS> {
@@ -201,9 +204,12 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     listeners: Collected<u32>,
     freq: Gathered<ForagerReq, u32>,
     frep: Vec<Reply<ForagerAction, L>>,
-    moves: Collected<(u32, Vec2)>,
+    moves: Vec<(u32, Vec2)>,
     /// The movers' broadcasts (positions and messages, sent before the move).
-    forager_air: CollectedPairs<Vec2, ForagerMsg>,
+    forager_pos: Vec<Vec2>,
+    forager_air: Vec<ForagerMsg>,
+    /// Phase B's one scan of the replies: each chunk's moves and broadcasts on air.
+    b_parts: Parts<MoverChunk>,
     post: Collected<PostMoveReq>,
     /// Phase C: the beacons' requests with slots into `forager_air`, and (moving beacons)
     /// the ranges of slots into `beacon_air`.
@@ -243,8 +249,10 @@ impl<const L: usize> Lockstep<L> {
             listeners: Collected::default(),
             freq: Gathered::default(),
             frep: Vec::new(),
-            moves: Collected::default(),
-            forager_air: CollectedPairs::default(),
+            moves: Vec::new(),
+            b_parts: Parts::default(),
+            forager_pos: Vec::new(),
+            forager_air: Vec::new(),
             post: Collected::default(),
             breq: Gathered::default(),
             heard_bb: Gathered::default(),
@@ -364,27 +372,34 @@ impl<const L: usize> Lockstep<L> {
         {
             let (frep, world, radio) = (&self.frep, &*self.world, &self.radio);
             let parallel = freq.len() >= self.parallel_from;
-            self.moves
-                .collect_some(freq.len(), grain, parallel, |j| match frep[j].out {
-                    Some(ForagerAction::Move { velocity, .. }) => Some((freq[j].id, velocity)),
-                    _ => None,
-                });
-            self.forager_air
-                .collect_some(freq.len(), grain, parallel, |j| match frep[j].out {
-                    Some(ForagerAction::Move {
-                        broadcast: Some(m), ..
-                    }) => {
-                        let id = freq[j].id;
-                        let on_air = radio.on_air_forager(seed, k, id, m);
-                        Some((world.position(id as usize), on_air))
+            self.b_parts
+                .run(freq.len(), grain, parallel, |r, (mv, air)| {
+                    mv.clear();
+                    air.clear();
+                    for j in r {
+                        if let Some(ForagerAction::Move {
+                            velocity,
+                            broadcast,
+                        }) = frep[j].out
+                        {
+                            let id = freq[j].id;
+                            mv.push((id, velocity));
+                            if let Some(m) = broadcast {
+                                let on_air = radio.on_air_forager(seed, k, id, m);
+                                air.push((world.position(id as usize), on_air));
+                            }
+                        }
                     }
-                    _ => None,
                 });
+            let used = self.b_parts.used();
+            concat_map(&mut self.moves, used, parallel, |p| &p.0, |_, &x| x);
+            concat_map(&mut self.forager_pos, used, parallel, |p| &p.1, |_, x| x.0);
+            concat_map(&mut self.forager_air, used, parallel, |p| &p.1, |_, x| x.1);
         }
         let mut motor =
             |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| host.motor_round(t, r, o);
         self.world
-            .move_foragers(&self.moves.out, self.rs.tau, &mut motor);
+            .move_foragers(&self.moves, self.rs.tau, &mut motor);
     }
 
     /// Phase C, listening: the movers' post-move reports; every beacon hears the forager
@@ -393,7 +408,7 @@ impl<const L: usize> Lockstep<L> {
     fn phase_c_hear(&mut self) {
         let (k, seed, range, grain) = (self.rs.step, self.rs.seed, self.radio.range, self.grain());
         {
-            let (world, moves) = (&*self.world, &self.moves.out);
+            let (world, moves) = (&*self.world, &self.moves);
             self.post
                 .collect_some(moves.len(), grain, moves.len() >= self.parallel_from, |j| {
                     let id = moves[j].0;
@@ -406,7 +421,7 @@ impl<const L: usize> Lockstep<L> {
                 });
         }
         let half = self.world.geometry().half;
-        self.fgrid.build(half, range, &self.forager_air.a);
+        self.fgrid.build(half, range, &self.forager_pos);
         let dropped = std::sync::atomic::AtomicU64::new(0);
         let bids = &self.beacon_ids.out;
         let parallel = bids.len() >= self.parallel_from;
@@ -447,7 +462,7 @@ impl<const L: usize> Lockstep<L> {
         let dropped = dropped.into_inner();
         self.rs.counters.buffer_dropped += dropped;
         let m = &mut self.rs.messages;
-        m.forager_sent += self.forager_air.b.len() as u64;
+        m.forager_sent += self.forager_air.len() as u64;
         m.forager_delivered += self.breq.buf.len() as u64 + dropped;
         if self.rs.params.moving_beacons {
             let (grid, pos) = (&self.bgrid, &self.beacon_air.a);
@@ -493,7 +508,7 @@ impl<const L: usize> Lockstep<L> {
         self.post_rep.clear();
         self.brep.clear();
         let heard_f = Heard {
-            air: &self.forager_air.b,
+            air: &self.forager_air,
             slots: &self.breq.buf,
         };
         let heard_b = Heard {
