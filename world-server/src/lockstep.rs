@@ -8,7 +8,6 @@ use crate::par::{concat_map, Collected, CollectedPairs, Gathered, Parts};
 use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
 use rand::Rng;
-use rayon::prelude::*;
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::{Beacon, BeaconAction, ForagerAction, ForagerMsg, Region, Trip, Vec2, MAX_LEGS};
 
@@ -336,18 +335,14 @@ impl<const L: usize> Lockstep<L> {
                     let i = id as usize;
                     let p = world.position(i);
                     grid.append_within(p, range, out);
-                    (id, world.compass(i), world.region(i))
+                    ForagerReq {
+                        id,
+                        compass: world.compass(i),
+                        region: world.region(i),
+                        heard: (0, 0),
+                    }
                 },
-                |(id, compass, region), heard| ForagerReq {
-                    id,
-                    compass,
-                    region,
-                    heard,
-                },
-                |r, off| ForagerReq {
-                    heard: (r.heard.0 + off, r.heard.1 + off),
-                    ..r
-                },
+                |r, heard| ForagerReq { heard, ..r },
             );
         }
         self.rs.messages.beacon_delivered += self.freq.buf.len() as u64;
@@ -453,10 +448,6 @@ impl<const L: usize> Lockstep<L> {
                     }
                 },
                 |r, foragers| BeaconReq { foragers, ..r },
-                |r, off| BeaconReq {
-                    foragers: (r.foragers.0 + off, r.foragers.1 + off),
-                    ..r
-                },
             );
         }
         let dropped = dropped.into_inner();
@@ -476,24 +467,13 @@ impl<const L: usize> Lockstep<L> {
                             out.push(s)
                         }
                     });
+                    (0, 0)
                 },
-                |(), r| r,
-                |r, off| (r.0 + off, r.1 + off),
+                |_, range| range,
             );
             self.rs.messages.beacon_delivered += self.heard_bb.buf.len() as u64;
-            let patch = |(q, r): (&mut BeaconReq, &(u32, u32))| q.beacons = *r;
-            if parallel {
-                self.breq
-                    .out
-                    .par_iter_mut()
-                    .zip(self.heard_bb.out.par_iter())
-                    .for_each(patch);
-            } else {
-                self.breq
-                    .out
-                    .iter_mut()
-                    .zip(&self.heard_bb.out)
-                    .for_each(patch);
+            for (q, r) in self.breq.out.iter_mut().zip(&self.heard_bb.out) {
+                q.beacons = *r;
             }
         } else {
             self.heard_bb.out.clear();

@@ -216,13 +216,16 @@ impl<A: Copy + Send + Sync, B: Copy + Send + Sync> CollectedPairs<A, B> {
     }
 }
 
+/// A chunk of a [`Gathered`]: its records, each with its range of the chunk's own buffer.
+type GatheredChunk<Q, T> = (Vec<(Q, (u32, u32))>, Vec<T>);
+
 /// What a phase's receivers heard: one record `Q` per receiver holding its `(start, end)`
 /// range of `buf`, gathered in parallel chunks whose buffers are kept from step to step.
 #[derive(Debug)]
 pub struct Gathered<Q, T> {
     pub out: Vec<Q>,
     pub buf: Vec<T>,
-    parts: Parts<(Vec<Q>, Vec<T>)>,
+    parts: Parts<GatheredChunk<Q, T>>,
 }
 
 impl<Q, T> Default for Gathered<Q, T> {
@@ -237,25 +240,23 @@ impl<Q, T> Default for Gathered<Q, T> {
 
 impl<Q: Copy + Send + Sync, T: Copy + Send + Sync> Gathered<Q, T> {
     /// For each receiver `j` in `0..n`, `f(j, buf)` appends what it heard to `buf` and
-    /// returns a value, `make(value, range)` its record; `shift(record, offset)` moves a record's range
-    /// by `offset` (chunks are gathered apart, then placed one after another).
-    #[allow(clippy::too_many_arguments)]
-    pub fn gather<R>(
+    /// returns its record; `with_range(record, range)` gives the record holding its range
+    /// of the concatenated `buf` (chunks are gathered apart, then placed one after another).
+    pub fn gather(
         &mut self,
         n: usize,
         grain: usize,
         parallel: bool,
-        f: impl Fn(usize, &mut Vec<T>) -> R + Sync + Send,
-        make: impl Fn(R, (u32, u32)) -> Q + Sync + Send,
-        shift: impl Fn(Q, u32) -> Q + Sync,
+        f: impl Fn(usize, &mut Vec<T>) -> Q + Sync + Send,
+        with_range: impl Fn(Q, (u32, u32)) -> Q + Sync,
     ) {
         self.parts.run(n, grain, parallel, |r, (q, b)| {
             q.clear();
             b.clear();
             for j in r {
                 let a = b.len() as u32;
-                let v = f(j, b);
-                q.push(make(v, (a, b.len() as u32)));
+                let rec = f(j, b);
+                q.push((rec, (a, b.len() as u32)));
             }
         });
         let used = self.parts.used();
@@ -265,13 +266,10 @@ impl<Q: Copy + Send + Sync, T: Copy + Send + Sync> Gathered<Q, T> {
             offsets.push(off);
             off += b.len() as u32;
         }
-        concat_map(
-            &mut self.out,
-            used,
-            parallel,
-            |p| &p.0,
-            |k, &q| shift(q, offsets[k]),
-        );
+        let place = |k: usize, &(q, (a, e)): &(Q, (u32, u32))| {
+            with_range(q, (a + offsets[k], e + offsets[k]))
+        };
+        concat_map(&mut self.out, used, parallel, |p| &p.0, place);
         concat_map(&mut self.buf, used, parallel, |p| &p.1, |_, &x| x);
     }
 }
