@@ -271,6 +271,7 @@ impl AgentHost for FleetHost {
         heard: Heard<'_, BeaconMsg>,
         out: &mut Vec<Reply<ForagerAction>>,
     ) {
+        out.clear();
         let mut beacons = Vec::new();
         for r in reqs {
             let h = Self::header(
@@ -311,6 +312,8 @@ impl AgentHost for FleetHost {
         post_out: &mut Vec<Reply<Option<Trip>>>,
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
+        post_out.clear();
+        out.clear();
         let (mut beacons, mut foragers) = (Vec::new(), Vec::new());
         // the movers' reports answered here (see `skip_quiet_moves`), by request index
         let mut answered: Vec<Option<AgentSnapshot>> = vec![None; post.len()];

@@ -19,12 +19,18 @@ pub struct InProcessHost<const L: usize = MAX_LEGS> {
     pub params: ControllerParams,
     seed: u64,
     reflex_params: swarm_agent::reflex::ReflexParams,
-    pub agents: Vec<Agent<L>>,
-    /// The robot side of worlds with bodies: each agent's motor loop and the velocity its
-    /// own last decision commanded (`None`: stand still), turned into a motor command
-    /// (heading, speed) by the motor ticks (worlds without bodies have none).
+    robots: Vec<Robot<L>>,
+    /// The robot side of worlds with bodies: each agent's motor loop, which turns the
+    /// velocity the agent last commanded into a motor command (heading, speed) on the motor
+    /// ticks (worlds without bodies have none).
     reflex: Vec<Reflex>,
-    target: Vec<Option<Vec2>>,
+}
+
+/// An agent with the velocity its own last decision commanded (`None`: stand still), kept
+/// next to it so that a round's parallel visit sets both.
+struct Robot<const L: usize> {
+    agent: Agent<L>,
+    target: Option<Vec2>,
 }
 
 impl<const L: usize> InProcessHost<L> {
@@ -35,9 +41,14 @@ impl<const L: usize> InProcessHost<L> {
             params: cfg.controller.clone(),
             seed: cfg.run.seed,
             reflex_params: rp.clone(),
-            agents,
+            robots: agents
+                .into_iter()
+                .map(|agent| Robot {
+                    agent,
+                    target: None,
+                })
+                .collect(),
             reflex: (0..n).map(|_| Reflex::new(rp.clone())).collect(),
-            target: vec![None; n],
         }
     }
 }
@@ -51,54 +62,59 @@ struct Scratch<const L: usize> {
 }
 
 /// Answer one request per agent with `f` (on all cores for large rounds) into `out`, each
-/// reply carrying the agent's snapshot afterwards. Requests are in strictly increasing id
-/// order (the driver builds every round in id order).
+/// reply carrying the agent's snapshot afterwards and setting the agent's motor target to
+/// `target(reply)`. Requests are in strictly increasing id order (the driver builds every
+/// round in id order). `out`'s slots are reused: all of them are overwritten.
+#[allow(clippy::too_many_arguments)]
 fn answer<const L: usize, Q, T, F>(
-    agents: &mut [Agent<L>],
+    robots: &mut [Robot<L>],
     reqs: &[Q],
-    id: impl Fn(&Q) -> u32,
+    id: impl Fn(&Q) -> u32 + Sync,
     f: F,
+    target: impl Fn(Option<T>) -> Option<Vec2> + Sync,
+    ahead: impl Fn(&Q) + Sync,
     out: &mut Vec<Reply<T, L>>,
 ) where
     Q: Sync,
     T: Send + Copy,
     F: Fn(&Q, &mut Agent<L>, &mut Scratch<L>) -> Option<T> + Sync + Send,
 {
-    let ids: Vec<u32> = reqs.iter().map(id).collect();
-    out.truncate(reqs.len());
-    out.resize(
-        reqs.len(),
-        Reply {
-            out: None,
-            snap: None,
-        },
-    );
+    let unset = Reply {
+        out: None,
+        snap: None,
+    };
+    out.resize(reqs.len(), unset);
     let grain = if reqs.len() >= PARALLEL_FROM {
         PARALLEL_FROM / 4
     } else {
         usize::MAX
     };
-    let g = |s: &mut Scratch<L>, _: u32, a: &mut Agent<L>, r: &Q, rep: &mut Reply<T, L>| {
+    let g = |s: &mut Scratch<L>, _: u32, r: &mut Robot<L>, q: &Q, rep: &mut Reply<T, L>| {
+        let act = f(q, &mut r.agent, s);
+        r.target = target(act);
         *rep = Reply {
-            out: f(r, a, s),
-            snap: Some(AgentSnapshot::of(a)),
+            out: act,
+            snap: Some(AgentSnapshot::of(&r.agent)),
         };
     };
-    for_each_by_id(agents, 0, &ids, reqs, out, grain, &Scratch::default, &g);
+    let id = |j: usize| id(&reqs[j]);
+    for_each_by_id(robots, &id, reqs, out, grain, &Scratch::default, &g, &ahead);
 }
 
 impl<const L: usize> AgentHost<L> for InProcessHost<L> {
     /// A crash removes the agent's memory: nothing runs for it until a respawn.
     fn crash(&mut self, id: u32) {
-        self.target[id as usize] = None;
+        self.robots[id as usize].target = None;
     }
 
     /// A fresh agent (initial state and generator) in the slot, as the agent process does.
     fn respawn(&mut self, id: u32, compass: f64) -> bool {
         let i = id as usize;
-        self.agents[i] = crate::run_state::fresh_agent::<L>(self.seed, id, &self.params, compass);
+        self.robots[i] = Robot {
+            agent: crate::run_state::fresh_agent::<L>(self.seed, id, &self.params, compass),
+            target: None,
+        };
         self.reflex[i] = Reflex::new(self.reflex_params.clone());
-        self.target[i] = None;
         true
     }
 
@@ -114,20 +130,21 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
             heard.fill(r.heard, &mut s.beacons);
             a.forager_act(p, &s.beacons, r.region)
         };
-        answer(&mut self.agents, reqs, |r| r.id, f, out);
-        for (r, rep) in reqs.iter().zip(out.iter()) {
-            self.target[r.id as usize] = match rep.out {
-                Some(ForagerAction::Move { velocity, .. }) => Some(velocity),
-                _ => None,
-            };
-        }
+        let target = |act| match act {
+            Some(ForagerAction::Move { velocity, .. }) => Some(velocity),
+            _ => None,
+        };
+        let ahead = |r: &ForagerReq| heard.prefetch(r.heard);
+        answer(&mut self.robots, reqs, |r| r.id, f, target, ahead, out);
     }
 
     fn motor_round(&mut self, _tick: u64, reqs: &[MotorReq], out: &mut Vec<[f64; 2]>) {
         out.clear();
         for r in reqs {
             let i = r.id as usize;
-            let (heading, speed) = self.target[i].map_or((0.0, 0.0), |v| command_of(v.x, v.y));
+            let (heading, speed) = self.robots[i]
+                .target
+                .map_or((0.0, 0.0), |v| command_of(v.x, v.y));
             out.push(self.reflex[i].tick_at(heading, r.compass, &r.ir, speed));
         }
     }
@@ -146,7 +163,15 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         let after = |r: &PostMoveReq, a: &mut Agent<L>, _: &mut Scratch<L>| {
             Some(a.after_move(r.compass, r.region, p.legs))
         };
-        answer(&mut self.agents, post, |r| r.id, after, post_out);
+        answer(
+            &mut self.robots,
+            post,
+            |r| r.id,
+            after,
+            |_| None,
+            |_| (),
+            post_out,
+        );
         let update = |r: &BeaconReq, a: &mut Agent<L>, s: &mut Scratch<L>| {
             if r.pushed {
                 return a.pushed_by_obstacle();
@@ -155,12 +180,11 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
             heard_b.fill(r.beacons, &mut s.beacons);
             a.beacon_update_heard(p, &s.foragers, &s.beacons, Some(r.own_on_air))
         };
-        answer(&mut self.agents, reqs, |r| r.id, update, out);
-        for r in post {
-            self.target[r.id as usize] = None;
-        }
-        for (r, rep) in reqs.iter().zip(out.iter()) {
-            self.target[r.id as usize] = rep.out.and_then(|a| a.velocity);
-        }
+        let target = |act: Option<BeaconAction>| act.and_then(|a| a.velocity);
+        let ahead = |r: &BeaconReq| {
+            heard_f.prefetch(r.foragers);
+            heard_b.prefetch(r.beacons);
+        };
+        answer(&mut self.robots, reqs, |r| r.id, update, target, ahead, out);
     }
 }

@@ -4,7 +4,7 @@
 //! addresses or hashing.
 
 use crate::config::{Config, StartPlacement};
-use crate::par::{concat_map, Collected, CollectedPairs, Gathered, Parts};
+use crate::par::{concat_map, Collected, Gathered, Parts};
 use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
 use rand::Rng;
@@ -70,6 +70,13 @@ impl<'a, T: Copy> Heard<'a, T> {
             .iter()
             .map(move |&s| air[s as usize])
     }
+    /// A hint that the messages of `range` will be read soon.
+    #[inline]
+    pub fn prefetch(&self, range: (u32, u32)) {
+        for &s in &self.slots[range.0 as usize..range.1 as usize] {
+            crate::par::prefetch(&self.air[s as usize]);
+        }
+    }
     /// The messages of `range` copied into `out` (cleared first).
     #[inline]
     pub fn fill(&self, range: (u32, u32), out: &mut Vec<T>) {
@@ -89,7 +96,8 @@ pub struct Reply<T, const L: usize = MAX_LEGS> {
 /// and answers with ([`MAX_LEGS`] for the process fleet and the gateway; the in-process
 /// engine picks 2 for runs without a tour).
 pub trait AgentHost<const L: usize = MAX_LEGS> {
-    /// Phase B: one reply per request, in order.
+    /// Phase B: one reply per request, in order. `out` holds the previous round's replies
+    /// (its buffer is kept from step to step): the host replaces them.
     fn forager_round(
         &mut self,
         step: u64,
@@ -97,7 +105,8 @@ pub trait AgentHost<const L: usize = MAX_LEGS> {
         heard: Heard<'_, Beacon<L>>,
         out: &mut Vec<Reply<ForagerAction, L>>,
     );
-    /// Phase C (and the post-move report of the movers): one reply per request, in order.
+    /// Phase C (and the post-move report of the movers): one reply per request, in order;
+    /// `post_out` and `out` hold the previous round's replies, which the host replaces.
     #[allow(clippy::too_many_arguments)]
     fn beacon_round(
         &mut self,
@@ -184,6 +193,10 @@ pub const PARALLEL_FROM: usize = 4096;
 /// A chunk of phase B's movers: their moves, and their broadcasts on air with positions.
 type MoverChunk = (Vec<(u32, Vec2)>, Vec<(Vec2, ForagerMsg)>);
 
+/// A chunk of the step's roles: the beacons on air (ids, and positions with broadcasts),
+/// the foragers listening, and the count of alive foragers (|F(k)|, on air or not).
+type RoleChunk<const L: usize> = (Vec<u32>, Vec<(Vec2, Beacon<L>)>, Vec<u32>, u32);
+
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
 /// `L`: the legs of its beacon records (see [`AgentHost`]).
 pub struct Lockstep<const L: usize = MAX_LEGS> {
@@ -196,11 +209,14 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     pub parallel_from: usize,
     bgrid: NeighbourGrid,
     fgrid: NeighbourGrid,
+    /// The step's roles, from one scan of the agents (see [`RoleChunk`]).
+    roles: Parts<RoleChunk<L>>,
     /// Phase A: the beacons on air (ids), their positions and broadcasts (slot order).
-    beacon_ids: Collected<u32>,
-    beacon_air: CollectedPairs<Vec2, Beacon<L>>,
+    beacon_ids: Vec<u32>,
+    beacon_pos: Vec<Vec2>,
+    beacon_air: Vec<Beacon<L>>,
     /// Phase B: the listening foragers, their requests with slots into `beacon_air`.
-    listeners: Collected<u32>,
+    listeners: Vec<u32>,
     freq: Gathered<ForagerReq, u32>,
     frep: Vec<Reply<ForagerAction, L>>,
     moves: Vec<(u32, Vec2)>,
@@ -216,10 +232,10 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     heard_bb: Gathered<(u32, u32), u32>,
     post_rep: Vec<Reply<Option<Trip>, L>>,
     brep: Vec<Reply<BeaconAction, L>>,
-    /// The agents of a round's replies, in request order.
-    round_ids: Vec<u32>,
-    /// Phase C: the movers' trip claims with the state each moved in.
-    claims: Vec<(usize, swarm_agent::State, Trip)>,
+    /// Phase C: the movers' trip claims with the state each moved in, and the beacons'
+    /// moves (moving beacons, 3.15).
+    claims: Collected<(usize, swarm_agent::State, Trip)>,
+    beacon_moves: Collected<(usize, Vec2)>,
 }
 
 impl<const L: usize> Lockstep<L> {
@@ -243,9 +259,11 @@ impl<const L: usize> Lockstep<L> {
             parallel_from: PARALLEL_FROM,
             bgrid: NeighbourGrid::default(),
             fgrid: NeighbourGrid::default(),
-            beacon_ids: Collected::default(),
-            beacon_air: CollectedPairs::default(),
-            listeners: Collected::default(),
+            roles: Parts::default(),
+            beacon_ids: Vec::new(),
+            beacon_pos: Vec::new(),
+            beacon_air: Vec::new(),
+            listeners: Vec::new(),
             freq: Gathered::default(),
             frep: Vec::new(),
             moves: Vec::new(),
@@ -257,8 +275,8 @@ impl<const L: usize> Lockstep<L> {
             heard_bb: Gathered::default(),
             post_rep: Vec::new(),
             brep: Vec::new(),
-            round_ids: Vec::new(),
-            claims: Vec::new(),
+            claims: Collected::default(),
+            beacon_moves: Collected::default(),
         }
     }
 
@@ -284,48 +302,56 @@ impl<const L: usize> Lockstep<L> {
         (PARALLEL_FROM / 4).min(self.parallel_from).max(1)
     }
 
-    /// Phase A: every alive beacon's broadcast goes on air (noise of 5.9); |F(k)|.
+    /// Phase A: the step's roles (one scan of the agents: the beacons on air, the
+    /// listening foragers of phase B, |F(k)|); every alive beacon's broadcast goes on air
+    /// (noise of 5.9).
     fn phase_a_broadcast(&mut self) {
         let (k, seed, grain) = (self.rs.step, self.rs.seed, self.grain());
         let n = self.rs.len();
         let parallel = n >= self.parallel_from;
         {
-            let (live, snaps) = (self.rs.liveness_all(), &self.rs.snaps);
+            let (roles, snaps) = (self.rs.roles(), &self.rs.snaps);
             let (world, radio) = (&*self.world, &self.radio);
-            self.beacon_ids.collect_some(n, grain, parallel, |i| {
-                let sends = live[i] == Liveness::Alive && snaps[i].state.is_beacon();
-                (sends && world.on_air(i)).then_some(i as u32)
+            self.roles.run(n, grain, parallel, |r, part| {
+                let (beacons, air, listeners, foragers) = part;
+                beacons.clear();
+                air.clear();
+                listeners.clear();
+                *foragers = 0;
+                for i in r {
+                    let Some(beacon) = roles.alive_role(i) else {
+                        continue;
+                    };
+                    *foragers += u32::from(!beacon);
+                    if !world.on_air(i) {
+                        continue;
+                    }
+                    let id = i as u32;
+                    if !beacon {
+                        listeners.push(id);
+                    } else if let Some(m) = snaps[i].broadcast() {
+                        beacons.push(id);
+                        air.push((world.position(i), radio.on_air_beacon(seed, k, id, m)));
+                    }
+                }
             });
-            let ids = &self.beacon_ids.out;
-            self.beacon_air
-                .collect_some(ids.len(), grain, parallel, |j| {
-                    let m = snaps[ids[j] as usize].broadcast()?;
-                    let on_air = radio.on_air_beacon(seed, k, ids[j], m);
-                    Some((world.position(ids[j] as usize), on_air))
-                });
+            let used = self.roles.used();
+            concat_map(&mut self.beacon_ids, used, parallel, |p| &p.0, |_, &x| x);
+            concat_map(&mut self.beacon_pos, used, parallel, |p| &p.1, |_, x| x.0);
+            concat_map(&mut self.beacon_air, used, parallel, |p| &p.1, |_, x| x.1);
+            concat_map(&mut self.listeners, used, parallel, |p| &p.2, |_, &x| x);
+            self.rs.record_foragers(used.iter().map(|p| p.3).sum());
         }
-        self.rs.count_foragers(parallel);
-        self.rs.messages.beacon_sent += self.beacon_air.b.len() as u64;
+        self.rs.messages.beacon_sent += self.beacon_air.len() as u64;
         let half = self.world.geometry().half;
-        self.bgrid.build(half, self.radio.range, &self.beacon_air.a);
+        self.bgrid.build(half, self.radio.range, &self.beacon_pos);
     }
 
     /// Phase B, listening: every alive forager hears the beacons within δ; the requests.
     fn phase_b_hear(&mut self, host: &mut dyn AgentHost<L>) {
         let (range, grain) = (self.radio.range, self.grain());
-        let n = self.rs.len();
         {
-            let (live, snaps, world) = (self.rs.liveness_all(), &self.rs.snaps, &*self.world);
-            self.listeners
-                .collect_some(n, grain, n >= self.parallel_from, |i| {
-                    let listens = live[i] == Liveness::Alive
-                        && !snaps[i].state.is_beacon()
-                        && world.on_air(i);
-                    listens.then_some(i as u32)
-                });
-        }
-        {
-            let (world, grid, ids) = (&*self.world, &self.bgrid, &self.listeners.out);
+            let (world, grid, ids) = (&*self.world, &self.bgrid, &self.listeners);
             self.freq.gather(
                 ids.len(),
                 grain,
@@ -346,9 +372,8 @@ impl<const L: usize> Lockstep<L> {
             );
         }
         self.rs.messages.beacon_delivered += self.freq.buf.len() as u64;
-        self.frep.clear();
         let heard = Heard {
-            air: &self.beacon_air.b,
+            air: &self.beacon_air,
             slots: &self.freq.buf,
         };
         host.forager_round(self.rs.step, &self.freq.out, heard, &mut self.frep);
@@ -359,11 +384,9 @@ impl<const L: usize> Lockstep<L> {
     fn phase_b_move(&mut self, host: &mut dyn AgentHost<L>) {
         let (k, seed, grain) = (self.rs.step, self.rs.seed, self.grain());
         let freq = &self.freq.out;
-        self.round_ids.clear();
-        self.round_ids.extend(freq.iter().map(|r| r.id));
         let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
         self.rs
-            .take_replies(&self.round_ids, &self.frep, self.parallel_from, answered);
+            .take_replies(|j| freq[j].id, &self.frep, self.parallel_from, answered);
         {
             let (frep, world, radio) = (&self.frep, &*self.world, &self.radio);
             let parallel = freq.len() >= self.parallel_from;
@@ -418,12 +441,12 @@ impl<const L: usize> Lockstep<L> {
         let half = self.world.geometry().half;
         self.fgrid.build(half, range, &self.forager_pos);
         let dropped = std::sync::atomic::AtomicU64::new(0);
-        let bids = &self.beacon_ids.out;
+        let bids = &self.beacon_ids;
         let parallel = bids.len() >= self.parallel_from;
         {
             let (grid, pos, radio, world) =
-                (&self.fgrid, &self.beacon_air.a, &self.radio, &*self.world);
-            let (air, pushed, dropped) = (&self.beacon_air.b, &self.rs.pushed, &dropped);
+                (&self.fgrid, &self.beacon_pos, &self.radio, &*self.world);
+            let (air, pushed, dropped) = (&self.beacon_air, &self.rs.pushed, &dropped);
             self.breq.gather(
                 bids.len(),
                 grain,
@@ -456,7 +479,7 @@ impl<const L: usize> Lockstep<L> {
         m.forager_sent += self.forager_air.len() as u64;
         m.forager_delivered += self.breq.buf.len() as u64 + dropped;
         if self.rs.params.moving_beacons {
-            let (grid, pos) = (&self.bgrid, &self.beacon_air.a);
+            let (grid, pos) = (&self.bgrid, &self.beacon_pos);
             self.heard_bb.gather(
                 bids.len(),
                 grain,
@@ -485,14 +508,12 @@ impl<const L: usize> Lockstep<L> {
     /// beacons' updates and moves.
     fn phase_c_update(&mut self, host: &mut dyn AgentHost<L>) {
         let k = self.rs.step;
-        self.post_rep.clear();
-        self.brep.clear();
         let heard_f = Heard {
             air: &self.forager_air,
             slots: &self.breq.buf,
         };
         let heard_b = Heard {
-            air: &self.beacon_air.b,
+            air: &self.beacon_air,
             slots: &self.heard_bb.buf,
         };
         host.beacon_round(
@@ -505,35 +526,40 @@ impl<const L: usize> Lockstep<L> {
             &mut self.brep,
         );
         let t_end = (k + 1) as f64 * self.rs.tau;
+        let (pf, grain) = (self.parallel_from, self.grain());
         // a trip is checked against the state the mover moved in: read before its reply
         // is taken
-        self.claims.clear();
-        for (req, rep) in self.post.out.iter().zip(self.post_rep.iter()) {
-            if let Some(Some(trip)) = rep.out {
-                let i = req.id as usize;
-                self.claims.push((i, self.rs.snaps[i].state, trip));
-            }
+        {
+            let (post, reps, snaps) = (&self.post.out, &self.post_rep, &self.rs.snaps);
+            self.claims
+                .collect_some(post.len(), grain, post.len() >= pf, |j| {
+                    let Some(Some(trip)) = reps[j].out else {
+                        return None;
+                    };
+                    let i = post[j].id as usize;
+                    Some((i, snaps[i].state, trip))
+                });
         }
-        let pf = self.parallel_from;
-        self.round_ids.clear();
-        self.round_ids.extend(self.post.out.iter().map(|r| r.id));
         let answered = |r: &Reply<Option<Trip>, L>| (r.out.is_some(), r.snap);
+        let post = &self.post.out;
         self.rs
-            .take_replies(&self.round_ids, &self.post_rep, pf, answered);
-        for &(i, before, trip) in &self.claims {
+            .take_replies(|j| post[j].id, &self.post_rep, pf, answered);
+        for &(i, before, trip) in &self.claims.out {
             self.rs.claim_trip(i, t_end, before, trip);
         }
-        self.round_ids.clear();
-        self.round_ids.extend(self.breq.out.iter().map(|r| r.id));
         let answered = |r: &Reply<BeaconAction, L>| (r.out.is_some(), r.snap);
+        let breq = &self.breq.out;
         self.rs
-            .take_replies(&self.round_ids, &self.brep, pf, answered);
-        for (req, rep) in self.breq.out.iter().zip(self.brep.iter()) {
-            let i = req.id as usize;
-            if let Some(v) = rep.out.and_then(|a| a.velocity) {
-                if !self.world.move_beacon(i, v, self.rs.tau) {
-                    self.rs.counters.beacon_moves_blocked += 1;
-                }
+            .take_replies(|j| breq[j].id, &self.brep, pf, answered);
+        let brep = &self.brep;
+        self.beacon_moves
+            .collect_some(breq.len(), grain, breq.len() >= pf, |j| {
+                let v = brep[j].out.and_then(|a| a.velocity)?;
+                Some((breq[j].id as usize, v))
+            });
+        for &(i, v) in &self.beacon_moves.out {
+            if !self.world.move_beacon(i, v, self.rs.tau) {
+                self.rs.counters.beacon_moves_blocked += 1;
             }
         }
     }

@@ -106,42 +106,112 @@ pub fn concat_map<P, S, T>(
     }
 }
 
-/// For every `j`: `f(state, ids[j], &mut dst[ids[j] - base], &a[j], &mut b[j])`, where `ids` are
-/// strictly increasing (checked by the callers' construction; a repeated id would panic on
-/// the split). Halves of the round go to different cores down to `grain` requests, each
-/// leaf with a fresh `init()` state (scratch buffers).
+/// For every `j`: `f(state, id(j), &mut dst[id(j)], &a[j], &mut b[j])`, where the ids
+/// `id(0), id(1), …` are strictly increasing (every driver round is built in id order; ids
+/// out of order panic on the split or the index). Halves of the round go to different cores
+/// down to `grain` requests, each leaf with a fresh `init()` state (scratch buffers). A few
+/// requests before request `j` is visited, `dst[id(j)]` is prefetched and `ahead(&a[j])` is
+/// called (to prefetch what the visit will read; `&|_| ()` for nothing).
 #[allow(clippy::too_many_arguments)]
 pub fn for_each_by_id<T, A, B, S>(
     dst: &mut [T],
-    base: usize,
-    ids: &[u32],
+    id: &(impl Fn(usize) -> u32 + Sync),
     a: &[A],
     b: &mut [B],
     grain: usize,
     init: &(impl Fn() -> S + Sync),
     f: &(impl Fn(&mut S, u32, &mut T, &A, &mut B) + Sync),
+    ahead: &(impl Fn(&A) + Sync),
 ) where
     T: Send,
     A: Sync,
     B: Send,
 {
-    debug_assert!(ids.len() == a.len() && a.len() == b.len());
-    if ids.len() <= grain.max(1) {
-        let mut s = init();
-        for ((&id, x), y) in ids.iter().zip(a).zip(b.iter_mut()) {
-            f(&mut s, id, &mut dst[id as usize - base], x, y);
+    assert_eq!(a.len(), b.len(), "one output per request");
+    let grain = grain.max(1);
+    let visit = Visit {
+        id,
+        grain,
+        init,
+        f,
+        ahead,
+    };
+    by_id(dst, 0, 0, a, b, &visit);
+}
+
+/// How many requests ahead a visit asks for an agent's memory: the agents of a round are
+/// sparse (beacons are a third of a large swarm), so the hardware prefetcher does not
+/// see the pattern, and a record (~130 bytes) missed in cache is the largest cost of a
+/// controller step in a large swarm.
+const AHEAD: usize = 8;
+
+/// A hint that `x` (every cache line it spans) will be read soon.
+#[inline(always)]
+pub fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = std::ptr::from_ref(x).cast::<i8>();
+        let size = std::mem::size_of::<T>().max(1);
+        // SAFETY: a prefetch is a hint with no effect on memory or on the program's
+        // semantics, for any address (it never faults); `p` comes from a reference anyway.
+        unsafe {
+            for off in (0..size).step_by(64) {
+                _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(off));
+            }
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(size - 1));
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
+/// What a [`for_each_by_id`] does at each request.
+struct Visit<'a, I, N, F, H> {
+    id: &'a I,
+    grain: usize,
+    init: &'a N,
+    f: &'a F,
+    ahead: &'a H,
+}
+
+/// [`for_each_by_id`] on the requests from `j0` on, whose agents' slots start at `base`.
+fn by_id<T, A, B, S, I, N, F, H>(
+    dst: &mut [T],
+    base: usize,
+    j0: usize,
+    a: &[A],
+    b: &mut [B],
+    v: &Visit<'_, I, N, F, H>,
+) where
+    T: Send,
+    A: Sync,
+    B: Send,
+    I: Fn(usize) -> u32 + Sync,
+    N: Fn() -> S + Sync,
+    F: Fn(&mut S, u32, &mut T, &A, &mut B) + Sync,
+    H: Fn(&A) + Sync,
+{
+    if a.len() <= v.grain {
+        let mut s = (v.init)();
+        for (j, (x, y)) in a.iter().zip(b.iter_mut()).enumerate() {
+            if j + AHEAD < a.len() {
+                prefetch(&dst[(v.id)(j0 + j + AHEAD) as usize - base]);
+                (v.ahead)(&a[j + AHEAD]);
+            }
+            let i = (v.id)(j0 + j);
+            (v.f)(&mut s, i, &mut dst[i as usize - base], x, y);
         }
         return;
     }
-    let mid = ids.len() / 2;
-    let cut = ids[mid] as usize - base;
+    let mid = a.len() / 2;
+    let cut = (v.id)(j0 + mid) as usize - base;
     let (lo, hi) = dst.split_at_mut(cut);
-    let (ids_lo, ids_hi) = ids.split_at(mid);
     let (a_lo, a_hi) = a.split_at(mid);
     let (b_lo, b_hi) = b.split_at_mut(mid);
     rayon::join(
-        || for_each_by_id(lo, base, ids_lo, a_lo, b_lo, grain, init, f),
-        || for_each_by_id(hi, base + cut, ids_hi, a_hi, b_hi, grain, init, f),
+        || by_id(lo, base, j0, a_lo, b_lo, v),
+        || by_id(hi, base + cut, j0 + mid, a_hi, b_hi, v),
     );
 }
 
@@ -176,43 +246,6 @@ impl<T: Copy + Send + Sync> Collected<T> {
             p.extend(r.filter_map(&f));
         });
         concat_map(&mut self.out, self.parts.used(), parallel, |p| p, |_, &x| x);
-    }
-}
-
-/// [`Collected`] into two vectors at once.
-#[derive(Debug)]
-pub struct CollectedPairs<A, B> {
-    pub a: Vec<A>,
-    pub b: Vec<B>,
-    parts: Parts<Vec<(A, B)>>,
-}
-
-impl<A, B> Default for CollectedPairs<A, B> {
-    fn default() -> Self {
-        CollectedPairs {
-            a: Vec::new(),
-            b: Vec::new(),
-            parts: Parts::default(),
-        }
-    }
-}
-
-impl<A: Copy + Send + Sync, B: Copy + Send + Sync> CollectedPairs<A, B> {
-    /// [`Collected::collect_some`] where `f(i)` gives a pair: firsts in `a`, seconds in `b`.
-    pub fn collect_some(
-        &mut self,
-        n: usize,
-        grain: usize,
-        parallel: bool,
-        f: impl Fn(usize) -> Option<(A, B)> + Sync + Send,
-    ) {
-        self.parts.run(n, grain, parallel, |r, p| {
-            p.clear();
-            p.extend(r.filter_map(&f));
-        });
-        let used = self.parts.used();
-        concat_map(&mut self.a, used, parallel, |p| p, |_, x| x.0);
-        concat_map(&mut self.b, used, parallel, |p| p, |_, x| x.1);
     }
 }
 
@@ -302,27 +335,43 @@ mod tests {
     }
 
     #[test]
-    fn visiting_by_id_reaches_exactly_the_requested_slots() {
-        let mut dst: Vec<u32> = vec![0; 100];
-        let ids: Vec<u32> = (0..100).filter(|i| i % 3 == 1).collect();
+    fn visiting_by_id_reaches_exactly_the_requested_slots_and_looks_ahead_only_at_them() {
+        let ids: Vec<u32> = (0..1000).filter(|i| i % 7 != 3).collect();
         let a: Vec<u32> = ids.iter().map(|i| i * 10).collect();
-        let mut b = vec![0u32; ids.len()];
-        for_each_by_id(
-            &mut dst,
-            0,
-            &ids,
-            &a,
-            &mut b,
-            2,
-            &|| 1u32,
-            &|one, _, t, x, y| {
-                *t = *x;
-                *y = *x + *one;
-            },
-        );
-        for (i, &v) in dst.iter().enumerate() {
-            assert_eq!(v, if i % 3 == 1 { i as u32 * 10 } else { 0 });
+        // leaves shorter and longer than the look-ahead distance
+        for grain in [2, 64, 5000] {
+            let seen = std::sync::Mutex::new(Vec::new());
+            let mut dst = vec![0u32; 1000];
+            let mut b = vec![0u32; ids.len()];
+            for_each_by_id(
+                &mut dst,
+                &|j| ids[j],
+                &a,
+                &mut b,
+                grain,
+                &|| 1u32,
+                &|one, _, t, x, y| {
+                    *t = *x;
+                    *y = *x + *one;
+                },
+                &|x| seen.lock().unwrap().push(*x),
+            );
+            for (i, &v) in dst.iter().enumerate() {
+                assert_eq!(
+                    v,
+                    if i % 7 != 3 { i as u32 * 10 } else { 0 },
+                    "grain {grain}"
+                );
+            }
+            assert_eq!(b, a.iter().map(|x| x + 1).collect::<Vec<_>>());
+            let mut seen = seen.into_inner().unwrap();
+            seen.sort_unstable();
+            seen.dedup();
+            assert!(seen.iter().all(|x| a.binary_search(x).is_ok()));
+            if grain > 8 {
+                // all but the last few requests of each leaf are looked at
+                assert!(seen.len() > a.len() / 2, "{} of {}", seen.len(), a.len());
+            }
         }
-        assert_eq!(b, a.iter().map(|x| x + 1).collect::<Vec<_>>());
     }
 }

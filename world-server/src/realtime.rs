@@ -232,7 +232,7 @@ impl Realtime<'_> {
                 self.last_heard[i] = t;
             }
         }
-        rs.count_foragers(false);
+        rs.count_foragers();
     }
 
     /// Take every pending uplink: snapshots, trips, and the broadcasts that go on air.

@@ -10,7 +10,6 @@ use crate::lockstep::AgentHost;
 use crate::par::for_each_by_id;
 use crate::world::World;
 use rand::seq::SliceRandom;
-use rayon::prelude::*;
 use std::sync::atomic::{AtomicU64, Ordering};
 use swarm_agent::seeding::{rng_for, Stream};
 use swarm_agent::step::Snapshot;
@@ -153,6 +152,22 @@ struct CrashPlan {
     respawn_after: Option<u64>,
 }
 
+/// What every agent is this step (see [`RunState::roles`]).
+#[derive(Clone, Copy)]
+pub struct Roles<'a, const L: usize> {
+    live: &'a [Liveness],
+    snaps: &'a [Snapshot<L>],
+}
+
+impl<const L: usize> Roles<'_, L> {
+    /// `None` when agent `i` is not alive, else whether it is a beacon (an alive
+    /// non-beacon is a forager of |F(k)|).
+    #[inline]
+    pub fn alive_role(&self, i: usize) -> Option<bool> {
+        (self.live[i] == Liveness::Alive).then(|| self.snaps[i].state.is_beacon())
+    }
+}
+
 /// The state of one run. `L`: the legs of the agents' snapshots (see
 /// [`swarm_agent::Agent`]).
 pub struct RunState<const L: usize = MAX_LEGS> {
@@ -267,10 +282,6 @@ impl<const L: usize> RunState<L> {
     }
     pub fn liveness(&self, i: usize) -> Liveness {
         self.live[i]
-    }
-    /// Every agent's liveness, by id (for phases that scan them on all cores).
-    pub fn liveness_all(&self) -> &[Liveness] {
-        &self.live
     }
     /// Alive: taking part in this step.
     #[inline]
@@ -458,36 +469,43 @@ impl<const L: usize> RunState<L> {
         }
     }
 
-    /// |F(k)| (alive foragers) now (counted on all cores when `parallel`), recorded for the step.
-    pub fn count_foragers(&mut self, parallel: bool) -> u32 {
-        let (live, snaps) = (&self.live, &self.snaps);
-        let forager = |i: usize| live[i] == Liveness::Alive && !snaps[i].state.is_beacon();
-        let n = if parallel {
-            (0..self.snaps.len())
-                .into_par_iter()
-                .filter(|&i| forager(i))
-                .count()
-        } else {
-            (0..self.snaps.len()).filter(|&i| forager(i)).count()
-        } as u32;
+    /// The agents' roles this step, as a view that phases can share across cores.
+    pub fn roles(&self) -> Roles<'_, L> {
+        Roles {
+            live: &self.live,
+            snaps: &self.snaps,
+        }
+    }
+
+    /// Record |F(k)|, the step's alive foragers (counted by a phase's scan of
+    /// [`Roles::alive_role`]).
+    pub fn record_foragers(&mut self, n: u32) {
         self.foragers_per_step.push(n);
-        n
+    }
+
+    /// |F(k)| counted on one core and recorded for the step (the real-time driver's).
+    pub fn count_foragers(&mut self) {
+        let roles = self.roles();
+        let n = (0..self.snaps.len())
+            .filter(|&i| roles.alive_role(i) == Some(false))
+            .count() as u32;
+        self.record_foragers(n);
     }
 
     /// The replies of a round: `reply(r)` gives whether request `r` was answered and the
     /// snapshot it carried. Every snapshot is taken, and each alive agent that did not
     /// answer counts one missed deadline. Large rounds (`parallel_from` and more) are taken
-    /// on all cores. `ids` are the requests' agents, strictly increasing (every driver phase
-    /// builds them in id order; otherwise the round is taken on one core).
+    /// on all cores. `id(j)` is the agent of request `j`, strictly increasing in `j` (every
+    /// driver phase builds its rounds in id order; otherwise the round is taken on one core).
     pub fn take_replies<R: Sync>(
         &mut self,
-        ids: &[u32],
+        id: impl Fn(usize) -> u32 + Sync,
         replies: &[R],
         parallel_from: usize,
         reply: impl Fn(&R) -> (bool, Option<Snapshot<L>>) + Sync,
     ) {
-        debug_assert_eq!(ids.len(), replies.len());
-        let parallel = ids.len() >= parallel_from && ids.windows(2).all(|w| w[0] < w[1]);
+        let n = replies.len();
+        let parallel = n >= parallel_from && (1..n).all(|j| id(j - 1) < id(j));
         // one batch (a plain loop, any id order) unless the round is taken in parallel
         let grain = if parallel {
             (parallel_from / 4).max(1)
@@ -504,9 +522,18 @@ impl<const L: usize> RunState<L> {
                 *slot = s;
             }
         };
-        let mut none = vec![(); ids.len()];
+        let mut none = vec![(); n];
         let snaps = &mut self.snaps;
-        for_each_by_id(snaps, 0, ids, replies, &mut none, grain, &|| (), &take);
+        for_each_by_id(
+            snaps,
+            &id,
+            replies,
+            &mut none,
+            grain,
+            &|| (),
+            &take,
+            &|_| (),
+        );
         self.counters.missed_deadlines += missed.into_inner();
     }
 
