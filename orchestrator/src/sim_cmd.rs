@@ -14,8 +14,8 @@ use swarm_world::sim::{self, RunOutput, Summary};
 pub struct CommonArgs {
     /// The run configuration (TOML), e.g. configs/symmetric.toml.
     pub config: PathBuf,
-    /// Seed of the (first) run; overrides run.seed.
-    #[arg(long)]
+    /// Seed of the (first) run, 0 … 2^63 - 1 (TOML's integers); overrides run.seed.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=swarm_world::config::limits::MAX_SEED))]
     pub seed: Option<u64>,
     /// Number of agents N; overrides swarm.agents.
     #[arg(long)]
@@ -280,6 +280,8 @@ pub fn run(args: SimArgs) -> Result<()> {
         );
     }
     check_jobs_flag(args.jobs)?;
+    swarm_world::config::check_seeds(cfg.run.seed, args.runs as u64)
+        .map_err(|rule| anyhow::anyhow!("--runs {}: {rule}", args.runs))?;
     let trace_every = args.common.trace_every;
     cfg.check_trace(trace_every, args.runs as u64)
         .map_err(|rule| anyhow::anyhow!("--trace-every {trace_every}: {rule}"))?;

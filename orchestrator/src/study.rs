@@ -62,6 +62,14 @@ impl Runs {
             Runs::PerModel(m) => m.get(model).copied(),
         }
     }
+
+    /// The largest count (0 for an empty table): the batch that reaches the highest seed.
+    fn most(&self) -> u32 {
+        match self {
+            Runs::All(n) => *n,
+            Runs::PerModel(m) => m.values().copied().max().unwrap_or(0),
+        }
+    }
 }
 
 /// One key or several keys set to the same value.
@@ -452,6 +460,8 @@ fn check_structure(sf: &StudyFile, file: &str) -> Result<()> {
         bail!("{file}: `duration`: must be > 0 s");
     }
     let check_runs = |r: &Runs, key: &str| -> Result<()> {
+        swarm_world::config::check_seeds(sf.seed0, r.most() as u64)
+            .map_err(|rule| anyhow!("{file}: `seed0` and `{key}`: {rule}"))?;
         match r {
             Runs::All(0) => bail!("{file}: `{key}`: must be at least 1"),
             Runs::PerModel(m) if m.is_empty() => {
@@ -1051,6 +1061,12 @@ mod tests {
         let e = study("[[grid]]\nname = \"a\"\nvariants = [{ name = \"x\" }, { name = \"y\" }]\n")
             .unwrap_err();
         assert!(format!("{e:#}").contains("same configuration"), "{e:#}");
+        // runs = 2 from seed0 = 2^63 - 1 would pass TOML's largest integer
+        let e = study("seed0 = 9223372036854775807\n[[grid]]\nname = \"a\"\n").unwrap_err();
+        assert!(format!("{e:#}").contains("`seed0` and `runs`"), "{e:#}");
+        let ok =
+            "seed0 = 9223372036854775806\n[[grid]]\nname = \"a\"\nvariants = [{ name = \"x\" }]\n";
+        assert!(study(ok).is_ok());
     }
 
     #[test]

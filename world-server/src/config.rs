@@ -298,6 +298,25 @@ pub mod limits {
     /// Trace rows (agents × snapshots) that one command may produce: ≈ 120 bytes each in
     /// trace.csv (1.2 GB at the limit) and about as many in memory.
     pub const MAX_TRACE_ROWS: u64 = 10_000_000;
+    /// `run.seed` (and the last seed of a batch of runs): 2⁶³ − 1. TOML integers are signed
+    /// 64-bit, and every run's configuration is written back as TOML (config.toml), so a
+    /// larger seed could be given on the command line but not recorded.
+    pub const MAX_SEED: u64 = i64::MAX as u64;
+}
+
+/// The rule of [`limits::MAX_SEED`] for `runs` runs with seeds `first`, `first + 1`, … (the
+/// batches of `--runs` and of a study's `seed0`): `Err` names the last seed when it passes
+/// the limit.
+pub fn check_seeds(first: u64, runs: u64) -> Result<(), String> {
+    match first.checked_add(runs.saturating_sub(1)) {
+        Some(last) if last <= limits::MAX_SEED => Ok(()),
+        _ => Err(format!(
+            "the seeds {first} … {first} + {} pass the largest seed, 2^63 - 1 = {} (TOML \
+             integers are signed 64-bit)",
+            runs.saturating_sub(1),
+            limits::MAX_SEED
+        )),
+    }
 }
 
 /// The least free fraction of the nest disc: [`Geometry::sample_disc`] falls back to the
@@ -658,6 +677,7 @@ impl Config {
             self.validate_crash(file, i, c)?;
         }
         let run = &self.run;
+        check_seeds(run.seed, 1).map_err(|rule| err(file, "run.seed", rule))?;
         if !(fin(run.tau) && run.tau > 0.0) {
             return Err(err(file, "run.tau", "must be > 0 and finite"));
         }
@@ -1152,5 +1172,20 @@ obstacles = [[[-0.3, -0.45], [-0.3, 0.45], [0.3, 0.45], [0.3, -0.45]]]
         assert_eq!(c.controller.epsilon, 0.25);
         assert_eq!(c.radio.n_buf, Some(5));
         assert_eq!(c.run.seed, 9);
+    }
+
+    #[test]
+    fn seeds_past_the_largest_toml_integer_are_refused_by_name() {
+        let mut c = load("", &[]).unwrap();
+        c.run.seed = limits::MAX_SEED;
+        assert!(c.validate("f.toml").is_ok());
+        c.run.seed = limits::MAX_SEED + 1;
+        let e = c.validate("f.toml").unwrap_err();
+        assert_eq!((e.file.as_str(), e.key.as_str()), ("f.toml", "run.seed"));
+        assert!(check_seeds(limits::MAX_SEED - 9, 10).is_ok());
+        let e = check_seeds(limits::MAX_SEED - 9, 11).unwrap_err();
+        assert!(e.contains("+ 10"), "{e}");
+        assert!(check_seeds(u64::MAX, 2).is_err());
+        assert!(check_seeds(1, 0).is_ok());
     }
 }
