@@ -23,6 +23,7 @@ mod stats;
 mod study;
 mod supervisor;
 mod sweep;
+mod trace;
 mod view; // [view hook]
 
 use clap::{Parser, Subcommand};

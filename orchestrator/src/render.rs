@@ -10,6 +10,7 @@
 //! `config.toml` beside it.
 
 use crate::plot::{init_fonts, pe, FONT};
+use crate::trace::Record;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use plotters::coord::Shift;
@@ -56,51 +57,16 @@ pub struct RenderArgs {
     pub ranges: bool,
 }
 
-/// One agent in one snapshot (the columns render needs; others are ignored).
-#[derive(Clone, Debug, serde::Deserialize)]
-pub struct TraceAgent {
-    pub time_s: f64,
-    pub state: String,
-    pub x: f64,
-    pub y: f64,
-    pub w_f1: f64,
-    pub w_f2: f64,
-    pub v_f1x: f64,
-    pub v_f1y: f64,
-    pub v_f2x: f64,
-    pub v_f2y: f64,
-    /// Tours: the further legs' weights (absent with two regions).
-    #[serde(default)]
-    pub w_f3: f64,
-    #[serde(default)]
-    pub w_f4: f64,
-}
+/// A snapshot: its time and agents (one trace row each).
+pub type Frame = (f64, Vec<Record>);
 
-impl TraceAgent {
-    /// The beacon's summed weights over every leg (its dot size).
-    pub fn weight_sum(&self) -> f64 {
-        self.w_f1 + self.w_f2 + self.w_f3 + self.w_f4
-    }
-}
-
-/// A snapshot: its time and agents.
-pub type Frame = (f64, Vec<TraceAgent>);
-
-/// Read a trace CSV into snapshots, in time order.
-pub fn read_trace(path: &Path) -> Result<Vec<Frame>> {
-    let mut rd = csv::Reader::from_path(path)
-        .with_context(|| format!("cannot read the trace {}", path.display()))?;
+/// Read a trace CSV into snapshots, in time order (each row checked against `cfg`).
+pub fn read_trace(path: &Path, cfg: &Config) -> Result<Vec<Frame>> {
     let mut frames: Vec<Frame> = Vec::new();
-    for (i, rec) in rd.deserialize::<TraceAgent>().enumerate() {
-        let a = rec.with_context(|| format!("{}: row {}", path.display(), i + 2))?;
-        match frames.last_mut() {
-            Some((t, v)) if (*t - a.time_s).abs() < 1e-9 => v.push(a),
-            _ => frames.push((a.time_s, vec![a])),
-        }
-    }
-    if frames.is_empty() {
-        bail!("{}: the trace has no rows", path.display());
-    }
+    crate::trace::for_each_record(path, cfg, |a| match frames.last_mut() {
+        Some((t, v)) if (*t - a.time_s).abs() < 1e-9 => v.push(a),
+        _ => frames.push((a.time_s, vec![a])),
+    })?;
     Ok(frames)
 }
 
@@ -149,7 +115,7 @@ pub fn draw_frame<DB: DrawingBackend>(
 ) -> Result<()> {
     let (t, agents) = frame;
     root.fill(&WHITE).map_err(pe)?;
-    let beacons: Vec<&TraceAgent> = agents.iter().filter(|a| a.state == "B").collect();
+    let beacons: Vec<&Record> = agents.iter().filter(|a| a.is_beacon()).collect();
     let count = |s: &str| agents.iter().filter(|a| a.state == s).count();
     let legs = cfg.controller.legs;
     let title = if legs > 2 {
@@ -265,9 +231,9 @@ pub fn draw_frame<DB: DrawingBackend>(
         for (col, sel) in [
             (
                 V1_COLOUR,
-                (|b: &TraceAgent| (b.v_f1x, b.v_f1y)) as fn(&TraceAgent) -> (f64, f64),
+                (|b: &Record| (b.v_f1x, b.v_f1y)) as fn(&Record) -> (f64, f64),
             ),
-            (V2_COLOUR, |b: &TraceAgent| (b.v_f2x, b.v_f2y)),
+            (V2_COLOUR, |b: &Record| (b.v_f2x, b.v_f2y)),
         ] {
             let mut paths = Vec::new();
             for b in &beacons {
@@ -310,7 +276,7 @@ pub fn draw_frame<DB: DrawingBackend>(
         .draw_series(
             agents
                 .iter()
-                .filter(|a| a.state != "B")
+                .filter(|a| !a.is_beacon())
                 .map(|a| Circle::new((a.x, a.y), 3, forager_colour(&a.state).filled())),
         )
         .map_err(pe)?;
@@ -496,7 +462,7 @@ pub fn run(args: RenderArgs) -> Result<()> {
         )
     })?;
     check_args(&args, &cfg)?;
-    let frames = read_trace(&trace)?;
+    let frames = read_trace(&trace, &cfg)?;
     if args.gif {
         let n = frames.len().div_ceil(args.frame_every);
         let (w, h) = frame_size(&cfg, args.width);

@@ -185,6 +185,9 @@ fn plan(args: &RunArgs) -> Result<Plan> {
             args.kill_every
         );
     }
+    if args.kill_rounds == Some(0) {
+        bail!("--kill-rounds must be at least 1 (omit it to kill every period until the run ends)");
+    }
     let respawn_after = match args.respawn_after {
         None => None,
         Some(r) if r.is_finite() && (0.0..=1e6).contains(&r) => Some(Duration::from_secs_f64(r)),
@@ -208,8 +211,12 @@ fn plan(args: &RunArgs) -> Result<Plan> {
         Some(path) => Some(crate::hosts::plan(path, n).context("--hosts")?),
         None => None,
     };
-    if split.is_some() && args.world == WorldArg::Gateway {
-        bail!("--hosts works with the simulated world only (not --world gateway)");
+    if args.world == WorldArg::Gateway {
+        if split.is_some() {
+            bail!("--hosts works with the simulated world only (not --world gateway)");
+        }
+        // the gateway checks it again on the run folder's copy; this names the user's file
+        swarm_hardware::lab::LabConfig::of(&cfg, &args.common.config.display().to_string())?;
     }
     Ok(Plan {
         cfg,

@@ -278,6 +278,69 @@ fn sim_refuses_1e8_runs_naming_the_flag() {
     );
 }
 
+/// Seeds are TOML integers (2^63 - 1 at most, since every run's configuration is written back
+/// as TOML): a larger `--seed`, and a batch of runs whose last seed passes it, are refused.
+#[test]
+fn seeds_past_2_pow_63_are_refused_naming_the_flag() {
+    refused(
+        &[
+            "sim",
+            "configs/symmetric.toml",
+            "--seed",
+            "18446744073709551615",
+        ],
+        &["--seed", "0..=9223372036854775807"],
+    );
+    refused(
+        &[
+            "sim",
+            "configs/symmetric.toml",
+            "--seed",
+            "9223372036854775807",
+            "--runs",
+            "2",
+        ],
+        &["--runs 2", "largest seed"],
+    );
+}
+
+/// `run --world gateway` checks the `[lab]` section before it starts anything, and names the
+/// user's file (the gateway itself reads the run folder's copy).
+#[test]
+fn a_bad_lab_section_is_refused_naming_the_users_file_and_key() {
+    refused(
+        &[
+            "run",
+            "configs/lab-elisa3.toml",
+            "--world",
+            "gateway",
+            "--set",
+            "lab.time_scale=0",
+        ],
+        &["configs/lab-elisa3.toml: `lab.time_scale`"],
+    );
+    refused(
+        &["run", "configs/symmetric.toml", "--world", "gateway"],
+        &["configs/symmetric.toml: `lab`"],
+    );
+}
+
+/// `--kill-rounds 0` would silently kill nobody.
+#[test]
+fn run_refuses_zero_kill_rounds_naming_the_flag() {
+    refused(
+        &[
+            "run",
+            "configs/symmetric.toml",
+            "--kill",
+            "2",
+            "--kill-rounds",
+            "0",
+        ],
+        &["--kill-rounds must be at least 1"],
+    );
+}
+
 #[test]
 fn sim_refuses_a_million_worker_threads_naming_the_flag() {
     refused(
@@ -422,6 +485,23 @@ fn render_refuses_a_zero_width() {
     refused(
         &["render", &run, "--width", "1000000"],
         &["--width 1000000", "8192"],
+    );
+    assert!(!d.join("frame-2s.png").exists());
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// `render` and `view` read a trace through one checked reader: a row the engine cannot
+/// have written (here a NaN position) is refused with its row number, and nothing is drawn.
+#[test]
+fn render_and_view_refuse_a_trace_row_with_a_nan_position_naming_the_row() {
+    let d = render_dir("nan", 3);
+    let t = std::fs::read_to_string(d.join("trace.csv")).unwrap();
+    std::fs::write(d.join("trace.csv"), t.replace("2,0,F1,-1.0", "2,0,F1,NaN")).unwrap();
+    let run = d.display().to_string();
+    refused(&["render", &run], &["trace.csv: row 4", "`x` is NaN"]);
+    refused(
+        &["view", &run, "--view", "127.0.0.1:0"],
+        &["trace.csv: row 4", "`x` is NaN"],
     );
     assert!(!d.join("frame-2s.png").exists());
     std::fs::remove_dir_all(&d).ok();

@@ -25,28 +25,6 @@ pub struct ReplayArgs {
     pub view_public: bool,
 }
 
-/// One trace row (the columns the view needs).
-#[derive(serde::Deserialize)]
-struct Row {
-    time_s: f64,
-    agent: u32,
-    state: String,
-    x: f64,
-    y: f64,
-    heading: f64,
-    w_f1: f64,
-    w_f2: f64,
-    v_f1x: f64,
-    v_f1y: f64,
-    v_f2x: f64,
-    v_f2y: f64,
-    /// Tours: the further legs' weights (absent with two regions).
-    #[serde(default)]
-    w_f3: f64,
-    #[serde(default)]
-    w_f4: f64,
-}
-
 #[derive(serde::Deserialize)]
 struct TripRow {
     time_s: f64,
@@ -57,9 +35,8 @@ struct TripRow {
 /// Snapshot times and their encoded frames.
 type Snapshots = (Vec<f64>, Vec<axum::body::Bytes>);
 
-fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
-    let mut rd = csv::Reader::from_path(trace)
-        .with_context(|| format!("cannot read the trace {}", trace.display()))?;
+fn frames_of(trace: &Path, cfg: &Config, trip_times: &[f64]) -> Result<Snapshots> {
+    let n = cfg.swarm.agents as usize;
     let mut times = Vec::new();
     let mut frames = Vec::new();
     let mut cur: Vec<FrameRobot> = Vec::new();
@@ -83,16 +60,8 @@ fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
         state: STATE_UNRELEASED,
         ..FrameRobot::default()
     };
-    for (k, rec) in rd.deserialize::<Row>().enumerate() {
-        let r = rec.with_context(|| format!("{}: row {}", trace.display(), k + 2))?;
-        if r.agent as usize >= n {
-            bail!(
-                "{}: row {}: agent {} but the configuration has {n} agents",
-                trace.display(),
-                k + 2,
-                r.agent
-            );
-        }
+    // each row is checked against the configuration (agent ids below n among others)
+    crate::trace::for_each_record(trace, cfg, |r| {
         if t_cur.is_none_or(|t| (t - r.time_s).abs() > 1e-9) {
             if let Some(t) = t_cur {
                 flush(t, &cur, &mut times, &mut frames);
@@ -104,7 +73,7 @@ fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
             x: r.x as f32,
             y: r.y as f32,
             heading: r.heading as f32,
-            w: (r.w_f1 + r.w_f2 + r.w_f3 + r.w_f4) as f32,
+            w: r.weight_sum() as f32,
             v: [
                 [r.v_f1x as f32, r.v_f1y as f32],
                 [r.v_f2x as f32, r.v_f2y as f32],
@@ -112,10 +81,9 @@ fn frames_of(trace: &Path, n: usize, trip_times: &[f64]) -> Result<Snapshots> {
             state: state_code_of_label(&r.state),
             live: LIVE_ALIVE,
         };
-    }
-    match t_cur {
-        Some(t) => flush(t, &cur, &mut times, &mut frames),
-        None => bail!("{}: the trace has no rows", trace.display()),
+    })?;
+    if let Some(t) = t_cur {
+        flush(t, &cur, &mut times, &mut frames);
     }
     Ok((times, frames))
 }
@@ -144,7 +112,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         }
         trip_times.sort_by(f64::total_cmp);
     }
-    let (times, frames) = frames_of(&trace, cfg.swarm.agents as usize, &trip_times)?;
+    let (times, frames) = frames_of(&trace, &cfg, &trip_times)?;
     let mut hub = Hub::new(&cfg, Mode::Replay, Pacing::Max, 30.0, None)?;
     let mut world: serde_json::Value =
         serde_json::from_str(hub.world_json()).context("the world description")?;
