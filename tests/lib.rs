@@ -1,7 +1,7 @@
 //! Shared helpers for the workspace-level behaviour tests.
 
 use std::path::PathBuf;
-use swarm_world::config::Config;
+use swarm_engine::config::Config;
 
 /// The workspace root.
 pub fn root() -> PathBuf {
@@ -43,14 +43,21 @@ pub fn median(mut xs: Vec<f64>) -> Option<f64> {
     })
 }
 
-/// A command for the workspace's `orchestrator` binary (built on first use, debug profile).
-pub fn orchestrator() -> std::process::Command {
+/// The folder of the workspace's debug binaries (`CARGO_TARGET_DIR` or `target/`).
+pub fn target_debug() -> PathBuf {
+    std::env::var("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or(root().join("target"))
+        .join("debug")
+}
+
+/// Build the workspace's binaries once per test process (debug profile), with the same
+/// package set and features as the README's test command: another set would unify
+/// dependency features differently and rebuild them.
+pub fn build_binaries() {
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
         let status = std::process::Command::new(env!("CARGO"))
-            // the same package set and features as the README's test command and the lab
-            // tests' build (the multi-host orchestrator): another set unifies dependency
-            // features differently and rebuilds them
             .args([
                 "build",
                 "-q",
@@ -64,10 +71,13 @@ pub fn orchestrator() -> std::process::Command {
             .expect("cargo build runs");
         assert!(status.success(), "building the binaries failed");
     });
-    let target = std::env::var("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or(root().join("target"));
-    let mut c = std::process::Command::new(target.join("debug").join("orchestrator"));
+}
+
+/// A command for the workspace's `orchestrator` binary (built on first use), run from the
+/// workspace root.
+pub fn orchestrator() -> std::process::Command {
+    build_binaries();
+    let mut c = std::process::Command::new(target_debug().join("orchestrator"));
     c.current_dir(root());
     c
 }
@@ -142,7 +152,7 @@ pub fn assert_realtime_motor_loops_answered(fleet: &serde_json::Value, min_frame
 }
 
 /// A small three-region tour (S → T → R2 → S, no obstacle, N = 30, 300 s) with the extended
-/// controller of issue 12 (normal random turns, stall escape), which keeps a swarm this small
+/// controller (normal random turns, stall escape), which keeps a swarm this small
 /// foraging (the thesis's controller traps it after ≈ 100 s, on two regions as on three).
 /// Seed 1: 33 trips, 9 tours, 5 of them in [100, 300] s. Used by `tours.rs` and `fleet.rs`.
 pub const SMALL_TOUR: &str = r#"

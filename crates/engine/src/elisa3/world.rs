@@ -1,0 +1,602 @@
+//! The Elisa-3 rigid-body world on rapier2d.
+
+use rand_distr::{Distribution, StandardNormal};
+use rapier2d::prelude::*;
+use rayon::prelude::*;
+use std::f64::consts::FRAC_PI_4;
+use swarm_controller::controller::wrap_angle;
+use swarm_controller::seeding::{rng_for, Stream};
+use swarm_controller::{Region, Vec2};
+
+use super::params::{Elisa3Params, IR_MAX};
+use super::triangulate::convex_pieces;
+use super::Elisa3Error;
+use crate::geometry::{point_segment_distance, Geometry};
+
+/// Worlds with at least this many robots read their IR sensors on the rayon pool.
+const PARALLEL_IR_MIN: usize = 256;
+
+/// Natural frequency of the contact constraints (Hz); see `Elisa3World::new`.
+const CONTACT_HZ: Real = 120.0;
+
+/// See `IrModel::range`.
+const RANGE_SLACK: f64 = 1e-6;
+
+/// Half-thickness of the four arena walls (cuboids just outside the arena).
+const WALL_HALF_THICKNESS: f64 = 0.25;
+
+/// One robot: its rapier body and collider, its wheel command, whether it moves.
+#[derive(Clone, Copy, Debug)]
+struct Robot {
+    body: RigidBodyHandle,
+    collider: ColliderHandle,
+    /// [left, right] wheel speeds (m/s), already clamped.
+    wheels: [f64; 2],
+    enabled: bool,
+}
+
+/// The IR table as parallel arrays.
+#[derive(Clone, Debug)]
+struct IrModel {
+    d: Vec<f64>,
+    v: Vec<f64>,
+    s: Vec<f64>,
+    noise: bool,
+}
+
+impl IrModel {
+    fn new(p: &Elisa3Params) -> IrModel {
+        IrModel {
+            d: p.ir_table.iter().map(|q| q.distance).collect(),
+            v: p.ir_table.iter().map(|q| q.value).collect(),
+            s: p.ir_table.iter().map(|q| q.noise).collect(),
+            noise: p.sensor_noise,
+        }
+    }
+
+    /// The last table distance, plus 1 µm so that a surface exactly at the end of the table
+    /// is not lost to single-precision rounding of the ray cast.
+    fn range(&self) -> f64 {
+        self.d[self.d.len() - 1] + RANGE_SLACK
+    }
+
+    /// (value, relative noise) at `dist`, by linear interpolation; `None` beyond the table.
+    #[inline]
+    fn lookup(&self, dist: f64) -> Option<(f64, f64)> {
+        if dist.is_nan() || dist > self.range() {
+            return None;
+        }
+        let dist = dist.min(self.d[self.d.len() - 1]);
+        if dist <= self.d[0] {
+            return Some((self.v[0], self.s[0]));
+        }
+        let k = self
+            .d
+            .iter()
+            .position(|&d| d >= dist)
+            .unwrap_or(self.d.len() - 1);
+        let (d0, d1) = (self.d[k - 1], self.d[k]);
+        let t = (dist - d0) / (d1 - d0);
+        Some((
+            self.v[k - 1] + t * (self.v[k] - self.v[k - 1]),
+            self.s[k - 1] + t * (self.s[k] - self.s[k - 1]),
+        ))
+    }
+}
+
+#[inline]
+fn to_rapier(p: Vec2) -> Vector {
+    Vector::new(p.x as Real, p.y as Real)
+}
+
+/// The Elisa-3 world: disc robots with differential drive in a rapier2d rigid-body world,
+/// colliding with the arena walls, the obstacles and each other; eight IR rays per robot.
+///
+/// Robots are indexed `0..len()`. Methods taking an index panic if it is out of range, like
+/// slice indexing; every other bad input (non-finite wheel speeds, positions) is handled.
+pub struct Elisa3World {
+    params: Elisa3Params,
+    geometry: Geometry,
+    seed: u64,
+    ticks: u64,
+    phys: PhysicsWorld,
+    robots: Vec<Robot>,
+    ir: IrModel,
+    /// Sensor directions in the body frame: ps_k at −k·45°.
+    sensor_dirs: [Vector; 8],
+}
+
+impl Elisa3World {
+    /// Build the world: static walls and obstacles, `n_robots` dynamic discs in a square
+    /// formation centred on the nest centre, all facing +x (heading 0), all enabled, wheels
+    /// stopped.
+    pub fn new(
+        geometry: &Geometry,
+        n_robots: usize,
+        params: &Elisa3Params,
+        seed: u64,
+    ) -> Result<Elisa3World, Elisa3Error> {
+        if let Some((key, rule)) = params.validate_physics().into_iter().next() {
+            return Err(Elisa3Error::InvalidParam { key, rule });
+        }
+        let slots = formation(geometry, n_robots, params)?;
+        let r = params.body_radius;
+        let dt = params.physics_dt;
+
+        let mut phys = PhysicsWorld::new();
+        phys.gravity = Vector::ZERO;
+        let ip = &mut phys.integration_parameters;
+        ip.dt = dt as Real;
+        // Tolerances scale with the robot size: slop 0.005·d = 0.27 mm, recovery ≤ 3·d/s.
+        ip.length_unit = (2.0 * r) as Real;
+        ip.num_solver_iterations = params.solver_iterations;
+        // Speculative contacts for every pair closer than two robots' full-speed travel in
+        // one tick (2.2 × 0.6 m/s × 62.5 ms = 8.25 cm): a robot is stopped by a neighbour that
+        // is itself stopped during the tick (a queue into a wall), and two robots driving
+        // head-on at full speed meet. (Rapier's per-body soft-CCD is not used: it drops pairs
+        // without relative velocity, which misses the queue.)
+        ip.normalized_prediction_distance = (2.2 * params.max_wheel_speed * dt / (2.0 * r)) as Real;
+        // Stiffer contacts than rapier's default 30 Hz: with 62.5 ms ticks and velocity
+        // commands renewed every tick, a queue of 10 robots shoving into a wall at full speed
+        // settles 2 mm deep at 120 Hz (7 mm at 30 Hz).
+        ip.contact_softness.natural_frequency = CONTACT_HZ;
+        ip.static_contact_softness.natural_frequency = 2.0 * CONTACT_HZ;
+        // No swept CCD: the speculative contacts above already cover a full-speed tick, and
+        // every static collider is solid (cuboid walls, convex obstacle pieces).
+        ip.max_ccd_substeps = 0;
+
+        // static geometry: one fixed body holding the walls and every obstacle piece
+        let ground = phys.insert_body(RigidBodyBuilder::fixed());
+        let (hx, hy) = (geometry.half.x, geometry.half.y);
+        let t = WALL_HALF_THICKNESS.max(4.0 * r);
+        let walls = [
+            (Vec2::new(hx + t, 0.0), Vec2::new(t, hy + 2.0 * t)),
+            (Vec2::new(-hx - t, 0.0), Vec2::new(t, hy + 2.0 * t)),
+            (Vec2::new(0.0, hy + t), Vec2::new(hx + 2.0 * t, t)),
+            (Vec2::new(0.0, -hy - t), Vec2::new(hx + 2.0 * t, t)),
+        ];
+        for (c, h) in walls {
+            let co = ColliderBuilder::cuboid(h.x as Real, h.y as Real)
+                .translation(to_rapier(c))
+                .friction(params.friction as Real)
+                .restitution(params.restitution as Real);
+            phys.insert_collider(co, Some(ground));
+        }
+        for builder in obstacle_colliders(geometry)? {
+            let co = builder
+                .friction(params.friction as Real)
+                .restitution(params.restitution as Real);
+            phys.insert_collider(co, Some(ground));
+        }
+
+        // robots
+        let mut robots = Vec::with_capacity(n_robots);
+        for &p in &slots {
+            let body = phys.insert_body(
+                RigidBodyBuilder::dynamic()
+                    .translation(to_rapier(p))
+                    .rotation(0.0)
+                    .allow_fast_rotation(true),
+            );
+            let collider = phys.insert_collider(
+                ColliderBuilder::ball(r as Real)
+                    .mass_properties(MassProperties::new(
+                        Vector::ZERO,
+                        params.mass as Real,
+                        (0.5 * params.mass * r * r * params.inertia_factor) as Real,
+                    ))
+                    .friction(params.friction as Real)
+                    .restitution(params.restitution as Real),
+                Some(body),
+            );
+            robots.push(Robot {
+                body,
+                collider,
+                wheels: [0.0, 0.0],
+                enabled: true,
+            });
+        }
+        let sensor_dirs = std::array::from_fn(|k| {
+            let a = -(k as f64) * FRAC_PI_4;
+            Vector::new(a.cos() as Real, a.sin() as Real)
+        });
+        let mut w = Elisa3World {
+            params: params.clone(),
+            geometry: geometry.clone(),
+            seed,
+            ticks: 0,
+            phys,
+            robots,
+            ir: IrModel::new(params),
+            sensor_dirs,
+        };
+        w.refresh();
+        Ok(w)
+    }
+
+    /// Apply pending changes (poses set by hand, new bodies) to the collision structures
+    /// without advancing time, so scene queries see the current poses. (A zero-dt physics
+    /// step is not used: in rapier 0.36 it neither moves the colliders of a teleported body
+    /// nor leaves the island manager ready for a later body-type change.)
+    fn refresh(&mut self) {
+        self.phys.detect_collisions(&(), &());
+    }
+
+    /// The number of robots.
+    pub fn len(&self) -> usize {
+        self.robots.len()
+    }
+
+    /// Whether the world has no robots.
+    pub fn is_empty(&self) -> bool {
+        self.robots.is_empty()
+    }
+
+    /// Its physical parameters.
+    pub fn params(&self) -> &Elisa3Params {
+        &self.params
+    }
+
+    /// The arena: walls, obstacles and regions.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Physics ticks done so far.
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    /// Simulated time (s).
+    pub fn time(&self) -> f64 {
+        self.ticks as f64 * self.params.physics_dt
+    }
+
+    /// Penetration depth the contact solver leaves uncorrected (m): the engine's overlap
+    /// tolerance between two bodies at rest in contact.
+    pub fn contact_slop(&self) -> f64 {
+        self.phys.integration_parameters.allowed_linear_error() as f64
+    }
+
+    /// Command the wheels of robot `i` (m/s, positive forward), each clamped to
+    /// ±`max_wheel_speed`; a non-finite speed counts as 0. Kept until changed.
+    pub fn set_wheels(&mut self, i: usize, left_mps: f64, right_mps: f64) {
+        let m = self.params.max_wheel_speed;
+        let c = |x: f64| if x.is_finite() { x.clamp(-m, m) } else { 0.0 };
+        self.robots[i].wheels = [c(left_mps), c(right_mps)];
+    }
+
+    /// The current wheel command of robot `i`.
+    pub fn wheels(&self, i: usize) -> [f64; 2] {
+        self.robots[i].wheels
+    }
+
+    /// One physics tick of `physics_dt`.
+    ///
+    /// Drive: the wheels have ideal traction. At the start of the tick every enabled robot's
+    /// body velocity is set to the one its wheels command, forward speed v = (l + r)/2 along
+    /// its heading (no sideways slip) and yaw rate ω = (r − l)/track; rapier then solves the
+    /// contacts of the tick (a pushed robot may move, but keeps no momentum into the next
+    /// tick) and integrates. Collisions are rapier's: speculative contacts for every pair
+    /// within 2.2 × max wheel speed × dt, so neither walls nor other robots are tunnelled
+    /// through at full speed.
+    pub fn step(&mut self) {
+        let track = self.params.wheel_track;
+        for r in &self.robots {
+            if !r.enabled {
+                continue;
+            }
+            let [l, rr] = r.wheels;
+            let v = 0.5 * (l + rr);
+            let w = (rr - l) / track;
+            let w_rapier = self.yaw_rate_for(w) as Real;
+            let rb = &mut self.phys.bodies[r.body];
+            let rot = rb.rotation();
+            let lin = Vector::new(
+                (v * rot.cos() as f64) as Real,
+                (v * rot.sin() as f64) as Real,
+            );
+            let moving = v != 0.0 || w != 0.0;
+            rb.set_linvel(lin, moving);
+            rb.set_angvel(w_rapier, moving);
+        }
+        self.phys.step();
+        self.ticks += 1;
+    }
+
+    /// The angular velocity to give rapier so that a free body turns by `w·dt` in one tick.
+    /// Rapier integrates rotation linearised in each of its substeps (of length h): a body
+    /// with angular velocity ω' turns by atan(ω'·h) per substep, so ω' = tan(w·h)/h. The
+    /// substep angle is capped at 1.4 rad (far beyond what the wheels can do at 62.5 ms).
+    #[inline]
+    fn yaw_rate_for(&self, w: f64) -> f64 {
+        if w == 0.0 {
+            return 0.0;
+        }
+        let ip = &self.phys.integration_parameters;
+        let h = ip.dt as f64 / ip.num_solver_iterations.max(1) as f64;
+        (w * h).clamp(-1.4, 1.4).tan() / h
+    }
+
+    /// Position (m) and heading (rad, counter-clockwise from +x, in (−π, π]) of robot `i`.
+    pub fn pose(&self, i: usize) -> (Vec2, f64) {
+        let rb = &self.phys.bodies[self.robots[i].body];
+        let t = rb.translation();
+        (
+            Vec2::new(t.x as f64, t.y as f64),
+            wrap_angle(rb.rotation().angle() as f64),
+        )
+    }
+
+    /// The position of robot `i`'s centre (m).
+    pub fn position(&self, i: usize) -> Vec2 {
+        self.pose(i).0
+    }
+
+    /// The compass of robot `i`: its heading (rad, noise-free).
+    pub fn compass(&self, i: usize) -> f64 {
+        self.pose(i).1
+    }
+
+    /// Whether robot `i` is in the nest / the food.
+    pub fn region(&self, i: usize) -> Region {
+        self.geometry.region(self.position(i))
+    }
+
+    /// Enable or disable robot `i`. A disabled (or not yet released) robot becomes a fixed
+    /// body where it stands: others collide with it and its IR shows it, but it does not
+    /// move, is not pushed, and ignores its wheels.
+    pub fn set_enabled(&mut self, i: usize, enabled: bool) {
+        let r = &mut self.robots[i];
+        if r.enabled == enabled {
+            return;
+        }
+        r.enabled = enabled;
+        let ty = if enabled {
+            RigidBodyType::Dynamic
+        } else {
+            RigidBodyType::Fixed
+        };
+        self.phys.bodies[r.body].set_body_type(ty, true);
+    }
+
+    /// Whether robot `i` is enabled (a dynamic body that follows its wheels).
+    pub fn is_enabled(&self, i: usize) -> bool {
+        self.robots[i].enabled
+    }
+
+    /// Teleport robot `i` (for tests and scripted set-ups), with its velocity zeroed. The
+    /// centre must be in the free space at least a body radius from every wall and obstacle;
+    /// overlap with other robots is not checked (the solver pushes them apart).
+    pub fn set_pose(&mut self, i: usize, position: Vec2, heading: f64) -> Result<(), Elisa3Error> {
+        self.set_poses(&[(i, position, heading)])
+    }
+
+    /// [`set_pose`](Self::set_pose) for many robots at once (one collision update). Nothing
+    /// moves unless every pose is acceptable.
+    pub fn set_poses(&mut self, poses: &[(usize, Vec2, f64)]) -> Result<(), Elisa3Error> {
+        let r = self.params.body_radius;
+        for &(i, position, heading) in poses {
+            assert!(i < self.robots.len(), "robot index {i} out of range");
+            if !heading.is_finite() || !clear_of_walls(&self.geometry, position, r) {
+                return Err(Elisa3Error::NotFree {
+                    x: position.x,
+                    y: position.y,
+                });
+            }
+        }
+        for &(i, position, heading) in poses {
+            let rb = &mut self.phys.bodies[self.robots[i].body];
+            rb.set_position(Pose::new(to_rapier(position), heading as Real), true);
+            rb.set_linvel(Vector::ZERO, false);
+            rb.set_angvel(0.0, false);
+        }
+        self.refresh();
+        Ok(())
+    }
+
+    /// Distance (m) from each sensor of robot `i` along its ray to the nearest surface (wall,
+    /// obstacle or other robot), or `f64::INFINITY` beyond the table's range. Sensor k sits
+    /// `sensor_radius` from the centre at heading − k·45° (clockwise numbering: ps2 looks
+    /// right) and looks outwards. A sensor inside another body reads 0.
+    pub fn ir_ranges(&self, i: usize) -> [f64; 8] {
+        let max = self.ir.range();
+        let qp = self.phys.broad_phase.as_query_pipeline(
+            self.phys.narrow_phase.query_dispatcher(),
+            &self.phys.bodies,
+            &self.phys.colliders,
+            QueryFilter::default(),
+        );
+        let me = self.robots[i];
+        let rb = &self.phys.bodies[me.body];
+        let c = rb.translation();
+        let rot = *rb.rotation();
+        let sr = self.params.sensor_radius as Real;
+        let rays: [Ray; 8] = std::array::from_fn(|k| {
+            let d = rot * self.sensor_dirs[k];
+            Ray::new(c + d * sr, d)
+        });
+        let reach = sr + max as Real;
+        let aabb = Aabb::new(c - Vector::splat(reach), c + Vector::splat(reach));
+        let mut best = [max as Real; 8];
+        let mut hit = [false; 8];
+        for (h, co) in qp.intersect_aabb_conservative(aabb) {
+            if h == me.collider {
+                continue;
+            }
+            let (shape, pos) = (co.shape(), co.position());
+            for k in 0..8 {
+                if let Some(t) = shape.cast_ray(pos, &rays[k], best[k], true) {
+                    best[k] = t;
+                    hit[k] = true;
+                }
+            }
+        }
+        std::array::from_fn(|k| {
+            if hit[k] {
+                best[k] as f64
+            } else {
+                f64::INFINITY
+            }
+        })
+    }
+
+    /// The same distances through rapier's whole-scene ray cast (one query per ray). Slower;
+    /// kept as the reference `ir_ranges` is tested against.
+    pub fn ir_ranges_reference(&self, i: usize) -> [f64; 8] {
+        let max = self.ir.range();
+        let me = self.robots[i];
+        let qp = self.phys.broad_phase.as_query_pipeline(
+            self.phys.narrow_phase.query_dispatcher(),
+            &self.phys.bodies,
+            &self.phys.colliders,
+            QueryFilter::default().exclude_collider(me.collider),
+        );
+        let rb = &self.phys.bodies[me.body];
+        let c = rb.translation();
+        let rot = *rb.rotation();
+        let sr = self.params.sensor_radius as Real;
+        std::array::from_fn(|k| {
+            let d = rot * self.sensor_dirs[k];
+            match qp.cast_ray(&Ray::new(c + d * sr, d), max as Real, true) {
+                Some((_, t)) => t as f64,
+                None => f64::INFINITY,
+            }
+        })
+    }
+
+    /// Readings from distances: the table value, times `1 + N(0, σ²)` with σ the table's
+    /// relative noise (drawn from the `Sensors` stream at (tick, i), one draw per sensor in
+    /// order), clamped to [0, 1023]; 0 beyond the range.
+    fn ir_values(&self, i: usize, tick: u64, ranges: &[f64; 8]) -> [f64; 8] {
+        let mut out = [0.0; 8];
+        let mut any = false;
+        let mut sig = [0.0; 8];
+        for k in 0..8 {
+            if let Some((v, s)) = self.ir.lookup(ranges[k]) {
+                out[k] = v;
+                sig[k] = s;
+                any = true;
+            }
+        }
+        if any && self.ir.noise {
+            let mut rng = rng_for(self.seed, Stream::Sensors, tick, i as u64);
+            for k in 0..8 {
+                let z: f64 = StandardNormal.sample(&mut rng);
+                out[k] = (out[k] * (1.0 + sig[k] * z)).clamp(0.0, IR_MAX);
+            }
+        }
+        out
+    }
+
+    /// The eight IR readings of robot `i` (index = sensor number). `tick` selects the noise
+    /// draw (use the physics tick), so the result does not depend on call order.
+    pub fn read_ir(&self, i: usize, tick: u64) -> [f64; 8] {
+        let r = self.ir_ranges(i);
+        self.ir_values(i, tick, &r)
+    }
+
+    /// The readings of every robot into `out` (resized to `len()`), in parallel for large
+    /// worlds; identical to calling [`read_ir`](Self::read_ir) for each robot.
+    pub fn read_ir_all(&self, tick: u64, out: &mut Vec<[f64; 8]>) {
+        out.resize(self.robots.len(), [0.0; 8]);
+        if self.robots.len() >= PARALLEL_IR_MIN {
+            out.par_iter_mut()
+                .enumerate()
+                .with_min_len(64)
+                .for_each(|(i, o)| *o = self.read_ir(i, tick));
+        } else {
+            for (i, o) in out.iter_mut().enumerate() {
+                *o = self.read_ir(i, tick);
+            }
+        }
+    }
+}
+
+/// Is the disc of radius `r` at `p` inside the free space, touching no wall or obstacle?
+fn clear_of_walls(g: &Geometry, p: Vec2, r: f64) -> bool {
+    p.x.is_finite()
+        && p.y.is_finite()
+        && g.is_free(p)
+        && g.segments()
+            .iter()
+            .all(|s| point_segment_distance(p, s) >= r)
+}
+
+/// The start slots: a grid of ⌈√n⌉ columns, centred on the nest centre.
+/// The solid pieces of every obstacle (convex parts), as colliders to be placed.
+fn obstacle_colliders(geometry: &Geometry) -> Result<Vec<ColliderBuilder>, Elisa3Error> {
+    let mut out = Vec::new();
+    for (index, o) in geometry.obstacles.iter().enumerate() {
+        let pieces = convex_pieces(&o.pts).ok_or(Elisa3Error::BadObstacle { index })?;
+        for piece in pieces {
+            let pts: Vec<Vector> = piece.iter().map(|&p| to_rapier(p)).collect();
+            let builder = if pts.len() == 3 {
+                Some(ColliderBuilder::triangle(pts[0], pts[1], pts[2]))
+            } else {
+                ColliderBuilder::convex_polyline(pts)
+            };
+            out.push(builder.ok_or(Elisa3Error::BadObstacle { index })?);
+        }
+    }
+    Ok(out)
+}
+
+/// Whether `n_robots` Elisa-3 bodies with `params` can be built in `geometry`, without
+/// building them: the physics parameters are valid, the start formation fits at the nest and
+/// every obstacle splits into solid pieces. [`Elisa3World::new`] fails exactly when this does.
+pub fn check_layout(
+    geometry: &Geometry,
+    n_robots: usize,
+    params: &Elisa3Params,
+) -> Result<(), Elisa3Error> {
+    if let Some((key, rule)) = params.validate_physics().into_iter().next() {
+        return Err(Elisa3Error::InvalidParam { key, rule });
+    }
+    formation(geometry, n_robots, params)?;
+    obstacle_colliders(geometry)?;
+    Ok(())
+}
+
+fn formation(g: &Geometry, n: usize, p: &Elisa3Params) -> Result<Vec<Vec2>, Elisa3Error> {
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let s = p.formation_spacing;
+    let r = p.body_radius;
+    let cols = ((n as f64).sqrt().ceil() as usize).max(1);
+    let rows = n.div_ceil(cols);
+    let (w, h) = (
+        (cols - 1) as f64 * s + 2.0 * r,
+        (rows - 1) as f64 * s + 2.0 * r,
+    );
+    let size = g.size();
+    if w >= size.x || h >= size.y {
+        return Err(Elisa3Error::TooManyRobots {
+            n,
+            cols,
+            rows,
+            spacing: s,
+            width: size.x,
+            height: size.y,
+        });
+    }
+    let c = g.nest.centre;
+    let mut out = Vec::with_capacity(n);
+    for slot in 0..n {
+        let (row, col) = (slot / cols, slot % cols);
+        let q = c + Vec2::new(
+            (col as f64 - (cols - 1) as f64 / 2.0) * s,
+            (row as f64 - (rows - 1) as f64 / 2.0) * s,
+        );
+        if !clear_of_walls(g, q, r) {
+            return Err(Elisa3Error::FormationDoesNotFit {
+                slot,
+                x: q.x,
+                y: q.y,
+            });
+        }
+        out.push(q);
+    }
+    Ok(out)
+}

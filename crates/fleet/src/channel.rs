@@ -1,0 +1,49 @@
+//! The orchestrator's end of the world-server's control channel (see
+//! `swarm_ipc::control`): the world-server, started with `--control`, writes requests on its
+//! stdout (`{"respawn":ID}` when a scheduled crash failure's respawn is due) and reads the
+//! answers on its stdin after the run secret (`{"spawned":ID,"pid":PID}`). Closing its stdin (the orchestrator
+//! is gone) is EOF there.
+
+use anyhow::{Context, Result};
+use std::io::{BufRead, BufReader, Write};
+use swarm_ipc::control::{line, parse, Control};
+use tokio::process::ChildStdout;
+use tokio::sync::mpsc;
+
+/// The channel: requests arrive on `requests`, answers go to the world's stdin.
+pub struct Channel {
+    /// The world-server's requests, as they arrive.
+    pub requests: mpsc::UnboundedReceiver<Control>,
+    to_world: std::fs::File,
+}
+
+impl Channel {
+    /// Read requests from the world-server's piped stdout (a reader thread forwards them);
+    /// answers go to `to_world`, the pipe that is its stdin.
+    pub fn new(world_stdout: ChildStdout, to_world: std::fs::File) -> Result<Channel> {
+        let out = std::fs::File::from(world_stdout.into_owned_fd().context("world stdout")?);
+        let (tx, requests) = mpsc::unbounded_channel();
+        std::thread::spawn(move || {
+            for l in BufReader::new(out).lines() {
+                let Ok(l) = l else { break };
+                match parse(&l) {
+                    Some(m) => {
+                        if tx.send(m).is_err() {
+                            break;
+                        }
+                    }
+                    None => tracing::warn!(line = l, "unknown control message from the world"),
+                }
+            }
+        });
+        Ok(Channel { requests, to_world })
+    }
+
+    /// Answer a respawn request: the new process's pid, or none.
+    pub fn spawned(&mut self, id: u32, pid: Option<u32>) {
+        let m = Control::Spawned { spawned: id, pid };
+        if let Err(e) = self.to_world.write_all(line(&m).as_bytes()) {
+            tracing::warn!(error = %e, "answering the world-server failed");
+        }
+    }
+}

@@ -1,0 +1,23 @@
+//! # swarm-fleet: every robot its own process
+//!
+//! The process stack around the engine. A world process ([`serve`]) owns the physics, the
+//! clock and radio delivery and drives the robot processes through the engine's one driver:
+//! [`host::FleetHost`] is the agent host that speaks the IPC contract (`swarm-ipc`) to them,
+//! in lockstep or on the wall clock ([`realtime`]). [`robot`] is the robot process's loop:
+//! the pure controller behind an iceoryx2 transport. [`supervisor`] spawns and watches the
+//! fleet, [`run_dir`] owns a run's private folder, [`channel`] and [`control`] are the two
+//! ends of the control channel between the orchestrator and the world process, and
+//! [`view_link`] is the world's end of the live view.
+
+// an IPC/process crate: raw file descriptors, signals, shared-memory records
+#![allow(unsafe_code)]
+
+pub mod channel;
+pub mod control;
+pub mod host;
+pub mod realtime;
+pub mod robot;
+pub mod run_dir;
+pub mod serve;
+pub mod supervisor;
+pub mod view_link;

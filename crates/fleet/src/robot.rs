@@ -1,0 +1,389 @@
+//! One robot as an OS process (the `swarm-agent` binary): it runs the swarm controller on the
+//! frames the world process sends over iceoryx2 and answers each with an uplink. It never
+//! learns its position: only its compass, its region flags and what it heard.
+//!
+//! Started by `orchestrator run`; not meant to be run by hand.
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use swarm_controller::reflex::Reflex;
+use swarm_controller::setup::AgentSetup;
+use swarm_controller::step::{step, Input, Output};
+use swarm_controller::{initial_state, Agent, BeaconMsg, ControllerParams, ForagerMsg};
+use swarm_ipc::codec::*;
+use swarm_ipc::{
+    kind, phase, AgentTransport, DownlinkFrame, DownlinkHeader, RunId, TransportOptions,
+    UplinkFrame,
+};
+
+/// The robot process's command line (the orchestrator writes it).
+#[derive(Parser, Debug)]
+#[command(
+    name = "swarm-agent",
+    version,
+    about = "One swarm robot as a process (started by `orchestrator run`)"
+)]
+pub struct RobotArgs {
+    /// Run id: names the run's iceoryx2 services and files.
+    #[arg(long)]
+    run: String,
+    /// This robot's index (0..N).
+    #[arg(long)]
+    id: usize,
+    /// The agent setup (JSON) the orchestrator derived from the run's validated
+    /// configuration (`swarm_engine::config::Config::agent_setup`).
+    #[arg(long)]
+    config: PathBuf,
+    /// Process id of the world-server: the agent exits within 2 s once it is gone.
+    #[arg(long)]
+    world_pid: Option<u32>,
+    /// Testing: send malformed uplinks (NaN velocity, negative weight) every other step.
+    #[arg(long, hide = true)]
+    misbehave: bool,
+    /// Parent of the per-run iceoryx2 directory (default: the transport's, on tmpfs).
+    #[arg(long)]
+    iox_root: Option<PathBuf>,
+    /// lockstep (answer each phase frame) or realtime (own τ timer on a receive buffer).
+    #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+    clock: Clock,
+    /// Realtime clock: simulated seconds per wall second (the timer is τ/speed wall s).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Read this slot's credential (one line) from this inherited file descriptor; the
+    /// orchestrator passes 0, a pipe it keeps open for the whole run. The HELLO proves with
+    /// it that this process is the one spawned for the slot; end of file on the descriptor
+    /// (the orchestrator is gone) ends the process.
+    #[arg(long, value_name = "FD")]
+    secret_fd: Option<i32>,
+}
+
+/// Set when the orchestrator is gone (the process exits shortly after, see `take_credential`).
+static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// The slot credential from the orchestrator's pipe; from then on the process dies with the
+/// orchestrator (PR_SET_PDEATHSIG = SIGKILL, which also ends a paused process, plus a watch
+/// on the pipe and the parent pid as fallback).
+fn take_credential(fd: i32) -> Result<swarm_ipc::Credential> {
+    use swarm_ipc::process;
+    let parent = process::set_parent_death_signal(libc::SIGKILL);
+    let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
+    let cred = swarm_ipc::Credential::from_line(&line)
+        .context("the slot credential is not `<generation> <pid> <proof>`")?;
+    process::watch_parent(
+        fd,
+        parent,
+        &ORCHESTRATOR_GONE,
+        Duration::from_millis(300),
+        None,
+    );
+    Ok(cred)
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum, PartialEq, Eq)]
+enum Clock {
+    Lockstep,
+    Realtime,
+}
+
+fn load(path: &PathBuf) -> Result<AgentSetup> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let setup: AgentSetup = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not an agent setup", path.display()))?;
+    if let Some(e) = setup.controller.validate().first() {
+        bail!("{}: controller: {e}", path.display());
+    }
+    Ok(setup)
+}
+
+fn alive(pid: u32) -> bool {
+    // SAFETY: kill with signal 0 only checks for the process's existence.
+    unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
+}
+
+/// The uplink of one step: its decisions and the agent's snapshot afterwards.
+fn uplink(run_step: u64, ph: u8, a: &Agent, out: &Output) -> UplinkFrame {
+    let mut up = UplinkFrame::new(run_step, ph, kind::NONE);
+    encode_output(&mut up, out);
+    encode_snapshot(&mut up, a);
+    up
+}
+
+/// The robot side's answer to a `MOTOR` frame: one tick of its motor loop towards the
+/// controller's last command (heading, speed), from the frame's compass and IR readings.
+fn motor_uplink(
+    agent: &Agent,
+    robot: &mut Reflex,
+    (heading, speed): (f64, f64),
+    h: &DownlinkHeader,
+) -> UplinkFrame {
+    let mut up = uplink(h.run_step, phase::MOTOR, agent, &Output::default());
+    up.velocity = robot.tick_at(heading, h.compass, &h.ir, speed);
+    up
+}
+
+/// The decoded broadcasts of a frame (kept between frames: no allocation per frame).
+#[derive(Default)]
+struct Heard {
+    beacons: Vec<BeaconMsg>,
+    foragers: Vec<ForagerMsg>,
+}
+
+/// Answer one lockstep frame: decode it into the step's input, run the agent step (or the
+/// robot side's motor tick), encode the answer.
+fn handle(
+    agent: &mut Agent,
+    robot: &mut Reflex,
+    command: &mut (f64, f64),
+    p: &ControllerParams,
+    f: &DownlinkFrame,
+    heard: &mut Heard,
+) -> UplinkFrame {
+    let h = &f.header;
+    if let Some((compass, region)) = h.quiet_move() {
+        // the post-move report the world answered for this agent (it cannot switch)
+        let region = region_from_wire(region);
+        if let Some(trip) = step(agent, p, &Input::PostMove { compass, region }).trip {
+            tracing::warn!(?trip, "a skipped post-move report switched the agent");
+        }
+    }
+    let region = region_from_wire(h.region);
+    heard.beacons.clear();
+    heard.beacons.extend(f.beacons.iter().map(beacon_from_wire));
+    heard.foragers.clear();
+    heard
+        .foragers
+        .extend(f.foragers.iter().filter_map(forager_from_wire));
+    let (beacons, foragers) = (&heard.beacons, &heard.foragers);
+    let input = match h.phase {
+        phase::FORAGER_ACT => Input::ForagerAct { region, beacons },
+        phase::POST_MOVE => Input::PostMove {
+            compass: h.compass,
+            region,
+        },
+        phase::BEACON_UPDATE if h.flags & swarm_ipc::downlink_flags::PUSHED != 0 => Input::Pushed,
+        phase::BEACON_UPDATE => Input::BeaconUpdate {
+            foragers,
+            beacons,
+            own_on_air: Some(h.own_on_air),
+        },
+        phase::MOTOR => return motor_uplink(agent, robot, *command, h),
+        _ => return uplink(h.run_step, h.phase, agent, &Output::default()),
+    };
+    let out = step(agent, p, &input);
+    *command = out.command();
+    uplink(h.run_step, h.phase, agent, &out)
+}
+
+/// The `swarm-agent` binary: parse the command line, run the robot until the world ends the
+/// run (or the orchestrator is gone), and exit with its status.
+pub fn main() -> std::process::ExitCode {
+    swarm_ipc::process::init_logging("warn");
+    match run(RobotArgs::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("swarm-agent: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// Run one robot process with these arguments.
+pub fn run(args: RobotArgs) -> Result<()> {
+    let credential = args.secret_fd.map(take_credential).transpose()?;
+    let setup = load(&args.config)?;
+    let (params, seed) = (setup.controller.clone(), setup.seed);
+    let run = RunId::new(&args.run).context("run id")?;
+    let mut opts = TransportOptions::default();
+    if let Some(root) = &args.iox_root {
+        opts.root_base = root.clone();
+    }
+    let mut link = AgentTransport::open_with(&run, args.id, opts, credential)
+        .with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
+    if args.clock == Clock::Realtime {
+        return run_realtime(&args, &setup, &mut link);
+    }
+    let mut agent: Option<Agent> = None;
+    let mut robot = Reflex::new(setup.reflex.clone());
+    let mut command = (0.0, 0.0);
+    let mut frame = DownlinkFrame::default();
+    let mut heard = Heard::default();
+    let mut last_check = Instant::now();
+    loop {
+        let got = link.wait_frame_into(&mut frame, Duration::from_millis(200))?;
+        if last_check.elapsed() > Duration::from_millis(500) || !got {
+            last_check = Instant::now();
+            if let Some(pid) = args.world_pid {
+                if !alive(pid) {
+                    tracing::warn!(agent = args.id, "world-server is gone; exiting");
+                    return Ok(());
+                }
+            }
+        }
+        if !got {
+            continue;
+        }
+        if frame.header.shutdown() {
+            return Ok(());
+        }
+        if frame.header.phase == phase::CONTROL {
+            continue;
+        }
+        // The robot is switched on by its first frame: the compass gives its heading.
+        let a = agent.get_or_insert_with(|| {
+            Agent::new(
+                seed,
+                args.id as u64,
+                initial_state(args.id as u64, &params),
+                frame.header.compass,
+            )
+        });
+        let mut up = handle(a, &mut robot, &mut command, &params, &frame, &mut heard);
+        if args.misbehave {
+            if frame.header.run_step % 2 == 0 {
+                up.velocity = [f64::NAN, 0.0];
+            } else {
+                up.beacon.w = [-1.0, 0.0, 0.0, 0.0];
+            }
+        }
+        if !link.send_and_notify(&up)? {
+            bail!("the world-server no longer listens");
+        }
+    }
+}
+
+/// Realtime mode's receive buffer: what arrived since the last step.
+#[derive(Default)]
+struct Inbox {
+    compass: f64,
+    region: u8,
+    beacons: Vec<BeaconMsg>,
+    foragers: Vec<ForagerMsg>,
+    /// Forager messages a beacon did not take because its buffer held n_buf already.
+    ignored: u64,
+}
+
+impl Inbox {
+    fn take(&mut self, f: &DownlinkFrame, is_beacon: bool, n_buf: Option<u32>) {
+        self.compass = f.header.compass;
+        self.region = f.header.region;
+        self.beacons.extend(f.beacons.iter().map(beacon_from_wire));
+        if !is_beacon {
+            return;
+        }
+        for m in f.foragers.iter().filter_map(forager_from_wire) {
+            if n_buf.is_none_or(|c| self.foragers.len() < c as usize) {
+                self.foragers.push(m);
+            } else {
+                self.ignored += 1;
+            }
+        }
+    }
+}
+
+/// Realtime mode: the agent steps on its own timer of τ/speed wall seconds (first step one
+/// period plus a per-agent phase offset within τ after its first frame, so it has listened
+/// for a whole period) and drains every frame between steps. In a world with bodies the
+/// robot side answers each `MOTOR` frame at once (its motor loop driving the controller's
+/// last command), as in lockstep.
+fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> Result<()> {
+    let period = Duration::from_secs_f64((s.tau / args.speed.max(1e-6)).max(1e-4));
+    let offset = {
+        let u = swarm_controller::seeding::mix64(
+            s.seed ^ (args.id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
+        // a full period of listening first, then a phase within τ of its own
+        period + period.mul_f64((u >> 11) as f64 / (1u64 << 53) as f64)
+    };
+    let mut agent: Option<Agent> = None;
+    let mut robot = Reflex::new(s.reflex.clone());
+    let mut command = (0.0, 0.0);
+    let mut inbox = Inbox::default();
+    let mut frame = DownlinkFrame::default();
+    let mut next: Option<Instant> = None;
+    let mut k = 0u64;
+    let mut last_check = Instant::now();
+    loop {
+        let now = Instant::now();
+        let wait = next
+            .map(|t| t.saturating_duration_since(now))
+            .unwrap_or(Duration::from_millis(200))
+            .min(Duration::from_millis(200));
+        let got = link.wait_frame_into(&mut frame, wait)?;
+        if last_check.elapsed() > Duration::from_millis(500) || (!got && next.is_none()) {
+            last_check = Instant::now();
+            if let Some(pid) = args.world_pid {
+                if !alive(pid) {
+                    tracing::warn!(agent = args.id, "world-server is gone; exiting");
+                    return Ok(());
+                }
+            }
+        }
+        if got {
+            if frame.header.shutdown() {
+                tracing::info!(
+                    agent = args.id,
+                    steps = k,
+                    ignored = inbox.ignored,
+                    "shutdown"
+                );
+                return Ok(());
+            }
+            if matches!(frame.header.phase, phase::ASYNC | phase::MOTOR) {
+                let a = agent.get_or_insert_with(|| {
+                    Agent::new(
+                        s.seed,
+                        args.id as u64,
+                        initial_state(args.id as u64, &s.controller),
+                        frame.header.compass,
+                    )
+                });
+                next.get_or_insert_with(|| Instant::now() + offset);
+                if frame.header.phase == phase::MOTOR {
+                    let up = motor_uplink(a, &mut robot, command, &frame.header);
+                    if !link.send_and_notify(&up)? {
+                        tracing::debug!(agent = args.id, "motor answer not taken");
+                    }
+                } else {
+                    inbox.take(&frame, a.state().is_beacon(), s.n_buf);
+                }
+            }
+        }
+        let (Some(a), Some(t)) = (agent.as_mut(), next) else {
+            continue;
+        };
+        let now = Instant::now();
+        if now < t {
+            continue;
+        }
+        let input = Input::Async {
+            compass: inbox.compass,
+            region: region_from_wire(inbox.region),
+            beacons: &inbox.beacons,
+            foragers: &inbox.foragers,
+        };
+        let out = step(a, &s.controller, &input);
+        command = out.command();
+        let mut up = uplink(k, phase::ASYNC, a, &out);
+        if args.misbehave && k.is_multiple_of(2) {
+            up.velocity = [f64::NAN, 0.0];
+        }
+        inbox.beacons.clear();
+        inbox.foragers.clear();
+        k += 1;
+        // keep the schedule; after a stall (a pause) start again from now
+        let mut n = t + period;
+        if n <= now {
+            n = now + period;
+        }
+        next = Some(n);
+        if !link.send_and_notify(&up)? {
+            tracing::debug!(
+                agent = args.id,
+                "uplink not taken (world queue full or gone)"
+            );
+        }
+    }
+}

@@ -1,0 +1,384 @@
+//! The fleet's processes as the orchestrator holds them: one world-server and one process per
+//! agent slot, with the one machinery to kill, pause, resume and respawn an agent — used by
+//! the wall-clock chaos flags (`--kill`, `--respawn-after`), and meant for scheduled failures
+//! and a live view alike.
+//!
+//! Every child gets a pipe as stdin. Its first line is the child's secret: the run secret for
+//! the world-server, the slot [`Credential`] for an agent (`swarm_ipc::admission`) —
+//! never argv or the environment, which other processes can read in `/proc`. The write end
+//! stays open here (close-on-exec, so no other child inherits it) for the child's life: when
+//! the orchestrator dies, however, every child sees end of file and stops
+//! (`swarm_ipc::process::watch_parent`). Children are spawned from the thread that runs
+//! the supervisor (a current-thread runtime), so their `PR_SET_PDEATHSIG` backstop fires only
+//! when the orchestrator itself ends.
+
+use anyhow::{Context, Result};
+use std::collections::VecDeque;
+use std::ffi::OsString;
+use std::fs::File;
+use std::io::Write;
+use std::os::fd::{FromRawFd, OwnedFd};
+use std::path::PathBuf;
+use std::process::{ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use swarm_ipc::domain::cleanup_dead_nodes_of_run;
+use swarm_ipc::{RunId, RunSecret, TransportOptions};
+use tokio::process::{Child, Command};
+
+/// Lines of the world-server's stderr kept for the error message when it fails.
+const STDERR_TAIL: usize = 20;
+
+/// How every agent process of the run is started (besides its slot).
+#[derive(Debug, Clone)]
+pub struct AgentLaunch {
+    /// The agent binary.
+    pub bin: PathBuf,
+    /// The run's configuration file.
+    pub config: PathBuf,
+    /// `Some(speed)`: `--clock realtime --speed speed`.
+    pub realtime: Option<f64>,
+    /// Testing: this slot sends malformed uplinks (its first process only).
+    pub misbehave: Option<usize>,
+}
+
+#[derive(Default)]
+struct Slot {
+    child: Option<Child>,
+    /// The write end of the child's stdin pipe: dropping it tells the child we are gone.
+    pipe: Option<File>,
+    /// Generation of the slot's current (or last) process: 0, then +1 per respawn.
+    generation: Option<u32>,
+    /// Run by another host (`--hosts`): nothing is spawned here.
+    remote: bool,
+}
+
+/// The run's processes.
+pub struct Fleet {
+    run: RunId,
+    secret: RunSecret,
+    opts: TransportOptions,
+    launch: AgentLaunch,
+    world: Child,
+    world_pid: u32,
+    _world_pipe: File,
+    world_stderr: Arc<Mutex<VecDeque<String>>>,
+    world_stderr_task: Option<std::thread::JoinHandle<()>>,
+    slots: Vec<Slot>,
+    /// Processes spawned into a slot that had one before.
+    pub respawned: u64,
+}
+
+/// A pipe whose write end is close-on-exec (only the child gets the read end, as its stdin).
+fn handover_pipe() -> Result<(OwnedFd, File)> {
+    let mut fds = [0; 2];
+    // SAFETY: pipe2 fills two descriptors we then own.
+    if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+        return Err(std::io::Error::last_os_error()).context("creating a hand-over pipe");
+    }
+    // SAFETY: both descriptors are fresh and owned by nobody else.
+    let (r, w) = unsafe { (OwnedFd::from_raw_fd(fds[0]), File::from_raw_fd(fds[1])) };
+    Ok((r, w))
+}
+
+fn signal(pid: u32, sig: libc::c_int) {
+    // SAFETY: signalling a child we spawned and have not reaped (its pid cannot be reused).
+    unsafe {
+        libc::kill(pid as libc::pid_t, sig);
+    }
+}
+
+impl Fleet {
+    /// Starts the world-server (`bin` with `args`; `--secret-fd 0` is added) and hands it a
+    /// fresh run secret. Its stderr is passed through and its tail kept
+    /// ([`Fleet::world_stderr_tail`]).
+    pub fn start(
+        run: &RunId,
+        world_bin: &PathBuf,
+        args: Vec<OsString>,
+        n_agents: usize,
+        launch: AgentLaunch,
+    ) -> Result<Fleet> {
+        let secret = RunSecret::generate().context("reading the OS random source")?;
+        let (r, mut w) = handover_pipe()?;
+        // the world's stderr: through a pipe read by a thread (passed on, tail kept)
+        let (err_r, err_w) = handover_pipe()?;
+        let err_w = OwnedFd::from(err_w);
+        let world = Command::new(world_bin)
+            .args(args)
+            .args(["--secret-fd", "0"])
+            .stdin(Stdio::from(r))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::from(err_w))
+            .kill_on_drop(true)
+            .spawn()
+            .context("spawning the world-server")?;
+        let world_pid = world.id().context("world-server pid")?;
+        writeln!(w, "{}", secret.to_hex()).context("handing the run secret over")?;
+        let tail = Arc::new(Mutex::new(VecDeque::new()));
+        let task = {
+            let tail = tail.clone();
+            let err = File::from(err_r);
+            std::thread::Builder::new()
+                .name("world-stderr".into())
+                .spawn(move || {
+                    use std::io::BufRead;
+                    for line in std::io::BufReader::new(err).lines() {
+                        let Ok(line) = line else { break };
+                        let _ = writeln!(std::io::stderr(), "{line}");
+                        let mut t = tail.lock().unwrap_or_else(|e| e.into_inner());
+                        if t.len() == STDERR_TAIL {
+                            t.pop_front();
+                        }
+                        t.push_back(line);
+                    }
+                })
+                .ok()
+        };
+        Ok(Fleet {
+            run: run.clone(),
+            secret,
+            opts: TransportOptions::default(),
+            launch,
+            world,
+            world_pid,
+            _world_pipe: w,
+            world_stderr: tail,
+            world_stderr_task: task,
+            slots: (0..n_agents).map(|_| Slot::default()).collect(),
+            respawned: 0,
+        })
+    }
+
+    /// The world-server's control channel (`crate::control`): its requests on its stdout,
+    /// our answers on the hand-over pipe after the secret. Once per run.
+    pub fn control(&mut self) -> Result<crate::channel::Channel> {
+        let out = self
+            .world
+            .stdout
+            .take()
+            .context("the world-server's control channel is taken already")?;
+        let to_world = self
+            ._world_pipe
+            .try_clone()
+            .context("the world-server's hand-over pipe")?;
+        crate::channel::Channel::new(out, to_world)
+    }
+
+    /// The run id.
+    pub fn run(&self) -> &RunId {
+        &self.run
+    }
+
+    /// The world-server's pid.
+    pub fn world_pid(&self) -> u32 {
+        self.world_pid
+    }
+
+    /// Number of agent slots.
+    pub fn n_agents(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// The world-server's exit status if it has exited.
+    pub fn world_exited(&mut self) -> Option<ExitStatus> {
+        self.world.try_wait().ok().flatten()
+    }
+
+    /// The last lines the world-server wrote to stderr (waits briefly for the pipe to drain
+    /// once it has exited).
+    pub async fn world_stderr_tail(&mut self) -> String {
+        let t0 = Instant::now();
+        while self
+            .world_stderr_task
+            .as_ref()
+            .is_some_and(|t| !t.is_finished())
+            && t0.elapsed() < Duration::from_secs(1)
+        {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let t = self.world_stderr.lock().unwrap_or_else(|e| e.into_inner());
+        t.iter().cloned().collect::<Vec<_>>().join("\n")
+    }
+
+    /// The run secret (the credentials of agents a remote host spawned: `swarm-multihost`).
+    pub fn secret(&self) -> &RunSecret {
+        &self.secret
+    }
+
+    /// Marks `slots` as run by another host: they are never spawned, killed or respawned here.
+    pub fn set_remote(&mut self, slots: &[usize]) {
+        for &s in slots {
+            if let Some(slot) = self.slots.get_mut(s) {
+                slot.remote = true;
+            }
+        }
+    }
+
+    /// Whether `slot` is run by another host.
+    pub fn is_remote(&self, slot: usize) -> bool {
+        self.slots.get(slot).is_some_and(|s| s.remote)
+    }
+
+    /// Spawns the next generation of `slot` (0 for its first process) and hands it its
+    /// credential. Returns the new pid.
+    pub fn spawn_agent(&mut self, slot: usize) -> Result<u32> {
+        if self.is_remote(slot) {
+            anyhow::bail!(
+                "agent {slot} runs on another host: it is not spawned (or respawned) here"
+            );
+        }
+        let generation = self.slots[slot].generation.map_or(0, |g| g + 1);
+        let l = &self.launch;
+        let (r, mut w) = handover_pipe()?;
+        let mut cmd = Command::new(&l.bin);
+        cmd.args(["--run", self.run.as_str(), "--id", &slot.to_string()])
+            .args(["--world-pid", &self.world_pid.to_string()])
+            .arg("--config")
+            .arg(&l.config)
+            .args(["--secret-fd", "0"]);
+        if l.misbehave == Some(slot) && generation == 0 {
+            cmd.arg("--misbehave");
+        }
+        if let Some(speed) = l.realtime {
+            cmd.args(["--clock", "realtime", "--speed", &speed.to_string()]);
+        }
+        let child = cmd
+            .stdin(Stdio::from(r))
+            .kill_on_drop(true)
+            .spawn()
+            .with_context(|| format!("spawning agent {slot}"))?;
+        let pid = child.id().context("agent pid")?;
+        let cred = self.secret.credential(&self.run, slot, generation, pid);
+        writeln!(w, "{}", cred.to_line())
+            .with_context(|| format!("handing agent {slot} its credential"))?;
+        let s = &mut self.slots[slot];
+        if s.generation.is_some() {
+            self.respawned += 1;
+        }
+        s.child = Some(child);
+        s.pipe = Some(w);
+        s.generation = Some(generation);
+        Ok(pid)
+    }
+
+    /// The pid of `slot`'s process while it runs.
+    pub fn agent_pid(&mut self, slot: usize) -> Option<u32> {
+        let c = self.slots.get_mut(slot)?.child.as_mut()?;
+        match c.try_wait() {
+            Ok(None) => c.id(),
+            _ => None,
+        }
+    }
+
+    /// Whether `slot` has a running process.
+    pub fn is_running(&mut self, slot: usize) -> bool {
+        self.agent_pid(slot).is_some()
+    }
+
+    /// Slots with a running process.
+    pub fn running(&mut self) -> Vec<usize> {
+        (0..self.slots.len())
+            .filter(|&i| self.is_running(i))
+            .collect()
+    }
+
+    /// SIGKILLs `slot`'s process (memory lost) and reaps it. Returns whether one was running.
+    pub async fn kill_agent(&mut self, slot: usize) -> bool {
+        let Some(s) = self.slots.get_mut(slot) else {
+            return false;
+        };
+        let Some(mut child) = s.child.take() else {
+            return false;
+        };
+        let running = matches!(child.try_wait(), Ok(None));
+        let _ = child.start_kill();
+        let _ = child.wait().await;
+        s.pipe = None;
+        running
+    }
+
+    /// Pauses (SIGSTOP) or resumes (SIGCONT) the world-server (the whole run, with
+    /// [`Fleet::pause_agent`] for every agent).
+    pub fn pause_world(&mut self, pause: bool) {
+        if matches!(self.world.try_wait(), Ok(None)) {
+            signal(
+                self.world_pid,
+                if pause { libc::SIGSTOP } else { libc::SIGCONT },
+            );
+        }
+    }
+
+    /// Pauses (SIGSTOP) or resumes (SIGCONT) `slot`'s running process. Returns whether it had
+    /// one.
+    pub fn pause_agent(&mut self, slot: usize, pause: bool) -> bool {
+        match self.agent_pid(slot) {
+            Some(pid) => {
+                signal(pid, if pause { libc::SIGSTOP } else { libc::SIGCONT });
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Replaces `slot`'s process by a fresh one (memory lost): kills and reaps the old one if
+    /// it still runs, removes its dead iceoryx2 node so that its ports are free
+    /// (NOTES-iceoryx2 "Respawning into a slot"), then spawns the slot's next generation,
+    /// whose HELLO takes the slot over in the world. Returns the new pid.
+    pub async fn respawn_agent(&mut self, slot: usize) -> Result<u32> {
+        self.kill_agent(slot).await;
+        let t0 = Instant::now();
+        match cleanup_dead_nodes_of_run(&self.run, &self.opts) {
+            Ok(r) => tracing::debug!(
+                slot,
+                dead = r.dead,
+                cleaned = r.cleaned,
+                ms = t0.elapsed().as_millis() as u64,
+                "dead nodes cleaned before a respawn"
+            ),
+            Err(e) => {
+                tracing::warn!(slot, error = %e, "dead-node clean-up before a respawn failed")
+            }
+        }
+        let pid = self.spawn_agent(slot)?;
+        tracing::info!(agent = slot, pid, "respawned");
+        Ok(pid)
+    }
+
+    /// Stops everything: SIGTERM (agents also SIGCONT, in case they are paused), SIGKILL of
+    /// whatever is left after `grace`; reaps every child.
+    pub async fn stop_all(&mut self, grace: Duration) {
+        if matches!(self.world.try_wait(), Ok(None)) {
+            signal(self.world_pid, libc::SIGTERM);
+        }
+        for slot in 0..self.slots.len() {
+            if self.pause_agent(slot, false) {
+                if let Some(pid) = self.agent_pid(slot) {
+                    signal(pid, libc::SIGTERM);
+                }
+            }
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < grace {
+            let world_done = !matches!(self.world.try_wait(), Ok(None));
+            let agents_done = self
+                .slots
+                .iter_mut()
+                .filter_map(|s| s.child.as_mut())
+                .all(|c| !matches!(c.try_wait(), Ok(None)));
+            if world_done && agents_done {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let _ = self.world.start_kill();
+        let _ = self.world.wait().await;
+        for s in &mut self.slots {
+            if let Some(c) = s.child.as_mut() {
+                let _ = c.start_kill();
+                let _ = c.wait().await;
+            }
+            s.pipe = None;
+        }
+    }
+}

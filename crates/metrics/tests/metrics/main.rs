@@ -1,0 +1,4 @@
+//! The metrics' integration tests, one test binary.
+
+mod delay;
+mod entropy;

@@ -1,0 +1,419 @@
+//! `orchestrator host --listen tcp/ADDR:PORT`: the daemon of a machine that runs part of a
+//! fleet (`orchestrator run --hosts`). It listens only on the endpoint it is given, checks
+//! the orchestrator's build in the hand-shake, and per run: creates that run's services in a
+//! domain of its own (a fresh local run id under `--iox-root`, so nothing of the world's
+//! host's shared memory is shared even on one machine), spawns the agent processes (the same
+//! `swarm-agent` binary, handed its slot credential over its stdin pipe as `run` does),
+//! relays their frames over the link (`crate::pump_host`), and cleans up when the run
+//! ends, the world's side of the link vanishes (orchestrator gone, link cut) or the daemon
+//! is stopped: agents stopped and reaped, the local run's files removed.
+
+use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::collections::HashMap;
+use std::io::Write;
+use std::os::fd::{FromRawFd, OwnedFd};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, Receiver, Sender};
+use std::time::{Duration, Instant};
+use swarm_fleet::run_dir::RunDir;
+use swarm_ipc::relay::RelayHost;
+use swarm_ipc::{RunId, TransportOptions};
+
+/// Default parent of this daemon's per-run iceoryx2 roots (not the world-server's).
+pub const DEFAULT_HOST_ROOT: &str = "/dev/shm/swarm-host";
+
+/// The arguments of `orchestrator host`, the per-machine daemon.
+#[derive(Args, Debug)]
+pub struct HostArgs {
+    /// The one endpoint the link listens on, `tcp/ADDR:PORT` (e.g. tcp/10.231.0.2:7447).
+    /// Nothing else is opened to the network.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: String,
+    /// Parent of the per-run iceoryx2 directories of this host's agents.
+    #[arg(long, value_name = "DIR", default_value = DEFAULT_HOST_ROOT)]
+    pub iox_root: PathBuf,
+    /// Testing: claim this protocol version in the hand-shake (a host with another build).
+    #[arg(long, hide = true)]
+    pub pretend_protocol: Option<u32>,
+    /// Internal: the daemon's reaper (waits for end of file on stdin, then removes what the
+    /// daemon's runs left if it died without cleaning up).
+    #[arg(long, hide = true)]
+    pub reaper: bool,
+}
+
+/// The daemon's stop flag: set by SIGINT / SIGTERM, or by the daemon itself when it stops.
+fn stop_flag() -> &'static AtomicBool {
+    swarm_ipc::process::stop_on_signals()
+}
+
+/// What the control loop keeps of a run.
+struct RunHandle {
+    creds: Sender<Vec<(usize, String)>>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+/// Run the host daemon: listen on `args.listen` and start the agents of the runs the
+/// orchestrator asks for, until stopped (SIGINT / SIGTERM).
+pub fn run(args: HostArgs) -> Result<()> {
+    crate::check_endpoint(&args.listen).context("--listen")?;
+    if args.iox_root.as_os_str().is_empty() || args.iox_root.to_str().is_none() {
+        bail!("--iox-root must be a UTF-8 path");
+    }
+    let stop = stop_flag();
+    let agent_bin = std::env::current_exe()
+        .context("locating the orchestrator executable")?
+        .with_file_name("swarm-agent");
+    if !agent_bin.exists() {
+        bail!(
+            "{} is missing; build it with `cargo build --workspace`",
+            agent_bin.display()
+        );
+    }
+    let opts = TransportOptions {
+        root_base: args.iox_root.clone(),
+        ..Default::default()
+    };
+    if args.reaper {
+        return reap(&opts);
+    }
+    sweep_stale(&opts);
+    let _reaper = spawn_reaper(&args).context("starting the daemon's reaper")?;
+    let mut mine = BuildId::this();
+    if let Some(p) = args.pretend_protocol {
+        mine.protocol = p;
+    }
+    let link = Link::listen(&args.listen)?;
+    eprintln!(
+        "host: listening on {} (protocol version {})",
+        args.listen, mine.protocol
+    );
+    tracing::info!(listen = %args.listen, "host daemon up");
+    let mut runs: HashMap<String, RunHandle> = HashMap::new();
+    let handle = |req: Request,
+                  runs: &mut HashMap<String, RunHandle>|
+     -> std::result::Result<Reply, String> {
+        runs.retain(|_, r| !r.thread.is_finished());
+        match req {
+            Request::Hello(theirs) => {
+                mine.check(&theirs)?;
+                Ok(Reply::Hello(mine.clone()))
+            }
+            Request::Start(start) => {
+                if runs.contains_key(&start.run) {
+                    return Err(format!("run {} is already running here", start.run));
+                }
+                let run = start.run.clone();
+                let (handle, started) =
+                    start_run(&link, start, &agent_bin, &opts).map_err(|e| format!("{e:#}"))?;
+                runs.insert(run, handle);
+                Ok(started)
+            }
+            Request::Credentials { run, lines } => match runs.get(&run) {
+                Some(r) => r
+                    .creds
+                    .send(lines)
+                    .map(|()| Reply::Ok)
+                    .map_err(|_| format!("run {run} has ended here")),
+                None => Err(format!("no run {run} here")),
+            },
+        }
+    };
+    let served = crate::serve_ctl(
+        &link,
+        |req| handle(req, &mut runs),
+        || stop.load(Ordering::SeqCst),
+    );
+    // stopping: every run's thread sees the flag, stops its agents and removes its files
+    stop.store(true, Ordering::SeqCst);
+    for (run, r) in runs.drain() {
+        if r.thread.join().is_err() {
+            tracing::warn!(%run, "a run thread panicked");
+        }
+    }
+    swarm_ipc::domain::remove_root_base_if_empty(&opts);
+    served?;
+    eprintln!("host: stopped");
+    Ok(())
+}
+
+/// A process that outlives the daemon: when the daemon ends, however (even SIGKILL), its
+/// stdin pipe reaches end of file; it then waits for the daemon's agents to end (they watch
+/// the daemon and end within 2 s) and removes the files the daemon's runs left.
+fn spawn_reaper(args: &HostArgs) -> Result<std::fs::File> {
+    let (r, w) = handover_pipe()?;
+    Command::new(std::env::current_exe().context("locating the orchestrator executable")?)
+        .args(["host", "--reaper", "--listen"])
+        .arg(&args.listen)
+        .arg("--iox-root")
+        .arg(&args.iox_root)
+        .stdin(Stdio::from(r))
+        .stdout(Stdio::null())
+        .spawn()
+        .context("spawning the reaper")?;
+    Ok(w)
+}
+
+/// The reaper's life (see [`spawn_reaper`]).
+fn reap(opts: &TransportOptions) -> Result<()> {
+    let mut sink = Vec::new();
+    let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut sink);
+    // the agents end within 2 s of the daemon; their nodes must be gone before a purge
+    let t0 = Instant::now();
+    loop {
+        sweep_stale(opts);
+        let left = std::fs::read_dir(&opts.root_base)
+            .map(|d| d.count())
+            .unwrap_or(0);
+        if left == 0 || t0.elapsed() > Duration::from_secs(10) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    swarm_ipc::domain::remove_root_base_if_empty(opts);
+    Ok(())
+}
+
+/// Removes what runs of an earlier daemon left under this daemon's root (a daemon that was
+/// SIGKILLed cannot clean up): runs with no live node and no owner.
+fn sweep_stale(opts: &TransportOptions) {
+    let Ok(entries) = std::fs::read_dir(&opts.root_base) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let Ok(run) = RunId::new(&e.file_name().to_string_lossy()) else {
+            continue;
+        };
+        // a live daemon holds the run's folder lock
+        if RunDir::create(&run).is_err() {
+            continue;
+        }
+        if matches!(swarm_ipc::domain::alive_nodes(&run, opts), Ok(0)) {
+            match swarm_ipc::purge_run(&run, opts) {
+                Ok(r) => {
+                    tracing::info!(%run, files = r.removed_files, "removed a stale run's files")
+                }
+                Err(e) => tracing::warn!(%run, error = %e, "could not purge a stale run"),
+            }
+        }
+        // the folder (RunDir) goes with its drop here
+    }
+}
+
+/// A pipe whose write end is close-on-exec (only the child gets the read end).
+fn handover_pipe() -> Result<(OwnedFd, std::fs::File)> {
+    let mut fds = [0; 2];
+    // SAFETY: pipe2 fills two descriptors we then own.
+    if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+        return Err(std::io::Error::last_os_error()).context("creating a hand-over pipe");
+    }
+    // SAFETY: both descriptors are fresh and owned by nobody else.
+    Ok(unsafe {
+        (
+            OwnedFd::from_raw_fd(fds[0]),
+            std::fs::File::from_raw_fd(fds[1]),
+        )
+    })
+}
+
+struct Agent {
+    slot: usize,
+    child: Child,
+    pipe: Option<std::fs::File>,
+}
+
+/// Starts a run's thread (relay + agents) and waits until its agents are spawned.
+fn start_run(
+    link: &Link,
+    start: StartRun,
+    agent_bin: &std::path::Path,
+    opts: &TransportOptions,
+) -> Result<(RunHandle, Reply)> {
+    if start.slots.is_empty() || start.slots.iter().any(|&s| s >= start.n_agents) {
+        bail!(
+            "slots {:?} do not fit a fleet of {}",
+            start.slots,
+            start.n_agents
+        );
+    }
+    if let Some(v) = start.realtime {
+        if !(v.is_finite() && v > 0.0) {
+            bail!("realtime speed {v} is not a positive number");
+        }
+    }
+    let (started_tx, started_rx) = channel::<Result<Reply>>();
+    let (creds_tx, creds_rx) = channel();
+    let link = link.clone();
+    let agent_bin = agent_bin.to_path_buf();
+    let opts = opts.clone();
+    let thread = std::thread::Builder::new()
+        .name(format!("run-{}", start.run))
+        .spawn(move || {
+            // the agents are spawned from this thread: their PR_SET_PDEATHSIG fires when it ends
+            if let Err(e) = run_thread(&link, &start, &agent_bin, &opts, &started_tx, creds_rx) {
+                let msg = format!("{e:#}");
+                tracing::warn!(run = %start.run, error = %msg, "run failed");
+                let _ = started_tx.send(Err(e));
+            }
+        })
+        .context("starting a run thread")?;
+    let reply = started_rx
+        .recv()
+        .context("the run thread ended before it started the agents")??;
+    Ok((
+        RunHandle {
+            creds: creds_tx,
+            thread,
+        },
+        reply,
+    ))
+}
+
+fn run_thread(
+    link: &Link,
+    start: &StartRun,
+    agent_bin: &std::path::Path,
+    opts: &TransportOptions,
+    started: &Sender<Result<Reply>>,
+    creds: Receiver<Vec<(usize, String)>>,
+) -> Result<()> {
+    let t0 = Instant::now();
+    let local = RunId::generate();
+    let dir = RunDir::create(&local)?;
+    let setup = dir.path().join("agent.json");
+    std::fs::write(&setup, &start.setup).with_context(|| format!("writing {}", setup.display()))?;
+    let relay = RelayHost::create(&local, start.n_agents, &start.slots, opts)
+        .with_context(|| format!("creating the services of local run {local}"))?;
+    let _token = crate::declare_alive(link, &crate::host_alive_key(&start.run, start.host))?;
+    let world = crate::AliveWatch::new(
+        link,
+        &crate::world_alive_key(&start.run),
+        Duration::from_secs(10),
+    )?;
+    let me = std::process::id().to_string();
+    let mut agents = Vec::with_capacity(start.slots.len());
+    let spawned = (|| -> Result<()> {
+        for &slot in &start.slots {
+            let (r, w) = handover_pipe()?;
+            let mut cmd = Command::new(agent_bin);
+            cmd.args(["--run", local.as_str(), "--id", &slot.to_string()])
+                .args(["--world-pid", &me])
+                .arg("--config")
+                .arg(&setup)
+                .arg("--iox-root")
+                .arg(&opts.root_base)
+                .args(["--secret-fd", "0"]);
+            if let Some(speed) = start.realtime {
+                cmd.args(["--clock", "realtime", "--speed", &speed.to_string()]);
+            }
+            let child = cmd
+                .stdin(Stdio::from(r))
+                .spawn()
+                .with_context(|| format!("spawning agent {slot}"))?;
+            agents.push(Agent {
+                slot,
+                child,
+                pipe: Some(w),
+            });
+        }
+        Ok(())
+    })();
+    let pids: Vec<(usize, u32)> = agents.iter().map(|a| (a.slot, a.child.id())).collect();
+    let stats = PumpStats::default();
+    let mut result = spawned;
+    if result.is_ok() {
+        let _ = started.send(Ok(Reply::Started {
+            local_run: local.as_str().into(),
+            pids,
+        }));
+        tracing::info!(run = %start.run, %local, agents = agents.len(), ms = t0.elapsed().as_millis() as u64, "agents spawned");
+        let mut why = "the run ended";
+        let pumped = crate::pump_host(
+            link,
+            relay,
+            &crate::up_key(&start.run, start.host),
+            &crate::down_key(&start.run, start.host),
+            stop_flag(),
+            &stats,
+            || {
+                while let Ok(lines) = creds.try_recv() {
+                    for (slot, line) in lines {
+                        if let Some(a) = agents.iter_mut().find(|a| a.slot == slot) {
+                            if let Some(p) = a.pipe.as_mut() {
+                                if let Err(e) = writeln!(p, "{line}") {
+                                    tracing::warn!(slot, error = %e, "handing a credential over failed");
+                                }
+                            }
+                        }
+                    }
+                }
+                if world.gone() {
+                    why = "the world's side of the link is gone (orchestrator stopped or link cut)";
+                    return crate::Next::Stop;
+                }
+                // every agent ended (the world's shutdown frame): the run is over here
+                if agents
+                    .iter_mut()
+                    .all(|a| !matches!(a.child.try_wait(), Ok(None)))
+                {
+                    return crate::Next::Done;
+                }
+                crate::Next::Go
+            },
+        );
+        if stop_flag().load(Ordering::SeqCst) {
+            why = "the daemon is stopping";
+        }
+        eprintln!("host: run {} ({} agents): {why}", start.run, agents.len());
+        tracing::info!(run = %start.run, why, sent = stats.sent.load(Ordering::Relaxed), received = stats.received.load(Ordering::Relaxed), "run over here");
+        result = pumped.context("relaying");
+    } else {
+        drop(relay);
+    }
+    stop_agents(&mut agents, Duration::from_secs(2));
+    match swarm_ipc::purge_run(&local, opts) {
+        Ok(r) if r.cleanup.alive > 0 => {
+            tracing::warn!(%local, alive = r.cleanup.alive, "nodes of the local run are still alive")
+        }
+        Ok(_) => {}
+        Err(e) => tracing::warn!(%local, error = %e, "purging the local run failed"),
+    }
+    let left = swarm_ipc::shm_leftovers(&local, opts).unwrap_or_default();
+    if !left.is_empty() {
+        tracing::warn!(?left, "files of the local run remain");
+    }
+    swarm_ipc::domain::remove_root_base_if_empty(opts);
+    drop(dir);
+    result
+}
+
+/// SIGTERM (and SIGCONT) to every agent still running, SIGKILL after `grace`; reaps all.
+fn stop_agents(agents: &mut [Agent], grace: Duration) {
+    for a in agents.iter_mut() {
+        a.pipe = None; // end of file: the agent stops by itself too
+        if matches!(a.child.try_wait(), Ok(None)) {
+            // SAFETY: signalling our own unreaped child.
+            unsafe {
+                libc::kill(a.child.id() as libc::pid_t, libc::SIGCONT);
+                libc::kill(a.child.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+    let t0 = Instant::now();
+    while t0.elapsed() < grace
+        && agents
+            .iter_mut()
+            .any(|a| matches!(a.child.try_wait(), Ok(None)))
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for a in agents.iter_mut() {
+        if matches!(a.child.try_wait(), Ok(None)) {
+            let _ = a.child.kill();
+        }
+        let _ = a.child.wait();
+    }
+}

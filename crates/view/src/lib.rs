@@ -1,0 +1,661 @@
+//! The live view: `sim|run CONFIG --view ADDR` serve a page that draws the running swarm
+//! (and takes pause / kill / respawn / speed clicks); `orchestrator view RUN_DIR` replays a
+//! trace.
+//!
+//! The page is one HTML file and one script embedded in the binary (no build, no CDN), a
+//! plain canvas. The server ([`server`], axum) pushes frames (see
+//! [`swarm_engine::view_frame`]) over a WebSocket, latest only: the engine publishes into a
+//! `tokio::sync::watch` slot, each connection sends whatever is newest when its socket takes
+//! more, so a lagging page loses frames and never slows the run (unless asked to:
+//! `--view-speed page`, the default of `sim`, steps only as fast as the page draws — the
+//! page acks each frame it drew). With no page connected nothing is encoded: the per-step
+//! cost is a receiver count.
+
+pub mod fleet;
+pub mod replay;
+pub mod server;
+
+use anyhow::{bail, Context, Result};
+use axum::body::Bytes;
+use clap::Args;
+use std::net::SocketAddr;
+use std::os::unix::net::UnixStream;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
+use swarm_engine::config::Config;
+use swarm_engine::events::GeometryReplay;
+use swarm_engine::lockstep::Lockstep;
+use swarm_engine::run_state::Counters;
+use swarm_engine::view_frame::{FLAGS_OFFSET, FLAG_PAUSED, SPEED_OFFSET};
+
+/// `--view` flags of `sim` and `run`.
+#[derive(Args, Debug, Clone, Default)]
+pub struct ViewArgs {
+    /// Serve a live view of the run on this address, e.g. 127.0.0.1:8080 (port 0: any free
+    /// port). The URL, with the run's access token, is printed on stderr.
+    #[arg(long, value_name = "ADDR")]
+    pub view: Option<String>,
+    /// Allow --view on a non-loopback address (anyone who can reach it and has the token can
+    /// pause the run and kill robots).
+    #[arg(long)]
+    pub view_public: bool,
+    /// `sim --view` pacing: `page` (default: one step per frame the page draws, at most
+    /// --view-fps), `max` (full speed, frames dropped), or a number of simulated seconds per
+    /// wall second. Without a page connected the run goes at full speed. (`run --clock
+    /// realtime` is paced by --speed; the page can slow it down and back up to --speed.)
+    #[arg(long, value_name = "SPEED", default_value = "page")]
+    pub view_speed: String,
+    /// Most frames per second sent to the page.
+    #[arg(long, value_name = "FPS", default_value_t = 30.0)]
+    pub view_fps: f64,
+}
+
+/// How fast `sim --view` steps while a page watches.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Pacing {
+    /// Wait for the page to take each frame.
+    Page,
+    /// Never wait.
+    Max,
+    /// Simulated seconds per wall second.
+    Speed(f64),
+}
+
+impl Pacing {
+    /// Parse `--view-speed`: `page`, `max`, or a positive number of simulated seconds per wall second.
+    pub fn parse(s: &str) -> Result<Pacing> {
+        match s {
+            "page" => Ok(Pacing::Page),
+            "max" => Ok(Pacing::Max),
+            x => match x.parse::<f64>() {
+                Ok(v) if v.is_finite() && v > 0.0 => Ok(Pacing::Speed(v)),
+                _ => bail!("view speed {x}: expected `page`, `max` or a positive number"),
+            },
+        }
+    }
+}
+
+/// A command from the page.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Control {
+    /// Pause / resume the whole run.
+    Pause(bool),
+    /// SIGKILL robot `id` (as `--kill`).
+    Kill(u32),
+    /// SIGSTOP (`true`) / SIGCONT robot `id`.
+    Freeze(u32, bool),
+    /// Respawn robot `id` as a fresh process.
+    Respawn(u32),
+    /// `sim`: change the pacing; `run --clock realtime`: the world's speed.
+    Speed(Pacing),
+}
+
+/// What the view serves: `sim`, `run` or a replay.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// `orchestrator sim --view`: the in-process engine.
+    Sim,
+    /// `orchestrator run --view`: the process fleet.
+    Run,
+    /// A replay of a finished run's trace.
+    Replay,
+}
+
+impl Mode {
+    fn name(self) -> &'static str {
+        match self {
+            Mode::Sim => "sim",
+            Mode::Run => "run",
+            Mode::Replay => "replay",
+        }
+    }
+}
+
+/// A published frame: its sequence number (from 1) and bytes.
+pub type Frame = Option<(u64, Bytes)>;
+
+#[derive(Default)]
+struct Pace {
+    /// Sequence number of the latest frame (0: none yet).
+    seq: u64,
+    /// Highest sequence number a page has taken.
+    taken: u64,
+    /// When the latest frame was published.
+    published: Option<Instant>,
+}
+
+/// The state shared by the engine and the server.
+pub struct Hub {
+    /// The run's access token (128 random bits, hex); the page's URL carries it.
+    pub token: String,
+    /// What it serves.
+    pub mode: Mode,
+    world_json: String,
+    /// The latest frame; every connected page holds a receiver.
+    frames: tokio::sync::watch::Sender<Frame>,
+    pace: Mutex<Pace>,
+    cv: Condvar,
+    /// Whether the page paused the run.
+    pub paused: AtomicBool,
+    pacing: Mutex<Pacing>,
+    min_interval: Duration,
+    /// Frames sent to pages.
+    pub frames_sent: AtomicU64,
+    controls: Option<tokio::sync::mpsc::UnboundedSender<Control>>,
+    /// Replay: every snapshot, encoded.
+    pub replay: Vec<Bytes>,
+    /// `run`: liveness the supervisor knows before the world does (killed, stopped robots).
+    overrides: Mutex<Vec<(u32, u8)>>,
+    /// `run`: the world-server's end of the view link (frame and speed requests).
+    link: Mutex<Option<UnixStream>>,
+    /// `run --clock realtime`: the agents' --speed, the most the page may ask for.
+    realtime: Option<f64>,
+    /// Dynamic worlds: the geometry at a frame's time, for `/api/geometry` (`None`: static).
+    geometry: Option<Mutex<GeometryReplay>>,
+}
+
+impl Hub {
+    /// A hub for `cfg` in `mode`, pacing `pacing`, at most `max_fps` frames per wall second;
+    /// `controls` takes the page's commands (`None`: none accepted).
+    pub fn new(
+        cfg: &Config,
+        mode: Mode,
+        pacing: Pacing,
+        max_fps: f64,
+        controls: Option<tokio::sync::mpsc::UnboundedSender<Control>>,
+    ) -> Result<Hub> {
+        if !(max_fps.is_finite() && max_fps > 0.0) {
+            bail!("--view-fps must be a positive number, got {max_fps}");
+        }
+        Ok(Hub {
+            token: new_token()?,
+            mode,
+            world_json: world_json(cfg, mode, None),
+            frames: tokio::sync::watch::Sender::new(None),
+            pace: Mutex::new(Pace::default()),
+            cv: Condvar::new(),
+            paused: AtomicBool::new(false),
+            pacing: Mutex::new(pacing),
+            min_interval: Duration::from_secs_f64(1.0 / max_fps),
+            frames_sent: AtomicU64::new(0),
+            controls,
+            replay: Vec::new(),
+            overrides: Mutex::new(Vec::new()),
+            link: Mutex::new(None),
+            realtime: None,
+            geometry: Some(GeometryReplay::new(cfg))
+                .filter(GeometryReplay::is_dynamic)
+                .map(Mutex::new),
+        })
+    }
+
+    /// `run --clock realtime --speed V`: the page may change the world's speed up to `V`.
+    pub fn with_realtime(mut self, cfg: &Config, speed: f64) -> Hub {
+        self.realtime = Some(speed);
+        self.world_json = world_json(cfg, self.mode, Some(speed));
+        self
+    }
+
+    /// The world as JSON for the page (`/api/world`): mode, arena, regions, obstacles.
+    pub fn world_json(&self) -> &str {
+        &self.world_json
+    }
+
+    /// Dynamic worlds: the regions and obstacles at time `t` (s) as JSON; `None` for a
+    /// world whose geometry never changes (the page draws `world_json`'s).
+    pub fn geometry_json(&self, t: f64) -> Option<String> {
+        let mut replay = self
+            .geometry
+            .as_ref()?
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let g = replay.at(t);
+        let xy = |v: swarm_controller::Vec2| [v.x, v.y];
+        Some(
+            serde_json::json!({
+                "time": t,
+                "nest": xy(g.nest.centre),
+                "food": xy(g.food.centre),
+                "obstacles": g
+                    .obstacles
+                    .iter()
+                    .map(|o| o.pts.iter().map(|&p| xy(p)).collect::<Vec<_>>())
+                    .collect::<Vec<_>>(),
+            })
+            .to_string(),
+        )
+    }
+
+    /// Is a page connected?
+    pub fn watching(&self) -> bool {
+        self.frames.receiver_count() > 0
+    }
+
+    /// A new page's receiver of frames.
+    pub fn subscribe(&self) -> tokio::sync::watch::Receiver<Frame> {
+        self.frames.subscribe()
+    }
+
+    fn pace(&self) -> std::sync::MutexGuard<'_, Pace> {
+        self.pace.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Would a frame published now reach a page: one watches, took the last frame, and the
+    /// frame-rate limit allows it?
+    pub fn wants_frame(&self) -> bool {
+        if !self.watching() {
+            return false;
+        }
+        let s = self.pace();
+        s.taken >= s.seq && s.published.is_none_or(|t| t.elapsed() >= self.min_interval)
+    }
+
+    /// Block until [`Hub::wants_frame`] or no page watches any more.
+    pub fn wait_until_wanted(&self) {
+        while self.watching() && !self.wants_frame() {
+            let s = self.pace();
+            let wait = match s.published {
+                Some(t) if s.taken >= s.seq => self.min_interval.saturating_sub(t.elapsed()),
+                _ => Duration::from_millis(50),
+            };
+            let _ = self
+                .cv
+                .wait_timeout(s, wait.max(Duration::from_micros(100)));
+        }
+    }
+
+    /// Publish a frame (replacing one no page has taken yet).
+    pub fn publish(&self, frame: Vec<u8>) {
+        let mut s = self.pace();
+        s.seq += 1;
+        s.published = Some(Instant::now());
+        self.frames.send_replace(Some((s.seq, Bytes::from(frame))));
+        drop(s);
+        self.cv.notify_all();
+    }
+
+    /// A page has taken (sent, or drawn and acked) frame `seq`.
+    pub fn mark_taken(&self, seq: u64) {
+        let mut s = self.pace();
+        s.taken = s.taken.max(seq);
+        drop(s);
+        self.cv.notify_all();
+    }
+
+    /// The sequence number of the latest frame.
+    pub fn seq(&self) -> u64 {
+        self.pace().seq
+    }
+
+    /// Wait up to `timeout` for a frame newer than `seq`.
+    pub fn wait_for_newer(&self, seq: u64, timeout: Duration) {
+        let s = self.pace();
+        let _ = self.cv.wait_timeout_while(s, timeout, |s| s.seq <= seq);
+    }
+
+    /// `run`: robot `id`'s liveness as the supervisor knows it (`LIVE_ALIVE` clears it).
+    pub fn set_override(&self, id: u32, live: u8) {
+        let mut o = self.overrides.lock().unwrap_or_else(|e| e.into_inner());
+        o.retain(|(i, _)| *i != id);
+        if live != swarm_engine::view_frame::LIVE_ALIVE {
+            o.push((id, live));
+        }
+    }
+
+    /// `run`: the liveness overrides `(id, code)` the supervisor set.
+    pub fn overrides(&self) -> Vec<(u32, u8)> {
+        self.overrides
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+
+    /// The current pacing.
+    pub fn pacing(&self) -> Pacing {
+        *self.pacing.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// `run`: the world-server connected its end of the view link.
+    pub fn set_link(&self, link: UnixStream) {
+        *self.link.lock().unwrap_or_else(|e| e.into_inner()) = Some(link);
+    }
+
+    /// `run`: write a request to the world-server (see `swarm_fleet::view_link`).
+    pub fn send_link(&self, msg: &[u8]) -> std::result::Result<(), String> {
+        use std::io::Write;
+        match &mut *self.link.lock().unwrap_or_else(|e| e.into_inner()) {
+            Some(l) => l
+                .write_all(msg)
+                .map_err(|e| format!("the world-server is gone: {e}")),
+            None => Err("the world-server has not connected its view link yet".into()),
+        }
+    }
+
+    /// Apply a page's command; `Err` is the reason it cannot be done here.
+    pub fn control(&self, c: Control) -> std::result::Result<(), String> {
+        match (c, self.mode) {
+            (Control::Speed(p), Mode::Sim) => {
+                *self.pacing.lock().unwrap_or_else(|e| e.into_inner()) = p;
+                Ok(())
+            }
+            (Control::Speed(p), Mode::Run) => {
+                let Some(top) = self.realtime else {
+                    return Err("changing the speed of a fleet needs --clock realtime".into());
+                };
+                match p {
+                    Pacing::Speed(v) if v <= top * (1.0 + 1e-9) => {
+                        let mut msg = vec![swarm_ipc::view_link::SPEED];
+                        msg.extend_from_slice(&v.to_le_bytes());
+                        self.send_link(&msg)
+                    }
+                    Pacing::Speed(v) => Err(format!(
+                        "speed {v}: at most the run's --speed {top} (the robots' timers keep it)"
+                    )),
+                    _ => Err("a realtime fleet's speed is a number".into()),
+                }
+            }
+            (Control::Speed(_), Mode::Replay) => Err("the replay's speed is the page's".into()),
+            (Control::Pause(p), Mode::Sim) => {
+                self.paused.store(p, Ordering::SeqCst);
+                self.cv.notify_all();
+                Ok(())
+            }
+            (Control::Pause(p), Mode::Run) => {
+                self.paused.store(p, Ordering::SeqCst);
+                match &self.controls {
+                    Some(tx) => tx.send(c).map_err(|_| "the run has ended".to_string()),
+                    None => Err("no control channel".into()),
+                }
+            }
+            (_, Mode::Run) => match &self.controls {
+                Some(tx) => tx.send(c).map_err(|_| "the run has ended".to_string()),
+                None => Err("no control channel".into()),
+            },
+            (_, Mode::Sim) => Err("killing, pausing and respawning robots needs `run`".into()),
+            (_, Mode::Replay) => Err("a replay takes no commands".into()),
+        }
+    }
+}
+
+/// `run --view`: the hub and the supervisor's end of the command queue.
+pub type ViewCtl = (Arc<Hub>, tokio::sync::mpsc::UnboundedReceiver<Control>);
+
+/// The next command from the page (never, without a view).
+pub async fn next_control(view: &mut Option<ViewCtl>) -> Option<Control> {
+    match view {
+        Some((_, rx)) => rx.recv().await,
+        None => std::future::pending().await,
+    }
+}
+
+/// A per-run access token: 128 random bits from the OS, hex.
+fn new_token() -> Result<String> {
+    use std::io::Read;
+    let mut b = [0u8; 16];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut b))
+        .context("reading /dev/urandom for the view token")?;
+    Ok(b.iter().map(|x| format!("{x:02x}")).collect())
+}
+
+/// The static world the page draws (arena, obstacles, nest, food) as JSON.
+fn world_json(cfg: &Config, mode: Mode, realtime_speed: Option<f64>) -> String {
+    serde_json::json!({
+        "realtime_speed": realtime_speed,
+        "mode": mode.name(),
+        "name": cfg.world.name,
+        "size": cfg.world.size,
+        "nest": cfg.world.nest,
+        "food": cfg.world.food,
+        // a tour's further regions R_2, R_3 (the first waypoint is the food)
+        "waypoints": cfg.world.waypoints.iter().skip(1).collect::<Vec<_>>(),
+        "region_radius": cfg.world.region_radius,
+        // the geometry changes during the run (`[[events]]`): the page asks /api/geometry
+        "dynamic": !cfg.events.is_empty(),
+        "obstacles": cfg.world.obstacles,
+        "range": cfg.radio.range,
+        "agents": cfg.swarm.agents,
+        "tau": cfg.run.tau,
+        "duration": cfg.run.duration,
+    })
+    .to_string()
+}
+
+/// Parse and check `--view ADDR`: loopback unless `--view-public`.
+pub fn parse_addr(args: &ViewArgs) -> Result<Option<SocketAddr>> {
+    let Some(a) = &args.view else {
+        return Ok(None);
+    };
+    let addr: SocketAddr = a
+        .parse()
+        .with_context(|| format!("--view {a}: expected IP:PORT, e.g. 127.0.0.1:8080"))?;
+    if !addr.ip().is_loopback() && !args.view_public {
+        bail!("--view {a} is not a loopback address; add --view-public to serve it there");
+    }
+    Ok(Some(addr))
+}
+
+/// Start serving `hub` on `addr`; prints the page's URL (with the token) on stderr.
+pub fn serve(hub: &Arc<Hub>, addr: SocketAddr) -> Result<SocketAddr> {
+    let local = server::start(hub.clone(), addr)?;
+    eprintln!("view: http://{local}/?token={}", hub.token);
+    Ok(local)
+}
+
+/// The `sim --view` observer: after each step, publish a frame if a page wants one, wait
+/// while paused, and pace the run as asked.
+pub struct SimObserver {
+    hub: Arc<Hub>,
+    t0: Instant,
+    /// (wall, simulated) time when pacing last changed or the run resumed.
+    anchor: Option<(Instant, f64)>,
+    last_pacing: Pacing,
+    buf: Vec<u8>,
+}
+
+impl SimObserver {
+    /// An observer publishing to `hub`.
+    pub fn new(hub: Arc<Hub>) -> SimObserver {
+        SimObserver {
+            hub,
+            t0: Instant::now(),
+            anchor: None,
+            last_pacing: Pacing::Page,
+            buf: Vec::new(),
+        }
+    }
+
+    fn publish(&mut self, ls: &Lockstep, paused: bool) {
+        swarm_engine::view_frame::encode_lockstep(
+            ls,
+            &Counters::default(),
+            self.t0.elapsed().as_secs_f64(),
+            &mut self.buf,
+        );
+        if paused {
+            self.buf[FLAGS_OFFSET..FLAGS_OFFSET + 4].copy_from_slice(&FLAG_PAUSED.to_le_bytes());
+        }
+        if let Pacing::Speed(v) = self.last_pacing {
+            self.buf[SPEED_OFFSET..SPEED_OFFSET + 8].copy_from_slice(&v.to_le_bytes());
+        }
+        self.hub.publish(self.buf.clone());
+    }
+
+    /// Called after every step of the run: publish, wait while paused, pace.
+    pub fn after_step(&mut self, ls: &Lockstep) {
+        let hub = self.hub.clone();
+        if hub.paused.load(Ordering::SeqCst) {
+            if hub.watching() {
+                hub.wait_until_wanted();
+                self.publish(ls, true);
+            }
+            while hub.paused.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            self.anchor = None;
+        }
+        if !hub.watching() {
+            self.anchor = None;
+            return;
+        }
+        let pacing = hub.pacing();
+        if pacing != self.last_pacing {
+            self.anchor = None;
+            self.last_pacing = pacing;
+        }
+        match pacing {
+            Pacing::Page => {
+                hub.wait_until_wanted();
+                if hub.watching() {
+                    self.publish(ls, false);
+                }
+            }
+            Pacing::Max => {
+                if hub.wants_frame() {
+                    self.publish(ls, false);
+                }
+            }
+            Pacing::Speed(v) => {
+                let (w0, s0) = *self.anchor.get_or_insert((Instant::now(), ls.time()));
+                let due = w0 + Duration::from_secs_f64(((ls.time() - s0) / v).max(0.0));
+                let now = Instant::now();
+                if due > now {
+                    std::thread::sleep(due - now);
+                }
+                if hub.wants_frame() {
+                    self.publish(ls, false);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn symmetric() -> Config {
+        Config::from_toml_str(
+            &std::fs::read_to_string(
+                swarm_engine::config::workspace_configs_dir().join("symmetric.toml"),
+            )
+            .expect("the symmetric config"),
+            "symmetric.toml",
+            &[],
+        )
+        .expect("a valid config")
+    }
+
+    fn hub() -> Hub {
+        Hub::new(&symmetric(), Mode::Sim, Pacing::Max, 1000.0, None).expect("a hub")
+    }
+
+    #[test]
+    fn a_page_that_lags_gets_the_latest_frame_and_the_rest_are_dropped() {
+        let h = hub();
+        assert!(!h.watching(), "nobody watches before a page connects");
+        assert!(!h.wants_frame(), "no page: no frame is built");
+        let mut page = h.subscribe();
+        assert!(h.watching());
+        for k in 0..3u8 {
+            h.publish(vec![k]);
+        }
+        let (seq, f) = page.borrow_and_update().clone().expect("a frame");
+        assert_eq!(
+            (seq, &f[..]),
+            (3, &[2u8][..]),
+            "only the latest frame is kept"
+        );
+        assert!(!h.wants_frame(), "the page has not taken the frame yet");
+        h.mark_taken(seq);
+        std::thread::sleep(Duration::from_millis(2));
+        assert!(h.wants_frame(), "the page took the last frame");
+        h.publish(vec![9]);
+        assert!(!h.wants_frame(), "the page has not taken the new frame yet");
+        assert!(page.has_changed().expect("the hub lives"));
+        drop(page);
+        assert!(!h.watching(), "the page went away");
+        h.wait_until_wanted(); // returns at once: nobody to wait for
+    }
+
+    #[test]
+    fn a_dynamic_world_serves_its_geometry_at_the_frames_time() {
+        let mut toml = std::fs::read_to_string(
+            swarm_engine::config::workspace_configs_dir().join("symmetric.toml"),
+        )
+        .expect("the symmetric config");
+        toml.push_str("\n[[events]]\nat = 10.0\nkind = \"move_food\"\nto = [1.0, 0.8]\n");
+        let cfg = Config::from_toml_str(&toml, "moving.toml", &[]).expect("a valid config");
+        let h = Hub::new(&cfg, Mode::Sim, Pacing::Max, 1000.0, None).expect("a hub");
+        assert!(h.world_json().contains("\"dynamic\":true"));
+        let at = |t: f64| -> serde_json::Value {
+            serde_json::from_str(&h.geometry_json(t).expect("dynamic")).expect("JSON")
+        };
+        assert_eq!(at(5.0)["food"], serde_json::json!([1.0, 0.0]));
+        assert_eq!(at(12.0)["food"], serde_json::json!([1.0, 0.8]));
+        assert_eq!(
+            at(3.0)["food"],
+            serde_json::json!([1.0, 0.0]),
+            "back in time"
+        );
+        assert_eq!(at(12.0)["obstacles"].as_array().map(Vec::len), Some(1));
+        // a static world has none: the page keeps /api/world's
+        assert!(hub().geometry_json(5.0).is_none());
+        assert!(hub().world_json().contains("\"dynamic\":false"));
+    }
+
+    #[test]
+    fn the_view_binds_loopback_unless_asked_for_more() {
+        let args = |a: &str, public: bool| ViewArgs {
+            view: Some(a.into()),
+            view_public: public,
+            ..ViewArgs::default()
+        };
+        assert!(parse_addr(&args("127.0.0.1:0", false)).is_ok());
+        assert!(parse_addr(&args("[::1]:0", false)).is_ok());
+        let e = parse_addr(&args("0.0.0.0:8080", false)).expect_err("refused");
+        assert!(e.to_string().contains("--view-public"), "{e}");
+        assert!(parse_addr(&args("0.0.0.0:8080", true)).is_ok());
+        assert!(parse_addr(&args("localhost", false)).is_err());
+    }
+
+    #[test]
+    fn robot_commands_are_refused_by_the_in_process_engine() {
+        let h = hub();
+        assert!(h.control(Control::Kill(1)).is_err());
+        assert!(h.control(Control::Pause(true)).is_ok());
+        assert!(h.paused.load(Ordering::SeqCst));
+        assert!(h.control(Control::Speed(Pacing::Speed(10.0))).is_ok());
+        assert_eq!(h.pacing(), Pacing::Speed(10.0));
+    }
+
+    #[test]
+    fn a_realtime_fleet_takes_speeds_up_to_its_launch_speed_only() {
+        let cfg = symmetric();
+        let lockstep = Hub::new(&cfg, Mode::Run, Pacing::Max, 30.0, None).expect("a hub");
+        let e = lockstep
+            .control(Control::Speed(Pacing::Speed(1.0)))
+            .expect_err("a lockstep fleet has no speed");
+        assert!(e.contains("--clock realtime"), "{e}");
+        let h = Hub::new(&cfg, Mode::Run, Pacing::Max, 30.0, None)
+            .expect("a hub")
+            .with_realtime(&cfg, 4.0);
+        assert!(h.world_json().contains("\"realtime_speed\":4.0"));
+        let e = h
+            .control(Control::Speed(Pacing::Speed(8.0)))
+            .expect_err("faster than the robots' timers");
+        assert!(e.contains("at most"), "{e}");
+        assert!(h.control(Control::Speed(Pacing::Max)).is_err());
+        let (a, mut b) = UnixStream::pair().expect("a socket pair");
+        h.set_link(a);
+        assert_eq!(h.control(Control::Speed(Pacing::Speed(2.0))), Ok(()));
+        let mut msg = [0u8; 9];
+        std::io::Read::read_exact(&mut b, &mut msg).expect("the request");
+        assert_eq!(msg[0], swarm_ipc::view_link::SPEED);
+        assert_eq!(
+            f64::from_le_bytes(msg[1..].try_into().expect("8 bytes")),
+            2.0
+        );
+    }
+}
