@@ -117,11 +117,11 @@ fn listening_buffer_limits_and_counts() {
     assert!(o.summary.counters.buffer_dropped > 0);
 }
 
-/// Event-triggered updates (issue 13): on the same seeds, foragers with θ = 0.5 send fewer
+/// Event-triggered updates: on the same seeds, foragers with θ = 0.5 send fewer
 /// messages in every run (at least 20 % fewer in total), beacons receive fewer, and the swarm
 /// keeps foraging: over the 8 seeds, at least 60 % of the trips of the swarm without the
 /// option and a median forager delay at most twice its median. (The swarm is chaotic: one
-/// seed's trips differ by ±50 % between the two; the engine study in EXPERIMENTS.md gives the
+/// seed's trips differ by ±50 % between the two; the engine study in docs/findings/dynamic-worlds.md gives the
 /// spread.)
 #[test]
 fn event_triggered_updates_send_fewer_messages_and_the_swarm_still_forages() {

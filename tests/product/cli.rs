@@ -167,9 +167,9 @@ fn the_readme_main_command_picks_the_orchestrator_binary() {
         "the README's first screen changed: {first_block}"
     );
     let manifest =
-        std::fs::read_to_string(swarm_tests::root().join("orchestrator/Cargo.toml")).unwrap();
+        std::fs::read_to_string(swarm_tests::root().join("apps/orchestrator/Cargo.toml")).unwrap();
     let bins = manifest.matches("[[bin]]").count()
-        + std::fs::read_dir(swarm_tests::root().join("orchestrator/src/bin"))
+        + std::fs::read_dir(swarm_tests::root().join("apps/orchestrator/src/bin"))
             .map(|d| d.count())
             .unwrap_or(0);
     assert!(

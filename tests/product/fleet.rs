@@ -141,7 +141,7 @@ fn lockstep_fleet_gives_the_same_run_as_the_in_process_engine() {
                 "controller.event_threshold=0.5",
             ],
         ),
-        // a three-region tour (issue 13): legs F3 on the wire, per-leg beacon memory
+        // a three-region tour: legs F3 on the wire, per-leg beacon memory
         (
             "tour",
             vec![
@@ -681,7 +681,7 @@ fn config_with(name: &str, extra: &str) -> Scratch {
 fn scheduled_crashes_and_respawns_give_the_same_run_in_sim_and_fleet() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     // agent 0 (the first beacon) and 3 foragers crash at 20 s; two of them come back at 35 s.
-    // Dynamic world (issue 13) in the same run: at 10 s an obstacle covers the nest centre
+    // Dynamic world in the same run: at 10 s an obstacle covers the nest centre
     // (the first beacon is pushed out and, with pushed_beacon = "forager", turns forager), at
     // 30 s the food moves, from 40 s the central obstacle slides up over the swarm.
     let cfg = config_with(

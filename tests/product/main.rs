@@ -8,6 +8,7 @@
 mod behaviour;
 mod cli;
 mod determinism;
+mod docs;
 mod elisa3;
 mod experiments;
 mod fleet;

@@ -1,4 +1,4 @@
-//! Issue 12: the readings of the thesis that this engine makes switchable, each checked on a
+//! The readings of the thesis that this engine makes switchable, each checked on a
 //! minimal case, and the new worlds (they load, run and find food on a fixed seed).
 
 use swarm_controller::{
@@ -130,7 +130,7 @@ fn every_step_evaporation_fades_a_beacon_nobody_visits_and_on_update_keeps_it() 
 #[test]
 fn next_move_reversal_leaves_the_goal_the_way_it_came_instead_of_following_the_field() {
     // an F1 forager heading +x reaches the food; the F1 field it now follows (it is F2) points
-    // +y. With the SPEC's reading it turns to the field at once; with "next_move" it first
+    // +y. With the specification's reading it turns to the field at once; with "next_move" it first
     // moves −x (back the way it came), then follows the field.
     let beacons = [BeaconMsg::two([1.0, 0.0], [v(0.0, 1.0), Vec2::zeros()])];
     let run = |reversal| {

@@ -1,4 +1,4 @@
-//! Tours between waypoints (thesis 6.2, issue 13) in the in-process engine.
+//! Tours between waypoints (thesis 6.2) in the in-process engine.
 
 use swarm_engine::config::Config;
 use swarm_engine::output;

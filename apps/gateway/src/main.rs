@@ -6,7 +6,7 @@
 //! robots through the base station ([`swarm_hardware::gateway::GatewayWorld`]).
 //!
 //! Whatever ends the run — its end, SIGINT / SIGTERM, an error — every robot is sent stops
-//! before the process exits (see the crate README for what SIGKILL cannot give).
+//! before the process exits (docs/guide/hardware.md says what SIGKILL cannot give).
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;

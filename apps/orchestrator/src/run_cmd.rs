@@ -16,7 +16,7 @@ use swarm_ipc::{purge_run, shm_leftovers, RunId, TransportOptions};
 
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
 pub enum ClockArg {
-    /// SPEC section 3's phases as barriers: the same run as `sim`, byte for byte.
+    /// docs/spec.md §3's phases as barriers: the same run as `sim`, byte for byte.
     Lockstep,
     /// No barriers: every agent steps on its own τ/--speed timer from its receive buffer;
     /// the world ticks at τ/4 on wall time × --speed.
@@ -74,7 +74,7 @@ pub struct RunArgs {
     /// Spread the agents over other machines: a TOML file of `[[host]]` entries, each with
     /// `connect = "tcp/ADDR:PORT"` (where `orchestrator host --listen` runs) and `agents = K`
     /// or `share = F`. The world-server and the remaining agents stay on this machine; the
-    /// hosts' builds are checked before anything is started (README "Several machines").
+    /// hosts' builds are checked before anything is started (docs/guide/multihost.md).
     /// Needs an orchestrator built with `--features multihost`.
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,

@@ -1,6 +1,6 @@
 //! The agent state machine: one beacon/forager with its memory and its own generator.
 //!
-//! A host drives it through the phases of SPEC section 3:
+//! A host drives it through the phases of docs/spec.md §3:
 //! * phase A: [`Agent::beacon_broadcast`] for every beacon;
 //! * phase B: [`Agent::forager_act`] for every forager, then the world moves it and reports
 //!   its compass and region flags to [`Agent::after_move`];

@@ -89,7 +89,7 @@ pub fn fields(legs: usize) -> impl Iterator<Item = Foraging> {
     (0..legs.min(MAX_LEGS)).filter_map(Foraging::leg)
 }
 
-/// Event-triggered updates (thesis 6.3, issue 13; not a thesis equation): how much forager
+/// Event-triggered updates (thesis 6.3, not a thesis equation): how much forager
 /// message `f` would tell a beacon that stores `b`, in [0, 1]. For each field `f` updates
 /// (see [`contribution`]): the weight's relative difference |Δ − ω| / max(|Δ|, |ω|) (0 when
 /// both are below `floor`) and half the distance between the unit directions of the velocity

@@ -18,6 +18,14 @@
 //! * [`reflex`] — the Elisa-3 motor loop: turn, drive, Algorithm 6 collision avoidance.
 //! * [`step`] — one agent step (either clock): input, decisions, snapshot.
 //! * [`setup`] — what an agent process needs from the run's validated configuration.
+//!
+//! ```
+//! // Table 5.1's parameters, and the rule a bad value breaks
+//! let mut p = swarm_controller::ControllerParams::default();
+//! assert!(p.validate().is_empty());
+//! p.epsilon = 2.0;
+//! assert_eq!(p.validate()[0].key, "epsilon");
+//! ```
 
 #![forbid(unsafe_code)]
 

@@ -1,5 +1,5 @@
 //! What agents say and sense. With the thesis's two regions both broadcasts carry at most six
-//! scalars (SPEC section 1); a tour of K regions (thesis 6.2, issue 13) has a beacon carry one
+//! scalars (docs/spec.md §1); a tour of K regions (thesis 6.2) has a beacon carry one
 //! weight and one guiding velocity per leg.
 
 use crate::Vec2;

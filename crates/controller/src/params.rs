@@ -39,7 +39,7 @@ pub enum VelocitySource {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Evaporation {
-    /// Only in a step in which the beacon heard a forager of that field (R5; the SPEC).
+    /// Only in a step in which the beacon heard a forager of that field (R5; docs/spec.md).
     #[default]
     OnUpdate,
     /// Every step: a field no forager updated decays as ω ← (1 − ρ_w)·ω (the thesis author's
@@ -98,23 +98,23 @@ pub struct ControllerParams {
     pub velocity_source: VelocitySource,
     /// `false` gives the random-swarm baseline of 5.2.1: no agent is or becomes a beacon.
     pub beacons: bool,
-    /// When weights evaporate (`"on_update"`, the SPEC, or `"every_step"`).
+    /// When weights evaporate (`"on_update"`, the specification's, or `"every_step"`).
     pub evaporation: Evaporation,
-    /// What 3.12's reversal changes (`"heading"`, the SPEC, or `"next_move"`).
+    /// What 3.12's reversal changes (`"heading"`, the specification's, or `"next_move"`).
     pub reversal: Reversal,
-    /// Extension "stall escape" (issue 12; 0 = off, the thesis): a forager whose strongest
+    /// Extension "stall escape" (0 = off, the thesis): a forager whose strongest
     /// heard weight of the field it follows has not grown for this many steps moves at
     /// random (3.11's random move) until it hears a stronger one. The weights grow towards the
     /// goal (λ per hop), so a forager held by a field that points into a wall or in a circle
     /// stops seeing them grow.
     pub stall_steps: u32,
-    /// Extension "beacon lottery" (issue 12; 1 = off, the thesis): a forager that hears no
+    /// Extension "beacon lottery" (1 = off, the thesis): a forager that hears no
     /// beacon becomes one only with this probability, else it moves on at random. Of a crowd
     /// that all hear no beacon in the same step (R9) only a few become beacons, and the others
     /// hear them next step — the effect of the author's code, which turns foragers into
     /// beacons one at a time.
     pub beacon_probability: f64,
-    /// Extension "event-triggered updates" (thesis 6.3, issue 13; 0 = off, the thesis): a
+    /// Extension "event-triggered updates" (thesis 6.3, 0 = off, the thesis): a
     /// forager outside S and T broadcasts only when what it would report differs enough from
     /// what the beacons it heard this step store: when their mean novelty (in [0, 1], see
     /// `equations::novelty`: relative weight difference, or half the distance between the
@@ -122,7 +122,7 @@ pub struct ControllerParams {
     /// this threshold. Inside S or T it always broadcasts (its in-region flag is news no
     /// beacon stores). Values ≥ 1 silence every forager outside S and T.
     pub event_threshold: f64,
-    /// Tours between waypoints (thesis 6.2, issue 13): K, the number of regions visited in
+    /// Tours between waypoints (thesis 6.2): K, the number of regions visited in
     /// order R_0 = S → R_1 = T → R_2 … → S, one leg (foraging state F_j) and one field per
     /// leg. Set by the world configuration (`world.waypoints`); 2 = the thesis.
     pub legs: usize,

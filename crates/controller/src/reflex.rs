@@ -75,7 +75,7 @@ pub struct ReflexParams {
     /// Wheel speeds are clamped to ±this (m/s).
     pub max_wheel_speed: f64,
     /// Period of [`Reflex::tick`] (s): the physics step (1/16 s, the divisor of τ = 1 s
-    /// nearest to the SPEC's 64 ms).
+    /// nearest to the specification's 64 ms).
     pub dt: f64,
     /// Drive backwards when the travel heading is behind the robot (see the module docs).
     pub reverse: bool,

@@ -457,7 +457,7 @@ pub fn nearest_free(geo: &Geometry, p: Vec2) -> Vec2 {
 /// `metrics.event_window` (clipped to the time before the event, W_b = min(W, t_e), and to
 /// the run's end after it) and t_e the event's time:
 /// * `trips_before`: trips completed in (t_e − W_b, t_e]; `trips_after`: in (t_e, t_e + W];
-/// * `delay_before_s`, `delay_after_s`: the forager navigation delay (SPEC 7,
+/// * `delay_before_s`, `delay_after_s`: the forager navigation delay (docs/spec.md §7,
 ///   Σ_k |F(k)|·τ / trips) over [t_e − W_b, t_e) and [t_e, t_e + W);
 /// * `recovery_time_s`: the least r ≥ 0 (a multiple of τ) such that the window
 ///   (t_e + r, t_e + r + W_b] holds at least `trips_before` trips — the time until trips

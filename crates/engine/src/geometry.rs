@@ -223,7 +223,7 @@ pub struct Geometry {
     pub nest: Disc,
     /// The food T (R_1).
     pub food: Disc,
-    /// Tours between waypoints (issue 13): the regions R_2, R_3, … visited after the food
+    /// Tours between waypoints: the regions R_2, R_3, … visited after the food
     /// (empty: the thesis's two regions).
     pub waypoints: Vec<Disc>,
     /// All walls: the 4 arena sides, then every obstacle edge.
@@ -472,7 +472,7 @@ impl Geometry {
         self.first_hit(p, d, None).is_some() || !self.is_free(p + d)
     }
 
-    /// Move from `p` by displacement `d` under the mirror law (SPEC section 6): the rest of
+    /// Move from `p` by displacement `d` under the mirror law (docs/spec.md §6): the rest of
     /// the step is reflected off every surface hit, repeatedly; the agent always ends in the
     /// free space (if numerical trouble would put it elsewhere, it stays at its last safe
     /// point).
@@ -679,7 +679,7 @@ impl Geometry {
         None
     }
 
-    /// The lower bound of SPEC 7: the shortest obstacle-free path between the two region
+    /// The lower bound of docs/spec.md §7: the shortest obstacle-free path between the two region
     /// discs (centre path minus both radii), in metres.
     pub fn shortest_path_between_regions(&self) -> Option<f64> {
         self.shortest_path_centres()
@@ -691,7 +691,7 @@ impl Geometry {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WallLaw {
-    /// The mirror law of 5.1.2 applied to every surface the step meets, repeatedly (SPEC 6).
+    /// The mirror law of 5.1.2 applied to every surface the step meets, repeatedly (docs/spec.md §6).
     #[default]
     Reflect,
     /// The thesis author's particle code (`domain.py`, `obstacle_avoidance`): mirror the end

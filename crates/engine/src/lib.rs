@@ -8,6 +8,29 @@
 //! process fleet in `swarm-fleet`, a conformance mock in the tests. [`sim`] is the fast
 //! in-process engine; [`output`] and [`trace`] write and read a run's files; [`view_frame`]
 //! encodes live-view frames. Nothing here starts a process, opens shared memory or a socket.
+//!
+//! ```
+//! use swarm_engine::config::Config;
+//! // a small open world: 10 agents for 60 s; every other key takes Table 5.1's default
+//! let toml = r#"
+//! [world]
+//! size = [2.0, 1.5]
+//! nest = [-0.6, 0.0]
+//! food = [0.6, 0.0]
+//! [swarm]
+//! agents = 10
+//! [run]
+//! duration = 60.0
+//! "#;
+//! let cfg = Config::from_toml_str(toml, "example.toml", &[])?;
+//! let out = swarm_engine::sim::try_run(&cfg, 0, |_step| {})?;
+//! assert_eq!(out.summary.agents, 10);
+//! assert_eq!(out.summary.trips as usize, out.trips.len());
+//! // an unknown key is refused, naming file and key
+//! let e = Config::from_toml_str("[run]\ntau_s = 1.0\n", "bad.toml", &[]).unwrap_err();
+//! assert!(e.to_string().starts_with("bad.toml: `run") && e.rule.contains("tau_s"), "{e}");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 pub mod agent_host;
 pub mod config;

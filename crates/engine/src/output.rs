@@ -1,4 +1,4 @@
-//! The files a run writes (documented in the README, "Output files"):
+//! The files a run writes (documented in docs/guide/engine.md and docs/guide/fleet.md):
 //! `summary.json`, `trips.csv`, `trace.csv`, and `runs.csv` for several runs.
 
 use crate::run_state::TraceSink;

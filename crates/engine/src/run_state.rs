@@ -23,7 +23,7 @@ use swarm_controller::{
 /// robot: an obstacle in the Elisa-3 world, nothing in the particle world).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Liveness {
-    /// Not yet released from the nest (SPEC 3.1.3).
+    /// Not yet released from the nest (docs/spec.md §3.1.3).
     Unreleased,
     /// Taking part.
     Alive,
@@ -102,7 +102,7 @@ pub struct Counters {
     pub downlink_overflow: u64,
 }
 
-/// Radio messages of one run (issue 13, event-triggered updates): broadcasts sent, and
+/// Radio messages of one run (event-triggered updates): broadcasts sent, and
 /// deliveries (one per sender–receiver pair within δ, counted before a listening buffer
 /// drops any). Beacons send in phase A (heard by foragers, and by beacons with moving
 /// beacons), foragers in phase B (heard by beacons).

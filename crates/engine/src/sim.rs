@@ -1,4 +1,4 @@
-//! One run of the in-process engine from a configuration, and its summary (SPEC section 7).
+//! One run of the in-process engine from a configuration, and its summary (docs/spec.md §7).
 
 use crate::agent_host::AgentSnapshot;
 use crate::config::{Config, WorldModel};
@@ -74,7 +74,7 @@ pub struct Summary {
     pub dmin: Vec<DminValue>,
     /// The run's counters.
     pub counters: Counters,
-    /// Radio messages sent and delivered (issue 13).
+    /// Radio messages sent and delivered.
     #[serde(default)]
     pub messages: MessageCounts,
     /// Dynamic worlds: one entry per applied `[[events]]` entry (absent without events).
@@ -281,12 +281,12 @@ fn run_observed<const L: usize>(
     Ok((out, trace))
 }
 
-/// The metrics of a finished run (SPEC section 7).
+/// The metrics of a finished run (docs/spec.md §7).
 pub fn summarise<const L: usize>(cfg: &Config, ls: &Lockstep<L>) -> Summary {
     summarise_state(cfg, &ls.rs, &*ls.world)
 }
 
-/// The metrics of a finished run from its run state and world (SPEC section 7).
+/// The metrics of a finished run from its run state and world (docs/spec.md §7).
 pub fn summarise_state<const L: usize>(
     cfg: &Config,
     rs: &RunState<L>,

@@ -1,5 +1,5 @@
 //! `orchestrator cover`: the cover time of the exploring swarm against Theorem 1 (thesis
-//! chapter 4, issue 13).
+//! chapter 4).
 //!
 //! On grid polygons (unit cells; squares a × a and 2 × k strips) it measures, by simulation
 //! with seeded generators:

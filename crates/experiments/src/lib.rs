@@ -7,6 +7,13 @@
 //! or GIF; [`cover`] measures the exploring walk's cover time against the thesis's Theorem 1.
 //! The `orchestrator` binary's `sweep`, `report`, `render` and `cover` commands are thin
 //! wrappers around these modules.
+//!
+//! ```
+//! use swarm_experiments::stats::box_stats;
+//! // a run without trips has an infinite delay: it counts, and can make the median infinite
+//! let b = box_stats(&[10.0, 12.0, 14.0, f64::INFINITY]).unwrap();
+//! assert_eq!((b.n, b.infinite, b.median), (4, 1, 13.0));
+//! ```
 
 pub mod cover;
 pub mod plot;

@@ -138,8 +138,11 @@ fn frame_title(legs: usize, t: f64, beacons: usize, count: impl Fn(&str) -> usiz
     }
 }
 
-type ArenaChart<'a, DB> =
-    ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>;
+type ArenaChart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
 
 /// The nest, food and waypoint regions: discs with their names.
 fn draw_regions<DB: DrawingBackend>(

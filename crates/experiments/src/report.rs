@@ -883,14 +883,19 @@ fn dmin_figure(
     let ag = f.agents_for(cg);
     let mut lines = Vec::new();
     for col in dmin_metrics {
-        lines.extend(f.refs.lines(col, f.x.as_ref(), &ag).into_iter().map(|mut l| {
-            l.label = format!(
-                "{}: {}",
-                metric_label(col).0.trim_end_matches(" (s)"),
-                l.label
-            );
-            l
-        }));
+        lines.extend(
+            f.refs
+                .lines(col, f.x.as_ref(), &ag)
+                .into_iter()
+                .map(|mut l| {
+                    l.label = format!(
+                        "{}: {}",
+                        metric_label(col).0.trim_end_matches(" (s)"),
+                        l.label
+                    );
+                    l
+                }),
+        );
     }
     let gname = f.g_name(cg);
     let fig = BarFigure {
@@ -914,12 +919,7 @@ fn dmin_figure(
 
 /// The forager entropy over time (median and quartile band) per value of x, with the random
 /// swarm's, for g = `cg`; nothing when no cell kept the series.
-fn entropy_figure(
-    md: &mut String,
-    written: &mut Vec<Written>,
-    f: &Facet,
-    cg: &str,
-) -> Result<()> {
+fn entropy_figure(md: &mut String, written: &mut Vec<Written>, f: &Facet, cg: &str) -> Result<()> {
     let Facet {
         facet_name,
         runs,
@@ -1013,7 +1013,11 @@ fn median_table_md(md: &mut String, f: &Facet, metrics: &[String]) -> Result<()>
             if rs.is_empty() {
                 continue;
             }
-            writeln!(md, "{}", median_table_row(f, (cx.as_str(), cg.as_str()), &rs, &cols, routes))?;
+            writeln!(
+                md,
+                "{}",
+                median_table_row(f, (cx.as_str(), cg.as_str()), &rs, &cols, routes)
+            )?;
         }
     }
     writeln!(md)?;
@@ -1131,4 +1135,285 @@ fn emit(
     )?;
     written.push(w);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A study of one block `g` sweeping ε over 0.1 and 0.2 (plus `extra` study-file text).
+    fn study(extra: &str) -> StudyFile {
+        toml::from_str(&format!(
+            "title = \"t\"\nbase = \"base.toml\"\nruns = 3\nduration = 100.0\n{extra}\n\
+             [[grid]]\nname = \"g\"\naxes = [{{ key = \"controller.epsilon\", values = [0.1, 0.2] }}]\n"
+        ))
+        .unwrap()
+    }
+
+    fn row(fields: &[(&str, &str)]) -> Row {
+        fields
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect()
+    }
+
+    /// Rows of block `g` in world `w`, model `particle`: (ε, seed, nav delay, route share).
+    fn rows() -> Vec<Row> {
+        [
+            ("0.1", "1", "10", "0.6"),
+            ("0.1", "2", "20", "0.4"),
+            ("0.1", "3", "30", "0.7"),
+            ("0.2", "1", "4", "0.2"),
+            ("0.2", "2", "8", "0.6"),
+            ("0.2", "3", "", ""),
+        ]
+        .iter()
+        .map(|(eps, seed, delay, share)| {
+            row(&[
+                ("block", "g"),
+                ("world", "w"),
+                ("model", "particle"),
+                ("agents", "21"),
+                ("seed", seed),
+                ("controller.epsilon", eps),
+                ("nav_delay_all_s", delay),
+                ("route_share", share),
+            ])
+        })
+        .collect()
+    }
+
+    /// A scratch directory, removed when dropped.
+    struct Scratch(PathBuf);
+
+    impl Drop for Scratch {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn scratch(name: &str) -> Scratch {
+        let d = std::env::temp_dir().join(format!("report-test-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(d.join("figures")).unwrap();
+        Scratch(d)
+    }
+
+    /// Run `f` on the one facet of the block of `sf` over `all`.
+    fn with_facet<T>(sf: &StudyFile, all: &[Row], dir: &Path, f: impl FnOnce(&Facet) -> T) -> T {
+        let b = &sf.grid[0];
+        let brows: Vec<&Row> = all.iter().filter(|r| get(r, "block") == b.name).collect();
+        let figdir = dir.join("figures");
+        let inp = BlockInput {
+            sf,
+            block: b,
+            brows: &brows,
+            all,
+            metrics: &sf.metrics,
+            figdir: &figdir,
+            out: dir,
+        };
+        let ds = dims(b);
+        let fs = facets(&brows, &[]);
+        assert_eq!(fs, vec![("w".to_string(), "particle".to_string(), vec![])]);
+        let facet = Facet::new(&inp, ds.first().cloned(), None, &[], ("w", "particle", &[]));
+        f(&facet)
+    }
+
+    #[test]
+    fn median_table_has_one_row_per_cell_with_median_and_quartiles() {
+        let sf = study("");
+        let all = rows();
+        let dir = scratch("table");
+        let metrics = vec!["nav_delay_all_s".to_string(), "route_share".to_string()];
+        let md = with_facet(&sf, &all, &dir.0, |f| {
+            let mut md = String::new();
+            median_table_md(&mut md, f, &metrics).unwrap();
+            md
+        });
+        let lines: Vec<&str> = md.lines().collect();
+        assert_eq!(lines[0], "Median [q1, q3] per cell:");
+        assert_eq!(
+            lines[2],
+            "| ε | runs | navigation delay, all agents (s) | share of route forager-steps on \
+             the first route | trips in the window | beacons at the end | convergence time \
+             S→T→S (s) | first route busier (runs) |"
+        );
+        assert!(lines[3].starts_with("|---|------|-----"), "{}", lines[3]);
+        assert_eq!(lines[3].chars().count(), lines[2].chars().count());
+        // ε = 0.1: delays 10, 20, 30; shares 0.4, 0.6, 0.7 (two above 0.5); no trips or
+        // beacons columns in the rows (–); no convergence time (∞)
+        assert_eq!(
+            lines[4],
+            "| 0.1 | 3 | 20 [15, 25] | 0.600 [0.500, 0.650] | – | – | ∞ [∞, ∞] | 2/3 |"
+        );
+        // ε = 0.2: delays 4, 8 and one run without a trip (∞); shares 0.2, 0.6 (one missing)
+        assert_eq!(
+            lines[5],
+            "| 0.2 | 3 | 8.00 [6.00, ∞] | 0.400 [0.300, 0.500] | – | – | ∞ [∞, ∞] | 1/2 |"
+        );
+        assert_eq!(lines.len(), 7);
+        assert_eq!(lines[6], "");
+    }
+
+    #[test]
+    fn table_columns_add_trips_beacons_and_convergence_once() {
+        let cols = table_columns(&["beacons_final".to_string(), "nav_delay_all_s".to_string()]);
+        assert_eq!(
+            cols,
+            [
+                "beacons_final",
+                "nav_delay_all_s",
+                "trips_in_window",
+                "convergence_time_s"
+            ]
+        );
+    }
+
+    #[test]
+    fn box_figure_writes_svg_and_png_and_counts_runs_without_trips() {
+        let sf = study("");
+        let all = rows();
+        let dir = scratch("box");
+        let (md, written, data) = with_facet(&sf, &all, &dir.0, |f| {
+            let mut md = String::new();
+            let mut written = Vec::new();
+            let data = box_figure(&mut md, &mut written, f, "nav_delay_all_s").unwrap();
+            (md, written, data)
+        });
+        assert_eq!(
+            data,
+            vec![
+                vec![vec![10.0, 20.0, 30.0]],
+                vec![vec![4.0, 8.0, f64::INFINITY]]
+            ]
+        );
+        for ext in ["svg", "png"] {
+            let p = dir
+                .0
+                .join(format!("figures/g-w-particle-nav_delay_all_s-box.{ext}"));
+            assert!(std::fs::metadata(&p).unwrap().len() > 0, "{}", p.display());
+        }
+        let svg =
+            std::fs::read_to_string(dir.0.join("figures/g-w-particle-nav_delay_all_s-box.svg"))
+                .unwrap();
+        assert!(
+            svg.contains("1×∞"),
+            "the run without a trip is marked above its box"
+        );
+        assert_eq!(written.len(), 1);
+        assert_eq!(
+            written[0].path_png,
+            "figures/g-w-particle-nav_delay_all_s-box.png"
+        );
+        assert_eq!(
+            written[0].path_svg,
+            "figures/g-w-particle-nav_delay_all_s-box.svg"
+        );
+        let caption = "navigation delay, all agents (s) against ε; w, particle; 3 runs per cell \
+                       (seeds 1–3), window 50–100 s. 1 runs without a trip are counted as ∞.";
+        assert_eq!(written[0].caption, caption);
+        assert_eq!(
+            md,
+            format!(
+                "![navigation delay, all agents (s) against ε](figures/g-w-particle-nav_delay_all_s-box.png)\n\n\
+                 *{caption}* ([SVG](figures/g-w-particle-nav_delay_all_s-box.svg))\n\n"
+            )
+        );
+    }
+
+    #[test]
+    fn heat_figure_needs_two_swept_dimensions() {
+        let sf = study("");
+        let all = rows();
+        let dir = scratch("heat");
+        let (md, written) = with_facet(&sf, &all, &dir.0, |f| {
+            let mut md = String::new();
+            let mut written = Vec::new();
+            let data = cell_values(f, "nav_delay_all_s");
+            heat_figure(&mut md, &mut written, f, "nav_delay_all_s", &data).unwrap();
+            (md, written)
+        });
+        assert!(md.is_empty());
+        assert!(written.is_empty());
+        assert_eq!(std::fs::read_dir(dir.0.join("figures")).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn entropy_figure_draws_the_cells_with_a_series_only() {
+        let sf = study("");
+        let mut all = rows();
+        let dir = scratch("entropy");
+        let (md, written) = with_facet(&sf, &all, &dir.0, |f| {
+            let mut md = String::new();
+            let mut written = Vec::new();
+            entropy_figure(&mut md, &mut written, f, "").unwrap();
+            (md, written)
+        });
+        assert!(md.is_empty() && written.is_empty(), "no series: no figure");
+        for r in all
+            .iter_mut()
+            .filter(|r| get(r, "controller.epsilon") == "0.1")
+        {
+            r.insert("entropy_every_s".into(), "10".into());
+            r.insert("entropy_series".into(), "0.5;0.25;0.125".into());
+        }
+        assert_eq!(
+            entropy_series(&all.iter().take(3).collect::<Vec<_>>()),
+            Some((
+                vec![0.0, 10.0, 20.0],
+                vec![vec![0.5; 3], vec![0.25; 3], vec![0.125; 3]]
+            ))
+        );
+        let (md, written) = with_facet(&sf, &all, &dir.0, |f| {
+            let mut md = String::new();
+            let mut written = Vec::new();
+            entropy_figure(&mut md, &mut written, f, "").unwrap();
+            (md, written)
+        });
+        assert_eq!(written.len(), 1);
+        assert_eq!(written[0].path_png, "figures/g-w-particle-entropy.png");
+        assert!(dir.0.join("figures/g-w-particle-entropy.svg").exists());
+        let svg = std::fs::read_to_string(dir.0.join("figures/g-w-particle-entropy.svg")).unwrap();
+        assert!(svg.contains("ε = 0.1") && !svg.contains("ε = 0.2"));
+        assert!(md.starts_with("![Hierarchic social entropy of the foragers"));
+        assert!(md.contains("; w, particle; 3 runs per cell (seeds 1–3).*"));
+    }
+
+    #[test]
+    fn random_swarm_rows_give_the_random_baseline_block_and_reference_lines() {
+        let sf = study("random_baseline = true\nmetrics = [\"nav_delay_all_s\"]");
+        let mut all = rows();
+        for (agents, delay) in [("21", "50"), ("11", "70"), ("21", "60")] {
+            all.push(row(&[
+                ("block", RANDOM_BLOCK),
+                ("world", "w"),
+                ("model", "particle"),
+                ("agents", agents),
+                ("swarm.agents", agents),
+                ("nav_delay_all_s", delay),
+            ]));
+        }
+        let b = blocks(&sf, &all);
+        assert_eq!(b.len(), 2);
+        let r = &b[1];
+        assert_eq!(r.name, RANDOM_BLOCK);
+        assert_eq!(r.baseline, Some(study::Baseline::Random));
+        assert_eq!(r.axes[0].column(), "swarm.agents");
+        assert_eq!(r.axes[0].value_texts(), ["11", "21"]);
+        // the block's rows all have N = 21: the random swarm's median at N = 21 is 55
+        let dir = scratch("refs");
+        let lines = with_facet(&sf, &all, &dir.0, |f| {
+            assert_eq!(f.refs.random.len(), 3);
+            assert!(f.refs.reference.is_empty());
+            f.refs.lines("nav_delay_all_s", f.x.as_ref(), &f.agents)
+        });
+        assert_eq!(lines.len(), 1);
+        assert_eq!(lines[0].label, "random swarm (median 55)");
+        assert_eq!(lines[0].y, 55.0);
+        assert_eq!(
+            describe_lines(&lines),
+            " Lines — dashed red: random swarm (median 55)."
+        );
+    }
 }

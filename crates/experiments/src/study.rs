@@ -2,7 +2,7 @@
 //! on one base configuration, and the plan of jobs it expands to.
 //!
 //! The format is documented in the header of every file under `experiments/` and in
-//! `EXPERIMENTS.md`. In short:
+//! `docs/guide/experiments.md`. In short:
 //!
 //! ```toml
 //! title = "…"                 # for the report
@@ -864,7 +864,10 @@ impl Study {
         sets.extend(c.sets.iter().cloned());
         for (k, v) in &sets {
             if k == "run.seed" {
-                bail!("{fname}: grid `{}`: `run.seed` is set by seed0 and runs, not by a grid", block.name);
+                bail!(
+                    "{fname}: grid `{}`: `run.seed` is set by seed0 and runs, not by a grid",
+                    block.name
+                );
             }
             assigned.push(format!("{k}={v}"));
         }

@@ -8,6 +8,14 @@
 //! fleet, [`run_dir`] owns a run's private folder, [`channel`] and [`control`] are the two
 //! ends of the control channel between the orchestrator and the world process, and
 //! [`view_link`] is the world's end of the live view.
+//!
+//! ```
+//! use clap::ValueEnum;
+//! use swarm_fleet::serve::Clock;
+//! // the world process's `--clock`: lockstep barriers or the wall clock
+//! assert_eq!(Clock::from_str("realtime", true), Ok(Clock::Realtime));
+//! assert!(Clock::from_str("sundial", true).is_err());
+//! ```
 
 // an IPC/process crate: raw file descriptors, signals, shared-memory records
 #![allow(unsafe_code)]

@@ -1,4 +1,4 @@
-//! The barrier-free (real-time) fleet driver of SPEC section 3: no phases. Every agent process
+//! The barrier-free (real-time) fleet driver of docs/spec.md §3: no phases. Every agent process
 //! runs the controller on its own τ timer from what it heard since its last step and sends
 //! one uplink per step; the world runs a fixed tick of τ/4 simulated seconds, paced on wall
 //! time × speed. Each world tick it takes every pending uplink, puts the broadcasts on air

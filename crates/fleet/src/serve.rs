@@ -23,7 +23,7 @@ use swarm_ipc::{Limits, RunId, TransportOptions, WorldTransport};
 /// How the world-server paces a run.
 #[derive(Clone, Copy, Debug, ValueEnum, PartialEq, Eq)]
 pub enum Clock {
-    /// SPEC section 3's phases as barriers: the same run as `orchestrator sim`.
+    /// docs/spec.md §3's phases as barriers: the same run as `orchestrator sim`.
     Lockstep,
     /// No barriers: agents step on their own timers, the world ticks on wall time × speed
     /// (τ/4, or every physics tick with bodies, whose motor loops run at 1/elisa3.physics_dt).

@@ -135,6 +135,18 @@
 //! Ports of `ipc::Service` are not `Send`: keep each transport on the thread that created it.
 //!
 //! [iceoryx2]: https://docs.rs/iceoryx2/0.10.0
+//!
+//! ## Example: an uplink that breaks the limits is refused, not trusted
+//! ```
+//! use swarm_ipc::{state, ForagerWire, Limits, RejectReason};
+//! let limits = Limits { max_speed: 0.25, max_weight: 1e6 };
+//! let ok = ForagerWire::new(state::F1, false, [0.5, 0.0], [0.2, 0.1]);
+//! assert!(ok.validate(&limits).is_ok());
+//! let nan = ForagerWire::new(state::F1, false, [f64::NAN, 0.0], [0.2, 0.1]);
+//! assert!(nan.validate(&limits).is_err());
+//! let fast = ForagerWire::new(state::F1, false, [0.5, 0.0], [3.0, 0.0]);
+//! assert_eq!(fast.validate(&limits), Err(RejectReason::SpeedTooHigh));
+//! ```
 
 // an IPC/process crate: raw file descriptors, signals, shared-memory records
 #![allow(unsafe_code)]

@@ -23,7 +23,7 @@ pub mod state {
     pub const BEACON: u8 = 3;
     /// Not released from the nest yet, or disabled: takes no part.
     pub const INACTIVE: u8 = 4;
-    /// Forager on leg 3 of a tour (issue 13, tours between waypoints).
+    /// Forager on leg 3 of a tour (tours between waypoints).
     pub const F3: u8 = 5;
     /// Forager on leg 4 of a tour.
     pub const F4: u8 = 6;
@@ -37,11 +37,11 @@ pub mod state {
     }
 }
 
-/// The most legs of a tour (issue 13): every per-leg array on the wire has this length;
+/// The most legs of a tour: every per-leg array on the wire has this length;
 /// legs beyond a run's K are zero.
 pub const MAX_LEGS: usize = 4;
 
-/// Protocol phases of one lock-step control step (SPEC §3).
+/// Protocol phases of one lock-step control step (docs/spec.md §3).
 pub mod phase {
     /// Not a step phase: hand-shake or control frames.
     pub const CONTROL: u8 = 0;

@@ -1,4 +1,4 @@
-//! Navigation delay (thesis eq. 5.1-5.4, SPEC section 7).
+//! Navigation delay (thesis eq. 5.1-5.4, docs/spec.md §7).
 
 /// Average navigation delay over all agents, thesis eq. (5.3):
 /// `d(k0, T) = |A| · (T − k0)·τ / trips`, with `trips` counted as in eq. (5.1)/(5.2).
@@ -17,7 +17,7 @@ pub fn nav_delay_all(agents: usize, window_s: f64, trips: u64) -> Option<f64> {
 }
 
 /// Average navigation delay of the foraging agents only, thesis eq. (5.3) with
-/// `A` replaced by the forager set `A^s` (SPEC section 7): `(Σ_k |F(k)|·τ) / trips`.
+/// `A` replaced by the forager set `A^s` (docs/spec.md §7): `(Σ_k |F(k)|·τ) / trips`.
 ///
 /// * `forager_seconds` — `Σ_k |F(k)|·τ`, the number of foragers summed over the steps of
 ///   the window, times the step length τ (i.e. forager-seconds).
@@ -31,7 +31,7 @@ pub fn nav_delay_foragers(forager_seconds: f64, trips: u64) -> Option<f64> {
     Some(forager_seconds / trips as f64)
 }
 
-/// Minimum navigation delay `d_min(n, m)`, thesis eq. (5.4) and SPEC section 7.
+/// Minimum navigation delay `d_min(n, m)`, thesis eq. (5.4) and docs/spec.md §7.
 ///
 /// `trip_times[a]` holds agent `a`'s trip completion times `t_1 < t_2 < …` (seconds, in
 /// increasing order). For every agent and every index `i`, the window `t_{i+n} − t_i` (the

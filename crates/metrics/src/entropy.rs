@@ -1,4 +1,4 @@
-//! Hierarchic social entropy with single linkage (thesis eq. 5.5-5.8, SPEC section 7).
+//! Hierarchic social entropy with single linkage (thesis eq. 5.5-5.8, docs/spec.md §7).
 //!
 //! # Non-finite coordinates
 //!
@@ -179,7 +179,7 @@ pub fn entropy_at(points: &[[f64; 2]], h: f64) -> f64 {
 ///
 /// Cost: O(n²) (Prim) plus a union-find pass over the n − 1 sorted edges.
 ///
-/// * `delta_r` — the robot diameter δ_r (SPEC: 0.054 m). A negative δ_r is honoured
+/// * `delta_r` — the robot diameter δ_r (docs/spec.md: 0.054 m). A negative δ_r is honoured
 ///   literally (H = log₂ n on `[δ_r, 0]`); NaN gives NaN.
 /// * Returns 0 for `n < 2` and `+∞` if some pair can never be linked (NaN or infinite
 ///   coordinates, see the module docs) unless `δ_r = +∞`.

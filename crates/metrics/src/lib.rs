@@ -1,4 +1,4 @@
-//! Foraging-swarm metrics (SPEC section 7, thesis section 5.2).
+//! Foraging-swarm metrics (docs/spec.md §7, thesis section 5.2).
 //!
 //! Pure computation only: no I/O, no clock, no global state, no hidden random source.
 //! Every function is deterministic in its inputs (and, for [`max_random_entropy`], in
@@ -17,6 +17,12 @@
 //!
 //! Points are `[f64; 2]` positions in metres. Non-finite input never panics; see each
 //! function for what it returns.
+//!
+//! ```
+//! // d(k0, T) = |A|·(T − k0)·τ / trips (5.3): 101 agents, a 150 s window, 50 trips
+//! assert_eq!(swarm_metrics::delay::nav_delay_all(101, 150.0, 50), Some(303.0));
+//! assert_eq!(swarm_metrics::delay::nav_delay_all(101, 150.0, 0), None);
+//! ```
 
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]

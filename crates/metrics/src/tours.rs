@@ -1,4 +1,4 @@
-//! Tours between waypoints (thesis 6.2, issue 13): completed tours from the trip records.
+//! Tours between waypoints (thesis 6.2): completed tours from the trip records.
 
 /// The number of completed tours in `trips` (each `(agent, from_leg, to_leg)`, leg indices
 /// 0 = F1, in time order) of a swarm of `agents` on a tour of `legs` legs: a tour is legs

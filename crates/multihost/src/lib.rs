@@ -26,6 +26,12 @@
 //! Only the daemon listens, on exactly the endpoint it is given (`--listen tcp/ADDR:PORT`);
 //! the orchestrator connects to each host's endpoint and listens nowhere. Multicast
 //! scouting and gossip are off: nothing is discovered, nothing is announced.
+//!
+//! ```
+//! // the daemon listens on exactly one TCP endpoint
+//! assert!(swarm_multihost::check_endpoint("tcp/192.168.1.20:7447").is_ok());
+//! assert!(swarm_multihost::check_endpoint("udp/192.168.1.20:7447").is_err());
+//! ```
 
 // an IPC/process crate: raw file descriptors, signals, shared-memory records
 #![allow(unsafe_code)]

@@ -10,6 +10,14 @@
 //! `--view-speed page`, the default of `sim`, steps only as fast as the page draws — the
 //! page acks each frame it drew). With no page connected nothing is encoded: the per-step
 //! cost is a receiver count.
+//!
+//! ```
+//! use swarm_view::Pacing;
+//! // `--view-speed`: as fast as the page draws, as fast as it goes, or × real time
+//! assert!(matches!(Pacing::parse("page"), Ok(Pacing::Page)));
+//! assert!(matches!(Pacing::parse("10"), Ok(Pacing::Speed(v)) if v == 10.0));
+//! assert!(Pacing::parse("-1").is_err());
+//! ```
 
 pub mod fleet;
 pub mod replay;

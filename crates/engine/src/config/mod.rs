@@ -37,7 +37,7 @@ pub struct WorldConfig {
     /// Centre of the food T (R_1). With `waypoints` it may be left out (it is the first
     /// waypoint).
     pub food: [f64; 2],
-    /// Tours between waypoints (thesis 6.2, issue 13): the centres of R_1, R_2, … in visiting
+    /// Tours between waypoints (thesis 6.2): the centres of R_1, R_2, … in visiting
     /// order (S → R_1 → R_2 → … → S), each of radius `region_radius`; R_1 is the food T.
     /// Empty (absent): the thesis's two regions, S and T = `food`. At most
     /// [`swarm_controller::MAX_LEGS`] − 1 entries.
@@ -228,7 +228,7 @@ pub struct MetricsConfig {
     /// Dynamic worlds: the window W (s) of the per-event metrics (trips and delay before
     /// and after, recovery time; see [`crate::events::EventSummary`]).
     pub event_window: f64,
-    /// Route occupancy (issue 12): rectangles `[x0, y0, x1, y1]` (m), e.g. the gaps of the
+    /// Route occupancy: rectangles `[x0, y0, x1, y1]` (m), e.g. the gaps of the
     /// two routes of a double bridge. At the end of every step in the metric window each
     /// alive forager inside a rectangle adds one to its count (summary `route_occupancy`);
     /// the sweep's `route_share` is the first rectangle's share of the total.
@@ -287,7 +287,7 @@ pub struct Config {
 
 /// Size limits: a configuration (or flag) above one is refused with a message naming the
 /// key (or flag), before anything is allocated. Each bounds the memory or the time of one
-/// run to a multiple of what the largest documented use needs (README, "Limits").
+/// run to a multiple of what the largest documented use needs (docs/configuration.md, "Limits").
 pub mod limits {
     /// `swarm.agents`: 10 × the 100 000-agent benchmark world (≈ 670 bytes per agent, so
     /// ≈ 0.7 GB at the limit).

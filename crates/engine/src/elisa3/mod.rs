@@ -1,8 +1,8 @@
-//! # The Elisa-3 world model (SPEC section 6, thesis 5.1.3)
+//! # The Elisa-3 world model (docs/spec.md §6, thesis 5.1.3)
 //!
 //! Disc robots (radius 0.027 m, mass 0.039 kg) with differential drive in a rapier2d
 //! rigid-body world, colliding with the arena walls, the obstacles and each other through
-//! rapier's contacts; eight IR proximity rays per robot read through the SPEC's table with
+//! rapier's contacts; eight IR proximity rays per robot read through the specification's table with
 //! seeded noise. The motor loop that turns readings into wheel speeds lives on the robot side
 //! ([`swarm_controller::reflex`]).
 //!

@@ -1,4 +1,4 @@
-//! Parameters of the Elisa-3 world (SPEC section 6, thesis 5.1.3) and their validation.
+//! Parameters of the Elisa-3 world (docs/spec.md §6, thesis 5.1.3) and their validation.
 
 use serde::{Deserialize, Serialize};
 
@@ -16,7 +16,7 @@ pub struct IrPoint {
     pub noise: f64,
 }
 
-/// The SPEC's table: distance (m) → value, relative noise. Linear in between; 0 beyond the
+/// The specification's table (docs/spec.md §6): distance (m) → value, relative noise. Linear in between; 0 beyond the
 /// last point.
 pub const SPEC_IR_TABLE: [IrPoint; 8] = [
     IrPoint {
@@ -81,7 +81,7 @@ pub struct Elisa3Params {
     pub max_wheel_speed: f64,
     /// Length of one physics tick (Algorithm 6 runs once per tick). Must divide τ.
     ///
-    /// Default 1/16 s = 62.5 ms, not the SPEC's 64 ms: 64 ms does not divide the default
+    /// Default 1/16 s = 62.5 ms, not the specification's 64 ms: 64 ms does not divide the default
     /// τ = 1 s (τ/dt = 15.625), and 62.5 ms is the divisor nearest to it (16 ticks per step).
     pub physics_dt: f64,
     /// Distance of the IR sensors from the robot centre (the rays start there).
@@ -261,7 +261,7 @@ mod tests {
             (p.max_wheel_speed, p.physics_dt, p.sensor_radius),
             (0.6, 0.0625, 0.024)
         );
-        // the SPEC's 64 ms does not divide τ = 1 s
+        // the specification's 64 ms does not divide τ = 1 s
         let spec_dt = Elisa3Params {
             physics_dt: 0.064,
             ..Default::default()

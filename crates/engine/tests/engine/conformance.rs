@@ -1,4 +1,4 @@
-//! SPEC section 3, rule by rule: a recording host drives [`Lockstep`] (the agents are the
+//! docs/spec.md §3, rule by rule: a recording host drives [`Lockstep`] (the agents are the
 //! in-process controllers; the host records every request the world sends) and each test
 //! checks one rule of the lockstep protocol.
 

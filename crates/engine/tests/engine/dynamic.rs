@@ -1,4 +1,4 @@
-//! Dynamic worlds (`[[events]]`, issue 13) on the in-process engine: the swarm after the food
+//! Dynamic worlds (`[[events]]`) on the in-process engine: the swarm after the food
 //! moves, foragers round an obstacle added over their path, pushed beacons, config errors.
 //! Fixed seeds; each tolerance is stated where it is asserted.
 
@@ -22,8 +22,8 @@ nest = [-1.0, 0.0]
 food = [1.0, 0.0]
 "#;
 
-/// The extended controller of issue 12 (normal turns, stall escape): the thesis defaults
-/// rarely find a moved food within a few hundred seconds (EXPERIMENTS.md, "Dynamic worlds").
+/// The extended controller (normal turns, stall escape): the thesis defaults
+/// rarely find a moved food within a few hundred seconds (docs/findings/dynamic-worlds.md).
 const EXTENDED: &str = "[controller]\nrandom_turn = \"normal\"\nstall_steps = 10\n";
 
 fn load(world: &str, extra: &str, sets: &[&str]) -> Result<Config, ConfigError> {

@@ -6,7 +6,7 @@ use swarm_metrics::{
     entropy_at, max_random_entropy, mst_edge_lengths, normalised_entropy, social_entropy,
 };
 
-/// Robot diameter δ_r (Elisa-3, SPEC section 7).
+/// Robot diameter δ_r (Elisa-3, docs/spec.md §7).
 const DELTA_R: f64 = 0.054;
 
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {

@@ -1,4 +1,4 @@
-//! Measurements of issue 12 that the run summary does not carry: which of two routes the
+//! Measurements of the harder worlds that the run summary does not carry: which of two routes the
 //! foragers use, next to the usual delays, over many seeds (in parallel).
 //!
 //! ```text
