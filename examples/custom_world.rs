@@ -4,14 +4,14 @@
 //!
 //! `cargo run --release -p swarm-examples --example custom_world`
 
+use swarm_controller::step::Snapshot;
 use swarm_controller::Vec2;
-use swarm_engine::agent_host::AgentSnapshot;
 use swarm_engine::config::{workspace_configs_dir, Config};
 use swarm_engine::geometry::Geometry;
-use swarm_engine::host::InProcessHost;
-use swarm_engine::lockstep::{initial_poses, Lockstep};
 use swarm_engine::sim;
 use swarm_engine::world::{MotorFn, ParticleWorld, World};
+use swarm_engine::InProcessHost;
+use swarm_engine::{initial_poses, Lockstep};
 
 /// The compass error (rad).
 const BIAS: f64 = 0.3;
@@ -44,7 +44,7 @@ impl World for BiasedCompass {
 fn run(cfg: &Config, world: Box<dyn World>) -> u64 {
     let headings: Vec<f64> = (0..world.len()).map(|i| world.compass(i)).collect();
     let agents = sim::initial_agents(cfg, &headings);
-    let snaps = agents.iter().map(AgentSnapshot::of).collect();
+    let snaps = agents.iter().map(Snapshot::of).collect();
     let mut host = InProcessHost::new(cfg, agents);
     let mut ls = Lockstep::new(cfg, world, snaps, 0);
     while ls.rs.step < ls.rs.steps {

@@ -6,11 +6,11 @@ use std::net::UdpSocket;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
+use swarm_controller::step::Snapshot;
 use swarm_controller::Vec2;
-use swarm_engine::agent_host::AgentSnapshot;
-use swarm_engine::host::InProcessHost;
-use swarm_engine::lockstep::Lockstep;
 use swarm_engine::world::{MotorFn, MotorReq, World};
+use swarm_engine::InProcessHost;
+use swarm_engine::Lockstep;
 use swarm_engine::{geometry::Geometry, sim};
 use swarm_hardware::gateway::GatewayWorld;
 use swarm_hardware::lab::LabConfig;
@@ -155,7 +155,7 @@ fn run_with_off_air(off: usize, steps: u64) -> Lockstep {
         &["swarm.agents=10", "swarm.release_per_step=10"],
     );
     let (world, agents) = sim::build_start(&cfg).unwrap();
-    let snaps = agents.iter().map(AgentSnapshot::of).collect();
+    let snaps = agents.iter().map(Snapshot::of).collect();
     let mut host = InProcessHost::new(&cfg, agents);
     let mut ls = Lockstep::new(&cfg, Box::new(OffAir { inner: world, off }), snaps, 0);
     for _ in 0..steps {

@@ -25,7 +25,7 @@ use swarm_hardware::packet::PACKET_SIZE;
     about = "Emulated Elisa-3 base station, robots and tracker for the hardware gateway"
 )]
 struct Args {
-    /// Run configuration with a [lab] section (roster, time scale, [lab.emulator] faults).
+    /// Run configuration with a `[lab]` section (roster, time scale, `[lab.emulator]` faults).
     #[arg(long)]
     config: PathBuf,
     /// Override a key, `dotted.key=value` (repeatable), e.g. `lab.emulator.drop=0.2`.

@@ -13,7 +13,7 @@ use clap::Parser;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
-use swarm_engine::agent_host::AgentSnapshot;
+use swarm_controller::step::Snapshot;
 use swarm_engine::config::Config;
 use swarm_engine::sim;
 use swarm_engine::world::World;
@@ -121,7 +121,7 @@ fn gateway_world(args: &FleetArgs, cfg: &Config, interrupt: Arc<AtomicBool>) -> 
     let hooks = GatewayHooks(world.handle());
     Ok(FleetWorld {
         world: Box::new(world),
-        snaps: agents.iter().map(AgentSnapshot::of).collect(),
+        snaps: agents.iter().map(Snapshot::of).collect(),
         hooks: Box::new(hooks),
         name: "gateway",
     })

@@ -45,7 +45,7 @@ enum Cmd {
     /// Run the process fleet (one world-server + one process per robot over iceoryx2) and
     /// print the same summary.
     Run(run_cmd::RunArgs),
-    /// Run a study file (experiments/*.toml) into results/<study>/runs.csv, resumably.
+    /// Run a study file (experiments/*.toml) into results/STUDY/runs.csv, resumably.
     Sweep(sweep::SweepArgs),
     /// Draw a study's figures (SVG, PNG) and report.md from its results directory.
     Report(report::ReportArgs),

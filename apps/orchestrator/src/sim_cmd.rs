@@ -231,7 +231,7 @@ fn trace_sink(
     trace_every: u64,
     name: &str,
     legs: usize,
-) -> Result<Option<Box<dyn swarm_engine::run_state::TraceSink>>> {
+) -> Result<Option<Box<dyn swarm_engine::TraceSink>>> {
     let Some(dir) = dir.filter(|_| trace_every > 0) else {
         return Ok(None);
     };

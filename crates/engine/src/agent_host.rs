@@ -3,6 +3,7 @@
 //! ([`crate::host::InProcessHost`]), the process fleet (`swarm-fleet`) or a test's mock; each
 //! round is one call with every request of a phase, answered in request order.
 
+use swarm_controller::step::Snapshot;
 use swarm_controller::{Beacon, BeaconAction, ForagerAction, ForagerMsg, Region, Trip, MAX_LEGS};
 
 /// What a host observed about an agent outside the phases.
@@ -16,9 +17,6 @@ pub enum HostEvent {
     /// A fresh process announced itself in the agent's slot (memory lost).
     Respawned,
 }
-
-/// What the world knows of an agent's controller: what the agent last reported.
-pub use swarm_controller::step::Snapshot as AgentSnapshot;
 
 /// Phase B request to forager `id`: its region flags and what it heard
 /// (`heard[a..b]` of the round's beacon buffer).
@@ -102,13 +100,27 @@ impl<'a, T: Copy> Heard<'a, T> {
     }
 }
 
+/// The requests of phase C: the movers' post-move reports and the beacons' updates, with
+/// what the beacons heard.
+#[derive(Clone, Copy, Debug)]
+pub struct BeaconRound<'a, const L: usize = MAX_LEGS> {
+    /// The movers of phase B, reporting where they arrived (in id order).
+    pub post: &'a [PostMoveReq],
+    /// The beacons' update requests (in id order).
+    pub reqs: &'a [BeaconReq],
+    /// The foragers' broadcasts the beacons heard.
+    pub heard_f: Heard<'a, ForagerMsg>,
+    /// The beacons' broadcasts the beacons heard.
+    pub heard_b: Heard<'a, Beacon<L>>,
+}
+
 /// A reply; `None` means the agent did not answer in time (silent and still this step).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reply<T, const L: usize = MAX_LEGS> {
     /// The agent's answer (`None`: no answer in time).
     pub out: Option<T>,
     /// The agent's snapshot after answering, if it sent one.
-    pub snap: Option<AgentSnapshot<L>>,
+    pub snap: Option<Snapshot<L>>,
 }
 
 /// The agents, wherever they run. `L`: the legs of the beacon records the host is handed
@@ -124,16 +136,13 @@ pub trait AgentHost<const L: usize = MAX_LEGS> {
         heard: Heard<'_, Beacon<L>>,
         out: &mut Vec<Reply<ForagerAction, L>>,
     );
-    /// Phase C (and the post-move report of the movers): one reply per request, in order;
-    /// `post_out` and `out` hold the previous round's replies, which the host replaces.
-    #[allow(clippy::too_many_arguments)]
+    /// Phase C (and the post-move report of the movers): one reply per request of `round`,
+    /// in order; `post_out` (one per mover) and `out` (one per beacon) hold the previous
+    /// round's replies, which the host replaces.
     fn beacon_round(
         &mut self,
         step: u64,
-        post: &[PostMoveReq],
-        reqs: &[BeaconReq],
-        heard_f: Heard<'_, ForagerMsg>,
-        heard_b: Heard<'_, Beacon<L>>,
+        round: BeaconRound<'_, L>,
         post_out: &mut Vec<Reply<Option<Trip>, L>>,
         out: &mut Vec<Reply<BeaconAction, L>>,
     );
@@ -142,7 +151,7 @@ pub trait AgentHost<const L: usize = MAX_LEGS> {
     /// A scheduled crash: agent `id` ends now (a process host kills the process).
     fn crash(&mut self, _id: u32) {}
     /// A scheduled respawn: agent `id` starts again as a fresh agent whose first compass
-    /// reading is `compass` (see [`crate::run_state::fresh_agent`]). False if it could not.
+    /// reading is `compass` (the run state resets its snapshot). False if it could not.
     fn respawn(&mut self, _id: u32, _compass: f64) -> bool {
         false
     }

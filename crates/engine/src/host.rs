@@ -2,13 +2,12 @@
 //! (in parallel for large swarms; every agent owns its generator, so the result does not
 //! depend on the thread count).
 
-use crate::agent_host::{
-    AgentHost, AgentSnapshot, BeaconReq, ForagerReq, Heard, PostMoveReq, Reply,
-};
+use crate::agent_host::{AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, PostMoveReq, Reply};
 use crate::config::Config;
-use crate::par::{for_each_by_id, PARALLEL_FROM};
+use crate::par::{for_each_by_id, Visit, PARALLEL_FROM};
 use crate::world::MotorReq;
 use swarm_controller::reflex::{command_of, Reflex};
+use swarm_controller::step::Snapshot;
 use swarm_controller::{
     Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Trip, Vec2, MAX_LEGS,
 };
@@ -66,7 +65,6 @@ struct Scratch<const L: usize> {
 /// reply carrying the agent's snapshot afterwards and setting the agent's motor target to
 /// `target(reply)`. Requests are in strictly increasing id order (the driver builds every
 /// round in id order). `out`'s slots are reused: all of them are overwritten.
-#[allow(clippy::too_many_arguments)]
 fn answer<const L: usize, Q, T, F>(
     robots: &mut [Robot<L>],
     reqs: &[Q],
@@ -95,11 +93,18 @@ fn answer<const L: usize, Q, T, F>(
         r.target = target(act);
         *rep = Reply {
             out: act,
-            snap: Some(AgentSnapshot::of(&r.agent)),
+            snap: Some(Snapshot::of(&r.agent)),
         };
     };
     let id = |j: usize| id(&reqs[j]);
-    for_each_by_id(robots, &id, reqs, out, grain, &Scratch::default, &g, &ahead);
+    let visit = Visit {
+        id: &id,
+        grain,
+        init: &Scratch::default,
+        f: &g,
+        ahead: &ahead,
+    };
+    for_each_by_id(robots, reqs, out, &visit);
 }
 
 impl<const L: usize> AgentHost<L> for InProcessHost<L> {
@@ -153,13 +158,16 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
     fn beacon_round(
         &mut self,
         _step: u64,
-        post: &[PostMoveReq],
-        reqs: &[BeaconReq],
-        heard_f: Heard<'_, ForagerMsg>,
-        heard_b: Heard<'_, Beacon<L>>,
+        round: BeaconRound<'_, L>,
         post_out: &mut Vec<Reply<Option<Trip>, L>>,
         out: &mut Vec<Reply<BeaconAction, L>>,
     ) {
+        let BeaconRound {
+            post,
+            reqs,
+            heard_f,
+            heard_b,
+        } = round;
         let p = &self.params;
         let after = |r: &PostMoveReq, a: &mut Agent<L>, _: &mut Scratch<L>| {
             Some(a.after_move(r.compass, r.region, p.legs))

@@ -2,12 +2,16 @@
 //!
 //! Everything a run needs except processes: the geometry and physics of a world model
 //! (point particles, or Elisa-3 bodies in rapier2d with IR sensing), the radio (who hears
-//! whom within δ, listening buffers, communication noise), dynamic worlds (`[[events]]`),
-//! the configuration, the one run state, and the lockstep driver of docs/spec.md §3 that runs
-//! the controller against a world through any agent host: the in-process host here, the
-//! process fleet in `swarm-fleet`, a conformance mock in the tests. [`sim`] is the fast
-//! in-process engine; [`output`] and [`trace`] write and read a run's files; [`view_frame`]
-//! encodes live-view frames. Nothing here starts a process, opens shared memory or a socket.
+//! whom within δ, listening buffers, communication noise), dynamic worlds (`[[events]]`,
+//! [`dynamics`]), the configuration, the one run state ([`RunState`]), and the lockstep
+//! driver of docs/spec.md §3 ([`Lockstep`]) that runs the controller against a world through
+//! any agent host ([`AgentHost`]): the in-process host here ([`InProcessHost`]), the process
+//! fleet in `swarm-fleet`, a conformance mock in the tests. [`sim`] is the fast in-process
+//! engine; [`output`] and [`trace`] write and read a run's files; [`view_frame`] encodes
+//! live-view frames. Nothing here starts a process, opens shared memory or a socket.
+//!
+//! The driver, its run state and the host contract are at the crate root; every other item
+//! has one path, in the module that names what it is.
 //!
 //! ```
 //! use swarm_engine::config::Config;
@@ -32,18 +36,28 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
-pub mod agent_host;
+mod agent_host;
 pub mod config;
+pub mod dynamics;
 pub mod elisa3;
-pub mod events;
 pub mod geometry;
-pub mod host;
-pub mod lockstep;
+mod host;
+mod lockstep;
 pub mod output;
-pub mod par;
+mod par;
 pub mod radio;
-pub mod run_state;
+mod run_state;
 pub mod sim;
 pub mod trace;
-pub mod view_frame; // live view (orchestrator --view)
+pub mod view_frame;
 pub mod world;
+
+// The driver, the run state and the host contract: one path each, at the crate root.
+pub use agent_host::{
+    AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
+};
+pub use host::InProcessHost;
+pub use lockstep::{initial_poses, Lockstep};
+pub use run_state::{
+    Counters, Liveness, MessageCounts, Roles, RunState, TraceRow, TraceSink, TripRecord,
+};

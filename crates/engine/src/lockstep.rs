@@ -9,11 +9,10 @@ use crate::radio::{NeighbourGrid, RadioParams};
 use crate::world::World;
 use rand::Rng;
 use swarm_controller::seeding::{rng_for, Stream};
+use swarm_controller::step::Snapshot;
 use swarm_controller::{Beacon, BeaconAction, ForagerAction, ForagerMsg, Trip, Vec2, MAX_LEGS};
 
-use crate::agent_host::{
-    AgentHost, AgentSnapshot, BeaconReq, ForagerReq, Heard, PostMoveReq, Reply,
-};
+use crate::agent_host::{AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, PostMoveReq, Reply};
 use crate::par::PARALLEL_FROM;
 use crate::run_state::RunState;
 
@@ -116,7 +115,7 @@ impl<const L: usize> Lockstep<L> {
     pub fn new(
         cfg: &Config,
         world: Box<dyn World>,
-        snaps: Vec<AgentSnapshot<L>>,
+        snaps: Vec<Snapshot<L>>,
         trace_every: u64,
     ) -> Lockstep<L> {
         Lockstep {
@@ -390,15 +389,13 @@ impl<const L: usize> Lockstep<L> {
             air: &self.beacon_air,
             slots: &self.heard_bb.buf,
         };
-        host.beacon_round(
-            k,
-            &self.post.out,
-            &self.breq.out,
+        let round = BeaconRound {
+            post: &self.post.out,
+            reqs: &self.breq.out,
             heard_f,
             heard_b,
-            &mut self.post_rep,
-            &mut self.brep,
-        );
+        };
+        host.beacon_round(k, round, &mut self.post_rep, &mut self.brep);
         let t_end = (k + 1) as f64 * self.rs.tau;
         let (pf, grain) = (self.parallel_from, self.grain());
         // a trip is checked against the state the mover moved in: read before its reply

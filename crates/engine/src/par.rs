@@ -106,35 +106,31 @@ pub fn concat_map<P, S, T>(
     }
 }
 
-/// For every `j`: `f(state, id(j), &mut dst[id(j)], &a[j], &mut b[j])`, where the ids
-/// `id(0), id(1), …` are strictly increasing (every driver round is built in id order; ids
-/// out of order panic on the split or the index). Halves of the round go to different cores
-/// down to `grain` requests, each leaf with a fresh `init()` state (scratch buffers). A few
-/// requests before request `j` is visited, `dst[id(j)]` is prefetched and `ahead(&a[j])` is
-/// called (to prefetch what the visit will read; `&|_| ()` for nothing).
-#[allow(clippy::too_many_arguments)]
-pub fn for_each_by_id<T, A, B, S>(
+/// For every `j`: `(visit.f)(state, (visit.id)(j), &mut dst[id(j)], &a[j], &mut b[j])`, where
+/// the ids `id(0), id(1), …` are strictly increasing (every driver round is built in id order;
+/// ids out of order panic on the split or the index). Halves of the round go to different
+/// cores down to `visit.grain` requests, each leaf with a fresh `(visit.init)()` state
+/// (scratch buffers). A few requests before request `j` is visited, `dst[id(j)]` is prefetched
+/// and `(visit.ahead)(&a[j])` is called (to prefetch what the visit will read; `&|_| ()` for
+/// nothing).
+pub fn for_each_by_id<T, A, B, S, I, N, F, H>(
     dst: &mut [T],
-    id: &(impl Fn(usize) -> u32 + Sync),
     a: &[A],
     b: &mut [B],
-    grain: usize,
-    init: &(impl Fn() -> S + Sync),
-    f: &(impl Fn(&mut S, u32, &mut T, &A, &mut B) + Sync),
-    ahead: &(impl Fn(&A) + Sync),
+    visit: &Visit<'_, I, N, F, H>,
 ) where
     T: Send,
     A: Sync,
     B: Send,
+    I: Fn(usize) -> u32 + Sync,
+    N: Fn() -> S + Sync,
+    F: Fn(&mut S, u32, &mut T, &A, &mut B) + Sync,
+    H: Fn(&A) + Sync,
 {
     assert_eq!(a.len(), b.len(), "one output per request");
-    let grain = grain.max(1);
     let visit = Visit {
-        id,
-        grain,
-        init,
-        f,
-        ahead,
+        grain: visit.grain.max(1),
+        ..*visit
     };
     by_id(dst, 0, 0, a, b, &visit);
 }
@@ -173,13 +169,26 @@ pub fn prefetch<T>(x: &T) {
 }
 
 /// What a [`for_each_by_id`] does at each request.
-struct Visit<'a, I, N, F, H> {
-    id: &'a I,
-    grain: usize,
-    init: &'a N,
-    f: &'a F,
-    ahead: &'a H,
+pub struct Visit<'a, I, N, F, H> {
+    /// The agent id of request `j`.
+    pub id: &'a I,
+    /// The fewest requests a core is given (`usize::MAX`: one core).
+    pub grain: usize,
+    /// A leaf's fresh state (scratch buffers).
+    pub init: &'a N,
+    /// The visit of one request.
+    pub f: &'a F,
+    /// Called a few requests ahead (prefetching what the visit will read).
+    pub ahead: &'a H,
 }
+
+// `..*visit` copies the references of a `Visit`.
+impl<I, N, F, H> Clone for Visit<'_, I, N, F, H> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<I, N, F, H> Copy for Visit<'_, I, N, F, H> {}
 
 /// [`for_each_by_id`] on the requests from `j0` on, whose agents' slots start at `base`.
 fn by_id<T, A, B, S, I, N, F, H>(
@@ -352,19 +361,17 @@ mod tests {
             let seen = std::sync::Mutex::new(Vec::new());
             let mut dst = vec![0u32; 1000];
             let mut b = vec![0u32; ids.len()];
-            for_each_by_id(
-                &mut dst,
-                &|j| ids[j],
-                &a,
-                &mut b,
+            let visit = Visit {
+                id: &|j| ids[j],
                 grain,
-                &|| 1u32,
-                &|one, _, t, x, y| {
+                init: &|| 1u32,
+                f: &|one: &mut u32, _, t: &mut u32, x: &u32, y: &mut u32| {
                     *t = *x;
                     *y = *x + *one;
                 },
-                &|x| seen.lock().unwrap().push(*x),
-            );
+                ahead: &|x: &u32| seen.lock().unwrap().push(*x),
+            };
+            for_each_by_id(&mut dst, &a, &mut b, &visit);
             for (i, &v) in dst.iter().enumerate() {
                 assert_eq!(
                     v,

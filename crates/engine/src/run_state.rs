@@ -7,7 +7,7 @@
 
 use crate::agent_host::{AgentHost, HostEvent};
 use crate::config::{Config, CrashRole};
-use crate::par::for_each_by_id;
+use crate::par::{for_each_by_id, Visit};
 use crate::world::World;
 use rand::seq::SliceRandom;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -211,7 +211,7 @@ pub struct RunState<const L: usize = MAX_LEGS> {
     sink: Option<Box<dyn TraceSink>>,
     scratch: Vec<TraceRow>,
     /// Dynamic worlds: the `[[events]]` schedule and what it applied (`None` without).
-    pub dynamics: Option<crate::events::Dynamics>,
+    pub dynamics: Option<crate::dynamics::Dynamics>,
     /// Beacons an obstacle pushed aside at the start of this step that are to switch to
     /// foraging in phase C (ascending ids).
     pub pushed: Vec<u32>,
@@ -266,7 +266,7 @@ impl<const L: usize> RunState<L> {
             trace: Vec::new(),
             sink: None,
             scratch: Vec::new(),
-            dynamics: crate::events::Dynamics::new(cfg),
+            dynamics: crate::dynamics::Dynamics::new(cfg),
             pushed: Vec::new(),
             routes: cfg.metrics.routes.clone(),
             route_window: cfg.window().map(to_steps),
@@ -545,16 +545,14 @@ impl<const L: usize> RunState<L> {
         };
         let mut none = vec![(); n];
         let snaps = &mut self.snaps;
-        for_each_by_id(
-            snaps,
-            &id,
-            replies,
-            &mut none,
+        let visit = Visit {
+            id: &id,
             grain,
-            &|| (),
-            &take,
-            &|_| (),
-        );
+            init: &|| (),
+            f: &take,
+            ahead: &|_: &R| (),
+        };
+        for_each_by_id(snaps, replies, &mut none, &visit);
         self.counters.missed_deadlines += missed.into_inner();
     }
 

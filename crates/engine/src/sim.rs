@@ -1,6 +1,5 @@
 //! One run of the in-process engine from a configuration, and its summary (docs/spec.md §7).
 
-use crate::agent_host::AgentSnapshot;
 use crate::config::{Config, WorldModel};
 use crate::host::InProcessHost;
 use crate::lockstep::{initial_poses, Lockstep};
@@ -9,6 +8,7 @@ use crate::run_state::{RunState, TraceSink};
 use crate::world::{ParticleWorld, World};
 use serde::{Deserialize, Serialize};
 use swarm_controller::seeding::{rng_for, Stream};
+use swarm_controller::step::Snapshot;
 use swarm_controller::{initial_state, Agent, Foraging, MAX_LEGS};
 
 /// d_min(n, m) of a run.
@@ -79,7 +79,7 @@ pub struct Summary {
     pub messages: MessageCounts,
     /// Dynamic worlds: one entry per applied `[[events]]` entry (absent without events).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub events: Vec<crate::events::EventSummary>,
+    pub events: Vec<crate::dynamics::EventSummary>,
     /// Tours between waypoints (K > 2 only, absent for the thesis's two regions): tours
     /// completed (legs 1..K in order by one agent, see `swarm_metrics::count_tours`), in
     /// all and in the metric window.
@@ -255,7 +255,7 @@ fn run_observed<const L: usize>(
 ) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start_with::<L>(cfg)?;
-    let snaps = agents.iter().map(AgentSnapshot::of).collect();
+    let snaps = agents.iter().map(Snapshot::of).collect();
     let mut host = InProcessHost::new(cfg, agents);
     let mut ls = Lockstep::new(cfg, world, snaps, trace_every);
     if let Some(sink) = sink {
@@ -386,7 +386,7 @@ pub fn summarise_state<const L: usize>(
         events: match &rs.dynamics {
             Some(d) => {
                 let times: Vec<f64> = rs.trips.iter().map(|t| t.time_s).collect();
-                crate::events::summaries(
+                crate::dynamics::summaries(
                     &d.records,
                     &times,
                     &rs.foragers_per_step,

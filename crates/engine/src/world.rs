@@ -57,7 +57,7 @@ pub trait World: Send + Sync {
     fn on_air(&self, _i: usize) -> bool {
         true
     }
-    /// Dynamic worlds ([`crate::events`]): the geometry to change; `None` for a world that
+    /// Dynamic worlds ([`crate::dynamics`]): the geometry to change; `None` for a world that
     /// does not support changes (the configuration refuses events for it).
     fn geometry_mut(&mut self) -> Option<&mut Geometry> {
         None

@@ -10,9 +10,9 @@
 //!   with its exact expectation by dynamic programming for n ≤ 16 cells;
 //!
 //! and writes, per polygon, n, ρ (the largest cell-to-cell resistance), Theorem 1's bounds
-//! 4nρ/r² ≤ E[T] ≤ 8nρ ln n / r² and the variance bound 2¹² nρ / r² (with r = the step),
+//! 4nρ/r² ≤ E\[T\] ≤ 8nρ ln n / r² and the variance bound 2¹² nρ / r² (with r = the step),
 //! the mean, variance and standard error of each walk's cover time, into `cover.csv`,
-//! `cover.md` and one figure per family (`cover-<family>.svg/png`).
+//! `cover.md` and one figure per family (`cover-FAMILY.svg/png`).
 
 use crate::plot::{self, colour, fmt_tick, pe, Figure, Ticked, FONT};
 use anyhow::{bail, Context, Result};
@@ -45,7 +45,7 @@ pub struct CoverArgs {
     /// Seed of every generator (one stream per polygon and walker).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Output directory (cover.csv, cover.md, cover-<family>.svg/png).
+    /// Output directory (cover.csv, cover.md, cover-FAMILY.svg/png).
     #[arg(long, default_value = "results/cover")]
     pub out: PathBuf,
 }

@@ -16,7 +16,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use swarm_engine::config::Config;
-use swarm_engine::events::GeometryReplay;
+use swarm_engine::dynamics::GeometryReplay;
 use swarm_engine::geometry::Geometry;
 use swarm_engine::trace::Record;
 
@@ -24,7 +24,7 @@ use swarm_engine::trace::Record;
 #[derive(Args, Debug)]
 pub struct RenderArgs {
     /// A run directory holding trace.csv and config.toml (`sim --out DIR --trace-every K`,
-    /// or a sweep's kept run under results/<study>/runs/), or a trace CSV file.
+    /// or a sweep's kept run under results/STUDY/runs/), or a trace CSV file.
     pub run: PathBuf,
     /// The run's configuration (default: config.toml beside the trace).
     #[arg(long, value_name = "FILE")]
@@ -36,10 +36,10 @@ pub struct RenderArgs {
     /// Draw the whole run as an animated GIF.
     #[arg(long)]
     pub gif: bool,
-    /// Where the PNG goes (default: <run dir>/frame-<t>s.png).
+    /// Where the PNG goes (default: RUN_DIR/frame-Ts.png).
     #[arg(long, value_name = "FILE")]
     pub png_out: Option<PathBuf>,
-    /// Where the GIF goes (default: <run dir>/run.gif).
+    /// Where the GIF goes (default: RUN_DIR/run.gif).
     #[arg(long, value_name = "FILE")]
     pub gif_out: Option<PathBuf>,
     /// Image width in pixels, 200 to 8192 (the height follows the arena's aspect ratio and

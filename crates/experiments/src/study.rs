@@ -286,7 +286,7 @@ pub const METRICS: &[(&str, &str, bool)] = &[
         "forager messages delivered",
         true,
     ),
-    // dynamic worlds: the first `[[events]]` entry's metrics (swarm_engine::events)
+    // dynamic worlds: the first `[[events]]` entry's metrics (swarm_engine::dynamics)
     (
         "event_recovery_time_s",
         "recovery time after the event (s)",

@@ -28,15 +28,15 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use swarm_controller::seeding::{rng_for, Stream};
 use swarm_engine::config::Config;
 use swarm_engine::output;
-use swarm_engine::run_state::TraceRow;
 use swarm_engine::sim::{self, Summary};
+use swarm_engine::TraceRow;
 
 /// The arguments of `orchestrator sweep`.
 #[derive(Args, Debug)]
 pub struct SweepArgs {
     /// The study file, e.g. experiments/5.3-parameters.toml.
     pub study: PathBuf,
-    /// Results directory (default: results/<study file stem>).
+    /// Results directory (default: results/STUDY, the study file's stem).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Runs in parallel (default: all cores; at most 1024).

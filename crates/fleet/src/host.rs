@@ -1,16 +1,15 @@
 //! The process-fleet agent host: every agent is its own process, reached over iceoryx2
-//! (`swarm-protocol`). The world-server drives the same [`Lockstep`](swarm_engine::lockstep) phases
+//! (`swarm-protocol`). The world-server drives the same [`Lockstep`](swarm_engine::Lockstep) phases
 //! as the in-process engine; this host turns each request into a downlink frame, waits for
 //! the uplinks until the phase deadline, and maps them back. An agent that misses the
 //! deadline is silent and still for that step; its late answer is discarded. Every uplink is
 //! attributed to the service it arrived on, validated, and rejected (and counted) when bad.
 
 use std::time::{Duration, Instant};
+use swarm_controller::step::Snapshot;
 use swarm_controller::{BeaconAction, BeaconMsg, ForagerAction, ForagerMsg, State, Trip};
-use swarm_engine::agent_host::{
-    AgentHost, AgentSnapshot, BeaconReq, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
-};
-use swarm_engine::run_state::Counters;
+use swarm_engine::Counters;
+use swarm_engine::{AgentHost, BeaconRound, ForagerReq, Heard, HostEvent, Reply};
 use swarm_ipc::codec::*;
 use swarm_ipc::{
     downlink_flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, UplinkFrame,
@@ -56,7 +55,7 @@ pub struct FleetHost {
     pub quiet_moves: u64,
     /// Each agent's snapshot as of its last answered frame; `None` while a frame is
     /// unanswered, rejected or late (then its next report gets a frame of its own).
-    last: Vec<Option<AgentSnapshot>>,
+    last: Vec<Option<Snapshot>>,
     /// A report answered for the agent and not yet handed over: (compass, region bits).
     quiet: Vec<Option<(f64, u8)>>,
 }
@@ -309,18 +308,21 @@ impl AgentHost for FleetHost {
     fn beacon_round(
         &mut self,
         step: u64,
-        post: &[PostMoveReq],
-        reqs: &[BeaconReq],
-        heard_f: Heard<'_, ForagerMsg>,
-        heard_b: Heard<'_, BeaconMsg>,
+        round: BeaconRound<'_>,
         post_out: &mut Vec<Reply<Option<Trip>>>,
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
+        let BeaconRound {
+            post,
+            reqs,
+            heard_f,
+            heard_b,
+        } = round;
         post_out.clear();
         out.clear();
         let (mut beacons, mut foragers) = (Vec::new(), Vec::new());
         // the movers' reports answered here (see `skip_quiet_moves`), by request index
-        let mut answered: Vec<Option<AgentSnapshot>> = vec![None; post.len()];
+        let mut answered: Vec<Option<Snapshot>> = vec![None; post.len()];
         for (j, r) in post.iter().enumerate() {
             let i = r.id as usize;
             let region = region_to_wire(r.region);

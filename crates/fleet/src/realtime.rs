@@ -17,7 +17,7 @@
 //! its first); late answers are counted and dropped.
 //!
 //! Releases, failures, liveness, snapshots, trips, the trace and the counters are the same
-//! [`RunState`](swarm_engine::run_state::RunState) the lockstep driver uses (inside the
+//! [`RunState`](swarm_engine::RunState) the lockstep driver uses (inside the
 //! [`Lockstep`] value, which also holds the world and the radio), so the summary is built by
 //! the same [`sim::summarise`](swarm_engine::sim::summarise).
 
@@ -25,11 +25,11 @@ use crate::host::FleetHost;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use swarm_controller::{BeaconMsg, State, Vec2};
-use swarm_engine::agent_host::HostEvent;
-use swarm_engine::lockstep::Lockstep;
 use swarm_engine::radio::NeighbourGrid;
-use swarm_engine::run_state::Liveness;
 use swarm_engine::world::MotorReq;
+use swarm_engine::HostEvent;
+use swarm_engine::Liveness;
+use swarm_engine::Lockstep;
 use swarm_ipc::codec::*;
 use swarm_ipc::{
     downlink_flags, flags, kind, phase, BeaconWire, DownlinkHeader, ForagerWire, RejectReason,

@@ -13,10 +13,10 @@ use clap::ValueEnum;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use swarm_engine::agent_host::AgentSnapshot;
+use swarm_controller::step::Snapshot;
 use swarm_engine::config::{Config, WorldModel};
-use swarm_engine::lockstep::Lockstep;
 use swarm_engine::world::World;
+use swarm_engine::Lockstep;
 use swarm_engine::{output, sim};
 use swarm_ipc::{Limits, RunId, TransportOptions, WorldTransport};
 
@@ -110,7 +110,7 @@ pub struct FleetWorld {
     /// The world model.
     pub world: Box<dyn World>,
     /// The agents' snapshots at the start.
-    pub snaps: Vec<AgentSnapshot>,
+    pub snaps: Vec<Snapshot>,
     /// What the world adds to the host loop.
     pub hooks: Box<dyn FleetHooks>,
     /// `fleet.json`'s `world` (`"simulated"`, `"gateway"`).
@@ -122,7 +122,7 @@ pub fn simulated(cfg: &Config) -> Result<FleetWorld> {
     let (world, agents) = sim::build_start(cfg).context("building the world")?;
     Ok(FleetWorld {
         world,
-        snaps: agents.iter().map(AgentSnapshot::of).collect(),
+        snaps: agents.iter().map(Snapshot::of).collect(),
         hooks: Box::new(NoHooks),
         name: "simulated",
     })
@@ -313,7 +313,7 @@ fn drive(
                     report_progress(p, ls.rs.step, &mut last_progress);
                 }
                 if let Some(v) = view.as_deref_mut() {
-                    let extra = swarm_engine::run_state::Counters {
+                    let extra = swarm_engine::Counters {
                         rejected_messages: host.counters.rejected_messages,
                         ..Default::default()
                     };
@@ -327,7 +327,7 @@ fn drive(
             let launch_speed = args.speed;
             let mut observe = |ls: &Lockstep, host: &FleetHost, speed: f64| {
                 let v = view.as_deref_mut()?;
-                let extra = swarm_engine::run_state::Counters {
+                let extra = swarm_engine::Counters {
                     rejected_messages: host.counters.rejected_messages,
                     ..Default::default()
                 };

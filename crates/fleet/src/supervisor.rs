@@ -4,7 +4,7 @@
 //! and a live view alike.
 //!
 //! Every child gets a pipe as stdin. Its first line is the child's secret: the run secret for
-//! the world-server, the slot [`Credential`] for an agent (`swarm_ipc::admission`) —
+//! the world-server, the slot [`Credential`](swarm_ipc::Credential) for an agent (`swarm_ipc::admission`) —
 //! never argv or the environment, which other processes can read in `/proc`. The write end
 //! stays open here (close-on-exec, so no other child inherits it) for the child's life: when
 //! the orchestrator dies, however, every child sees end of file and stops

@@ -15,8 +15,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, SyncSender};
 use std::sync::Arc;
 use std::time::Instant;
-use swarm_engine::lockstep::Lockstep;
-use swarm_engine::run_state::Counters;
+use swarm_engine::Counters;
+use swarm_engine::Lockstep;
 
 use swarm_ipc::view_link::{SPEED, WANT};
 

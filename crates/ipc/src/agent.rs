@@ -8,8 +8,8 @@ use iceoryx2::prelude::*;
 
 use crate::admission::Credential;
 use crate::domain::{
-    finalize_if_idle, iceoryx_config, iox_service_name, node_name_of_agent, Role, RunId,
-    ServiceKind, TransportOptions,
+    create_node, finalize_if_idle, iceoryx_config, iox_service_name, node_name_of_agent, Role,
+    RunId, ServiceKind, TransportOptions,
 };
 use crate::error::{iox_err, Result, TransportError};
 use crate::links::{
@@ -152,14 +152,11 @@ impl AgentTransport {
         let started = Instant::now();
         let deadline = started + opts.open_timeout;
         let config = iceoryx_config(run, &opts, Role::Agent)?;
-        let node_name = NodeName::new(&node_name_of_agent(agent))
-            .map_err(|e| iox_err("building the agent node name", e))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| iox_err(format!("creating the node of agent {agent}"), e))?;
+        let node = create_node(
+            &config,
+            &node_name_of_agent(agent),
+            &format!("the node of agent {agent}"),
+        )?;
 
         let name = iox_service_name(run, ServiceKind::WorldWake)?;
         let world_wake_service = retry_open(run, "world wake service", deadline, || {

@@ -76,14 +76,14 @@ pub fn forager_from_wire(w: &ForagerWire) -> Option<ForagerMsg> {
     })
 }
 
-/// Region flags as wire bits ([`region`](crate::region)).
+/// Region flags as wire bits ([`region`]).
 pub fn region_to_wire(r: Region) -> u8 {
     (if r.in_nest { region::IN_NEST } else { 0 })
         | (if r.in_food { region::IN_FOOD } else { 0 })
         | r.waypoints.wrapping_mul(region::IN_WAYPOINT)
 }
 
-/// Region flags from wire bits ([`region`](crate::region)).
+/// Region flags from wire bits ([`region`]).
 pub fn region_from_wire(bits: u8) -> Region {
     Region {
         in_nest: bits & region::IN_NEST != 0,

@@ -277,6 +277,20 @@ pub fn iceoryx_config(run: &RunId, opts: &TransportOptions, role: Role) -> Resul
     Ok(config)
 }
 
+/// A node of the run's domain (built with [`iceoryx_config`]) named `name`. iceoryx2's own
+/// signal handling is off: the process's handler ([`crate::process::stop_on_signals`]) owns
+/// SIGINT and SIGTERM. `what` names the node in an error ("the world node of run …").
+pub(crate) fn create_node(config: &Config, name: &str, what: &str) -> Result<Node<ipc::Service>> {
+    let node_name =
+        NodeName::new(name).map_err(|e| iox_err(format!("building the name of {what}"), e))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| iox_err(format!("creating {what}"), e))
+}
+
 /// Result of a dead-node sweep.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct CleanupReport {

@@ -28,7 +28,7 @@ use iceoryx2::prelude::*;
 
 use crate::agent::{open_agent_ports, retry_open, AgentPorts};
 use crate::domain::{
-    iceoryx_config, iox_service_name, Qos, Role, RunId, ServiceKind, TransportOptions,
+    create_node, iceoryx_config, iox_service_name, Qos, Role, RunId, ServiceKind, TransportOptions,
 };
 use crate::error::{iox_err, Result, TransportError};
 use crate::links::{Wake, WakeListener, WakeNotifier};
@@ -188,15 +188,11 @@ impl RelayTap {
         let index = slot_index(slots, n_agents)?;
         let deadline = Instant::now() + opts.open_timeout;
         let config = iceoryx_config(run, opts, Role::Agent)?;
-        let node = NodeBuilder::new()
-            .name(
-                &NodeName::new(TAP_NODE_NAME)
-                    .map_err(|e| iox_err("building the tap node name", e))?,
-            )
-            .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| iox_err(format!("creating the relay tap node of run {run}"), e))?;
+        let node = create_node(
+            &config,
+            TAP_NODE_NAME,
+            &format!("the relay tap node of run {run}"),
+        )?;
         let name = iox_service_name(run, ServiceKind::WorldWake)?;
         let world_service = retry_open(run, "world wake service", deadline, || {
             node.service_builder(&name).event().open()
@@ -331,15 +327,11 @@ impl RelayHost {
         let index = slot_index(slots, n_agents)?;
         let config = iceoryx_config(run, opts, Role::World)?;
         let qos = Qos::for_fleet(n_agents, opts);
-        let node = NodeBuilder::new()
-            .name(
-                &NodeName::new(HOST_NODE_NAME)
-                    .map_err(|e| iox_err("building the relay node name", e))?,
-            )
-            .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| iox_err(format!("creating the relay host node of run {run}"), e))?;
+        let node = create_node(
+            &config,
+            HOST_NODE_NAME,
+            &format!("the relay host node of run {run}"),
+        )?;
         let world_service = create_world_wake(&node, run, &qos)?;
         let listener = world_service
             .listener_builder()

@@ -131,7 +131,7 @@ pub mod downlink_flags {
     /// foraging instead of updating).
     pub const PUSHED: u8 = 1 << 3;
     /// Before this frame's phase, the agent takes the post-move report of its last move
-    /// (`moved_compass`, `moved_region`, as a [`phase::POST_MOVE`] frame would have carried
+    /// (`moved_compass`, `moved_region`, as a [`POST_MOVE`](crate::wire::phase::POST_MOVE) frame would have carried
     /// them). The world skips that frame, and answers the report itself, only where the
     /// report cannot switch the agent's state (outside its goal region, where it only takes
     /// the compass as its heading: `swarm_controller::step::Snapshot::after_quiet_move`); it

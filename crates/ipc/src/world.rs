@@ -11,8 +11,8 @@ use iceoryx2::prelude::*;
 
 use crate::admission::RunSecret;
 use crate::domain::{
-    cleanup_dead_nodes_with, finalize_if_idle, iceoryx_config, iox_service_name, CleanupReport,
-    Qos, Role, RunId, ServiceKind, TransportOptions, WORLD_NODE_NAME,
+    cleanup_dead_nodes_with, create_node, finalize_if_idle, iceoryx_config, iox_service_name,
+    CleanupReport, Qos, Role, RunId, ServiceKind, TransportOptions, WORLD_NODE_NAME,
 };
 use crate::error::{iox_err, Result, TransportError};
 use crate::links::{
@@ -134,14 +134,11 @@ impl WorldTransport {
         let started = Instant::now();
         let config = iceoryx_config(run, &opts, Role::World)?;
         let qos = Qos::for_fleet(n_agents, &opts);
-        let node_name = NodeName::new(WORLD_NODE_NAME)
-            .map_err(|e| iox_err("building the world node name", e))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(|e| iox_err(format!("creating the world node of run {run}"), e))?;
+        let node = create_node(
+            &config,
+            WORLD_NODE_NAME,
+            &format!("the world node of run {run}"),
+        )?;
 
         let world_wake = create_world_wake(&node, run, &qos)?;
         let listener = world_wake

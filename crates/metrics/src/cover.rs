@@ -1,5 +1,5 @@
 //! Cover time of a random walk on a grid polygon (thesis chapter 4, Theorem 1 of Wagner et
-//! al. [91]).
+//! al. \[91\]).
 //!
 //! A *grid polygon* of size n is a connected set of n unit squares (cells); two cells are
 //! connected when they share an edge. Under Assumption 2 of the thesis an exploring forager
@@ -10,7 +10,7 @@
 //! * [`GridPolygon::resistance`]: the electrical resistance ρ_ij between two cells of the
 //!   polygon cut from a sheet of unit sheet resistance, approximated by the cell network
 //!   (a unit resistor between the centres of adjacent cells), and its maximum ρ.
-//! * [`GridPolygon::theorem1`]: Theorem 1's bounds 4nρ/r² ≤ E[T] ≤ 8nρ·ln n / r² and the
+//! * [`GridPolygon::theorem1`]: Theorem 1's bounds 4nρ/r² ≤ E\[T\] ≤ 8nρ·ln n / r² and the
 //!   variance bound (2.10) 2¹²·nρ/r².
 //! * [`exact_cover_time`]: the exact expected cover time of the simple random walk on the
 //!   cell graph (a Markov chain), by dynamic programming over visited sets (n ≤
@@ -64,11 +64,11 @@ pub struct Theorem1 {
     pub n: usize,
     /// ρ = max_ij ρ_ij, the largest resistance between two cells (ohms, unit sheet).
     pub rho: f64,
-    /// 4nρ/r² (Lemma 2: the largest commute time), the lower bound of E[T].
+    /// 4nρ/r² (Lemma 2: the largest commute time), the lower bound of E\[T\].
     pub lower: f64,
-    /// 8nρ·ln n / r², the upper bound of E[T].
+    /// 8nρ·ln n / r², the upper bound of E\[T\].
     pub upper: f64,
-    /// 2¹²·nρ/r², the upper bound (2.10) of Var[T].
+    /// 2¹²·nρ/r², the upper bound (2.10) of Var\[T\].
     pub variance: f64,
 }
 

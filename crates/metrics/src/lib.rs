@@ -20,8 +20,8 @@
 //!
 //! ```
 //! // d(k0, T) = |A|·(T − k0)·τ / trips (5.3): 101 agents, a 150 s window, 50 trips
-//! assert_eq!(swarm_metrics::delay::nav_delay_all(101, 150.0, 50), Some(303.0));
-//! assert_eq!(swarm_metrics::delay::nav_delay_all(101, 150.0, 0), None);
+//! assert_eq!(swarm_metrics::nav_delay_all(101, 150.0, 50), Some(303.0));
+//! assert_eq!(swarm_metrics::nav_delay_all(101, 150.0, 0), None);
 //! ```
 
 #![forbid(unsafe_code)]

@@ -170,6 +170,30 @@ fn publisher<'a>(link: &'a Link, key: &str) -> Result<zenoh::pubsub::Publisher<'
         .map_err(|e| zerr(format!("declaring the publisher {key}"), e))
 }
 
+/// Injects every frame of one batch that came over the link, counting each one received
+/// or refused (a malformed batch counts as one error). `what` names a frame in the logs.
+fn inject_batch<T, E: std::fmt::Display>(
+    bytes: &[u8],
+    what: &str,
+    stats: &PumpStats,
+    mut inject: impl FnMut(&[u8]) -> std::result::Result<T, E>,
+) {
+    let Some(frames) = frames_of(bytes) else {
+        tracing::warn!(bytes = bytes.len(), "a malformed batch of {what}s");
+        stats.errors.fetch_add(1, Ordering::Relaxed);
+        return;
+    };
+    for f in frames {
+        match inject(f) {
+            Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
+            Err(e) => {
+                tracing::warn!(error = %e, "a relayed {what} was not injected");
+                stats.errors.fetch_add(1, Ordering::Relaxed)
+            }
+        };
+    }
+}
+
 /// The world host's loop for one remote host: the tap's downlink frames go out on `out_key`,
 /// uplinks arriving on `in_key` are injected. Runs until `stop` is set.
 pub fn pump_tap(
@@ -205,20 +229,7 @@ pub fn pump_tap(
                 continue;
             }
             let Some(tap) = tap.as_mut() else { continue };
-            let Some(frames) = frames_of(&bytes) else {
-                tracing::warn!(bytes = bytes.len(), "a malformed batch of uplinks");
-                stats.errors.fetch_add(1, Ordering::Relaxed);
-                continue;
-            };
-            for f in frames {
-                match tap.inject_uplink(f) {
-                    Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
-                    Err(e) => {
-                        tracing::warn!(error = %e, "a relayed uplink was not injected");
-                        stats.errors.fetch_add(1, Ordering::Relaxed)
-                    }
-                };
-            }
+            inject_batch(&bytes, "uplink", stats, |f| tap.inject_uplink(f));
         }
         let Some(t) = tap.as_mut() else {
             if stats.bye.load(Ordering::SeqCst) {
@@ -294,20 +305,7 @@ pub fn pump_host(
         let mut work = 0u64;
         while let Ok(bytes) = inbox.rx.try_recv() {
             work += 1;
-            let Some(frames) = frames_of(&bytes) else {
-                tracing::warn!(bytes = bytes.len(), "a malformed batch of frames");
-                stats.errors.fetch_add(1, Ordering::Relaxed);
-                continue;
-            };
-            for f in frames {
-                match relay.inject_frame(f) {
-                    Ok(_) => stats.received.fetch_add(1, Ordering::Relaxed),
-                    Err(e) => {
-                        tracing::warn!(error = %e, "a relayed frame was not injected");
-                        stats.errors.fetch_add(1, Ordering::Relaxed)
-                    }
-                };
-            }
+            inject_batch(&bytes, "frame", stats, |f| relay.inject_frame(f));
         }
         let sent = relay
             .poll_uplinks(busy || !woke, &mut buf, |bytes| {

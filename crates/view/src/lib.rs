@@ -32,10 +32,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 use swarm_engine::config::Config;
-use swarm_engine::events::GeometryReplay;
-use swarm_engine::lockstep::Lockstep;
-use swarm_engine::run_state::Counters;
+use swarm_engine::dynamics::GeometryReplay;
 use swarm_engine::view_frame::{FLAGS_OFFSET, FLAG_PAUSED, SPEED_OFFSET};
+use swarm_engine::Counters;
+use swarm_engine::Lockstep;
 
 /// `--view` flags of `sim` and `run`.
 #[derive(Args, Debug, Clone, Default)]

@@ -1,5 +1,5 @@
 //! The `[[events]]` of a configuration (dynamic worlds): their schema and their checks. The
-//! runtime that applies them to a world is [`crate::events`].
+//! runtime that applies them to a world is [`crate::dynamics`].
 
 use super::{limits, Config, ConfigError, WorldModel};
 use crate::geometry::Polygon;

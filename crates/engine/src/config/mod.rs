@@ -226,7 +226,7 @@ pub struct MetricsConfig {
     /// d_min(n, m) to report, as [n, m] pairs.
     pub dmin: Vec<[u32; 2]>,
     /// Dynamic worlds: the window W (s) of the per-event metrics (trips and delay before
-    /// and after, recovery time; see [`crate::events::EventSummary`]).
+    /// and after, recovery time; see [`crate::dynamics::EventSummary`]).
     pub event_window: f64,
     /// Route occupancy: rectangles `[x0, y0, x1, y1]` (m), e.g. the gaps of the
     /// two routes of a double bridge. At the end of every step in the metric window each
@@ -280,7 +280,7 @@ pub struct Config {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lab: Option<toml::Table>,
     /// Dynamic worlds: `[[events]]` that change the world at given times (see
-    /// [`crate::events`]).
+    /// [`crate::dynamics`]).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub events: Vec<events::EventConfig>,
 }

@@ -7,16 +7,14 @@ use swarm_controller::{
     Agent, BeaconAction, BeaconMsg, ControllerParams, ForagerAction, ForagerMsg,
 };
 use swarm_controller::{Foraging, State, Trip, Vec2};
-use swarm_engine::agent_host::{
-    AgentHost, BeaconReq, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
-};
 use swarm_engine::config::{workspace_configs_dir, Config, CrashConfig, CrashRole};
-use swarm_engine::host::InProcessHost;
-use swarm_engine::lockstep::Lockstep;
-use swarm_engine::run_state::Liveness;
-use swarm_engine::run_state::RunState;
 use swarm_engine::sim;
 use swarm_engine::world::ParticleWorld;
+use swarm_engine::InProcessHost;
+use swarm_engine::Liveness;
+use swarm_engine::Lockstep;
+use swarm_engine::RunState;
+use swarm_engine::{AgentHost, BeaconRound, ForagerReq, Heard, HostEvent, Reply};
 
 /// One request round the world sent.
 #[derive(Clone, Debug, PartialEq)]
@@ -51,13 +49,11 @@ impl AgentHost for Recorder {
     fn beacon_round(
         &mut self,
         step: u64,
-        post: &[PostMoveReq],
-        reqs: &[BeaconReq],
-        heard_f: Heard<'_, ForagerMsg>,
-        heard_b: Heard<'_, BeaconMsg>,
+        round: BeaconRound<'_>,
         post_out: &mut Vec<Reply<Option<Trip>>>,
         out: &mut Vec<Reply<BeaconAction>>,
     ) {
+        let BeaconRound { post, reqs, .. } = round;
         let b = reqs
             .iter()
             .map(|r| {
@@ -70,8 +66,7 @@ impl AgentHost for Recorder {
             .collect();
         self.calls
             .push(Call::Beacons(step, post.iter().map(|r| r.id).collect(), b));
-        self.inner
-            .beacon_round(step, post, reqs, heard_f, heard_b, post_out, out);
+        self.inner.beacon_round(step, round, post_out, out);
     }
     fn crash(&mut self, id: u32) {
         self.inner.crash(id)

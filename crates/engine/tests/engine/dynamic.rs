@@ -145,10 +145,10 @@ fn a_food_path_moves_the_food_at_its_speed_and_reverses_at_the_end() {
     let (world, agents) = sim::build_start(&cfg).unwrap();
     let snaps = agents
         .iter()
-        .map(swarm_engine::agent_host::AgentSnapshot::of)
+        .map(swarm_controller::step::Snapshot::of)
         .collect();
-    let mut host = swarm_engine::host::InProcessHost::new(&cfg, agents);
-    let mut ls = swarm_engine::lockstep::Lockstep::new(&cfg, world, snaps, 0);
+    let mut host = swarm_engine::InProcessHost::new(&cfg, agents);
+    let mut ls = swarm_engine::Lockstep::new(&cfg, world, snaps, 0);
     for (until, y) in [(41u64, 0.3), (71, 0.4)] {
         while ls.rs.step < until {
             ls.step(&mut host);
@@ -256,7 +256,7 @@ fn the_geometry_replay_draws_the_world_as_the_run_changed_it() {
         [[events]]\nat = 20.0\nkind = \"add_obstacle\"\npolygon = [[0.8, -1.0], [0.8, -0.8], [1.0, -0.8], [1.0, -1.0]]\n\
         [[events]]\nat = 30.0\nkind = \"nest_path\"\npath = [[-1.0, 1.0]]\nspeed = 0.1\n";
     let cfg = load(SYMMETRIC, extra, &[]).unwrap();
-    let mut r = swarm_engine::events::GeometryReplay::new(&cfg);
+    let mut r = swarm_engine::dynamics::GeometryReplay::new(&cfg);
     assert!(r.is_dynamic());
     let food = |g: &swarm_engine::geometry::Geometry| [g.food.centre.x, g.food.centre.y];
     assert_eq!(food(r.at(9.0)), [1.0, 0.0], "before the move");
@@ -285,7 +285,7 @@ fn the_geometry_replay_draws_the_world_as_the_run_changed_it() {
 #[test]
 fn a_world_without_events_replays_as_its_configuration() {
     let cfg = load(SYMMETRIC, "", &[]).unwrap();
-    let mut r = swarm_engine::events::GeometryReplay::new(&cfg);
+    let mut r = swarm_engine::dynamics::GeometryReplay::new(&cfg);
     assert!(!r.is_dynamic());
     assert_eq!(r.at(1e9).obstacles.len(), 1);
     assert_eq!(r.at(f64::NAN).food.centre, Vec2::new(1.0, 0.0));

@@ -100,7 +100,7 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-fn print_map(cfg: &Config, trace: &[swarm_engine::run_state::TraceRow]) {
+fn print_map(cfg: &Config, trace: &[swarm_engine::TraceRow]) {
     let Some(last) = trace.last().map(|r| r.time_s) else {
         return;
     };

@@ -106,7 +106,7 @@ impl Path {
     }
 }
 
-/// One applied event, as `summary.json` reports it (with [`EventMetrics`]).
+/// One applied event, as `summary.json` reports it (with its metrics, [`EventSummary`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct EventRecord {
     /// The entry's index in `[[events]]`.
