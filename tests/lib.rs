@@ -51,21 +51,26 @@ pub fn target_debug() -> PathBuf {
         .join("debug")
 }
 
-/// Build the workspace's binaries once per test process (debug profile), with the same
-/// package set and features as the README's test command: another set would unify
-/// dependency features differently and rebuild them.
+/// Build the product's binaries once per test process, from the very units the README's test
+/// command has just compiled: the same profile (`test`), package set and features, and with
+/// the test targets selected so that dev-dependencies unify features as they do under
+/// `cargo test`. Any other choice compiles the dependency graph a second time.
 pub fn build_binaries() {
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
+        let mut args = vec!["build", "-q", "--profile", "test", "--workspace", "--tests"];
+        for bin in [
+            "orchestrator",
+            "world-server",
+            "swarm-agent",
+            "gateway",
+            "elisa3-emulator",
+        ] {
+            args.extend(["--bin", bin]);
+        }
+        args.extend(["--features", "orchestrator/multihost"]);
         let status = std::process::Command::new(env!("CARGO"))
-            .args([
-                "build",
-                "-q",
-                "--workspace",
-                "--bins",
-                "--features",
-                "orchestrator/multihost",
-            ])
+            .args(&args)
             .current_dir(root())
             .status()
             .expect("cargo build runs");
