@@ -833,8 +833,11 @@ fn state_of(pid: u32) -> Option<String> {
     )
 }
 
-/// Runs a short lockstep fleet with kills and respawns; returns its output folder.
-fn run_with_respawns(name: &str, extra: &[&str]) -> Scratch {
+/// Runs a short lockstep fleet with kills and respawns; returns its output folder. The kills
+/// are on wall time and lockstep goes as fast as it can (~100 simulated s per wall second
+/// with 5 agents in the test build), so `duration` must last several kill periods of wall
+/// time on a fast machine.
+fn run_with_respawns(name: &str, duration: &str, extra: &[&str]) -> Scratch {
     let out = tmp(name);
     let st = orchestrator()
         .args([
@@ -843,7 +846,7 @@ fn run_with_respawns(name: &str, extra: &[&str]) -> Scratch {
             "--agents",
             "5",
             "--duration",
-            "40",
+            duration,
             "--set",
             "run.tau=0.01",
             "--deadline-ms",
@@ -881,7 +884,11 @@ fn respawned_slots_that_answered(out: &Path) -> usize {
 #[test]
 fn a_killed_agent_is_respawned_and_its_new_process_answers_in_lockstep() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let out = run_with_respawns("respawn1", &["--kill-every", "0.5", "--kill-rounds", "1"]);
+    let out = run_with_respawns(
+        "respawn1",
+        "200",
+        &["--kill-every", "0.5", "--kill-rounds", "1"],
+    );
     let f = fleet_json(&out);
     assert_eq!(f["transport"]["respawns_admitted"], 1, "{f}");
     assert_eq!(respawned_slots_that_answered(&out), 1, "{f}");
@@ -892,7 +899,7 @@ fn a_killed_agent_is_respawned_and_its_new_process_answers_in_lockstep() {
 #[test]
 fn repeated_kills_without_a_round_limit_are_all_respawned() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let out = run_with_respawns("respawn2", &["--kill-every", "0.6"]);
+    let out = run_with_respawns("respawn2", "400", &["--kill-every", "0.6"]);
     let f = fleet_json(&out);
     let admitted = f["transport"]["respawns_admitted"].as_u64().unwrap();
     assert!(admitted >= 2, "{f}");

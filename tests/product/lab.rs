@@ -197,18 +197,22 @@ fn agent_pids(out: &Path, n: usize, timeout: Duration) -> Vec<(usize, u32)> {
 const NEAR_FOOD: &str = "world.food=[-1.0, 0.8]";
 const WIDE_REGIONS: &str = "world.region_radius=0.3";
 const SCALE: &str = "lab.time_scale=4";
+/// The foraging runs go at ×8: 30 s of wall for [`FORAGE_S`]. A lab run uses about a third
+/// of one core at ×4 (the emulator's bodies, the gateway, 20 agents), so ×8 stays well inside
+/// a 2-core machine that runs another test beside it.
+const FORAGE_SCALE: &str = "lab.time_scale=8";
 
-/// How long the foraging lab runs go (simulated s; 60 s of wall at ×4). Wall-clock runs are
+/// How long the foraging lab runs go (simulated s). Wall-clock runs are
 /// not reproducible, so this is chosen from the engine's tail on the same world: with
 /// 120–200 s, 1 of 200 seeds finds no food (CI met one such run, with 20 % loss, at 160 s);
 /// with 240 s, 0 of 200 (`orchestrator sim configs/lab-elisa3.toml --set
 /// 'world.food=[-1.0, 0.8]' --set world.region_radius=0.3 --duration 240 --runs 200`).
 const FORAGE_S: &str = "240";
 
-/// 20 robots, 240 s simulated at ×4: the swarm finds the food and records trips, no robot
+/// 20 robots, 240 s simulated at ×8: the swarm finds the food and records trips, no robot
 /// centre ever leaves the free space, and every process and shared-memory file is gone.
 /// A killed agent's robot is stopped within one base-station cycle (5 packets = 20 ms
-/// simulated, 5 ms wall at ×4; the test allows 100 ms of wall for the scheduler of a loaded
+/// simulated, 2.5 ms wall at ×8; the test allows 100 ms of wall for the scheduler of a loaded
 /// CI machine) and stays stopped.
 #[test]
 fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() {
@@ -218,7 +222,7 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         &[
             NEAR_FOOD,
             WIDE_REGIONS,
-            SCALE,
+            FORAGE_SCALE,
             "lab.emulator.command_timeout_s=1000",
         ],
     );
@@ -228,7 +232,7 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         .spawn()
         .unwrap();
     let agents = agent_pids(&lab.out(), 20, Duration::from_secs(60));
-    // let the swarm drive a while (wall seconds at ×4), then kill the agent of a robot that
+    // let the swarm drive a while (wall seconds at ×8), then kill the agent of a robot that
     // is driving now (the emulator's latest applied command is not a stop)
     std::thread::sleep(Duration::from_secs(6));
     let mut latest = [[0, 0]; 20];
@@ -263,7 +267,7 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
     // the victim's robot: its command at t_kill + one cycle + slack is a stop, and it never
     // moves again
     let cmds = lab.commands();
-    let allow = 0.020 / 4.0 + 0.100;
+    let allow = 0.020 / 8.0 + 0.100;
     let mut state = [0, 0];
     let mut moved_before = false;
     for (t, r, w, cause) in &cmds {
@@ -300,14 +304,19 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
 }
 
 /// 20 % of the robots' transfers fail (status 2): the swarm still finds food within
-/// [`FORAGE_S`] (simulated; 60 s wall at ×4), and the
+/// [`FORAGE_S`] (simulated; 30 s wall at ×8), and the
 /// gateway counts the failures (close to 20 % of its slots; tolerance ±5 points).
 #[test]
 fn with_20_percent_packet_loss_the_run_still_forages_and_the_loss_is_counted() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let mut lab = Lab::new(
         "loss",
-        &[NEAR_FOOD, WIDE_REGIONS, SCALE, "lab.emulator.drop=0.2"],
+        &[
+            NEAR_FOOD,
+            WIDE_REGIONS,
+            FORAGE_SCALE,
+            "lab.emulator.drop=0.2",
+        ],
     );
     let st = lab
         .orchestrator(&["--duration", FORAGE_S])

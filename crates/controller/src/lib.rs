@@ -29,17 +29,17 @@
 
 #![forbid(unsafe_code)]
 
-pub mod controller;
+mod controller;
 pub mod equations;
-pub mod messages;
-pub mod params;
+mod messages;
+mod params;
 pub mod reflex;
 pub mod seeding;
 pub mod setup;
 pub mod step;
 
-pub use controller::{initial_state, Agent, BeaconAction, ForagerAction, Trip};
-pub use messages::{Beacon, BeaconMsg, ForagerMsg, Foraging, Region, State, MAX_LEGS};
+pub use controller::{initial_state, wrap_angle, Agent, BeaconAction, ForagerAction, Trip};
+pub use messages::{weight_sum, Beacon, BeaconMsg, ForagerMsg, Foraging, Region, State, MAX_LEGS};
 pub use params::{
     ControllerParams, DoubleUpdate, Evaporation, ParamError, RandomTurn, Reversal, VelocitySource,
 };

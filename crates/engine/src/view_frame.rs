@@ -248,7 +248,7 @@ pub fn encode_lockstep(ls: &Lockstep, extra: &Counters, wall_s: f64, buf: &mut V
                 x: p.x as f32,
                 y: p.y as f32,
                 heading: s.heading as f32,
-                w: swarm_controller::messages::weight_sum(&s.w) as f32,
+                w: swarm_controller::weight_sum(&s.w) as f32,
                 v: [
                     [s.v[0].x as f32, s.v[0].y as f32],
                     [s.v[1].x as f32, s.v[1].y as f32],

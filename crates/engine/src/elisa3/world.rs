@@ -4,8 +4,8 @@ use rand_distr::{Distribution, StandardNormal};
 use rapier2d::prelude::*;
 use rayon::prelude::*;
 use std::f64::consts::FRAC_PI_4;
-use swarm_controller::controller::wrap_angle;
 use swarm_controller::seeding::{rng_for, Stream};
+use swarm_controller::wrap_angle;
 use swarm_controller::{Region, Vec2};
 
 use super::params::{Elisa3Params, IR_MAX};
