@@ -377,6 +377,11 @@ fn a_killed_daemon_makes_the_far_agents_dead_and_both_sides_end_clean() {
 fn lose_the_far_host(kill_daemon: bool) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let tag = if kill_daemon { "kill" } else { "cut" };
+    // A cut link is known only when the link's lease runs out (`LEASE_MS`, 3 s) plus the
+    // bye grace (1 s); lockstep goes at ~750 steps per wall second in the test build, so the
+    // run must go on well past that after the cut. A killed daemon closes its TCP socket: the
+    // link goes at once.
+    let duration = if kill_daemon { "3000" } else { "10000" };
     let dir = tmp(tag);
     let hosts = Hosts::make(tag);
     let mut daemon = Daemon::start(&hosts, &dir, &[]);
@@ -388,7 +393,7 @@ fn lose_the_far_host(kill_daemon: bool) {
             "--agents",
             "30",
             "--duration",
-            "3000",
+            duration,
             "--deadline-ms",
             "300",
         ])
