@@ -373,15 +373,30 @@ fn a_killed_daemon_makes_the_far_agents_dead_and_both_sides_end_clean() {
     lose_the_far_host(true);
 }
 
+/// The world's step, from the run's progress file (0 before it is written).
+fn progress(run: &Path) -> u64 {
+    let Ok(id) = std::fs::read_to_string(run.join("run-id")) else {
+        return 0;
+    };
+    let p = std::env::temp_dir()
+        .join(format!("swarm-run-{id}"))
+        .join("progress");
+    std::fs::read_to_string(p)
+        .ok()
+        .and_then(|t| t.trim().parse().ok())
+        .unwrap_or(0)
+}
+
 /// Mid-run the far host goes: its link is cut, or its daemon is SIGKILLed.
 fn lose_the_far_host(kill_daemon: bool) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let tag = if kill_daemon { "kill" } else { "cut" };
-    // A cut link is known only when the link's lease runs out (`LEASE_MS`, 3 s) plus the
-    // bye grace (1 s); lockstep goes at ~750 steps per wall second in the test build, so the
-    // run must go on well past that after the cut. A killed daemon closes its TCP socket: the
-    // link goes at once.
-    let duration = if kill_daemon { "3000" } else { "10000" };
+    // A killed daemon closes its TCP socket: the link goes at once, and the run goes on to its
+    // end. A cut link is known only when the link's lease runs out (`LEASE_MS`, 3 s, plus a
+    // second of grace), which a lockstep run of any fixed length may outrun on a fast
+    // machine: that run is endless, and is interrupted once the host is reported lost and the
+    // run has gone on stepping without it.
+    let duration = if kill_daemon { "3000" } else { "1000000" };
     let dir = tmp(tag);
     let hosts = Hosts::make(tag);
     let mut daemon = Daemon::start(&hosts, &dir, &[]);
@@ -409,23 +424,15 @@ fn lose_the_far_host(kill_daemon: bool) {
     let t0 = Instant::now();
     let mut cut_at = None;
     while cut_at.is_none() {
-        if let Ok(id) = std::fs::read_to_string(run.join("run-id")) {
-            let p = std::env::temp_dir()
-                .join(format!("swarm-run-{id}"))
-                .join("progress");
-            let step: u64 = std::fs::read_to_string(p)
-                .ok()
-                .and_then(|t| t.trim().parse().ok())
-                .unwrap_or(0);
-            if step >= 200 {
-                if kill_daemon {
-                    let _ = daemon.child.kill();
-                    let _ = daemon.child.wait();
-                } else {
-                    hosts.cut();
-                }
-                cut_at = Some(step);
+        let step = progress(&run);
+        if step >= 200 {
+            if kill_daemon {
+                let _ = daemon.child.kill();
+                let _ = daemon.child.wait();
+            } else {
+                hosts.cut();
             }
+            cut_at = Some(step);
         }
         if let Ok(Some(st)) = child.try_wait() {
             panic!(
@@ -440,6 +447,38 @@ fn lose_the_far_host(kill_daemon: bool) {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+    if !kill_daemon {
+        let step_when_lost = loop {
+            if read(&dir, "run.log").contains(" lost: its 15 agents count as dead") {
+                break progress(&run);
+            }
+            if let Ok(Some(st)) = child.try_wait() {
+                panic!(
+                    "the run ended ({st}) after the cut: {}",
+                    read(&dir, "run.log")
+                );
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "the far host was never reported lost: {}",
+                read(&dir, "run.log")
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        // the run goes on without the far agents
+        let t1 = Instant::now();
+        while progress(&run) < step_when_lost + 100 {
+            assert!(
+                t1.elapsed() < Duration::from_secs(30),
+                "the run stopped stepping after losing the far host: {}",
+                read(&dir, "run.log")
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        unsafe {
+            libc::kill(child.id() as i32, libc::SIGINT);
+        }
+    }
     let st = loop {
         if let Ok(Some(st)) = child.try_wait() {
             break st;
@@ -453,9 +492,10 @@ fn lose_the_far_host(kill_daemon: bool) {
         }
         std::thread::sleep(Duration::from_millis(50));
     };
-    assert!(
+    assert_eq!(
         st.success(),
-        "the run failed after the cut: {}",
+        kill_daemon,
+        "the run ended on its own only if it was not interrupted: {}",
         read(&dir, "run.log")
     );
     let summary: serde_json::Value = serde_json::from_str(&read(&run, "summary.json")).unwrap();
