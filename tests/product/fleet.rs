@@ -920,8 +920,10 @@ fn pause_failures_reach_a_respawned_process() {
             "configs/symmetric.toml",
             "--agents",
             "4",
+            // endless at any build speed: the test interrupts the run once it has seen
+            // the respawned process paused
             "--duration",
-            "150",
+            "100000",
             "--set",
             "run.tau=0.01",
             "--set",
