@@ -380,7 +380,12 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     let result = supervise(&sv, &mut fleet, &mut signals, &mut view, &mut remote).await;
     // did the world-server fail on its own (before we stop it)?
     let world_failed = fleet.world_exited().is_some_and(|s| !s.success());
+    // what happened to the agents' processes during the run (not their stop at its end)
+    let process_log = std::mem::take(&mut fleet.log);
     fleet.stop_all(Duration::from_secs(2)).await;
+    if let Err(e) = merge_process_log(&out, &process_log) {
+        tracing::warn!(error = %e, "adding the process log to fleet.json failed");
+    }
     // the relays' iceoryx2 ports go before the run's files are purged
     if let Some(r) = remote.take() {
         r.finish(&out);
@@ -474,7 +479,13 @@ async fn supervise(
     let mut rounds = 0u32;
     let started = Instant::now();
     let mut control = fleet.control()?;
+    // an agent process that ends, however, is reaped at once (no zombie) and the world told
+    let mut sigchld = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::child())
+        .context("installing the SIGCHLD handler")?;
     let result = loop {
+        for (id, generation) in fleet.take_deaths() {
+            control.died(id, generation);
+        }
         let next_respawn = respawns.iter().map(|r| r.0).min();
         tokio::select! {
             Some(req) = control.requests.recv() => {
@@ -495,7 +506,11 @@ async fn supervise(
                 eprintln!("{s}: stopping the fleet");
                 bail!("{s}");
             }
+            _ = sigchld.recv() => {
+                fleet.reap_exited();
+            }
             _ = tick.tick() => {
+                fleet.reap_exited();
                 if let Some(r) = remote.as_mut() {
                     r.poll();
                 }
@@ -593,7 +608,7 @@ async fn kill_round(
     use rand::seq::IteratorRandom;
     let running = fleet.running();
     for &i in running.iter().choose_multiple(chaos_rng, kill) {
-        if fleet.kill_agent(i).await {
+        if fleet.kill_agent(i, "chaos").await {
             tracing::info!(agent = i, "killed");
             if let Some(after) = plan_respawn_after {
                 respawns.push((tokio::time::Instant::now() + after, i));
@@ -619,7 +634,7 @@ async fn on_view_control(
     let n = fleet.n_agents();
     match c {
         Control::Kill(i) if (i as usize) < n => {
-            if fleet.kill_agent(i as usize).await {
+            if fleet.kill_agent(i as usize, "view").await {
                 tracing::info!(agent = i, "killed from the view");
                 mark(i as usize, LIVE_DEAD);
             }
@@ -686,6 +701,48 @@ fn start_view(
         }
         None => None,
     })
+}
+
+/// Adds the orchestrator's log of the agents' processes to the world's `fleet.json`: each
+/// entry joins its slot's `events` (in time order, next to what the world saw), and
+/// `processes` counts them (`killed` by `--kill` or the view, `exited` on their own or by
+/// another's signal, `respawned`: spawned into a slot that had a process).
+fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) -> Result<()> {
+    let path = out.join("fleet.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Ok(()); // the world wrote none (it failed): nothing to add to
+    };
+    let mut fleet: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    if let Some(slots) = fleet["slots"].as_array_mut() {
+        for e in log {
+            let Some(events) = slots
+                .get_mut(e.slot)
+                .and_then(|s| s.get_mut("events"))
+                .and_then(|v| v.as_array_mut())
+            else {
+                continue;
+            };
+            events.push(serde_json::to_value(e)?);
+            events.sort_by(|a, b| {
+                let t = |v: &serde_json::Value| v["at_unix_s"].as_f64().unwrap_or(0.0);
+                t(a).total_cmp(&t(b))
+            });
+        }
+    }
+    let count = |ev: &str, by: Option<&str>| {
+        log.iter()
+            .filter(|e| e.event == ev && by.is_none_or(|b| e.by == Some(b)))
+            .count()
+    };
+    fleet["processes"] = serde_json::json!({
+        "killed": count("killed", None),
+        "killed_by_chaos": count("killed", Some("chaos")),
+        "killed_by_view": count("killed", Some("view")),
+        "exited": count("exited", None),
+        "respawned": count("spawned", Some("respawn")),
+    });
+    std::fs::write(&path, fleet.to_string()).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Print the run's summary (or its JSON) and the fleet's counters.

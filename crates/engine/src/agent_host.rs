@@ -16,6 +16,9 @@ pub enum HostEvent {
     Returned,
     /// A fresh process announced itself in the agent's slot (memory lost).
     Respawned,
+    /// The agent's process ended (its supervisor reaped it): memory lost; only a fresh
+    /// process takes the slot back.
+    Died,
 }
 
 /// Phase B request to forager `id`: its region flags and what it heard

@@ -108,7 +108,7 @@ fn trace_rows(s: &mut String, rows: &[TraceRow], legs: usize) {
             "{},{},{},{},{},{},{},{},{},{},{},{}",
             r.time_s,
             r.agent,
-            n.state.name(),
+            if r.dead { "dead" } else { n.state.name() },
             r.pos.x,
             r.pos.y,
             n.heading,

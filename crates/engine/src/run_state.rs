@@ -67,6 +67,9 @@ pub struct TraceRow {
     pub snap: Snapshot,
     /// Its position (m).
     pub pos: Vec2,
+    /// It has left the run (crashed, or counted dead when it stopped answering): `snap`
+    /// is its last known snapshot.
+    pub dead: bool,
 }
 
 /// Where trace rows go: kept in memory, or streamed (see [`crate::output::TraceWriter`]).
@@ -420,11 +423,13 @@ impl<const L: usize> RunState<L> {
             let respawn_at = self.crashes[idx].respawn_after.map(|d| k + d);
             for i in self.crash_targets(idx) {
                 let i = i as usize;
-                if matches!(self.live[i], Liveness::Dead { .. }) {
-                    continue;
+                match self.live[i] {
+                    Liveness::Dead { .. } => continue,
+                    // counted dead already when it stopped answering
+                    Liveness::Stalled => {}
+                    _ => self.counters.dead_agents += 1,
                 }
                 self.set_live(i, Liveness::Dead { respawn_at }, world);
-                self.counters.dead_agents += 1;
                 host.crash(i as u32);
             }
         }
@@ -471,9 +476,28 @@ impl<const L: usize> RunState<L> {
                 self.counters.revived_agents += 1;
                 self.set_live(i, Liveness::Alive, world);
             }
-            // a fresh process took the slot over, also one that replaced a killed process
-            // before the host counted it dead (wall-clock chaos: `--kill --respawn-after`)
-            (HostEvent::Respawned, Liveness::Alive | Liveness::Stalled | Liveness::Dead { .. }) => {
+            (HostEvent::Died, Liveness::Stalled) => {
+                // counted dead when it stopped answering; now it cannot return
+                tracing::info!(agent = i, "a stalled agent's process ended");
+                self.set_live(i, Liveness::Dead { respawn_at: None }, world);
+            }
+            (HostEvent::Died, Liveness::Unreleased | Liveness::Alive | Liveness::Paused { .. }) => {
+                tracing::info!(agent = i, "the agent's process ended: counted dead");
+                self.counters.dead_agents += 1;
+                self.set_live(i, Liveness::Dead { respawn_at: None }, world);
+            }
+            (HostEvent::Respawned, Liveness::Stalled | Liveness::Dead { .. }) => {
+                let compass = world.compass(i);
+                self.respawned(i, compass, world);
+            }
+            // a fresh process took over a slot whose process was still thought alive: the one
+            // before it ended (a newer generation is only spawned into a dead slot), so the
+            // slot died and was respawned
+            (
+                HostEvent::Respawned,
+                Liveness::Unreleased | Liveness::Alive | Liveness::Paused { .. },
+            ) => {
+                self.counters.dead_agents += 1;
                 let compass = world.compass(i);
                 self.respawned(i, compass, world);
             }
@@ -618,6 +642,7 @@ impl<const L: usize> RunState<L> {
                     agent: i as u32,
                     snap: self.snaps[i].resize::<MAX_LEGS>(),
                     pos: world.position(i),
+                    dead: matches!(self.live[i], Liveness::Dead { .. } | Liveness::Stalled),
                 });
             }
         }

@@ -69,6 +69,12 @@ impl Record {
         self.state == "B"
     }
 
+    /// Whether the agent had left the run (`dead`: crashed, or counted dead when it stopped
+    /// answering); the other columns are its last known snapshot.
+    pub fn is_dead(&self) -> bool {
+        self.state == "dead"
+    }
+
     /// Why this row cannot come from a run of `cfg`, if it cannot.
     fn fault(&self, cfg: &Config, previous_time: Option<f64>) -> Option<String> {
         let numbers = [
@@ -105,10 +111,11 @@ impl Record {
         }
         let legs = cfg.legs();
         let known = self.is_beacon()
+            || self.is_dead()
             || Foraging::try_from(self.state.clone()).is_ok_and(|f| f.idx() < legs);
         if !known {
             return Some(format!(
-                "state `{}` is neither B nor a foraging state F1 … F{legs} of this run",
+                "state `{}` is neither B, dead nor a foraging state F1 … F{legs} of this run",
                 self.state
             ));
         }

@@ -331,8 +331,17 @@ pub fn draw_frame<DB: DrawingBackend>(
         .draw_series(
             agents
                 .iter()
-                .filter(|a| !a.is_beacon())
+                .filter(|a| !a.is_beacon() && !a.is_dead())
                 .map(|a| Circle::new((a.x, a.y), 3, forager_colour(&a.state).filled())),
+        )
+        .map_err(pe)?;
+    // agents that left the run: a grey cross where their body stopped
+    chart
+        .draw_series(
+            agents
+                .iter()
+                .filter(|a| a.is_dead())
+                .map(|a| Cross::new((a.x, a.y), 4, RGBColor(120, 120, 120).stroke_width(2))),
         )
         .map_err(pe)?;
     // Legend, in the strip below the plot.

@@ -333,7 +333,7 @@ pub fn entropy_series(cfg: &Config, trace: &[TraceRow], every_steps: u64) -> Vec
         let mut pts = Vec::new();
         while i < trace.len() && (trace[i].time_s - t).abs() < 1e-9 {
             let r = &trace[i];
-            if !r.snap.state.is_beacon() {
+            if !r.dead && !r.snap.state.is_beacon() {
                 pts.push([r.pos.x, r.pos.y]);
             }
             i += 1;

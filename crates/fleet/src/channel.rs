@@ -39,6 +39,17 @@ impl Channel {
         Ok(Channel { requests, to_world })
     }
 
+    /// Tell the world that the process of generation `generation` of slot `id` ended.
+    pub fn died(&mut self, id: u32, generation: u32) {
+        let m = Control::Died {
+            died: id,
+            generation,
+        };
+        if let Err(e) = self.to_world.write_all(line(&m).as_bytes()) {
+            tracing::warn!(error = %e, "telling the world-server of a death failed");
+        }
+    }
+
     /// Answer a respawn request: the new process's pid, or none.
     pub fn spawned(&mut self, id: u32, pid: Option<u32>) {
         let m = Control::Spawned { spawned: id, pid };

@@ -39,3 +39,35 @@ pub fn stdin_lines() -> std::sync::mpsc::Receiver<String> {
     });
     rx
 }
+
+/// Split the control channel's lines: death notices (`{"died":ID,"generation":G}`) go to
+/// the second receiver, each ringing `bell`; everything else (the answers to respawn
+/// requests) to the first.
+pub fn route(
+    lines: std::sync::mpsc::Receiver<String>,
+    bell: swarm_ipc::Doorbell,
+) -> (std::sync::mpsc::Receiver<String>, crate::host::DeathNotices) {
+    let (answers_tx, answers) = std::sync::mpsc::channel();
+    let (deaths_tx, deaths) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("control-route".into())
+        .spawn(move || {
+            for l in lines {
+                match parse(&l) {
+                    Some(Control::Died { died, generation }) => {
+                        if deaths_tx.send((died, generation)).is_err() {
+                            break;
+                        }
+                        bell.ring();
+                    }
+                    _ => {
+                        if answers_tx.send(l).is_err() {
+                            break;
+                        }
+                    }
+                }
+            }
+        })
+        .ok();
+    (answers, deaths)
+}

@@ -22,6 +22,32 @@ pub const DEAD_AFTER_MISSES: u32 = 3;
 /// Starts a fresh process for an agent slot (the orchestrator does it); returns its pid.
 pub type Spawner = Box<dyn FnMut(u32) -> Option<u32> + Send>;
 
+/// Notices that an agent's process ended: `(slot, generation)`, from the orchestrator's
+/// control channel (it reaped the process, or the host daemon that ran it did).
+pub type DeathNotices = std::sync::mpsc::Receiver<(u32, u32)>;
+
+/// One entry of a slot's life as the world saw it (`fleet.json`'s `slots[i].events`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SlotEvent {
+    /// Wall clock, seconds since the Unix epoch (comparable with the orchestrator's log).
+    pub at_unix_s: f64,
+    /// The run's step when the world saw it.
+    pub step: u64,
+    /// `death_noticed` (the orchestrator said the process ended), `crashed` (a scheduled
+    /// crash), `stalled` (missed deadlines), `returned` (a stalled process answered again),
+    /// `respawn_admitted` (a fresh process's HELLO took the slot).
+    pub event: &'static str,
+    /// The generation of the process concerned, if known.
+    pub generation: Option<u32>,
+}
+
+/// Seconds since the Unix epoch.
+pub fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
 /// The [`AgentHost`] of the process fleet: one agent process per slot, over iceoryx2.
 pub struct FleetHost {
     /// The world side of the iceoryx2 links to every agent.
@@ -46,6 +72,15 @@ pub struct FleetHost {
     answers: Vec<Option<UplinkFrame>>,
     /// The tour's K (`controller.legs`; 2: the thesis): which leg a reported switch ended.
     pub legs: usize,
+    /// Where the orchestrator's death notices arrive (none: deaths are found by deadlines).
+    notices: Option<DeathNotices>,
+    /// A fresh process's HELLO arrived in the middle of a step: not sent to or waited for
+    /// until the step ends (its `Respawned` event is applied at the next step's start).
+    fresh: Vec<bool>,
+    /// Each slot's life as the world saw it.
+    pub log: Vec<Vec<SlotEvent>>,
+    /// The step the host was last asked about (for the log).
+    step: u64,
     /// Answer the post-move reports that cannot switch an agent (outside its goal region)
     /// from its last snapshot and hand them over with its next frame
     /// ([`downlink_flags::QUIET_MOVE`]), instead of a frame and a wake-up of their own
@@ -79,11 +114,88 @@ impl FleetHost {
             fw: Vec::new(),
             answers: vec![None; n],
             legs: 2,
+            notices: None,
+            fresh: vec![false; n],
+            log: vec![Vec::new(); n],
+            step: 0,
             skip_quiet_moves: true,
             quiet_moves: 0,
             last: vec![None; n],
             quiet: vec![None; n],
         }
+    }
+
+    /// Take the orchestrator's notices that agents' processes ended from `notices` (the
+    /// world-server also rings the transport's doorbell for each, so that a phase waiting
+    /// for such an agent stops waiting at once).
+    pub fn set_death_notices(&mut self, notices: DeathNotices) {
+        self.notices = Some(notices);
+    }
+
+    fn note(&mut self, i: usize, event: &'static str, generation: Option<u32>) {
+        self.log[i].push(SlotEvent {
+            at_unix_s: unix_now(),
+            step: self.step,
+            event,
+            generation,
+        });
+    }
+
+    /// The death notices that arrived: each slot whose current process ended is dead now
+    /// (not sent to, not waited for; only a fresh process takes it back) and gets a
+    /// [`HostEvent::Died`]. A notice for an older generation than the slot's admitted
+    /// process is stale (the slot was respawned already) and ignored. Returns whether any
+    /// slot died.
+    pub fn take_death_notices(&mut self) -> bool {
+        let Some(rx) = &self.notices else {
+            return false;
+        };
+        let notices: Vec<(u32, u32)> = rx.try_iter().collect();
+        let mut any = false;
+        for (slot, generation) in notices {
+            let i = slot as usize;
+            if i >= self.dead.len() {
+                tracing::warn!(agent = slot, "a death notice for no such agent: ignored");
+                continue;
+            }
+            let current = self.link.agent_generation(i);
+            if current.is_some_and(|g| g > generation) || (self.dead[i] && self.crashed[i]) {
+                continue;
+            }
+            tracing::info!(agent = slot, generation, "the agent's process ended");
+            self.note(i, "death_noticed", Some(generation));
+            self.dead[i] = true;
+            self.crashed[i] = true;
+            self.fresh[i] = false;
+            self.pids[i] = None;
+            self.forget(i);
+            self.events.push((slot, HostEvent::Died));
+            any = true;
+        }
+        any
+    }
+
+    /// A fresh process announced itself in slot `i` while the world waited for the slot:
+    /// it cannot answer this step's frames; it takes part from the next step on.
+    fn hello_mid_step(&mut self, i: usize) {
+        self.note(i, "respawn_admitted", self.link.agent_generation(i));
+        self.misses[i] = 0;
+        self.forget(i);
+        self.dead[i] = true;
+        self.crashed[i] = false;
+        self.fresh[i] = true;
+        self.events.push((i as u32, HostEvent::Respawned));
+    }
+
+    /// A fresh process's HELLO in slot `i`, taken by a driver of its own (the realtime
+    /// clock): the slot is the fresh process's from now on.
+    pub fn fresh_process(&mut self, i: usize) {
+        self.note(i, "respawn_admitted", self.link.agent_generation(i));
+        self.dead[i] = false;
+        self.crashed[i] = false;
+        self.fresh[i] = false;
+        self.misses[i] = 0;
+        self.forget(i);
     }
 
     /// A fresh process (or none) in slot `i`: nothing known of it, nothing owed to it.
@@ -140,6 +252,8 @@ impl FleetHost {
     /// `self.answers`; late answers to earlier phases are discarded, HELLOs re-admit a dead
     /// agent (a respawned process).
     fn collect(&mut self, step: u64, phases: &[u8], ids: &[u32]) {
+        self.step = step;
+        self.take_death_notices();
         let until = Instant::now() + self.deadline;
         let mut waiting: Vec<usize> = ids
             .iter()
@@ -171,12 +285,12 @@ impl FleetHost {
                     }
                     Ok(up) => {
                         if up.kind == kind::HELLO {
-                            // a fresh process in a slot we wait for: its memory is gone
-                            self.misses[agent] = 0;
-                            self.forget(agent);
-                            self.events.push((agent as u32, HostEvent::Respawned));
+                            // a fresh process in a slot we wait for: its memory is gone,
+                            // and it cannot answer a frame sent before it existed
+                            self.hello_mid_step(agent);
+                        } else {
+                            again.push(agent);
                         }
-                        again.push(agent);
                     }
                     Err(reason) => {
                         self.counters.rejected_messages += 1;
@@ -192,6 +306,11 @@ impl FleetHost {
             }
             waiting = again;
             waiting.extend(g.missing.iter().copied());
+            if g.rang || self.notices.is_some() {
+                // an agent whose process ended is not waited for any more
+                self.take_death_notices();
+                waiting.retain(|&a| !self.dead[a]);
+            }
             waiting.sort_unstable();
             waiting.dedup();
         }
@@ -206,6 +325,7 @@ impl FleetHost {
                 self.misses[i] += 1;
                 if self.misses[i] >= DEAD_AFTER_MISSES {
                     self.dead[i] = true;
+                    self.note(i, "stalled", self.link.agent_generation(i));
                     self.events.push((i as u32, HostEvent::Stalled));
                 }
             }
@@ -216,16 +336,25 @@ impl FleetHost {
     /// HELLO in a dead slot is a fresh process (memory lost).
     pub fn poll_stalled(&mut self) {
         for i in 0..self.dead.len() {
+            if self.fresh[i] {
+                // its HELLO came mid-step: it takes part from now on
+                self.fresh[i] = false;
+                self.dead[i] = false;
+                self.misses[i] = 0;
+                continue;
+            }
             if !self.dead[i] {
                 continue;
             }
             while let Ok(Some(up)) = self.link.try_recv_from(i) {
                 let ev = if up.kind == kind::HELLO {
                     self.forget(i);
+                    self.note(i, "respawn_admitted", self.link.agent_generation(i));
                     HostEvent::Respawned
                 } else if self.crashed[i] {
                     continue;
                 } else {
+                    self.note(i, "returned", self.link.agent_generation(i));
                     HostEvent::Returned
                 };
                 self.dead[i] = false;
@@ -464,6 +593,7 @@ impl AgentHost for FleetHost {
     fn crash(&mut self, id: u32) {
         self.signal(id, libc::SIGKILL);
         let i = id as usize;
+        self.note(i, "crashed", self.link.agent_generation(i));
         self.dead[i] = true;
         self.crashed[i] = true;
         self.pids[i] = None;
@@ -488,7 +618,9 @@ impl AgentHost for FleetHost {
                 Ok(Some(up)) if up.kind == kind::HELLO => {
                     self.dead[i] = false;
                     self.crashed[i] = false;
+                    self.fresh[i] = false;
                     self.misses[i] = 0;
+                    self.note(i, "respawn_admitted", self.link.agent_generation(i));
                     return true;
                 }
                 Ok(_) | Err(_) => std::thread::sleep(Duration::from_millis(2)),
@@ -499,6 +631,7 @@ impl AgentHost for FleetHost {
     }
 
     fn events(&mut self, out: &mut Vec<(u32, HostEvent)>) {
+        self.take_death_notices();
         self.poll_stalled();
         out.append(&mut self.events);
     }

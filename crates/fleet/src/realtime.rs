@@ -291,14 +291,17 @@ impl Realtime<'_> {
     fn uplink(&mut self, i: usize, j: u64, t: f64, up: &UplinkFrame) {
         let live = self.ls.rs.liveness(i);
         if up.kind == kind::HELLO {
-            if matches!(live, Liveness::Stalled | Liveness::Dead { .. }) {
-                self.ls
-                    .rs
-                    .apply(i, HostEvent::Respawned, &mut *self.ls.world);
-                self.last_heard[i] = t;
-                if let Some(m) = &mut self.motor {
-                    m.wheels[i] = [0.0, 0.0];
-                }
+            // admitted only for a newer generation than the slot's: a fresh process, also
+            // when the death of the one before has not been noticed yet
+            self.host.fresh_process(i);
+            self.ls
+                .rs
+                .apply(i, HostEvent::Respawned, &mut *self.ls.world);
+            self.last_heard[i] = t;
+            self.forager_vel[i] = None;
+            self.beacon_vel[i] = None;
+            if let Some(m) = &mut self.motor {
+                m.wheels[i] = [0.0, 0.0];
             }
             return;
         }
@@ -476,8 +479,21 @@ impl Realtime<'_> {
         }
     }
 
-    /// An alive agent without an uplink for the dead-after period has stalled.
+    /// Agents whose process ended (the orchestrator's notices) are dead at once; an alive
+    /// agent without an uplink for the dead-after period has stalled.
     fn deaths(&mut self, t: f64) {
+        if self.host.take_death_notices() {
+            self.ls.rs.poll_host(&mut *self.ls.world, self.host);
+            for i in 0..self.ls.rs.len() {
+                if !self.ls.rs.is_active(i) {
+                    self.forager_vel[i] = None;
+                    self.beacon_vel[i] = None;
+                    if let Some(m) = &mut self.motor {
+                        m.wheels[i] = [0.0, 0.0];
+                    }
+                }
+            }
+        }
         for i in 0..self.ls.rs.len() {
             if self.ls.rs.is_active(i) && t - self.last_heard[i] > self.dead_after + 1e-9 {
                 self.forager_vel[i] = None;

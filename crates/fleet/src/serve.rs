@@ -182,6 +182,11 @@ pub fn serve(
         link.require_credentials(secret);
     }
     link.set_stop_flag(stop);
+    // the control channel's lines: answers to respawn requests, and death notices (which
+    // also ring the transport's doorbell, so that a phase stops waiting for a dead agent)
+    let bell = swarm_ipc::Doorbell::new().context("creating the world's doorbell")?;
+    link.set_doorbell(bell.clone());
+    let (answers, deaths) = control::route(answers, bell);
     if let Some(f) = &args.ready_file {
         std::fs::write(f, format!("{}\n", std::process::id()))
             .with_context(|| format!("writing {}", f.display()))?;
@@ -201,6 +206,7 @@ pub fn serve(
     host.legs = cfg.controller.legs;
     if args.control {
         host.spawner = Some(control::spawner(answers));
+        host.set_death_notices(deaths);
     }
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
     if args.trace_every > 0 {
@@ -391,7 +397,29 @@ fn fleet_report(
         })),
         "post_moves_answered_by_the_world": host.quiet_moves,
         "impostors_refused": host.link.stats().impostors_refused,
-        "slots": host.link.slot_reports(),
+        "slots": slots_report(host),
         "transport": host.link.stats(),
     })
+}
+
+/// `fleet.json`'s `slots`: who holds each slot at the end, and the slot's life as the world
+/// saw it (`events`).
+fn slots_report(host: &FleetHost) -> serde_json::Value {
+    let slots = host.link.slot_reports();
+    serde_json::Value::Array(
+        slots
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let mut v = serde_json::to_value(r).unwrap_or_default();
+                if let Some(m) = v.as_object_mut() {
+                    m.insert(
+                        "events".into(),
+                        serde_json::to_value(&host.log[i]).unwrap_or_default(),
+                    );
+                }
+                v
+            })
+            .collect(),
+    )
 }

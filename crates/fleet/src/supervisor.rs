@@ -53,6 +53,32 @@ struct Slot {
     remote: bool,
 }
 
+/// One entry of the orchestrator's log of a slot's processes (merged into `fleet.json`'s
+/// `slots[i].events`, next to what the world saw).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct ProcessEvent {
+    /// Wall clock, seconds since the Unix epoch.
+    pub at_unix_s: f64,
+    /// The agent slot.
+    #[serde(skip)]
+    pub slot: usize,
+    /// `spawned`, `killed` (by this orchestrator: see `by`), `exited` (it failed, or
+    /// another process killed it: a scheduled crash, a user's `kill -9`) or `ended` (it
+    /// stopped with success: told to, at the run's end).
+    pub event: &'static str,
+    /// Who asked: `start`, `chaos` (`--kill`), `view`, `respawn` (`--respawn-after`, the
+    /// view, a scheduled crash's respawn).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub by: Option<&'static str>,
+    /// The process's generation in the slot.
+    pub generation: u32,
+    /// Its pid.
+    pub pid: Option<u32>,
+    /// How it ended (`exited`: e.g. `signal: 9 (SIGKILL)`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub status: Option<String>,
+}
+
 /// The run's processes.
 pub struct Fleet {
     run: RunId,
@@ -67,6 +93,15 @@ pub struct Fleet {
     slots: Vec<Slot>,
     /// Processes spawned into a slot that had one before.
     pub respawned: u64,
+    /// Every spawn, kill and exit of an agent process, in order.
+    pub log: Vec<ProcessEvent>,
+    /// Agent processes that ended and that the world has not been told of yet:
+    /// `(slot, generation)` ([`Fleet::take_deaths`]).
+    deaths: Vec<(u32, u32)>,
+}
+
+fn unix_now() -> f64 {
+    crate::host::unix_now()
 }
 
 /// A pipe whose write end is close-on-exec (only the child gets the read end, as its stdin).
@@ -147,6 +182,8 @@ impl Fleet {
             world_stderr_task: task,
             slots: (0..n_agents).map(|_| Slot::default()).collect(),
             respawned: 0,
+            log: Vec::new(),
+            deaths: Vec::new(),
         })
     }
 
@@ -253,12 +290,24 @@ impl Fleet {
         writeln!(w, "{}", cred.to_line())
             .with_context(|| format!("handing agent {slot} its credential"))?;
         let s = &mut self.slots[slot];
-        if s.generation.is_some() {
+        let by = if s.generation.is_some() {
             self.respawned += 1;
-        }
+            "respawn"
+        } else {
+            "start"
+        };
         s.child = Some(child);
         s.pipe = Some(w);
         s.generation = Some(generation);
+        self.log.push(ProcessEvent {
+            at_unix_s: unix_now(),
+            slot,
+            event: "spawned",
+            by: Some(by),
+            generation,
+            pid: Some(pid),
+            status: None,
+        });
         Ok(pid)
     }
 
@@ -283,19 +332,72 @@ impl Fleet {
             .collect()
     }
 
-    /// SIGKILLs `slot`'s process (memory lost) and reaps it. Returns whether one was running.
-    pub async fn kill_agent(&mut self, slot: usize) -> bool {
+    /// SIGKILLs `slot`'s process (memory lost) and reaps it; `by` says who asked (the
+    /// log). Returns whether one was running (one that had ended already is reaped and
+    /// logged as `exited`). Either way the world is told ([`Fleet::take_deaths`]).
+    pub async fn kill_agent(&mut self, slot: usize, by: &'static str) -> bool {
         let Some(s) = self.slots.get_mut(slot) else {
             return false;
         };
         let Some(mut child) = s.child.take() else {
             return false;
         };
+        let pid = child.id();
         let running = matches!(child.try_wait(), Ok(None));
         let _ = child.start_kill();
-        let _ = child.wait().await;
+        let status = child.wait().await.ok();
         s.pipe = None;
+        let generation = s.generation.unwrap_or(0);
+        self.log.push(ProcessEvent {
+            at_unix_s: unix_now(),
+            slot,
+            event: if running { "killed" } else { "exited" },
+            by: running.then_some(by),
+            generation,
+            pid,
+            status: status.map(|st| st.to_string()),
+        });
+        self.deaths.push((slot as u32, generation));
         running
+    }
+
+    /// Reaps every agent process that has ended (on its own, by a scheduled crash, by
+    /// another process's signal): no zombie stays, each is logged as `exited` and the
+    /// world is told ([`Fleet::take_deaths`]). Returns how many.
+    pub fn reap_exited(&mut self) -> usize {
+        let mut n = 0;
+        for (slot, s) in self.slots.iter_mut().enumerate() {
+            let Some(child) = s.child.as_mut() else {
+                continue;
+            };
+            let Ok(Some(status)) = child.try_wait() else {
+                continue;
+            };
+            let pid = child.id();
+            s.child = None;
+            s.pipe = None;
+            let generation = s.generation.unwrap_or(0);
+            tracing::info!(agent = slot, generation, %status, "agent process ended");
+            self.log.push(ProcessEvent {
+                at_unix_s: unix_now(),
+                slot,
+                // success: it was told to stop (the run's end)
+                event: if status.success() { "ended" } else { "exited" },
+                by: None,
+                generation,
+                pid,
+                status: Some(status.to_string()),
+            });
+            self.deaths.push((slot as u32, generation));
+            n += 1;
+        }
+        n
+    }
+
+    /// The agent processes that ended since the last call, `(slot, generation)`, for the
+    /// world's death notices.
+    pub fn take_deaths(&mut self) -> Vec<(u32, u32)> {
+        std::mem::take(&mut self.deaths)
     }
 
     /// Pauses (SIGSTOP) or resumes (SIGCONT) the world-server (the whole run, with
@@ -326,7 +428,7 @@ impl Fleet {
     /// (NOTES-iceoryx2 "Respawning into a slot"), then spawns the slot's next generation,
     /// whose HELLO takes the slot over in the world. Returns the new pid.
     pub async fn respawn_agent(&mut self, slot: usize) -> Result<u32> {
-        self.kill_agent(slot).await;
+        self.kill_agent(slot, "respawn").await;
         let t0 = Instant::now();
         match cleanup_dead_nodes_of_run(&self.run, &self.opts) {
             Ok(r) => tracing::debug!(

@@ -302,7 +302,7 @@ impl AgentTransport {
                 Ok(_) => continue,
                 Err(e) => return Err(iox_err("taking the agent's pending wake-up", e)),
             }
-            let woke = wait_readable(listener, deadline - now);
+            let woke = wait_readable(listener, deadline - now, None);
             let n = match listener.try_wait(|_| {}) {
                 Ok(n) => n,
                 Err(ListenerWaitError::InterruptSignal) => 0,

@@ -4,7 +4,11 @@
 //!
 //! * world → orchestrator: `{"respawn":ID}` — start a fresh agent process for slot ID;
 //! * orchestrator → world: `{"spawned":ID,"pid":PID}` (or `{"spawned":ID,"pid":null}` when
-//!   it could not). EOF on stdin means the orchestrator is gone.
+//!   it could not). EOF on stdin means the orchestrator is gone;
+//! * orchestrator → world: `{"died":ID,"generation":G}` — the process of generation G of
+//!   slot ID has ended (the orchestrator reaped it, or the host daemon that ran it did): the
+//!   world stops waiting for it at once. A notice for an older generation than the slot's
+//!   admitted process is stale and ignored.
 
 use serde::{Deserialize, Serialize};
 
@@ -24,6 +28,13 @@ pub enum Control {
         /// The new process's id (`None`: it could not be started).
         pid: Option<u32>,
     },
+    /// Orchestrator → world: an agent process has ended.
+    Died {
+        /// The agent slot (id) whose process ended.
+        died: u32,
+        /// The generation of the process that ended (0: the slot's first).
+        generation: u32,
+    },
 }
 
 /// One line of the channel.
@@ -34,4 +45,35 @@ pub fn line(m: &Control) -> String {
 /// Parse one line; `None` for anything else.
 pub fn parse(line: &str) -> Option<Control> {
     serde_json::from_str(line.trim()).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_message_survives_its_line() {
+        for m in [
+            Control::Respawn { respawn: 3 },
+            Control::Spawned {
+                spawned: 3,
+                pid: Some(42),
+            },
+            Control::Spawned {
+                spawned: 3,
+                pid: None,
+            },
+            Control::Died {
+                died: 7,
+                generation: 2,
+            },
+        ] {
+            assert_eq!(parse(&line(&m)), Some(m));
+        }
+        assert_eq!(
+            parse("{\"died\":1}"),
+            None,
+            "a death notice names its generation"
+        );
+    }
 }

@@ -156,6 +156,7 @@ pub mod agent;
 pub mod codec;
 pub mod control;
 pub mod domain;
+pub mod doorbell;
 pub mod error;
 pub mod links;
 pub mod process;
@@ -171,6 +172,7 @@ pub use domain::{
     CleanupReport, PurgeReport, Qos, Role, RunId, ServiceKind, TransportOptions, DEFAULT_ROOT_BASE,
     SHM_DIR, WORLD_NODE_NAME,
 };
+pub use doorbell::Doorbell;
 pub use error::{Result, TransportError};
 pub use iceoryx2::prelude::LogLevel;
 pub use links::{DownlinkFrame, TransportStats};

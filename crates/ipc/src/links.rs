@@ -103,24 +103,33 @@ pub struct DownlinkFrame {
 /// notification, and callers sleep only after a `try_wait` that returned none; what is left
 /// (a notifier preempted between its event and its datagram across two drains) costs at most
 /// one timeout, never a frame, as the NOTES' wake workaround allows.
-pub(crate) fn wait_readable(listener: &WakeListener, timeout: Duration) -> bool {
+///
+/// `bell`: a second descriptor that also ends the wait when readable (the world's
+/// [`crate::Doorbell`]).
+pub(crate) fn wait_readable(
+    listener: &WakeListener,
+    timeout: Duration,
+    bell: Option<std::os::fd::RawFd>,
+) -> bool {
     // SAFETY: the descriptor is the listener's, open for the listener's lifetime (borrowed
     // here); ppoll only reads it.
     let fd = unsafe { listener.file_descriptor().native_handle() };
-    let mut p = libc::pollfd {
+    let poll = |fd| libc::pollfd {
         fd,
         events: libc::POLLIN,
         revents: 0,
     };
+    let mut p = [poll(fd), poll(bell.unwrap_or(-1))];
     let secs = timeout.as_secs().min(i64::MAX as u64 / 2);
     let ts = libc::timespec {
         tv_sec: secs as libc::time_t,
         tv_nsec: timeout.subsec_nanos() as libc::c_long,
     };
-    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
-    let r = unsafe { libc::ppoll(&mut p, 1, &ts, std::ptr::null()) };
+    // SAFETY: `n` valid pollfds, a valid timespec, no signal mask change.
+    let n = if bell.is_some() { 2 } else { 1 };
+    let r = unsafe { libc::ppoll(p.as_mut_ptr(), n, &ts, std::ptr::null()) };
     // an error or hang-up also ends the wait: the caller's `try_wait` reports it
-    r > 0
+    r > 0 && p[0].revents != 0
 }
 
 /// Sequence check shared by both directions: returns how many frames were skipped.

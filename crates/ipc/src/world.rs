@@ -14,6 +14,7 @@ use crate::domain::{
     cleanup_dead_nodes_with, create_node, finalize_if_idle, iceoryx_config, iox_service_name,
     CleanupReport, Qos, Role, RunId, ServiceKind, TransportOptions, WORLD_NODE_NAME,
 };
+use crate::doorbell::Doorbell;
 use crate::error::{iox_err, Result, TransportError};
 use crate::links::{
     seq_gap, wait_readable, DownPub, DownService, TransportStats, UpService, UpSub, Wake,
@@ -41,6 +42,8 @@ pub struct WaitOutcome {
     pub timed_out: bool,
     /// A notifier (agent) was found dead and cleaned up: sweep everything.
     pub notifier_died: bool,
+    /// The world's [`Doorbell`] rang (see [`WorldTransport::set_doorbell`]).
+    pub rang: bool,
 }
 
 /// What `gather` collected: one entry per agent that answered, in arrival order.
@@ -50,6 +53,9 @@ pub struct Gathered {
     pub answers: Vec<(usize, std::result::Result<UplinkFrame, RejectReason>)>,
     /// Agents that did not answer in time (sorted).
     pub missing: Vec<usize>,
+    /// The gather ended early because the world's [`Doorbell`] rang: the caller looks at
+    /// what rang it (an agent's process ended) and gathers the rest again.
+    pub rang: bool,
 }
 
 /// The process a slot belongs to (admission on).
@@ -116,6 +122,7 @@ pub struct WorldTransport {
     pending: Vec<bool>,
     secret: Option<RunSecret>,
     stop: Option<&'static AtomicBool>,
+    bell: Option<Doorbell>,
 }
 
 /// How long one blocking wait may last when a stop flag is registered.
@@ -174,6 +181,7 @@ impl WorldTransport {
             pending: vec![false; n_agents],
             secret: None,
             stop: None,
+            bell: None,
         })
     }
 
@@ -437,6 +445,12 @@ impl WorldTransport {
         self.stop = Some(stop);
     }
 
+    /// Makes every blocking wait ([`gather`](Self::gather), [`wait_any`](Self::wait_any))
+    /// return as soon as `bell` rings ([`Gathered::rang`], [`WaitOutcome::rang`]).
+    pub fn set_doorbell(&mut self, bell: Doorbell) {
+        self.bell = Some(bell);
+    }
+
     /// Whether the stop flag ([`set_stop_flag`](Self::set_stop_flag)) is set.
     pub fn stopped(&self) -> bool {
         self.stop.is_some_and(|s| s.load(Ordering::SeqCst))
@@ -460,6 +474,7 @@ impl WorldTransport {
                 notifier_died = true;
             }
         };
+        let bell = self.bell.as_ref().map(Doorbell::raw_fd);
         let listener = &self.inner().listener;
         let started = Instant::now();
         // Take what is already pending first: iceoryx2 leaves the listener "notified" with an
@@ -475,7 +490,7 @@ impl WorldTransport {
         };
         let mut timed_out = false;
         if notifications == 0 {
-            let woke = wait_readable(listener, timeout);
+            let woke = wait_readable(listener, timeout, bell);
             notifications = match listener.try_wait(&mut on_event) {
                 Ok(n) => n,
                 // interrupted by a signal: not an error, the caller polls again
@@ -494,10 +509,12 @@ impl WorldTransport {
         }
         hints[start_len..].sort_unstable();
         hints.dedup();
+        let rang = self.bell.as_ref().is_some_and(Doorbell::take);
         Ok(WaitOutcome {
             notifications,
-            timed_out,
+            timed_out: timed_out && !rang,
             notifier_died,
+            rang,
         })
     }
 
@@ -574,6 +591,15 @@ impl WorldTransport {
                 wait = wait.min(STOP_POLL);
             }
             let w = self.wait_any(wait, hints)?;
+            if w.rang {
+                out.rang = true;
+                for &a in hints.iter() {
+                    if pending[a] && self.poll_one(a, out)? {
+                        pending[a] = false;
+                    }
+                }
+                return Ok(());
+            }
             sweep_all = w.timed_out || w.notifier_died || hints.is_empty();
         }
     }

@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use swarm_engine::config::Config;
 use swarm_engine::view_frame::{
-    encode, state_code_of_label, FrameHead, FrameRobot, LIVE_ALIVE, STATE_BEACON, STATE_F1,
-    STATE_F2, STATE_F3, STATE_F4, STATE_UNRELEASED,
+    encode, state_code_of_label, FrameHead, FrameRobot, LIVE_ALIVE, LIVE_DEAD, STATE_BEACON,
+    STATE_F1, STATE_F2, STATE_F3, STATE_F4, STATE_UNRELEASED,
 };
 
 /// The arguments of `orchestrator view`.
@@ -43,7 +43,11 @@ fn frames_of(trace: &Path, cfg: &Config, trip_times: &[f64]) -> Result<Snapshots
     let mut cur: Vec<FrameRobot> = Vec::new();
     let mut t_cur: Option<f64> = None;
     let flush = |t: f64, cur: &[FrameRobot], times: &mut Vec<f64>, frames: &mut Vec<_>| {
-        let count = |s: u8| cur.iter().filter(|r| r.state == s).count() as u32;
+        let count = |s: u8| {
+            cur.iter()
+                .filter(|r| r.state == s && r.live == LIVE_ALIVE)
+                .count() as u32
+        };
         let head = FrameHead {
             n: n as u32,
             time_s: t,
@@ -80,7 +84,7 @@ fn frames_of(trace: &Path, cfg: &Config, trip_times: &[f64]) -> Result<Snapshots
                 [r.v_f2x as f32, r.v_f2y as f32],
             ],
             state: state_code_of_label(&r.state),
-            live: LIVE_ALIVE,
+            live: if r.is_dead() { LIVE_DEAD } else { LIVE_ALIVE },
         };
     })?;
     if let Some(t) = t_cur {
