@@ -50,85 +50,35 @@ impl Hosts {
             // interface names have at most 15 bytes
             veth: format!("sw{}{}", &tag[..1], pid % 100_000),
         };
-        let peer = format!("{}p", h.veth);
-        let steps: Vec<Vec<String>> = vec![
-            vec!["netns".into(), "add".into(), h.a.clone()],
-            vec!["netns".into(), "add".into(), h.b.clone()],
-            vec![
-                "-n".into(),
-                h.a.clone(),
-                "link".into(),
-                "add".into(),
-                h.veth.clone(),
-                "type".into(),
-                "veth".into(),
-                "peer".into(),
-                "name".into(),
-                peer.clone(),
-                "netns".into(),
-                h.b.clone(),
-            ],
-            vec![
-                "-n".into(),
-                h.a.clone(),
-                "addr".into(),
-                "add".into(),
-                "10.231.0.1/24".into(),
-                "dev".into(),
-                h.veth.clone(),
-            ],
-            vec![
-                "-n".into(),
-                h.b.clone(),
-                "addr".into(),
-                "add".into(),
-                "10.231.0.2/24".into(),
-                "dev".into(),
-                peer.clone(),
-            ],
-            vec![
-                "-n".into(),
-                h.a.clone(),
-                "link".into(),
-                "set".into(),
-                h.veth.clone(),
-                "up".into(),
-            ],
-            vec![
-                "-n".into(),
-                h.b.clone(),
-                "link".into(),
-                "set".into(),
-                peer.clone(),
-                "up".into(),
-            ],
-            vec![
-                "-n".into(),
-                h.a.clone(),
-                "link".into(),
-                "set".into(),
-                "lo".into(),
-                "up".into(),
-            ],
-            vec![
-                "-n".into(),
-                h.b.clone(),
-                "link".into(),
-                "set".into(),
-                "lo".into(),
-                "up".into(),
-            ],
-        ];
-        for s in steps {
-            let args: Vec<&str> = s.iter().map(String::as_str).collect();
-            if let Err(e) = ip(&args) {
+        for ns in [&h.a, &h.b] {
+            if let Err(e) = ip(&["netns", "add", ns]) {
                 panic!(
                     "NETWORK NAMESPACES CANNOT BE MADE HERE, so the multi-host tests cannot run \
                      (they need root or CAP_NET_ADMIN and the `ip` tool): {e}"
                 );
             }
+            ip(&["-n", ns, "link", "set", "lo", "up"]).expect("bringing lo up");
         }
+        h.link_up().unwrap_or_else(|e| {
+            panic!(
+                "NETWORK NAMESPACES CANNOT BE MADE HERE, so the multi-host tests cannot run \
+                 (they need root or CAP_NET_ADMIN and the `ip` tool): {e}"
+            )
+        });
         h
+    }
+
+    /// The veth pair between the namespaces, addressed and up (again, after a [`Hosts::cut`]).
+    fn link_up(&self) -> Result<(), String> {
+        let peer = format!("{}p", self.veth);
+        let (a, b, v) = (self.a.as_str(), self.b.as_str(), self.veth.as_str());
+        ip(&[
+            "-n", a, "link", "add", v, "type", "veth", "peer", "name", &peer, "netns", b,
+        ])?;
+        ip(&["-n", a, "addr", "add", "10.231.0.1/24", "dev", v])?;
+        ip(&["-n", b, "addr", "add", "10.231.0.2/24", "dev", &peer])?;
+        ip(&["-n", a, "link", "set", v, "up"])?;
+        ip(&["-n", b, "link", "set", &peer, "up"])
     }
 
     /// A command run inside namespace `ns`.
@@ -247,16 +197,25 @@ fn assert_clean(out: &Path, within: Duration) {
     let run = std::fs::read_to_string(out.join("run-id")).unwrap();
     let hosts: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("hosts.json")).unwrap()).unwrap();
-    let local = hosts[0]["local_run"]
-        .as_str()
-        .expect("the far host's local run id")
-        .to_owned();
+    // every local run the far host had (one more per rejoin)
+    let locals: Vec<String> = hosts[0]["local_runs"]
+        .as_array()
+        .expect("the far host's local run ids")
+        .iter()
+        .map(|l| l.as_str().unwrap().to_owned())
+        .collect();
+    assert!(!locals.is_empty(), "{hosts}");
     let t0 = Instant::now();
     loop {
         let (p1, f1) = leftovers(&run);
-        let (p2, mut f2) = leftovers(&local);
-        if Path::new("/dev/shm/swarm-host").join(&local).exists() {
-            f2.push(format!("swarm-host/{local}"));
+        let (mut p2, mut f2) = (Vec::new(), Vec::new());
+        for local in &locals {
+            let (p, f) = leftovers(local);
+            p2.extend(p);
+            f2.extend(f);
+            if Path::new("/dev/shm/swarm-host").join(local).exists() {
+                f2.push(format!("swarm-host/{local}"));
+            }
         }
         if p1.is_empty() && f1.is_empty() && p2.is_empty() && f2.is_empty() {
             return;
@@ -555,6 +514,356 @@ fn a_host_with_another_build_is_refused_before_anything_starts() {
         !daemon.log_text().contains("agents spawned"),
         "{}",
         daemon.log_text()
+    );
+    assert!(daemon.stop().success());
+}
+
+/// The far agents of the daemon with pid `daemon`: `(pid, slot)` of every live process
+/// (they are visible from here: the namespaces share the pid namespace).
+fn far_agents(daemon: u32) -> Vec<(u32, usize)> {
+    agents_where(&format!("--world-pid {daemon} "))
+}
+
+/// The agents of the world's run `run` on this side: `(pid, slot)`.
+fn near_agents(run: &str) -> Vec<(u32, usize)> {
+    agents_where(&format!("--run {run} "))
+}
+
+fn agents_where(needle: &str) -> Vec<(u32, usize)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        if !cmd.contains("swarm-agent") || !cmd.contains(needle) {
+            continue;
+        }
+        if matches!(state_of(pid), None | Some('Z')) {
+            continue;
+        }
+        let slot = cmd
+            .split_whitespace()
+            .skip_while(|w| *w != "--id")
+            .nth(1)
+            .and_then(|s| s.parse().ok());
+        if let Some(slot) = slot {
+            out.push((pid, slot));
+        }
+    }
+    out.sort_unstable();
+    out
+}
+
+/// A process's scheduler state (`/proc/<pid>/stat`): `R`, `S`, `T` (stopped), `Z`, ...
+fn state_of(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat[stat.rfind(')')? + 1..].split_whitespace().next()?.chars().next()
+}
+
+/// `orchestrator run` of 30 agents (15 on the far host) in namespace a, endless: the test
+/// interrupts it. Its stderr goes to `run.log`.
+fn endless_run(hosts: &Hosts, dir: &Path, extra: &[&str]) -> Child {
+    Hosts::exec(&hosts.a, &program())
+        .arg("run")
+        .args([
+            "configs/symmetric.toml",
+            "--agents",
+            "30",
+            "--duration",
+            "1000000",
+        ])
+        .args(extra)
+        .arg("--hosts")
+        .arg(hosts_file(dir))
+        .arg("--out")
+        .arg(dir.join("run"))
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("run.log")).unwrap())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits (up to `within`) for `cond`, failing with the run's log if the run ends first.
+fn wait_for(
+    child: &mut Child,
+    dir: &Path,
+    within: Duration,
+    what: &str,
+    mut cond: impl FnMut() -> bool,
+) {
+    let t0 = Instant::now();
+    while !cond() {
+        if let Ok(Some(st)) = child.try_wait() {
+            panic!("the run ended ({st}) before {what}: {}", read(dir, "run.log"));
+        }
+        if t0.elapsed() > within {
+            let _ = child.kill();
+            panic!("no {what} within {within:?}: {}", read(dir, "run.log"));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// SIGINT to the run; its exit status (it writes its results first).
+fn interrupt(mut child: Child, dir: &Path) -> std::process::ExitStatus {
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let t0 = Instant::now();
+    loop {
+        if let Ok(Some(st)) = child.try_wait() {
+            return st;
+        }
+        if t0.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            panic!("the run did not stop on SIGINT: {}", read(dir, "run.log"));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn json(dir: &Path, f: &str) -> serde_json::Value {
+    serde_json::from_str(&read(dir, f)).unwrap_or_else(|e| panic!("{f}: {e}"))
+}
+
+/// The events of `fleet.json`'s slot `i` named `event` (and by `by`, if given).
+fn slot_events<'a>(
+    fleet: &'a serde_json::Value,
+    i: usize,
+    event: &str,
+    by: Option<&str>,
+) -> Vec<&'a serde_json::Value> {
+    fleet["slots"][i]["events"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter(|e| e["event"] == event && by.is_none_or(|b| e["by"] == b))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn kill_draws_far_agents_too_and_they_are_counted_dead_and_respawned() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("kill");
+    let hosts = Hosts::make("kill");
+    let daemon = Daemon::start(&hosts, &dir, &[]);
+    let dpid = daemon.child.id();
+    // 20 of the 30 agents in one round: with only 15 here, at least 5 are far ones
+    let mut child = endless_run(
+        &hosts,
+        &dir,
+        &[
+            "--kill",
+            "20",
+            "--kill-every",
+            "0.5",
+            "--kill-rounds",
+            "1",
+            "--respawn-after",
+            "0.2",
+        ],
+    );
+    let run = dir.join("run");
+    let mut first = Vec::new();
+    wait_for(&mut child, &dir, Duration::from_secs(60), "30 agents", || {
+        let Ok(id) = std::fs::read_to_string(run.join("run-id")) else {
+            return false;
+        };
+        first = near_agents(&id);
+        first.extend(far_agents(dpid));
+        first.len() == 30
+    });
+    let id = std::fs::read_to_string(run.join("run-id")).unwrap();
+    // 20 fresh processes (the killed ones' next generation), here and there
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "20 respawned agents",
+        || {
+            let mut now = near_agents(&id);
+            now.extend(far_agents(dpid));
+            now.len() == 30 && now.iter().filter(|p| !first.contains(p)).count() == 20
+        },
+    );
+    let fresh_far: Vec<usize> = far_agents(dpid)
+        .into_iter()
+        .filter(|p| !first.contains(p))
+        .map(|(_, slot)| slot)
+        .collect();
+    assert!(fresh_far.len() >= 5, "{fresh_far:?}");
+    // their HELLOs are taken at a step boundary: let the run step on
+    let step = progress(&run);
+    wait_for(&mut child, &dir, Duration::from_secs(30), "50 more steps", || {
+        progress(&run) >= step + 50
+    });
+    let st = interrupt(child, &dir);
+    assert!(!st.success(), "interrupted");
+    let fleet = json(&run, "fleet.json");
+    let summary = json(&run, "summary.json");
+    let c = &summary[0]["counters"];
+    let p = &fleet["processes"];
+    // one meaning per counter, far agents included
+    assert_eq!(p["killed_by_chaos"], 20, "{p}");
+    assert_eq!(p["respawned"], 20, "{p}");
+    assert_eq!(c["dead_agents"], 20, "{c}");
+    assert_eq!(c["respawned_agents"], 20, "{c}");
+    for &slot in &fresh_far {
+        assert!(slot >= 15, "slot {slot} is a far one");
+        let killed = slot_events(&fleet, slot, "killed", Some("chaos"));
+        let spawned = slot_events(&fleet, slot, "spawned", Some("respawn"));
+        let noticed = slot_events(&fleet, slot, "death_noticed", None);
+        let admitted = slot_events(&fleet, slot, "respawn_admitted", None);
+        assert!(
+            killed.len() == 1
+                && spawned.len() == 1
+                && spawned[0]["generation"] == 1
+                && noticed.len() == 1
+                && admitted.len() == 1
+                && admitted[0]["generation"] == 1,
+            "slot {slot}: {}",
+            fleet["slots"][slot]
+        );
+        assert_eq!(fleet["slots"][slot]["generation"], 1, "{}", fleet["slots"][slot]);
+    }
+    let h = json(&run, "hosts.json");
+    assert_eq!(h[0]["lost"], false, "{h}");
+    assert_clean(&run, Duration::from_secs(10));
+    assert!(daemon.stop().success());
+}
+
+#[test]
+fn a_scheduled_pause_stops_and_resumes_a_far_process() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("pause");
+    let hosts = Hosts::make("pause");
+    let daemon = Daemon::start(&hosts, &dir, &[]);
+    let dpid = daemon.child.id();
+    // 10 of the 30 agents are paused at any time after the first τ_off
+    let mut child = endless_run(
+        &hosts,
+        &dir,
+        &["--set", "failures.n_off=10", "--set", "failures.tau_off=10"],
+    );
+    let mut paused = None;
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(60),
+        "a far agent in state T (SIGSTOPped)",
+        || {
+            paused = far_agents(dpid)
+                .into_iter()
+                .find(|&(pid, _)| state_of(pid) == Some('T'));
+            paused.is_some()
+        },
+    );
+    let (pid, slot) = paused.unwrap();
+    // and resumed (SIGCONT) when its pause ends
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "the paused far agent resumed",
+        || state_of(pid).is_some_and(|s| s != 'T'),
+    );
+    let st = interrupt(child, &dir);
+    assert!(!st.success(), "interrupted");
+    let run = dir.join("run");
+    let fleet = json(&run, "fleet.json");
+    // paused, not dead: still the slot's first process
+    assert_eq!(fleet["slots"][slot]["pid"], pid, "{}", fleet["slots"][slot]);
+    assert_eq!(json(&run, "hosts.json")[0]["lost"], false);
+    assert_clean(&run, Duration::from_secs(10));
+    assert!(daemon.stop().success());
+}
+
+#[test]
+fn a_cut_link_restored_mid_run_rejoins_with_fresh_far_agents() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("back");
+    let hosts = Hosts::make("back");
+    let daemon = Daemon::start(&hosts, &dir, &[]);
+    let dpid = daemon.child.id();
+    let mut child = endless_run(&hosts, &dir, &["--deadline-ms", "300"]);
+    let run = dir.join("run");
+    wait_for(&mut child, &dir, Duration::from_secs(60), "step 100", || {
+        progress(&run) >= 100
+    });
+    let first = far_agents(dpid);
+    assert_eq!(first.len(), 15, "{first:?}");
+    hosts.cut();
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "the far host reported lost",
+        || read(&dir, "run.log").contains(" lost: its 15 agents count as dead"),
+    );
+    hosts.link_up().expect("restoring the link");
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "the far host rejoined",
+        || read(&dir, "run.log").contains(" rejoined: its 15 agents are respawned"),
+    );
+    // the fresh processes, and none of the old ones (the daemon ended them with their run)
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(10),
+        "15 fresh far agents and no old one",
+        || {
+            let now = far_agents(dpid);
+            now.len() == 15 && now.iter().all(|p| !first.contains(p))
+        },
+    );
+    let step = progress(&run);
+    wait_for(&mut child, &dir, Duration::from_secs(30), "100 more steps", || {
+        progress(&run) >= step + 100
+    });
+    let st = interrupt(child, &dir);
+    assert!(!st.success(), "interrupted");
+    let h = json(&run, "hosts.json");
+    assert_eq!(
+        (&h[0]["lost"], &h[0]["losses"], &h[0]["rejoins"]),
+        (&false.into(), &1.into(), &1.into()),
+        "{h}"
+    );
+    assert_eq!(h[0]["local_runs"].as_array().map(|a| a.len()), Some(2), "{h}");
+    let fleet = json(&run, "fleet.json");
+    let p = &fleet["processes"];
+    assert_eq!((&p["lost"], &p["rejoined"]), (&15.into(), &15.into()), "{p}");
+    for slot in 15..30 {
+        let lost = slot_events(&fleet, slot, "lost", None);
+        let back = slot_events(&fleet, slot, "spawned", Some("rejoin"));
+        let admitted = slot_events(&fleet, slot, "respawn_admitted", None);
+        assert!(
+            lost.len() == 1
+                && back.len() == 1
+                && back[0]["generation"] == 1
+                && admitted.len() == 1
+                && admitted[0]["generation"] == 1,
+            "slot {slot}: {}",
+            fleet["slots"][slot]
+        );
+    }
+    let c = &json(&run, "summary.json")[0]["counters"];
+    assert!(c["dead_agents"].as_u64().unwrap() >= 15, "{c}");
+    assert_eq!(c["respawned_agents"], 15, "{c}");
+    assert_clean(&run, Duration::from_secs(15));
+    let log = daemon.log_text();
+    assert!(
+        log.contains("link is gone") || log.contains("is started here again"),
+        "the daemon did not end its first run: {log}"
     );
     assert!(daemon.stop().success());
 }

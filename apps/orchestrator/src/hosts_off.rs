@@ -44,6 +44,14 @@ impl Remote {
         match *self {}
     }
 
+    pub fn take_events(&mut self) -> Option<swarm_fleet::far::FarEvents> {
+        match *self {}
+    }
+
+    pub fn far(&self) -> std::sync::Arc<dyn swarm_fleet::far::FarAgents> {
+        match *self {}
+    }
+
     pub fn finish(self, _out: &Path) {
         match self {}
     }

@@ -368,6 +368,10 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         }
         tracing::info!(agents = split.local.len(), "agents on this machine");
     }
+    // what is asked of a far slot's process goes to the daemon that runs it
+    if let Some(r) = &remote {
+        fleet.set_far(r.far());
+    }
     tracing::debug!(world_pid = fleet.world_pid(), "world-server started");
     let sv = Supervision {
         args: &args,
@@ -383,6 +387,8 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     // what happened to the agents' processes during the run (not their stop at its end)
     let process_log = std::mem::take(&mut fleet.log);
     fleet.stop_all(Duration::from_secs(2)).await;
+    // nothing more is asked of the far hosts
+    drop(fleet.take_far());
     if let Err(e) = merge_process_log(&out, &process_log) {
         tracing::warn!(error = %e, "adding the process log to fleet.json failed");
     }
@@ -446,8 +452,9 @@ struct Supervision<'a> {
 }
 
 /// Start the agents once the world is ready, then watch the run until the world-server
-/// ends (its success) or a signal stops it: the control channel's respawns, `--kill`
-/// chaos, the view's commands, the progress bar.
+/// ends (its success) or a signal stops it: the control channel's requests (respawns,
+/// signals for far agents), the agents' ends (reaped here, or reported by their host's
+/// daemon), `--kill` chaos, the view's commands, lost hosts, the progress bar.
 async fn supervise(
     sv: &Supervision<'_>,
     fleet: &mut Fleet,
@@ -479,6 +486,10 @@ async fn supervise(
     let mut rounds = 0u32;
     let started = Instant::now();
     let mut control = fleet.control()?;
+    // far hosts' reports (their agents' ends, what came of the actions, lost hosts), and
+    // the world's respawn requests for far slots that wait for one
+    let mut far_events = remote.as_mut().and_then(|r| r.take_events());
+    let mut world_respawns: Vec<u32> = Vec::new();
     // an agent process that ends, however, is reaped at once (no zombie) and the world told
     let mut sigchld = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::child())
         .context("installing the SIGCHLD handler")?;
@@ -489,17 +500,22 @@ async fn supervise(
         let next_respawn = respawns.iter().map(|r| r.0).min();
         tokio::select! {
             Some(req) = control.requests.recv() => {
-                // a scheduled crash failure's respawn: the world waits for this answer
-                if let swarm_ipc::control::Control::Respawn { respawn: id } = req {
-                    let pid = match fleet.respawn_agent(id as usize).await {
-                        Ok(pid) => Some(pid),
-                        Err(e) => {
-                            tracing::warn!(agent = id, error = %e, "scheduled respawn failed");
-                            None
-                        }
-                    };
-                    control.spawned(id, pid);
+                on_world_request(req, fleet, &mut control, &mut world_respawns).await;
+            }
+            Some(ev) = next_far(&mut far_events) => {
+                // the answer a world's respawn of a far slot waits for
+                let answer = match &ev {
+                    swarm_fleet::far::FarEvent::Spawned { slot, pid, by: "respawn", .. } => Some((*slot, Some(*pid))),
+                    swarm_fleet::far::FarEvent::Failed { slot, act: swarm_fleet::far::FarAct::Respawn { .. }, .. } => Some((*slot, None)),
+                    _ => None,
+                };
+                if let Some((slot, pid)) = answer {
+                    if let Some(k) = world_respawns.iter().position(|&s| s as usize == slot) {
+                        world_respawns.remove(k);
+                        control.spawned(slot as u32, pid);
+                    }
                 }
+                fleet.apply_far(ev);
             }
             s = signals.recv() => {
                 bar.finish_and_clear();
@@ -539,6 +555,48 @@ async fn supervise(
     };
     bar.finish_and_clear();
     Ok(result)
+}
+
+/// One request of the world over the control channel: a scheduled crash failure's respawn
+/// (the world waits for the answer: at once for a local slot, once its host reports the
+/// fresh process for a far one: `pending`), or a signal it cannot send itself.
+async fn on_world_request(
+    req: swarm_ipc::control::Control,
+    fleet: &mut Fleet,
+    control: &mut swarm_fleet::channel::Channel,
+    pending: &mut Vec<u32>,
+) {
+    use swarm_ipc::control::Control;
+    match req {
+        Control::Respawn { respawn: id } if (id as usize) < fleet.n_agents() => {
+            match fleet.respawn_agent(id as usize).await {
+                Ok(Some(pid)) => control.spawned(id, Some(pid)),
+                // a far slot: its host answers later
+                Ok(None) => pending.push(id),
+                Err(e) => {
+                    tracing::warn!(agent = id, error = %e, "scheduled respawn failed");
+                    control.spawned(id, None);
+                }
+            }
+        }
+        Control::Respawn { respawn: id } => control.spawned(id, None),
+        Control::Signal { signal: id, sig } if (id as usize) < fleet.n_agents() => {
+            if !fleet.signal_agent(id as usize, sig) {
+                tracing::debug!(agent = id, ?sig, "no process to signal");
+            }
+        }
+        other => tracing::warn!(?other, "a control message the orchestrator does not take"),
+    }
+}
+
+/// The next far event, if there are far hosts (else never).
+async fn next_far(
+    events: &mut Option<swarm_fleet::far::FarEvents>,
+) -> Option<swarm_fleet::far::FarEvent> {
+    match events {
+        Some(rx) => rx.recv().await,
+        None => std::future::pending().await,
+    }
 }
 
 /// Wait until the world-server has created every service (its ready file).
@@ -703,10 +761,12 @@ fn start_view(
     })
 }
 
-/// Adds the orchestrator's log of the agents' processes to the world's `fleet.json`: each
-/// entry joins its slot's `events` (in time order, next to what the world saw), and
-/// `processes` counts them (`killed` by `--kill` or the view, `exited` on their own or by
-/// another's signal, `respawned`: spawned into a slot that had a process).
+/// Adds the orchestrator's log of the agents' processes (this machine's and, as their
+/// daemons reported them, other hosts') to the world's `fleet.json`: each entry joins its
+/// slot's `events` (in time order, next to what the world saw), and `processes` counts
+/// them (`killed` by `--kill` or the view, `exited` on their own or by another's signal,
+/// `lost` with their host, `respawned`: spawned into a slot that had a process, of which
+/// `rejoined` when a lost host came back).
 fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) -> Result<()> {
     let path = out.join("fleet.json");
     let Ok(text) = std::fs::read_to_string(&path) else {
@@ -740,7 +800,9 @@ fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) 
         "killed_by_chaos": count("killed", Some("chaos")),
         "killed_by_view": count("killed", Some("view")),
         "exited": count("exited", None),
-        "respawned": count("spawned", Some("respawn")),
+        "lost": count("lost", None),
+        "respawned": count("spawned", Some("respawn")) + count("spawned", Some("rejoin")),
+        "rejoined": count("spawned", Some("rejoin")),
     });
     std::fs::write(&path, fleet.to_string()).with_context(|| format!("writing {}", path.display()))
 }

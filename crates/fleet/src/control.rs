@@ -1,5 +1,6 @@
 //! The world process's side of the control channel ([`swarm_ipc::control`]): asking the
-//! orchestrator for a fresh agent process, and reading its answers.
+//! orchestrator for a fresh agent process (and for the signals the world cannot send
+//! itself: a far host's agents), and reading its answers.
 
 use swarm_ipc::control::{line, parse, Control};
 
@@ -8,12 +9,10 @@ use swarm_ipc::control::{line, parse, Control};
 /// `swarm_ipc::process::watch_parent`). A closed channel (the orchestrator is gone)
 /// answers "no process".
 pub fn spawner(answers: std::sync::mpsc::Receiver<String>) -> crate::host::Spawner {
-    use std::io::Write;
     Box::new(move |id| {
-        let mut out = std::io::stdout().lock();
-        out.write_all(line(&Control::Respawn { respawn: id }).as_bytes())
-            .ok()?;
-        out.flush().ok()?;
+        if !ask(&Control::Respawn { respawn: id }) {
+            return None;
+        }
         loop {
             let l = answers.recv().ok()?;
             if let Some(Control::Spawned { spawned, pid }) = parse(&l) {
@@ -23,6 +22,14 @@ pub fn spawner(answers: std::sync::mpsc::Receiver<String>) -> crate::host::Spawn
             }
         }
     })
+}
+
+/// Sends one request to the orchestrator (a line on stdout); false if it cannot be written
+/// (the orchestrator is gone).
+pub fn ask(m: &Control) -> bool {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(line(m).as_bytes()).is_ok() && out.flush().is_ok()
 }
 
 /// Forward the lines of this process's stdin to a channel (when no secret pipe watch does).

@@ -67,6 +67,9 @@ pub struct FleetHost {
     pub spawner: Option<Spawner>,
     /// How long to wait for a respawned process's HELLO.
     pub respawn_timeout: Duration,
+    /// The orchestrator is at the other end of the control channel: the signals this
+    /// process cannot send (a far host's agents) are asked of it (`{"signal":..}`).
+    pub ask_orchestrator: bool,
     bw: Vec<BeaconWire>,
     fw: Vec<ForagerWire>,
     answers: Vec<Option<UplinkFrame>>,
@@ -110,6 +113,7 @@ impl FleetHost {
             events: Vec::new(),
             spawner: None,
             respawn_timeout: Duration::from_secs(10),
+            ask_orchestrator: false,
             bw: Vec::new(),
             fw: Vec::new(),
             answers: vec![None; n],
@@ -368,17 +372,34 @@ impl FleetHost {
 
     /// Signal agent `id`'s process: the one whose HELLO proved the slot (so a respawned
     /// process is reached, and a reused pid never), else the pid known from its spawn,
-    /// checked to still be that slot's agent. Returns whether a signal was sent.
+    /// checked to still be that slot's agent. A process that is not this machine's agent
+    /// of the run (another host runs the slot: `--hosts`) is signalled by the orchestrator,
+    /// when there is one to ask ([`FleetHost::ask_orchestrator`]). Returns whether a
+    /// signal was sent (or asked for).
     fn signal(&self, id: u32, sig: libc::c_int) -> bool {
         let i = id as usize;
-        if self.link.agent_pid(i).is_some() {
-            return self.link.signal_agent(i, sig);
-        }
-        match self.pids.get(i) {
-            Some(Some(pid)) => {
-                swarm_ipc::process::signal_agent_process(*pid, self.link.run().as_str(), i, sig)
+        let here = if self.link.agent_pid(i).is_some() {
+            self.link.signal_agent(i, sig)
+        } else {
+            match self.pids.get(i) {
+                Some(Some(pid)) => swarm_ipc::process::signal_agent_process(
+                    *pid,
+                    self.link.run().as_str(),
+                    i,
+                    sig,
+                ),
+                _ => false,
             }
-            _ => false,
+        };
+        if here || !self.ask_orchestrator {
+            return here;
+        }
+        match swarm_ipc::control::Sig::of(sig) {
+            Some(sig) => {
+                tracing::debug!(agent = id, ?sig, "not a process of this machine: asking the orchestrator");
+                crate::control::ask(&swarm_ipc::control::Control::Signal { signal: id, sig })
+            }
+            None => false,
         }
     }
 

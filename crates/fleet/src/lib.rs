@@ -5,9 +5,10 @@
 //! [`host::FleetHost`] is the agent host that speaks the IPC contract (`swarm-ipc`) to them,
 //! in lockstep or on the wall clock ([`realtime`]). [`robot`] is the robot process's loop:
 //! the pure controller behind an iceoryx2 transport. [`supervisor`] spawns and watches the
-//! fleet, [`run_dir`] owns a run's private folder, [`channel`] and [`control`] are the two
-//! ends of the control channel between the orchestrator and the world process, and
-//! [`view_link`] is the world's end of the live view.
+//! fleet (and, through [`far`], the agents other hosts run), [`run_dir`] owns a run's
+//! private folder, [`channel`] and [`control`] are the two ends of the control channel
+//! between the orchestrator and the world process, and [`view_link`] is the world's end of
+//! the live view.
 //!
 //! ```
 //! use clap::ValueEnum;
@@ -22,6 +23,7 @@
 
 pub mod channel;
 pub mod control;
+pub mod far;
 pub mod host;
 pub mod realtime;
 pub mod robot;

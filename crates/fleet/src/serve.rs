@@ -79,7 +79,9 @@ pub struct FleetArgs {
     pub speed: f64,
     /// Control channel on stdin/stdout (line-delimited JSON): the world asks the
     /// orchestrator to respawn agents of scheduled crash failures (`{"respawn":ID}`) and
-    /// reads the new pid back (`{"spawned":ID,"pid":PID}`).
+    /// reads the new pid back (`{"spawned":ID,"pid":PID}`), asks it for the signals it
+    /// cannot send itself (`{"signal":ID,"sig":"stop"}`: agents on other hosts), and reads
+    /// its notices of ended agent processes (`{"died":ID,"generation":G}`).
     #[arg(long)]
     pub control: bool,
     /// How long to wait for every agent's hand-shake.
@@ -93,7 +95,8 @@ pub struct FleetArgs {
 
 /// What a world adds to the host loop (the simulated world needs none of it).
 pub trait FleetHooks {
-    /// Every agent has joined; `pids` are the process ids their HELLOs proved.
+    /// Every agent has joined; `pids` are the process ids their HELLOs proved, of the agents
+    /// that run on this machine (`None` for another host's: `--hosts`).
     fn agents_ready(&mut self, _pids: &[Option<u32>]) {}
     /// The run is over (its end or a stop): called before the results are written.
     fn finished(&mut self) {}
@@ -198,8 +201,14 @@ pub fn serve(
     }
     let startup = t_start.elapsed();
     tracing::info!(agents = n, ?startup, "fleet ready");
-    // pause failures signal the pid each slot proved in its HELLO (`WorldTransport::agent_pid`)
-    let pids: Vec<Option<u32>> = (0..n).map(|i| link.agent_pid(i)).collect();
+    // the pid each slot proved in its HELLO (`WorldTransport::agent_pid`), when it is this
+    // machine's agent of the run (another host's pid means nothing here: `--hosts`)
+    let pids: Vec<Option<u32>> = (0..n)
+        .map(|i| {
+            link.agent_pid(i)
+                .filter(|&p| swarm_ipc::process::is_agent_process(p, run.as_str(), i))
+        })
+        .collect();
     hooks.agents_ready(&pids);
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
     host.skip_quiet_moves = !args.every_post_move;
@@ -207,6 +216,7 @@ pub fn serve(
     if args.control {
         host.spawner = Some(control::spawner(answers));
         host.set_death_notices(deaths);
+        host.ask_orchestrator = true;
     }
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
     if args.trace_every > 0 {

@@ -22,6 +22,8 @@ use std::path::PathBuf;
 use std::process::{ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use crate::far::{FarAct, FarAgents, FarEvent};
+use swarm_ipc::control::Sig;
 use swarm_ipc::domain::cleanup_dead_nodes_of_run;
 use swarm_ipc::{RunId, RunSecret, TransportOptions};
 use tokio::process::{Child, Command};
@@ -49,8 +51,14 @@ struct Slot {
     pipe: Option<File>,
     /// Generation of the slot's current (or last) process: 0, then +1 per respawn.
     generation: Option<u32>,
-    /// Run by another host (`--hosts`): nothing is spawned here.
+    /// Run by another host (`--hosts`): nothing is spawned here; its daemon does what is
+    /// asked ([`crate::far`]).
     remote: bool,
+    /// A far slot's live process as last reported: `(generation, pid)`.
+    far_live: Option<(u32, u32)>,
+    /// The newest generation of a far slot whose end is logged (later reports of it are
+    /// stale).
+    far_ended: Option<u32>,
 }
 
 /// One entry of the orchestrator's log of a slot's processes (merged into `fleet.json`'s
@@ -63,16 +71,18 @@ pub struct ProcessEvent {
     #[serde(skip)]
     pub slot: usize,
     /// `spawned`, `killed` (by this orchestrator: see `by`), `exited` (it failed, or
-    /// another process killed it: a scheduled crash, a user's `kill -9`) or `ended` (it
-    /// stopped with success: told to, at the run's end).
+    /// another process killed it: a scheduled crash, a user's `kill -9`), `ended` (it
+    /// stopped with success: told to, at the run's end) or `lost` (it ran on a host that
+    /// was lost: link cut, daemon gone; it counts as ended).
     pub event: &'static str,
     /// Who asked: `start`, `chaos` (`--kill`), `view`, `respawn` (`--respawn-after`, the
-    /// view, a scheduled crash's respawn).
+    /// view, a scheduled crash's respawn), `rejoin` (a fresh process of a lost host that
+    /// came back).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub by: Option<&'static str>,
     /// The process's generation in the slot.
     pub generation: u32,
-    /// Its pid.
+    /// Its pid (on the host that runs it).
     pub pid: Option<u32>,
     /// How it ended (`exited`: e.g. `signal: 9 (SIGKILL)`).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -98,6 +108,8 @@ pub struct Fleet {
     /// Agent processes that ended and that the world has not been told of yet:
     /// `(slot, generation)` ([`Fleet::take_deaths`]).
     deaths: Vec<(u32, u32)>,
+    /// The daemons of the far slots (`--hosts`).
+    far: Option<Arc<dyn FarAgents>>,
 }
 
 fn unix_now() -> f64 {
@@ -184,6 +196,7 @@ impl Fleet {
             respawned: 0,
             log: Vec::new(),
             deaths: Vec::new(),
+            far: None,
         })
     }
 
@@ -243,7 +256,8 @@ impl Fleet {
         &self.secret
     }
 
-    /// Marks `slots` as run by another host: they are never spawned, killed or respawned here.
+    /// Marks `slots` as run by another host: they are never spawned here; what is asked of
+    /// them goes to their daemon ([`Fleet::set_far`]).
     pub fn set_remote(&mut self, slots: &[usize]) {
         for &s in slots {
             if let Some(slot) = self.slots.get_mut(s) {
@@ -255,6 +269,144 @@ impl Fleet {
     /// Whether `slot` is run by another host.
     pub fn is_remote(&self, slot: usize) -> bool {
         self.slots.get(slot).is_some_and(|s| s.remote)
+    }
+
+    /// Who does what is asked of the far slots: their hosts' daemons.
+    pub fn set_far(&mut self, far: Arc<dyn FarAgents>) {
+        self.far = Some(far);
+    }
+
+    /// Stops handing actions to the far hosts (the run is over); returns the handle.
+    pub fn take_far(&mut self) -> Option<Arc<dyn FarAgents>> {
+        self.far.take()
+    }
+
+    /// The generation the next process of `slot` gets (and reserves it for a far slot).
+    fn next_generation(&mut self, slot: usize) -> u32 {
+        let s = &mut self.slots[slot];
+        let g = s.generation.map_or(0, |g| g + 1);
+        if s.remote {
+            s.generation = Some(g);
+        }
+        g
+    }
+
+    /// Hands `act` on far `slot` to its daemon; false without one.
+    fn submit_far(&self, slot: usize, act: FarAct, by: &'static str) -> bool {
+        match &self.far {
+            Some(far) => {
+                far.submit(slot, act, by);
+                true
+            }
+            None => {
+                tracing::warn!(agent = slot, act = act.name(), "no far host to ask");
+                false
+            }
+        }
+    }
+
+    /// Applies what a far host reported ([`crate::far`]): the process log, the world's
+    /// death notices ([`Fleet::take_deaths`]), and for a lost host its rejoin (each slot's
+    /// next generation).
+    pub fn apply_far(&mut self, ev: FarEvent) {
+        match ev {
+            FarEvent::Spawned {
+                slot,
+                generation,
+                pid,
+                by,
+            } => {
+                let Some(s) = self.slots.get_mut(slot).filter(|s| s.remote) else {
+                    return;
+                };
+                if by != "start" {
+                    self.respawned += 1;
+                }
+                s.generation = Some(s.generation.map_or(generation, |g| g.max(generation)));
+                // a report of its end may have overtaken this one
+                if s.far_ended.is_none_or(|e| e < generation) {
+                    s.far_live = Some((generation, pid));
+                }
+                tracing::info!(agent = slot, generation, pid, by, "agent spawned on its host");
+                self.log.push(ProcessEvent {
+                    at_unix_s: unix_now(),
+                    slot,
+                    event: "spawned",
+                    by: Some(by),
+                    generation,
+                    pid: Some(pid),
+                    status: None,
+                });
+            }
+            FarEvent::Exited {
+                slot,
+                generation,
+                pid,
+                status,
+                success,
+            } => {
+                let event = if success { "ended" } else { "exited" };
+                self.far_ended(slot, generation, pid, event, None, Some(status));
+            }
+            FarEvent::Killed {
+                slot,
+                generation,
+                pid,
+                by,
+                status,
+            } => self.far_ended(slot, generation, pid, "killed", Some(by), status),
+            FarEvent::Failed { slot, act, error } => {
+                tracing::warn!(agent = slot, act = act.name(), %error, "a far agent's action failed");
+            }
+            FarEvent::Lost { host, slots } => {
+                let mut fresh = Vec::with_capacity(slots.len());
+                for slot in slots {
+                    let Some(s) = self.slots.get(slot).filter(|s| s.remote) else {
+                        continue;
+                    };
+                    if let Some((generation, pid)) = s.far_live {
+                        self.far_ended(slot, generation, Some(pid), "lost", None, None);
+                    }
+                    fresh.push((slot, self.next_generation(slot)));
+                }
+                if let Some(far) = &self.far {
+                    far.rejoin(host, fresh);
+                }
+            }
+        }
+    }
+
+    /// A far slot's process of `generation` ended: logged once, and the world told.
+    fn far_ended(
+        &mut self,
+        slot: usize,
+        generation: u32,
+        pid: Option<u32>,
+        event: &'static str,
+        by: Option<&'static str>,
+        status: Option<String>,
+    ) {
+        let Some(s) = self.slots.get_mut(slot).filter(|s| s.remote) else {
+            return;
+        };
+        if s.far_ended.is_some_and(|e| e >= generation) {
+            return; // reported already (a kill's answer and the daemon's reaper, say)
+        }
+        s.far_ended = Some(generation);
+        if s.far_live.is_some_and(|(g, _)| g <= generation) {
+            s.far_live = None;
+        }
+        tracing::info!(agent = slot, generation, event, "far agent process ended");
+        self.log.push(ProcessEvent {
+            at_unix_s: unix_now(),
+            slot,
+            event,
+            by,
+            generation,
+            pid,
+            status,
+        });
+        self.deaths.push((slot as u32, generation));
     }
 
     /// Spawns the next generation of `slot` (0 for its first process) and hands it its
@@ -311,7 +463,7 @@ impl Fleet {
         Ok(pid)
     }
 
-    /// The pid of `slot`'s process while it runs.
+    /// The pid of `slot`'s process while it runs on this machine.
     pub fn agent_pid(&mut self, slot: usize) -> Option<u32> {
         let c = self.slots.get_mut(slot)?.child.as_mut()?;
         match c.try_wait() {
@@ -320,12 +472,15 @@ impl Fleet {
         }
     }
 
-    /// Whether `slot` has a running process.
+    /// Whether `slot` has a running process (here, or on its host as last reported).
     pub fn is_running(&mut self, slot: usize) -> bool {
+        if self.is_remote(slot) {
+            return self.slots[slot].far_live.is_some();
+        }
         self.agent_pid(slot).is_some()
     }
 
-    /// Slots with a running process.
+    /// Slots with a running process, on this machine or another.
     pub fn running(&mut self) -> Vec<usize> {
         (0..self.slots.len())
             .filter(|&i| self.is_running(i))
@@ -334,8 +489,13 @@ impl Fleet {
 
     /// SIGKILLs `slot`'s process (memory lost) and reaps it; `by` says who asked (the
     /// log). Returns whether one was running (one that had ended already is reaped and
-    /// logged as `exited`). Either way the world is told ([`Fleet::take_deaths`]).
+    /// logged as `exited`). Either way the world is told ([`Fleet::take_deaths`]). A far
+    /// slot's kill is handed to its daemon (true: it was running as last reported); the
+    /// log and the world's notice follow its answer ([`Fleet::apply_far`]).
     pub async fn kill_agent(&mut self, slot: usize, by: &'static str) -> bool {
+        if self.is_remote(slot) {
+            return self.is_running(slot) && self.submit_far(slot, FarAct::Kill, by);
+        }
         let Some(s) = self.slots.get_mut(slot) else {
             return false;
         };
@@ -411,12 +571,26 @@ impl Fleet {
         }
     }
 
-    /// Pauses (SIGSTOP) or resumes (SIGCONT) `slot`'s running process. Returns whether it had
-    /// one.
+    /// Pauses (SIGSTOP) or resumes (SIGCONT) `slot`'s running process (a far one through its
+    /// daemon). Returns whether it had one.
     pub fn pause_agent(&mut self, slot: usize, pause: bool) -> bool {
+        self.signal_agent(slot, if pause { Sig::Stop } else { Sig::Cont })
+    }
+
+    /// Sends `sig` to `slot`'s running process, a far one through its daemon (the world's
+    /// `{"signal":..}` requests: pause failures, scheduled crashes). Returns whether it
+    /// had one.
+    pub fn signal_agent(&mut self, slot: usize, sig: Sig) -> bool {
+        if self.is_remote(slot) {
+            return self.is_running(slot) && self.submit_far(slot, FarAct::Signal(sig), "world");
+        }
+        self.signal_local(slot, sig.number())
+    }
+
+    fn signal_local(&mut self, slot: usize, sig: libc::c_int) -> bool {
         match self.agent_pid(slot) {
             Some(pid) => {
-                signal(pid, if pause { libc::SIGSTOP } else { libc::SIGCONT });
+                signal(pid, sig);
                 true
             }
             None => false,
@@ -426,8 +600,17 @@ impl Fleet {
     /// Replaces `slot`'s process by a fresh one (memory lost): kills and reaps the old one if
     /// it still runs, removes its dead iceoryx2 node so that its ports are free
     /// (NOTES-iceoryx2 "Respawning into a slot"), then spawns the slot's next generation,
-    /// whose HELLO takes the slot over in the world. Returns the new pid.
-    pub async fn respawn_agent(&mut self, slot: usize) -> Result<u32> {
+    /// whose HELLO takes the slot over in the world. Returns the new pid; `None` for a far
+    /// slot, whose respawn is handed to its daemon (its pid follows as a
+    /// [`FarEvent::Spawned`]).
+    pub async fn respawn_agent(&mut self, slot: usize) -> Result<Option<u32>> {
+        if self.is_remote(slot) {
+            let generation = self.next_generation(slot);
+            if !self.submit_far(slot, FarAct::Respawn { generation }, "respawn") {
+                anyhow::bail!("agent {slot} runs on another host, which cannot be asked");
+            }
+            return Ok(None);
+        }
         self.kill_agent(slot, "respawn").await;
         let t0 = Instant::now();
         match cleanup_dead_nodes_of_run(&self.run, &self.opts) {
@@ -444,17 +627,18 @@ impl Fleet {
         }
         let pid = self.spawn_agent(slot)?;
         tracing::info!(agent = slot, pid, "respawned");
-        Ok(pid)
+        Ok(Some(pid))
     }
 
-    /// Stops everything: SIGTERM (agents also SIGCONT, in case they are paused), SIGKILL of
-    /// whatever is left after `grace`; reaps every child.
+    /// Stops everything here: SIGTERM (agents also SIGCONT, in case they are paused),
+    /// SIGKILL of whatever is left after `grace`; reaps every child. (A far host's daemon
+    /// resumes and stops its agents itself when the world's shutdown reaches them.)
     pub async fn stop_all(&mut self, grace: Duration) {
         if matches!(self.world.try_wait(), Ok(None)) {
             signal(self.world_pid, libc::SIGTERM);
         }
         for slot in 0..self.slots.len() {
-            if self.pause_agent(slot, false) {
+            if self.signal_local(slot, libc::SIGCONT) {
                 if let Some(pid) = self.agent_pid(slot) {
                     signal(pid, libc::SIGTERM);
                 }

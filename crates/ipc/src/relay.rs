@@ -35,9 +35,11 @@ use crate::links::{Wake, WakeListener, WakeNotifier};
 use crate::wire::{DownlinkHeader, HeardWire, UplinkFrame};
 use crate::world::{create_world_ports, create_world_wake, WorldPorts};
 
-/// Version of the fleet's contract (wire types, services, relay encoding). Bump it with any
-/// change of either; hosts of a run must agree.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// Version of the fleet's contract (wire types, services, relay encoding, the host daemon's
+/// requests and reports). Bump it with any change of either; hosts of a run must agree.
+/// (2: process actions on far agents, their death reports, a run's end by the world's
+/// shutdown frames.)
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// The sizes of the relayed records, as one number: a build whose wire types differ gives
 /// another fingerprint even when [`PROTOCOL_VERSION`] was not bumped.
@@ -307,6 +309,8 @@ pub struct RelayHost {
     slots: Vec<usize>,
     index: Vec<Option<usize>>,
     ports: Vec<WorldPorts>,
+    /// Per relayed slot: the world's shutdown frame came (the run is over for it).
+    shut: Vec<bool>,
     listener: WakeListener,
     _world_service: Wake,
     ids: Vec<usize>,
@@ -344,6 +348,7 @@ impl RelayHost {
         Ok(RelayHost {
             slots: slots.to_vec(),
             index,
+            shut: vec![false; ports.len()],
             ports,
             listener,
             _world_service: world_service,
@@ -355,6 +360,12 @@ impl RelayHost {
     /// The world wake listener's descriptor: readable when an agent sent an uplink.
     pub fn fd(&self) -> RawFd {
         listener_fd(&self.listener)
+    }
+
+    /// Whether the world has sent every relayed slot its shutdown frame (the run is over:
+    /// its agents end, whatever became of them before).
+    pub fn all_shut(&self) -> bool {
+        self.shut.iter().all(|&s| s)
     }
 
     /// Takes every pending uplink (all relayed slots when `sweep_all`, else those whose wake
@@ -404,6 +415,9 @@ impl RelayHost {
             ))
         })?;
         let n = heard.len() / std::mem::size_of::<HeardWire>();
+        if header.flags & crate::wire::downlink_flags::SHUTDOWN != 0 {
+            self.shut[k] = true;
+        }
         let p = &self.ports[k];
         let sample = p
             .down

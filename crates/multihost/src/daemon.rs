@@ -4,21 +4,26 @@
 //! domain of its own (a fresh local run id under `--iox-root`, so nothing of the world's
 //! host's shared memory is shared even on one machine), spawns the agent processes (the same
 //! `swarm-agent` binary, handed its slot credential over its stdin pipe as `run` does),
-//! relays their frames over the link (`crate::pump_host`), and cleans up when the run
-//! ends, the world's side of the link vanishes (orchestrator gone, link cut) or the daemon
-//! is stopped: agents stopped and reaped, the local run's files removed.
+//! relays their frames over the link (`crate::pump_host`), does the process actions the
+//! orchestrator asks for (`crate::far`: signal, kill, respawn), reports every agent that
+//! ends as soon as it is reaped, and cleans up when the run ends (the world's shutdown
+//! frames reached every slot), the world's side of the link vanishes (orchestrator gone,
+//! link cut), the orchestrator starts the run here again (a host that rejoins) or the
+//! daemon is stopped: agents stopped and reaped, the local run's files removed.
 
+use crate::agents::{handover_pipe, Agents, ChildBell, Launch};
+use crate::far::{AgentAct, AgentReply};
 use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::collections::HashMap;
-use std::io::Write;
-use std::os::fd::{FromRawFd, OwnedFd};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 use swarm_fleet::run_dir::RunDir;
 use swarm_ipc::relay::RelayHost;
 use swarm_ipc::{RunId, TransportOptions};
@@ -50,10 +55,30 @@ fn stop_flag() -> &'static AtomicBool {
     swarm_ipc::process::stop_on_signals()
 }
 
+/// A process action for a run's thread, and where its answer goes.
+type ActJob = (
+    usize,
+    AgentAct,
+    Sender<std::result::Result<AgentReply, String>>,
+);
+
 /// What the control loop keeps of a run.
 struct RunHandle {
     creds: Sender<Vec<(usize, String)>>,
+    acts: Sender<ActJob>,
+    /// Ends the run here (it is started again: its host rejoins).
+    stop: Arc<AtomicBool>,
     thread: std::thread::JoinHandle<()>,
+}
+
+impl RunHandle {
+    /// Stops the run's thread and waits for it (its agents stopped, its files removed).
+    fn end(self, run: &str) {
+        self.stop.store(true, Ordering::SeqCst);
+        if self.thread.join().is_err() {
+            tracing::warn!(%run, "a run thread panicked");
+        }
+    }
 }
 
 /// Run the host daemon: listen on `args.listen` and start the agents of the runs the
@@ -103,8 +128,11 @@ pub fn run(args: HostArgs) -> Result<()> {
                 Ok(Reply::Hello(mine.clone()))
             }
             Request::Start(start) => {
-                if runs.contains_key(&start.run) {
-                    return Err(format!("run {} is already running here", start.run));
+                // the run is started again: its orchestrator lost this host and sees it
+                // again before this side noticed (run ids are never reused otherwise)
+                if let Some(old) = runs.remove(&start.run) {
+                    eprintln!("host: run {} is started again: ending it first", start.run);
+                    old.end(&start.run);
                 }
                 let run = start.run.clone();
                 let (handle, started) =
@@ -120,6 +148,7 @@ pub fn run(args: HostArgs) -> Result<()> {
                     .map_err(|_| format!("run {run} has ended here")),
                 None => Err(format!("no run {run} here")),
             },
+            Request::Agent(req) => agent_request(runs, req),
         }
     };
     let served = crate::serve_ctl(
@@ -130,9 +159,7 @@ pub fn run(args: HostArgs) -> Result<()> {
     // stopping: every run's thread sees the flag, stops its agents and removes its files
     stop.store(true, Ordering::SeqCst);
     for (run, r) in runs.drain() {
-        if r.thread.join().is_err() {
-            tracing::warn!(%run, "a run thread panicked");
-        }
+        r.end(&run);
     }
     swarm_ipc::domain::remove_root_base_if_empty(&opts);
     served?;
@@ -203,26 +230,28 @@ fn sweep_stale(opts: &TransportOptions) {
     }
 }
 
-/// A pipe whose write end is close-on-exec (only the child gets the read end).
-fn handover_pipe() -> Result<(OwnedFd, std::fs::File)> {
-    let mut fds = [0; 2];
-    // SAFETY: pipe2 fills two descriptors we then own.
-    if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
-        return Err(std::io::Error::last_os_error()).context("creating a hand-over pipe");
+/// A process action on a slot of a run here (`crate::far`): done by the run's thread, which
+/// holds the processes; its answer.
+fn agent_request(
+    runs: &HashMap<String, RunHandle>,
+    req: crate::far::AgentRequest,
+) -> std::result::Result<Reply, String> {
+    let Some(r) = runs.get(&req.run) else {
+        return Err(format!("no run {} here", req.run));
+    };
+    let (tx, rx) = channel();
+    r.acts
+        .send((req.slot, req.act, tx))
+        .map_err(|_| format!("run {} has ended here", req.run))?;
+    match rx.recv_timeout(crate::far::ACT_TIMEOUT) {
+        Ok(answer) => answer.map(Reply::Agent),
+        Err(_) => Err(format!(
+            "run {}: the action on slot {} was not done within {} s",
+            req.run,
+            req.slot,
+            crate::far::ACT_TIMEOUT.as_secs()
+        )),
     }
-    // SAFETY: both descriptors are fresh and owned by nobody else.
-    Ok(unsafe {
-        (
-            OwnedFd::from_raw_fd(fds[0]),
-            std::fs::File::from_raw_fd(fds[1]),
-        )
-    })
-}
-
-struct Agent {
-    slot: usize,
-    child: Child,
-    pipe: Option<std::fs::File>,
 }
 
 /// Starts a run's thread (relay + agents) and waits until its agents are spawned.
@@ -239,6 +268,13 @@ fn start_run(
             start.n_agents
         );
     }
+    if !start.generations.is_empty() && start.generations.len() != start.slots.len() {
+        bail!(
+            "{} generations for {} slots",
+            start.generations.len(),
+            start.slots.len()
+        );
+    }
     if let Some(v) = start.realtime {
         if !(v.is_finite() && v > 0.0) {
             bail!("realtime speed {v} is not a positive number");
@@ -246,14 +282,24 @@ fn start_run(
     }
     let (started_tx, started_rx) = channel::<Result<Reply>>();
     let (creds_tx, creds_rx) = channel();
+    let (acts_tx, acts_rx) = channel();
+    let run_stop = Arc::new(AtomicBool::new(false));
     let link = link.clone();
     let agent_bin = agent_bin.to_path_buf();
     let opts = opts.clone();
+    let stop = run_stop.clone();
     let thread = std::thread::Builder::new()
         .name(format!("run-{}", start.run))
         .spawn(move || {
-            // the agents are spawned from this thread: their PR_SET_PDEATHSIG fires when it ends
-            if let Err(e) = run_thread(&link, &start, &agent_bin, &opts, &started_tx, creds_rx) {
+            let inbox = RunInbox {
+                started: &started_tx,
+                creds: creds_rx,
+                acts: acts_rx,
+                stop: &stop,
+            };
+            // the agents are spawned from this thread (respawns too): their
+            // PR_SET_PDEATHSIG fires when it ends
+            if let Err(e) = run_thread(&link, &start, &agent_bin, &opts, inbox) {
                 let msg = format!("{e:#}");
                 tracing::warn!(run = %start.run, error = %msg, "run failed");
                 let _ = started_tx.send(Err(e));
@@ -266,10 +312,24 @@ fn start_run(
     Ok((
         RunHandle {
             creds: creds_tx,
+            acts: acts_tx,
+            stop: run_stop,
             thread,
         },
         reply,
     ))
+}
+
+/// What reaches a run's thread from the control loop.
+struct RunInbox<'a> {
+    /// Where the start's answer goes.
+    started: &'a Sender<Result<Reply>>,
+    /// Credential lines of spawned processes.
+    creds: Receiver<Vec<(usize, String)>>,
+    /// Process actions.
+    acts: Receiver<ActJob>,
+    /// Set: the run ends here.
+    stop: &'a AtomicBool,
 }
 
 fn run_thread(
@@ -277,9 +337,14 @@ fn run_thread(
     start: &StartRun,
     agent_bin: &std::path::Path,
     opts: &TransportOptions,
-    started: &Sender<Result<Reply>>,
-    creds: Receiver<Vec<(usize, String)>>,
+    inbox: RunInbox<'_>,
 ) -> Result<()> {
+    let RunInbox {
+        started,
+        creds,
+        acts,
+        stop: run_stop,
+    } = inbox;
     let t0 = Instant::now();
     let local = RunId::generate();
     let dir = RunDir::create(&local)?;
@@ -293,44 +358,39 @@ fn run_thread(
         &crate::world_alive_key(&start.run),
         Duration::from_secs(10),
     )?;
-    let me = std::process::id().to_string();
-    let mut agents = Vec::with_capacity(start.slots.len());
+    // the agents' ends: reaped as soon as SIGCHLD rings, reported on the run's events key
+    let bell = ChildBell::new().context("watching the agents' ends")?;
+    let events_key = crate::events_key(&start.run, start.host);
+    let events = crate::pump::publisher(link, &events_key)?;
+    let mut agents = Agents::new(
+        Launch {
+            bin: agent_bin.to_path_buf(),
+            local: local.clone(),
+            setup: setup.clone(),
+            opts: opts.clone(),
+            realtime: start.realtime,
+        },
+        &start.slots,
+    );
     let spawned = (|| -> Result<()> {
-        for &slot in &start.slots {
-            let (r, w) = handover_pipe()?;
-            let mut cmd = Command::new(agent_bin);
-            cmd.args(["--run", local.as_str(), "--id", &slot.to_string()])
-                .args(["--world-pid", &me])
-                .arg("--config")
-                .arg(&setup)
-                .arg("--iox-root")
-                .arg(&opts.root_base)
-                .args(["--secret-fd", "0"]);
-            if let Some(speed) = start.realtime {
-                cmd.args(["--clock", "realtime", "--speed", &speed.to_string()]);
-            }
-            let child = cmd
-                .stdin(Stdio::from(r))
-                .spawn()
-                .with_context(|| format!("spawning agent {slot}"))?;
-            agents.push(Agent {
-                slot,
-                child,
-                pipe: Some(w),
-            });
+        for (k, &slot) in start.slots.iter().enumerate() {
+            let generation = start.generations.get(k).copied().unwrap_or(0);
+            agents.spawn(slot, generation)?;
         }
         Ok(())
     })();
-    let pids: Vec<(usize, u32)> = agents.iter().map(|a| (a.slot, a.child.id())).collect();
     let stats = PumpStats::default();
     let mut result = spawned;
     if result.is_ok() {
         let _ = started.send(Ok(Reply::Started {
             local_run: local.as_str().into(),
-            pids,
+            pids: agents.pids(),
         }));
         tracing::info!(run = %start.run, %local, agents = agents.len(), ms = t0.elapsed().as_millis() as u64, "agents spawned");
+        let n_slots = start.slots.len();
         let mut why = "the run ended";
+        let mut resumed = false;
+        let mut last_reap = Instant::now();
         let pumped = crate::pump_host(
             link,
             relay,
@@ -338,28 +398,44 @@ fn run_thread(
             &crate::down_key(&start.run, start.host),
             stop_flag(),
             &stats,
-            || {
-                while let Ok(lines) = creds.try_recv() {
-                    for (slot, line) in lines {
-                        if let Some(a) = agents.iter_mut().find(|a| a.slot == slot) {
-                            if let Some(p) = a.pipe.as_mut() {
-                                if let Err(e) = writeln!(p, "{line}") {
-                                    tracing::warn!(slot, error = %e, "handing a credential over failed");
-                                }
-                            }
+            Some(bell.fd()),
+            |relay| {
+                // ends first: a process that ended is reported before any action on its slot
+                // (at once on SIGCHLD; every second anyway, should a ring ever be missed)
+                if bell.take() || last_reap.elapsed() > Duration::from_secs(1) {
+                    last_reap = Instant::now();
+                    for e in agents.reap() {
+                        tracing::info!(slot = e.slot, generation = e.generation, status = %e.status, "agent process ended");
+                        let body = serde_json::to_vec(&e).unwrap_or_default();
+                        if let Err(err) = events.put(body).wait() {
+                            tracing::warn!(error = %err, "reporting an agent's end failed");
                         }
                     }
+                }
+                while let Ok(lines) = creds.try_recv() {
+                    agents.hand_credentials(lines);
+                }
+                while let Ok((slot, act, answer)) = acts.try_recv() {
+                    let _ = answer.send(agents.act(slot, act));
                 }
                 if world.gone() {
                     why = "the world's side of the link is gone (orchestrator stopped or link cut)";
                     return crate::Next::Stop;
                 }
-                // every agent ended (the world's shutdown frame): the run is over here
-                if agents
-                    .iter_mut()
-                    .all(|a| !matches!(a.child.try_wait(), Ok(None)))
-                {
-                    return crate::Next::Done;
+                if run_stop.load(Ordering::SeqCst) {
+                    why = "it is started here again (the orchestrator lost this host and sees it again)";
+                    return crate::Next::Stop;
+                }
+                // the world shut every slot down: the run is over here once its agents
+                // ended (a paused one is resumed to read its shutdown frame)
+                if relay.all_shut() {
+                    if !resumed {
+                        agents.resume_all();
+                        resumed = true;
+                    }
+                    if agents.is_empty() {
+                        return crate::Next::Done;
+                    }
                 }
                 crate::Next::Go
             },
@@ -367,13 +443,14 @@ fn run_thread(
         if stop_flag().load(Ordering::SeqCst) {
             why = "the daemon is stopping";
         }
-        eprintln!("host: run {} ({} agents): {why}", start.run, agents.len());
+        eprintln!("host: run {} ({n_slots} agents): {why}", start.run);
         tracing::info!(run = %start.run, why, sent = stats.sent.load(Ordering::Relaxed), received = stats.received.load(Ordering::Relaxed), "run over here");
         result = pumped.context("relaying");
     } else {
         drop(relay);
     }
-    stop_agents(&mut agents, Duration::from_secs(2));
+    drop(events);
+    agents.stop_all(Duration::from_secs(2));
     match swarm_ipc::purge_run(&local, opts) {
         Ok(r) if r.cleanup.alive > 0 => {
             tracing::warn!(%local, alive = r.cleanup.alive, "nodes of the local run are still alive")
@@ -388,32 +465,4 @@ fn run_thread(
     swarm_ipc::domain::remove_root_base_if_empty(opts);
     drop(dir);
     result
-}
-
-/// SIGTERM (and SIGCONT) to every agent still running, SIGKILL after `grace`; reaps all.
-fn stop_agents(agents: &mut [Agent], grace: Duration) {
-    for a in agents.iter_mut() {
-        a.pipe = None; // end of file: the agent stops by itself too
-        if matches!(a.child.try_wait(), Ok(None)) {
-            // SAFETY: signalling our own unreaped child.
-            unsafe {
-                libc::kill(a.child.id() as libc::pid_t, libc::SIGCONT);
-                libc::kill(a.child.id() as libc::pid_t, libc::SIGTERM);
-            }
-        }
-    }
-    let t0 = Instant::now();
-    while t0.elapsed() < grace
-        && agents
-            .iter_mut()
-            .any(|a| matches!(a.child.try_wait(), Ok(None)))
-    {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    for a in agents.iter_mut() {
-        if matches!(a.child.try_wait(), Ok(None)) {
-            let _ = a.child.kill();
-        }
-        let _ = a.child.wait();
-    }
 }

@@ -4,16 +4,21 @@
 //! one thread relays that host's slots between this machine's iceoryx2 services and the link
 //! (`crate::pump_tap` around `swarm_ipc::relay::RelayTap`): the world-server
 //! sees those agents as if they were local, and the run state (deadlines, dead agents)
-//! treats them alike. A host that disappears stops answering, so its agents miss their
-//! deadlines and count as dead; the run goes on.
+//! treats them alike. What the run asks of those agents' processes (pause, kill, respawn)
+//! goes to their daemon (`crate::far`), and their ends come back from it. A host that
+//! disappears is lost: its agents count as dead and the run goes on; once it answers again
+//! (its link restored, or its daemon restarted) it rejoins with fresh processes.
 
+use crate::far::{do_job, hand_credentials, FarHandle, Job, RunInfo};
 use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
+use swarm_fleet::far::{FarAgents, FarEvent, FarEventSender, FarEvents};
+use zenoh::Wait;
 use swarm_ipc::relay::RelayTap;
 use swarm_ipc::{RunId, TransportOptions};
 
@@ -109,24 +114,59 @@ fn split(file: &HostsFile, n: usize) -> Result<Split> {
     })
 }
 
+/// What the far actions' threads ([`crate::far`]) share with the [`Remote`].
+pub(crate) struct Shared {
+    pub hosts: Vec<Arc<HostShared>>,
+    /// Where far events go (the supervisor's loop).
+    pub events: FarEventSender,
+    /// The run, once started.
+    pub info: OnceLock<Arc<RunInfo>>,
+    /// The run is over: relays, workers and rejoins stop.
+    pub stop: Arc<AtomicBool>,
+    /// The rejoin threads (joined at the end).
+    pub rejoins: Mutex<Vec<std::thread::JoinHandle<()>>>,
+}
+
+/// One host as the far actions' threads see it.
+pub(crate) struct HostShared {
+    pub endpoint: String,
+    pub slots: Vec<usize>,
+    pub link: Link,
+    /// Its side of the run is gone (until it rejoins): actions on its slots fail at once.
+    pub lost: AtomicBool,
+    /// A rejoin thread is at work.
+    pub rejoining: AtomicBool,
+    /// The host's worker (process actions in order); `None` once the run is over.
+    pub jobs: Mutex<Option<std::sync::mpsc::Sender<Job>>>,
+    /// A rejoin that succeeded, for [`Remote::poll`]: the new watch and local run id.
+    pub rejoined: Mutex<Option<(crate::AliveWatch, String)>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 struct Host {
-    endpoint: String,
-    slots: Vec<usize>,
-    link: Link,
-    local_run: Option<String>,
+    /// The host's local run ids (one more per rejoin).
+    local_runs: Vec<String>,
     watch: Option<crate::AliveWatch>,
-    lost: bool,
+    /// Times it was lost, and times it rejoined.
+    losses: u32,
+    rejoins: u32,
     /// When its side of the run was first seen gone (a bye may still be on its way).
     gone_since: Option<std::time::Instant>,
     pump: Option<std::thread::JoinHandle<Result<()>>>,
+    worker: Option<std::thread::JoinHandle<()>>,
     stats: Arc<PumpStats>,
     _token: Option<crate::AliveToken>,
+    _events: Option<zenoh::pubsub::Subscriber<()>>,
 }
 
 /// The remote hosts of a run.
 pub struct Remote {
     hosts: Vec<Host>,
-    stop: Arc<AtomicBool>,
+    shared: Arc<Shared>,
+    events: Option<FarEvents>,
 }
 
 impl Remote {
@@ -139,42 +179,65 @@ impl Remote {
     fn connect_here(split: &Split) -> Result<Remote> {
         let mine = BuildId::this();
         let mut hosts = Vec::new();
+        let mut shared_hosts = Vec::new();
         for (endpoint, slots) in &split.remote {
             let link = Link::connect(endpoint)
                 .with_context(|| format!("connecting to host {endpoint}"))?;
-            let reply = link
-                .call(&Request::Hello(mine.clone()), Duration::from_secs(10))
-                .with_context(|| format!("host {endpoint} refused the hand-shake"))?;
-            match reply {
-                Reply::Hello(theirs) => {
-                    if let Err(e) = mine.check(&theirs) {
-                        bail!("host {endpoint}: {e}");
-                    }
-                }
-                other => bail!("host {endpoint}: unexpected answer to the hand-shake: {other:?}"),
-            }
+            hello(&link, &mine, Duration::from_secs(10))?;
             tracing::info!(host = %endpoint, agents = slots.len(), "host accepted the run's build");
-            hosts.push(Host {
+            shared_hosts.push(Arc::new(HostShared {
                 endpoint: endpoint.clone(),
                 slots: slots.clone(),
                 link,
-                local_run: None,
+                lost: AtomicBool::new(false),
+                rejoining: AtomicBool::new(false),
+                jobs: Mutex::new(None),
+                rejoined: Mutex::new(None),
+            }));
+            hosts.push(Host {
+                local_runs: Vec::new(),
                 watch: None,
-                lost: false,
+                losses: 0,
+                rejoins: 0,
                 gone_since: None,
                 pump: None,
+                worker: None,
                 stats: Arc::new(PumpStats::default()),
                 _token: None,
+                _events: None,
             });
         }
+        let (events_tx, events) = swarm_fleet::far::channel();
         Ok(Remote {
             hosts,
-            stop: Arc::new(AtomicBool::new(false)),
+            shared: Arc::new(Shared {
+                hosts: shared_hosts,
+                events: events_tx,
+                info: OnceLock::new(),
+                stop: Arc::new(AtomicBool::new(false)),
+                rejoins: Mutex::new(Vec::new()),
+            }),
+            events: Some(events),
+        })
+    }
+
+    /// What the far hosts report (their agents' ends, what came of the actions, lost
+    /// hosts): the supervisor applies them to the Fleet. Once.
+    pub fn take_events(&mut self) -> Option<FarEvents> {
+        self.events.take()
+    }
+
+    /// The far slots' side of the Fleet ([`swarm_fleet::supervisor::Fleet::set_far`]). It
+    /// keeps no host alive: once the run is over ([`Remote::finish`]) it does nothing.
+    pub fn far(&self) -> Arc<dyn FarAgents> {
+        Arc::new(FarHandle {
+            shared: Arc::downgrade(&self.shared),
         })
     }
 
     /// Once the world-server has created the run's services: starts each host's relay, then
-    /// its agents, and hands them their credentials.
+    /// its agents, and hands them their credentials (each spawn is reported as a
+    /// [`FarEvent::Spawned`]).
     pub fn start(
         &mut self,
         run: &RunId,
@@ -197,15 +260,24 @@ impl Remote {
     ) -> Result<()> {
         let setup_text = std::fs::read_to_string(setup)
             .with_context(|| format!("reading {}", setup.display()))?;
+        let info = Arc::new(RunInfo {
+            run: run.clone(),
+            secret: secret.clone(),
+            n_agents,
+            setup: setup_text,
+            realtime,
+        });
+        let _ = self.shared.info.set(info.clone());
         for (h, host) in self.hosts.iter_mut().enumerate() {
-            let token = crate::declare_alive(&host.link, &crate::world_alive_key(run.as_str()))?;
+            let sh = self.shared.hosts[h].clone();
+            let token = crate::declare_alive(&sh.link, &crate::world_alive_key(run.as_str()))?;
             host._token = Some(token);
             // the tap: its own thread (iceoryx2 ports are not Send), ready before any agent
             let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
-            let link = host.link.clone();
-            let stop = self.stop.clone();
+            let link = sh.link.clone();
+            let stop = self.shared.stop.clone();
             let stats = host.stats.clone();
-            let slots = host.slots.clone();
+            let slots = sh.slots.clone();
             let run_id = run.clone();
             let pump = std::thread::Builder::new()
                 .name(format!("relay-{h}"))
@@ -239,55 +311,45 @@ impl Remote {
             ready_rx
                 .recv()
                 .context("the relay thread ended before it was ready")??;
+            // the host's agents' ends, as its daemon reaps them
+            host._events = Some(subscribe_ends(&sh.link, run.as_str(), h, &self.shared.events)?);
             host.watch = Some(crate::AliveWatch::new(
-                &host.link,
+                &sh.link,
                 &crate::host_alive_key(run.as_str(), h),
                 CALL_TIMEOUT,
             )?);
-            let reply = host
-                .link
-                .call(
-                    &Request::Start(StartRun {
-                        run: run.as_str().into(),
-                        host: h,
-                        n_agents,
-                        slots: host.slots.clone(),
-                        setup: setup_text.clone(),
-                        realtime,
-                    }),
-                    CALL_TIMEOUT,
-                )
-                .with_context(|| format!("starting the agents on host {}", host.endpoint))?;
-            let Reply::Started { local_run, pids } = reply else {
-                bail!(
-                    "host {}: unexpected answer to the start: {reply:?}",
-                    host.endpoint
-                );
-            };
-            let lines = pids
-                .iter()
-                .map(|&(slot, pid)| (slot, secret.credential(run, slot, 0, pid).to_line()))
-                .collect();
-            host.link
-                .call(
-                    &Request::Credentials {
-                        run: run.as_str().into(),
-                        lines,
-                    },
-                    CALL_TIMEOUT,
-                )
-                .with_context(|| format!("handing the credentials to host {}", host.endpoint))?;
-            tracing::info!(host = %host.endpoint, %local_run, agents = pids.len(), "remote agents started");
-            host.local_run = Some(local_run);
+            let generations = vec![0; sh.slots.len()];
+            let local_run = start_agents(&sh, h, &info, &generations, "start", &self.shared.events)
+                .with_context(|| format!("starting the agents on host {}", sh.endpoint))?;
+            tracing::info!(host = %sh.endpoint, %local_run, agents = sh.slots.len(), "remote agents started");
+            host.local_runs.push(local_run);
+            host.worker = Some(start_worker(&sh, &info, &self.shared.events)?);
         }
         Ok(())
     }
 
     /// Notes hosts whose side of the run vanished (the daemon died or the link was cut)
-    /// without saying that its agents ended normally.
+    /// without saying that its agents ended normally: a [`FarEvent::Lost`] each (the Fleet
+    /// counts their agents ended and asks for the host's rejoin). Takes in the hosts that
+    /// rejoined.
     pub fn poll(&mut self) {
-        for host in &mut self.hosts {
-            if host.lost || host.stats.bye.load(Ordering::SeqCst) {
+        for (h, host) in self.hosts.iter_mut().enumerate() {
+            let sh = &self.shared.hosts[h];
+            // lost (a rejoin clears it only once its new watch is in `rejoined`)
+            if sh.lost.load(Ordering::SeqCst) || host.stats.bye.load(Ordering::SeqCst) {
+                continue;
+            }
+            if let Some((watch, local_run)) = lock(&sh.rejoined).take() {
+                host.watch = Some(watch);
+                host.local_runs.push(local_run);
+                host.gone_since = None;
+                host.rejoins += 1;
+                tracing::info!(host = %sh.endpoint, agents = sh.slots.len(), "host rejoined");
+                eprintln!(
+                    "host {} rejoined: its {} agents are respawned",
+                    sh.endpoint,
+                    sh.slots.len()
+                );
                 continue;
             }
             if !host.watch.as_ref().is_some_and(|w| w.gone()) {
@@ -297,54 +359,67 @@ impl Remote {
             if since.elapsed() < BYE_GRACE {
                 continue;
             }
-            host.lost = true;
+            sh.lost.store(true, Ordering::SeqCst);
+            host.losses += 1;
+            host.gone_since = None;
             tracing::warn!(
-                host = %host.endpoint,
-                agents = host.slots.len(),
-                "host lost: its agents count as dead once they miss their deadlines"
+                host = %sh.endpoint,
+                agents = sh.slots.len(),
+                "host lost: its agents count as dead; it rejoins when it answers again"
             );
             eprintln!(
                 "host {} lost: its {} agents count as dead",
-                host.endpoint,
-                host.slots.len()
+                sh.endpoint,
+                sh.slots.len()
             );
+            let _ = self.shared.events.send(FarEvent::Lost {
+                host: h,
+                slots: sh.slots.clone(),
+            });
         }
     }
 
-    /// Stops every relay (their iceoryx2 ports go), and writes `hosts.json` into `out`.
+    /// Stops every relay (their iceoryx2 ports go), and writes `hosts.json` into `out`. A
+    /// host whose side did not end normally by now (no bye: the world's shutdown did not
+    /// reach it, or its agents did not end) counts as lost, even if its link's lease has
+    /// not run out yet.
     pub fn finish(mut self, out: &Path) {
         off_runtime(|| self.finish_here(out))
     }
 
     fn finish_here(&mut self, out: &Path) {
-        // a host that went just now: give its bye the time to arrive
+        // the hosts' byes (their agents ended on the world's shutdown) may be on their way
         let t0 = std::time::Instant::now();
-        while self
-            .hosts
-            .iter()
-            .any(|h| h.gone_since.is_some() && !h.lost && !h.stats.bye.load(Ordering::SeqCst))
-            && t0.elapsed() < BYE_GRACE * 2
-        {
-            self.poll();
+        let pending = |r: &Remote| {
+            r.hosts.iter().enumerate().any(|(h, host)| {
+                !host.stats.bye.load(Ordering::SeqCst)
+                    && !r.shared.hosts[h].lost.load(Ordering::SeqCst)
+            })
+        };
+        while pending(self) && t0.elapsed() < BYE_GRACE * 2 {
             std::thread::sleep(Duration::from_millis(20));
         }
-        self.stop.store(true, Ordering::SeqCst);
+        self.stop_threads();
         let mut report = Vec::new();
-        for host in &mut self.hosts {
-            if let Some(p) = host.pump.take() {
-                match p.join() {
-                    Ok(Ok(())) => {}
-                    Ok(Err(e)) => {
-                        tracing::warn!(host = %host.endpoint, error = %format!("{e:#}"), "relay failed")
-                    }
-                    Err(_) => tracing::warn!(host = %host.endpoint, "relay thread panicked"),
-                }
+        for (h, host) in self.hosts.iter_mut().enumerate() {
+            let sh = &self.shared.hosts[h];
+            if !host.stats.bye.load(Ordering::SeqCst) && !sh.lost.load(Ordering::SeqCst) {
+                sh.lost.store(true, Ordering::SeqCst);
+                host.losses += 1;
+                tracing::warn!(host = %sh.endpoint, "host lost: its side of the run did not end (no bye)");
+                eprintln!(
+                    "host {} lost: its side of the run did not end normally",
+                    sh.endpoint
+                );
             }
             report.push(serde_json::json!({
-                "endpoint": host.endpoint,
-                "slots": host.slots,
-                "local_run": host.local_run,
-                "lost": host.lost,
+                "endpoint": sh.endpoint,
+                "slots": sh.slots,
+                "local_run": host.local_runs.last(),
+                "local_runs": host.local_runs,
+                "lost": sh.lost.load(Ordering::SeqCst),
+                "losses": host.losses,
+                "rejoins": host.rejoins,
                 "frames_sent": host.stats.sent.load(Ordering::Relaxed),
                 "uplinks_received": host.stats.received.load(Ordering::Relaxed),
                 "relay_errors": host.stats.errors.load(Ordering::Relaxed),
@@ -353,6 +428,246 @@ impl Remote {
         let text = serde_json::to_string_pretty(&report).unwrap_or_default();
         if let Err(e) = std::fs::write(out.join("hosts.json"), text) {
             tracing::warn!(error = %e, "could not write hosts.json");
+        }
+    }
+
+    /// Stops and joins every thread of the hosts (relays, workers, rejoins).
+    fn stop_threads(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        for sh in &self.shared.hosts {
+            lock(&sh.jobs).take();
+        }
+        let rejoins = std::mem::take(&mut *lock(&self.shared.rejoins));
+        for t in rejoins {
+            if t.join().is_err() {
+                tracing::warn!("a rejoin thread panicked");
+            }
+        }
+        for (h, host) in self.hosts.iter_mut().enumerate() {
+            let endpoint = &self.shared.hosts[h].endpoint;
+            if let Some(w) = host.worker.take() {
+                if w.join().is_err() {
+                    tracing::warn!(host = %endpoint, "a worker thread panicked");
+                }
+            }
+            if let Some(p) = host.pump.take() {
+                match p.join() {
+                    Ok(Ok(())) => {}
+                    Ok(Err(e)) => {
+                        tracing::warn!(host = %endpoint, error = %format!("{e:#}"), "relay failed")
+                    }
+                    Err(_) => tracing::warn!(host = %endpoint, "relay thread panicked"),
+                }
+            }
+        }
+    }
+}
+
+/// The hand-shake: `link`'s daemon runs `mine`'s build.
+fn hello(link: &Link, mine: &BuildId, timeout: Duration) -> Result<()> {
+    let endpoint = &link.endpoint;
+    let reply = link
+        .call(&Request::Hello(mine.clone()), timeout)
+        .with_context(|| format!("host {endpoint} refused the hand-shake"))?;
+    match reply {
+        Reply::Hello(theirs) => {
+            if let Err(e) = mine.check(&theirs) {
+                bail!("host {endpoint}: {e}");
+            }
+            Ok(())
+        }
+        other => bail!("host {endpoint}: unexpected answer to the hand-shake: {other:?}"),
+    }
+}
+
+/// Subscribes to host `h`'s reports of its agents' ends; each becomes a
+/// [`FarEvent::Exited`].
+fn subscribe_ends(
+    link: &Link,
+    run: &str,
+    h: usize,
+    events: &FarEventSender,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let key = crate::events_key(run, h);
+    let events = events.clone();
+    let endpoint = link.endpoint.clone();
+    link.session
+        .declare_subscriber(&key)
+        .callback(move |sample| {
+            let bytes = sample.payload().to_bytes();
+            match serde_json::from_slice::<crate::far::DeathReport>(&bytes) {
+                Ok(e) => {
+                    let _ = events.send(FarEvent::Exited {
+                        slot: e.slot,
+                        generation: e.generation,
+                        pid: Some(e.pid),
+                        status: e.status,
+                        success: e.success,
+                    });
+                }
+                Err(e) => tracing::warn!(host = %endpoint, error = %e, "an unreadable report of an agent's end"),
+            }
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
+}
+
+/// Starts the run's agents on host `sh` (index `h`) with `generations` and hands them their
+/// credentials; reports each as a [`FarEvent::Spawned`] by `by`. Returns the host's local
+/// run id.
+fn start_agents(
+    sh: &HostShared,
+    h: usize,
+    info: &RunInfo,
+    generations: &[u32],
+    by: &'static str,
+    events: &FarEventSender,
+) -> Result<String> {
+    let run = &info.run;
+    let reply = sh.link.call(
+        &Request::Start(StartRun {
+            run: run.as_str().into(),
+            host: h,
+            n_agents: info.n_agents,
+            slots: sh.slots.clone(),
+            generations: generations.to_vec(),
+            setup: info.setup.clone(),
+            realtime: info.realtime,
+        }),
+        CALL_TIMEOUT,
+    )?;
+    let Reply::Started { local_run, pids } = reply else {
+        bail!("unexpected answer to the start: {reply:?}");
+    };
+    let generation_of = |slot: usize| {
+        sh.slots
+            .iter()
+            .position(|&s| s == slot)
+            .and_then(|k| generations.get(k).copied())
+            .unwrap_or(0)
+    };
+    let lines = pids
+        .iter()
+        .map(|&(slot, pid)| {
+            let cred = info.secret.credential(run, slot, generation_of(slot), pid);
+            (slot, cred.to_line())
+        })
+        .collect();
+    hand_credentials(&sh.link, run.as_str(), lines, CALL_TIMEOUT)
+        .context("handing the credentials over")?;
+    for &(slot, pid) in &pids {
+        let _ = events.send(FarEvent::Spawned {
+            slot,
+            generation: generation_of(slot),
+            pid,
+            by,
+        });
+    }
+    Ok(local_run)
+}
+
+/// The worker of host `sh`: its process actions, one after the other.
+fn start_worker(
+    sh: &Arc<HostShared>,
+    info: &Arc<RunInfo>,
+    events: &FarEventSender,
+) -> Result<std::thread::JoinHandle<()>> {
+    let (tx, rx) = std::sync::mpsc::channel::<Job>();
+    *lock(&sh.jobs) = Some(tx);
+    let (sh, info, events) = (sh.clone(), info.clone(), events.clone());
+    std::thread::Builder::new()
+        .name("far-actions".into())
+        .spawn(move || {
+            for job in rx {
+                if sh.lost.load(Ordering::SeqCst) {
+                    let _ = events.send(FarEvent::Failed {
+                        slot: job.slot,
+                        act: job.act,
+                        error: format!("host {} is lost", sh.endpoint),
+                    });
+                    continue;
+                }
+                do_job(&sh.link, &info, job, &events);
+            }
+        })
+        .context("starting a host's worker thread")
+}
+
+/// How often a lost host is asked whether it answers again.
+const REJOIN_EVERY: Duration = Duration::from_millis(500);
+
+/// Once lost host `h` answers again (its link restored, or its daemon restarted), starts its
+/// slots afresh with `slots`' generations (a [`FarEvent::Spawned`] by `rejoin` each), on a
+/// thread of its own, until it does or the run is over.
+pub(crate) fn start_rejoin(shared: &Arc<Shared>, h: usize, slots: Vec<(usize, u32)>) {
+    let Some(sh) = shared.hosts.get(h).cloned() else {
+        return;
+    };
+    let Some(info) = shared.info.get().cloned() else {
+        return;
+    };
+    if sh.rejoining.swap(true, Ordering::SeqCst) {
+        return;
+    }
+    let generations: Vec<u32> = sh
+        .slots
+        .iter()
+        .map(|s| {
+            slots
+                .iter()
+                .find(|(slot, _)| slot == s)
+                .map_or(0, |&(_, g)| g)
+        })
+        .collect();
+    let (stop, events) = (shared.stop.clone(), shared.events.clone());
+    let this = sh.clone();
+    let t = std::thread::Builder::new()
+        .name(format!("rejoin-{h}"))
+        .spawn(move || {
+            let mine = BuildId::this();
+            let mut last_error = String::new();
+            'tries: while !stop.load(Ordering::SeqCst) {
+                let t0 = std::time::Instant::now();
+                while t0.elapsed() < REJOIN_EVERY {
+                    if stop.load(Ordering::SeqCst) {
+                        break 'tries;
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                let tried = (|| -> Result<(crate::AliveWatch, String)> {
+                    hello(&sh.link, &mine, Duration::from_secs(2))?;
+                    let watch = crate::AliveWatch::new(
+                        &sh.link,
+                        &crate::host_alive_key(info.run.as_str(), h),
+                        CALL_TIMEOUT,
+                    )?;
+                    let local = start_agents(&sh, h, &info, &generations, "rejoin", &events)?;
+                    Ok((watch, local))
+                })();
+                match tried {
+                    Ok(rejoined) => {
+                        // the new watch first: `Remote::poll` looks at it once `lost` is clear
+                        *lock(&sh.rejoined) = Some(rejoined);
+                        sh.lost.store(false, Ordering::SeqCst);
+                        tracing::info!(host = %sh.endpoint, "lost host answers again: its agents are started afresh");
+                        break;
+                    }
+                    Err(e) => {
+                        let e = format!("{e:#}");
+                        if e != last_error {
+                            tracing::info!(host = %sh.endpoint, error = %e, "the lost host does not rejoin yet");
+                            last_error = e;
+                        }
+                    }
+                }
+            }
+            sh.rejoining.store(false, Ordering::SeqCst);
+        });
+    match t {
+        Ok(t) => lock(&shared.rejoins).push(t),
+        Err(e) => {
+            this.rejoining.store(false, Ordering::SeqCst);
+            tracing::warn!(error = %e, "could not start a rejoin thread");
         }
     }
 }
@@ -368,16 +683,22 @@ fn off_runtime<T: Send>(f: impl FnOnce() -> T + Send) -> T {
 
 impl Drop for Remote {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        let hosts = std::mem::take(&mut self.hosts);
-        off_runtime(move || {
-            for mut h in hosts {
-                if let Some(p) = h.pump.take() {
-                    let _ = p.join();
-                }
-                drop(h);
-            }
+        off_runtime(|| {
+            self.stop_threads();
+            self.hosts.clear();
         });
+        // the links go with the last `Shared`: not on the supervisor's runtime
+        let shared = std::mem::replace(
+            &mut self.shared,
+            Arc::new(Shared {
+                hosts: Vec::new(),
+                events: swarm_fleet::far::channel().0,
+                info: OnceLock::new(),
+                stop: Arc::new(AtomicBool::new(true)),
+                rejoins: Mutex::new(Vec::new()),
+            }),
+        );
+        off_runtime(move || drop(shared));
     }
 }
 

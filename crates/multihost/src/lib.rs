@@ -10,9 +10,10 @@
 //! ## Keys (per run id `<run>` and remote host index `<h>`)
 //! | key | what | who writes |
 //! |---|---|---|
-//! | `swarm/hostd/ctl` | queryable: hand-shake, start a run's agents, credentials | the daemon answers |
+//! | `swarm/hostd/ctl` | queryable: hand-shake, start a run's agents, credentials, process actions on them ([`far`]) | the daemon answers |
 //! | `swarm/<run>/<h>/down` | downlink frames of host h's slots | the world's host |
 //! | `swarm/<run>/<h>/up` | uplinks of host h's slots | host h |
+//! | `swarm/<run>/<h>/events` | the ends of host h's agent processes ([`far::DeathReport`]) | host h |
 //! | `swarm/<run>/alive/world` | liveliness token of the world's side | the world's host |
 //! | `swarm/<run>/alive/<h>` | liveliness token of host h's side of the run | host h |
 //!
@@ -20,7 +21,9 @@
 //! phase is one frame per agent and waits for the answers). zenoh delivers a publisher's
 //! samples in order and does not lose them while the session lives, so the relay keeps the
 //! transport's sequence numbers intact; a lost link ends the session after the lease
-//! ([`LEASE_MS`]) and the liveliness tokens of the other side vanish.
+//! ([`LEASE_MS`]) and the liveliness tokens of the other side vanish. The orchestrator's
+//! session reconnects by itself once the daemon's endpoint answers again (the link
+//! restored, or the daemon restarted), and the lost host rejoins the run ([`hosts`]).
 //!
 //! ## Where the link listens
 //! Only the daemon listens, on exactly the endpoint it is given (`--listen tcp/ADDR:PORT`);
@@ -36,7 +39,9 @@
 // an IPC/process crate: raw file descriptors, signals, shared-memory records
 #![allow(unsafe_code)]
 
+mod agents;
 pub mod daemon;
+pub mod far;
 pub mod hosts;
 mod pump;
 
@@ -149,6 +154,13 @@ pub fn link_config(listen: Option<&str>, connect: Option<&str>) -> Result<zenoh:
     // a daemon whose orchestrator is not up yet retries; the orchestrator must not wait long
     set(&mut c, "connect/timeout_ms", "5000")?;
     set(&mut c, "connect/exit_on_failure", "true")?;
+    // once connected, a lost session is retried for good (zenoh does it): every 0.25 s at
+    // first, then every second, so that a host whose link comes back rejoins within ~1 s
+    set(
+        &mut c,
+        "connect/retry",
+        r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#,
+    )?;
     Ok(c)
 }
 
@@ -232,6 +244,11 @@ pub fn up_key(run: &str, host: usize) -> String {
     format!("swarm/{run}/{host}/up")
 }
 
+/// The ends of remote host `host`'s agent processes in run `run` ([`far::DeathReport`]).
+pub fn events_key(run: &str, host: usize) -> String {
+    format!("swarm/{run}/{host}/events")
+}
+
 /// Liveliness of the world's side of run `run`.
 pub fn world_alive_key(run: &str) -> String {
     format!("swarm/{run}/alive/world")
@@ -286,6 +303,10 @@ pub struct StartRun {
     pub n_agents: usize,
     /// The slots whose agents this host runs.
     pub slots: Vec<usize>,
+    /// Per slot (as `slots`), the generation of the process to spawn there; empty: all 0
+    /// (the run's start). A host that rejoins the run starts the slots' next generations.
+    #[serde(default)]
+    pub generations: Vec<u32>,
     /// The agent setup (JSON) every agent reads.
     pub setup: String,
     /// `Some(speed)`: agents run `--clock realtime --speed speed`.
@@ -306,6 +327,8 @@ pub enum Request {
         /// `(slot, credential line)` per spawned agent.
         lines: Vec<(usize, String)>,
     },
+    /// A process action on one of a run's slots ([`far`]).
+    Agent(far::AgentRequest),
 }
 
 /// The daemon's answer.
@@ -320,6 +343,8 @@ pub enum Reply {
         /// `(slot, pid)` per spawned agent.
         pids: Vec<(usize, u32)>,
     },
+    /// What came of a [`Request::Agent`].
+    Agent(far::AgentReply),
     /// Done.
     Ok,
 }

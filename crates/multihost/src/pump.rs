@@ -161,7 +161,7 @@ fn wait(fds: &[RawFd], ready: &mut Vec<bool>) -> bool {
     r > 0
 }
 
-fn publisher<'a>(link: &'a Link, key: &str) -> Result<zenoh::pubsub::Publisher<'a>> {
+pub(crate) fn publisher<'a>(link: &'a Link, key: &str) -> Result<zenoh::pubsub::Publisher<'a>> {
     link.session
         .declare_publisher(key.to_owned())
         .congestion_control(CongestionControl::Block)
@@ -270,7 +270,9 @@ pub fn pump_tap(
 
 /// A remote host's loop: uplinks of the relay host's agents go out on `out_key`, downlink
 /// frames arriving on `in_key` are injected. Runs until `stop` is set or `keep_going`
-/// (called every iteration, at least every 50 ms) says otherwise.
+/// (called every iteration, at least every 50 ms, and at once when `wake` is readable: an
+/// eventfd that `keep_going` resets) says otherwise.
+#[allow(clippy::too_many_arguments)]
 pub fn pump_host(
     link: &Link,
     mut relay: RelayHost,
@@ -278,18 +280,20 @@ pub fn pump_host(
     in_key: &str,
     stop: &AtomicBool,
     stats: &PumpStats,
-    mut keep_going: impl FnMut() -> Next,
+    wake: Option<RawFd>,
+    mut keep_going: impl FnMut(&RelayHost) -> Next,
 ) -> Result<()> {
     let inbox = Inbox::new(link, in_key)?;
     let publ = publisher(link, out_key)?;
-    let fds = vec![inbox.efd.as_raw_fd(), relay.fd()];
+    let mut fds = vec![inbox.efd.as_raw_fd(), relay.fd()];
+    fds.extend(wake);
     let mut ready = Vec::new();
     let mut buf = Vec::new();
     let mut batch = Vec::new();
     let mut put_err: Option<BridgeError> = None;
     let mut busy = true;
     while !stop.load(Ordering::SeqCst) {
-        match keep_going() {
+        match keep_going(&relay) {
             Next::Go => {}
             Next::Stop => break,
             Next::Done => {

@@ -1,0 +1,254 @@
+//! Process actions on far agents, and their ends: what the orchestrator asks of the daemon
+//! that runs a slot, and what the daemon reports back. One path for every origin: the
+//! world's requests that need a process (a pause failure's SIGSTOP / SIGCONT, a scheduled
+//! crash's SIGKILL and respawn) reach the orchestrator over the control channel
+//! (`swarm_ipc::control`), the orchestrator's own (`--kill`, `--respawn-after`, the live
+//! view's buttons) start there; [`swarm_fleet::supervisor::Fleet`] hands those of far slots
+//! to a [`swarm_fleet::far::FarAgents`], which this module implements ([`FarHandle`]):
+//!
+//! * each request is one [`Request::Agent`] on the daemon's control key, made by
+//!   [`agent_call`] (the one function that sends them), from one worker thread per host, in
+//!   the order they were submitted, never on the supervisor's thread;
+//! * the daemon executes it on the run's thread, which holds the agents' processes
+//!   (`crate::daemon`): a signal, a kill (reaped at once), or a respawn — the old process
+//!   killed and reaped, its dead iceoryx2 node cleaned, generation g+1 spawned and handed
+//!   the credential this side computes from the run secret (a [`Request::Credentials`],
+//!   exactly as at the start), so the world verifies it like any other;
+//! * the daemon reaps every agent of the run as soon as it ends (SIGCHLD) and publishes
+//!   a [`DeathReport`] on `swarm/<run>/<h>/events`; the orchestrator subscribes, logs it
+//!   and tells the world (`{"died":..}`), as for a local process.
+
+use crate::{Link, Reply, Request};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+use swarm_fleet::far::{FarAct, FarAgents, FarEvent, FarEventSender};
+use swarm_ipc::control::Sig;
+
+/// How long the daemon may take to do one process action (a respawn spawns a process).
+pub const ACT_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// A process action on one slot of a run, for the daemon that runs it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct AgentRequest {
+    /// The world's run id (as in [`crate::StartRun::run`]).
+    pub run: String,
+    /// The slot.
+    pub slot: usize,
+    /// What to do.
+    pub act: AgentAct,
+}
+
+/// What to do to a slot's process ([`FarAct`], as it travels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AgentAct {
+    /// Send its live process this signal (if it has one).
+    Signal(Sig),
+    /// SIGKILL its live process and reap it.
+    Kill,
+    /// Kill and reap its process if it still runs, clean its dead iceoryx2 node, and spawn
+    /// generation `generation` (its credential follows in a [`Request::Credentials`]).
+    Respawn {
+        /// The fresh process's generation.
+        generation: u32,
+    },
+}
+
+impl From<FarAct> for AgentAct {
+    fn from(a: FarAct) -> AgentAct {
+        match a {
+            FarAct::Signal(s) => AgentAct::Signal(s),
+            FarAct::Kill => AgentAct::Kill,
+            FarAct::Respawn { generation } => AgentAct::Respawn { generation },
+        }
+    }
+}
+
+/// An agent process that ended, as the daemon reaped it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ended {
+    /// Its slot.
+    pub slot: usize,
+    /// Its generation.
+    pub generation: u32,
+    /// Its pid on the daemon's host.
+    pub pid: u32,
+    /// How it ended (`ExitStatus`'s text, e.g. `signal: 9 (SIGKILL)`).
+    pub status: String,
+    /// Whether it exited with success (told to stop).
+    pub success: bool,
+}
+
+/// What the daemon publishes on `swarm/<run>/<h>/events` ([`crate::events_key`]) for every
+/// agent process it reaps on its own (not those a [`AgentAct::Kill`] or
+/// [`AgentAct::Respawn`] ended: their answer says so).
+pub type DeathReport = Ended;
+
+/// What came of an [`AgentRequest`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AgentReply {
+    /// The signal went to the slot's live process (false: it had none).
+    Signalled(bool),
+    /// The slot's process, killed and reaped (`None`: it had none).
+    Killed(Option<Ended>),
+    /// The fresh process's pid, and the old one if it still ran (killed and reaped).
+    Respawned {
+        /// The process that ran before, if any.
+        killed: Option<Ended>,
+        /// The fresh process's pid.
+        pid: u32,
+    },
+}
+
+/// The run as the far actions need it: its id, secret (the credentials of fresh far
+/// processes) and what a host needs to start its agents again (a rejoin).
+pub(crate) struct RunInfo {
+    pub run: swarm_ipc::RunId,
+    pub secret: swarm_ipc::RunSecret,
+    pub n_agents: usize,
+    pub setup: String,
+    pub realtime: Option<f64>,
+}
+
+/// Sends one process action to the daemon at the other end of `link` (the one place these
+/// requests are made: an authenticated link signs them here).
+pub fn agent_call(link: &Link, req: AgentRequest, timeout: Duration) -> crate::Result<AgentReply> {
+    match link.call(&Request::Agent(req), timeout)? {
+        Reply::Agent(r) => Ok(r),
+        other => Err(crate::BridgeError::Refused {
+            endpoint: link.endpoint.clone(),
+            message: format!("unexpected answer to a process action: {other:?}"),
+        }),
+    }
+}
+
+/// Hands the credential lines of freshly spawned processes to the daemon of `link`.
+pub(crate) fn hand_credentials(
+    link: &Link,
+    run: &str,
+    lines: Vec<(usize, String)>,
+    timeout: Duration,
+) -> crate::Result<()> {
+    link.call(
+        &Request::Credentials {
+            run: run.into(),
+            lines,
+        },
+        timeout,
+    )
+    .map(|_| ())
+}
+
+/// One far action, as queued for a host's worker.
+pub(crate) struct Job {
+    pub slot: usize,
+    pub act: FarAct,
+    pub by: &'static str,
+}
+
+/// Does one job on `link` (a host's worker thread): the request, and for a respawn the
+/// credential; what came of it goes to `events`.
+pub(crate) fn do_job(link: &Link, info: &RunInfo, job: Job, events: &FarEventSender) {
+    let Job { slot, act, by } = job;
+    let failed = |error: String| {
+        tracing::warn!(agent = slot, act = act.name(), %error, host = %link.endpoint, "a far agent's action failed");
+        let _ = events.send(FarEvent::Failed { slot, act, error });
+    };
+    let req = AgentRequest {
+        run: info.run.as_str().into(),
+        slot,
+        act: act.into(),
+    };
+    let reply = match agent_call(link, req, ACT_TIMEOUT) {
+        Ok(r) => r,
+        Err(e) => return failed(format!("{e}")),
+    };
+    let killed = |e: Ended, by: &'static str| FarEvent::Killed {
+        slot,
+        generation: e.generation,
+        pid: Some(e.pid),
+        by,
+        status: Some(e.status),
+    };
+    match (act, reply) {
+        (FarAct::Signal(_), AgentReply::Signalled(sent)) => {
+            tracing::debug!(agent = slot, act = act.name(), sent, "far agent signalled");
+        }
+        (FarAct::Kill, AgentReply::Killed(k)) => {
+            if let Some(e) = k {
+                let _ = events.send(killed(e, by));
+            }
+        }
+        (FarAct::Respawn { generation }, AgentReply::Respawned { killed: k, pid }) => {
+            if let Some(e) = k {
+                let _ = events.send(killed(e, "respawn"));
+            }
+            let line = info
+                .secret
+                .credential(&info.run, slot, generation, pid)
+                .to_line();
+            if let Err(e) = hand_credentials(link, info.run.as_str(), vec![(slot, line)], ACT_TIMEOUT) {
+                return failed(format!("handing the fresh process its credential: {e}"));
+            }
+            let _ = events.send(FarEvent::Spawned {
+                slot,
+                generation,
+                pid,
+                by,
+            });
+        }
+        (_, other) => failed(format!("unexpected answer: {other:?}")),
+    }
+}
+
+/// The far slots' side of the orchestrator's Fleet ([`FarAgents`]): each action goes to the
+/// worker of the host that runs the slot; a lost host's fail at once.
+pub struct FarHandle {
+    /// Not kept alive by the handle: once the run is over (the `Remote` finished) nothing
+    /// is asked any more.
+    pub(crate) shared: std::sync::Weak<crate::hosts::Shared>,
+}
+
+impl FarAgents for FarHandle {
+    fn submit(&self, slot: usize, act: FarAct, by: &'static str) {
+        let Some(sh) = self.shared.upgrade() else {
+            return;
+        };
+        let Some(h) = sh.hosts.iter().position(|h| h.slots.contains(&slot)) else {
+            let _ = sh.events.send(FarEvent::Failed {
+                slot,
+                act,
+                error: "no host runs this slot".into(),
+            });
+            return;
+        };
+        let host = &sh.hosts[h];
+        if host.lost.load(Ordering::SeqCst) {
+            let _ = sh.events.send(FarEvent::Failed {
+                slot,
+                act,
+                error: format!("host {} is lost", host.endpoint),
+            });
+            return;
+        }
+        let queued = host
+            .jobs
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+            .is_some_and(|q| q.send(Job { slot, act, by }).is_ok());
+        if !queued {
+            let _ = sh.events.send(FarEvent::Failed {
+                slot,
+                act,
+                error: format!("host {} takes no more requests (the run is over)", host.endpoint),
+            });
+        }
+    }
+
+    fn rejoin(&self, host: usize, slots: Vec<(usize, u32)>) {
+        if let Some(sh) = self.shared.upgrade() {
+            crate::hosts::start_rejoin(&sh, host, slots);
+        }
+    }
+}
