@@ -237,14 +237,28 @@ fn a_fleet_split_over_two_hosts_is_the_same_run_as_sim() {
     let dir = tmp("same");
     let hosts = Hosts::make("same");
     let daemon = Daemon::start(&hosts, &dir, &[]);
+    // with the thesis's pause failures and scheduled crashes, far agents included: agent 20
+    // (far) and 3 (here) crash at 20 s, 20 comes back at 35 s
+    let cfg = dir.join("crash.toml");
+    std::fs::write(
+        &cfg,
+        std::fs::read_to_string(root().join("configs/symmetric.toml")).unwrap()
+            + "\n[[failures.crash]]\nat = 20.0\nagents = [3]\n\n\
+               [[failures.crash]]\nat = 20.0\nagents = [20]\nrespawn_after = 15.0\n",
+    )
+    .unwrap();
     let args = [
-        "configs/symmetric.toml",
+        cfg.to_str().unwrap(),
         "--agents",
         "30",
         "--duration",
         "60",
         "--trace-every",
         "5",
+        "--set",
+        "failures.n_off=5",
+        "--set",
+        "failures.tau_off=10",
     ];
     let (sim, run) = (dir.join("sim"), dir.join("run"));
     let st = orchestrator()
@@ -295,6 +309,32 @@ fn a_fleet_split_over_two_hosts_is_the_same_run_as_sim() {
         strip_timing(&read(&run, "summary.json")),
         "summary.json"
     );
+    let summary: serde_json::Value = serde_json::from_str(&read(&run, "summary.json")).unwrap();
+    let c = &summary[0]["counters"];
+    assert_eq!(
+        (&c["dead_agents"], &c["respawned_agents"]),
+        (&2.into(), &1.into()),
+        "{c}"
+    );
+    // the far crash: its process SIGKILLed there (the daemon reaped it and said so), a fresh
+    // one spawned there and admitted
+    let fleet: serde_json::Value = serde_json::from_str(&read(&run, "fleet.json")).unwrap();
+    let s20 = &fleet["slots"][20];
+    let exited = slot_events(&fleet, 20, "exited", None);
+    assert!(
+        exited.len() == 1
+            && exited[0]["generation"] == 0
+            && exited[0]["status"]
+                .as_str()
+                .is_some_and(|t| t.contains("SIGKILL")),
+        "{s20}"
+    );
+    assert_eq!(
+        slot_events(&fleet, 20, "spawned", Some("respawn")).len(),
+        1,
+        "{s20}"
+    );
+    assert_eq!(s20["generation"], 1, "{s20}");
     let h: serde_json::Value = serde_json::from_str(&read(&run, "hosts.json")).unwrap();
     assert_eq!(h[0]["lost"], false, "{h}");
     assert_eq!(h[0]["slots"].as_array().map(|a| a.len()), Some(15), "{h}");
@@ -561,7 +601,11 @@ fn agents_where(needle: &str) -> Vec<(u32, usize)> {
 /// A process's scheduler state (`/proc/<pid>/stat`): `R`, `S`, `T` (stopped), `Z`, ...
 fn state_of(pid: u32) -> Option<char> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    stat[stat.rfind(')')? + 1..].split_whitespace().next()?.chars().next()
+    stat[stat.rfind(')')? + 1..]
+        .split_whitespace()
+        .next()?
+        .chars()
+        .next()
 }
 
 /// `orchestrator run` of 30 agents (15 on the far host) in namespace a, endless: the test
@@ -599,7 +643,10 @@ fn wait_for(
     let t0 = Instant::now();
     while !cond() {
         if let Ok(Some(st)) = child.try_wait() {
-            panic!("the run ended ({st}) before {what}: {}", read(dir, "run.log"));
+            panic!(
+                "the run ended ({st}) before {what}: {}",
+                read(dir, "run.log")
+            );
         }
         if t0.elapsed() > within {
             let _ = child.kill();
@@ -672,14 +719,20 @@ fn kill_draws_far_agents_too_and_they_are_counted_dead_and_respawned() {
     );
     let run = dir.join("run");
     let mut first = Vec::new();
-    wait_for(&mut child, &dir, Duration::from_secs(60), "30 agents", || {
-        let Ok(id) = std::fs::read_to_string(run.join("run-id")) else {
-            return false;
-        };
-        first = near_agents(&id);
-        first.extend(far_agents(dpid));
-        first.len() == 30
-    });
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(60),
+        "30 agents",
+        || {
+            let Ok(id) = std::fs::read_to_string(run.join("run-id")) else {
+                return false;
+            };
+            first = near_agents(&id);
+            first.extend(far_agents(dpid));
+            first.len() == 30
+        },
+    );
     let id = std::fs::read_to_string(run.join("run-id")).unwrap();
     // 20 fresh processes (the killed ones' next generation), here and there
     wait_for(
@@ -701,9 +754,13 @@ fn kill_draws_far_agents_too_and_they_are_counted_dead_and_respawned() {
     assert!(fresh_far.len() >= 5, "{fresh_far:?}");
     // their HELLOs are taken at a step boundary: let the run step on
     let step = progress(&run);
-    wait_for(&mut child, &dir, Duration::from_secs(30), "50 more steps", || {
-        progress(&run) >= step + 50
-    });
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "50 more steps",
+        || progress(&run) >= step + 50,
+    );
     let st = interrupt(child, &dir);
     assert!(!st.success(), "interrupted");
     let fleet = json(&run, "fleet.json");
@@ -731,7 +788,11 @@ fn kill_draws_far_agents_too_and_they_are_counted_dead_and_respawned() {
             "slot {slot}: {}",
             fleet["slots"][slot]
         );
-        assert_eq!(fleet["slots"][slot]["generation"], 1, "{}", fleet["slots"][slot]);
+        assert_eq!(
+            fleet["slots"][slot]["generation"], 1,
+            "{}",
+            fleet["slots"][slot]
+        );
     }
     let h = json(&run, "hosts.json");
     assert_eq!(h[0]["lost"], false, "{h}");
@@ -794,9 +855,13 @@ fn a_cut_link_restored_mid_run_rejoins_with_fresh_far_agents() {
     let dpid = daemon.child.id();
     let mut child = endless_run(&hosts, &dir, &["--deadline-ms", "300"]);
     let run = dir.join("run");
-    wait_for(&mut child, &dir, Duration::from_secs(60), "step 100", || {
-        progress(&run) >= 100
-    });
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(60),
+        "step 100",
+        || progress(&run) >= 100,
+    );
     let first = far_agents(dpid);
     assert_eq!(first.len(), 15, "{first:?}");
     hosts.cut();
@@ -827,9 +892,13 @@ fn a_cut_link_restored_mid_run_rejoins_with_fresh_far_agents() {
         },
     );
     let step = progress(&run);
-    wait_for(&mut child, &dir, Duration::from_secs(30), "100 more steps", || {
-        progress(&run) >= step + 100
-    });
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "100 more steps",
+        || progress(&run) >= step + 100,
+    );
     let st = interrupt(child, &dir);
     assert!(!st.success(), "interrupted");
     let h = json(&run, "hosts.json");
@@ -838,10 +907,18 @@ fn a_cut_link_restored_mid_run_rejoins_with_fresh_far_agents() {
         (&false.into(), &1.into(), &1.into()),
         "{h}"
     );
-    assert_eq!(h[0]["local_runs"].as_array().map(|a| a.len()), Some(2), "{h}");
+    assert_eq!(
+        h[0]["local_runs"].as_array().map(|a| a.len()),
+        Some(2),
+        "{h}"
+    );
     let fleet = json(&run, "fleet.json");
     let p = &fleet["processes"];
-    assert_eq!((&p["lost"], &p["rejoined"]), (&15.into(), &15.into()), "{p}");
+    assert_eq!(
+        (&p["lost"], &p["rejoined"]),
+        (&15.into(), &15.into()),
+        "{p}"
+    );
     for slot in 15..30 {
         let lost = slot_events(&fleet, slot, "lost", None);
         let back = slot_events(&fleet, slot, "spawned", Some("rejoin"));
@@ -865,5 +942,213 @@ fn a_cut_link_restored_mid_run_rejoins_with_fresh_far_agents() {
         log.contains("link is gone") || log.contains("is started here again"),
         "the daemon did not end its first run: {log}"
     );
+    assert!(daemon.stop().success());
+}
+
+/// `(unix_s, robot, [left, right])` of every command change the emulator applied
+/// (its `--log` file).
+fn robot_commands(log: &Path) -> Vec<(f64, usize, [i32; 2])> {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    text.lines()
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            Some((
+                f.first()?.parse().ok()?,
+                f.get(2)?.parse().ok()?,
+                [f.get(3)?.parse().ok()?, f.get(4)?.parse().ok()?],
+            ))
+        })
+        .collect()
+}
+
+/// `--world gateway` with `--hosts`: the emulated lab (base station, 20 robots, tracker)
+/// and the gateway in namespace a, 10 of the robots' agents in namespace b. A far agent that
+/// is SIGKILLed has its robot stopped as a local one's is: within one base-station cycle of
+/// the world hearing of its end (its daemon reaps it and reports it at once), and for good.
+#[test]
+fn the_gateway_stops_the_robot_of_a_far_agent_that_dies() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("lab");
+    let hosts = Hosts::make("lab");
+    let daemon = Daemon::start(&hosts, &dir, &[]);
+    let dpid = daemon.child.id();
+    let sets = [
+        format!("lab.socket={}", dir.join("bs.sock").display()),
+        "lab.pose_listen=\"127.0.0.1:47911\"".to_string(),
+        "lab.time_scale=8".into(),
+        // a robot whose agent died must not be stopped by a stale command: only by its end
+        "lab.emulator.command_timeout_s=1000".into(),
+    ];
+    let ready = dir.join("emulator.ready");
+    let log = dir.join("commands.csv");
+    let mut emulator = Hosts::exec(
+        &hosts.a,
+        &swarm_tests::target_debug().join("elisa3-emulator"),
+    );
+    emulator
+        .arg("--config")
+        .arg(root().join("configs/lab-elisa3.toml"));
+    for s in &sets {
+        emulator.args(["--set", s]);
+    }
+    let mut emulator = emulator
+        .arg("--log")
+        .arg(&log)
+        .arg("--report")
+        .arg(dir.join("emulator.json"))
+        .arg("--ready-file")
+        .arg(&ready)
+        .args(["--max-wall-s", "120"])
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("the emulator starts");
+    let t0 = Instant::now();
+    while !ready.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the emulator did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let hosts_toml = dir.join("hosts.toml");
+    std::fs::write(
+        &hosts_toml,
+        format!("[[host]]\nconnect = \"tcp/10.231.0.2:{PORT}\"\nagents = 10\n"),
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let mut cmd = Hosts::exec(&hosts.a, &program());
+    cmd.args(["run", "configs/lab-elisa3.toml", "--world", "gateway"])
+        .args(["--deadline-ms", "200", "--duration", "1000000"])
+        .arg("--hosts")
+        .arg(&hosts_toml)
+        .arg("--out")
+        .arg(&run);
+    for s in &sets {
+        cmd.args(["--set", s]);
+    }
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("run.log")).unwrap())
+        .spawn()
+        .unwrap();
+    // a far robot that drives now (its latest applied command is not a stop)
+    let mut victim = None;
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(60),
+        "a far robot driving",
+        || {
+            let mut latest = [[0, 0]; 20];
+            for (_, r, w) in robot_commands(&log) {
+                if r < 20 {
+                    latest[r] = w;
+                }
+            }
+            victim = far_agents(dpid)
+                .into_iter()
+                .find(|&(_, slot)| (10..20).contains(&slot) && latest[slot] != [0, 0]);
+            victim.is_some()
+        },
+    );
+    let (pid, robot) = victim.unwrap();
+    let t_kill = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
+    unsafe {
+        libc::kill(pid as i32, libc::SIGKILL);
+    }
+    // a while of wall time for the robot to stay stopped
+    let step = progress(&run);
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "5 more steps",
+        || progress(&run) >= step + 5,
+    );
+    let st = interrupt(child, &dir);
+    assert!(!st.success(), "interrupted");
+    unsafe {
+        libc::kill(emulator.id() as i32, libc::SIGTERM);
+    }
+    assert!(emulator.wait().unwrap().success(), "the emulator failed");
+    // one base-station cycle (5 packets = 20 ms simulated, 2.5 ms wall at ×8), the report's
+    // way (daemon → link → orchestrator → world: a few ms) and 100 ms for a loaded machine
+    let allow = 0.020 / 8.0 + 0.150;
+    let mut state = [0, 0];
+    let stopped_at = robot_commands(&log)
+        .into_iter()
+        .find(|&(t, r, w)| r == robot && t > t_kill && w == [0, 0])
+        .map(|(t, _, _)| t - t_kill);
+    eprintln!("the far robot {robot} stopped {stopped_at:?} s after its agent's kill");
+    for (t, r, w) in robot_commands(&log) {
+        if r != robot {
+            continue;
+        }
+        if t <= t_kill + allow {
+            state = w;
+        } else {
+            assert_eq!(w, [0, 0], "the dead far agent's robot moved again");
+        }
+    }
+    assert_eq!(
+        state,
+        [0, 0],
+        "the dead far agent's robot still drove after {allow} s"
+    );
+    let fleet = json(&run, "fleet.json");
+    assert!(
+        fleet["gateway"]["dead_agent_stops"].as_u64().unwrap() >= 1,
+        "{}",
+        fleet["gateway"]
+    );
+    let exited = slot_events(&fleet, robot, "exited", None);
+    assert_eq!(exited.len(), 1, "{}", fleet["slots"][robot]);
+    assert_clean(&run, Duration::from_secs(10));
+    assert!(daemon.stop().success());
+}
+
+/// The link is cut and the run interrupted at once, long before the link's lease (3 s)
+/// would tell that the far host is gone: the far side's end never arrived (no bye), so the
+/// host counts as lost all the same.
+#[test]
+fn a_far_host_cut_off_just_before_the_run_ends_counts_as_lost() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("late");
+    let hosts = Hosts::make("late");
+    let daemon = Daemon::start(&hosts, &dir, &[]);
+    let mut child = endless_run(&hosts, &dir, &["--deadline-ms", "300"]);
+    let run = dir.join("run");
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(60),
+        "step 100",
+        || progress(&run) >= 100,
+    );
+    hosts.cut();
+    let t_cut = Instant::now();
+    let st = interrupt(child, &dir);
+    eprintln!("the run ended {:?} after the cut", t_cut.elapsed());
+    assert!(!st.success(), "interrupted");
+    let log = read(&dir, "run.log");
+    assert!(
+        !log.contains(" lost: its 15 agents count as dead"),
+        "the lease ran out before the run ended ({:?} after the cut): {log}",
+        t_cut.elapsed()
+    );
+    assert!(log.contains("did not end normally"), "{log}");
+    let h = json(&run, "hosts.json");
+    assert_eq!(
+        (&h[0]["lost"], &h[0]["losses"]),
+        (&true.into(), &1.into()),
+        "{h}"
+    );
+    // the far side sees the world go once its lease runs out, and cleans up
+    assert_clean(&run, Duration::from_secs(15));
+    eprintln!("both sides clean {:?} after the cut", t_cut.elapsed());
     assert!(daemon.stop().success());
 }

@@ -75,13 +75,17 @@ fn open_link(lab: &LabConfig) -> Result<Box<dyn BaseStation>> {
     })
 }
 
-/// What the gateway adds to the host loop: the pids of the agents (a gone agent's robot is
-/// stopped), the stops at the end, its counters in `fleet.json`.
+/// What the gateway adds to the host loop: the pids of the agents and the orchestrator's
+/// notices of their ends (a gone agent's robot is stopped, wherever the agent ran), the
+/// stops at the end, its counters in `fleet.json`.
 struct GatewayHooks(GatewayHandle);
 
 impl FleetHooks for GatewayHooks {
     fn agents_ready(&mut self, pids: &[Option<u32>]) {
         self.0.set_pids(pids);
+    }
+    fn death_notices(&mut self, notices: swarm_fleet::host::DeathNotices) {
+        self.0.watch_deaths(notices);
     }
     fn finished(&mut self) {
         if !self.0.stop_and_wait(Duration::from_secs(2)) {

@@ -212,9 +212,8 @@ fn plan(args: &RunArgs) -> Result<Plan> {
         None => None,
     };
     if args.world == WorldArg::Gateway {
-        if split.is_some() {
-            bail!("--hosts works with the simulated world only (not --world gateway)");
-        }
+        // (with --hosts the gateway stops the robot of a far agent that ended on its
+        // daemon's report, as it does a local one's on its pid)
         // the gateway checks it again on the run folder's copy; this names the user's file
         swarm_hardware::lab::LabConfig::of(&cfg, &args.common.config.display().to_string())?;
     }

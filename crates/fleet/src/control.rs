@@ -48,11 +48,12 @@ pub fn stdin_lines() -> std::sync::mpsc::Receiver<String> {
 }
 
 /// Split the control channel's lines: death notices (`{"died":ID,"generation":G}`) go to
-/// the second receiver, each ringing `bell`; everything else (the answers to respawn
-/// requests) to the first.
+/// the second receiver, each ringing `bell`, and a copy to `copy` (while it is received);
+/// everything else (the answers to respawn requests) to the first.
 pub fn route(
     lines: std::sync::mpsc::Receiver<String>,
     bell: swarm_ipc::Doorbell,
+    copy: std::sync::mpsc::Sender<(u32, u32)>,
 ) -> (std::sync::mpsc::Receiver<String>, crate::host::DeathNotices) {
     let (answers_tx, answers) = std::sync::mpsc::channel();
     let (deaths_tx, deaths) = std::sync::mpsc::channel();
@@ -62,6 +63,7 @@ pub fn route(
             for l in lines {
                 match parse(&l) {
                     Some(Control::Died { died, generation }) => {
+                        let _ = copy.send((died, generation));
                         if deaths_tx.send((died, generation)).is_err() {
                             break;
                         }

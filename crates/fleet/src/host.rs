@@ -382,12 +382,9 @@ impl FleetHost {
             self.link.signal_agent(i, sig)
         } else {
             match self.pids.get(i) {
-                Some(Some(pid)) => swarm_ipc::process::signal_agent_process(
-                    *pid,
-                    self.link.run().as_str(),
-                    i,
-                    sig,
-                ),
+                Some(Some(pid)) => {
+                    swarm_ipc::process::signal_agent_process(*pid, self.link.run().as_str(), i, sig)
+                }
                 _ => false,
             }
         };
@@ -396,7 +393,11 @@ impl FleetHost {
         }
         match swarm_ipc::control::Sig::of(sig) {
             Some(sig) => {
-                tracing::debug!(agent = id, ?sig, "not a process of this machine: asking the orchestrator");
+                tracing::debug!(
+                    agent = id,
+                    ?sig,
+                    "not a process of this machine: asking the orchestrator"
+                );
                 crate::control::ask(&swarm_ipc::control::Control::Signal { signal: id, sig })
             }
             None => false,

@@ -98,6 +98,9 @@ pub trait FleetHooks {
     /// Every agent has joined; `pids` are the process ids their HELLOs proved, of the agents
     /// that run on this machine (`None` for another host's: `--hosts`).
     fn agents_ready(&mut self, _pids: &[Option<u32>]) {}
+    /// The orchestrator's notices that agents' processes ended, `(slot, generation)` (a copy
+    /// of what the agent host gets; with `--control` only).
+    fn death_notices(&mut self, _notices: crate::host::DeathNotices) {}
     /// The run is over (its end or a stop): called before the results are written.
     fn finished(&mut self) {}
     /// Extra keys of `fleet.json`.
@@ -189,7 +192,8 @@ pub fn serve(
     // also ring the transport's doorbell, so that a phase stops waiting for a dead agent)
     let bell = swarm_ipc::Doorbell::new().context("creating the world's doorbell")?;
     link.set_doorbell(bell.clone());
-    let (answers, deaths) = control::route(answers, bell);
+    let (hooks_tx, hooks_deaths) = std::sync::mpsc::channel();
+    let (answers, deaths) = control::route(answers, bell, hooks_tx);
     if let Some(f) = &args.ready_file {
         std::fs::write(f, format!("{}\n", std::process::id()))
             .with_context(|| format!("writing {}", f.display()))?;
@@ -217,6 +221,7 @@ pub fn serve(
         host.spawner = Some(control::spawner(answers));
         host.set_death_notices(deaths);
         host.ask_orchestrator = true;
+        hooks.death_notices(hooks_deaths);
     }
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
     if args.trace_every > 0 {

@@ -12,6 +12,7 @@
 //! the supervisor (a current-thread runtime), so their `PR_SET_PDEATHSIG` backstop fires only
 //! when the orchestrator itself ends.
 
+use crate::far::{FarAct, FarAgents, FarEvent};
 use anyhow::{Context, Result};
 use std::collections::VecDeque;
 use std::ffi::OsString;
@@ -22,7 +23,6 @@ use std::path::PathBuf;
 use std::process::{ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use crate::far::{FarAct, FarAgents, FarEvent};
 use swarm_ipc::control::Sig;
 use swarm_ipc::domain::cleanup_dead_nodes_of_run;
 use swarm_ipc::{RunId, RunSecret, TransportOptions};
@@ -327,7 +327,13 @@ impl Fleet {
                 if s.far_ended.is_none_or(|e| e < generation) {
                     s.far_live = Some((generation, pid));
                 }
-                tracing::info!(agent = slot, generation, pid, by, "agent spawned on its host");
+                tracing::info!(
+                    agent = slot,
+                    generation,
+                    pid,
+                    by,
+                    "agent spawned on its host"
+                );
                 self.log.push(ProcessEvent {
                     at_unix_s: unix_now(),
                     slot,

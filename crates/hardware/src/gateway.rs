@@ -114,6 +114,11 @@ struct Shared {
     counters: Mutex<GatewayCounters>,
     /// Agent process ids (a gone process stops its robot).
     pids: Mutex<Vec<Option<u32>>>,
+    /// The orchestrator's notices that agents' processes ended `(slot, generation)`: the
+    /// only word of an agent on another host (`--hosts`), whose pid means nothing here.
+    deaths: Mutex<Option<std::sync::mpsc::Receiver<(u32, u32)>>>,
+    /// Agents whose process ended by a notice: their robots stay stopped, as a gone pid's.
+    gone: Mutex<Vec<bool>>,
     stop: AtomicBool,
     /// The process's interrupt flag (a signal): the base-station thread starts its shutdown
     /// stops at once, whatever the driver is waiting for.
@@ -155,6 +160,13 @@ impl GatewayHandle {
         for (i, &pid) in pids.iter().enumerate().take(p.len()) {
             p[i] = pid;
         }
+    }
+
+    /// The orchestrator's death notices `(slot, generation)`: an agent's robot is stopped
+    /// within one base-station cycle of its notice, as of a process seen gone here (the
+    /// only way for agents on other hosts).
+    pub fn watch_deaths(&self, notices: std::sync::mpsc::Receiver<(u32, u32)>) {
+        *lock(&self.shared.deaths) = Some(notices);
     }
 
     /// Send every robot stops (two whole roster cycles); true once they are sent, false if
@@ -221,6 +233,8 @@ impl GatewayWorld {
             robots: Mutex::new(robots),
             counters: Mutex::new(GatewayCounters::default()),
             pids: Mutex::new(vec![None; n]),
+            deaths: Mutex::new(None),
+            gone: Mutex::new(vec![false; n]),
             stop: AtomicBool::new(false),
             interrupt: interrupt.clone(),
             stopped: AtomicBool::new(false),
@@ -554,9 +568,17 @@ fn base_station_loop(mut link: Box<dyn BaseStation>, lab: &LabConfig, shared: &S
         let first = cursor * ROBOTS_PER_PACKET;
         let ids: Vec<usize> = (first..(first + ROBOTS_PER_PACKET).min(n)).collect();
         {
+            let mut gone = lock(&shared.gone);
+            if let Some(rx) = lock(&shared.deaths).as_ref() {
+                for (slot, _) in rx.try_iter() {
+                    if let Some(g) = gone.get_mut(slot as usize) {
+                        *g = true;
+                    }
+                }
+            }
             let pids = lock(&shared.pids);
             for (s, &i) in ids.iter().enumerate() {
-                alive[s] = pids[i].is_none_or(process_alive);
+                alive[s] = !gone[i] && pids[i].is_none_or(process_alive);
             }
         }
         let now = Instant::now();

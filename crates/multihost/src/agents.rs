@@ -189,7 +189,10 @@ impl Agents {
     /// Does `act` to `slot`'s process.
     pub fn act(&mut self, slot: usize, act: AgentAct) -> std::result::Result<AgentReply, String> {
         if !self.slots.contains(&slot) {
-            return Err(format!("slot {slot} is not run here (slots {:?})", self.slots));
+            return Err(format!(
+                "slot {slot} is not run here (slots {:?})",
+                self.slots
+            ));
         }
         Ok(match act {
             AgentAct::Signal(sig) => {
@@ -209,8 +212,16 @@ impl Agents {
                     &self.launch.local,
                     &self.launch.opts,
                 ) {
-                    Ok(r) => tracing::debug!(slot, dead = r.dead, cleaned = r.cleaned, ms = t0.elapsed().as_millis() as u64, "dead nodes cleaned before a respawn"),
-                    Err(e) => tracing::warn!(slot, error = %e, "dead-node clean-up before a respawn failed"),
+                    Ok(r) => tracing::debug!(
+                        slot,
+                        dead = r.dead,
+                        cleaned = r.cleaned,
+                        ms = t0.elapsed().as_millis() as u64,
+                        "dead nodes cleaned before a respawn"
+                    ),
+                    Err(e) => {
+                        tracing::warn!(slot, error = %e, "dead-node clean-up before a respawn failed")
+                    }
                 }
                 let pid = self.spawn(slot, generation).map_err(|e| format!("{e:#}"))?;
                 tracing::info!(slot, generation, pid, "agent respawned");

@@ -23,10 +23,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use zenoh::Wait;
 use swarm_fleet::run_dir::RunDir;
 use swarm_ipc::relay::RelayHost;
 use swarm_ipc::{RunId, TransportOptions};
+use zenoh::Wait;
 
 /// Default parent of this daemon's per-run iceoryx2 roots (not the world-server's).
 pub const DEFAULT_HOST_ROOT: &str = "/dev/shm/swarm-host";

@@ -187,7 +187,9 @@ pub(crate) fn do_job(link: &Link, info: &RunInfo, job: Job, events: &FarEventSen
                 .secret
                 .credential(&info.run, slot, generation, pid)
                 .to_line();
-            if let Err(e) = hand_credentials(link, info.run.as_str(), vec![(slot, line)], ACT_TIMEOUT) {
+            if let Err(e) =
+                hand_credentials(link, info.run.as_str(), vec![(slot, line)], ACT_TIMEOUT)
+            {
                 return failed(format!("handing the fresh process its credential: {e}"));
             }
             let _ = events.send(FarEvent::Spawned {
@@ -241,7 +243,10 @@ impl FarAgents for FarHandle {
             let _ = sh.events.send(FarEvent::Failed {
                 slot,
                 act,
-                error: format!("host {} takes no more requests (the run is over)", host.endpoint),
+                error: format!(
+                    "host {} takes no more requests (the run is over)",
+                    host.endpoint
+                ),
             });
         }
     }

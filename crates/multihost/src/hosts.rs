@@ -18,9 +18,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 use swarm_fleet::far::{FarAgents, FarEvent, FarEventSender, FarEvents};
-use zenoh::Wait;
 use swarm_ipc::relay::RelayTap;
 use swarm_ipc::{RunId, TransportOptions};
+use zenoh::Wait;
 
 /// How long a host's side may be gone before its bye arrives (liveliness and data travel
 /// separately) and it still counts as a normal end.
@@ -28,6 +28,9 @@ const BYE_GRACE: Duration = Duration::from_millis(1000);
 
 /// How long a control request may take (spawning a host's agents included).
 const CALL_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// How long closing a host's session may take at the end of the run.
+const CLOSE_TIMEOUT: Duration = Duration::from_millis(500);
 
 /// One `[[host]]` of hosts.toml.
 #[derive(Debug, Clone, Deserialize)]
@@ -312,7 +315,12 @@ impl Remote {
                 .recv()
                 .context("the relay thread ended before it was ready")??;
             // the host's agents' ends, as its daemon reaps them
-            host._events = Some(subscribe_ends(&sh.link, run.as_str(), h, &self.shared.events)?);
+            host._events = Some(subscribe_ends(
+                &sh.link,
+                run.as_str(),
+                h,
+                &self.shared.events,
+            )?);
             host.watch = Some(crate::AliveWatch::new(
                 &sh.link,
                 &crate::host_alive_key(run.as_str(), h),
@@ -428,6 +436,44 @@ impl Remote {
         let text = serde_json::to_string_pretty(&report).unwrap_or_default();
         if let Err(e) = std::fs::write(out.join("hosts.json"), text) {
             tracing::warn!(error = %e, "could not write hosts.json");
+        }
+        self.close_links();
+    }
+
+    /// Closes every host's session, waiting [`CLOSE_TIMEOUT`] at most in all: a session on
+    /// a dead link whose lease has not run out yet takes zenoh's 10 s to close, which the
+    /// run does not wait for (that close goes on on its own thread, holding the session,
+    /// until it ends or the process does).
+    fn close_links(&self) {
+        let closing: Vec<_> = self
+            .shared
+            .hosts
+            .iter()
+            .map(|sh| {
+                let (tx, rx) = std::sync::mpsc::channel();
+                let session = sh.link.session.clone();
+                let spawned =
+                    std::thread::Builder::new()
+                        .name("link-close".into())
+                        .spawn(move || {
+                            let _ = tx.send(session.close().wait().map_err(|e| e.to_string()));
+                        });
+                (sh.endpoint.clone(), spawned.ok().map(|_| rx))
+            })
+            .collect();
+        let until = std::time::Instant::now() + CLOSE_TIMEOUT;
+        for (endpoint, rx) in closing {
+            let Some(rx) = rx else { continue };
+            let left = until.saturating_duration_since(std::time::Instant::now());
+            match rx.recv_timeout(left) {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => {
+                    tracing::debug!(host = %endpoint, error = %e, "closing the link failed")
+                }
+                Err(_) => {
+                    tracing::info!(host = %endpoint, "the link's session did not close in time (a dead link): left to close on its own")
+                }
+            }
         }
     }
 
@@ -686,6 +732,7 @@ impl Drop for Remote {
         off_runtime(|| {
             self.stop_threads();
             self.hosts.clear();
+            self.close_links();
         });
         // the links go with the last `Shared`: not on the supervisor's runtime
         let shared = std::mem::replace(
