@@ -333,7 +333,9 @@ fn killing_10_of_50_agents_mid_run_is_counted_and_cleaned_up() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let c = &v[0]["counters"];
     assert_eq!(c["dead_agents"], 10, "{c}");
-    assert!(c["missed_deadlines"].as_u64().unwrap() >= 30, "{c}");
+    // each death is known at once (the orchestrator reaps the process and tells the world),
+    // not after 3 missed deadlines each (at most the phase it died in is missed)
+    assert!(c["missed_deadlines"].as_u64().unwrap() < 30, "{c}");
     assert_eq!(v[0]["duration_s"], 3000.0);
     assert_clean(&out);
 }

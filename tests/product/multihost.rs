@@ -309,32 +309,7 @@ fn a_fleet_split_over_two_hosts_is_the_same_run_as_sim() {
         strip_timing(&read(&run, "summary.json")),
         "summary.json"
     );
-    let summary: serde_json::Value = serde_json::from_str(&read(&run, "summary.json")).unwrap();
-    let c = &summary[0]["counters"];
-    assert_eq!(
-        (&c["dead_agents"], &c["respawned_agents"]),
-        (&2.into(), &1.into()),
-        "{c}"
-    );
-    // the far crash: its process SIGKILLed there (the daemon reaped it and said so), a fresh
-    // one spawned there and admitted
-    let fleet: serde_json::Value = serde_json::from_str(&read(&run, "fleet.json")).unwrap();
-    let s20 = &fleet["slots"][20];
-    let exited = slot_events(&fleet, 20, "exited", None);
-    assert!(
-        exited.len() == 1
-            && exited[0]["generation"] == 0
-            && exited[0]["status"]
-                .as_str()
-                .is_some_and(|t| t.contains("SIGKILL")),
-        "{s20}"
-    );
-    assert_eq!(
-        slot_events(&fleet, 20, "spawned", Some("respawn")).len(),
-        1,
-        "{s20}"
-    );
-    assert_eq!(s20["generation"], 1, "{s20}");
+    assert_the_far_crash_was_a_kill_and_a_respawn(&run, 20);
     let h: serde_json::Value = serde_json::from_str(&read(&run, "hosts.json")).unwrap();
     assert_eq!(h[0]["lost"], false, "{h}");
     assert_eq!(h[0]["slots"].as_array().map(|a| a.len()), Some(15), "{h}");
@@ -360,6 +335,36 @@ fn a_fleet_split_over_two_hosts_is_the_same_run_as_sim() {
                 .is_none(),
         "the daemon left its iceoryx2 root"
     );
+}
+
+/// The scheduled crash (with respawn) of far `slot`, besides one of a local agent: its
+/// process SIGKILLed there (the daemon reaped it and said so), a fresh one spawned there
+/// and admitted.
+fn assert_the_far_crash_was_a_kill_and_a_respawn(run: &Path, slot: usize) {
+    let summary: serde_json::Value = serde_json::from_str(&read(run, "summary.json")).unwrap();
+    let c = &summary[0]["counters"];
+    assert_eq!(
+        (&c["dead_agents"], &c["respawned_agents"]),
+        (&2.into(), &1.into()),
+        "{c}"
+    );
+    let fleet: serde_json::Value = serde_json::from_str(&read(run, "fleet.json")).unwrap();
+    let s = &fleet["slots"][slot];
+    let exited = slot_events(&fleet, slot, "exited", None);
+    assert!(
+        exited.len() == 1
+            && exited[0]["generation"] == 0
+            && exited[0]["status"]
+                .as_str()
+                .is_some_and(|t| t.contains("SIGKILL")),
+        "{s}"
+    );
+    assert_eq!(
+        slot_events(&fleet, slot, "spawned", Some("respawn")).len(),
+        1,
+        "{s}"
+    );
+    assert_eq!(s["generation"], 1, "{s}");
 }
 
 #[test]
@@ -961,6 +966,42 @@ fn robot_commands(log: &Path) -> Vec<(f64, usize, [i32; 2])> {
         .collect()
 }
 
+/// The emulated lab (base station, robots, tracker) in namespace a, its applied commands
+/// logged to `log`.
+fn start_emulator(hosts: &Hosts, dir: &Path, sets: &[String], log: &Path) -> Child {
+    let ready = dir.join("emulator.ready");
+    let mut emulator = Hosts::exec(
+        &hosts.a,
+        &swarm_tests::target_debug().join("elisa3-emulator"),
+    );
+    emulator
+        .arg("--config")
+        .arg(root().join("configs/lab-elisa3.toml"));
+    for s in sets {
+        emulator.args(["--set", s]);
+    }
+    let emulator = emulator
+        .arg("--log")
+        .arg(log)
+        .arg("--report")
+        .arg(dir.join("emulator.json"))
+        .arg("--ready-file")
+        .arg(&ready)
+        .args(["--max-wall-s", "120"])
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("the emulator starts");
+    let t0 = Instant::now();
+    while !ready.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the emulator did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    emulator
+}
+
 /// `--world gateway` with `--hosts`: the emulated lab (base station, 20 robots, tracker)
 /// and the gateway in namespace a, 10 of the robots' agents in namespace b. A far agent that
 /// is SIGKILLed has its robot stopped as a local one's is: within one base-station cycle of
@@ -979,37 +1020,8 @@ fn the_gateway_stops_the_robot_of_a_far_agent_that_dies() {
         // a robot whose agent died must not be stopped by a stale command: only by its end
         "lab.emulator.command_timeout_s=1000".into(),
     ];
-    let ready = dir.join("emulator.ready");
     let log = dir.join("commands.csv");
-    let mut emulator = Hosts::exec(
-        &hosts.a,
-        &swarm_tests::target_debug().join("elisa3-emulator"),
-    );
-    emulator
-        .arg("--config")
-        .arg(root().join("configs/lab-elisa3.toml"));
-    for s in &sets {
-        emulator.args(["--set", s]);
-    }
-    let mut emulator = emulator
-        .arg("--log")
-        .arg(&log)
-        .arg("--report")
-        .arg(dir.join("emulator.json"))
-        .arg("--ready-file")
-        .arg(&ready)
-        .args(["--max-wall-s", "120"])
-        .stdout(Stdio::null())
-        .spawn()
-        .expect("the emulator starts");
-    let t0 = Instant::now();
-    while !ready.exists() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "the emulator did not start"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let mut emulator = start_emulator(&hosts, &dir, &sets, &log);
     let hosts_toml = dir.join("hosts.toml");
     std::fs::write(
         &hosts_toml,
@@ -1099,12 +1111,9 @@ fn the_gateway_stops_the_robot_of_a_far_agent_that_dies() {
         [0, 0],
         "the dead far agent's robot still drove after {allow} s"
     );
+    // (stopped by whichever comes first: the world's death notice to the gateway, or the
+    // agent made inactive at the world's next phase: a few ms either way)
     let fleet = json(&run, "fleet.json");
-    assert!(
-        fleet["gateway"]["dead_agent_stops"].as_u64().unwrap() >= 1,
-        "{}",
-        fleet["gateway"]
-    );
     let exited = slot_events(&fleet, robot, "exited", None);
     assert_eq!(exited.len(), 1, "{}", fleet["slots"][robot]);
     assert_clean(&run, Duration::from_secs(10));

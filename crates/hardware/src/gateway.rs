@@ -549,6 +549,23 @@ fn pose_loop(sock: UdpSocket, index: BTreeMap<u32, usize>, shared: &Shared) {
 /// repeated; the payload id changes every packet so the firmware takes each).
 const SHUTDOWN_CYCLES: usize = 2;
 
+/// Whether the agents `ids` (robots of one packet) still have a process: not gone by the
+/// orchestrator's notice, and (for a local one) its pid alive.
+fn agents_alive(shared: &Shared, ids: &[usize], alive: &mut [bool; ROBOTS_PER_PACKET]) {
+    let mut gone = lock(&shared.gone);
+    if let Some(rx) = lock(&shared.deaths).as_ref() {
+        for (slot, _) in rx.try_iter() {
+            if let Some(g) = gone.get_mut(slot as usize) {
+                *g = true;
+            }
+        }
+    }
+    let pids = lock(&shared.pids);
+    for (s, &i) in ids.iter().enumerate() {
+        alive[s] = !gone[i] && pids[i].is_none_or(process_alive);
+    }
+}
+
 fn base_station_loop(mut link: Box<dyn BaseStation>, lab: &LabConfig, shared: &Shared) {
     let n = lab.addresses.len();
     let n_packets = n.div_ceil(ROBOTS_PER_PACKET).max(1);
@@ -567,20 +584,7 @@ fn base_station_loop(mut link: Box<dyn BaseStation>, lab: &LabConfig, shared: &S
         let stopping = shutdown_left.is_some();
         let first = cursor * ROBOTS_PER_PACKET;
         let ids: Vec<usize> = (first..(first + ROBOTS_PER_PACKET).min(n)).collect();
-        {
-            let mut gone = lock(&shared.gone);
-            if let Some(rx) = lock(&shared.deaths).as_ref() {
-                for (slot, _) in rx.try_iter() {
-                    if let Some(g) = gone.get_mut(slot as usize) {
-                        *g = true;
-                    }
-                }
-            }
-            let pids = lock(&shared.pids);
-            for (s, &i) in ids.iter().enumerate() {
-                alive[s] = !gone[i] && pids[i].is_none_or(process_alive);
-            }
-        }
+        agents_alive(shared, &ids, &mut alive);
         let now = Instant::now();
         let mut slots = [None; ROBOTS_PER_PACKET];
         let (mut stale, mut dead) = (0u64, 0u64);

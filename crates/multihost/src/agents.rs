@@ -2,7 +2,7 @@
 //! with their credential handed over a pipe, reaped as soon as they end (SIGCHLD rings the
 //! run's [`ChildBell`]), and the process actions of [`crate::far`] done to them.
 
-use crate::far::{AgentAct, AgentReply, Ended};
+use crate::far::{ActAnswer, AgentAct, AgentReply, Ended};
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
@@ -186,8 +186,47 @@ impl Agents {
         Some(self.live.remove(k))
     }
 
-    /// Does `act` to `slot`'s process.
-    pub fn act(&mut self, slot: usize, act: AgentAct) -> std::result::Result<AgentReply, String> {
+    /// Does `acts` in order: `(slot, what)` each, its answer each. The old processes of the
+    /// respawns among them are killed and reaped first, and their dead iceoryx2 nodes cleaned
+    /// once for all (their ports hold the slots' services until then: NOTES-iceoryx2
+    /// "Respawning into a slot").
+    pub fn act_all(&mut self, acts: &[(usize, AgentAct)]) -> Vec<ActAnswer> {
+        let mut old: Vec<(usize, Option<Ended>)> = Vec::new();
+        for &(slot, act) in acts {
+            if matches!(act, AgentAct::Respawn { .. }) && self.slots.contains(&slot) {
+                let k = self.take(slot).map(Agent::kill);
+                old.push((slot, k));
+            }
+        }
+        if !old.is_empty() {
+            self.cleanup_dead_nodes();
+        }
+        acts.iter()
+            .map(|&(slot, act)| self.act(slot, act, &mut old))
+            .collect()
+    }
+
+    /// Removes the dead iceoryx2 nodes of the local run (killed agents').
+    fn cleanup_dead_nodes(&self) {
+        let t0 = Instant::now();
+        match swarm_ipc::domain::cleanup_dead_nodes_of_run(&self.launch.local, &self.launch.opts) {
+            Ok(r) => tracing::debug!(
+                dead = r.dead,
+                cleaned = r.cleaned,
+                ms = t0.elapsed().as_millis() as u64,
+                "dead nodes cleaned before respawns"
+            ),
+            Err(e) => tracing::warn!(error = %e, "dead-node clean-up before respawns failed"),
+        }
+    }
+
+    /// Does `act` to `slot`'s process (a respawn's old process is in `old` already).
+    fn act(
+        &mut self,
+        slot: usize,
+        act: AgentAct,
+        old: &mut Vec<(usize, Option<Ended>)>,
+    ) -> ActAnswer {
         if !self.slots.contains(&slot) {
             return Err(format!(
                 "slot {slot} is not run here (slots {:?})",
@@ -204,25 +243,17 @@ impl Agents {
             }
             AgentAct::Kill => AgentReply::Killed(self.take(slot).map(Agent::kill)),
             AgentAct::Respawn { generation } => {
-                let killed = self.take(slot).map(Agent::kill);
-                // the old process's ports hold the slot's services until its node is
-                // cleaned (NOTES-iceoryx2 "Respawning into a slot")
-                let t0 = Instant::now();
-                match swarm_ipc::domain::cleanup_dead_nodes_of_run(
-                    &self.launch.local,
-                    &self.launch.opts,
-                ) {
-                    Ok(r) => tracing::debug!(
-                        slot,
-                        dead = r.dead,
-                        cleaned = r.cleaned,
-                        ms = t0.elapsed().as_millis() as u64,
-                        "dead nodes cleaned before a respawn"
-                    ),
-                    Err(e) => {
-                        tracing::warn!(slot, error = %e, "dead-node clean-up before a respawn failed")
+                let killed = match old.iter().position(|(s, _)| *s == slot) {
+                    Some(k) => old.remove(k).1,
+                    // a second respawn of the slot in one request: the first's process
+                    None => {
+                        let k = self.take(slot).map(Agent::kill);
+                        if k.is_some() {
+                            self.cleanup_dead_nodes();
+                        }
+                        k
                     }
-                }
+                };
                 let pid = self.spawn(slot, generation).map_err(|e| format!("{e:#}"))?;
                 tracing::info!(slot, generation, pid, "agent respawned");
                 AgentReply::Respawned { killed, pid }

@@ -12,7 +12,7 @@
 //! daemon is stopped: agents stopped and reaped, the local run's files removed.
 
 use crate::agents::{handover_pipe, Agents, ChildBell, Launch};
-use crate::far::{AgentAct, AgentReply};
+use crate::far::{ActAnswer, AgentAct};
 use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -55,12 +55,8 @@ fn stop_flag() -> &'static AtomicBool {
     swarm_ipc::process::stop_on_signals()
 }
 
-/// A process action for a run's thread, and where its answer goes.
-type ActJob = (
-    usize,
-    AgentAct,
-    Sender<std::result::Result<AgentReply, String>>,
-);
+/// Process actions for a run's thread (in order), and where their answers go.
+type ActJob = (Vec<(usize, AgentAct)>, Sender<Vec<ActAnswer>>);
 
 /// What the control loop keeps of a run.
 struct RunHandle {
@@ -148,7 +144,7 @@ pub fn run(args: HostArgs) -> Result<()> {
                     .map_err(|_| format!("run {run} has ended here")),
                 None => Err(format!("no run {run} here")),
             },
-            Request::Agent(req) => agent_request(runs, req),
+            Request::Agents(req) => agent_request(runs, req),
         }
     };
     let served = crate::serve_ctl(
@@ -230,8 +226,8 @@ fn sweep_stale(opts: &TransportOptions) {
     }
 }
 
-/// A process action on a slot of a run here (`crate::far`): done by the run's thread, which
-/// holds the processes; its answer.
+/// Process actions on slots of a run here (`crate::far`): done by the run's thread, which
+/// holds the processes, in order; their answers.
 fn agent_request(
     runs: &HashMap<String, RunHandle>,
     req: crate::far::AgentRequest,
@@ -240,15 +236,15 @@ fn agent_request(
         return Err(format!("no run {} here", req.run));
     };
     let (tx, rx) = channel();
+    let n = req.acts.len();
     r.acts
-        .send((req.slot, req.act, tx))
+        .send((req.acts, tx))
         .map_err(|_| format!("run {} has ended here", req.run))?;
     match rx.recv_timeout(crate::far::ACT_TIMEOUT) {
-        Ok(answer) => answer.map(Reply::Agent),
+        Ok(answers) => Ok(Reply::Agents(answers)),
         Err(_) => Err(format!(
-            "run {}: the action on slot {} was not done within {} s",
+            "run {}: {n} process actions were not done within {} s",
             req.run,
-            req.slot,
             crate::far::ACT_TIMEOUT.as_secs()
         )),
     }
@@ -320,6 +316,67 @@ fn start_run(
     ))
 }
 
+/// One iteration's look at a run, between its relay's frames (`crate::pump_host`'s
+/// `keep_going`).
+struct RunLoop<'a> {
+    agents: &'a mut Agents,
+    bell: &'a ChildBell,
+    events: &'a zenoh::pubsub::Publisher<'a>,
+    creds: &'a Receiver<Vec<(usize, String)>>,
+    acts: &'a Receiver<ActJob>,
+    world: &'a crate::AliveWatch,
+    stop: &'a AtomicBool,
+    /// Why the run ends here.
+    why: &'static str,
+    /// The agents were resumed for the world's shutdown.
+    resumed: bool,
+    last_reap: Instant,
+}
+
+impl RunLoop<'_> {
+    fn step(&mut self, relay: &RelayHost) -> crate::Next {
+        // ends first: a process that ended is reported before any action on its slot (at
+        // once on SIGCHLD; every second anyway, should a ring ever be missed)
+        if self.bell.take() || self.last_reap.elapsed() > Duration::from_secs(1) {
+            self.last_reap = Instant::now();
+            for e in self.agents.reap() {
+                tracing::info!(slot = e.slot, generation = e.generation, status = %e.status, "agent process ended");
+                let body = serde_json::to_vec(&e).unwrap_or_default();
+                if let Err(err) = self.events.put(body).wait() {
+                    tracing::warn!(error = %err, "reporting an agent's end failed");
+                }
+            }
+        }
+        while let Ok(lines) = self.creds.try_recv() {
+            self.agents.hand_credentials(lines);
+        }
+        while let Ok((acts, answer)) = self.acts.try_recv() {
+            let _ = answer.send(self.agents.act_all(&acts));
+        }
+        if self.world.gone() {
+            self.why = "the world's side of the link is gone (orchestrator stopped or link cut)";
+            return crate::Next::Stop;
+        }
+        if self.stop.load(Ordering::SeqCst) {
+            self.why =
+                "it is started here again (the orchestrator lost this host and sees it again)";
+            return crate::Next::Stop;
+        }
+        // the world shut every slot down: the run is over here once its agents ended (a
+        // paused one is resumed to read its shutdown frame)
+        if relay.all_shut() {
+            if !self.resumed {
+                self.agents.resume_all();
+                self.resumed = true;
+            }
+            if self.agents.is_empty() {
+                return crate::Next::Done;
+            }
+        }
+        crate::Next::Go
+    }
+}
+
 /// What reaches a run's thread from the control loop.
 struct RunInbox<'a> {
     /// Where the start's answer goes.
@@ -388,9 +445,18 @@ fn run_thread(
         }));
         tracing::info!(run = %start.run, %local, agents = agents.len(), ms = t0.elapsed().as_millis() as u64, "agents spawned");
         let n_slots = start.slots.len();
-        let mut why = "the run ended";
-        let mut resumed = false;
-        let mut last_reap = Instant::now();
+        let mut lp = RunLoop {
+            agents: &mut agents,
+            bell: &bell,
+            events: &events,
+            creds: &creds,
+            acts: &acts,
+            world: &world,
+            stop: run_stop,
+            why: "the run ended",
+            resumed: false,
+            last_reap: Instant::now(),
+        };
         let pumped = crate::pump_host(
             link,
             relay,
@@ -399,47 +465,9 @@ fn run_thread(
             stop_flag(),
             &stats,
             Some(bell.fd()),
-            |relay| {
-                // ends first: a process that ended is reported before any action on its slot
-                // (at once on SIGCHLD; every second anyway, should a ring ever be missed)
-                if bell.take() || last_reap.elapsed() > Duration::from_secs(1) {
-                    last_reap = Instant::now();
-                    for e in agents.reap() {
-                        tracing::info!(slot = e.slot, generation = e.generation, status = %e.status, "agent process ended");
-                        let body = serde_json::to_vec(&e).unwrap_or_default();
-                        if let Err(err) = events.put(body).wait() {
-                            tracing::warn!(error = %err, "reporting an agent's end failed");
-                        }
-                    }
-                }
-                while let Ok(lines) = creds.try_recv() {
-                    agents.hand_credentials(lines);
-                }
-                while let Ok((slot, act, answer)) = acts.try_recv() {
-                    let _ = answer.send(agents.act(slot, act));
-                }
-                if world.gone() {
-                    why = "the world's side of the link is gone (orchestrator stopped or link cut)";
-                    return crate::Next::Stop;
-                }
-                if run_stop.load(Ordering::SeqCst) {
-                    why = "it is started here again (the orchestrator lost this host and sees it again)";
-                    return crate::Next::Stop;
-                }
-                // the world shut every slot down: the run is over here once its agents
-                // ended (a paused one is resumed to read its shutdown frame)
-                if relay.all_shut() {
-                    if !resumed {
-                        agents.resume_all();
-                        resumed = true;
-                    }
-                    if agents.is_empty() {
-                        return crate::Next::Done;
-                    }
-                }
-                crate::Next::Go
-            },
+            |relay| lp.step(relay),
         );
+        let mut why = lp.why;
         if stop_flag().load(Ordering::SeqCst) {
             why = "the daemon is stopping";
         }

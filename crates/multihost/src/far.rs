@@ -6,9 +6,10 @@
 //! view's buttons) start there; [`swarm_fleet::supervisor::Fleet`] hands those of far slots
 //! to a [`swarm_fleet::far::FarAgents`], which this module implements ([`FarHandle`]):
 //!
-//! * each request is one [`Request::Agent`] on the daemon's control key, made by
+//! * the actions go as [`Request::Agents`] on the daemon's control key, made by
 //!   [`agent_call`] (the one function that sends them), from one worker thread per host, in
-//!   the order they were submitted, never on the supervisor's thread;
+//!   the order they were submitted — those that queued up meanwhile in one request (a
+//!   fleet's pause failures come in bursts) — never on the supervisor's thread;
 //! * the daemon executes it on the run's thread, which holds the agents' processes
 //!   (`crate::daemon`): a signal, a kill (reaped at once), or a respawn — the old process
 //!   killed and reaped, its dead iceoryx2 node cleaned, generation g+1 spawned and handed
@@ -28,16 +29,22 @@ use swarm_ipc::control::Sig;
 /// How long the daemon may take to do one process action (a respawn spawns a process).
 pub const ACT_TIMEOUT: Duration = Duration::from_secs(5);
 
-/// A process action on one slot of a run, for the daemon that runs it.
+/// Process actions on slots of a run, for the daemon that runs them: done in order (but the
+/// old processes of the respawns among them end first, so that one clean-up of dead
+/// iceoryx2 nodes serves them all).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AgentRequest {
     /// The world's run id (as in [`crate::StartRun::run`]).
     pub run: String,
-    /// The slot.
-    pub slot: usize,
-    /// What to do.
-    pub act: AgentAct,
+    /// `(slot, what to do)`, in order.
+    pub acts: Vec<(usize, AgentAct)>,
 }
+
+/// What came of one action of an [`AgentRequest`] (`Err`: why it could not be done).
+pub type ActAnswer = std::result::Result<AgentReply, String>;
+
+/// At most this many queued actions go in one request.
+const MAX_BATCH: usize = 256;
 
 /// What to do to a slot's process ([`FarAct`], as it travels).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -84,7 +91,7 @@ pub struct Ended {
 /// [`AgentAct::Respawn`] ended: their answer says so).
 pub type DeathReport = Ended;
 
-/// What came of an [`AgentRequest`].
+/// What came of one action of an [`AgentRequest`].
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub enum AgentReply {
     /// The signal went to the slot's live process (false: it had none).
@@ -110,14 +117,19 @@ pub(crate) struct RunInfo {
     pub realtime: Option<f64>,
 }
 
-/// Sends one process action to the daemon at the other end of `link` (the one place these
-/// requests are made: an authenticated link signs them here).
-pub fn agent_call(link: &Link, req: AgentRequest, timeout: Duration) -> crate::Result<AgentReply> {
-    match link.call(&Request::Agent(req), timeout)? {
-        Reply::Agent(r) => Ok(r),
+/// Sends process actions to the daemon at the other end of `link` (the one place these
+/// requests are made: an authenticated link signs them here); one answer per action.
+pub fn agent_call(
+    link: &Link,
+    req: AgentRequest,
+    timeout: Duration,
+) -> crate::Result<Vec<ActAnswer>> {
+    let n = req.acts.len();
+    match link.call(&Request::Agents(req), timeout)? {
+        Reply::Agents(r) if r.len() == n => Ok(r),
         other => Err(crate::BridgeError::Refused {
             endpoint: link.endpoint.clone(),
-            message: format!("unexpected answer to a process action: {other:?}"),
+            message: format!("unexpected answer to {n} process actions: {other:?}"),
         }),
     }
 }
@@ -146,60 +158,118 @@ pub(crate) struct Job {
     pub by: &'static str,
 }
 
-/// Does one job on `link` (a host's worker thread): the request, and for a respawn the
-/// credential; what came of it goes to `events`.
-pub(crate) fn do_job(link: &Link, info: &RunInfo, job: Job, events: &FarEventSender) {
-    let Job { slot, act, by } = job;
-    let failed = |error: String| {
-        tracing::warn!(agent = slot, act = act.name(), %error, host = %link.endpoint, "a far agent's action failed");
-        let _ = events.send(FarEvent::Failed { slot, act, error });
+/// A host's worker: takes the jobs as they come (those queued meanwhile in one request)
+/// and does them on `link` until the queue closes; `lost` jobs fail at once.
+pub(crate) fn work(
+    link: &Link,
+    info: &RunInfo,
+    jobs: std::sync::mpsc::Receiver<Job>,
+    lost: impl Fn() -> bool,
+    events: &FarEventSender,
+) {
+    while let Ok(first) = jobs.recv() {
+        let mut batch = vec![first];
+        batch.extend(jobs.try_iter().take(MAX_BATCH - 1));
+        if lost() {
+            for j in batch {
+                let _ = events.send(FarEvent::Failed {
+                    slot: j.slot,
+                    act: j.act,
+                    error: format!("host {} is lost", link.endpoint),
+                });
+            }
+            continue;
+        }
+        do_jobs(link, info, batch, events);
+    }
+}
+
+/// Does `jobs` on `link` in one request, and hands the respawned processes their
+/// credentials; what came of each goes to `events`.
+fn do_jobs(link: &Link, info: &RunInfo, jobs: Vec<Job>, events: &FarEventSender) {
+    let failed = |job: &Job, error: String| {
+        tracing::warn!(agent = job.slot, act = job.act.name(), %error, host = %link.endpoint, "a far agent's action failed");
+        let _ = events.send(FarEvent::Failed {
+            slot: job.slot,
+            act: job.act,
+            error,
+        });
     };
     let req = AgentRequest {
         run: info.run.as_str().into(),
-        slot,
-        act: act.into(),
+        acts: jobs.iter().map(|j| (j.slot, j.act.into())).collect(),
     };
-    let reply = match agent_call(link, req, ACT_TIMEOUT) {
-        Ok(r) => r,
-        Err(e) => return failed(format!("{e}")),
+    let answers = match agent_call(link, req, ACT_TIMEOUT) {
+        Ok(a) => a,
+        Err(e) => {
+            let e = format!("{e}");
+            for j in &jobs {
+                failed(j, e.clone());
+            }
+            return;
+        }
     };
-    let killed = |e: Ended, by: &'static str| FarEvent::Killed {
+    let killed = |slot: usize, e: Ended, by: &'static str| FarEvent::Killed {
         slot,
         generation: e.generation,
         pid: Some(e.pid),
         by,
         status: Some(e.status),
     };
-    match (act, reply) {
-        (FarAct::Signal(_), AgentReply::Signalled(sent)) => {
-            tracing::debug!(agent = slot, act = act.name(), sent, "far agent signalled");
-        }
-        (FarAct::Kill, AgentReply::Killed(k)) => {
-            if let Some(e) = k {
-                let _ = events.send(killed(e, by));
+    // the fresh processes, reported once they have their credentials
+    let mut spawned = Vec::new();
+    for (job, answer) in jobs.iter().zip(answers) {
+        let slot = job.slot;
+        match (job.act, answer) {
+            (_, Err(e)) => failed(job, e),
+            (FarAct::Signal(_), Ok(AgentReply::Signalled(sent))) => {
+                tracing::debug!(
+                    agent = slot,
+                    act = job.act.name(),
+                    sent,
+                    "far agent signalled"
+                );
             }
-        }
-        (FarAct::Respawn { generation }, AgentReply::Respawned { killed: k, pid }) => {
-            if let Some(e) = k {
-                let _ = events.send(killed(e, "respawn"));
+            (FarAct::Kill, Ok(AgentReply::Killed(k))) => {
+                if let Some(e) = k {
+                    let _ = events.send(killed(slot, e, job.by));
+                }
             }
-            let line = info
-                .secret
-                .credential(&info.run, slot, generation, pid)
-                .to_line();
-            if let Err(e) =
-                hand_credentials(link, info.run.as_str(), vec![(slot, line)], ACT_TIMEOUT)
-            {
-                return failed(format!("handing the fresh process its credential: {e}"));
+            (FarAct::Respawn { generation }, Ok(AgentReply::Respawned { killed: k, pid })) => {
+                if let Some(e) = k {
+                    let _ = events.send(killed(slot, e, "respawn"));
+                }
+                spawned.push((job, generation, pid));
             }
-            let _ = events.send(FarEvent::Spawned {
-                slot,
-                generation,
-                pid,
-                by,
-            });
+            (_, Ok(other)) => failed(job, format!("unexpected answer: {other:?}")),
         }
-        (_, other) => failed(format!("unexpected answer: {other:?}")),
+    }
+    if spawned.is_empty() {
+        return;
+    }
+    let lines = spawned
+        .iter()
+        .map(|&(job, generation, pid)| {
+            let cred = info.secret.credential(&info.run, job.slot, generation, pid);
+            (job.slot, cred.to_line())
+        })
+        .collect();
+    if let Err(e) = hand_credentials(link, info.run.as_str(), lines, ACT_TIMEOUT) {
+        for (job, _, _) in spawned {
+            failed(
+                job,
+                format!("handing the fresh process its credential: {e}"),
+            );
+        }
+        return;
+    }
+    for (job, generation, pid) in spawned {
+        let _ = events.send(FarEvent::Spawned {
+            slot: job.slot,
+            generation,
+            pid,
+            by: job.by,
+        });
     }
 }
 

@@ -9,7 +9,7 @@
 //! disappears is lost: its agents count as dead and the run goes on; once it answers again
 //! (its link restored, or its daemon restarted) it rejoins with fresh processes.
 
-use crate::far::{do_job, hand_credentials, FarHandle, Job, RunInfo};
+use crate::far::{hand_credentials, FarHandle, Job, RunInfo};
 use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
@@ -624,17 +624,13 @@ fn start_worker(
     std::thread::Builder::new()
         .name("far-actions".into())
         .spawn(move || {
-            for job in rx {
-                if sh.lost.load(Ordering::SeqCst) {
-                    let _ = events.send(FarEvent::Failed {
-                        slot: job.slot,
-                        act: job.act,
-                        error: format!("host {} is lost", sh.endpoint),
-                    });
-                    continue;
-                }
-                do_job(&sh.link, &info, job, &events);
-            }
+            crate::far::work(
+                &sh.link,
+                &info,
+                rx,
+                || sh.lost.load(Ordering::SeqCst),
+                &events,
+            );
         })
         .context("starting a host's worker thread")
 }

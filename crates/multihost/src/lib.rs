@@ -327,8 +327,8 @@ pub enum Request {
         /// `(slot, credential line)` per spawned agent.
         lines: Vec<(usize, String)>,
     },
-    /// A process action on one of a run's slots ([`far`]).
-    Agent(far::AgentRequest),
+    /// Process actions on a run's slots, in order ([`far`]).
+    Agents(far::AgentRequest),
 }
 
 /// The daemon's answer.
@@ -343,8 +343,8 @@ pub enum Reply {
         /// `(slot, pid)` per spawned agent.
         pids: Vec<(usize, u32)>,
     },
-    /// What came of a [`Request::Agent`].
-    Agent(far::AgentReply),
+    /// What came of each action of a [`Request::Agents`], in order.
+    Agents(Vec<far::ActAnswer>),
     /// Done.
     Ok,
 }
