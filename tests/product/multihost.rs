@@ -798,6 +798,12 @@ fn kill_draws_far_agents_too_and_they_are_counted_dead_and_respawned() {
             "{}",
             fleet["slots"][slot]
         );
+        let at = |e: &[&serde_json::Value]| e[0]["at_unix_s"].as_f64().unwrap();
+        eprintln!(
+            "far slot {slot}: killed → death noticed by the world {:.1} ms, respawned → admitted {:.1} ms",
+            (at(&noticed) - at(&killed)) * 1e3,
+            (at(&admitted) - at(&spawned)) * 1e3
+        );
     }
     let h = json(&run, "hosts.json");
     assert_eq!(h[0]["lost"], false, "{h}");
@@ -878,12 +884,17 @@ fn a_cut_link_restored_mid_run_rejoins_with_fresh_far_agents() {
         || read(&dir, "run.log").contains(" lost: its 15 agents count as dead"),
     );
     hosts.link_up().expect("restoring the link");
+    let t_up = Instant::now();
     wait_for(
         &mut child,
         &dir,
         Duration::from_secs(30),
         "the far host rejoined",
         || read(&dir, "run.log").contains(" rejoined: its 15 agents are respawned"),
+    );
+    eprintln!(
+        "the far host rejoined {:?} after its link came back",
+        t_up.elapsed()
     );
     // the fresh processes, and none of the old ones (the daemon ended them with their run)
     wait_for(

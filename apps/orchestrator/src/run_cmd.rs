@@ -54,7 +54,8 @@ pub struct RunArgs {
     /// forager and step; the run is the same either way (tested).
     #[arg(long)]
     pub every_post_move: bool,
-    /// Crash test: SIGKILL this many random agents every --kill-every seconds of wall time.
+    /// Crash test: SIGKILL this many random agents every --kill-every seconds of wall time
+    /// (drawn from every running agent, on this machine or another host's: --hosts).
     #[arg(long, default_value_t = 0)]
     pub kill: usize,
     /// Period of --kill (wall seconds, > 0).
@@ -73,9 +74,11 @@ pub struct RunArgs {
     pub world: WorldArg,
     /// Spread the agents over other machines: a TOML file of `[[host]]` entries, each with
     /// `connect = "tcp/ADDR:PORT"` (where `orchestrator host --listen` runs) and `agents = K`
-    /// or `share = F`. The world-server and the remaining agents stay on this machine; the
-    /// hosts' builds are checked before anything is started (docs/guide/multihost.md).
-    /// Needs an orchestrator built with `--features multihost`.
+    /// or `share = F`. The world (world-server or gateway) and the remaining agents stay on
+    /// this machine; the hosts' builds are checked before anything is started; failures,
+    /// --kill, --respawn-after and the view's buttons reach the far agents too; a lost host
+    /// that answers again rejoins with fresh agents (docs/guide/multihost.md). Needs an
+    /// orchestrator built with `--features multihost`.
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).

@@ -388,7 +388,9 @@ fn install() -> std::io::Result<()> {
 }
 
 /// A run's bell: readable as soon as a child of the daemon ended (any run's: the run looks
-/// at its own). The run's relay loop sleeps on it (`crate::pump_host`'s `wake`).
+/// at its own), or the control loop handed the run work ([`ChildBell::ring`]). The run's
+/// relay loop sleeps on it (`crate::pump_host`'s `wake`).
+#[derive(Clone)]
 pub(crate) struct ChildBell {
     fd: Arc<OwnedFd>,
 }
@@ -406,6 +408,11 @@ impl ChildBell {
 
     pub fn fd(&self) -> RawFd {
         self.fd.as_raw_fd()
+    }
+
+    /// Rings it (from another thread: work for the run is waiting).
+    pub fn ring(&self) {
+        ring(self.fd.as_raw_fd());
     }
 
     /// Whether it rang since the last call (and silences it).

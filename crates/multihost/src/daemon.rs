@@ -64,6 +64,8 @@ struct RunHandle {
     acts: Sender<ActJob>,
     /// Ends the run here (it is started again: its host rejoins).
     stop: Arc<AtomicBool>,
+    /// Wakes the run's thread for the work sent it.
+    bell: ChildBell,
     thread: std::thread::JoinHandle<()>,
 }
 
@@ -71,6 +73,7 @@ impl RunHandle {
     /// Stops the run's thread and waits for it (its agents stopped, its files removed).
     fn end(self, run: &str) {
         self.stop.store(true, Ordering::SeqCst);
+        self.bell.ring();
         if self.thread.join().is_err() {
             tracing::warn!(%run, "a run thread panicked");
         }
@@ -137,11 +140,12 @@ pub fn run(args: HostArgs) -> Result<()> {
                 Ok(started)
             }
             Request::Credentials { run, lines } => match runs.get(&run) {
-                Some(r) => r
-                    .creds
-                    .send(lines)
-                    .map(|()| Reply::Ok)
-                    .map_err(|_| format!("run {run} has ended here")),
+                Some(r) => {
+                    let sent = r.creds.send(lines);
+                    r.bell.ring();
+                    sent.map(|()| Reply::Ok)
+                        .map_err(|_| format!("run {run} has ended here"))
+                }
                 None => Err(format!("no run {run} here")),
             },
             Request::Agents(req) => agent_request(runs, req),
@@ -240,6 +244,7 @@ fn agent_request(
     r.acts
         .send((req.acts, tx))
         .map_err(|_| format!("run {} has ended here", req.run))?;
+    r.bell.ring();
     match rx.recv_timeout(crate::far::ACT_TIMEOUT) {
         Ok(answers) => Ok(Reply::Agents(answers)),
         Err(_) => Err(format!(
@@ -280,6 +285,9 @@ fn start_run(
     let (creds_tx, creds_rx) = channel();
     let (acts_tx, acts_rx) = channel();
     let run_stop = Arc::new(AtomicBool::new(false));
+    // the agents' ends: reaped as soon as SIGCHLD rings it (and the control loop's work)
+    let bell = ChildBell::new().context("watching the agents' ends")?;
+    let run_bell = bell.clone();
     let link = link.clone();
     let agent_bin = agent_bin.to_path_buf();
     let opts = opts.clone();
@@ -292,6 +300,7 @@ fn start_run(
                 creds: creds_rx,
                 acts: acts_rx,
                 stop: &stop,
+                bell: run_bell,
             };
             // the agents are spawned from this thread (respawns too): their
             // PR_SET_PDEATHSIG fires when it ends
@@ -310,6 +319,7 @@ fn start_run(
             creds: creds_tx,
             acts: acts_tx,
             stop: run_stop,
+            bell,
             thread,
         },
         reply,
@@ -387,6 +397,8 @@ struct RunInbox<'a> {
     acts: Receiver<ActJob>,
     /// Set: the run ends here.
     stop: &'a AtomicBool,
+    /// Rung on an agent's end, and for the work above.
+    bell: ChildBell,
 }
 
 fn run_thread(
@@ -401,6 +413,7 @@ fn run_thread(
         creds,
         acts,
         stop: run_stop,
+        bell,
     } = inbox;
     let t0 = Instant::now();
     let local = RunId::generate();
@@ -415,8 +428,7 @@ fn run_thread(
         &crate::world_alive_key(&start.run),
         Duration::from_secs(10),
     )?;
-    // the agents' ends: reaped as soon as SIGCHLD rings, reported on the run's events key
-    let bell = ChildBell::new().context("watching the agents' ends")?;
+    // the agents' ends are reported on the run's events key
     let events_key = crate::events_key(&start.run, start.host);
     let events = crate::pump::publisher(link, &events_key)?;
     let mut agents = Agents::new(

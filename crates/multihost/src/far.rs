@@ -327,3 +327,57 @@ impl FarAgents for FarHandle {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn process_actions_and_their_answers_survive_the_link() {
+        let req = Request::Agents(AgentRequest {
+            run: "r1".into(),
+            acts: vec![
+                (15, FarAct::Signal(Sig::Stop).into()),
+                (16, FarAct::Kill.into()),
+                (17, FarAct::Respawn { generation: 3 }.into()),
+            ],
+        });
+        let text = serde_json::to_string(&req).unwrap();
+        let Request::Agents(back) = serde_json::from_str(&text).unwrap() else {
+            panic!("{text}")
+        };
+        assert_eq!(
+            back.acts,
+            vec![
+                (15, AgentAct::Signal(Sig::Stop)),
+                (16, AgentAct::Kill),
+                (17, AgentAct::Respawn { generation: 3 })
+            ]
+        );
+        let ended = Ended {
+            slot: 16,
+            generation: 0,
+            pid: 4242,
+            status: "signal: 9 (SIGKILL)".into(),
+            success: false,
+        };
+        let answers: Vec<ActAnswer> = vec![
+            Ok(AgentReply::Signalled(true)),
+            Ok(AgentReply::Killed(Some(ended.clone()))),
+            Ok(AgentReply::Respawned {
+                killed: None,
+                pid: 7,
+            }),
+            Err("slot 99 is not run here".into()),
+        ];
+        let text = serde_json::to_string(&Reply::Agents(answers.clone())).unwrap();
+        let Reply::Agents(back) = serde_json::from_str(&text).unwrap() else {
+            panic!("{text}")
+        };
+        assert_eq!(back, answers);
+        // a death report is the same record
+        let report: DeathReport =
+            serde_json::from_slice(&serde_json::to_vec(&ended).unwrap()).unwrap();
+        assert_eq!(report, ended);
+    }
+}
