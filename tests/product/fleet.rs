@@ -254,15 +254,18 @@ fn pause_failures_in_the_fleet_match_the_thesis_model() {
     );
 }
 
+/// Starts `orchestrator run ARGS --out DIR`; its stderr goes to `DIR/orchestrator.stderr`
+/// (a pipe nobody reads would fill and stop the orchestrator's logging).
 fn spawn_run(name: &str, args: &[&str]) -> (Child, Scratch) {
-    let out = tmp(name);
+    let out = Scratch::created("swarm-fleet", name);
+    let err = std::fs::File::create(out.join("orchestrator.stderr")).unwrap();
     let child = orchestrator()
         .arg("run")
         .args(args)
         .arg("--out")
         .arg(&out)
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
+        .stderr(err)
         .spawn()
         .unwrap();
     (child, out)
@@ -333,8 +336,289 @@ fn killing_10_of_50_agents_mid_run_is_counted_and_cleaned_up() {
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let c = &v[0]["counters"];
     assert_eq!(c["dead_agents"], 10, "{c}");
-    assert!(c["missed_deadlines"].as_u64().unwrap() >= 30, "{c}");
+    // the world learns of each death from the orchestrator, not from missed deadlines: a
+    // process killed in the middle of a step misses at most that step's phases
+    assert!(c["missed_deadlines"].as_u64().unwrap() <= 20, "{c}");
     assert_eq!(v[0]["duration_s"], 3000.0);
+    let f = fleet_json(&out);
+    assert_eq!(f["processes"]["killed_by_chaos"], 10, "{}", f["processes"]);
+    assert_eq!(slot_events(&f, "death_noticed").len(), 10);
+    assert_clean(&out);
+}
+
+/// `(slot, event)` of every `slots[i].events` entry named `name` in `fleet.json`.
+fn slot_events(f: &serde_json::Value, name: &str) -> Vec<(usize, serde_json::Value)> {
+    let mut out = Vec::new();
+    for (i, s) in f["slots"].as_array().unwrap().iter().enumerate() {
+        for e in s["events"].as_array().unwrap() {
+            if e["event"] == name {
+                out.push((i, e.clone()));
+            }
+        }
+    }
+    out
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64()
+}
+
+/// A kill every wall second with respawn after 0.5 s, on an endless run stopped after
+/// `wall` (the default phase deadline of 2 s: a death found by deadlines would stall the
+/// run for seconds per kill): every kill is one dead agent, every fresh process admitted
+/// one respawned agent, the same numbers as the orchestrator's own log.
+fn chaos_counts_match_the_kill_log(name: &str, clock: &[&str], wall: Duration) {
+    let mut args = vec!["configs/symmetric.toml", "--agents", "50"];
+    args.extend_from_slice(&["--duration", "100000", "--set", "run.tau=0.01"]);
+    args.extend_from_slice(&["--kill", "1", "--kill-every", "1", "--respawn-after", "0.5"]);
+    args.extend_from_slice(clock);
+    let (mut child, out) = spawn_run(name, &args);
+    wait_for_agents(&out, 50, Duration::from_secs(60));
+    std::thread::sleep(wall);
+    let stopped_at = unix_now();
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let _ = child.wait();
+    let f = fleet_json(&out);
+    let c = summary_counters(&out);
+    let killed = slot_events(&f, "killed");
+    assert!(killed.len() >= 3, "only {} kills in {wall:?}", killed.len());
+    assert_eq!(
+        f["processes"]["killed_by_chaos"].as_u64().unwrap() as usize,
+        killed.len()
+    );
+    let noticed = slot_events(&f, "death_noticed");
+    // every kill but those of the last second was noticed by the world, for that process
+    for (slot, k) in &killed {
+        if k["at_unix_s"].as_f64().unwrap() > stopped_at - 1.0 {
+            continue;
+        }
+        assert!(
+            noticed
+                .iter()
+                .any(|(s, n)| s == slot && n["generation"] == k["generation"]),
+            "the kill of {slot} ({k}) was never noticed by the world"
+        );
+    }
+    let dead = c["dead_agents"].as_u64().unwrap() as usize;
+    assert_eq!(dead, noticed.len(), "{c}");
+    assert!(
+        dead <= killed.len() && dead + 1 >= killed.len(),
+        "{c} vs {} kills",
+        killed.len()
+    );
+    let admitted = slot_events(&f, "respawn_admitted").len();
+    assert_eq!(
+        c["respawned_agents"].as_u64().unwrap() as usize,
+        admitted,
+        "{c}"
+    );
+    let spawned = f["processes"]["respawned"].as_u64().unwrap() as usize;
+    assert!(
+        admitted <= spawned && admitted + 1 >= spawned,
+        "{c}: {spawned} respawns spawned"
+    );
+    assert!(
+        admitted + 2 >= killed.len(),
+        "{admitted} respawns for {} kills",
+        killed.len()
+    );
+    assert!(
+        c["missed_deadlines"].as_u64().unwrap() as usize <= 3 * killed.len(),
+        "{c}"
+    );
+    assert_clean(&out);
+}
+
+#[test]
+fn lockstep_kills_every_second_with_respawn_are_counted_as_the_kill_log_says() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    chaos_counts_match_the_kill_log("chaos-lockstep", &[], Duration::from_millis(4500));
+}
+
+#[test]
+fn realtime_kills_every_second_with_respawn_are_counted_as_the_kill_log_says() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    chaos_counts_match_the_kill_log(
+        "chaos-realtime",
+        &["--clock", "realtime", "--speed", "5"],
+        Duration::from_millis(4500),
+    );
+}
+
+#[test]
+fn a_kill_9_in_lockstep_is_noticed_at_once_not_after_deadlines() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // a minute's deadline: a death found by missed deadlines would stall the run for minutes
+    let (mut child, out) = spawn_run(
+        "kill9-lockstep",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "8",
+            "--duration",
+            "100000",
+            "--deadline-ms",
+            "60000",
+        ],
+    );
+    let agents = wait_for_agents(&out, 8, Duration::from_secs(30));
+    let run = run_id(&out);
+    std::thread::sleep(Duration::from_millis(300));
+    let (victim, slot) = agents_of(&run)[2];
+    unsafe {
+        libc::kill(victim as i32, libc::SIGKILL);
+    }
+    // reaped by the orchestrator at once: gone, not a zombie
+    let t0 = Instant::now();
+    while std::fs::metadata(format!("/proc/{victim}")).is_ok() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(2),
+            "the killed process stays: {}",
+            describe_process(victim)
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(700));
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let _ = child.wait();
+    assert_eq!(agents.len(), 8);
+    let f = fleet_json(&out);
+    let exited = slot_events(&f, "exited");
+    let noticed = slot_events(&f, "death_noticed");
+    assert_eq!(exited.len(), 1, "{f}");
+    assert_eq!(noticed.len(), 1, "{f}");
+    assert_eq!(exited[0].0, slot);
+    assert_eq!(noticed[0].0, slot);
+    let latency =
+        noticed[0].1["at_unix_s"].as_f64().unwrap() - exited[0].1["at_unix_s"].as_f64().unwrap();
+    assert!(
+        latency < 0.5,
+        "the world noticed the death {latency} s after the reap"
+    );
+    let c = summary_counters(&out);
+    assert_eq!(c["dead_agents"], 1, "{c}");
+    // it may miss the phases of the step it died in and of the next (its death is applied
+    // to the run at a step's start)
+    assert!(c["missed_deadlines"].as_u64().unwrap() <= 4, "{c}");
+    // the run went on after the death: ~0.7 s of wall time is hundreds of steps
+    let step_noticed = noticed[0].1["step"].as_u64().unwrap();
+    let err = std::fs::read_to_string(out.join("orchestrator.stderr")).unwrap();
+    let last_step: u64 = err
+        .split("interrupted at step ")
+        .nth(1)
+        .and_then(|t| t.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no final step in {err}"));
+    assert!(
+        last_step > step_noticed + 10,
+        "noticed at {step_noticed}, ended at {last_step}"
+    );
+    assert_clean(&out);
+}
+
+#[test]
+fn a_scheduled_crash_without_respawn_leaves_no_zombie_and_the_trace_marks_it_dead() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (mut child, out) = spawn_run(
+        "crash-zombie",
+        &[
+            "configs/symmetric.toml",
+            "--agents",
+            "6",
+            "--duration",
+            "100000",
+            "--trace-every",
+            "10",
+            "--set",
+            "failures.crash=[{ at = 30.0, agents = [3] }]",
+        ],
+    );
+    // crashed at the start of the step after t = 30 s (the trace row at 30 s is the end of
+    // the step before) and reaped: the other five
+    // run, agent 3 has no process, and no child of the orchestrator is a zombie
+    let t0 = Instant::now();
+    let run = loop {
+        if let Ok(run) = std::fs::read_to_string(out.join("run-id")) {
+            let a = agents_of(&run);
+            if a.len() == 5 && a.iter().all(|&(_, s)| s != 3) {
+                break run;
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "agent 3 was not crashed"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let zombies = || -> Vec<u32> {
+        std::fs::read_dir("/proc")
+            .unwrap()
+            .flatten()
+            .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+            .filter(|&pid| {
+                let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+                    return false;
+                };
+                let f: Vec<&str> = stat[stat.rfind(')').unwrap() + 1..]
+                    .split_whitespace()
+                    .collect();
+                f[0] == "Z" && f[1] == child.id().to_string()
+            })
+            .collect()
+    };
+    for _ in 0..10 {
+        assert_eq!(
+            zombies(),
+            Vec::<u32>::new(),
+            "zombie children of the orchestrator"
+        );
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    assert_eq!(agents_of(&run).len(), 5);
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run is still going"
+    );
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let _ = child.wait();
+    assert_eq!(summary_counters(&out)["dead_agents"], 1);
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = trace
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .filter(|r: &Vec<&str>| r[1] == "3")
+        .collect();
+    let before: Vec<_> = rows
+        .iter()
+        .filter(|r| r[0].parse::<f64>().unwrap() <= 30.0)
+        .collect();
+    let after: Vec<_> = rows
+        .iter()
+        .filter(|r| r[0].parse::<f64>().unwrap() > 30.0)
+        .collect();
+    assert!(
+        !before.is_empty() && !after.is_empty(),
+        "{} rows of agent 3",
+        rows.len()
+    );
+    assert!(before.iter().all(|r| r[2] != "dead"));
+    assert!(
+        after.iter().all(|r| r[2] == "dead"),
+        "rows after the crash: {after:?}"
+    );
+    assert!(trace
+        .lines()
+        .filter(|l| l.contains(",dead,"))
+        .all(|l| l.split(',').nth(1) == Some("3")));
     assert_clean(&out);
 }
 
