@@ -970,32 +970,91 @@ fn pause_failures_reach_a_respawned_process() {
     assert_clean(&out);
 }
 
+/// Open files the world-server of an N = 1000 fleet holds (measured ~12 600: a few per
+/// agent service and port), with room to spare.
+const FDS_FOR_1000_AGENTS: u64 = 16_000;
+
+/// Raises this process's soft open-file limit (inherited by the fleet it spawns) to at least
+/// `need`, within the hard limit; panics, naming both, if the hard limit is lower.
+fn raise_open_file_limit(need: u64) {
+    let mut l = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit/setrlimit fill or read the struct we pass.
+    unsafe {
+        assert_eq!(libc::getrlimit(libc::RLIMIT_NOFILE, &mut l), 0);
+        assert!(
+            l.rlim_max >= need,
+            "a fleet of 1000 agents needs {need} open files; the hard limit here is {}",
+            l.rlim_max
+        );
+        if l.rlim_cur < need {
+            l.rlim_cur = need;
+            assert_eq!(libc::setrlimit(libc::RLIMIT_NOFILE, &l), 0);
+        }
+    }
+}
+
+/// The world's step as it reports it (`<tmp>/swarm-run-<run>/progress`, every 0.25 s).
+fn world_step(run: &str) -> u64 {
+    std::fs::read_to_string(std::env::temp_dir().join(format!("swarm-run-{run}/progress")))
+        .ok()
+        .and_then(|t| t.trim().parse().ok())
+        .unwrap_or(0)
+}
+
 #[test]
-fn sigkill_of_the_orchestrator_ends_every_child_within_2_s() {
+fn sigkill_of_the_orchestrator_of_1000_agents_ends_every_child_within_2_s_and_leaves_no_shared_memory(
+) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let (mut child, out) = spawn_run(
-        "orch-kill",
-        &[
-            "configs/symmetric.toml",
-            "--agents",
-            "6",
-            "--duration",
-            "3000",
-        ],
-    );
-    let mut pids = wait_for_agents(&out, 6, Duration::from_secs(30));
+    const N: usize = 1000;
+    raise_open_file_limit(FDS_FOR_1000_AGENTS);
+    let out = tmp("orch-kill");
+    std::fs::create_dir_all(&out).unwrap();
+    // stderr to a file: a pipe nobody reads would fill and stall the orchestrator
+    let log = std::fs::File::create(out.join("stderr")).unwrap();
+    let mut child = orchestrator()
+        .args(["run", "configs/symmetric.toml", "--agents", "1000"])
+        // endless at any build speed: the test kills the orchestrator once the fleet steps
+        .args(["--duration", "100000"])
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let stderr = || std::fs::read_to_string(out.join("stderr")).unwrap_or_default();
+    let mut pids = wait_for_agents(&out, N, Duration::from_secs(120));
+    let run = run_id(&out);
+    // every agent has said HELLO once the world steps (no kill during start-up)
+    let t0 = Instant::now();
+    while world_step(&run) == 0 {
+        if let Some(s) = child.try_wait().unwrap() {
+            panic!("the run ended ({s}) before it stepped: {}", stderr());
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the fleet did not step"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(pids.len(), N);
     pids.push(world_pid(&out));
+    // from the kill itself: the orchestrator's own death (its threads, its 2000 pipes) counts
+    let t0 = Instant::now();
     unsafe {
         libc::kill(child.id() as i32, libc::SIGKILL);
     }
     let _ = child.wait();
-    let t0 = Instant::now();
+    let mut last_seen = Duration::ZERO;
     while pids.iter().any(|&p| alive(p)) && t0.elapsed() < Duration::from_secs(2) {
-        std::thread::sleep(Duration::from_millis(20));
+        last_seen = t0.elapsed();
+        std::thread::sleep(Duration::from_millis(10));
     }
     let left: Vec<u32> = pids.iter().copied().filter(|&p| alive(p)).collect();
     // what each leftover is and where it sits, for the failure message
-    let described: Vec<String> = left.iter().map(|&p| describe_process(p)).collect();
+    let described: Vec<String> = left.iter().take(5).map(|&p| describe_process(p)).collect();
     for &p in &left {
         unsafe {
             libc::kill(p as i32, libc::SIGKILL);
@@ -1003,10 +1062,22 @@ fn sigkill_of_the_orchestrator_ends_every_child_within_2_s() {
     }
     assert!(
         left.is_empty(),
-        "still alive 2 s after the orchestrator: {described:#?}"
+        "{} of {} children still alive 2 s after the orchestrator's SIGKILL: {described:#?}",
+        left.len(),
+        pids.len()
     );
-    // the world cleaned up on its way out; the next run sweeps the orphaned run folder (once
-    // it is 2 s old: younger ones may be runs whose owner is just starting)
+    eprintln!("every child of {N} agents gone within {last_seen:?} of the orchestrator's SIGKILL");
+    // The world removed the run's shared memory on its way out (its agents are killed with
+    // the orchestrator, so it need not wait for them): nothing to wait for, no sweep needed.
+    let (_, files) = leftovers(&run);
+    assert!(
+        files.is_empty(),
+        "the world-server left {} files of run {run}, e.g. {:?}",
+        files.len(),
+        &files[..files.len().min(5)]
+    );
+    // the next run sweeps the orphaned run folder (once it is 2 s old: younger ones may be
+    // runs whose owner is just starting)
     std::thread::sleep(Duration::from_secs(2));
     let _ = orchestrator()
         .args([
@@ -1019,7 +1090,6 @@ fn sigkill_of_the_orchestrator_ends_every_child_within_2_s() {
         ])
         .output();
     assert_clean(&out);
-    let run = run_id(&out);
     assert!(!std::env::temp_dir()
         .join(format!("swarm-run-{run}"))
         .exists());

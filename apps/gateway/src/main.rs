@@ -41,6 +41,7 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
+    use std::io::Write;
     swarm_ipc::process::init_logging("warn");
     let stop = swarm_ipc::process::stop_on_signals();
     let args = Args::parse();
@@ -49,7 +50,9 @@ fn main() -> std::process::ExitCode {
     }) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("gateway: error: {e:#}");
+            // stderr may be a pipe nobody reads any more (the orchestrator is gone): a
+            // failed write is no reason to panic
+            let _ = writeln!(std::io::stderr(), "gateway: error: {e:#}");
             std::process::ExitCode::FAILURE
         }
     }

@@ -17,13 +17,16 @@ struct Args {
 }
 
 fn main() -> std::process::ExitCode {
+    use std::io::Write;
     swarm_ipc::process::init_logging("warn");
     let stop = swarm_ipc::process::stop_on_signals();
     let args = Args::parse();
     match serve::serve(&args.fleet, stop, serve::simulated) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("world-server: error: {e:#}");
+            // stderr may be a pipe nobody reads any more (the orchestrator is gone): a
+            // failed write is no reason to panic
+            let _ = writeln!(std::io::stderr(), "world-server: error: {e:#}");
             std::process::ExitCode::FAILURE
         }
     }

@@ -255,6 +255,10 @@ impl FleetHost {
 
     /// Tell every agent to exit, then close the transport (removing the run's files).
     pub fn shutdown(mut self) -> bool {
+        if swarm_ipc::process::orchestrator_gone() {
+            // the agents are being ended with the orchestrator: nobody would read the frames
+            return self.link.shutdown();
+        }
         let mut h = DownlinkHeader::new(u64::MAX, phase::CONTROL);
         h.flags = downlink_flags::SHUTDOWN;
         for i in 0..self.link.n_agents() {

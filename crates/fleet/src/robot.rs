@@ -59,25 +59,21 @@ pub struct RobotArgs {
     secret_fd: Option<i32>,
 }
 
-/// Set when the orchestrator is gone (the process exits shortly after, see `take_credential`).
+/// Set when the orchestrator is gone (the process exits at once, see `take_credential`).
 static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// The slot credential from the orchestrator's pipe; from then on the process dies with the
 /// orchestrator (PR_SET_PDEATHSIG = SIGKILL, which also ends a paused process, plus a watch
-/// on the pipe and the parent pid as fallback).
+/// on the pipe and the parent pid as fallback). Either way it exits where it stands, without
+/// a clean-up: an agent has nothing to save once the orchestrator is gone, and the run's
+/// files are the world's to remove (or the next run's, see `run_dir::sweep_stale_runs`).
 fn take_credential(fd: i32) -> Result<swarm_ipc::Credential> {
     use swarm_ipc::process;
     let parent = process::set_parent_death_signal(libc::SIGKILL);
     let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
     let cred = swarm_ipc::Credential::from_line(&line)
         .context("the slot credential is not `<generation> <pid> <proof>`")?;
-    process::watch_parent(
-        fd,
-        parent,
-        &ORCHESTRATOR_GONE,
-        Duration::from_millis(300),
-        None,
-    );
+    process::watch_parent(fd, parent, &ORCHESTRATOR_GONE, Duration::ZERO, None);
     Ok(cred)
 }
 

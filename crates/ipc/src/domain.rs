@@ -532,6 +532,40 @@ pub fn purge_run(run: &RunId, opts: &TransportOptions) -> Result<PurgeReport> {
     Ok(report)
 }
 
+/// Deletes every file of the run at once, whoever still has one mapped (a mapping outlives
+/// its file), on two threads: the shared-memory objects `/dev/shm/iox2_<run>_*` (they hold
+/// the run's memory) and the services' files on one, the nodes' folders on the other, then
+/// the rest of the run's root. No listing of iceoryx2's nodes or services (~31 000 files at
+/// N = 1000), for a run no process will use again (the world's end once the orchestrator is
+/// gone). Returns whether nothing of the run is left.
+pub(crate) fn remove_run_files_now(run: &RunId, opts: &TransportOptions) -> bool {
+    fn remove_tree(dir: &StdPath) {
+        match std::fs::remove_dir_all(dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => tracing::debug!(dir = %dir.display(), error = %e, "could not remove"),
+        }
+    }
+    let prefix = run.file_prefix();
+    let root = opts.run_root(run);
+    std::thread::scope(|s| {
+        s.spawn(|| remove_tree(&root.join("nodes")));
+        if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+            for e in entries.flatten() {
+                if e.file_name()
+                    .as_encoded_bytes()
+                    .starts_with(prefix.as_bytes())
+                {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+        remove_tree(&root.join("services"));
+    });
+    remove_tree(&root);
+    shm_leftovers(run, opts).is_ok_and(|left| left.is_empty())
+}
+
 /// Nodes of the run's domain that are alive (nothing is cleaned up).
 pub fn alive_nodes(run: &RunId, opts: &TransportOptions) -> Result<usize> {
     let config = iceoryx_config(run, opts, Role::Agent)?;

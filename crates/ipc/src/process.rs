@@ -10,7 +10,7 @@
 
 use std::os::fd::RawFd;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// Reads one line (without the newline) from the inherited file descriptor `fd`, one byte at
 /// a time so that nothing after the line is consumed. Gives up at 4 KiB or end of file.
@@ -61,10 +61,47 @@ pub fn set_parent_death_signal(signal: libc::c_int) -> u32 {
 /// the CPU samples of a lockstep N = 1000 run (`perf record -a`).
 pub const PARENT_CHECK: Duration = Duration::from_secs(10);
 
+/// Set once the orchestrator is gone ([`orchestrator_gone`]).
+static ORCHESTRATOR_GONE: AtomicBool = AtomicBool::new(false);
+
+/// When the orchestrator was first seen gone ([`monotonic_ns`]; 0: not yet): the grace of
+/// [`watch_parent`] counts from the first notice, the death signal often being well ahead
+/// of the pipe's end of file.
+static GONE_AT_NS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// `CLOCK_MONOTONIC` in nanoseconds (async-signal-safe; at least 1).
+fn monotonic_ns() -> u64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime fills the timespec we pass; it is async-signal-safe.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t) };
+    (t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64).max(1)
+}
+
+/// Marks the orchestrator gone (first notice wins the time). Async-signal-safe.
+fn mark_orchestrator_gone() {
+    let _ = GONE_AT_NS.compare_exchange(0, monotonic_ns(), Ordering::SeqCst, Ordering::SeqCst);
+    ORCHESTRATOR_GONE.store(true, Ordering::SeqCst);
+}
+
+/// Whether the orchestrator is known to be gone: [`watch_parent`] saw end of file on the
+/// hand-over pipe or a changed parent pid, or the world's death signal came
+/// ([`ORCHESTRATOR_DEATH_SIGNAL`]). From then on every agent of the run is being ended with it
+/// (`PR_SET_PDEATHSIG`, and its own watch exits it at once), so the world may remove the
+/// run's files without waiting for anyone.
+pub fn orchestrator_gone() -> bool {
+    ORCHESTRATOR_GONE.load(Ordering::SeqCst)
+}
+
 /// Watches the orchestrator from a background thread: when `fd` (the hand-over pipe) reaches
-/// end of file or reports a hang-up, or the parent pid is no longer `parent`, it sets `stop`
-/// (the process then ends its loop and cleans up) and, if the process is still there
-/// `grace` later, exits it with status 3.
+/// end of file or reports a hang-up, or the parent pid is no longer `parent`, it marks the
+/// orchestrator gone ([`orchestrator_gone`]), sets `stop` (the process then ends its loop and
+/// cleans up) and, if the process is still there `grace` after the first notice of it (this
+/// or the world's death signal, see [`take_run_secret`]), exits it with status 3. A
+/// zero `grace` exits at once: for a process with nothing worth saving once the orchestrator
+/// is gone (an agent; the world removes the run's files, see `WorldTransport::shutdown`).
 ///
 /// Lines that arrive on the pipe after the secret are passed to `lines` when given (the
 /// world-server's control channel shares the pipe), else discarded.
@@ -72,6 +109,11 @@ pub const PARENT_CHECK: Duration = Duration::from_secs(10);
 /// End of file and lines wake the thread at once; the parent pid is looked at every
 /// [`PARENT_CHECK`] (a fallback only: the pipe's write end is close-on-exec in the
 /// orchestrator, so its end of file is what stops a process).
+///
+/// From end of file on, the thread neither logs nor blocks: the process's stderr is often a
+/// pipe the dead orchestrator read (a write there fails, and `tracing`'s fallback report of
+/// a failed write panics the writing thread), or a full pipe nobody reads. Its one note goes
+/// out with a single non-blocking write, or not at all.
 pub fn watch_parent(
     fd: RawFd,
     parent: u32,
@@ -79,6 +121,18 @@ pub fn watch_parent(
     grace: Duration,
     lines: Option<std::sync::mpsc::Sender<String>>,
 ) {
+    let name = std::env::args_os()
+        .next()
+        .and_then(|a| {
+            std::path::Path::new(&a)
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+        })
+        .unwrap_or_else(|| "fleet process".into());
+    let exiting = format!("{name}: the orchestrator is gone: exiting\n");
+    let stopping = format!("{name}: the orchestrator is gone: stopping\n");
+    let late =
+        format!("{name}: the orchestrator is gone and the process did not stop in time: exiting\n");
     let spawned = std::thread::Builder::new()
         .name("parent-watch".into())
         .spawn(move || {
@@ -117,20 +171,26 @@ pub fn watch_parent(
                     break;
                 }
             }
-            tracing::warn!("the orchestrator is gone: stopping");
+            mark_orchestrator_gone();
             stop.store(true, Ordering::SeqCst);
-            let t0 = Instant::now();
-            while t0.elapsed() < grace {
+            // Never block or panic from here on: stderr may be a pipe nobody reads any more
+            // (or a full one), and the main thread may hold std's stdout/stderr locks or be
+            // inside its own exit (which is what `std::process::exit` would wait on). So: one
+            // short write, only if the pipe has room, then `_exit` (no handlers, no locks, no
+            // flush).
+            if grace.is_zero() {
+                write_if_room(2, exiting.as_bytes());
+                // SAFETY: _exit ends the process at once; nothing of ours runs after it.
+                unsafe { libc::_exit(3) }
+            }
+            write_if_room(2, stopping.as_bytes());
+            let deadline = GONE_AT_NS
+                .load(Ordering::SeqCst)
+                .saturating_add(grace.as_nanos() as u64);
+            while monotonic_ns() < deadline {
                 std::thread::sleep(Duration::from_millis(20));
             }
-            // Never block or panic here: stderr may be a full pipe nobody reads, and the main
-            // thread may hold std's stdout/stderr locks or be inside its own exit (which is
-            // what `std::process::exit` would wait on). So: one short write, only if the pipe
-            // has room, then `_exit` (no handlers, no locks, no flush).
-            write_if_room(
-                2,
-                b"the orchestrator is gone and the process did not stop in time: exiting\n",
-            );
+            write_if_room(2, late.as_bytes());
             // SAFETY: _exit ends the process at once; nothing of ours runs after it.
             unsafe { libc::_exit(3) }
         });
@@ -196,17 +256,27 @@ pub fn process_alive(pid: u32) -> bool {
     !matches!(process_state(pid), None | Some('Z') | Some('X'))
 }
 
-/// The world side's hand-over (world-server and hardware gateway alike): sets the
-/// parent-death signal, reads the run secret (one hex line) from `fd`, then watches the pipe
-/// ([`watch_parent`]): the lines after the secret (the control channel's answers) go to
-/// `lines`; end of file sets `stop`.
+/// The world side's hand-over (world-server and hardware gateway alike): asks for
+/// [`ORCHESTRATOR_DEATH_SIGNAL`] when the orchestrator ends (`PR_SET_PDEATHSIG`; its handler
+/// marks the orchestrator gone and sets `stop`), reads the run secret (one hex line) from `fd`,
+/// then watches the pipe ([`watch_parent`]): the lines after the secret (the control
+/// channel's answers) go to `lines`; end of file marks the orchestrator gone and sets `stop`.
 pub fn take_run_secret(
     fd: RawFd,
     stop: &'static AtomicBool,
     grace: Duration,
     lines: std::sync::mpsc::Sender<String>,
 ) -> std::io::Result<crate::RunSecret> {
-    let parent = set_parent_death_signal(libc::SIGTERM);
+    let _ = DEATH_STOP.set(stop);
+    // SAFETY: the handler only loads an initialised `OnceLock` and stores to atomics, both
+    // async-signal-safe; it is in place before the kernel may send the signal.
+    unsafe {
+        libc::signal(
+            ORCHESTRATOR_DEATH_SIGNAL,
+            on_orchestrator_death as *const () as libc::sighandler_t,
+        );
+    }
+    let parent = set_parent_death_signal(ORCHESTRATOR_DEATH_SIGNAL);
     let line = read_line_from_fd(fd)?;
     let secret = crate::RunSecret::from_hex(&line).ok_or_else(|| {
         std::io::Error::new(
@@ -216,6 +286,26 @@ pub fn take_run_secret(
     })?;
     watch_parent(fd, parent, stop, grace, Some(lines));
     Ok(secret)
+}
+
+/// The signal the world side asks the kernel for when the orchestrator ends
+/// (`PR_SET_PDEATHSIG`). Not SIGTERM: the orchestrator also stops a run it lives on with
+/// SIGTERM, and the world must tell the two apart — an orphaned world removes the run's files
+/// at once, without waiting for its agents ([`orchestrator_gone`]). The kernel sends it while
+/// the orchestrator exits, often well before its pipes are closed. (It fires when the thread
+/// that spawned the world ends: the orchestrator spawns every child from the one thread that
+/// lives as long as it does, see `swarm_fleet::supervisor`; the agents' own `SIGKILL` backstop
+/// relies on the same.)
+pub const ORCHESTRATOR_DEATH_SIGNAL: libc::c_int = libc::SIGUSR1;
+
+/// The stop flag [`on_orchestrator_death`] sets.
+static DEATH_STOP: std::sync::OnceLock<&'static AtomicBool> = std::sync::OnceLock::new();
+
+extern "C" fn on_orchestrator_death(_: libc::c_int) {
+    mark_orchestrator_gone();
+    if let Some(stop) = DEATH_STOP.get() {
+        stop.store(true, Ordering::SeqCst);
+    }
 }
 
 /// The stop flag shared by every fleet binary's signal handler ([`stop_on_signals`]).
@@ -255,11 +345,15 @@ pub fn stop_on_signals() -> &'static std::sync::Arc<std::sync::atomic::AtomicBoo
 }
 
 /// Logs of a fleet binary to stderr through `tracing`, filtered by `RUST_LOG` or else by
-/// `default_filter` (e.g. `"warn"`). A second call (a test harness, a library user who set
-/// up logging first) leaves the first subscriber in place.
+/// `default_filter` (e.g. `"warn"`). A failed write is dropped, never a panic. A second call
+/// (a test harness, a library user who set up logging first) leaves the first subscriber in
+/// place.
 pub fn init_logging(default_filter: &str) {
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        // a write to a stderr nobody reads any more (the orchestrator that read it is gone)
+        // fails; its fallback report (`eprintln!`) would panic the logging thread
+        .log_internal_errors(false)
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
@@ -279,6 +373,7 @@ mod tests {
     use super::*;
     use std::io::{BufRead, Read, Write};
     use std::process::{Command, Stdio};
+    use std::time::Instant;
 
     static CHILD_STOP: AtomicBool = AtomicBool::new(false);
 
@@ -348,5 +443,105 @@ mod tests {
         let status = status.expect("still alive 3 s after its hand-over pipe closed");
         assert_eq!(status.code(), Some(3), "exited by the watch's deadline");
         assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+    }
+
+    static LOGGING_CHILD_STOP: AtomicBool = AtomicBool::new(false);
+
+    /// Only does something as the child of the test below: logs through `tracing` (as every
+    /// fleet binary does), watches its stdin as the hand-over pipe with a grace of 200 ms (or
+    /// none, with `SWARM_WATCH_LOGGING_CHILD=at-once`), says it is ready, then never stops on its own.
+    #[test]
+    fn logging_watch_child_helper() {
+        let Some(mode) = std::env::var_os("SWARM_WATCH_LOGGING_CHILD") else {
+            return;
+        };
+        init_logging("warn");
+        // SAFETY: getppid cannot fail.
+        let parent = unsafe { libc::getppid() } as u32;
+        let grace = if mode == "at-once" {
+            Duration::ZERO
+        } else {
+            Duration::from_millis(200)
+        };
+        watch_parent(0, parent, &LOGGING_CHILD_STOP, grace, None);
+        println!("ready");
+        std::io::stdout().flush().unwrap();
+        loop {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Starts the helper, closes its hand-over pipe and returns its exit status (None: alive
+    /// 3 s later) and what it wrote to stderr. With `dead_stderr` its stderr is a pipe that
+    /// nobody reads any more, like a child's once the orchestrator that read it is dead.
+    fn orphan(mode: &str, dead_stderr: bool) -> (Option<std::process::ExitStatus>, String) {
+        let mut child = Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "process::tests::logging_watch_child_helper",
+                "--nocapture",
+            ])
+            .env("SWARM_WATCH_LOGGING_CHILD", mode)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        while !line.contains("ready") {
+            line.clear();
+            assert!(
+                out.read_line(&mut line).unwrap() > 0,
+                "the child ended early"
+            );
+        }
+        let err = child.stderr.take().unwrap();
+        let err = if dead_stderr {
+            drop(err); // its reader is gone: every write to stderr fails
+            None
+        } else {
+            Some(err)
+        };
+        drop(child.stdin.take()); // the "orchestrator" is gone: end of file
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break Some(s);
+            }
+            if t0.elapsed() > Duration::from_secs(3) {
+                let _ = child.kill();
+                let _ = child.wait();
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        let mut text = String::new();
+        if let Some(err) = err {
+            let _ = std::io::BufReader::new(err)
+                .take(1 << 20)
+                .read_to_string(&mut text);
+        }
+        (status, text)
+    }
+
+    #[test]
+    fn a_logging_process_whose_stderr_reader_is_gone_still_exits_by_its_deadline() {
+        // (`tracing`'s report of a failed write used to panic the watch thread: the process
+        // then lived on, never reaching its deadline)
+        let (status, _) = orphan("grace", true);
+        let status = status.expect("still alive 3 s after its hand-over pipe closed");
+        assert_eq!(status.code(), Some(3), "exited by the watch's deadline");
+    }
+
+    #[test]
+    fn a_zero_grace_exits_as_soon_as_the_orchestrator_is_gone() {
+        let (status, err) = orphan("at-once", false);
+        let status = status.expect("still alive 3 s after its hand-over pipe closed");
+        assert_eq!(status.code(), Some(3));
+        assert!(
+            err.contains("the orchestrator is gone: exiting") && !err.contains("stopping"),
+            "{err}"
+        );
     }
 }

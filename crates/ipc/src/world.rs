@@ -632,13 +632,16 @@ impl WorldTransport {
 
     /// Ends the run: drops every port and service, then (if no other node of the run is left)
     /// removes the run's persistent counter segment and empty directories. Returns whether
-    /// the run's domain was idle, i.e. whether its files could be finalized.
+    /// the run's domain was idle, i.e. whether its files could be finalized. Once the
+    /// orchestrator is gone ([`crate::process::orchestrator_gone`]) it removes every file of
+    /// the run instead, at once (see `abandon`).
     pub fn shutdown(mut self) -> bool {
         self.finish()
     }
 
     fn finish(&mut self) -> bool {
         match self.inner.take() {
+            Some(inner) if crate::process::orchestrator_gone() => self.abandon(inner),
             Some(inner) => {
                 // Sweep dead agents first, with the blocking variant: the node's own sweep on
                 // destruction is a `try_…` that gives up if another sweep runs in this process.
@@ -650,6 +653,18 @@ impl WorldTransport {
             }
             None => false,
         }
+    }
+
+    /// The end of a run whose orchestrator is gone ([`crate::process::orchestrator_gone`]):
+    /// every agent is being ended with it (killed by `PR_SET_PDEATHSIG`, or exited at once by
+    /// its own pipe watch), so no process will use the run's files again. iceoryx2's own
+    /// clean-up of the agents' dead nodes walks every service once per dead node — minutes
+    /// for a thousand agents, against the 2 s in which every child must be gone — so the
+    /// ports are left to the kernel (the process ends right after) and every file of the
+    /// run goes in one pass instead. Returns whether none is left.
+    fn abandon(&mut self, inner: WorldInner) -> bool {
+        std::mem::forget(inner);
+        crate::domain::remove_run_files_now(&self.run, &self.opts)
     }
 }
 
