@@ -1025,6 +1025,18 @@ fn sigkill_of_the_orchestrator_of_1000_agents_ends_every_child_within_2_s_and_le
         .spawn()
         .unwrap();
     let stderr = || std::fs::read_to_string(out.join("stderr")).unwrap_or_default();
+    // a failure before the kill still stops the fleet (Ctrl-C: a clean stop)
+    struct Interrupt(u32);
+    impl Drop for Interrupt {
+        fn drop(&mut self) {
+            if std::thread::panicking() {
+                unsafe {
+                    libc::kill(self.0 as i32, libc::SIGINT);
+                }
+            }
+        }
+    }
+    let interrupt = Interrupt(child.id());
     let mut pids = wait_for_agents(&out, N, Duration::from_secs(120));
     let run = run_id(&out);
     // every agent has said HELLO once the world steps (no kill during start-up)
@@ -1041,6 +1053,7 @@ fn sigkill_of_the_orchestrator_of_1000_agents_ends_every_child_within_2_s_and_le
     }
     assert_eq!(pids.len(), N);
     pids.push(world_pid(&out));
+    std::mem::forget(interrupt);
     // from the kill itself: the orchestrator's own death (its threads, its 2000 pipes) counts
     let t0 = Instant::now();
     unsafe {
@@ -1066,7 +1079,7 @@ fn sigkill_of_the_orchestrator_of_1000_agents_ends_every_child_within_2_s_and_le
         left.len(),
         pids.len()
     );
-    eprintln!("every child of {N} agents gone within {last_seen:?} of the orchestrator's SIGKILL");
+    eprintln!("the last of {N} agents and their world seen alive {last_seen:?} after the orchestrator's SIGKILL");
     // The world removed the run's shared memory on its way out (its agents are killed with
     // the orchestrator, so it need not wait for them): nothing to wait for, no sweep needed.
     let (_, files) = leftovers(&run);
@@ -1076,23 +1089,11 @@ fn sigkill_of_the_orchestrator_of_1000_agents_ends_every_child_within_2_s_and_le
         files.len(),
         &files[..files.len().min(5)]
     );
-    // the next run sweeps the orphaned run folder (once it is 2 s old: younger ones may be
-    // runs whose owner is just starting)
-    std::thread::sleep(Duration::from_secs(2));
-    let _ = orchestrator()
-        .args([
-            "run",
-            "configs/symmetric.toml",
-            "--agents",
-            "2",
-            "--duration",
-            "2",
-        ])
-        .output();
+    // The orchestrator's own folder (config, lock) is the next run's to sweep, which
+    // `the_next_run_removes_what_a_sigkilled_orchestrator_and_world_left` checks; this test
+    // removes it itself rather than spend seconds on another run.
+    let _ = std::fs::remove_dir_all(std::env::temp_dir().join(format!("swarm-run-{run}")));
     assert_clean(&out);
-    assert!(!std::env::temp_dir()
-        .join(format!("swarm-run-{run}"))
-        .exists());
 }
 
 #[test]
