@@ -137,11 +137,15 @@ fn report_progress(path: &PathBuf, step: u64, last: &mut Instant) {
 }
 
 /// How long the world (or gateway) may take to end its run once the orchestrator is gone,
-/// before it is exited with status 3. Once stopped, every wait returns within ~0.1 s, and
-/// robots are stopped first, results next, files last; a normal end takes 40–150 ms. The
-/// contract is "every child gone within 2 s of the orchestrator": this leaves half of it to
-/// the kernel's tear-down and a loaded machine's scheduling. (It was 1.8 s; CI once found a
-/// world or agent still alive at 2 s, and a world held up in its end would explain it.)
+/// counted from the first notice (its death signal or the pipe's end of file, see
+/// `swarm_ipc::process::take_run_secret`), before it is exited with status 3. Robots are
+/// stopped first, results next, files last; with the orchestrator gone the files go in one
+/// pass without waiting for the agents (killed with the orchestrator): ~0.1 s at N = 101,
+/// 0.2–0.45 s at N = 1000 on a busy 2-core machine, most of it the agents' own exits
+/// competing for the cores. The contract is "every child gone within 2 s of the
+/// orchestrator's SIGKILL" (measured 0.4–1.0 s at N = 1000): the grace leaves the rest to
+/// the kernel's tear-down and a loaded machine's scheduling. A world cut short by it leaves
+/// the run's files to the next run's sweep.
 pub const ORCHESTRATOR_GONE_GRACE: Duration = Duration::from_millis(1000);
 
 /// Play one fleet run: `build` makes the world from the loaded configuration (before any

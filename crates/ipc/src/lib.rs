@@ -73,7 +73,10 @@
 //! [`WorldTransport::cleanup_dead_nodes`] (`Node::list` + `try_remove_stale_resources` on
 //! every dead node) removes the dead agents' resources; the world node also sweeps on
 //! creation and on destruction. [`purge_run`] is the crash-recovery hammer for a run whose
-//! processes are all gone.
+//! processes are all gone. Once the orchestrator is gone ([`process::orchestrator_gone`])
+//! the agents are being killed with it, so the world skips all of that: it leaves its ports
+//! to the kernel and deletes every file of the run in one pass (`WorldTransport::shutdown`;
+//! iceoryx2's per-dead-node clean-up of a thousand SIGKILLed agents took minutes).
 //!
 //! Agents create their node with `node.cleanup_dead_nodes_on_creation = false`,
 //! `node.cleanup_dead_nodes_on_destruction = false` and
