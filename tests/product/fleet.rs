@@ -609,6 +609,60 @@ fn a_scheduled_crash_with_respawn_in_realtime_kills_the_agent_and_its_fresh_proc
     assert_clean(&out);
 }
 
+/// A realtime run at a speed no machine holds says so. τ = 10 ms at 10⁴× gives a world tick
+/// 0.25 µs of wall time: 400 ticks in 0.1 ms, where any machine needs more than a
+/// microsecond a tick for 10 agents. The run goes to its end, and fleet.json and the
+/// printed summary say the speed was not held, with the late ticks and the speed reached.
+#[test]
+fn a_realtime_run_that_cannot_hold_its_speed_says_so() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tmp("not-held");
+    let st = orchestrator()
+        .args(["run", "configs/symmetric.toml", "--agents", "10"])
+        .args([
+            "--clock",
+            "realtime",
+            "--speed",
+            "10000",
+            "--set",
+            "run.tau=0.01",
+        ])
+        .args(["--duration", "1", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let f = fleet_json(&out);
+    let rt = &f["realtime"];
+    assert_eq!(rt["speed_held"], false, "{f}");
+    assert_eq!(rt["world_ticks"], 400, "{f}");
+    assert!(rt["late_ticks"].as_u64().unwrap() > 0, "{f}");
+    assert_eq!(rt["simulated_s"], 1.0, "{f}");
+    let (wall, scheduled) = (
+        rt["wall_s"].as_f64().unwrap(),
+        rt["scheduled_wall_s"].as_f64().unwrap(),
+    );
+    assert!(
+        (scheduled - 1e-4).abs() < 1e-9 && wall > 1.05 * scheduled,
+        "{f}"
+    );
+    assert!(f["realtime_factor"].as_f64().unwrap() < 0.95 * 1e4, "{f}");
+    let stdout = String::from_utf8_lossy(&st.stdout);
+    let line = stdout
+        .lines()
+        .find(|l| l.contains("speed not held: "))
+        .unwrap_or_else(|| panic!("no `speed not held` line in: {stdout}"));
+    assert!(
+        line.contains("% of world ticks late") && line.contains("of the requested 10000x"),
+        "{line}"
+    );
+    assert_clean(&out);
+}
+
 /// The realtime clock with bodies: 20 Elisa-3 robots, 40 s at 5× (8 s of wall time). The
 /// world ticks at the motor rate (1/elisa3.physics_dt) and each robot's own process answers
 /// its motor frames: robots drive away from the nest, never leave the free space, the motor

@@ -22,8 +22,14 @@ fn tmp(name: &str) -> PathBuf {
 /// Run the orchestrator with `args` (from the workspace root); kill it after [`HANG`].
 /// Returns (success, stderr).
 fn orchestrator(args: &[&str]) -> (bool, String) {
-    let mut child = swarm_tests::orchestrator()
-        .args(args)
+    let mut cmd = swarm_tests::orchestrator();
+    cmd.args(args);
+    finish(cmd, args)
+}
+
+/// Run `cmd` (the orchestrator with `args`) from the workspace root; kill it after [`HANG`].
+fn finish(mut cmd: std::process::Command, args: &[&str]) -> (bool, String) {
+    let mut child = cmd
         .current_dir(root())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -561,4 +567,211 @@ fn render_refuses_a_gif_with_too_many_frames_naming_the_flag() {
     );
     assert!(!d.join("run.gif").exists());
     std::fs::remove_dir_all(&d).ok();
+}
+
+/// Address space a refused command may use (`ulimit -v`, KiB): reading `/dev/zero` or a
+/// large file whole fails within it instead of filling the machine's memory.
+const REFUSAL_ADDRESS_SPACE_KIB: u64 = 2 << 20;
+
+/// `orchestrator run ARGS --out OUT` is refused with every needle in its message, and it
+/// started nothing: no `--out` folder, no run folder in its temporary directory (`TMPDIR`,
+/// a fresh one), no process whose command line names OUT (the world-server's would).
+fn run_refused_before_spawn(args: &[&str], needles: &[&str]) {
+    let scratch = swarm_tests::Scratch::created("orch-limits-spawn", "tmp");
+    let out = scratch.join("out");
+    let out_s = out.display().to_string();
+    swarm_tests::build_binaries();
+    let bin = swarm_tests::target_debug().join("orchestrator");
+    let mut cmd = std::process::Command::new("sh");
+    cmd.arg("-c")
+        .arg(format!(
+            "ulimit -v {REFUSAL_ADDRESS_SPACE_KIB} && exec \"$0\" \"$@\""
+        ))
+        .arg(&bin)
+        .arg("run")
+        .args(args)
+        .args(["--out", &out_s])
+        .env("TMPDIR", &*scratch);
+    let (ok, err) = finish(cmd, args);
+    assert!(!ok, "run {args:?} should be refused");
+    assert!(!err.contains("panicked"), "run {args:?} panicked: {err}");
+    for n in needles {
+        assert!(err.contains(n), "run {args:?}: `{n}` not in: {err}");
+    }
+    assert!(!out.exists(), "run {args:?}: created {out_s}: {err}");
+    let left: Vec<_> = std::fs::read_dir(&*scratch)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert!(left.is_empty(), "run {args:?} left {left:?} in its TMPDIR");
+    let (procs, _) = swarm_tests::leftovers(&out_s);
+    assert!(procs.is_empty(), "run {args:?} started {procs:?}");
+}
+
+/// A file of `bytes` bytes: a valid configuration padded with comment lines.
+fn padded_config(dir: &Path, name: &str, bytes: usize) -> String {
+    let mut text = std::fs::read_to_string(root().join("configs/symmetric.toml")).unwrap();
+    while text.len() < bytes {
+        let line = "# padding padding padding padding padding padding padding padding\n";
+        text.push_str(&line[..line.len().min(bytes - text.len())]);
+    }
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.display().to_string()
+}
+
+/// `run /dev/zero` grew to gigabytes; a file over 1 MiB, a directory and a named pipe are
+/// refused the same way: by the file's metadata, naming it, before a byte is read.
+#[test]
+fn run_refuses_a_device_or_an_oversized_config_naming_the_file_before_spawning() {
+    run_refused_before_spawn(
+        &["/dev/zero"],
+        &["/dev/zero: `-`: cannot read", "not a regular file"],
+    );
+    let d = tmp("input");
+    // exactly the limit is a configuration like any other; one byte more is refused
+    let edge = padded_config(&d, "edge.toml", 1 << 20);
+    let (ok, err) = orchestrator(&["sim", &edge, "--agents", "2", "--duration", "1"]);
+    assert!(ok, "a 1 MiB configuration is read: {err}");
+    let big = padded_config(&d, "big.toml", (1 << 20) + 1);
+    run_refused_before_spawn(&[&big], &["big.toml", "1048577 bytes", "1 MiB"]);
+    run_refused_before_spawn(&["configs"], &["configs: `-`", "a directory"]);
+    // the hosts file of --hosts, read through the same reader
+    run_refused_before_spawn(
+        &["configs/symmetric.toml", "--hosts", "/dev/zero"],
+        &["--hosts", "/dev/zero", "not a regular file"],
+    );
+    run_refused_before_spawn(
+        &["configs/symmetric.toml", "--hosts", &big],
+        &["--hosts", "big.toml", "1048577 bytes"],
+    );
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// `sim`, `sweep` (a study file and the configuration it names) and `render` (a run's
+/// config.toml) read their TOML through the same bounded reader.
+#[test]
+fn every_command_refuses_a_device_or_an_oversized_input_file_naming_it() {
+    refused(&["sim", "/dev/zero"], &["/dev/zero", "not a regular file"]);
+    refused(
+        &["sweep", "/dev/zero", "--dry-run"],
+        &["study file", "/dev/zero", "not a regular file"],
+    );
+    let d = tmp("study-input");
+    let big = padded_config(&d, "big-base.toml", 3 << 20);
+    let study = d.join("study.toml");
+    std::fs::write(
+        &study,
+        format!(
+            "title = \"t\"\nbase = \"{big}\"\nruns = 1\nduration = 10.0\n[[grid]]\nname = \"g\"\n"
+        ),
+    )
+    .unwrap();
+    refused(
+        &["sweep", study.to_str().unwrap(), "--dry-run"],
+        &["big-base.toml", "3145728 bytes", "1 MiB"],
+    );
+    let run = render_dir("input-render", 3);
+    std::fs::remove_file(run.join("config.toml")).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", run.join("config.toml")).unwrap();
+    refused(
+        &["render", run.to_str().unwrap()],
+        &["config.toml", "not a regular file"],
+    );
+    std::fs::remove_dir_all(&d).ok();
+    std::fs::remove_dir_all(&run).ok();
+}
+
+/// The trace-size rule of `sim` holds for `run` on both clocks and with the gateway:
+/// 101 agents × 10⁶ steps traced every step were 10⁸ rows (12 GB) written by 102 processes.
+#[test]
+fn run_refuses_a_trace_beyond_the_limit_on_every_clock_and_world_before_spawning() {
+    let huge = ["--duration", "1000000", "--trace-every", "1"];
+    for extra in [&[][..], &["--clock", "realtime"][..]] {
+        let args: Vec<&str> = ["configs/symmetric.toml"]
+            .iter()
+            .chain(&huge)
+            .chain(extra)
+            .copied()
+            .collect();
+        run_refused_before_spawn(
+            &args,
+            &["--trace-every 1", "trace rows", "at most 10000000"],
+        );
+    }
+    let mut gateway = vec!["configs/lab-elisa3.toml", "--world", "gateway"];
+    gateway.extend(huge);
+    run_refused_before_spawn(&gateway, &["--trace-every 1", "trace rows"]);
+}
+
+/// Each of `run`'s numeric flags has a stated range; a value outside it is refused naming
+/// the flag (and its range), and nothing is started. A 2⁶⁴ − 1 ms deadline was accepted and
+/// hung the run at its first --kill.
+#[test]
+fn run_refuses_flags_outside_their_ranges_before_spawning() {
+    let sym = "configs/symmetric.toml";
+    for (args, needles) in [
+        (
+            vec![sym, "--deadline-ms", "18446744073709551615"],
+            vec!["--deadline-ms", "1..=60000"],
+        ),
+        (
+            vec![sym, "--deadline-ms", "60001"],
+            vec!["--deadline-ms", "1..=60000"],
+        ),
+        (
+            vec![sym, "--deadline-ms", "0"],
+            vec!["--deadline-ms", "1..=60000"],
+        ),
+        (
+            vec![sym, "--clock", "realtime", "--speed", "1e9"],
+            vec!["--speed 1000000000.0", "[0.001, 10000]"],
+        ),
+        (
+            vec![sym, "--speed", "1e-4"],
+            vec!["--speed", "[0.001, 10000]"],
+        ),
+        (
+            vec![sym, "--speed", "NaN"],
+            vec!["--speed", "[0.001, 10000]"],
+        ),
+        (
+            vec![sym, "--kill", "102"],
+            vec!["--kill 102", "only 101 agents"],
+        ),
+        (
+            vec![sym, "--kill", "1", "--kill-every", "0.001"],
+            vec!["--kill-every", "[0.01, 1e6]"],
+        ),
+        (
+            vec![sym, "--respawn-after", "1e7"],
+            vec!["--respawn-after", "[0, 1e6]"],
+        ),
+        (
+            vec![sym, "--view", "127.0.0.1:0", "--view-fps", "1e-300"],
+            vec!["--view-fps", "[0.1, 1000]"],
+        ),
+        (
+            vec![sym, "--view", "localhost:1"],
+            vec!["--view localhost:1", "IP:PORT"],
+        ),
+    ] {
+        run_refused_before_spawn(&args, &needles);
+    }
+}
+
+#[test]
+fn sim_refuses_a_view_speed_outside_its_range_naming_the_flag() {
+    refused(
+        &[
+            "sim",
+            "configs/symmetric.toml",
+            "--view",
+            "127.0.0.1:0",
+            "--view-speed",
+            "1e308",
+        ],
+        &["--view-speed", "speed 1e308", "[0.001, 10000]"],
+    );
 }

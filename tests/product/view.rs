@@ -312,6 +312,17 @@ fn a_running_sim_is_drawn_in_the_browser_with_every_robot() {
     assert_eq!(Live::open(&addr, "wrong").err(), Some(403));
     assert_eq!(Live::open(&addr, "").err(), Some(403));
     assert_eq!(http(&addr, "POST", "/api/control?cmd=pause").0, 403);
+    // the page's speed has the range of --view-speed (1e308 was taken)
+    for v in ["1e308", "1e-300", "0"] {
+        let (st, body) = http(
+            &addr,
+            "POST",
+            &format!("/api/control?token={token}&cmd=speed&value={v}"),
+        );
+        let body = String::from_utf8_lossy(&body);
+        assert_eq!(st, 400, "speed {v}: {body}");
+        assert!(body.contains("[0.001, 10000]"), "speed {v}: {body}");
+    }
     // let every robot out of the nest, then pause the run where the page will draw it
     let mut live = Live::open(&addr, &token).expect("the view takes the token");
     let t0 = Instant::now();
@@ -540,6 +551,11 @@ fn a_realtime_fleet_streams_frames_and_the_page_changes_its_speed() {
         ctl(&format!("token={token}&cmd=speed&value=20")),
         409,
         "faster than the robots' timers is refused"
+    );
+    assert_eq!(
+        ctl(&format!("token={token}&cmd=speed&value=1e-300")),
+        400,
+        "slower than the speeds' range is refused"
     );
     assert_eq!(ctl(&format!("token={token}&cmd=speed&value=2")), 200);
     // acknowledged: frames carry the new speed, and the world ticks at it (it never runs

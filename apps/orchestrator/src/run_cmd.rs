@@ -3,7 +3,7 @@
 //! injects failures, and cleans up — processes and shared memory — whatever happens.
 
 use crate::sim_cmd::{print_summary, write_config, CommonArgs};
-use anyhow::{bail, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -40,12 +40,16 @@ pub struct RunArgs {
     /// lockstep (deterministic) or realtime (asynchronous, on the wall clock).
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
     pub clock: ClockArg,
-    /// Realtime clock: simulated seconds per wall second.
+    /// Realtime clock: simulated seconds per wall second, in [0.001, 10000]. A run that
+    /// cannot hold it (more than 5 % of the world's ticks late, or its wall time more than
+    /// 5 % over wall = simulated time / speed) says so in its summary and in fleet.json
+    /// (`realtime.speed_held`).
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub speed: f64,
-    /// Phase deadline in ms: a later answer counts as missed (the agent is silent and still
-    /// for that step).
-    #[arg(long, default_value_t = 2000)]
+    /// Phase deadline in ms, 1 to 60000: a later answer counts as missed (the agent is
+    /// silent and still for that step; three misses in a row and it counts as dead).
+    #[arg(long, default_value_t = 2000,
+          value_parser = clap::value_parser!(u64).range(1..=swarm_engine::config::limits::MAX_DEADLINE_MS))]
     pub deadline_ms: u64,
     /// Lockstep: send every mover a POST_MOVE frame of its own. By default a post-move
     /// report that cannot switch the agent (outside its goal region: it only takes the
@@ -54,17 +58,18 @@ pub struct RunArgs {
     /// forager and step; the run is the same either way (tested).
     #[arg(long)]
     pub every_post_move: bool,
-    /// Crash test: SIGKILL this many random agents every --kill-every seconds of wall time.
+    /// Crash test: SIGKILL this many random agents (at most the number of agents) every
+    /// --kill-every seconds of wall time.
     #[arg(long, default_value_t = 0)]
     pub kill: usize,
-    /// Period of --kill (wall seconds, > 0).
+    /// Period of --kill, in [0.01, 1e6] wall seconds.
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub kill_every: f64,
     /// Number of --kill rounds (default: every period until the run ends).
     #[arg(long)]
     pub kill_rounds: Option<u32>,
-    /// Respawn a killed agent as a fresh process (memory lost) after this many wall seconds
-    /// (>= 0). The new process proves it is the slot's (a credential handed over a pipe) and
+    /// Respawn a killed agent as a fresh process (memory lost) after this many wall seconds,
+    /// in [0, 1e6]. The new process proves it is the slot's (a credential handed over a pipe) and
     /// takes the slot over.
     #[arg(long, allow_negative_numbers = true)]
     pub respawn_after: Option<f64>,
@@ -176,12 +181,17 @@ fn world_binary(kind: WorldArg, world_server: PathBuf) -> Result<PathBuf> {
 /// refused with a message naming the flag.
 fn plan(args: &RunArgs) -> Result<Plan> {
     let cfg = args.common.load_config()?;
-    if !(args.speed.is_finite() && args.speed > 0.0) {
-        bail!("--speed must be a positive number, got {}", args.speed);
-    }
-    if !(args.kill_every.is_finite() && args.kill_every > 0.0 && args.kill_every <= 1e6) {
+    // the rule of `sim` (the world-server streams the same rows, on either clock and world)
+    let trace_every = args.common.trace_every;
+    cfg.check_trace(trace_every, 1)
+        .map_err(|rule| anyhow!("--trace-every {trace_every}: {rule}"))?;
+    swarm_engine::config::check_speed(args.speed)
+        .map_err(|rule| anyhow!("--speed {:?}: {rule}", args.speed))?;
+    // at least 10 ms: a kill round signals, reaps and schedules respawns; a shorter period
+    // only queues rounds behind each other (and a zero one cannot be timed)
+    if !(args.kill_every.is_finite() && (0.01..=1e6).contains(&args.kill_every)) {
         bail!(
-            "--kill-every must be a positive number of seconds (at most 1e6), got {}",
+            "--kill-every must be a number of seconds in [0.01, 1e6], got {:?}",
             args.kill_every
         );
     }
@@ -191,12 +201,14 @@ fn plan(args: &RunArgs) -> Result<Plan> {
     let respawn_after = match args.respawn_after {
         None => None,
         Some(r) if r.is_finite() && (0.0..=1e6).contains(&r) => Some(Duration::from_secs_f64(r)),
-        Some(r) => bail!("--respawn-after must be a number of seconds in [0, 1e6], got {r}"),
+        Some(r) => bail!("--respawn-after must be a number of seconds in [0, 1e6], got {r:?}"),
     };
-    if args.deadline_ms == 0 {
-        bail!("--deadline-ms must be at least 1");
-    }
     let n = cfg.swarm.agents as usize;
+    if args.kill > n {
+        bail!("--kill {}: there are only {n} agents to kill", args.kill);
+    }
+    // the page's address and frame rate, before the run's folder exists
+    swarm_view::parse_addr(&args.view)?;
     if let Some(m) = args.misbehave {
         if m >= n {
             bail!("--misbehave {m}: there are only {n} agents (0..{n})");
@@ -688,18 +700,23 @@ fn start_view(
     })
 }
 
-/// Print the run's summary (or its JSON) and the fleet's counters.
+/// Print the run's summary (or its JSON) and the fleet's counters; a realtime run says
+/// whether it held its speed (with `--json`, one that did not says so on stderr).
 fn print_results(args: &RunArgs, out: &Path, n: usize) -> Result<()> {
     let text = std::fs::read_to_string(out.join("summary.json"))
         .context("reading the world-server's summary.json")?;
     let summaries: Vec<Summary> = serde_json::from_str(&text).context("parsing summary.json")?;
-    let impostors = std::fs::read_to_string(out.join("fleet.json"))
+    let fleet = std::fs::read_to_string(out.join("fleet.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|v| v["impostors_refused"].as_u64())
-        .unwrap_or(0);
+        .unwrap_or_default();
+    let impostors = fleet["impostors_refused"].as_u64().unwrap_or(0);
+    let pace = realtime_pace(&fleet);
     if args.common.json {
         println!("{text}");
+        if let Some((false, line)) = &pace {
+            eprintln!("warning: {line}");
+        }
     } else if let Some(s) = summaries.first() {
         print_summary(s);
         let c = &s.counters;
@@ -707,8 +724,50 @@ fn print_results(args: &RunArgs, out: &Path, n: usize) -> Result<()> {
             "  fleet: {} agent processes, {} missed deadlines, {} rejected messages, {} dead, {} respawned, {} impostors refused",
             n, c.missed_deadlines, c.rejected_messages, c.dead_agents, c.respawned_agents, impostors
         );
+        if let Some((_, line)) = &pace {
+            println!("  {line}");
+        }
     }
     Ok(())
+}
+
+/// A realtime run's pace from `fleet.json`: whether it held its speed, and the line that says
+/// so (`None` for lockstep runs).
+fn realtime_pace(fleet: &serde_json::Value) -> Option<(bool, String)> {
+    let rt = fleet.get("realtime").filter(|r| r.is_object())?;
+    let held = rt["speed_held"].as_bool()?;
+    let (ticks, late) = (
+        rt["world_ticks"].as_u64().unwrap_or(0),
+        rt["late_ticks"].as_u64().unwrap_or(0),
+    );
+    let requested = fleet["speed_requested"].as_f64().unwrap_or(f64::NAN);
+    let achieved = fleet["realtime_factor"].as_f64().unwrap_or(f64::NAN);
+    if held {
+        return Some((
+            true,
+            format!("speed held: {requested}x ({late} of {ticks} world ticks late)"),
+        ));
+    }
+    let share = 100.0 * late as f64 / ticks.max(1) as f64;
+    Some((
+        false,
+        format!(
+            "speed not held: {share:.0} % of world ticks late ({late} of {ticks}); simulated \
+             {:.1} s in {:.2} s wall ({}x of the requested {requested}x)",
+            rt["simulated_s"].as_f64().unwrap_or(f64::NAN),
+            rt["wall_s"].as_f64().unwrap_or(f64::NAN),
+            three_digits(achieved),
+        ),
+    ))
+}
+
+/// `x` with three significant digits (35.2, 0.351, 1230).
+fn three_digits(x: f64) -> String {
+    if !(x.is_finite() && x > 0.0) {
+        return format!("{x}");
+    }
+    let decimals = (2 - x.log10().floor() as i64).clamp(0, 12) as usize;
+    format!("{x:.decimals$}")
 }
 
 /// Remove what earlier runs left behind (their processes are gone), and say so.

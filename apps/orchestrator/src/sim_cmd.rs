@@ -275,7 +275,8 @@ pub fn run(args: SimArgs) -> Result<()> {
     let view = match swarm_view::parse_addr(&args.view)? {
         Some(_) if args.runs > 1 => bail!("--view shows one run: drop --runs"),
         Some(addr) => {
-            let pacing = swarm_view::Pacing::parse(&args.view.view_speed)?;
+            let pacing =
+                swarm_view::Pacing::parse(&args.view.view_speed).context("--view-speed")?;
             let hub = std::sync::Arc::new(swarm_view::Hub::new(
                 &seeded(0),
                 swarm_view::Mode::Sim,

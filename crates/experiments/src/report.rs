@@ -266,7 +266,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
             dir.join("runs.csv").display()
         );
     }
-    let log: SweepLog = std::fs::read_to_string(dir.join("sweep.json"))
+    let log: SweepLog = swarm_engine::config::read_input(&dir.join("sweep.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or_default();

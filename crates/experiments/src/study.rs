@@ -484,8 +484,7 @@ fn model_name(m: WorldModel) -> &'static str {
 
 /// Parse a study file and check its structure (no configuration is built).
 pub fn parse_study_file(path: &Path) -> Result<StudyFile> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read study file {}", path.display()))?;
+    let text = swarm_engine::config::read_input(path).context("reading the study file")?;
     parse_study_text(&text, &path.display().to_string())
 }
 
@@ -720,8 +719,7 @@ struct WorldBase {
 }
 
 fn read_table(path: &Path) -> Result<toml::Table> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read configuration {}", path.display()))?;
+    let text = swarm_engine::config::read_input(path).context("reading a configuration")?;
     text.parse::<toml::Table>()
         .map_err(|e| anyhow!("{}: not valid TOML: {}", path.display(), e.message()))
 }

@@ -504,7 +504,7 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 fn write_sweep_log(out: &Path, study: &Study, session: Session) -> Result<()> {
     let p = out.join("sweep.json");
-    let mut log: SweepLog = std::fs::read_to_string(&p)
+    let mut log: SweepLog = swarm_engine::config::read_input(&p)
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or_default();

@@ -51,6 +51,9 @@ pub struct RealtimeStats {
     pub world_ticks: u64,
     /// World ticks that started more than one tick period (wall) behind schedule.
     pub late_ticks: u64,
+    /// Wall seconds the pace gave the ticks run (each tick's τ/4 over the speed of its
+    /// time): the run's wall time had it kept its speed (see [`RealtimeStats::speed_held`]).
+    pub scheduled_wall_s: f64,
     /// Uplinks taken.
     pub uplinks: u64,
     /// Broadcasts put on air (beacons' and foragers').
@@ -73,6 +76,24 @@ pub struct RealtimeStats {
     pub motor_answers: u64,
     /// Wheel-speed answers that came too late.
     pub motor_late: u64,
+}
+
+/// The most world ticks that may start late (the share of all) in a run that held its speed.
+/// A loaded machine makes a few ticks late and the world catches up: the release build's
+/// 100× run of docs/guide/realtime.md has 3.5 %.
+pub const HELD_LATE_SHARE: f64 = 0.05;
+/// The most a run that held its speed may overrun its schedule in wall time (the share of the
+/// schedule): a run at 95 % of its speed or faster.
+pub const HELD_WALL_SLACK: f64 = 0.05;
+
+impl RealtimeStats {
+    /// Whether the run held its speed: at most [`HELD_LATE_SHARE`] of its world ticks late
+    /// and its wall time at most [`HELD_WALL_SLACK`] over its schedule
+    /// ([`RealtimeStats::scheduled_wall_s`]).
+    pub fn speed_held(&self) -> bool {
+        let late = self.late_ticks as f64 <= HELD_LATE_SHARE * self.world_ticks as f64;
+        late && self.wall_s <= (1.0 + HELD_WALL_SLACK) * self.scheduled_wall_s
+    }
 }
 
 /// The driver's per-agent state and scratch buffers.
@@ -191,6 +212,7 @@ pub fn run_observed(
             rt.st.late_ticks += 1;
         }
         rt.st.world_ticks += 1;
+        rt.st.scheduled_wall_s += dt / speed;
         if j.is_multiple_of(ticks_per_step) {
             rt.step_boundary(j / ticks_per_step, t);
         }

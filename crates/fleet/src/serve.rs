@@ -45,8 +45,10 @@ pub struct FleetArgs {
     /// Trace every K steps (0 = none).
     #[arg(long, default_value_t = 0)]
     pub trace_every: u64,
-    /// Phase deadline: an agent that has not answered by then is silent and still that step.
-    #[arg(long, default_value_t = 2000)]
+    /// Phase deadline (ms, 1 to 60000): an agent that has not answered by then is silent and
+    /// still that step.
+    #[arg(long, default_value_t = 2000,
+          value_parser = clap::value_parser!(u64).range(1..=swarm_engine::config::limits::MAX_DEADLINE_MS))]
     pub deadline_ms: u64,
     /// Lockstep: send every mover a POST_MOVE frame of its own. By default a post-move
     /// report that cannot switch the agent (outside its goal region: it only takes the
@@ -166,6 +168,13 @@ pub fn serve(
         control::stdin_lines()
     };
     let cfg = Config::load(&args.config, &[])?;
+    // the orchestrator checked these; a world started by hand is held to the same rules
+    cfg.check_trace(args.trace_every, 1)
+        .map_err(|rule| anyhow::anyhow!("--trace-every {}: {rule}", args.trace_every))?;
+    if args.clock == Clock::Realtime {
+        swarm_engine::config::check_speed(args.speed)
+            .map_err(|rule| anyhow::anyhow!("--speed {:?}: {rule}", args.speed))?;
+    }
     let n = cfg.swarm.agents as usize;
     let run = RunId::new(&args.run).context("run id")?;
     let opts = transport_options(args, &cfg);
@@ -377,6 +386,11 @@ fn fleet_report(
         "speed_requested": (args.clock == Clock::Realtime).then_some(args.speed),
         "downlink_overflow": ls.rs.counters.downlink_overflow,
         "realtime": rt_stats.map(|s| serde_json::json!({
+            // docs/guide/realtime.md, "Did it hold its speed?"
+            "speed_held": s.speed_held(),
+            "simulated_s": ls.time(),
+            "wall_s": s.wall_s,
+            "scheduled_wall_s": s.scheduled_wall_s,
             "world_ticks": s.world_ticks,
             "late_ticks": s.late_ticks,
             "uplinks": s.uplinks,

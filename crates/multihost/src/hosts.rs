@@ -56,8 +56,7 @@ pub struct Split {
 
 /// Reads and checks hosts.toml against a fleet of `n` agents.
 pub fn plan(path: &Path, n: usize) -> Result<Split> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = swarm_engine::config::read_input(path)?;
     let file: HostsFile =
         toml::from_str(&text).with_context(|| format!("{}: not a hosts file", path.display()))?;
     split(&file, n).with_context(|| format!("{}", path.display()))

@@ -37,8 +37,8 @@ use swarm_engine::view_frame::{FLAGS_OFFSET, FLAG_PAUSED, SPEED_OFFSET};
 use swarm_engine::Counters;
 use swarm_engine::Lockstep;
 
-/// `--view` flags of `sim` and `run`.
-#[derive(Args, Debug, Clone, Default)]
+/// `--view` flags of `sim` and `run` (their [`Default`] is the flags' defaults).
+#[derive(Args, Debug, Clone)]
 pub struct ViewArgs {
     /// Serve a live view of the run on this address, e.g. 127.0.0.1:8080 (port 0: any free
     /// port). The URL, with the run's access token, is printed on stderr.
@@ -50,11 +50,11 @@ pub struct ViewArgs {
     pub view_public: bool,
     /// `sim --view` pacing: `page` (default: one step per frame the page draws, at most
     /// --view-fps), `max` (full speed, frames dropped), or a number of simulated seconds per
-    /// wall second. Without a page connected the run goes at full speed. (`run --clock
+    /// wall second in [0.001, 10000] (the page's speed menu takes the same). Without a page connected the run goes at full speed. (`run --clock
     /// realtime` is paced by --speed; the page can slow it down and back up to --speed.)
     #[arg(long, value_name = "SPEED", default_value = "page")]
     pub view_speed: String,
-    /// Most frames per second sent to the page.
+    /// Most frames per second sent to the page, in [0.1, 1000].
     #[arg(long, value_name = "FPS", default_value_t = 30.0)]
     pub view_fps: f64,
 }
@@ -70,15 +70,35 @@ pub enum Pacing {
     Speed(f64),
 }
 
+impl Default for ViewArgs {
+    fn default() -> ViewArgs {
+        ViewArgs {
+            view: None,
+            view_public: false,
+            view_speed: "page".into(),
+            view_fps: 30.0,
+        }
+    }
+}
+
+/// `--view-fps`: at least one frame per 10 s (a slower page shows nothing moving), at most
+/// 1000 (one a millisecond; a page draws at its display's 60–240 Hz).
+pub const VIEW_FPS_RANGE: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
+
 impl Pacing {
-    /// Parse `--view-speed`: `page`, `max`, or a positive number of simulated seconds per wall second.
+    /// Parse `--view-speed` (and the page's speed): `page`, `max`, or a number of simulated
+    /// seconds per wall second in the range of
+    /// [`check_speed`](swarm_engine::config::check_speed).
     pub fn parse(s: &str) -> Result<Pacing> {
         match s {
             "page" => Ok(Pacing::Page),
             "max" => Ok(Pacing::Max),
             x => match x.parse::<f64>() {
-                Ok(v) if v.is_finite() && v > 0.0 => Ok(Pacing::Speed(v)),
-                _ => bail!("view speed {x}: expected `page`, `max` or a positive number"),
+                Ok(v) => match swarm_engine::config::check_speed(v) {
+                    Ok(()) => Ok(Pacing::Speed(v)),
+                    Err(rule) => bail!("speed {x}: {rule} (or `page`, `max`)"),
+                },
+                Err(_) => bail!("speed {x}: expected `page`, `max` or a number"),
             },
         }
     }
@@ -173,9 +193,7 @@ impl Hub {
         max_fps: f64,
         controls: Option<tokio::sync::mpsc::UnboundedSender<Control>>,
     ) -> Result<Hub> {
-        if !(max_fps.is_finite() && max_fps > 0.0) {
-            bail!("--view-fps must be a positive number, got {max_fps}");
-        }
+        check_fps(max_fps)?;
         Ok(Hub {
             token: new_token()?,
             mode,
@@ -411,6 +429,8 @@ fn new_token() -> Result<String> {
 fn world_json(cfg: &Config, mode: Mode, realtime_speed: Option<f64>) -> String {
     serde_json::json!({
         "realtime_speed": realtime_speed,
+        // the slowest speed the page may ask for (its menu leaves out slower entries)
+        "min_speed": swarm_engine::config::limits::MIN_SPEED,
         "mode": mode.name(),
         "name": cfg.world.name,
         "size": cfg.world.size,
@@ -430,11 +450,24 @@ fn world_json(cfg: &Config, mode: Mode, realtime_speed: Option<f64>) -> String {
     .to_string()
 }
 
-/// Parse and check `--view ADDR`: loopback unless `--view-public`.
+/// The rule of [`VIEW_FPS_RANGE`].
+fn check_fps(fps: f64) -> Result<()> {
+    if !VIEW_FPS_RANGE.contains(&fps) {
+        bail!(
+            "--view-fps must be a number of frames per second in [{}, {}], got {fps:?}",
+            VIEW_FPS_RANGE.start(),
+            VIEW_FPS_RANGE.end()
+        );
+    }
+    Ok(())
+}
+
+/// Parse and check `--view ADDR` (loopback unless `--view-public`) and `--view-fps`.
 pub fn parse_addr(args: &ViewArgs) -> Result<Option<SocketAddr>> {
     let Some(a) = &args.view else {
         return Ok(None);
     };
+    check_fps(args.view_fps)?;
     let addr: SocketAddr = a
         .parse()
         .with_context(|| format!("--view {a}: expected IP:PORT, e.g. 127.0.0.1:8080"))?;
@@ -626,6 +659,24 @@ mod tests {
         assert!(e.to_string().contains("--view-public"), "{e}");
         assert!(parse_addr(&args("0.0.0.0:8080", true)).is_ok());
         assert!(parse_addr(&args("localhost", false)).is_err());
+        for fps in [0.0, 1e-300, 1e6, f64::NAN] {
+            let a = ViewArgs {
+                view_fps: fps,
+                ..args("127.0.0.1:0", false)
+            };
+            let e = parse_addr(&a).expect_err("refused");
+            assert!(e.to_string().contains("--view-fps"), "{fps}: {e}");
+        }
+    }
+
+    #[test]
+    fn view_speeds_outside_the_stated_range_are_refused() {
+        assert_eq!(Pacing::parse("10000").ok(), Some(Pacing::Speed(1e4)));
+        assert_eq!(Pacing::parse("0.001").ok(), Some(Pacing::Speed(1e-3)));
+        for bad in ["1e308", "1e-300", "0", "-1", "inf", "NaN", "fast"] {
+            let e = Pacing::parse(bad).expect_err(bad);
+            assert!(e.to_string().starts_with(&format!("speed {bad}: ")), "{e}");
+        }
     }
 
     #[test]

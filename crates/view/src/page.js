@@ -281,7 +281,7 @@ async function main() {
     if (world.realtime_speed) {
       // a realtime fleet: slow down and back up to its --speed (the robots' timers keep it)
       const top = world.realtime_speed;
-      $("speed").innerHTML = [1, 0.5, 0.25, 0.1, 0.01]
+      $("speed").innerHTML = [1, 0.5, 0.25, 0.1, 0.01].filter((f) => top * f >= world.min_speed)
         .map((f) => `<option value="${top * f}">${+(top * f).toPrecision(3)}×</option>`).join("");
     } else {
       $("speed-box").style.display = "none";

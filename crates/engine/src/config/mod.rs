@@ -321,6 +321,126 @@ pub mod limits {
     /// 64-bit, and every run's configuration is written back as TOML (config.toml), so a
     /// larger seed could be given on the command line but not recorded.
     pub const MAX_SEED: u64 = i64::MAX as u64;
+    /// Bytes of one input file the command line reads whole (a configuration, a study file,
+    /// a `--hosts` file, a study's `sweep.json`): 1 MiB, 70 × the largest shipped
+    /// configuration (`configs/large-100k.toml`, 14.5 kB), so that a wrong path (`/dev/zero`,
+    /// a trace) is refused at once instead of filling memory. See [`super::read_input`].
+    pub const MAX_INPUT_BYTES: u64 = 1 << 20;
+    /// `run --clock realtime --speed`, the live view's speed (the page's menu, `sim
+    /// --view-speed`): simulated seconds per wall second, at least 10⁻³ (a τ = 1 s step then
+    /// takes 17 min of wall time; slower is a pause, which the view has)...
+    pub const MIN_SPEED: f64 = 1e-3;
+    /// ...and at most 10⁴: a world tick (τ/4) then has 25 µs of wall time at τ = 1 s, about
+    /// what one tick of the 101-agent world costs in a release build, and an agent's timer
+    /// (τ / speed, never below 100 µs) cannot keep a faster pace. Runs that cannot hold a
+    /// speed in this range say so (`speed_held` in fleet.json, docs/guide/realtime.md).
+    pub const MAX_SPEED: f64 = 1e4;
+    /// `run --deadline-ms`: at most 60 s. An agent alive and late is waited for this long each
+    /// phase (three phases a step, three misses before it counts as dead), so a longer
+    /// deadline lets one stuck process stop the whole swarm for minutes.
+    pub const MAX_DEADLINE_MS: u64 = 60_000;
+}
+
+/// The rule of [`limits::MIN_SPEED`] and [`limits::MAX_SPEED`] for a speed (simulated s per
+/// wall s); `Err` is the rule, for the caller to prefix with the flag or field.
+pub fn check_speed(speed: f64) -> Result<(), String> {
+    if speed.is_finite() && (limits::MIN_SPEED..=limits::MAX_SPEED).contains(&speed) {
+        Ok(())
+    } else {
+        Err(format!(
+            "must be a number of simulated seconds per wall second in [{}, {}]",
+            limits::MIN_SPEED,
+            limits::MAX_SPEED
+        ))
+    }
+}
+
+/// An input file that cannot be read whole: which file, and why.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}: {rule}")]
+pub struct InputError {
+    /// The file as given.
+    pub file: String,
+    /// What is wrong with it.
+    pub rule: String,
+}
+
+/// Read the text file `path` whole, refusing what is not a regular file or is larger than
+/// [`limits::MAX_INPUT_BYTES`] without reading it whole: its metadata is checked first, and
+/// the read is bounded, so a file that grows after the check cannot pass it. Every TOML and
+/// JSON file the command line reads goes through here.
+pub fn read_input(path: &Path) -> Result<String, InputError> {
+    use std::io::Read;
+    let fail = |rule: String| InputError {
+        file: path.display().to_string(),
+        rule,
+    };
+    let max = limits::MAX_INPUT_BYTES;
+    let check = |meta: &std::fs::Metadata| {
+        use std::os::unix::fs::FileTypeExt;
+        let t = meta.file_type();
+        let kind = if t.is_file() {
+            None
+        } else if t.is_dir() {
+            Some("a directory")
+        } else if t.is_char_device() {
+            Some("a character device")
+        } else if t.is_block_device() {
+            Some("a block device")
+        } else if t.is_fifo() {
+            Some("a named pipe")
+        } else if t.is_socket() {
+            Some("a socket")
+        } else {
+            Some("not a file")
+        };
+        if let Some(kind) = kind {
+            return Err(fail(format!(
+                "cannot read: not a regular file ({kind}); give the path of a file"
+            )));
+        }
+        if meta.len() > max {
+            return Err(too_large(path, Some(meta.len())));
+        }
+        Ok(())
+    };
+    // the path first: opening a named pipe would wait for a writer
+    check(&std::fs::metadata(path).map_err(|e| fail(format!("cannot read: {e}")))?)?;
+    let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot read: {e}")))?;
+    // the file opened (the path may have been replaced in between)
+    check(
+        &file
+            .metadata()
+            .map_err(|e| fail(format!("cannot read: {e}")))?,
+    )?;
+    let mut bytes = Vec::new();
+    file.take(max + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| fail(format!("cannot read: {e}")))?;
+    if bytes.len() as u64 > max {
+        return Err(too_large(path, None));
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        fail(format!(
+            "cannot read: not UTF-8 text (byte {})",
+            e.utf8_error().valid_up_to()
+        ))
+    })
+}
+
+/// `len`: the size the file's metadata gave (`None`: the bounded read found it larger).
+fn too_large(path: &Path, len: Option<u64>) -> InputError {
+    let max = limits::MAX_INPUT_BYTES;
+    InputError {
+        file: path.display().to_string(),
+        rule: format!(
+            "cannot read: {}; an input file may have at most {max} bytes (1 MiB)",
+            match len {
+                Some(len) => format!("{len} bytes"),
+                None => format!("more than {max} bytes"),
+            }
+        ),
+    }
 }
 
 /// The rule of [`limits::MAX_SEED`] for `runs` runs with seeds `first`, `first + 1`, … (the
@@ -606,8 +726,7 @@ impl Config {
     /// Load `path`, apply `sets` (`dotted.key=value`) and validate.
     pub fn load(path: &Path, sets: &[String]) -> Result<Config, ConfigError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| err(&file, "-", format!("cannot read: {e}")))?;
+        let text = read_input(path).map_err(|e| err(&file, "-", e.rule))?;
         Self::from_toml_str(&text, &file, sets)
     }
 
@@ -1385,5 +1504,54 @@ obstacles = [[[-0.3, -0.45], [-0.3, 0.45], [0.3, 0.45], [0.3, -0.45]]]
         assert!(e.contains("+ 10"), "{e}");
         assert!(check_seeds(u64::MAX, 2).is_err());
         assert!(check_seeds(1, 0).is_ok());
+    }
+
+    #[test]
+    fn input_files_that_are_not_small_regular_files_are_refused_by_name() {
+        let dir = std::env::temp_dir().join(format!("swarm-input-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let ok = dir.join("ok.toml");
+        std::fs::write(&ok, "a = 1\n").unwrap();
+        assert_eq!(read_input(&ok).unwrap(), "a = 1\n");
+        // exactly the limit is read; one byte more is refused from the metadata
+        let edge = dir.join("edge.toml");
+        std::fs::write(&edge, vec![b'#'; limits::MAX_INPUT_BYTES as usize]).unwrap();
+        assert_eq!(
+            read_input(&edge).unwrap().len() as u64,
+            limits::MAX_INPUT_BYTES
+        );
+        let big = dir.join("big.toml");
+        std::fs::write(&big, vec![b'#'; limits::MAX_INPUT_BYTES as usize + 1]).unwrap();
+        let e = read_input(&big).unwrap_err();
+        assert!(
+            e.to_string().contains("big.toml") && e.rule.contains("1048577 bytes"),
+            "{e}"
+        );
+        // a device is refused without a read (/dev/zero would never end)
+        let e = read_input(Path::new("/dev/zero")).unwrap_err();
+        assert!(
+            e.to_string().starts_with("/dev/zero: ") && e.rule.contains("character device"),
+            "{e}"
+        );
+        let e = read_input(&dir).unwrap_err();
+        assert!(e.rule.contains("a directory"), "{e}");
+        let bin = dir.join("bin.toml");
+        std::fs::write(&bin, [b'a', 0xff, b'b']).unwrap();
+        assert!(read_input(&bin).unwrap_err().rule.contains("not UTF-8"));
+        let e = Config::load(&dir.join("missing.toml"), &[]).unwrap_err();
+        assert_eq!(e.key, "-");
+        assert!(e.rule.starts_with("cannot read: "), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn speeds_outside_the_stated_range_are_refused() {
+        for ok in [limits::MIN_SPEED, 1.0, limits::MAX_SPEED] {
+            assert!(check_speed(ok).is_ok(), "{ok}");
+        }
+        for bad in [0.0, -1.0, 1e-4, 1e9, 1e308, f64::NAN, f64::INFINITY] {
+            let e = check_speed(bad).unwrap_err();
+            assert!(e.contains("[0.001, 10000]"), "{bad}: {e}");
+        }
     }
 }
