@@ -41,8 +41,8 @@ pub struct RunArgs {
     #[arg(long, value_enum, default_value_t = ClockArg::Lockstep)]
     pub clock: ClockArg,
     /// Realtime clock: simulated seconds per wall second, in [0.001, 10000]. A run that
-    /// cannot hold it (more than 5 % of the world's ticks late, or its wall time more than
-    /// 5 % over wall = simulated time / speed) says so in its summary and in fleet.json
+    /// cannot hold it (more than 5 % of the world's ticks late, or a wall time more than 5 %
+    /// over simulated time / speed) says so in its summary and in fleet.json
     /// (`realtime.speed_held`).
     #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub speed: f64,
@@ -80,7 +80,7 @@ pub struct RunArgs {
     /// `connect = "tcp/ADDR:PORT"` (where `orchestrator host --listen` runs) and `agents = K`
     /// or `share = F`. The world-server and the remaining agents stay on this machine; the
     /// hosts' builds are checked before anything is started (docs/guide/multihost.md).
-    /// Needs an orchestrator built with `--features multihost`.
+    /// Needs an orchestrator built with `--features multihost`. At most 1 MiB.
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).

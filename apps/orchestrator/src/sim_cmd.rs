@@ -12,7 +12,8 @@ use swarm_engine::sim::{self, RunOutput, Summary};
 /// Flags shared by `sim` and `run`.
 #[derive(Args, Debug, Clone)]
 pub struct CommonArgs {
-    /// The run configuration (TOML), e.g. configs/symmetric.toml.
+    /// The run configuration (TOML, a regular file of at most 1 MiB), e.g.
+    /// configs/symmetric.toml.
     pub config: PathBuf,
     /// Seed of the (first) run, 0 … 2^63 - 1 (TOML's integers); overrides run.seed.
     #[arg(long, value_parser = clap::value_parser!(u64).range(..=swarm_engine::config::limits::MAX_SEED))]
