@@ -154,7 +154,33 @@ impl Drop for Hosts {
     }
 }
 
-/// The host daemon in namespace b; SIGTERMed (then killed) on drop.
+/// `orchestrator host keygen DIR/NAME` (a fresh key, mode 0600); its path.
+fn keygen(dir: &Path, name: &str) -> PathBuf {
+    let p = dir.join(name);
+    let out = orchestrator()
+        .args(["host", "keygen"])
+        .arg(&p)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "host keygen: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    p
+}
+
+/// The link's key of the tests' daemons: `DIR/swarm.key` (made on first use).
+fn the_key(dir: &Path) -> PathBuf {
+    let p = dir.join("swarm.key");
+    if p.exists() {
+        p
+    } else {
+        keygen(dir, "swarm.key")
+    }
+}
+
+/// The host daemon in namespace b, with the key [`the_key`]; SIGTERMed (then killed) on drop.
 struct Daemon {
     child: Child,
     log: PathBuf,
@@ -166,6 +192,8 @@ impl Daemon {
         let f = std::fs::File::create(&log).unwrap();
         let child = Hosts::exec(&hosts.b, &program())
             .args(["host", "--listen", &format!("tcp/10.231.0.2:{PORT}")])
+            .arg("--key")
+            .arg(the_key(dir))
             .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -231,11 +259,19 @@ fn tmp(name: &str) -> Scratch {
     Scratch::created("swarm-mh", name)
 }
 
+/// `DIR/hosts.toml`: 15 agents on the daemon's host, with the daemon's key.
 fn hosts_file(dir: &Path) -> PathBuf {
+    the_key(dir);
+    hosts_file_with(dir, Some("swarm.key"))
+}
+
+/// `DIR/hosts.toml` naming `key` (relative to DIR), or no key at all.
+fn hosts_file_with(dir: &Path, key: Option<&str>) -> PathBuf {
     let p = dir.join("hosts.toml");
+    let key = key.map(|k| format!("key = \"{k}\"\n")).unwrap_or_default();
     std::fs::write(
         &p,
-        format!("[[host]]\nconnect = \"tcp/10.231.0.2:{PORT}\"\nagents = 15\n"),
+        format!("{key}[[host]]\nconnect = \"tcp/10.231.0.2:{PORT}\"\nagents = 15\n"),
     )
     .unwrap();
     p
@@ -557,4 +593,167 @@ fn a_host_with_another_build_is_refused_before_anything_starts() {
         daemon.log_text()
     );
     assert!(daemon.stop().success());
+}
+
+/// The processes whose parent is `pid`: `(pid, command name)`.
+fn children(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        // `pid (comm) state ppid ...`; comm may hold spaces and parentheses
+        let Some((head, tail)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        let comm = head.split_once('(').map(|(_, c)| c).unwrap_or("");
+        let ppid = tail.split_whitespace().nth(1).and_then(|p| p.parse().ok());
+        if ppid == Some(pid) {
+            if let Ok(p) = e.file_name().to_string_lossy().parse() {
+                out.push((p, comm.to_string()));
+            }
+        }
+    }
+    out
+}
+
+/// Processes whose command line mentions `needle`.
+fn processes_naming(needle: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            if cmd.contains(needle) {
+                out.push(format!("{}: {cmd}", e.file_name().to_string_lossy()));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_peer_without_the_key_is_refused_counted_and_nothing_starts() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("key");
+    let hosts = Hosts::make("key");
+    let daemon = Daemon::start(&hosts, &dir, &[]);
+    keygen(&dir, "wrong.key");
+    for (n, key, want) in [
+        (1, Some("wrong.key"), "refused: the key does not match"),
+        (2, None, "refused: no key"),
+    ] {
+        let run = dir.join(format!("run{n}"));
+        let st = Hosts::exec(&hosts.a, &program())
+            .arg("run")
+            .args([
+                "configs/symmetric.toml",
+                "--agents",
+                "30",
+                "--duration",
+                "10",
+            ])
+            .arg("--hosts")
+            .arg(hosts_file_with(&dir, key))
+            .arg("--out")
+            .arg(&run)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&st.stderr);
+        assert!(!st.status.success(), "a peer with key {key:?} was accepted");
+        assert!(
+            err.contains(&format!("host tcp/10.231.0.2:{PORT}: {want}")),
+            "key {key:?}: {err}"
+        );
+        if let Some(k) = key {
+            assert!(
+                err.contains(k),
+                "the refusal names this side's key file: {err}"
+            );
+        }
+        // nothing started on this side: no run, no process of it
+        assert!(!run.join("run-id").exists(), "the run started anyway");
+        let left = processes_naming(&run.display().to_string());
+        assert!(left.is_empty(), "left behind: {left:?}");
+        // the daemon refused, logged what was asked and counted it
+        let log = daemon.log_text();
+        assert!(
+            log.contains("refused a hand-shake") && log.contains(&format!("({n} refused so far)")),
+            "{log}"
+        );
+    }
+    // nothing spawned there: no agent, no run's files; only the daemon's reaper runs under it
+    let log = daemon.log_text();
+    assert!(!log.contains("agents spawned"), "{log}");
+    let kids = children(daemon.child.id());
+    assert!(
+        kids.iter().all(|(_, comm)| comm != "swarm-agent") && kids.len() <= 1,
+        "the daemon's children: {kids:?}"
+    );
+    assert!(
+        std::fs::read_dir("/dev/shm/swarm-host").map_or(true, |mut d| d.next().is_none()),
+        "the daemon made a run's files"
+    );
+    let daemon_log = daemon.log.clone();
+    assert!(daemon.stop().success());
+    let log = std::fs::read_to_string(daemon_log).unwrap();
+    assert!(log.contains("0 requests admitted, 2 refused"), "{log}");
+}
+
+#[test]
+fn a_key_file_others_can_read_is_refused_on_both_sides() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tmp("mode");
+    let key = keygen(&dir, "swarm.key");
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let shown = key.display().to_string();
+    // the daemon: before it listens
+    let out = orchestrator()
+        .args(["host", "--listen", "tcp/127.0.0.1:1", "--key"])
+        .arg(&key)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a daemon took a 0644 key");
+    assert!(
+        err.contains(&format!("key file {shown} has mode 0644"))
+            && err.contains(&format!("chmod 600 {shown}")),
+        "{err}"
+    );
+    assert!(!err.contains("listening"), "{err}");
+    // the orchestrator: before it starts anything
+    let run = dir.join("run");
+    let out = orchestrator()
+        .args([
+            "run",
+            "configs/symmetric.toml",
+            "--agents",
+            "30",
+            "--duration",
+            "1",
+        ])
+        .arg("--hosts")
+        .arg(hosts_file_with(&dir, Some("swarm.key")))
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a run took a 0644 key");
+    assert!(
+        err.contains("--hosts") && err.contains("mode 0644") && err.contains("chmod 600"),
+        "{err}"
+    );
+    assert!(!run.join("run-id").exists(), "the run started anyway");
+    // a key is never written over
+    let out = orchestrator()
+        .args(["host", "keygen"])
+        .arg(&key)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("exists"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

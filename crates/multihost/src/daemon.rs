@@ -1,6 +1,8 @@
-//! `orchestrator host --listen tcp/ADDR:PORT`: the daemon of a machine that runs part of a
-//! fleet (`orchestrator run --hosts`). It listens only on the endpoint it is given, checks
-//! the orchestrator's build in the hand-shake, and per run: creates that run's services in a
+//! `orchestrator host --listen tcp/ADDR:PORT --key FILE`: the daemon of a machine that runs
+//! part of a fleet (`orchestrator run --hosts`). It listens only on the endpoint it is given,
+//! acts only on requests signed with the key against a challenge of its own (`crate::auth`;
+//! it refuses, logs and counts the others), checks the orchestrator's build in the
+//! hand-shake, and per run: creates that run's services in a
 //! domain of its own (a fresh local run id under `--iox-root`, so nothing of the world's
 //! host's shared memory is shared even on one machine), spawns the agent processes (the same
 //! `swarm-agent` binary, handed its slot credential over its stdin pipe as `run` does),
@@ -10,7 +12,7 @@
 
 use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
-use clap::Args;
+use clap::{Args, Subcommand};
 use std::collections::HashMap;
 use std::io::Write;
 use std::os::fd::{FromRawFd, OwnedFd};
@@ -28,11 +30,21 @@ pub const DEFAULT_HOST_ROOT: &str = "/dev/shm/swarm-host";
 
 /// The arguments of `orchestrator host`, the per-machine daemon.
 #[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct HostArgs {
+    /// `keygen FILE`: write a new key instead of running the daemon.
+    #[command(subcommand)]
+    pub cmd: Option<HostCmd>,
     /// The one endpoint the link listens on, `tcp/ADDR:PORT` (e.g. tcp/10.231.0.2:7447).
     /// Nothing else is opened to the network.
-    #[arg(long, value_name = "ENDPOINT")]
-    pub listen: String,
+    #[arg(long, value_name = "ENDPOINT", required = true)]
+    pub listen: Option<String>,
+    /// The link's key file (one line of hex, mode 0600; `orchestrator host keygen FILE`
+    /// makes one). The orchestrator's hosts file names the same key (`key = "FILE"`); the
+    /// daemon refuses, logs and counts every request not signed with it, and spawns nothing
+    /// for it.
+    #[arg(long, value_name = "FILE", required = true)]
+    pub key: Option<PathBuf>,
     /// Parent of the per-run iceoryx2 directories of this host's agents.
     #[arg(long, value_name = "DIR", default_value = DEFAULT_HOST_ROOT)]
     pub iox_root: PathBuf,
@@ -43,6 +55,18 @@ pub struct HostArgs {
     /// daemon's runs left if it died without cleaning up).
     #[arg(long, hide = true)]
     pub reaper: bool,
+}
+
+/// `orchestrator host`'s subcommands.
+#[derive(Subcommand, Debug)]
+pub enum HostCmd {
+    /// Write a new random key (32 bytes, one line of hex) to FILE with mode 0600, for
+    /// `--key FILE` on every host and `key = "FILE"` in the hosts file. FILE must not exist.
+    Keygen {
+        /// Where to write the key.
+        #[arg(value_name = "FILE")]
+        file: PathBuf,
+    },
 }
 
 /// The daemon's stop flag: set by SIGINT / SIGTERM, or by the daemon itself when it stops.
@@ -59,7 +83,20 @@ struct RunHandle {
 /// Run the host daemon: listen on `args.listen` and start the agents of the runs the
 /// orchestrator asks for, until stopped (SIGINT / SIGTERM).
 pub fn run(args: HostArgs) -> Result<()> {
-    crate::check_endpoint(&args.listen).context("--listen")?;
+    if let Some(HostCmd::Keygen { file }) = &args.cmd {
+        crate::auth::write_new_key(file).context("host keygen")?;
+        eprintln!(
+            "host keygen: wrote a new key to {0} (mode 0600); copy it to every host and to the \
+             orchestrator's machine (e.g. scp -p {0} HOST:{0}), and name it with --key and in \
+             the hosts file (key = \"{0}\")",
+            file.display()
+        );
+        return Ok(());
+    }
+    let (Some(listen), Some(key_path)) = (args.listen.as_deref(), args.key.as_deref()) else {
+        bail!("--listen and --key are required (see `orchestrator host --help`)");
+    };
+    crate::check_endpoint(listen).context("--listen")?;
     if args.iox_root.as_os_str().is_empty() || args.iox_root.to_str().is_none() {
         bail!("--iox-root must be a UTF-8 path");
     }
@@ -80,18 +117,23 @@ pub fn run(args: HostArgs) -> Result<()> {
     if args.reaper {
         return reap(&opts);
     }
+    // the key first: a daemon that cannot check its peers never listens
+    let key = crate::Key::load(key_path).context("--key")?;
+    let mut gate = crate::auth::Gate::new(key);
     sweep_stale(&opts);
-    let _reaper = spawn_reaper(&args).context("starting the daemon's reaper")?;
+    let _reaper =
+        spawn_reaper(listen, key_path, &args.iox_root).context("starting the daemon's reaper")?;
     let mut mine = BuildId::this();
     if let Some(p) = args.pretend_protocol {
         mine.protocol = p;
     }
-    let link = Link::listen(&args.listen)?;
+    let link = Link::listen(listen)?;
     eprintln!(
-        "host: listening on {} (protocol version {})",
-        args.listen, mine.protocol
+        "host: listening on {listen} (protocol version {}, key {})",
+        mine.protocol,
+        key_path.display()
     );
-    tracing::info!(listen = %args.listen, "host daemon up");
+    tracing::info!(%listen, "host daemon up");
     let mut runs: HashMap<String, RunHandle> = HashMap::new();
     let handle = |req: Request,
                   runs: &mut HashMap<String, RunHandle>|
@@ -124,6 +166,7 @@ pub fn run(args: HostArgs) -> Result<()> {
     };
     let served = crate::serve_ctl(
         &link,
+        &mut gate,
         |req| handle(req, &mut runs),
         || stop.load(Ordering::SeqCst),
     );
@@ -136,20 +179,30 @@ pub fn run(args: HostArgs) -> Result<()> {
     }
     swarm_ipc::domain::remove_root_base_if_empty(&opts);
     served?;
-    eprintln!("host: stopped");
+    eprintln!(
+        "host: stopped ({} requests admitted, {} refused)",
+        gate.admitted(),
+        gate.refused()
+    );
     Ok(())
 }
 
 /// A process that outlives the daemon: when the daemon ends, however (even SIGKILL), its
 /// stdin pipe reaches end of file; it then waits for the daemon's agents to end (they watch
 /// the daemon and end within 2 s) and removes the files the daemon's runs left.
-fn spawn_reaper(args: &HostArgs) -> Result<std::fs::File> {
+fn spawn_reaper(
+    listen: &str,
+    key: &std::path::Path,
+    iox_root: &std::path::Path,
+) -> Result<std::fs::File> {
     let (r, w) = handover_pipe()?;
+    // the key file's name only (the reaper never reads it)
     Command::new(std::env::current_exe().context("locating the orchestrator executable")?)
-        .args(["host", "--reaper", "--listen"])
-        .arg(&args.listen)
+        .args(["host", "--reaper", "--listen", listen])
+        .arg("--key")
+        .arg(key)
         .arg("--iox-root")
-        .arg(&args.iox_root)
+        .arg(iox_root)
         .stdin(Stdio::from(r))
         .stdout(Stdio::null())
         .spawn()

@@ -1,4 +1,7 @@
-//! `orchestrator run --hosts hosts.toml`: a fleet spread over several machines. The
+//! `orchestrator run --hosts hosts.toml`: a fleet spread over several machines. Every
+//! request to a host's daemon is signed with the host's key (`key = "FILE"`, top level or
+//! per `[[host]]`, relative to the hosts file; `crate::auth`) and its answers are checked
+//! against it. The
 //! world-server and the first share of agents stay here; every `[[host]]` runs its share of
 //! agent processes under its daemon (`orchestrator host`, `host_cmd.rs`). Per remote host
 //! one thread relays that host's slots between this machine's iceoryx2 services and the link
@@ -7,10 +10,10 @@
 //! treats them alike. A host that disappears stops answering, so its agents miss their
 //! deadlines and count as dead; the run goes on.
 
-use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
+use crate::{BuildId, Key, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -30,6 +33,9 @@ const CALL_TIMEOUT: Duration = Duration::from_secs(30);
 pub struct HostEntry {
     /// The daemon's endpoint, `tcp/ADDR:PORT` (what it was started with as `--listen`).
     pub connect: String,
+    /// Its key file (the same file as its daemon's `--key`), relative to the hosts file;
+    /// overrides the top-level `key`.
+    pub key: Option<String>,
     /// Number of agents it runs ...
     pub agents: Option<usize>,
     /// ... or its share of the fleet in (0, 1] (rounded down).
@@ -40,6 +46,8 @@ pub struct HostEntry {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HostsFile {
+    /// The key file of every host without a `key` of its own, relative to the hosts file.
+    pub key: Option<String>,
     /// The `[[host]]` entries.
     #[serde(rename = "host")]
     pub hosts: Vec<HostEntry>,
@@ -52,15 +60,54 @@ pub struct Split {
     pub local: Vec<usize>,
     /// Per remote host: its daemon's endpoint and its slots.
     pub remote: Vec<(String, Vec<usize>)>,
+    /// Per remote host: its key file and key (none: its requests go unsigned, and its
+    /// daemon refuses them).
+    pub keys: Vec<Option<(PathBuf, Key)>>,
 }
 
-/// Reads and checks hosts.toml against a fleet of `n` agents.
+/// Reads and checks hosts.toml against a fleet of `n` agents, and reads its key files.
 pub fn plan(path: &Path, n: usize) -> Result<Split> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let file: HostsFile =
         toml::from_str(&text).with_context(|| format!("{}: not a hosts file", path.display()))?;
-    split(&file, n).with_context(|| format!("{}", path.display()))
+    let mut split = split(&file, n).with_context(|| format!("{}", path.display()))?;
+    split.keys = keys(&file, path)?;
+    Ok(split)
+}
+
+/// Each host's key: its own `key`, else the top-level one; paths relative to the hosts
+/// file's folder.
+fn keys(file: &HostsFile, path: &Path) -> Result<Vec<Option<(PathBuf, Key)>>> {
+    let base = path.parent().unwrap_or(Path::new("."));
+    let mut loaded: Vec<(PathBuf, Key)> = Vec::new();
+    let mut out = Vec::new();
+    for (i, h) in file.hosts.iter().enumerate() {
+        let Some(name) = h.key.as_ref().or(file.key.as_ref()) else {
+            out.push(None);
+            continue;
+        };
+        let which = if h.key.is_some() {
+            format!("host {i} ({})", h.connect)
+        } else {
+            "the top level".into()
+        };
+        if name.trim().is_empty() {
+            bail!("{}: key of {which} is empty", path.display());
+        }
+        let p = base.join(name);
+        let key = match loaded.iter().find(|(q, _)| *q == p) {
+            Some((_, k)) => k.clone(),
+            None => {
+                let k =
+                    Key::load(&p).with_context(|| format!("{}: key of {which}", path.display()))?;
+                loaded.push((p.clone(), k.clone()));
+                k
+            }
+        };
+        out.push(Some((p, key)));
+    }
+    Ok(out)
 }
 
 fn split(file: &HostsFile, n: usize) -> Result<Split> {
@@ -105,6 +152,7 @@ fn split(file: &HostsFile, n: usize) -> Result<Split> {
         .collect();
     Ok(Split {
         local: (0..n_local).collect(),
+        keys: vec![None; file.hosts.len()],
         remote,
     })
 }
@@ -112,6 +160,8 @@ fn split(file: &HostsFile, n: usize) -> Result<Split> {
 struct Host {
     endpoint: String,
     slots: Vec<usize>,
+    /// Its key file and key (none: requests go unsigned and are refused).
+    key: Option<(PathBuf, Key)>,
     link: Link,
     local_run: Option<String>,
     watch: Option<crate::AliveWatch>,
@@ -139,12 +189,16 @@ impl Remote {
     fn connect_here(split: &Split) -> Result<Remote> {
         let mine = BuildId::this();
         let mut hosts = Vec::new();
-        for (endpoint, slots) in &split.remote {
+        for (i, (endpoint, slots)) in split.remote.iter().enumerate() {
+            let key = split.keys.get(i).cloned().flatten();
             let link = Link::connect(endpoint)
                 .with_context(|| format!("connecting to host {endpoint}"))?;
-            let reply = link
-                .call(&Request::Hello(mine.clone()), Duration::from_secs(10))
-                .with_context(|| format!("host {endpoint} refused the hand-shake"))?;
+            let reply = call(
+                &link,
+                key.as_ref(),
+                &Request::Hello(mine.clone()),
+                Duration::from_secs(10),
+            )?;
             match reply {
                 Reply::Hello(theirs) => {
                     if let Err(e) = mine.check(&theirs) {
@@ -157,6 +211,7 @@ impl Remote {
             hosts.push(Host {
                 endpoint: endpoint.clone(),
                 slots: slots.clone(),
+                key,
                 link,
                 local_run: None,
                 watch: None,
@@ -244,20 +299,20 @@ impl Remote {
                 &crate::host_alive_key(run.as_str(), h),
                 CALL_TIMEOUT,
             )?);
-            let reply = host
-                .link
-                .call(
-                    &Request::Start(StartRun {
-                        run: run.as_str().into(),
-                        host: h,
-                        n_agents,
-                        slots: host.slots.clone(),
-                        setup: setup_text.clone(),
-                        realtime,
-                    }),
-                    CALL_TIMEOUT,
-                )
-                .with_context(|| format!("starting the agents on host {}", host.endpoint))?;
+            let reply = call(
+                &host.link,
+                host.key.as_ref(),
+                &Request::Start(StartRun {
+                    run: run.as_str().into(),
+                    host: h,
+                    n_agents,
+                    slots: host.slots.clone(),
+                    setup: setup_text.clone(),
+                    realtime,
+                }),
+                CALL_TIMEOUT,
+            )
+            .with_context(|| format!("starting the agents on host {}", host.endpoint))?;
             let Reply::Started { local_run, pids } = reply else {
                 bail!(
                     "host {}: unexpected answer to the start: {reply:?}",
@@ -268,15 +323,16 @@ impl Remote {
                 .iter()
                 .map(|&(slot, pid)| (slot, secret.credential(run, slot, 0, pid).to_line()))
                 .collect();
-            host.link
-                .call(
-                    &Request::Credentials {
-                        run: run.as_str().into(),
-                        lines,
-                    },
-                    CALL_TIMEOUT,
-                )
-                .with_context(|| format!("handing the credentials to host {}", host.endpoint))?;
+            call(
+                &host.link,
+                host.key.as_ref(),
+                &Request::Credentials {
+                    run: run.as_str().into(),
+                    lines,
+                },
+                CALL_TIMEOUT,
+            )
+            .with_context(|| format!("handing the credentials to host {}", host.endpoint))?;
             tracing::info!(host = %host.endpoint, %local_run, agents = pids.len(), "remote agents started");
             host.local_run = Some(local_run);
         }
@@ -357,6 +413,27 @@ impl Remote {
     }
 }
 
+/// One signed request to a host; a refusal names the key file this side used.
+fn call(
+    link: &Link,
+    key: Option<&(PathBuf, Key)>,
+    req: &Request,
+    timeout: Duration,
+) -> Result<Reply> {
+    link.call(key.map(|(_, k)| k), req, timeout)
+        .map_err(|e| match (&e, key) {
+            (crate::BridgeError::Refused { message, .. }, Some((path, _)))
+                if message.starts_with(crate::REFUSED) =>
+            {
+                anyhow::anyhow!(
+                    "{e} (this side's key: {}; use the same key file on both sides)",
+                    path.display()
+                )
+            }
+            _ => anyhow::Error::from(e),
+        })
+}
+
 /// Runs `f` on a thread of its own: zenoh's blocking calls (and a session's drop) refuse to
 /// run inside tokio's current-thread runtime, which the supervisor uses.
 fn off_runtime<T: Send>(f: impl FnOnce() -> T + Send) -> T {
@@ -417,5 +494,70 @@ mod tests {
             assert!(e.contains(want), "{text}: {e}");
         }
         assert!(file("[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\nport = 3\n").is_err());
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("swarm-hosts-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(d.join("keys")).unwrap();
+        d
+    }
+
+    fn write_key(path: &Path, byte: u8, mode: u32) {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::write(path, format!("{}\n", format!("{byte:02x}").repeat(32))).unwrap();
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
+    }
+
+    #[test]
+    fn keys_are_per_host_or_top_level_relative_to_the_hosts_file() {
+        let d = scratch("keys");
+        write_key(&d.join("keys/all.key"), 1, 0o600);
+        write_key(&d.join("b.key"), 2, 0o600);
+        let hosts = d.join("hosts.toml");
+        std::fs::write(
+            &hosts,
+            "key = \"keys/all.key\"\n\
+             [[host]]\nconnect = \"tcp/a:1\"\nagents = 1\n\
+             [[host]]\nconnect = \"tcp/b:1\"\nagents = 1\nkey = \"b.key\"\n",
+        )
+        .unwrap();
+        let s = plan(&hosts, 4).unwrap();
+        let (pa, ka) = s.keys[0].clone().unwrap();
+        let (pb, kb) = s.keys[1].clone().unwrap();
+        assert_eq!(pa, d.join("keys/all.key"));
+        assert_eq!(pb, d.join("b.key"));
+        assert_eq!(ka.to_hex(), "01".repeat(32));
+        assert_eq!(kb.to_hex(), "02".repeat(32));
+        // no key anywhere: the requests go unsigned (and the daemon refuses them)
+        std::fs::write(&hosts, "[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\n").unwrap();
+        assert!(plan(&hosts, 4).unwrap().keys[0].is_none());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_key_file_others_can_read_is_refused_naming_the_hosts_file_and_the_fix() {
+        let d = scratch("mode");
+        write_key(&d.join("swarm.key"), 1, 0o644);
+        let hosts = d.join("hosts.toml");
+        std::fs::write(
+            &hosts,
+            "[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\nkey = \"swarm.key\"\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", plan(&hosts, 4).unwrap_err());
+        let key = d.join("swarm.key").display().to_string();
+        assert!(e.contains(&hosts.display().to_string()), "{e}");
+        assert!(e.contains("host 0 (tcp/a:1)"), "{e}");
+        assert!(e.contains("mode 0644"), "{e}");
+        assert!(e.contains(&format!("chmod 600 {key}")), "{e}");
+        std::fs::write(
+            &hosts,
+            "key = \"missing.key\"\n[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", plan(&hosts, 4).unwrap_err());
+        assert!(e.contains("missing.key") && e.contains("top level"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
     }
 }

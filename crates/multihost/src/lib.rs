@@ -10,7 +10,7 @@
 //! ## Keys (per run id `<run>` and remote host index `<h>`)
 //! | key | what | who writes |
 //! |---|---|---|
-//! | `swarm/hostd/ctl` | queryable: hand-shake, start a run's agents, credentials | the daemon answers |
+//! | `swarm/hostd/ctl` | queryable: challenges, hand-shake, start a run's agents, credentials | the daemon answers |
 //! | `swarm/<run>/<h>/down` | downlink frames of host h's slots | the world's host |
 //! | `swarm/<run>/<h>/up` | uplinks of host h's slots | host h |
 //! | `swarm/<run>/alive/world` | liveliness token of the world's side | the world's host |
@@ -21,6 +21,13 @@
 //! samples in order and does not lose them while the session lives, so the relay keeps the
 //! transport's sequence numbers intact; a lost link ends the session after the lease
 //! ([`LEASE_MS`]) and the liveliness tokens of the other side vanish.
+//!
+//! ## Who may ask the daemon
+//! Every control request is signed with the key both sides hold (`--key FILE` on the
+//! daemon, `key = "FILE"` in the hosts file) against a challenge the daemon issued for it
+//! and takes back at once ([`auth`]); the daemon refuses, logs and counts any other, and
+//! spawns nothing for it. The data keys of a running run (frames, liveliness) are not
+//! signed: the world's admission checks the uplinks' slot credentials.
 //!
 //! ## Where the link listens
 //! Only the daemon listens, on exactly the endpoint it is given (`--listen tcp/ADDR:PORT`);
@@ -36,10 +43,12 @@
 // an IPC/process crate: raw file descriptors, signals, shared-memory records
 #![allow(unsafe_code)]
 
+pub mod auth;
 pub mod daemon;
 pub mod hosts;
 mod pump;
 
+pub use auth::Key;
 pub use pump::{pump_host, pump_tap, Next, PumpStats};
 /// A side's liveliness token ([`declare_alive`]).
 pub use zenoh::liveliness::LivelinessToken as AliveToken;
@@ -184,9 +193,59 @@ impl Link {
         })
     }
 
-    /// One control request to the daemon at the other end; its answer.
-    pub fn call(&self, req: &Request, timeout: Duration) -> Result<Reply> {
-        let body = serde_json::to_vec(req).map_err(|e| BridgeError::Config(e.to_string()))?;
+    /// One control request to the daemon at the other end, signed with `key` against a
+    /// challenge the daemon issues for it; its answer, whose MAC is checked against `key`.
+    /// Without a key the request goes unsigned, and the daemon refuses it (naming what is
+    /// missing).
+    pub fn call(&self, key: Option<&Key>, req: &Request, timeout: Duration) -> Result<Reply> {
+        let refused = |message: String| BridgeError::Refused {
+            endpoint: self.endpoint.clone(),
+            message,
+        };
+        let from = whoami();
+        let Some(key) = key else {
+            let ask = Ask::Unsigned {
+                from,
+                request: req.clone(),
+            };
+            self.ask(&ask, timeout)?;
+            return Err(refused(
+                "it accepted a request without a key: not a daemon of this build".into(),
+            ));
+        };
+        let body = serde_json::to_string(req).map_err(|e| BridgeError::Config(e.to_string()))?;
+        let Answer::Challenge { nonce } = self.ask(&Ask::Challenge, timeout)? else {
+            return Err(refused(
+                "it answered a challenge request with something else".into(),
+            ));
+        };
+        let nonce = auth::parse_nonce(&nonce)
+            .ok_or_else(|| refused("its challenge is not 32 bytes of hex".into()))?;
+        let mac = key.sign_request(&nonce, &from, &body);
+        let ask = Ask::Signed {
+            from,
+            nonce: auth::hex(&nonce),
+            body,
+            mac,
+        };
+        let Answer::Signed { body, mac } = self.ask(&ask, timeout)? else {
+            return Err(refused(
+                "it answered a signed request with a challenge".into(),
+            ));
+        };
+        if !key.verify_reply(&nonce, &body, &mac) {
+            return Err(refused(format!(
+                "{REFUSED}its answer is not signed with this side's key: another key there, or \
+                 not the daemon it should be"
+            )));
+        }
+        serde_json::from_str(&body)
+            .map_err(|e| refused(format!("unreadable answer ({e}): a different build?")))
+    }
+
+    /// One message to the daemon; its answer (an error answer is a [`BridgeError::Refused`]).
+    fn ask(&self, ask: &Ask, timeout: Duration) -> Result<Answer> {
+        let body = serde_json::to_vec(ask).map_err(|e| BridgeError::Config(e.to_string()))?;
         let replies = self
             .session
             .get(CTL_KEY)
@@ -202,8 +261,8 @@ impl Link {
             Ok(reply) => match reply.into_result() {
                 Ok(sample) => {
                     let bytes = sample.payload().to_bytes();
-                    let answer: std::result::Result<Reply, String> = serde_json::from_slice(&bytes)
-                        .map_err(|e| {
+                    let answer: std::result::Result<Answer, String> =
+                        serde_json::from_slice(&bytes).map_err(|e| {
                             refused(format!("unreadable answer ({e}): a different build?"))
                         })?;
                     answer.map_err(refused)
@@ -220,6 +279,12 @@ impl Link {
             ))),
         }
     }
+}
+
+/// Who this process claims to be in its requests (logged by the daemon, not trusted).
+fn whoami() -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    format!("orchestrator pid {} on {}", std::process::id(), host.trim())
 }
 
 /// Downlink frames of remote host `host` of run `run`.
@@ -324,10 +389,71 @@ pub enum Reply {
     Ok,
 }
 
-/// Answers the daemon's control requests with `handle`, until `stop` returns true (looked
-/// at every 100 ms).
+impl Request {
+    /// What it asks for, in a few words (for the daemon's log).
+    pub fn claim(&self) -> String {
+        match self {
+            Request::Hello(b) => format!(
+                "a hand-shake (protocol version {}, version {:?})",
+                b.protocol, b.version
+            ),
+            Request::Start(s) => format!("the start of run {:?} ({} agents)", s.run, s.slots.len()),
+            Request::Credentials { run, lines } => {
+                format!("the credentials of run {run:?} ({} agents)", lines.len())
+            }
+        }
+    }
+}
+
+/// What goes to the daemon's control key ([`auth`] has the protocol).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub enum Ask {
+    /// A fresh challenge, for one signed request.
+    Challenge,
+    /// A request with its answer to a challenge.
+    Signed {
+        /// Who asks (a claim: logged, covered by the MAC, not otherwise trusted).
+        from: String,
+        /// The challenge (hex), as the daemon issued it.
+        nonce: String,
+        /// The request's JSON text ([`Request`]), exactly the bytes the MAC covers.
+        body: String,
+        /// [`Key::sign_request`] of `nonce`, `from` and `body` (hex).
+        mac: String,
+    },
+    /// A request without a key (refused: the daemon says what is missing).
+    Unsigned {
+        /// Who asks.
+        from: String,
+        /// What it asks for.
+        request: Request,
+    },
+}
+
+/// The daemon's answer (inside `Ok` of a `Result<Answer, String>`; `Err` is a refusal).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub enum Answer {
+    /// A fresh challenge (hex).
+    Challenge {
+        /// The nonce.
+        nonce: String,
+    },
+    /// The answer to a signed request.
+    Signed {
+        /// The [`Reply`]'s JSON text.
+        body: String,
+        /// [`Key::sign_reply`] of the challenge and `body` (hex).
+        mac: String,
+    },
+}
+
+/// Answers the daemon's control requests until `stop` returns true (looked at every
+/// 100 ms): challenges from `gate`, and the requests it admits with `handle`. A request
+/// that does not prove the key is refused, logged with what it claimed and counted by
+/// `gate`; `handle` never sees it.
 pub fn serve_ctl(
     link: &Link,
+    gate: &mut auth::Gate,
     mut handle: impl FnMut(Request) -> std::result::Result<Reply, String>,
     stop: impl Fn() -> bool,
 ) -> Result<()> {
@@ -342,18 +468,13 @@ pub fn serve_ctl(
             Ok(None) => continue,
             Err(e) => return Err(zerr("receiving a control request", e)),
         };
-        let answer: std::result::Result<Reply, String> = match query.payload() {
-            Some(p) => match serde_json::from_slice::<Request>(&p.to_bytes()) {
-                Ok(req) => handle(req),
-                Err(e) => Err(format!(
-                    "unreadable request ({e}): a different build? this host runs protocol version {}",
-                    swarm_ipc::relay::PROTOCOL_VERSION
-                )),
-            },
-            None => Err("empty request".into()),
-        };
-        if let Err(e) = &answer {
-            tracing::warn!(error = %e, "control request refused");
+        let bytes = query.payload().map(|p| p.to_bytes().to_vec());
+        let answer = answer_ask(gate, bytes.as_deref().unwrap_or_default(), &mut handle);
+        match &answer {
+            // logged with the peer's claim already
+            Err(e) if e.starts_with(REFUSED) => {}
+            Err(e) => tracing::warn!(error = %e, "control request refused"),
+            Ok(_) => {}
         }
         let body = serde_json::to_vec(&answer).unwrap_or_default();
         if let Err(e) = query.reply(query.key_expr().clone(), body).wait() {
@@ -361,6 +482,86 @@ pub fn serve_ctl(
         }
     }
     Ok(())
+}
+
+/// How the daemon's answer to a request that did not prove the key begins.
+pub const REFUSED: &str = "refused: ";
+
+/// At most this many characters of a peer's claims go into the log.
+const CLAIM_CHARS: usize = 160;
+
+/// Logs a refusal of a request that did not prove the key (already counted by `gate`);
+/// what to answer.
+fn refusal(gate: &auth::Gate, from: &str, claim: &str, why: &auth::Refusal) -> String {
+    let cut = |s: &str| -> String { s.chars().take(CLAIM_CHARS).collect() };
+    let (from, claim) = (cut(from), cut(claim));
+    let n = gate.refused();
+    eprintln!("host: refused {claim} from {from:?}: {why} ({n} refused so far)");
+    tracing::info!(%from, %claim, reason = %why, refused = n, "request refused: it did not prove the key");
+    format!("{REFUSED}{why}")
+}
+
+fn answer_ask(
+    gate: &mut auth::Gate,
+    bytes: &[u8],
+    handle: &mut impl FnMut(Request) -> std::result::Result<Reply, String>,
+) -> std::result::Result<Answer, String> {
+    let ask = match serde_json::from_slice::<Ask>(bytes) {
+        Ok(a) => a,
+        Err(e) => {
+            gate.count_refusal();
+            let why = auth::Refusal::Unreadable(format!(
+                "{e}: a different build? this host runs protocol version {}",
+                swarm_ipc::relay::PROTOCOL_VERSION
+            ));
+            return Err(refusal(gate, "?", "an unreadable request", &why));
+        }
+    };
+    match ask {
+        Ask::Challenge => gate
+            .challenge(std::time::Instant::now())
+            .map(|n| Answer::Challenge {
+                nonce: auth::hex(&n),
+            })
+            .map_err(|e| format!("{e}")),
+        Ask::Unsigned { from, request } => {
+            gate.count_refusal();
+            Err(refusal(
+                gate,
+                &from,
+                &request.claim(),
+                &auth::Refusal::NoKey,
+            ))
+        }
+        Ask::Signed {
+            from,
+            nonce,
+            body,
+            mac,
+        } => {
+            let request = serde_json::from_str::<Request>(&body);
+            let claim = match &request {
+                Ok(r) => r.claim(),
+                Err(_) => "an unreadable request".into(),
+            };
+            let nonce = match gate.admit(&nonce, &from, &body, &mac, std::time::Instant::now()) {
+                Ok(n) => n,
+                Err(why) => return Err(refusal(gate, &from, &claim, &why)),
+            };
+            let request = request.map_err(|e| {
+                format!(
+                    "unreadable request ({e}): a different build? this host runs protocol \
+                     version {}",
+                    swarm_ipc::relay::PROTOCOL_VERSION
+                )
+            })?;
+            let reply = handle(request)?;
+            let body =
+                serde_json::to_string(&reply).map_err(|e| format!("writing the answer: {e}"))?;
+            let mac = gate.sign_reply(&nonce, &body);
+            Ok(Answer::Signed { body, mac })
+        }
+    }
 }
 
 /// A liveliness watch: true once the token at `key` was seen and then vanished (or never
@@ -444,6 +645,80 @@ mod tests {
             e.contains(&format!("protocol version {}", b.protocol)),
             "{e}"
         );
+    }
+
+    /// One request through the daemon's answering (no zenoh): the answer, and whether
+    /// `handle` was reached.
+    fn through_the_gate(gate: &mut auth::Gate, ask: &Ask) -> (Result<Answer>, bool) {
+        let mut reached = false;
+        let bytes = serde_json::to_vec(ask).unwrap();
+        let answer = answer_ask(gate, &bytes, &mut |_req| {
+            reached = true;
+            Ok(Reply::Ok)
+        })
+        .map_err(|message| BridgeError::Refused {
+            endpoint: "test".into(),
+            message,
+        });
+        (answer, reached)
+    }
+
+    fn signed(gate: &mut auth::Gate, key: &Key, req: &Request) -> (Ask, auth::Nonce) {
+        let (Ok(Answer::Challenge { nonce }), false) = through_the_gate(gate, &Ask::Challenge)
+        else {
+            panic!("no challenge")
+        };
+        let nonce = auth::parse_nonce(&nonce).unwrap();
+        let body = serde_json::to_string(req).unwrap();
+        let mac = key.sign_request(&nonce, "test", &body);
+        let ask = Ask::Signed {
+            from: "test".into(),
+            nonce: auth::hex(&nonce),
+            body,
+            mac,
+        };
+        (ask, nonce)
+    }
+
+    #[test]
+    fn only_requests_signed_with_the_key_reach_the_daemon() {
+        let key = Key::from_hex(&"11".repeat(32)).unwrap();
+        let wrong = Key::from_hex(&"22".repeat(32)).unwrap();
+        let mut gate = auth::Gate::new(key.clone());
+        let hello = Request::Hello(BuildId::this());
+        // the right key: handled, and the answer is signed for this challenge
+        let (ask, nonce) = signed(&mut gate, &key, &hello);
+        let (answer, reached) = through_the_gate(&mut gate, &ask);
+        let Ok(Answer::Signed { body, mac }) = answer else {
+            panic!("{answer:?}")
+        };
+        assert!(reached);
+        assert!(key.verify_reply(&nonce, &body, &mac));
+        // the same answer again, a wrong key, no key, nonsense: refused, counted, not handled
+        let (again, reached) = through_the_gate(&mut gate, &ask);
+        assert!(!reached && format!("{}", again.unwrap_err()).contains("replayed"));
+        let (ask, _) = signed(&mut gate, &wrong, &hello);
+        let (e, reached) = through_the_gate(&mut gate, &ask);
+        let e = e.unwrap_err().to_string();
+        assert!(
+            !reached && e.contains("refused: the key does not match"),
+            "{e}"
+        );
+        let unsigned = Ask::Unsigned {
+            from: "test".into(),
+            request: hello,
+        };
+        let (e, reached) = through_the_gate(&mut gate, &unsigned);
+        let e = e.unwrap_err().to_string();
+        assert!(!reached && e.contains("refused: no key"), "{e}");
+        let mut reached = false;
+        let e = answer_ask(&mut gate, b"{\"Hello\":{}}", &mut |_| {
+            reached = true;
+            Ok(Reply::Ok)
+        })
+        .unwrap_err();
+        assert!(!reached && e.contains("unreadable"), "{e}");
+        assert_eq!((gate.admitted(), gate.refused()), (1, 4));
     }
 
     #[test]
