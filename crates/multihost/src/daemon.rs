@@ -2,13 +2,13 @@
 //! part of a fleet (`orchestrator run --hosts`). It listens only on the endpoint it is given,
 //! acts only on requests signed with the key against a challenge of its own (`crate::auth`;
 //! it refuses, logs and counts the others), checks the orchestrator's build in the
-//! hand-shake, and per run: creates that run's services in a
-//! domain of its own (a fresh local run id under `--iox-root`, so nothing of the world's
-//! host's shared memory is shared even on one machine), spawns the agent processes (the same
-//! `swarm-agent` binary, handed its slot credential over its stdin pipe as `run` does),
-//! relays their frames over the link (`crate::pump_host`), and cleans up when the run
-//! ends, the world's side of the link vanishes (orchestrator gone, link cut) or the daemon
-//! is stopped: agents stopped and reaped, the local run's files removed.
+//! hand-shake, and per run: creates that run's services in a domain of its own (a fresh
+//! local run id under `--iox-root`, so nothing of the world's host's shared memory is shared
+//! even on one machine), spawns the agent processes (the same `swarm-agent` binary, handed
+//! its slot credential over its stdin pipe as `run` does), relays their frames over the link
+//! (`crate::pump_host`), and cleans up when the run ends, the world's side of the link
+//! vanishes (orchestrator gone, link cut) or the daemon is stopped: agents stopped and
+//! reaped, the local run's files removed.
 
 use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
