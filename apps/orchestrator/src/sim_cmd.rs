@@ -12,7 +12,8 @@ use swarm_engine::sim::{self, RunOutput, Summary};
 /// Flags shared by `sim` and `run`.
 #[derive(Args, Debug, Clone)]
 pub struct CommonArgs {
-    /// The run configuration (TOML), e.g. configs/symmetric.toml.
+    /// The run configuration (TOML, a regular file of at most 1 MiB), e.g.
+    /// configs/symmetric.toml.
     pub config: PathBuf,
     /// Seed of the (first) run, 0 … 2^63 - 1 (TOML's integers); overrides run.seed.
     #[arg(long, value_parser = clap::value_parser!(u64).range(..=swarm_engine::config::limits::MAX_SEED))]
@@ -275,7 +276,8 @@ pub fn run(args: SimArgs) -> Result<()> {
     let view = match swarm_view::parse_addr(&args.view)? {
         Some(_) if args.runs > 1 => bail!("--view shows one run: drop --runs"),
         Some(addr) => {
-            let pacing = swarm_view::Pacing::parse(&args.view.view_speed)?;
+            let pacing =
+                swarm_view::Pacing::parse(&args.view.view_speed).context("--view-speed")?;
             let hub = std::sync::Arc::new(swarm_view::Hub::new(
                 &seeded(0),
                 swarm_view::Mode::Sim,

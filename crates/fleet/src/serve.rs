@@ -45,8 +45,10 @@ pub struct FleetArgs {
     /// Trace every K steps (0 = none).
     #[arg(long, default_value_t = 0)]
     pub trace_every: u64,
-    /// Phase deadline: an agent that has not answered by then is silent and still that step.
-    #[arg(long, default_value_t = 2000)]
+    /// Phase deadline (ms, 1 to 60000): an agent that has not answered by then is silent and
+    /// still that step.
+    #[arg(long, default_value_t = 2000,
+          value_parser = clap::value_parser!(u64).range(1..=swarm_engine::config::limits::MAX_DEADLINE_MS))]
     pub deadline_ms: u64,
     /// Lockstep: send every mover a POST_MOVE frame of its own. By default a post-move
     /// report that cannot switch the agent (outside its goal region: it only takes the
@@ -143,11 +145,15 @@ fn report_progress(path: &PathBuf, step: u64, last: &mut Instant) {
 }
 
 /// How long the world (or gateway) may take to end its run once the orchestrator is gone,
-/// before it is exited with status 3. Once stopped, every wait returns within ~0.1 s, and
-/// robots are stopped first, results next, files last; a normal end takes 40–150 ms. The
-/// contract is "every child gone within 2 s of the orchestrator": this leaves half of it to
-/// the kernel's tear-down and a loaded machine's scheduling. (It was 1.8 s; CI once found a
-/// world or agent still alive at 2 s, and a world held up in its end would explain it.)
+/// counted from the first notice (its death signal or the pipe's end of file, see
+/// `swarm_ipc::process::take_run_secret`), before it is exited with status 3. Robots are
+/// stopped first, results next, files last; with the orchestrator gone the files go in one
+/// pass without waiting for the agents (killed with the orchestrator): ~0.1 s at N = 101,
+/// 0.2–0.45 s at N = 1000 on a busy 2-core machine, most of it the agents' own exits
+/// competing for the cores. The contract is "every child gone within 2 s of the
+/// orchestrator's SIGKILL" (measured 0.4–1.0 s at N = 1000): the grace leaves the rest to
+/// the kernel's tear-down and a loaded machine's scheduling. A world cut short by it leaves
+/// the run's files to the next run's sweep.
 pub const ORCHESTRATOR_GONE_GRACE: Duration = Duration::from_millis(1000);
 
 /// Play one fleet run: `build` makes the world from the loaded configuration (before any
@@ -172,6 +178,13 @@ pub fn serve(
         control::stdin_lines()
     };
     let cfg = Config::load(&args.config, &[])?;
+    // the orchestrator checked these; a world started by hand is held to the same rules
+    cfg.check_trace(args.trace_every, 1)
+        .map_err(|rule| anyhow::anyhow!("--trace-every {}: {rule}", args.trace_every))?;
+    if args.clock == Clock::Realtime {
+        swarm_engine::config::check_speed(args.speed)
+            .map_err(|rule| anyhow::anyhow!("--speed {:?}: {rule}", args.speed))?;
+    }
     let n = cfg.swarm.agents as usize;
     let run = RunId::new(&args.run).context("run id")?;
     let opts = transport_options(args, &cfg);
@@ -205,15 +218,7 @@ pub fn serve(
     }
     let startup = t_start.elapsed();
     tracing::info!(agents = n, ?startup, "fleet ready");
-    // the pid each slot proved in its HELLO (`WorldTransport::agent_pid`), when it is this
-    // machine's agent of the run (another host's pid means nothing here: `--hosts`)
-    let pids: Vec<Option<u32>> = (0..n)
-        .map(|i| {
-            link.agent_pid(i)
-                .filter(|&p| swarm_ipc::process::is_agent_process(p, run.as_str(), i))
-        })
-        .collect();
-    hooks.agents_ready(&pids);
+    hooks.agents_ready(&local_pids(&link, &run));
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
     host.skip_quiet_moves = !args.every_post_move;
     host.legs = cfg.controller.legs;
@@ -224,15 +229,7 @@ pub fn serve(
         hooks.death_notices(hooks_deaths);
     }
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
-    if args.trace_every > 0 {
-        // trace.csv is written while the run goes: memory does not grow with the trace
-        let path = args.out.join("trace.csv");
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("creating {}", args.out.display()))?;
-        let w = output::TraceWriter::create(&path, cfg.controller.legs)
-            .with_context(|| format!("creating {}", path.display()))?;
-        ls.rs.stream_trace(Box::new(w));
-    }
+    stream_trace(args, &cfg, &mut ls)?;
     // [view hook] frames for orchestrator run --view
     let mut view = match &args.view_socket {
         Some(p) => Some(
@@ -286,6 +283,31 @@ pub fn serve(
     trace_done.with_context(|| format!("writing {}", args.out.join("trace.csv").display()))?;
     if interrupted {
         bail!("interrupted at step {step}");
+    }
+    Ok(())
+}
+
+/// The pid each slot proved in its HELLO (`WorldTransport::agent_pid`), when it is this
+/// machine's agent of the run (another host's pid means nothing here: `--hosts`).
+fn local_pids(link: &WorldTransport, run: &RunId) -> Vec<Option<u32>> {
+    (0..link.n_agents())
+        .map(|i| {
+            link.agent_pid(i)
+                .filter(|&p| swarm_ipc::process::is_agent_process(p, run.as_str(), i))
+        })
+        .collect()
+}
+
+/// With `--trace-every`, trace.csv is written while the run goes: memory does not grow with
+/// the trace.
+fn stream_trace(args: &FleetArgs, cfg: &Config, ls: &mut Lockstep) -> Result<()> {
+    if args.trace_every > 0 {
+        let path = args.out.join("trace.csv");
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        let w = output::TraceWriter::create(&path, cfg.controller.legs)
+            .with_context(|| format!("creating {}", path.display()))?;
+        ls.rs.stream_trace(Box::new(w));
     }
     Ok(())
 }
@@ -398,6 +420,11 @@ fn fleet_report(
         "speed_requested": (args.clock == Clock::Realtime).then_some(args.speed),
         "downlink_overflow": ls.rs.counters.downlink_overflow,
         "realtime": rt_stats.map(|s| serde_json::json!({
+            // docs/guide/realtime.md, "Did it hold its speed?"
+            "speed_held": s.speed_held(),
+            "simulated_s": ls.time(),
+            "wall_s": s.wall_s,
+            "scheduled_wall_s": s.scheduled_wall_s,
             "world_ticks": s.world_ticks,
             "late_ticks": s.late_ticks,
             "uplinks": s.uplinks,

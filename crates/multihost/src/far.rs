@@ -117,38 +117,40 @@ pub(crate) struct RunInfo {
     pub realtime: Option<f64>,
 }
 
-/// Sends process actions to the daemon at the other end of `link` (the one place these
-/// requests are made: an authenticated link signs them here); one answer per action.
-pub fn agent_call(
+/// A host's key file and key, as its requests are signed with (none: unsigned, refused).
+pub(crate) type HostKey<'a> = Option<&'a (std::path::PathBuf, crate::Key)>;
+
+/// Sends process actions to the daemon at the other end of `link`, signed with `key` (the
+/// one place these requests are made); one answer per action.
+pub(crate) fn agent_call(
     link: &Link,
+    key: HostKey<'_>,
     req: AgentRequest,
     timeout: Duration,
-) -> crate::Result<Vec<ActAnswer>> {
+) -> anyhow::Result<Vec<ActAnswer>> {
     let n = req.acts.len();
-    match link.call(&Request::Agents(req), timeout)? {
+    match crate::hosts::call(link, key, &Request::Agents(req), timeout)? {
         Reply::Agents(r) if r.len() == n => Ok(r),
-        other => Err(crate::BridgeError::Refused {
-            endpoint: link.endpoint.clone(),
-            message: format!("unexpected answer to {n} process actions: {other:?}"),
-        }),
+        other => anyhow::bail!(
+            "host {}: unexpected answer to {n} process actions: {other:?}",
+            link.endpoint
+        ),
     }
 }
 
 /// Hands the credential lines of freshly spawned processes to the daemon of `link`.
 pub(crate) fn hand_credentials(
     link: &Link,
+    key: HostKey<'_>,
     run: &str,
     lines: Vec<(usize, String)>,
     timeout: Duration,
-) -> crate::Result<()> {
-    link.call(
-        &Request::Credentials {
-            run: run.into(),
-            lines,
-        },
-        timeout,
-    )
-    .map(|_| ())
+) -> anyhow::Result<()> {
+    let req = Request::Credentials {
+        run: run.into(),
+        lines,
+    };
+    crate::hosts::call(link, key, &req, timeout).map(|_| ())
 }
 
 /// One far action, as queued for a host's worker.
@@ -162,6 +164,7 @@ pub(crate) struct Job {
 /// and does them on `link` until the queue closes; `lost` jobs fail at once.
 pub(crate) fn work(
     link: &Link,
+    key: HostKey<'_>,
     info: &RunInfo,
     jobs: std::sync::mpsc::Receiver<Job>,
     lost: impl Fn() -> bool,
@@ -180,13 +183,13 @@ pub(crate) fn work(
             }
             continue;
         }
-        do_jobs(link, info, batch, events);
+        do_jobs(link, key, info, batch, events);
     }
 }
 
 /// Does `jobs` on `link` in one request, and hands the respawned processes their
 /// credentials; what came of each goes to `events`.
-fn do_jobs(link: &Link, info: &RunInfo, jobs: Vec<Job>, events: &FarEventSender) {
+fn do_jobs(link: &Link, key: HostKey<'_>, info: &RunInfo, jobs: Vec<Job>, events: &FarEventSender) {
     let failed = |job: &Job, error: String| {
         tracing::warn!(agent = job.slot, act = job.act.name(), %error, host = %link.endpoint, "a far agent's action failed");
         let _ = events.send(FarEvent::Failed {
@@ -199,10 +202,10 @@ fn do_jobs(link: &Link, info: &RunInfo, jobs: Vec<Job>, events: &FarEventSender)
         run: info.run.as_str().into(),
         acts: jobs.iter().map(|j| (j.slot, j.act.into())).collect(),
     };
-    let answers = match agent_call(link, req, ACT_TIMEOUT) {
+    let answers = match agent_call(link, key, req, ACT_TIMEOUT) {
         Ok(a) => a,
         Err(e) => {
-            let e = format!("{e}");
+            let e = format!("{e:#}");
             for j in &jobs {
                 failed(j, e.clone());
             }
@@ -254,11 +257,11 @@ fn do_jobs(link: &Link, info: &RunInfo, jobs: Vec<Job>, events: &FarEventSender)
             (job.slot, cred.to_line())
         })
         .collect();
-    if let Err(e) = hand_credentials(link, info.run.as_str(), lines, ACT_TIMEOUT) {
+    if let Err(e) = hand_credentials(link, key, info.run.as_str(), lines, ACT_TIMEOUT) {
         for (job, _, _) in spawned {
             failed(
                 job,
-                format!("handing the fresh process its credential: {e}"),
+                format!("handing the fresh process its credential: {e:#}"),
             );
         }
         return;

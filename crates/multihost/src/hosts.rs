@@ -1,4 +1,7 @@
-//! `orchestrator run --hosts hosts.toml`: a fleet spread over several machines. The
+//! `orchestrator run --hosts hosts.toml`: a fleet spread over several machines. Every
+//! request to a host's daemon is signed with the host's key (`key = "FILE"`, top level or
+//! per `[[host]]`, relative to the hosts file; `crate::auth`) and its answers are checked
+//! against it. The
 //! world-server and the first share of agents stay here; every `[[host]]` runs its share of
 //! agent processes under its daemon (`orchestrator host`, `host_cmd.rs`). Per remote host
 //! one thread relays that host's slots between this machine's iceoryx2 services and the link
@@ -10,10 +13,10 @@
 //! (its link restored, or its daemon restarted) it rejoins with fresh processes.
 
 use crate::far::{hand_credentials, FarHandle, Job, RunInfo};
-use crate::{BuildId, Link, PumpStats, Reply, Request, StartRun};
+use crate::{BuildId, Key, Link, PumpStats, Reply, Request, StartRun};
 use anyhow::{bail, Context, Result};
 use serde::Deserialize;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
@@ -38,6 +41,9 @@ const CLOSE_TIMEOUT: Duration = Duration::from_millis(500);
 pub struct HostEntry {
     /// The daemon's endpoint, `tcp/ADDR:PORT` (what it was started with as `--listen`).
     pub connect: String,
+    /// Its key file (the same file as its daemon's `--key`), relative to the hosts file;
+    /// overrides the top-level `key`.
+    pub key: Option<String>,
     /// Number of agents it runs ...
     pub agents: Option<usize>,
     /// ... or its share of the fleet in (0, 1] (rounded down).
@@ -48,6 +54,8 @@ pub struct HostEntry {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HostsFile {
+    /// The key file of every host without a `key` of its own, relative to the hosts file.
+    pub key: Option<String>,
     /// The `[[host]]` entries.
     #[serde(rename = "host")]
     pub hosts: Vec<HostEntry>,
@@ -60,15 +68,53 @@ pub struct Split {
     pub local: Vec<usize>,
     /// Per remote host: its daemon's endpoint and its slots.
     pub remote: Vec<(String, Vec<usize>)>,
+    /// Per remote host: its key file and key (none: its requests go unsigned, and its
+    /// daemon refuses them).
+    pub keys: Vec<Option<(PathBuf, Key)>>,
 }
 
-/// Reads and checks hosts.toml against a fleet of `n` agents.
+/// Reads and checks hosts.toml against a fleet of `n` agents, and reads its key files.
 pub fn plan(path: &Path, n: usize) -> Result<Split> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = swarm_engine::config::read_input(path)?;
     let file: HostsFile =
         toml::from_str(&text).with_context(|| format!("{}: not a hosts file", path.display()))?;
-    split(&file, n).with_context(|| format!("{}", path.display()))
+    let mut split = split(&file, n).with_context(|| format!("{}", path.display()))?;
+    split.keys = keys(&file, path)?;
+    Ok(split)
+}
+
+/// Each host's key: its own `key`, else the top-level one; paths relative to the hosts
+/// file's folder.
+fn keys(file: &HostsFile, path: &Path) -> Result<Vec<Option<(PathBuf, Key)>>> {
+    let base = path.parent().unwrap_or(Path::new("."));
+    let mut loaded: Vec<(PathBuf, Key)> = Vec::new();
+    let mut out = Vec::new();
+    for (i, h) in file.hosts.iter().enumerate() {
+        let Some(name) = h.key.as_ref().or(file.key.as_ref()) else {
+            out.push(None);
+            continue;
+        };
+        let which = if h.key.is_some() {
+            format!("host {i} ({})", h.connect)
+        } else {
+            "the top level".into()
+        };
+        if name.trim().is_empty() {
+            bail!("{}: key of {which} is empty", path.display());
+        }
+        let p = base.join(name);
+        let key = match loaded.iter().find(|(q, _)| *q == p) {
+            Some((_, k)) => k.clone(),
+            None => {
+                let k =
+                    Key::load(&p).with_context(|| format!("{}: key of {which}", path.display()))?;
+                loaded.push((p.clone(), k.clone()));
+                k
+            }
+        };
+        out.push(Some((p, key)));
+    }
+    Ok(out)
 }
 
 fn split(file: &HostsFile, n: usize) -> Result<Split> {
@@ -113,6 +159,7 @@ fn split(file: &HostsFile, n: usize) -> Result<Split> {
         .collect();
     Ok(Split {
         local: (0..n_local).collect(),
+        keys: vec![None; file.hosts.len()],
         remote,
     })
 }
@@ -134,6 +181,8 @@ pub(crate) struct Shared {
 pub(crate) struct HostShared {
     pub endpoint: String,
     pub slots: Vec<usize>,
+    /// Its key file and key (none: requests go unsigned and are refused).
+    pub key: Option<(PathBuf, Key)>,
     pub link: Link,
     /// Its side of the run is gone (until it rejoins): actions on its slots fail at once.
     pub lost: AtomicBool,
@@ -183,14 +232,16 @@ impl Remote {
         let mine = BuildId::this();
         let mut hosts = Vec::new();
         let mut shared_hosts = Vec::new();
-        for (endpoint, slots) in &split.remote {
+        for (i, (endpoint, slots)) in split.remote.iter().enumerate() {
+            let key = split.keys.get(i).cloned().flatten();
             let link = Link::connect(endpoint)
                 .with_context(|| format!("connecting to host {endpoint}"))?;
-            hello(&link, &mine, Duration::from_secs(10))?;
+            hello(&link, key.as_ref(), &mine, Duration::from_secs(10))?;
             tracing::info!(host = %endpoint, agents = slots.len(), "host accepted the run's build");
             shared_hosts.push(Arc::new(HostShared {
                 endpoint: endpoint.clone(),
                 slots: slots.clone(),
+                key,
                 link,
                 lost: AtomicBool::new(false),
                 rejoining: AtomicBool::new(false),
@@ -510,10 +561,14 @@ impl Remote {
 }
 
 /// The hand-shake: `link`'s daemon runs `mine`'s build.
-fn hello(link: &Link, mine: &BuildId, timeout: Duration) -> Result<()> {
+fn hello(
+    link: &Link,
+    key: Option<&(PathBuf, Key)>,
+    mine: &BuildId,
+    timeout: Duration,
+) -> Result<()> {
     let endpoint = &link.endpoint;
-    let reply = link
-        .call(&Request::Hello(mine.clone()), timeout)
+    let reply = call(link, key, &Request::Hello(mine.clone()), timeout)
         .with_context(|| format!("host {endpoint} refused the hand-shake"))?;
     match reply {
         Reply::Hello(theirs) => {
@@ -570,7 +625,9 @@ fn start_agents(
     events: &FarEventSender,
 ) -> Result<String> {
     let run = &info.run;
-    let reply = sh.link.call(
+    let reply = call(
+        &sh.link,
+        sh.key.as_ref(),
         &Request::Start(StartRun {
             run: run.as_str().into(),
             host: h,
@@ -599,7 +656,7 @@ fn start_agents(
             (slot, cred.to_line())
         })
         .collect();
-    hand_credentials(&sh.link, run.as_str(), lines, CALL_TIMEOUT)
+    hand_credentials(&sh.link, sh.key.as_ref(), run.as_str(), lines, CALL_TIMEOUT)
         .context("handing the credentials over")?;
     for &(slot, pid) in &pids {
         let _ = events.send(FarEvent::Spawned {
@@ -626,6 +683,7 @@ fn start_worker(
         .spawn(move || {
             crate::far::work(
                 &sh.link,
+                sh.key.as_ref(),
                 &info,
                 rx,
                 || sh.lost.load(Ordering::SeqCst),
@@ -677,7 +735,7 @@ pub(crate) fn start_rejoin(shared: &Arc<Shared>, h: usize, slots: Vec<(usize, u3
                     std::thread::sleep(Duration::from_millis(20));
                 }
                 let tried = (|| -> Result<(crate::AliveWatch, String)> {
-                    hello(&sh.link, &mine, Duration::from_secs(2))?;
+                    hello(&sh.link, sh.key.as_ref(), &mine, Duration::from_secs(2))?;
                     let watch = crate::AliveWatch::new(
                         &sh.link,
                         &crate::host_alive_key(info.run.as_str(), h),
@@ -712,6 +770,27 @@ pub(crate) fn start_rejoin(shared: &Arc<Shared>, h: usize, slots: Vec<(usize, u3
             tracing::warn!(error = %e, "could not start a rejoin thread");
         }
     }
+}
+
+/// One signed request to a host; a refusal names the key file this side used.
+pub(crate) fn call(
+    link: &Link,
+    key: Option<&(PathBuf, Key)>,
+    req: &Request,
+    timeout: Duration,
+) -> Result<Reply> {
+    link.call(key.map(|(_, k)| k), req, timeout)
+        .map_err(|e| match (&e, key) {
+            (crate::BridgeError::Refused { message, .. }, Some((path, _)))
+                if message.starts_with(crate::REFUSED) =>
+            {
+                anyhow::anyhow!(
+                    "{e} (this side's key: {}; use the same key file on both sides)",
+                    path.display()
+                )
+            }
+            _ => anyhow::Error::from(e),
+        })
 }
 
 /// Runs `f` on a thread of its own: zenoh's blocking calls (and a session's drop) refuse to
@@ -781,5 +860,70 @@ mod tests {
             assert!(e.contains(want), "{text}: {e}");
         }
         assert!(file("[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\nport = 3\n").is_err());
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("swarm-hosts-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(d.join("keys")).unwrap();
+        d
+    }
+
+    fn write_key(path: &Path, byte: u8, mode: u32) {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::write(path, format!("{}\n", format!("{byte:02x}").repeat(32))).unwrap();
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
+    }
+
+    #[test]
+    fn keys_are_per_host_or_top_level_relative_to_the_hosts_file() {
+        let d = scratch("keys");
+        write_key(&d.join("keys/all.key"), 1, 0o600);
+        write_key(&d.join("b.key"), 2, 0o600);
+        let hosts = d.join("hosts.toml");
+        std::fs::write(
+            &hosts,
+            "key = \"keys/all.key\"\n\
+             [[host]]\nconnect = \"tcp/a:1\"\nagents = 1\n\
+             [[host]]\nconnect = \"tcp/b:1\"\nagents = 1\nkey = \"b.key\"\n",
+        )
+        .unwrap();
+        let s = plan(&hosts, 4).unwrap();
+        let (pa, ka) = s.keys[0].clone().unwrap();
+        let (pb, kb) = s.keys[1].clone().unwrap();
+        assert_eq!(pa, d.join("keys/all.key"));
+        assert_eq!(pb, d.join("b.key"));
+        assert_eq!(ka.to_hex(), "01".repeat(32));
+        assert_eq!(kb.to_hex(), "02".repeat(32));
+        // no key anywhere: the requests go unsigned (and the daemon refuses them)
+        std::fs::write(&hosts, "[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\n").unwrap();
+        assert!(plan(&hosts, 4).unwrap().keys[0].is_none());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_key_file_others_can_read_is_refused_naming_the_hosts_file_and_the_fix() {
+        let d = scratch("mode");
+        write_key(&d.join("swarm.key"), 1, 0o644);
+        let hosts = d.join("hosts.toml");
+        std::fs::write(
+            &hosts,
+            "[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\nkey = \"swarm.key\"\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", plan(&hosts, 4).unwrap_err());
+        let key = d.join("swarm.key").display().to_string();
+        assert!(e.contains(&hosts.display().to_string()), "{e}");
+        assert!(e.contains("host 0 (tcp/a:1)"), "{e}");
+        assert!(e.contains("mode 0644"), "{e}");
+        assert!(e.contains(&format!("chmod 600 {key}")), "{e}");
+        std::fs::write(
+            &hosts,
+            "key = \"missing.key\"\n[[host]]\nconnect = \"tcp/a:1\"\nagents = 1\n",
+        )
+        .unwrap();
+        let e = format!("{:#}", plan(&hosts, 4).unwrap_err());
+        assert!(e.contains("missing.key") && e.contains("top level"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
     }
 }
