@@ -427,10 +427,20 @@ fn chaos_counts_match_the_kill_log(name: &str, clock: &[&str], wall: Duration) {
         "{admitted} respawns for {} kills",
         killed.len()
     );
-    assert!(
-        c["missed_deadlines"].as_u64().unwrap() as usize <= 3 * killed.len(),
-        "{c}"
-    );
+    // each death was known at once (not after phase deadlines of 2 s)
+    for (slot, k) in &killed {
+        let t_kill = k["at_unix_s"].as_f64().unwrap();
+        if let Some((_, n)) = noticed
+            .iter()
+            .find(|(s, n)| s == slot && n["generation"] == k["generation"])
+        {
+            let latency = n["at_unix_s"].as_f64().unwrap() - t_kill;
+            assert!(
+                latency < 0.5,
+                "slot {slot}: death noticed {latency} s after the kill"
+            );
+        }
+    }
     assert_clean(&out);
 }
 

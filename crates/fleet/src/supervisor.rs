@@ -63,8 +63,8 @@ pub struct ProcessEvent {
     #[serde(skip)]
     pub slot: usize,
     /// `spawned`, `killed` (by this orchestrator: see `by`), `exited` (it failed, or
-    /// another process killed it: a scheduled crash, a user's `kill -9`) or `ended` (it
-    /// stopped with success: told to, at the run's end).
+    /// another process killed it: a scheduled crash, a user's `kill -9`) or `ended` (told
+    /// to stop: success at the run's end, or SIGINT/SIGTERM).
     pub event: &'static str,
     /// Who asked: `start`, `chaos` (`--kill`), `view`, `respawn` (`--respawn-after`, the
     /// view, a scheduled crash's respawn).
@@ -102,6 +102,13 @@ pub struct Fleet {
 
 fn unix_now() -> f64 {
     crate::host::unix_now()
+}
+
+/// Whether an agent's exit status says it stopped because it was told to: success (the
+/// run's end), or SIGINT/SIGTERM (a Ctrl-C reaches the whole process group).
+fn told_to_stop(status: &ExitStatus) -> bool {
+    use std::os::unix::process::ExitStatusExt;
+    status.success() || matches!(status.signal(), Some(libc::SIGINT | libc::SIGTERM))
 }
 
 /// A pipe whose write end is close-on-exec (only the child gets the read end, as its stdin).
@@ -381,8 +388,11 @@ impl Fleet {
             self.log.push(ProcessEvent {
                 at_unix_s: unix_now(),
                 slot,
-                // success: it was told to stop (the run's end)
-                event: if status.success() { "ended" } else { "exited" },
+                event: if told_to_stop(&status) {
+                    "ended"
+                } else {
+                    "exited"
+                },
                 by: None,
                 generation,
                 pid,

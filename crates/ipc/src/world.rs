@@ -821,6 +821,7 @@ fn admit(
         if !(newer && secret.verify(run, agent, &frame.hello)) {
             return Admission::Refused;
         }
+        let respawn = link.admitted.is_some();
         if let Some(old) = link.admitted {
             tracing::info!(
                 agent,
@@ -836,8 +837,11 @@ fn admit(
             pid: frame.hello.pid,
             uplinks: 1,
         });
-        // a new process numbers its uplinks from 0 again
+        // a new process numbers its uplinks from 0 again, and expects its downlinks so
         link.expect_up_seq = frame.seq;
+        if respawn {
+            link.next_down_seq = 0;
+        }
         return Admission::Pass;
     }
     match link.admitted.as_mut() {
