@@ -51,8 +51,8 @@ pub enum FarEvent {
         pid: Option<u32>,
         /// How it ended, e.g. `signal: 9 (SIGKILL)`.
         status: String,
-        /// Whether it exited with success (told to stop: the run's end).
-        success: bool,
+        /// Whether it was told to stop: success (the run's end), or SIGINT/SIGTERM.
+        told_to_stop: bool,
     },
     /// A process was killed and reaped on this orchestrator's request.
     Killed {

@@ -71,8 +71,8 @@ pub struct ProcessEvent {
     #[serde(skip)]
     pub slot: usize,
     /// `spawned`, `killed` (by this orchestrator: see `by`), `exited` (it failed, or
-    /// another process killed it: a scheduled crash, a user's `kill -9`), `ended` (it
-    /// stopped with success: told to, at the run's end) or `lost` (it ran on a host that
+    /// another process killed it: a scheduled crash, a user's `kill -9`), `ended` (told to
+    /// stop: success at the run's end, or SIGINT/SIGTERM) or `lost` (it ran on a host that
     /// was lost: link cut, daemon gone; it counts as ended).
     pub event: &'static str,
     /// Who asked: `start`, `chaos` (`--kill`), `view`, `respawn` (`--respawn-after`, the
@@ -114,6 +114,13 @@ pub struct Fleet {
 
 fn unix_now() -> f64 {
     crate::host::unix_now()
+}
+
+/// Whether an agent's exit status says it stopped because it was told to: success (the
+/// run's end), or SIGINT/SIGTERM (a Ctrl-C reaches the whole process group).
+fn told_to_stop(status: &ExitStatus) -> bool {
+    use std::os::unix::process::ExitStatusExt;
+    status.success() || matches!(status.signal(), Some(libc::SIGINT | libc::SIGTERM))
 }
 
 /// A pipe whose write end is close-on-exec (only the child gets the read end, as its stdin).
@@ -349,9 +356,9 @@ impl Fleet {
                 generation,
                 pid,
                 status,
-                success,
+                told_to_stop,
             } => {
-                let event = if success { "ended" } else { "exited" };
+                let event = if told_to_stop { "ended" } else { "exited" };
                 self.far_ended(slot, generation, pid, event, None, Some(status));
             }
             FarEvent::Killed {
@@ -547,8 +554,11 @@ impl Fleet {
             self.log.push(ProcessEvent {
                 at_unix_s: unix_now(),
                 slot,
-                // success: it was told to stop (the run's end)
-                event: if status.success() { "ended" } else { "exited" },
+                event: if told_to_stop(&status) {
+                    "ended"
+                } else {
+                    "exited"
+                },
                 by: None,
                 generation,
                 pid,

@@ -47,7 +47,7 @@ impl Agent {
             generation: self.generation,
             pid: self.pid(),
             status: status.to_string(),
-            success: status.success(),
+            told_to_stop: told_to_stop(&status),
         }
     }
 
@@ -68,10 +68,17 @@ impl Agent {
                 generation: self.generation,
                 pid: self.pid(),
                 status: format!("not reaped: {e}"),
-                success: false,
+                told_to_stop: false,
             },
         }
     }
+}
+
+/// Whether an agent's exit status says it stopped because it was told to: success (the
+/// run's end), or SIGINT/SIGTERM (as the orchestrator's log has it for local agents).
+fn told_to_stop(status: &std::process::ExitStatus) -> bool {
+    use std::os::unix::process::ExitStatusExt;
+    status.success() || matches!(status.signal(), Some(libc::SIGINT | libc::SIGTERM))
 }
 
 /// How the agents of one run are started.

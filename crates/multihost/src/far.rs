@@ -82,8 +82,8 @@ pub struct Ended {
     pub pid: u32,
     /// How it ended (`ExitStatus`'s text, e.g. `signal: 9 (SIGKILL)`).
     pub status: String,
-    /// Whether it exited with success (told to stop).
-    pub success: bool,
+    /// Whether it was told to stop: success (the run's end), or SIGINT/SIGTERM.
+    pub told_to_stop: bool,
 }
 
 /// What the daemon publishes on `swarm/<run>/<h>/events` ([`crate::events_key`]) for every
@@ -362,7 +362,7 @@ mod tests {
             generation: 0,
             pid: 4242,
             status: "signal: 9 (SIGKILL)".into(),
-            success: false,
+            told_to_stop: false,
         };
         let answers: Vec<ActAnswer> = vec![
             Ok(AgentReply::Signalled(true)),

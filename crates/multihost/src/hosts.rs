@@ -603,7 +603,7 @@ fn subscribe_ends(
                         generation: e.generation,
                         pid: Some(e.pid),
                         status: e.status,
-                        success: e.success,
+                        told_to_stop: e.told_to_stop,
                     });
                 }
                 Err(e) => tracing::warn!(host = %endpoint, error = %e, "an unreadable report of an agent's end"),
