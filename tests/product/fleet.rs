@@ -514,10 +514,8 @@ fn a_kill_9_in_lockstep_is_noticed_at_once_not_after_deadlines() {
     );
     let c = summary_counters(&out);
     assert_eq!(c["dead_agents"], 1, "{c}");
-    // it may miss the phases of the step it died in and of the next (its death is applied
-    // to the run at a step's start)
-    assert!(c["missed_deadlines"].as_u64().unwrap() <= 4, "{c}");
-    // the run went on after the death: ~0.7 s of wall time is hundreds of steps
+    // the run went on after the death (no phase waited out its deadline for the dead
+    // process: a single one would outlast the whole test)
     let step_noticed = noticed[0].1["step"].as_u64().unwrap();
     let err = std::fs::read_to_string(out.join("orchestrator.stderr")).unwrap();
     let last_step: u64 = err

@@ -293,7 +293,9 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         "the dead agent's robot still drove after one cycle"
     );
     let fleet = json(&lab.out().join("fleet.json"));
-    assert!(fleet["gateway"]["dead_agent_stops"].as_u64().unwrap() >= 1);
+    // the stop came from the world's death notice (the robot inactive) or from the
+    // gateway's own look at the pid (`dead_agent_stops`), whichever came first
+    assert_eq!(summary[0]["counters"]["dead_agents"], 1, "{}", summary[0]);
     // at the end every robot was sent stops
     assert!(fleet["gateway"]["shutdown_packets"].as_u64().unwrap() >= 10);
     assert!(report["final_wheels"]
