@@ -341,15 +341,7 @@ impl Fleet {
                     by,
                     "agent spawned on its host"
                 );
-                self.log.push(ProcessEvent {
-                    at_unix_s: unix_now(),
-                    slot,
-                    event: "spawned",
-                    by: Some(by),
-                    generation,
-                    pid: Some(pid),
-                    status: None,
-                });
+                self.log_spawn(slot, by, generation, pid);
             }
             FarEvent::Exited {
                 slot,
@@ -410,11 +402,37 @@ impl Fleet {
             s.far_live = None;
         }
         tracing::info!(agent = slot, generation, event, "far agent process ended");
+        self.log_end(slot, generation, pid, (event, by), status);
+    }
+
+    /// Logs a spawn into `slot`.
+    fn log_spawn(&mut self, slot: usize, by: &'static str, generation: u32, pid: u32) {
         self.log.push(ProcessEvent {
             at_unix_s: unix_now(),
             slot,
-            event,
-            by,
+            event: "spawned",
+            by: Some(by),
+            generation,
+            pid: Some(pid),
+            status: None,
+        });
+    }
+
+    /// Logs the end of `slot`'s process of `generation` (`what`: the event and who asked)
+    /// and queues the world's death notice.
+    fn log_end(
+        &mut self,
+        slot: usize,
+        generation: u32,
+        pid: Option<u32>,
+        what: (&'static str, Option<&'static str>),
+        status: Option<String>,
+    ) {
+        self.log.push(ProcessEvent {
+            at_unix_s: unix_now(),
+            slot,
+            event: what.0,
+            by: what.1,
             generation,
             pid,
             status,
@@ -464,15 +482,7 @@ impl Fleet {
         s.child = Some(child);
         s.pipe = Some(w);
         s.generation = Some(generation);
-        self.log.push(ProcessEvent {
-            at_unix_s: unix_now(),
-            slot,
-            event: "spawned",
-            by: Some(by),
-            generation,
-            pid: Some(pid),
-            status: None,
-        });
+        self.log_spawn(slot, by, generation, pid);
         Ok(pid)
     }
 
@@ -521,16 +531,12 @@ impl Fleet {
         let status = child.wait().await.ok();
         s.pipe = None;
         let generation = s.generation.unwrap_or(0);
-        self.log.push(ProcessEvent {
-            at_unix_s: unix_now(),
-            slot,
-            event: if running { "killed" } else { "exited" },
-            by: running.then_some(by),
-            generation,
-            pid,
-            status: status.map(|st| st.to_string()),
-        });
-        self.deaths.push((slot as u32, generation));
+        let what = if running {
+            ("killed", Some(by))
+        } else {
+            ("exited", None)
+        };
+        self.log_end(slot, generation, pid, what, status.map(|st| st.to_string()));
         running
     }
 
@@ -538,7 +544,7 @@ impl Fleet {
     /// another process's signal): no zombie stays, each is logged as `exited` and the
     /// world is told ([`Fleet::take_deaths`]). Returns how many.
     pub fn reap_exited(&mut self) -> usize {
-        let mut n = 0;
+        let mut ended = Vec::new();
         for (slot, s) in self.slots.iter_mut().enumerate() {
             let Some(child) = s.child.as_mut() else {
                 continue;
@@ -551,21 +557,16 @@ impl Fleet {
             s.pipe = None;
             let generation = s.generation.unwrap_or(0);
             tracing::info!(agent = slot, generation, %status, "agent process ended");
-            self.log.push(ProcessEvent {
-                at_unix_s: unix_now(),
-                slot,
-                event: if told_to_stop(&status) {
-                    "ended"
-                } else {
-                    "exited"
-                },
-                by: None,
-                generation,
-                pid,
-                status: Some(status.to_string()),
-            });
-            self.deaths.push((slot as u32, generation));
-            n += 1;
+            let event = if told_to_stop(&status) {
+                "ended"
+            } else {
+                "exited"
+            };
+            ended.push((slot, generation, pid, event, status.to_string()));
+        }
+        let n = ended.len();
+        for (slot, generation, pid, event, status) in ended {
+            self.log_end(slot, generation, pid, (event, None), Some(status));
         }
         n
     }
