@@ -232,16 +232,29 @@ fn gateway_and_emulator_forage_with_20_robots_and_a_killed_agents_robot_stops() 
         .spawn()
         .unwrap();
     let agents = agent_pids(&lab.out(), 20, Duration::from_secs(60));
-    // let the swarm drive a while (wall seconds at ×8), then kill the agent of a robot that
-    // is driving now (the emulator's latest applied command is not a stop)
-    std::thread::sleep(Duration::from_secs(6));
-    let mut latest = [[0, 0]; 20];
-    for (_, r, w, _) in lab.commands() {
-        latest[r] = w;
-    }
-    let victim = (1..20)
-        .find(|&r| latest[r] != [0, 0])
-        .expect("some robot is driving");
+    // let the swarm drive a while, then kill the agent of a robot that is driving now (the
+    // emulator's latest applied command is not a stop); polled, so that a slow machine's
+    // start-up does not decide the outcome
+    std::thread::sleep(Duration::from_secs(2));
+    let t_wait = Instant::now();
+    let victim = loop {
+        let mut latest = [[0, 0]; 20];
+        for (_, r, w, _) in lab.commands() {
+            latest[r] = w;
+        }
+        if let Some(r) = (1..20).find(|&r| latest[r] != [0, 0]) {
+            break r;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before any robot drove"
+        );
+        assert!(
+            t_wait.elapsed() < Duration::from_secs(120),
+            "no robot drove within 120 s of wall"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
     let (_, pid) = *agents.iter().find(|(id, _)| *id == victim).unwrap();
     let t_kill = unix_s();
     unsafe {
@@ -368,7 +381,21 @@ fn sigterm_to_the_gateway_stops_every_emulated_robot() {
         .unwrap();
     let out = lab.out();
     agent_pids(&out, 8, Duration::from_secs(60));
-    std::thread::sleep(Duration::from_secs(4));
+    // robots drove before the SIGTERM (so that stopping them is not trivially true): wait
+    // until the emulator applied a moving command, however slow the machine
+    let t_wait = Instant::now();
+    while !lab.commands().iter().any(|(_, _, c, _)| *c != [0, 0]) {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before any robot drove"
+        );
+        assert!(
+            t_wait.elapsed() < Duration::from_secs(120),
+            "no robot drove within 120 s of wall"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_secs(1));
     let run = std::fs::read_to_string(out.join("run-id")).unwrap();
     let (procs, _) = leftovers(&run);
     let gw: u32 = procs
@@ -376,8 +403,7 @@ fn sigterm_to_the_gateway_stops_every_emulated_robot() {
         .find(|p| p.contains("/gateway "))
         .and_then(|p| p.split(':').next()?.parse().ok())
         .expect("a gateway process");
-    // robots drove before the SIGTERM (so that stopping them is not trivially true); the
-    // latest command of each may be a stop between two phases
+    // the latest command of each may be a stop between two phases
     let moving_before = lab
         .commands()
         .iter()
