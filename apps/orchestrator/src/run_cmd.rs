@@ -89,6 +89,17 @@ pub struct RunArgs {
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]
     pub misbehave: Option<usize>,
+    /// Which slots run which robot program, after the configuration's [[fleet.program]]
+    /// entries (repeatable; later ones win): SLOTS=ROBOT, where SLOTS is `all`, `A..B` (B
+    /// excluded), `A..=B` or `A,B,C`, and ROBOT is `rust` (the swarm-agent, every slot's
+    /// default) or `python:FILE.py[:NAME]` / `python:MODULE:NAME`, a Python robot
+    /// (`pip install ./python`; docs/guide/python.md). E.g. --program 0..10=python:python/examples/random_walker.py
+    #[arg(long = "program", value_name = "SLOTS=ROBOT")]
+    pub programs: Vec<String>,
+    /// The Python interpreter that runs the Python robots (one with `foraging_swarm`
+    /// installed); overrides fleet.python (default: python3).
+    #[arg(long, value_name = "PATH")]
+    pub python: Option<PathBuf>,
     // [view hook] --view flags
     #[command(flatten)]
     pub view: swarm_view::ViewArgs,
@@ -155,6 +166,8 @@ fn fleet_binaries() -> Result<(PathBuf, PathBuf)> {
 /// What `run` checked before anything is spawned.
 struct Plan {
     cfg: swarm_engine::config::Config,
+    /// Which program each slot runs.
+    programs: swarm_fleet::programs::SlotPrograms,
     /// `--hosts`: which slots run where.
     split: Option<crate::hosts::Split>,
     deadline_ms: u64,
@@ -226,6 +239,10 @@ fn plan(args: &RunArgs) -> Result<Plan> {
         Some(path) => Some(crate::hosts::plan(path, n).context("--hosts")?),
         None => None,
     };
+    let programs = slot_programs(args, &cfg)?;
+    if split.is_some() && !programs.python_slots().is_empty() {
+        bail!("--hosts: Python robots (--program, fleet.program) run on this machine only; drop --hosts or run every slot's swarm-agent");
+    }
     if args.world == WorldArg::Gateway {
         // (with --hosts the gateway stops the robot of a far agent that ended on its
         // daemon's report, as it does a local one's on its pid)
@@ -234,11 +251,29 @@ fn plan(args: &RunArgs) -> Result<Plan> {
     }
     Ok(Plan {
         cfg,
+        programs,
         split,
         deadline_ms,
         kill_every: Duration::from_secs_f64(args.kill_every),
         respawn_after,
     })
+}
+
+/// Which program each slot runs: the configuration's `[fleet]` section, then `--program`
+/// and `--python`.
+fn slot_programs(
+    args: &RunArgs,
+    cfg: &swarm_engine::config::Config,
+) -> Result<swarm_fleet::programs::SlotPrograms> {
+    let file = args.common.config.display().to_string();
+    let mut programs = swarm_fleet::programs::SlotPrograms::of(cfg, &file)?;
+    for flag in &args.programs {
+        programs.apply_flag(flag)?;
+    }
+    if let Some(python) = &args.python {
+        programs.python = python.clone();
+    }
+    Ok(programs)
 }
 
 /// SIGINT and SIGTERM, caught from the start of `run` (before anything is spawned) so that
@@ -370,6 +405,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     world_args.push("--control".into());
     let launch = AgentLaunch {
         bin: agent_bin,
+        programs: plan.programs.clone(),
         config: agent_setup.clone(),
         realtime: realtime_speed(&args),
         misbehave: args.misbehave,

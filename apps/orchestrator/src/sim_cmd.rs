@@ -71,24 +71,13 @@ pub struct SimArgs {
 impl CommonArgs {
     /// The configuration with every flag applied and validated.
     pub fn load_config(&self) -> Result<Config> {
-        let mut sets = self.sets.clone();
-        if let Some(preset) = &self.controller {
-            sets.insert(0, format!("controller.preset={preset}"));
-        }
-        if let Some(s) = self.seed {
-            sets.push(format!("run.seed={s}"));
-        }
-        if let Some(a) = self.agents {
-            sets.push(format!("swarm.agents={a}"));
-        }
-        if let Some(d) = self.duration {
-            sets.push(format!("run.duration={d}"));
-            // keep the default window (second half) unless the user set one; `--duration 0`
-            // is then exactly `--set run.duration=0` (the window follows the duration)
-            if d > 0.0 && !self.sets.iter().any(|s| s.starts_with("run.metric_window")) {
-                sets.push(format!("run.metric_window=[{}, {}]", d / 2.0, d));
-            }
-        }
+        let sets = swarm_engine::config::shorthand_sets(
+            self.controller.as_deref(),
+            self.seed,
+            self.agents,
+            self.duration,
+            &self.sets,
+        );
         let mut cfg = Config::load(&self.config, &sets)?;
         for d in &self.dmin {
             let parts: Vec<&str> = d.split(',').collect();
@@ -266,11 +255,7 @@ pub fn run(args: SimArgs) -> Result<()> {
     let trace_every = args.common.trace_every;
     cfg.check_trace(trace_every, args.runs as u64)
         .map_err(|rule| anyhow::anyhow!("--trace-every {trace_every}: {rule}"))?;
-    let seeded = |i: u64| {
-        let mut c = cfg.clone();
-        c.run.seed = cfg.run.seed.wrapping_add(i);
-        c
-    };
+    let seeded = |i: u64| sim::seeded(&cfg, i);
     let keep_files = args.common.out.is_some();
     // [view hook] sim --view: serve the page, observe every step
     let view = match swarm_view::parse_addr(&args.view)? {

@@ -165,6 +165,14 @@ pub fn random_baseline(cfg: &Config) -> Config {
     c
 }
 
+/// Run `i` (from 0) of a batch of runs of `cfg`: the same configuration with seed
+/// `run.seed + i` (`orchestrator sim --runs`, the Python bindings' batches).
+pub fn seeded(cfg: &Config, i: u64) -> Config {
+    let mut c = cfg.clone();
+    c.run.seed = cfg.run.seed.wrapping_add(i);
+    c
+}
+
 /// Run `cfg` in-process. `trace_every` > 0 snapshots all agents every that many steps.
 /// Panics only for a configuration that did not pass [`Config::validate`] (use
 /// [`try_run`] for one built by hand).

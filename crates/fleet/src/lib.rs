@@ -5,7 +5,8 @@
 //! [`host::FleetHost`] is the agent host that speaks the IPC contract (`swarm-ipc`) to them,
 //! in lockstep or on the wall clock ([`realtime`]). [`robot`] is the robot process's loop:
 //! the pure controller behind an iceoryx2 transport. [`supervisor`] spawns and watches the
-//! fleet (and, through [`far`], the agents other hosts run), [`run_dir`] owns a run's
+//! fleet (and, through [`far`], the agents other hosts run; [`programs`] says which program
+//! each slot runs: the `swarm-agent` or a Python robot), [`run_dir`] owns a run's
 //! private folder, [`channel`] and [`control`] are the two ends of the control channel
 //! between the orchestrator and the world process, and [`view_link`] is the world's end of
 //! the live view.
@@ -25,6 +26,7 @@ pub mod channel;
 pub mod control;
 pub mod far;
 pub mod host;
+pub mod programs;
 pub mod realtime;
 pub mod robot;
 pub mod run_dir;

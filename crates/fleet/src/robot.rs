@@ -2,6 +2,11 @@
 //! frames the world process sends over iceoryx2 and answers each with an uplink. It never
 //! learns its position: only its compass, its region flags and what it heard.
 //!
+//! The process loop (credential, transport, lockstep frames, the realtime timer, the motor
+//! loop of worlds with bodies) is one, whatever decides: the swarm controller
+//! ([`Controller`]) or another [`Program`] — a Python robot (`python/`) plugs in its own and
+//! speaks the same wire through the same loop ([`run_program`]).
+//!
 //! Started by `orchestrator run`; not meant to be run by hand.
 
 use anyhow::{bail, Context, Result};
@@ -10,7 +15,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use swarm_controller::reflex::Reflex;
 use swarm_controller::setup::AgentSetup;
-use swarm_controller::step::{step, Input, Output};
+use swarm_controller::step::{step, Input, Output, Snapshot};
 use swarm_controller::{initial_state, Agent, BeaconMsg, ControllerParams, ForagerMsg};
 use swarm_ipc::codec::*;
 use swarm_ipc::{
@@ -83,6 +88,73 @@ enum Clock {
     Realtime,
 }
 
+/// What decides a robot's steps in the process loop: the swarm controller ([`Controller`]),
+/// or another program speaking the same wire (a Python robot). The loop hands it each step's
+/// [`Input`] as the controller gets it, and encodes its [`Output`] and [`Snapshot`] into the
+/// uplink (`swarm_ipc::codec`): the world validates that uplink like any other.
+pub trait Program {
+    /// The robot is switched on by its first frame: `compass` is its heading. Called once,
+    /// before the first [`Program::step`].
+    fn start(&mut self, compass: f64);
+    /// One step on `input`: what the robot decided. An error ends the robot's process (it
+    /// exits with a failure; the world counts the robot dead).
+    fn step(&mut self, input: &Input<'_>) -> Result<Output>;
+    /// What the robot reports of itself after a step: role, heading, beacon memory.
+    fn snapshot(&self) -> Snapshot;
+}
+
+/// The swarm controller as a robot's program (the `swarm-agent` binary's).
+pub struct Controller {
+    seed: u64,
+    id: u64,
+    params: ControllerParams,
+    agent: Option<Agent>,
+}
+
+impl Controller {
+    /// The controller of robot `id` with the run's `setup`.
+    pub fn new(setup: &AgentSetup, id: usize) -> Controller {
+        Controller {
+            seed: setup.seed,
+            id: id as u64,
+            params: setup.controller.clone(),
+            agent: None,
+        }
+    }
+
+}
+
+impl Program for Controller {
+    fn start(&mut self, compass: f64) {
+        let (seed, id, params) = (self.seed, self.id, &self.params);
+        self.agent
+            .get_or_insert_with(|| Agent::new(seed, id, initial_state(id, params), compass));
+    }
+
+    fn step(&mut self, input: &Input<'_>) -> Result<Output> {
+        let Controller {
+            seed,
+            id,
+            params,
+            agent,
+        } = self;
+        let a = agent.get_or_insert_with(|| Agent::new(*seed, *id, initial_state(*id, params), 0.0));
+        Ok(step(a, params, input))
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        match &self.agent {
+            Some(a) => Snapshot::of(a),
+            None => Snapshot::of(&Agent::new(
+                self.seed,
+                self.id,
+                initial_state(self.id, &self.params),
+                0.0,
+            )),
+        }
+    }
+}
+
 fn load(path: &PathBuf) -> Result<AgentSetup> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -99,23 +171,23 @@ fn alive(pid: u32) -> bool {
     unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
 }
 
-/// The uplink of one step: its decisions and the agent's snapshot afterwards.
-fn uplink(run_step: u64, ph: u8, a: &Agent, out: &Output) -> UplinkFrame {
+/// The uplink of one step: its decisions and the robot's snapshot afterwards.
+fn uplink(run_step: u64, ph: u8, snap: &Snapshot, out: &Output) -> UplinkFrame {
     let mut up = UplinkFrame::new(run_step, ph, kind::NONE);
     encode_output(&mut up, out);
-    encode_snapshot(&mut up, a);
+    encode_snapshot_of(&mut up, snap);
     up
 }
 
 /// The robot side's answer to a `MOTOR` frame: one tick of its motor loop towards the
-/// controller's last command (heading, speed), from the frame's compass and IR readings.
+/// program's last command (heading, speed), from the frame's compass and IR readings.
 fn motor_uplink(
-    agent: &Agent,
+    snap: &Snapshot,
     robot: &mut Reflex,
     (heading, speed): (f64, f64),
     h: &DownlinkHeader,
 ) -> UplinkFrame {
-    let mut up = uplink(h.run_step, phase::MOTOR, agent, &Output::default());
+    let mut up = uplink(h.run_step, phase::MOTOR, snap, &Output::default());
     up.velocity = robot.tick_at(heading, h.compass, &h.ir, speed);
     up
 }
@@ -127,21 +199,20 @@ struct Heard {
     foragers: Vec<ForagerMsg>,
 }
 
-/// Answer one lockstep frame: decode it into the step's input, run the agent step (or the
-/// robot side's motor tick), encode the answer.
-fn handle(
-    agent: &mut Agent,
+/// Answer one lockstep frame: decode it into the step's input, run the program's step (or
+/// the robot side's motor tick), encode the answer.
+fn handle<P: Program>(
+    program: &mut P,
     robot: &mut Reflex,
     command: &mut (f64, f64),
-    p: &ControllerParams,
     f: &DownlinkFrame,
     heard: &mut Heard,
-) -> UplinkFrame {
+) -> Result<UplinkFrame> {
     let h = &f.header;
     if let Some((compass, region)) = h.quiet_move() {
         // the post-move report the world answered for this agent (it cannot switch)
         let region = region_from_wire(region);
-        if let Some(trip) = step(agent, p, &Input::PostMove { compass, region }).trip {
+        if let Some(trip) = program.step(&Input::PostMove { compass, region })?.trip {
             tracing::warn!(?trip, "a skipped post-move report switched the agent");
         }
     }
@@ -165,12 +236,15 @@ fn handle(
             beacons,
             own_on_air: Some(h.own_on_air),
         },
-        phase::MOTOR => return motor_uplink(agent, robot, *command, h),
-        _ => return uplink(h.run_step, h.phase, agent, &Output::default()),
+        phase::MOTOR => return Ok(motor_uplink(&program.snapshot(), robot, *command, h)),
+        _ => {
+            let snap = program.snapshot();
+            return Ok(uplink(h.run_step, h.phase, &snap, &Output::default()));
+        }
     };
-    let out = step(agent, p, &input);
+    let out = program.step(&input)?;
     *command = out.command();
-    uplink(h.run_step, h.phase, agent, &out)
+    Ok(uplink(h.run_step, h.phase, &program.snapshot(), &out))
 }
 
 /// The `swarm-agent` binary: parse the command line, run the robot until the world ends the
@@ -186,11 +260,21 @@ pub fn main() -> std::process::ExitCode {
     }
 }
 
-/// Run one robot process with these arguments.
+/// Run one robot process with these arguments: the swarm controller decides.
 pub fn run(args: RobotArgs) -> Result<()> {
+    run_program(args, |setup, id| Ok(Controller::new(setup, id)))
+}
+
+/// Run one robot process with these arguments and the program `make` builds from the run's
+/// agent setup and the robot's index: the credential, the transport, both clocks and the
+/// motor loop are the `swarm-agent`'s.
+pub fn run_program<P: Program>(
+    args: RobotArgs,
+    make: impl FnOnce(&AgentSetup, usize) -> Result<P>,
+) -> Result<()> {
     let credential = args.secret_fd.map(take_credential).transpose()?;
     let setup = load(&args.config)?;
-    let (params, seed) = (setup.controller.clone(), setup.seed);
+    let mut program = make(&setup, args.id)?;
     let run = RunId::new(&args.run).context("run id")?;
     let mut opts = TransportOptions::default();
     if let Some(root) = &args.iox_root {
@@ -199,9 +283,9 @@ pub fn run(args: RobotArgs) -> Result<()> {
     let mut link = AgentTransport::open_with(&run, args.id, opts, credential)
         .with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
     if args.clock == Clock::Realtime {
-        return run_realtime(&args, &setup, &mut link);
+        return run_realtime(&args, &setup, &mut link, &mut program);
     }
-    let mut agent: Option<Agent> = None;
+    let mut started = false;
     let mut robot = Reflex::new(setup.reflex.clone());
     let mut command = (0.0, 0.0);
     let mut frame = DownlinkFrame::default();
@@ -228,15 +312,11 @@ pub fn run(args: RobotArgs) -> Result<()> {
             continue;
         }
         // The robot is switched on by its first frame: the compass gives its heading.
-        let a = agent.get_or_insert_with(|| {
-            Agent::new(
-                seed,
-                args.id as u64,
-                initial_state(args.id as u64, &params),
-                frame.header.compass,
-            )
-        });
-        let mut up = handle(a, &mut robot, &mut command, &params, &frame, &mut heard);
+        if !started {
+            program.start(frame.header.compass);
+            started = true;
+        }
+        let mut up = handle(&mut program, &mut robot, &mut command, &frame, &mut heard)?;
         if args.misbehave {
             if frame.header.run_step % 2 == 0 {
                 up.velocity = [f64::NAN, 0.0];
@@ -284,7 +364,12 @@ impl Inbox {
 /// for a whole period) and drains every frame between steps. In a world with bodies the
 /// robot side answers each `MOTOR` frame at once (its motor loop driving the controller's
 /// last command), as in lockstep.
-fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> Result<()> {
+fn run_realtime<P: Program>(
+    args: &RobotArgs,
+    s: &AgentSetup,
+    link: &mut AgentTransport,
+    program: &mut P,
+) -> Result<()> {
     let period = Duration::from_secs_f64((s.tau / args.speed.max(1e-6)).max(1e-4));
     let offset = {
         let u = swarm_controller::seeding::mix64(
@@ -293,7 +378,7 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
         // a full period of listening first, then a phase within τ of its own
         period + period.mul_f64((u >> 11) as f64 / (1u64 << 53) as f64)
     };
-    let mut agent: Option<Agent> = None;
+    let mut started = false;
     let mut robot = Reflex::new(s.reflex.clone());
     let mut command = (0.0, 0.0);
     let mut inbox = Inbox::default();
@@ -328,26 +413,22 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
                 return Ok(());
             }
             if matches!(frame.header.phase, phase::ASYNC | phase::MOTOR) {
-                let a = agent.get_or_insert_with(|| {
-                    Agent::new(
-                        s.seed,
-                        args.id as u64,
-                        initial_state(args.id as u64, &s.controller),
-                        frame.header.compass,
-                    )
-                });
+                if !started {
+                    program.start(frame.header.compass);
+                    started = true;
+                }
                 next.get_or_insert_with(|| Instant::now() + offset);
                 if frame.header.phase == phase::MOTOR {
-                    let up = motor_uplink(a, &mut robot, command, &frame.header);
+                    let up = motor_uplink(&program.snapshot(), &mut robot, command, &frame.header);
                     if !link.send_and_notify(&up)? {
                         tracing::debug!(agent = args.id, "motor answer not taken");
                     }
                 } else {
-                    inbox.take(&frame, a.state().is_beacon(), s.n_buf);
+                    inbox.take(&frame, program.snapshot().state.is_beacon(), s.n_buf);
                 }
             }
         }
-        let (Some(a), Some(t)) = (agent.as_mut(), next) else {
+        let Some(t) = next.filter(|_| started) else {
             continue;
         };
         let now = Instant::now();
@@ -360,9 +441,9 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
             beacons: &inbox.beacons,
             foragers: &inbox.foragers,
         };
-        let out = step(a, &s.controller, &input);
+        let out = program.step(&input)?;
         command = out.command();
-        let mut up = uplink(k, phase::ASYNC, a, &out);
+        let mut up = uplink(k, phase::ASYNC, &program.snapshot(), &out);
         if args.misbehave && k.is_multiple_of(2) {
             up.velocity = [f64::NAN, 0.0];
         }

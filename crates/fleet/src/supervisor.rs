@@ -36,6 +36,9 @@ const STDERR_TAIL: usize = 20;
 pub struct AgentLaunch {
     /// The agent binary.
     pub bin: PathBuf,
+    /// Which program each slot runs (the agent binary, or a Python robot started with the
+    /// same arguments).
+    pub programs: crate::programs::SlotPrograms,
     /// The run's configuration file.
     pub config: PathBuf,
     /// `Some(speed)`: `--clock realtime --speed speed`.
@@ -451,8 +454,10 @@ impl Fleet {
         let generation = self.slots[slot].generation.map_or(0, |g| g + 1);
         let l = &self.launch;
         let (r, mut w) = handover_pipe()?;
-        let mut cmd = Command::new(&l.bin);
-        cmd.args(["--run", self.run.as_str(), "--id", &slot.to_string()])
+        let (bin, lead) = l.programs.command(slot, &l.bin);
+        let mut cmd = Command::new(bin);
+        cmd.args(lead)
+            .args(["--run", self.run.as_str(), "--id", &slot.to_string()])
             .args(["--world-pid", &self.world_pid.to_string()])
             .arg("--config")
             .arg(&l.config)

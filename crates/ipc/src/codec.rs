@@ -151,11 +151,17 @@ pub fn encode_output(up: &mut UplinkFrame, out: &Output) {
 
 /// Encode the agent's state and memory (its snapshot) and, for a beacon, its broadcast flag.
 pub fn encode_snapshot(up: &mut UplinkFrame, a: &Agent) {
-    up.state = state_to_wire(a.state());
-    up.heading = a.heading();
-    up.beacon.w = a.weights();
-    up.beacon.v = a.guiding().map(vec_to_wire);
-    if a.state() == State::Beacon {
+    encode_snapshot_of(up, &Snapshot::of(a));
+}
+
+/// [`encode_snapshot`] from a snapshot: what a robot program other than the swarm controller
+/// (a Python robot) reports of itself.
+pub fn encode_snapshot_of(up: &mut UplinkFrame, s: &Snapshot) {
+    up.state = state_to_wire(s.state);
+    up.heading = s.heading;
+    up.beacon.w = s.w;
+    up.beacon.v = s.v.map(vec_to_wire);
+    if s.state == State::Beacon {
         up.flags |= flags::BEACON_BROADCAST;
     }
 }

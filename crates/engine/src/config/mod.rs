@@ -283,6 +283,10 @@ pub struct Config {
     /// [`crate::dynamics`]).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub events: Vec<events::EventConfig>,
+    /// The process fleet's `[fleet]` section (which agent slots run which robot program),
+    /// carried through unread here and validated by `swarm-fleet` (`orchestrator run`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fleet: Option<toml::Table>,
 }
 
 /// Size limits: a configuration (or flag) above one is refused with a message naming the
@@ -639,6 +643,39 @@ fn expand_preset(
         controller.insert((*key).into(), value);
     }
     Ok(())
+}
+
+/// The `--set` assignments that the command line's shorthand flags stand for, in the order
+/// they apply: `--controller P` first (so that a `--set` of a key it names still wins), then
+/// the user's `sets`, then `--seed`, `--agents` and `--duration` (which keeps the default
+/// metric window, the second half, unless a `run.metric_window` is set). `orchestrator sim`
+/// and `run` and the Python bindings build their configurations through this one function.
+pub fn shorthand_sets(
+    controller: Option<&str>,
+    seed: Option<u64>,
+    agents: Option<u32>,
+    duration: Option<f64>,
+    sets: &[String],
+) -> Vec<String> {
+    let mut out = Vec::with_capacity(sets.len() + 5);
+    if let Some(preset) = controller {
+        out.push(format!("controller.preset={preset}"));
+    }
+    out.extend(sets.iter().cloned());
+    if let Some(s) = seed {
+        out.push(format!("run.seed={s}"));
+    }
+    if let Some(a) = agents {
+        out.push(format!("swarm.agents={a}"));
+    }
+    if let Some(d) = duration {
+        out.push(format!("run.duration={d}"));
+        // `--duration 0` is then exactly `--set run.duration=0` (the window follows it)
+        if d > 0.0 && !sets.iter().any(|s| s.starts_with("run.metric_window")) {
+            out.push(format!("run.metric_window=[{}, {}]", d / 2.0, d));
+        }
+    }
+    out
 }
 
 /// Apply `dotted.key=value` to a TOML table.

@@ -1,0 +1,25 @@
+"""foraging_swarm: the minimalistic foraging robot swarm from Python.
+
+The Python face of the Rust workspace: configurations with ``--set``-style overrides and the
+command line's validation (:class:`Config`, :class:`ConfigError`), the in-process engine for
+one seed or many (:func:`sim`), the thesis's studies (:func:`study`), process-fleet runs
+(:func:`run`) and robots written in Python (:mod:`foraging_swarm.robot`). Tables are numpy
+columns (:class:`Table`; ``to_pandas()`` / ``to_arrow()`` when those are installed).
+docs/guide/python.md is the guide.
+
+    import foraging_swarm as fs
+    cfg = fs.Config.load("configs/symmetric.toml", {"radio.range": 0.5})
+    res = fs.sim(cfg, runs=50)
+    res.runs["trips_in_window"]
+"""
+
+from ._errors import ConfigError, SwarmError
+from .config import Config
+from .engine import RunResult, SimResult, sim, study
+from .fleet import FleetResult, run
+from .tables import Table, read_table
+
+__version__ = "0.1.0"
+
+__all__ = ["Config", "ConfigError", "SwarmError", "sim", "study", "run", "SimResult",
+           "RunResult", "FleetResult", "Table", "read_table"]
