@@ -14,12 +14,37 @@ docs/guide/python.md is the guide.
 """
 
 from ._errors import ConfigError, SwarmError
-from .config import Config
-from .engine import RunResult, SimResult, sim, study
-from .fleet import FleetResult, run
-from .tables import Table, read_table
 
 __version__ = "0.1.0"
+
+# The rest is imported when first used: a robot process (`python -m foraging_swarm.robot`)
+# loads only the robot module and the native one.
+_LAZY = {
+    "Config": ".config",
+    "sim": ".engine",
+    "study": ".engine",
+    "SimResult": ".engine",
+    "RunResult": ".engine",
+    "run": ".fleet",
+    "FleetResult": ".fleet",
+    "Table": ".tables",
+    "read_table": ".tables",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'foraging_swarm' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_LAZY))
+
 
 __all__ = ["Config", "ConfigError", "SwarmError", "sim", "study", "run", "SimResult",
            "RunResult", "FleetResult", "Table", "read_table"]

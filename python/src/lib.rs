@@ -155,7 +155,10 @@ impl PyConfig {
 fn serde_path_to_toml(v: &serde_json::Value, key: &str) -> Result<toml::Table, (String, String)> {
     match json_to_toml_value(v, key)? {
         toml::Value::Table(t) => Ok(t),
-        _ => Err(("-".into(), "a configuration must be a table (a dict)".into())),
+        _ => Err((
+            "-".into(),
+            "a configuration must be a table (a dict)".into(),
+        )),
     }
 }
 
@@ -171,7 +174,11 @@ fn json_to_toml_value(v: &serde_json::Value, key: &str) -> Result<toml::Value, (
     Ok(match v {
         J::Null => {
             return Err((
-                if key.is_empty() { "-".into() } else { key.into() },
+                if key.is_empty() {
+                    "-".into()
+                } else {
+                    key.into()
+                },
                 "None has no TOML form inside a list".into(),
             ))
         }
@@ -191,7 +198,9 @@ fn json_to_toml_value(v: &serde_json::Value, key: &str) -> Result<toml::Value, (
         J::Object(o) => toml::Value::Table(
             o.iter()
                 .filter(|(_, x)| !x.is_null())
-                .map(|(k, x)| Ok::<_, (String, String)>((k.clone(), json_to_toml_value(x, &sub(k))?)))
+                .map(|(k, x)| {
+                    Ok::<_, (String, String)>((k.clone(), json_to_toml_value(x, &sub(k))?))
+                })
                 .collect::<Result<_, _>>()?,
         ),
     })
@@ -300,8 +309,14 @@ fn write_outputs(config: &PyConfig, runs: Vec<PyRef<'_, PyRun>>, dir: PathBuf) -
     let summaries: Vec<_> = runs.iter().map(|r| r.out.summary.clone()).collect();
     let trips: Vec<_> = runs.iter().map(|r| r.out.trips.as_slice()).collect();
     let traces: Vec<_> = runs.iter().map(|r| r.out.trace.as_slice()).collect();
-    output::write_run_files(&dir, &summaries, &trips, &traces, config.cfg.controller.legs)
-        .map_err(|e| PyRuntimeError::new_err(format!("writing into {}: {e}", dir.display())))?;
+    output::write_run_files(
+        &dir,
+        &summaries,
+        &trips,
+        &traces,
+        config.cfg.controller.legs,
+    )
+    .map_err(|e| PyRuntimeError::new_err(format!("writing into {}: {e}", dir.display())))?;
     let text = config.toml()?;
     std::fs::write(dir.join("config.toml"), text)
         .map_err(|e| PyRuntimeError::new_err(format!("writing config.toml: {e}")))
@@ -349,7 +364,8 @@ fn sweep(
 fn read_csv<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Vec<tables::Column<'py>>> {
     let text = std::fs::read_to_string(&path)
         .map_err(|e| PyValueError::new_err(format!("reading {}: {e}", path.display())))?;
-    tables::csv_columns(py, &text).map_err(|e| PyValueError::new_err(format!("{}: {e}", path.display())))
+    tables::csv_columns(py, &text)
+        .map_err(|e| PyValueError::new_err(format!("{}: {e}", path.display())))
 }
 
 /// CSV text as columns (see [`read_csv`]).

@@ -177,7 +177,9 @@ impl PyProgram {
     /// The trip a forager in `before` made by turning into `after` (its next leg's state).
     fn trip(&self, before: State, after: State) -> Option<Trip> {
         match (before, after) {
-            (State::Forager(from), State::Forager(to)) if to == from.next(self.legs) && to != from => {
+            (State::Forager(from), State::Forager(to))
+                if to == from.next(self.legs) && to != from =>
+            {
                 Some(Trip { from, to })
             }
             _ => None,

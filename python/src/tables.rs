@@ -14,11 +14,19 @@ use swarm_engine::{TraceRow, TripRecord};
 pub type Column<'py> = (String, &'static str, Bound<'py, PyAny>);
 
 fn floats<'py>(py: Python<'py>, name: &str, xs: impl Iterator<Item = f64>) -> Column<'py> {
-    (name.into(), "f8", le_bytes(py, xs, f64::to_le_bytes).into_any())
+    (
+        name.into(),
+        "f8",
+        le_bytes(py, xs, f64::to_le_bytes).into_any(),
+    )
 }
 
 fn ints<'py>(py: Python<'py>, name: &str, xs: impl Iterator<Item = i64>) -> Column<'py> {
-    (name.into(), "i8", le_bytes(py, xs, i64::to_le_bytes).into_any())
+    (
+        name.into(),
+        "i8",
+        le_bytes(py, xs, i64::to_le_bytes).into_any(),
+    )
 }
 
 fn texts<'py>(
@@ -65,8 +73,16 @@ pub fn trace<'py>(py: Python<'py>, rows: &[TraceRow], legs: usize) -> PyResult<V
     for j in 2..legs.min(MAX_LEGS) {
         let at = 12 + 3 * (j - 2);
         cols.push(floats(py, names[at], rows.iter().map(|r| r.snap.w[j])));
-        cols.push(floats(py, names[at + 1], rows.iter().map(|r| r.snap.v[j].x)));
-        cols.push(floats(py, names[at + 2], rows.iter().map(|r| r.snap.v[j].y)));
+        cols.push(floats(
+            py,
+            names[at + 1],
+            rows.iter().map(|r| r.snap.v[j].x),
+        ));
+        cols.push(floats(
+            py,
+            names[at + 2],
+            rows.iter().map(|r| r.snap.v[j].y),
+        ));
     }
     Ok(cols)
 }

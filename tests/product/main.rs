@@ -16,6 +16,7 @@ mod ipc;
 mod lab;
 mod limits;
 mod multihost;
+mod programs;
 mod science;
 mod stale_pose;
 mod tours;

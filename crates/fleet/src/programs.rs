@@ -47,7 +47,9 @@ impl Program {
         }
         match t.strip_prefix("python:") {
             Some(spec) if !spec.trim().is_empty() => Ok(Program::Python(spec.trim().to_string())),
-            Some(_) => Err("`python:` needs a robot: python:FILE.py[:NAME] or python:MODULE:NAME".into()),
+            Some(_) => {
+                Err("`python:` needs a robot: python:FILE.py[:NAME] or python:MODULE:NAME".into())
+            }
             None => Err(format!(
                 "unknown robot program `{t}`: `rust` (the swarm-agent) or `python:FILE.py[:NAME]`"
             )),
@@ -126,9 +128,8 @@ impl SlotPrograms {
                 ("python", _) => bail!(fail("python", "must be the path of a Python interpreter")),
                 ("program", toml::Value::Array(list)) => {
                     for (i, entry) in list.iter().enumerate() {
-                        p.apply_entry(i, entry).map_err(|(k, rule)| {
-                            fail(&format!("program[{i}]{k}"), &rule)
-                        })?;
+                        p.apply_entry(i, entry)
+                            .map_err(|(k, rule)| fail(&format!("program[{i}]{k}"), &rule))?;
                     }
                 }
                 ("program", _) => bail!(fail(
@@ -144,10 +145,16 @@ impl SlotPrograms {
     /// One `[[fleet.program]]` entry; an error names the part of the entry (`.slots`).
     fn apply_entry(&mut self, _i: usize, entry: &toml::Value) -> Result<(), (String, String)> {
         let Some(t) = entry.as_table() else {
-            return Err((String::new(), "must be a table with `slots` and `robot`".into()));
+            return Err((
+                String::new(),
+                "must be a table with `slots` and `robot`".into(),
+            ));
         };
         if let Some(k) = t.keys().find(|k| !matches!(k.as_str(), "slots" | "robot")) {
-            return Err((format!(".{k}"), "unknown key (known: `slots`, `robot`)".into()));
+            return Err((
+                format!(".{k}"),
+                "unknown key (known: `slots`, `robot`)".into(),
+            ));
         }
         let slots = match t.get("slots") {
             Some(toml::Value::String(s)) => parse_slots(s, self.slots.len()),

@@ -121,7 +121,6 @@ impl Controller {
             agent: None,
         }
     }
-
 }
 
 impl Program for Controller {
@@ -138,7 +137,8 @@ impl Program for Controller {
             params,
             agent,
         } = self;
-        let a = agent.get_or_insert_with(|| Agent::new(*seed, *id, initial_state(*id, params), 0.0));
+        let a =
+            agent.get_or_insert_with(|| Agent::new(*seed, *id, initial_state(*id, params), 0.0));
         Ok(step(a, params, input))
     }
 
