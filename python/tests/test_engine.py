@@ -42,24 +42,26 @@ def test_the_random_baseline_has_no_beacons():
 
 
 def test_a_batch_runs_with_the_gil_released():
-    ticks = 0
+    # another thread counts while the batch is inside the native call: with the GIL held
+    # for the call it could not run a single Python line there
+    state = {"running": False, "ticks": 0}
     done = threading.Event()
 
     def count():
-        nonlocal ticks
         while not done.is_set():
-            ticks += 1
+            if state["running"]:
+                state["ticks"] += 1
             time.sleep(0.001)
 
     t = threading.Thread(target=count)
     t.start()
-    t0 = time.perf_counter()
-    fs.sim(config_path("symmetric"), runs=8, duration=300)
-    wall = time.perf_counter() - t0
+    time.sleep(0.01)
+    state["running"] = True
+    fs.sim(config_path("symmetric"), runs=16, duration=600)
+    state["running"] = False
     done.set()
     t.join()
-    # the counting thread ran throughout: at least a tick per 10 ms of the batch
-    assert ticks >= wall / 0.01, (ticks, wall)
+    assert state["ticks"] >= 3, state
 
 
 def test_a_study_returns_its_runs_table(tmp_path):
