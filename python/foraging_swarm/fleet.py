@@ -5,9 +5,9 @@ tables, ``fleet.json`` — and the fleet's counters. Slots can run Python robots
 each process and each shared-memory file of the run is gone when it returns, failed or not.
 """
 
-import inspect
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -22,10 +22,11 @@ class FleetResult:
     """A fleet run's outputs: ``summary`` (dict), ``trips`` and ``trace`` (tables), ``fleet``
     (``fleet.json`` as a dict), ``counters`` (the run's counters with the orchestrator's
     process counts: missed deadlines, rejected messages, dead and respawned agents, kills…)
-    and ``out`` (the folder of the files)."""
+    and ``out`` (the folder of the files, None when they were not kept)."""
 
-    def __init__(self, out):
-        self.out = out
+    def __init__(self, out, keep=True):
+        self.out = out if keep else None
+        self._tables = {}
         with open(os.path.join(out, "summary.json")) as f:
             self.summaries = json.load(f)
         self.summary = self.summaries[0]
@@ -41,13 +42,34 @@ class FleetResult:
             if k in self.fleet:
                 self.counters[k] = self.fleet[k]
 
+        if not keep:
+            # the files go with the temporary folder: the tables are read now
+            for name in ("trips", "trace"):
+                path = os.path.join(out, f"{name}.csv")
+                if os.path.exists(path):
+                    self._tables[name] = read_table(path)
+        self._run_id = open(os.path.join(out, "run-id")).read().strip()
+
+    def _table(self, name):
+        if name not in self._tables:
+            if self.out is None:
+                raise FileNotFoundError(f"the run wrote no {name}.csv")
+            self._tables[name] = read_table(os.path.join(self.out, f"{name}.csv"))
+        return self._tables[name]
+
+    @property
+    def run_id(self):
+        """The run's id (its processes' `--run`, its shared-memory files' prefix)."""
+        return self._run_id
+
     @property
     def trips(self):
-        return read_table(os.path.join(self.out, "trips.csv"))
+        return self._table("trips")
 
     @property
     def trace(self):
-        return read_table(os.path.join(self.out, "trace.csv"))
+        """``trace.csv`` as a table (a run with ``trace_every`` > 0)."""
+        return self._table("trace")
 
     def __repr__(self):
         c = self.counters
@@ -104,8 +126,8 @@ def run(config, *, programs=None, clock="lockstep", speed=None, seed=None, agent
     (``python``, default ``sys.executable``). ``clock`` is ``"lockstep"`` or ``"realtime"``
     (``speed``: simulated seconds per wall second). ``kill``, ``kill_every``,
     ``kill_rounds``, ``respawn_after``, ``deadline_ms`` and ``trace_every`` are the command's
-    flags; ``args`` adds any other. ``out`` keeps the files (default: a temporary folder that
-    lives as long as the result's ``out`` is not removed).
+    flags; ``args`` adds any other. ``out`` keeps the files there; without it they go to a
+    temporary folder, read into the result and removed.
     """
     cfg = as_config(config, seed=seed, agents=agents, duration=duration, controller=controller)
     orchestrator = _bin.find("orchestrator", bin_dir)
@@ -113,7 +135,8 @@ def run(config, *, programs=None, clock="lockstep", speed=None, seed=None, agent
     cfg_path = os.path.join(work, "config.toml")
     with open(cfg_path, "w") as f:
         f.write(cfg.to_toml())
-    out = os.path.abspath(out) if out is not None else os.path.join(work, "out")
+    keep = out is not None
+    out = os.path.abspath(out) if keep else os.path.join(work, "out")
     cmd = [orchestrator, "run", cfg_path, "--out", out, "--json", "--clock", clock,
            "--python", python or sys.executable, "--trace-every", str(trace_every)]
     flags = dict(speed=speed, deadline_ms=deadline_ms, kill=kill, kill_every=kill_every,
@@ -126,12 +149,15 @@ def run(config, *, programs=None, clock="lockstep", speed=None, seed=None, agent
             slots = ",".join(str(s) for s in slots)
         cmd += ["--program", f"{slots}={robot_spec(robot)}"]
     cmd += [str(a) for a in args]
-    p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                       timeout=timeout)
-    if p.returncode != 0:
-        tail = "\n".join(p.stderr.strip().splitlines()[-15:])
-        raise SwarmError(f"orchestrator run failed (exit {p.returncode}):\n{tail}")
-    return FleetResult(out)
+    try:
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           timeout=timeout)
+        if p.returncode != 0:
+            tail = "\n".join(p.stderr.strip().splitlines()[-15:])
+            raise SwarmError(f"orchestrator run failed (exit {p.returncode}):\n{tail}")
+        return FleetResult(out, keep=keep)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 __all__ = ["run", "FleetResult", "robot_spec"]

@@ -35,7 +35,7 @@ def cli(orchestrator, *args, cwd=ROOT):
 
 def assert_clean(result):
     """Nothing of the fleet run is left: no process of it, no shared-memory file of it."""
-    run_id = open(os.path.join(result.out, "run-id")).read().strip()
+    run_id = result.run_id
     left = glob.glob(f"/dev/shm/iox2_{run_id}_*") + glob.glob(f"/dev/shm/swarm-iox2/{run_id}")
     assert not left, f"shared memory of run {run_id} left: {left[:5]}"
     procs = []
