@@ -6,6 +6,7 @@
 #![allow(unsafe_code)]
 
 mod behaviour;
+mod browser;
 mod cli;
 mod determinism;
 mod docs;

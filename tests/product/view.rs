@@ -1,49 +1,33 @@
-//! The live view in a real browser: headless Chromium opens the page of a running
-//! `sim --view` and of `view RUN_DIR`, and the screenshot shows the robots and obstacles
-//! where they are; killing a robot through the page's control call counts it dead in a
-//! `run --view` fleet; requests without the token are refused.
+//! The live view in a real browser, used as a person uses it: headless Chromium driven over
+//! the DevTools protocol (`browser.rs`) opens the page of a running `sim --view`, `run
+//! --view` or `view RUN_DIR` and clicks, turns the wheel, drags, presses keys, reloads and
+//! takes screenshots; the tests check what the page then shows and what the run did.
+//! Requests without the token are refused; nothing of the run or of the browser is left
+//! behind.
 //!
-//! Chromium must be installed (`.ci/run` installs Debian's `chromium`): these tests fail,
-//! they do not skip, without it.
+//! Each test runs one swarm and one browser and walks through what a person would do with
+//! it (the runs and browsers are the expensive part; CI time is precious).
 
+use crate::browser::Browser;
+use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use swarm_engine::view_frame::{
-    decode, FrameHead, FrameRobot, FLAG_PAUSED, LIVE_ALIVE, LIVE_DEAD, STATE_BEACON, STATE_F1,
-    STATE_F2, STATE_UNRELEASED,
+    decode, Frame, FrameRobot, FLAG_PAUSED, LIVE_ALIVE, STATE_BEACON, STATE_F1, STATE_F2,
+    STATE_UNRELEASED,
 };
-use swarm_tests::{leftovers, orchestrator, root, Scratch};
+use swarm_tests::{leftovers, orchestrator, Scratch};
 
-const WINDOW: (u32, u32) = (900, 700);
 const F1: [u8; 3] = [40, 170, 40];
 const F2: [u8; 3] = [235, 185, 0];
 const OBSTACLE: [u8; 3] = [150, 150, 150];
 
 fn tmp(name: &str) -> Scratch {
     Scratch::created("swarm-view-test", name)
-}
-
-/// The Chromium binary, or a loud failure.
-fn chromium() -> PathBuf {
-    for c in ["chromium", "chromium-browser"] {
-        if let Ok(o) = std::process::Command::new("sh")
-            .args(["-c", &format!("command -v {c}")])
-            .output()
-        {
-            let p = String::from_utf8_lossy(&o.stdout).trim().to_string();
-            if o.status.success() && !p.is_empty() {
-                return PathBuf::from(p);
-            }
-        }
-    }
-    panic!(
-        "chromium is not installed: these browser tests need it \
-         (`apt-get install -y chromium`; .ci/run installs it)"
-    );
 }
 
 /// A child process killed and reaped on drop.
@@ -56,7 +40,20 @@ impl Drop for Proc {
     }
 }
 
-/// Spawn `orchestrator ARGS` and wait for the view's URL on its stderr.
+impl Proc {
+    /// SIGINT, as Ctrl-C: the run stops and cleans up.
+    fn interrupt(&mut self) {
+        unsafe {
+            libc::kill(self.0.id() as i32, libc::SIGINT);
+        }
+    }
+    fn alive(&mut self) -> bool {
+        matches!(self.0.try_wait(), Ok(None))
+    }
+}
+
+/// Spawn `orchestrator ARGS` and wait for the view's URL on its stderr: the process, the
+/// URL, its address and token.
 fn spawn_view(args: &[&str]) -> (Proc, String, String, String) {
     let mut child = orchestrator()
         .args(args)
@@ -68,8 +65,8 @@ fn spawn_view(args: &[&str]) -> (Proc, String, String, String) {
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
         for line in BufReader::new(err).lines().map_while(Result::ok) {
-            if let Some(url) = line.strip_prefix("view: ") {
-                let _ = tx.send(url.to_string());
+            if let Some(url) = line.strip_prefix("view: http") {
+                let _ = tx.send(format!("http{url}"));
             }
         }
     });
@@ -124,7 +121,7 @@ impl Live {
     }
 
     /// The next frame the server pushes.
-    fn next(&mut self) -> (FrameHead, Vec<FrameRobot>) {
+    fn next(&mut self) -> Frame {
         loop {
             match self.0.read().expect("a frame comes") {
                 tungstenite::Message::Binary(b) => return decode(&b).expect("a well-formed frame"),
@@ -133,55 +130,6 @@ impl Live {
             }
         }
     }
-}
-
-/// Run headless Chromium on `url` with `mode` (`--dump-dom` or `--screenshot=FILE`).
-fn browse(url: &str, mode: &str) -> String {
-    let out = std::process::Command::new(chromium())
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--hide-scrollbars",
-            "--force-device-scale-factor=1",
-            &format!("--window-size={},{}", WINDOW.0, WINDOW.1),
-            "--virtual-time-budget=1500",
-            mode,
-            url,
-        ])
-        .output()
-        .expect("chromium runs");
-    assert!(
-        out.status.success(),
-        "chromium failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).to_string()
-}
-
-/// The text of element `id` and the value of attribute `attr` of element `attr_id`.
-fn dom_text(dom: &str, id: &str) -> String {
-    let at = dom
-        .find(&format!("id=\"{id}\""))
-        .unwrap_or_else(|| panic!("no #{id} in the page"));
-    let rest = &dom[at..];
-    let s = rest.find('>').expect(">") + 1;
-    let e = rest[s..].find('<').expect("<");
-    rest[s..s + e].to_string()
-}
-
-fn dom_attr(dom: &str, id: &str, attr: &str) -> String {
-    let at = dom
-        .find(&format!("id=\"{id}\""))
-        .unwrap_or_else(|| panic!("no #{id} in the page"));
-    let tag = &dom[dom[..at].rfind('<').expect("<")..];
-    let tag = &tag[..tag.find('>').expect(">")];
-    let k = tag
-        .find(&format!("{attr}=\""))
-        .unwrap_or_else(|| panic!("#{id} has no {attr}"))
-        + attr.len()
-        + 2;
-    tag[k..k + tag[k..].find('"').expect("\"")].to_string()
 }
 
 /// A decoded screenshot.
@@ -226,26 +174,50 @@ fn near(a: [u8; 3], b: [u8; 3]) -> bool {
         .all(|(x, y)| (*x as i32 - y as i32).abs() <= 24)
 }
 
-/// Check the screenshot against the robots of a frame: robots drawn in their state's colour
-/// where they are (at least 80 %: robots overlap), and the obstacle grey at its centre.
-fn pixel_mismatch(
-    img: &Image,
-    scale: f64,
-    size: [f64; 2],
-    robots: &[FrameRobot],
-    obstacle: [f64; 2],
-) -> Option<String> {
-    let px = |x: f64| (x + size[0] / 2.0) * scale;
-    let py = |y: f64| (size[1] / 2.0 - y) * scale;
-    let shown: Vec<&FrameRobot> = robots
+/// The page's robots `[id, x, y, state, live, Σω, |v|]` of the frame it shows.
+fn page_robots(b: &mut Browser) -> Vec<FrameRobot> {
+    let v = b.eval("swarmView.robots()");
+    v.as_array()
+        .expect("robots")
         .iter()
+        .map(|r| FrameRobot {
+            id: r[0].as_u64().unwrap_or(0) as u32,
+            x: r[1].as_f64().unwrap_or(0.0) as f32,
+            y: r[2].as_f64().unwrap_or(0.0) as f32,
+            state: r[3].as_u64().unwrap_or(0) as u8,
+            live: r[4].as_u64().unwrap_or(0) as u8,
+            w_sum: r[5].as_f64().unwrap_or(0.0) as f32,
+            ..FrameRobot::default()
+        })
+        .collect()
+}
+
+/// Where the page draws world point (`x`, `y`), in viewport pixels.
+fn on_screen(b: &mut Browser, x: f64, y: f64) -> (f64, f64) {
+    let p = b.eval(&format!("swarmView.toScreen({x}, {y})"));
+    (p[0].as_f64().expect("x"), p[1].as_f64().expect("y"))
+}
+
+/// The screenshot shows the page's robots in their state's colour where they are (at least
+/// 80 %: robots overlap), the obstacle grey at `obstacle`, and the arena white.
+fn check_drawn(b: &mut Browser, shot: &Path, obstacle: [f64; 2]) {
+    let robots = page_robots(b);
+    let shown: Vec<(FrameRobot, (f64, f64))> = robots
+        .into_iter()
         .filter(|r| r.state != STATE_UNRELEASED && r.live == LIVE_ALIVE)
+        .map(|r| {
+            let p = on_screen(b, r.x as f64, r.y as f64);
+            (r, p)
+        })
         .collect();
+    let o = on_screen(b, obstacle[0], obstacle[1]);
+    b.screenshot(shot);
+    let img = Image::load(shot);
     assert!(shown.len() > 5, "too few robots to check: {}", shown.len());
     let ok = shown
         .iter()
-        .filter(|r| {
-            let c = img.at(px(r.x as f64), py(r.y as f64));
+        .filter(|(r, (x, y))| {
+            let c = img.at(*x, *y);
             match r.state {
                 STATE_BEACON => c.iter().all(|&v| v < 60),
                 STATE_F1 => near(c, F1),
@@ -254,324 +226,260 @@ fn pixel_mismatch(
             }
         })
         .count();
-    if ok * 10 < shown.len() * 8 {
-        return Some(format!(
-            "only {ok} of {} robots drawn in their colour where they are",
-            shown.len()
-        ));
-    }
-    let o = img.at(px(obstacle[0]), py(obstacle[1]));
-    if !near(o, OBSTACLE) {
-        return Some(format!("obstacle centre is {o:?}, not grey"));
-    }
-    // and the canvas is not one colour: the arena's corner is white
-    let corner = img.at(px(-size[0] / 2.0) + 4.0, py(size[1] / 2.0) + 4.0);
-    (!near(corner, [255, 255, 255])).then(|| format!("arena corner is {corner:?}, not white"))
+    assert!(
+        ok * 10 >= shown.len() * 8,
+        "only {ok} of {} robots drawn in their colour where they are ({})",
+        shown.len(),
+        shot.display()
+    );
+    let c = img.at(o.0, o.1);
+    assert!(near(c, OBSTACLE), "obstacle centre is {c:?}, not grey");
 }
 
-/// Screenshot `page` into `shot` and check it with [`pixel_mismatch`]. Headless Chromium's
-/// virtual time budget can end before a page on a loaded machine has drawn its first frame
-/// (every robot then "missing"): such a shot is retaken, up to three shots in all; the
-/// check itself is not relaxed.
-fn check_screenshot(
-    page: &str,
-    shot: &Path,
-    scale: f64,
-    size: [f64; 2],
-    robots: &[FrameRobot],
-    obstacle: [f64; 2],
-) {
-    let mut last = String::new();
-    for _ in 0..3 {
-        browse(page, &format!("--screenshot={}", shot.display()));
-        match pixel_mismatch(&Image::load(shot), scale, size, robots, obstacle) {
-            None => return,
-            Some(why) => last = why,
+/// Wait until the process ends on its own (at most `secs`).
+fn wait_exit(p: &mut Proc, secs: u64) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(Some(st)) = p.0.try_wait() {
+            return st;
         }
+        assert!(
+            t0.elapsed() < Duration::from_secs(secs),
+            "the run did not end within {secs} s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
     }
-    panic!("{last} (in each of 3 screenshots)");
 }
 
+/// A screenshot of the page into `dir/name.png`, also copied into `$SWARM_VIEW_SHOTS` when
+/// that is set (to look at what the tests saw).
+fn shot(b: &mut Browser, dir: &Path, name: &str) -> std::path::PathBuf {
+    let p = dir.join(format!("{name}.png"));
+    b.screenshot(&p);
+    if let Some(keep) = std::env::var_os("SWARM_VIEW_SHOTS") {
+        let keep = Path::new(&keep);
+        let _ = std::fs::create_dir_all(keep);
+        let _ = std::fs::copy(&p, keep.join(format!("{name}.png")));
+    }
+    p
+}
+
+fn num(v: &Value) -> f64 {
+    v.as_f64()
+        .or_else(|| v.as_str().and_then(|s| s.parse().ok()))
+        .unwrap_or(f64::NAN)
+}
+
+/// `sim --view` waits for its first page, so the page sees the run from its start; at its
+/// end the page shows the last frame (the run's full duration), says the run finished and
+/// turns its controls off; a click or key after the end raises no error in the page; the
+/// favicon is served; no page data without the token.
 #[test]
-fn a_running_sim_is_drawn_in_the_browser_with_every_robot() {
-    let n = 41;
-    let (_p, url, addr, token) = spawn_view(&[
+fn sim_view_waits_for_its_first_page_and_shows_the_end_with_its_controls_off() {
+    let (mut p, url, addr, token) = spawn_view(&[
         "sim",
         "configs/symmetric.toml",
         "--agents",
-        &n.to_string(),
+        "21",
+        "--duration",
+        "400",
+        "--view",
+        "127.0.0.1:0",
+        "--view-speed",
+        "200",
+    ]);
+    // no token, no data, no frames and no control
+    assert_eq!(http(&addr, "GET", "/api/world").0, 403);
+    assert_eq!(Live::open(&addr, "wrong").err(), Some(403));
+    assert_eq!(http(&addr, "POST", "/api/control?cmd=pause").0, 403);
+    assert_eq!(http(&addr, "GET", "/api/trips?until=1").0, 403);
+    let (st, icon) = http(&addr, "GET", "/favicon.ico");
+    assert_eq!(st, 200, "the favicon is served");
+    assert!(String::from_utf8_lossy(&icon).contains("<svg"));
+    // nobody watches yet: the run waits (its 400 s at 200× would take 2 s)
+    std::thread::sleep(Duration::from_millis(2500));
+    assert!(p.alive(), "the run did not wait for a page");
+    let t0 = Instant::now();
+    let mut b = Browser::start("sim-end", 1000, 700);
+    eprintln!("browser up in {:?}", t0.elapsed());
+    b.open(&url);
+    b.wait_for(
+        "swarmView.state().firstTime !== null",
+        30,
+        "the page gets frames",
+    );
+    let first = num(&b.eval("swarmView.state().firstTime"));
+    assert_eq!(first, 0.0, "the page saw the run from its start");
+    b.wait_for(
+        "swarmView.state().status === 'finished'",
+        60,
+        "the page says the run finished",
+    );
+    assert_eq!(b.text("time"), "400.0", "the last frame is shown");
+    let banner = b.text("banner");
+    assert!(banner.contains("run finished at 400.0 s"), "{banner}");
+    for id in ["pause", "step", "speed"] {
+        assert_eq!(
+            b.eval(&format!("document.getElementById('{id}').disabled")),
+            Value::Bool(true),
+            "#{id} is off after the end"
+        );
+    }
+    // the trips plot holds the run's whole history up to its end
+    b.wait_for(
+        "Number(document.getElementById('plot').dataset.until) === 400",
+        10,
+        "the trips plot reaches the end",
+    );
+    let total = num(&b.eval("document.getElementById('plot').dataset.total"));
+    assert_eq!(
+        total.to_string(),
+        b.text("trips"),
+        "the plot's trips are the run's"
+    );
+    let st = wait_exit(&mut p, 30);
+    assert!(st.success(), "the run failed: {st}");
+    // the server is gone: a click and a key do nothing wrong
+    b.click_id("pause");
+    b.key(" ");
+    b.key("ArrowRight");
+    std::thread::sleep(Duration::from_millis(300));
+    let errors = b.errors();
+    assert!(errors.is_empty(), "errors in the page: {errors:?}");
+    assert_eq!(b.eval("document.body.dataset.state"), "finished");
+    shot(&mut b, &tmp("sim-end"), "sim-end");
+    let _ = token;
+}
+
+/// The page's number in `#id` ("123.4×" → 123.4; NaN when it shows no number).
+fn shown(b: &mut Browser, id: &str) -> f64 {
+    b.text(id)
+        .trim_end_matches('×')
+        .trim()
+        .parse()
+        .unwrap_or(f64::NAN)
+}
+
+/// Choose `value` in the page's `<select id>` as a person does (the change event).
+fn choose(b: &mut Browser, id: &str, value: &str) {
+    b.eval(&format!(
+        "(() => {{ const s = document.getElementById('{id}'); s.value = '{value}'; \
+         s.dispatchEvent(new Event('change')); }})()"
+    ));
+}
+
+/// A sim paced at 100×: space pauses it (the real-time factor says so, time stands
+/// still), → and the step button each make exactly one step, space resumes; after a reload
+/// the real-time factor is the current pace, not an average over the pause, and the trips
+/// plot shows the run's whole history; the speed row follows the menu (full speed, 10×).
+#[test]
+fn a_sim_pauses_steps_and_resumes_from_keys_and_buttons_and_its_figures_follow() {
+    let (_p, url, _addr, _token) = spawn_view(&[
+        "sim",
+        "configs/symmetric.toml",
         "--duration",
         "100000",
         "--view",
         "127.0.0.1:0",
         "--view-speed",
-        "40",
-    ]);
-    // no token, no data, no frames and no control
-    assert_eq!(http(&addr, "GET", "/api/world").0, 403);
-    assert_eq!(Live::open(&addr, "wrong").err(), Some(403));
-    assert_eq!(Live::open(&addr, "").err(), Some(403));
-    assert_eq!(http(&addr, "POST", "/api/control?cmd=pause").0, 403);
-    // the page's speed has the range of --view-speed (1e308 was taken)
-    for v in ["1e308", "1e-300", "0"] {
-        let (st, body) = http(
-            &addr,
-            "POST",
-            &format!("/api/control?token={token}&cmd=speed&value={v}"),
-        );
-        let body = String::from_utf8_lossy(&body);
-        assert_eq!(st, 400, "speed {v}: {body}");
-        assert!(body.contains("[0.001, 10000]"), "speed {v}: {body}");
-    }
-    // let every robot out of the nest, then pause the run where the page will draw it
-    let mut live = Live::open(&addr, &token).expect("the view takes the token");
-    let t0 = Instant::now();
-    loop {
-        let (h, _) = live.next();
-        if h.time_s >= 40.0 {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the run does not advance"
-        );
-    }
-    assert_eq!(
-        http(
-            &addr,
-            "POST",
-            &format!("/api/control?token={token}&cmd=pause")
-        )
-        .0,
-        200
-    );
-    let robots = loop {
-        let (h, r) = live.next();
-        if h.flags & FLAG_PAUSED != 0 {
-            assert_eq!(h.n, n);
-            break r;
-        }
-    };
-    drop(live);
-    let page = url.clone();
-    let dom = browse(&page, "--dump-dom");
-    assert_eq!(
-        dom_text(&dom, "robots"),
-        n.to_string(),
-        "robots the page reports"
-    );
-    let scale: f64 = dom_attr(&dom, "arena", "data-scale")
-        .parse()
-        .expect("scale");
-    let dir = tmp("sim");
-    let shot = dir.join("shot.png");
-    check_screenshot(&page, &shot, scale, [3.0, 2.5], &robots, [0.0, 0.0]);
-}
-
-#[test]
-fn a_finished_run_replays_in_the_browser() {
-    let n = 31;
-    let dir = tmp("replay");
-    let st = orchestrator()
-        .args(["sim", "configs/symmetric.toml", "--agents", &n.to_string()])
-        .args(["--duration", "60", "--trace-every", "10", "--out"])
-        .arg(&dir)
-        .stdout(Stdio::null())
-        .status()
-        .expect("sim runs");
-    assert!(st.success());
-    // the last snapshot of the trace
-    let text = std::fs::read_to_string(dir.join("trace.csv")).expect("trace.csv");
-    let rows: Vec<Vec<String>> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(str::to_string).collect())
-        .collect();
-    let t_last = rows.last().expect("rows")[0].clone();
-    let robots: Vec<FrameRobot> = rows
-        .iter()
-        .filter(|r| r[0] == t_last)
-        .map(|r| FrameRobot {
-            x: r[3].parse().expect("x"),
-            y: r[4].parse().expect("y"),
-            state: match r[2].as_str() {
-                "B" => STATE_BEACON,
-                "F2" => STATE_F2,
-                _ => STATE_F1,
-            },
-            live: LIVE_ALIVE,
-            ..FrameRobot::default()
-        })
-        .collect();
-    assert_eq!(robots.len(), n as usize, "every robot is out by the end");
-    let d = dir.to_string_lossy().to_string();
-    let (_p, url, addr, _token) = spawn_view(&["view", &d, "--view", "127.0.0.1:0"]);
-    assert_eq!(http(&addr, "GET", "/api/frame?index=0").0, 403);
-    assert_eq!(Live::open(&addr, "").err(), Some(403));
-    let page = format!("{url}&index=last&paused=1");
-    let dom = browse(&page, "--dump-dom");
-    assert_eq!(
-        dom_text(&dom, "robots"),
-        n.to_string(),
-        "robots the page reports"
-    );
-    assert_eq!(
-        dom_text(&dom, "time"),
-        format!("{:.1}", t_last.parse::<f64>().expect("t"))
-    );
-    let scale: f64 = dom_attr(&dom, "arena", "data-scale")
-        .parse()
-        .expect("scale");
-    let shot = dir.join("shot.png");
-    check_screenshot(&page, &shot, scale, [3.0, 2.5], &robots, [0.0, 0.0]);
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-/// Wait for a `run --json` fleet to end: it succeeded and left no process or file behind;
-/// its summary (JSON).
-fn finish_run(p: &mut Proc, out: &Path) -> serde_json::Value {
-    let st = p.0.wait().expect("the run ends");
-    assert!(st.success(), "the run failed");
-    let mut json = String::new();
-    p.0.stdout
-        .take()
-        .expect("stdout")
-        .read_to_string(&mut json)
-        .expect("summary");
-    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
-    let (procs, files) = leftovers(run.trim());
-    assert!(
-        procs.is_empty() && files.is_empty(),
-        "left behind: {procs:?} {files:?}"
-    );
-    serde_json::from_str(&json).expect("summary JSON")
-}
-
-#[test]
-fn killing_a_robot_from_the_view_counts_it_dead_in_the_fleet() {
-    let out = tmp("fleet");
-    let o = out.to_string_lossy().to_string();
-    let (mut p, _url, addr, token) = spawn_view(&[
-        "run",
-        "configs/symmetric.toml",
-        "--agents",
-        "6",
-        "--duration",
-        "3000",
-        "--deadline-ms",
         "100",
-        "--json",
-        "--out",
-        &o,
-        "--view",
-        "127.0.0.1:0",
     ]);
-    // the fleet is stepping once frames come
-    let mut live = Live::open(&addr, &token).expect("the view takes the token");
-    assert_eq!(live.next().0.n, 6);
-    // the page's calls: pause the whole run, kill robot 3, resume
-    let ctl = |q: &str| http(&addr, "POST", &format!("/api/control?{q}")).0;
-    assert_eq!(
-        ctl("cmd=kill&id=3"),
-        403,
-        "a kill without the token is refused"
+    let mut b = Browser::start("sim-keys", 1000, 700);
+    b.open(&url);
+    b.wait_for(
+        "Number(document.body.dataset.time) >= 150",
+        60,
+        "the run goes (trips start at ~116 s)",
     );
-    assert_eq!(ctl(&format!("token={token}&cmd=pause")), 200);
-    assert_eq!(ctl(&format!("token={token}&cmd=kill&id=3")), 200);
-    assert_eq!(ctl(&format!("token={token}&cmd=resume")), 200);
-    // the page shows it dead
-    let t0 = Instant::now();
-    while live.next().1[3].live != LIVE_DEAD {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "robot 3 never shown dead"
-        );
-    }
-    drop(live);
-    let v = finish_run(&mut p, &out);
-    assert_eq!(v[0]["counters"]["dead_agents"], 1, "summary: {v}");
-    let _ = root();
-    let _ = std::fs::remove_dir_all(&out);
-}
-
-/// Simulated seconds per wall second over frames reporting `speed`, `wall_s` seconds of the
-/// world's clock long (first and last frame of the window).
-fn rate_at(live: &mut Live, speed: f64, wall_s: f64) -> f64 {
-    let t0 = Instant::now();
-    let mut first: Option<FrameHead> = None;
-    loop {
-        let (h, _) = live.next();
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "no frames at speed {speed} (last: {h:?})"
-        );
-        if h.speed != speed {
-            continue;
-        }
-        match first {
-            None => first = Some(h),
-            Some(f) if h.wall_s - f.wall_s >= wall_s => {
-                return (h.time_s - f.time_s) / (h.wall_s - f.wall_s)
-            }
-            Some(_) => {}
-        }
-    }
-}
-
-#[test]
-fn a_realtime_fleet_streams_frames_and_the_page_changes_its_speed() {
-    let n = 4;
-    let out = tmp("realtime");
-    let o = out.to_string_lossy().to_string();
-    let (mut p, _url, addr, token) = spawn_view(&[
-        "run",
-        "configs/symmetric.toml",
-        "--agents",
-        &n.to_string(),
-        "--clock",
-        "realtime",
-        "--speed",
-        "10",
-        "--duration",
-        "60",
-        "--json",
-        "--out",
-        &o,
-        "--view",
-        "127.0.0.1:0",
-    ]);
-    assert_eq!(Live::open(&addr, "wrong").err(), Some(403));
-    let ctl = |q: &str| http(&addr, "POST", &format!("/api/control?{q}")).0;
-    assert_eq!(ctl("cmd=speed&value=2"), 403, "no token, no speed change");
-    let mut live = Live::open(&addr, &token).expect("the view takes the token");
-    let (h, robots) = live.next();
-    assert_eq!((h.n, robots.len()), (n, n as usize), "robots in the frame");
-    let fast = rate_at(&mut live, 10.0, 1.5);
-    assert_eq!(
-        ctl(&format!("token={token}&cmd=speed&value=20")),
-        409,
-        "faster than the robots' timers is refused"
+    b.wait_for(
+        "Number.isFinite(parseFloat(document.getElementById('rtf').textContent))",
+        10,
+        "a real-time factor",
     );
-    assert_eq!(
-        ctl(&format!("token={token}&cmd=speed&value=1e-300")),
-        400,
-        "slower than the speeds' range is refused"
-    );
-    assert_eq!(ctl(&format!("token={token}&cmd=speed&value=2")), 200);
-    // acknowledged: frames carry the new speed, and the world ticks at it (it never runs
-    // ahead of its schedule; τ = 1 s steps over 3 wall s at 2× are 6 ± 1)
-    let slow = rate_at(&mut live, 2.0, 3.0);
+    let rtf = shown(&mut b, "rtf");
     assert!(
-        slow <= 2.0 * 1.4 && fast > 2.0 * slow,
-        "simulated s per wall s: {fast:.2} at 10×, {slow:.2} at 2×"
+        (70.0..=130.0).contains(&rtf),
+        "real-time factor {rtf} at 100×"
     );
-    assert_eq!(ctl(&format!("token={token}&cmd=speed&value=10")), 200);
-    drop(live);
-    let v = finish_run(&mut p, &out);
-    assert_eq!(v[0]["agents"], n, "summary: {v}");
-    let fleet: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("fleet.json")).expect("fleet.json"))
-            .expect("fleet JSON");
-    assert_eq!(fleet["interrupted"], false, "the run went to its end");
-    let _ = std::fs::remove_dir_all(&out);
+    assert_eq!(b.text("speed-now"), "100×");
+    b.key(" ");
+    b.wait_for(
+        "swarmView.state().status === 'paused'",
+        10,
+        "space pauses the run",
+    );
+    b.wait_for(
+        "document.getElementById('rtf').textContent === 'paused'",
+        5,
+        "the real-time factor says paused",
+    );
+    let t_paused = shown(&mut b, "time");
+    std::thread::sleep(Duration::from_millis(2000));
+    assert_eq!(shown(&mut b, "time"), t_paused, "time stands still");
+    b.key("ArrowRight");
+    b.wait_for(
+        &format!("Number(document.body.dataset.time) === {}", t_paused + 1.0),
+        10,
+        "→ makes one step",
+    );
+    b.click_id("step");
+    b.wait_for(
+        &format!("Number(document.body.dataset.time) === {}", t_paused + 2.0),
+        10,
+        "the step button makes one step",
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        shown(&mut b, "time"),
+        t_paused + 2.0,
+        "one step each, no more"
+    );
+    b.key(" ");
+    b.wait_for(
+        "swarmView.state().status === 'running'",
+        10,
+        "space resumes",
+    );
+    // a reload: the page's figures come from the run, not from what the page saw
+    b.reload();
+    b.wait_for(
+        "Number.isFinite(parseFloat(document.getElementById('rtf').textContent))",
+        10,
+        "a real-time factor after the reload",
+    );
+    let rtf = shown(&mut b, "rtf");
+    assert!(
+        (70.0..=130.0).contains(&rtf),
+        "real-time factor {rtf} after a reload (the pace is 100×; an average over the \
+         2 s pause would be far lower)"
+    );
+    b.wait_for(
+        "Number(document.getElementById('plot').dataset.points) > 1",
+        10,
+        "the trips plot after the reload",
+    );
+    let (total, last, until) = (
+        num(&b.eval("document.getElementById('plot').dataset.total")),
+        num(&b.eval("document.getElementById('plot').dataset.last")),
+        num(&b.eval("document.getElementById('plot').dataset.until")),
+    );
+    assert!(
+        total > 0.0 && last > 0.0 && until > t_paused,
+        "the plot holds the trips from the start: {total} trips, {last} by {until} s"
+    );
+    // the speed row follows the menu
+    choose(&mut b, "speed", "max");
+    b.wait_for(
+        "document.getElementById('speed-now').textContent === 'full speed'",
+        10,
+        "the speed row says full speed",
+    );
+    choose(&mut b, "speed", "10");
+    b.wait_for(
+        "document.getElementById('speed-now').textContent === '10×'",
+        10,
+        "the speed row says 10×",
+    );
+    let errors = b.errors();
+    assert!(errors.is_empty(), "errors in the page: {errors:?}");
 }

@@ -689,54 +689,84 @@ async fn kill_round(
     }
 }
 
-/// One of the view's commands: the same kill / pause / respawn as `--kill`.
+/// One of the view's commands: the same kill / pause / respawn as `--kill`; the run's
+/// pause, resume and single steps go to the world-server, which holds the run between steps
+/// (realtime: its clock stops too, and the agents, which keep their own time, are stopped).
 async fn on_view_control(
     c: swarm_view::Control,
     fleet: &mut Fleet,
     view: &mut Option<swarm_view::ViewCtl>,
 ) -> Result<()> {
     use swarm_engine::view_frame::{LIVE_ALIVE, LIVE_DEAD, LIVE_PAUSED};
+    use swarm_ipc::view_link::{FREEZE, PAUSE, RESUME, STEP, THAW};
     use swarm_view::Control;
-    let hub = view.as_ref().map(|(h, _)| h.clone());
-    let mark = |i: usize, live: u8| {
-        if let Some(h) = &hub {
-            h.set_override(i as u32, live);
+    let Some(hub) = view.as_ref().map(|(h, _)| h.clone()) else {
+        return Ok(());
+    };
+    let link = |msg: &[u8]| {
+        if let Err(e) = hub.send_link(msg) {
+            tracing::warn!(error = e, "view command not passed to the world-server");
         }
+    };
+    let with_id = |tag: u8, i: u32| {
+        let mut m = vec![tag];
+        m.extend_from_slice(&i.to_le_bytes());
+        m
     };
     let n = fleet.n_agents();
     match c {
         Control::Kill(i) if (i as usize) < n => {
+            // shown dead from the next frame on, whatever the world has heard yet
+            hub.set_override(i, LIVE_DEAD);
             if fleet.kill_agent(i as usize, "view").await {
                 tracing::info!(agent = i, "killed from the view");
-                mark(i as usize, LIVE_DEAD);
+            } else {
+                hub.set_override(i, LIVE_ALIVE);
             }
         }
         Control::Freeze(i, stop) if (i as usize) < n => {
+            // the world stops waiting for it before it stops answering, and waits for it
+            // again once it answers
+            if stop {
+                link(&with_id(FREEZE, i));
+            }
             if fleet.pause_agent(i as usize, stop) {
-                mark(i as usize, if stop { LIVE_PAUSED } else { LIVE_ALIVE });
+                hub.set_override(i, if stop { LIVE_PAUSED } else { LIVE_ALIVE });
                 tracing::info!(agent = i, stop, "robot paused/resumed from the view");
+            }
+            if !stop {
+                link(&with_id(THAW, i));
             }
         }
         Control::Respawn(i) if (i as usize) < n && !fleet.is_running(i as usize) => {
             fleet.respawn_agent(i as usize).await?;
-            mark(i as usize, LIVE_ALIVE);
+            hub.set_override(i, LIVE_ALIVE);
             tracing::info!(agent = i, "respawned from the view");
         }
         Control::Pause(p) => {
-            let frozen: Vec<u32> = hub
-                .iter()
-                .flat_map(|h| h.overrides())
-                .filter(|&(_, l)| l == LIVE_PAUSED)
-                .map(|(i, _)| i)
-                .collect();
-            fleet.pause_world(p);
-            for i in fleet.running() {
-                if !frozen.contains(&(i as u32)) {
-                    fleet.pause_agent(i, p);
+            if p {
+                link(&[PAUSE]);
+            }
+            if !hub.steppable() {
+                // realtime: the agents step on their own timers; stop them too
+                let frozen: Vec<u32> = hub
+                    .overrides()
+                    .into_iter()
+                    .filter(|&(_, l)| l == LIVE_PAUSED)
+                    .map(|(i, _)| i)
+                    .collect();
+                for i in fleet.running() {
+                    if !frozen.contains(&(i as u32)) {
+                        fleet.pause_agent(i, p);
+                    }
                 }
+            }
+            if !p {
+                link(&[RESUME]);
             }
             tracing::info!(paused = p, "run paused/resumed from the view");
         }
+        Control::Step => link(&[STEP]),
         _ => tracing::warn!(
             ?c,
             "view command ignored (no such robot, or not applicable)"
@@ -950,6 +980,9 @@ fn world_args(args: &RunArgs, plan: &Plan, paths: &WorldPaths<'_>) -> Vec<std::f
     if let Some(sock) = &paths.view_socket {
         // [view hook] the world-server streams frames to the view's socket
         world_args.extend(["--view-socket".into(), sock.clone().into_os_string()]);
+        if args.view.waits() {
+            world_args.push("--view-wait".into());
+        }
     }
     world_args
 }

@@ -286,7 +286,7 @@ pub fn run(args: SimArgs) -> Result<()> {
                 None,
             )?);
             swarm_view::serve(&hub, addr)?;
-            Some(swarm_view::SimObserver::new(hub))
+            Some(swarm_view::SimObserver::new(hub, args.view.waits()))
         }
         None => None,
     };

@@ -19,6 +19,11 @@ pub enum HostEvent {
     /// The agent's process ended (its supervisor reaped it): memory lost; only a fresh
     /// process takes the slot back.
     Died,
+    /// Paused from outside the run (the live view's SIGSTOP of one robot): not waited for
+    /// and not counted dead, memory kept, until [`HostEvent::Resumed`].
+    Held,
+    /// A [`HostEvent::Held`] agent goes on.
+    Resumed,
 }
 
 /// Phase B request to forager `id`: its region flags and what it heard

@@ -57,7 +57,7 @@ pub use agent_host::{
     AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
 };
 pub use host::InProcessHost;
-pub use lockstep::{initial_poses, Lockstep};
+pub use lockstep::{initial_poses, HeardLast, Lockstep};
 pub use run_state::{
     Counters, Liveness, MessageCounts, Roles, RunState, TraceRow, TraceSink, TripRecord,
 };

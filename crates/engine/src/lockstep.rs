@@ -60,6 +60,24 @@ fn z_order(half: Vec2, pos: &mut [Vec2], head: &mut [f64]) {
     }
 }
 
+/// What an agent heard in the last step ([`Lockstep::heard_last_step`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum HeardLast<const L: usize = MAX_LEGS> {
+    /// A forager: the beacon broadcasts of phase B (sender id, broadcast as heard).
+    Forager {
+        /// (beacon id, its broadcast with the radio's noise).
+        beacons: Vec<(u32, Beacon<L>)>,
+    },
+    /// A beacon: the forager broadcasts of phase C its buffer kept, and how many beacon
+    /// broadcasts it heard (moving beacons).
+    Beacon {
+        /// The forager messages.
+        foragers: Vec<ForagerMsg>,
+        /// Beacon broadcasts heard.
+        beacons: usize,
+    },
+}
+
 /// A chunk of phase B's movers: their moves, and their broadcasts on air with positions.
 type MoverChunk = (Vec<(u32, Vec2)>, Vec<(Vec2, ForagerMsg)>);
 
@@ -441,6 +459,40 @@ impl<const L: usize> Lockstep<L> {
             self.step(host);
             progress(self.rs.step);
         }
+    }
+
+    /// What agent `id` heard in the last step (the live view's inspector): `None` when it
+    /// did not listen then (not alive, not on air, or a driver that keeps no such record,
+    /// as the realtime clock).
+    pub fn heard_last_step(&self, id: u32) -> Option<HeardLast<L>> {
+        if let Ok(j) = self.freq.out.binary_search_by_key(&id, |r| r.id) {
+            let (a, b) = self.freq.out[j].heard;
+            let slots = self.freq.buf.get(a as usize..b as usize)?;
+            let beacons = slots
+                .iter()
+                .filter_map(|&s| {
+                    Some((
+                        *self.beacon_ids.get(s as usize)?,
+                        *self.beacon_air.get(s as usize)?,
+                    ))
+                })
+                .collect();
+            return Some(HeardLast::Forager { beacons });
+        }
+        let j = self.breq.out.binary_search_by_key(&id, |r| r.id).ok()?;
+        let (a, b) = self.breq.out[j].foragers;
+        let foragers = self
+            .breq
+            .buf
+            .get(a as usize..b as usize)?
+            .iter()
+            .filter_map(|&s| self.forager_air.get(s as usize).copied())
+            .collect();
+        let (c, d) = self.breq.out[j].beacons;
+        Some(HeardLast::Beacon {
+            foragers,
+            beacons: d.saturating_sub(c) as usize,
+        })
     }
 
     /// Positions of the alive foragers now.

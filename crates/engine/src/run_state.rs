@@ -43,6 +43,10 @@ pub enum Liveness {
     },
 }
 
+/// The `until` of an agent paused from outside the run ([`HostEvent::Held`]): no step
+/// ends it, only [`HostEvent::Resumed`].
+pub const HELD: u64 = u64::MAX;
+
 /// A completed trip.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TripRecord {
@@ -302,6 +306,10 @@ impl<const L: usize> RunState<L> {
     pub fn time(&self) -> f64 {
         self.step as f64 * self.tau
     }
+    /// Agent `i`'s last reported snapshot (role, heading, every leg's ω and v).
+    pub fn snapshot(&self, i: usize) -> &Snapshot<L> {
+        &self.snaps[i]
+    }
     /// Where agent `i` is in its life.
     pub fn liveness(&self, i: usize) -> Liveness {
         self.live[i]
@@ -470,6 +478,13 @@ impl<const L: usize> RunState<L> {
                 tracing::warn!(agent = i, "agent stopped answering: counted dead");
                 self.counters.dead_agents += 1;
                 self.set_live(i, Liveness::Stalled, world);
+            }
+            (HostEvent::Held, Liveness::Alive) => {
+                tracing::info!(agent = i, "agent paused from outside the run");
+                self.set_live(i, Liveness::Paused { until: HELD }, world);
+            }
+            (HostEvent::Resumed, Liveness::Paused { until: HELD }) => {
+                self.set_live(i, Liveness::Alive, world);
             }
             (HostEvent::Returned, Liveness::Stalled) => {
                 tracing::info!(agent = i, "an agent counted dead answered again");

@@ -221,8 +221,8 @@ pub fn run_with(
     Ok(out)
 }
 
-/// [`try_run`] with `observe(&driver)` called after every step (the live view's hook: it may
-/// block, which pauses the run).
+/// [`try_run`] with `observe(&driver)` called at the start (step 0) and after every step
+/// (the live view's hook: it may block, which pauses the run).
 pub fn try_run_observed(
     cfg: &Config,
     trace_every: u64,
@@ -261,6 +261,8 @@ fn run_observed<const L: usize>(
     if let Some(sink) = sink {
         ls.rs.stream_trace(sink);
     }
+    // the observer sees the start (step 0) and every step after it
+    observe(&ls);
     while ls.rs.step < ls.rs.steps {
         ls.step(&mut host);
         progress(ls.rs.step);

@@ -96,6 +96,9 @@ pub struct FleetHost {
     last: Vec<Option<Snapshot>>,
     /// A report answered for the agent and not yet handed over: (compass, region bits).
     quiet: Vec<Option<(f64, u8)>>,
+    /// Events from outside the run (the live view pausing one robot), taken with the
+    /// host's own.
+    pub outside: Option<std::sync::mpsc::Receiver<(u32, HostEvent)>>,
 }
 
 impl FleetHost {
@@ -126,6 +129,7 @@ impl FleetHost {
             quiet_moves: 0,
             last: vec![None; n],
             quiet: vec![None; n],
+            outside: None,
         }
     }
 
@@ -660,5 +664,11 @@ impl AgentHost for FleetHost {
         self.take_death_notices();
         self.poll_stalled();
         out.append(&mut self.events);
+        if let Some(rx) = &self.outside {
+            out.extend(
+                rx.try_iter()
+                    .filter(|&(i, _)| (i as usize) < self.dead.len()),
+            );
+        }
     }
 }

@@ -89,10 +89,14 @@ pub struct FleetArgs {
     /// How long to wait for every agent's hand-shake.
     #[arg(long, default_value_t = 60)]
     pub ready_timeout_s: u64,
-    /// Live view: send frames to the orchestrator over this Unix socket (and, with the
-    /// realtime clock, take speed changes from it).
+    /// Live view: send frames to the orchestrator over this Unix socket and take the
+    /// page's requests from it (what it shows, pause, step, robots paused, and with the
+    /// realtime clock speed changes).
     #[arg(long)]
     pub view_socket: Option<PathBuf>,
+    /// Live view: the first step waits until a page asks for a frame.
+    #[arg(long, requires = "view_socket")]
+    pub view_wait: bool,
 }
 
 /// What a world adds to the host loop (the simulated world needs none of it).
@@ -233,11 +237,18 @@ pub fn serve(
     // [view hook] frames for orchestrator run --view
     let mut view = match &args.view_socket {
         Some(p) => Some(
-            crate::view_link::ViewLink::connect(p)
+            crate::view_link::ViewLink::connect(p, args.clock == Clock::Lockstep)
                 .with_context(|| format!("connecting the view socket {}", p.display()))?,
         ),
         None => None,
     };
+    if let Some(v) = &mut view {
+        host.outside = v.take_events();
+        if args.view_wait {
+            tracing::info!("waiting for a page to open the live view");
+            v.wait_for_page(stop);
+        }
+    }
     let t0 = Instant::now();
     let (interrupted, rt_stats) = drive(args, stop, &mut ls, &mut host, view.as_mut());
     // safety first (robots): stopped before anything else
@@ -347,6 +358,10 @@ fn drive(
         Clock::Lockstep => {
             let mut last_progress = Instant::now();
             while ls.rs.step < ls.rs.steps {
+                if let Some(v) = view.as_deref_mut() {
+                    // [view hook] held between steps while the page pauses the run
+                    v.hold(ls, &view_counters(host), 0.0, stop);
+                }
                 if stop.load(Ordering::SeqCst) {
                     interrupted = true;
                     break;
@@ -356,11 +371,7 @@ fn drive(
                     report_progress(p, ls.rs.step, &mut last_progress);
                 }
                 if let Some(v) = view.as_deref_mut() {
-                    let extra = swarm_engine::Counters {
-                        rejected_messages: host.counters.rejected_messages,
-                        ..Default::default()
-                    };
-                    v.after_step(ls, &extra); // [view hook]
+                    v.after_step(ls, &view_counters(host)); // [view hook]
                 }
             }
         }
@@ -370,19 +381,36 @@ fn drive(
             let launch_speed = args.speed;
             let mut observe = |ls: &Lockstep, host: &FleetHost, speed: f64| {
                 let v = view.as_deref_mut()?;
-                let extra = swarm_engine::Counters {
-                    rejected_messages: host.counters.rejected_messages,
-                    ..Default::default()
-                };
+                let extra = view_counters(host);
                 v.after_tick(ls, &extra, speed);
-                v.take_speed().map(|s| s.min(launch_speed))
+                // held while the page pauses the run: the world's clock stops with it and
+                // goes on from the resume (a new anchor), without catching up
+                let held = v.paused();
+                v.hold(ls, &extra, speed, stop);
+                let asked = v.take_speed().map(|s| s.min(launch_speed));
+                if held {
+                    return Some(asked.unwrap_or(speed));
+                }
+                asked
             };
             let st = realtime::run_observed(ls, host, args.speed, stop, &mut observe);
             interrupted = st.interrupted;
             rt_stats = Some(st);
         }
     }
+    if let Some(v) = view {
+        // [view hook] the run's last frame
+        v.finish(ls, &view_counters(host), 0.0);
+    }
     (interrupted, rt_stats)
+}
+
+/// The host's counters a view frame adds to the run state's (rejected uplinks).
+fn view_counters(host: &FleetHost) -> swarm_engine::Counters {
+    swarm_engine::Counters {
+        rejected_messages: host.counters.rejected_messages,
+        ..Default::default()
+    }
 }
 
 /// How a fleet run went, for `fleet.json`.

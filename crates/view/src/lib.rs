@@ -1,6 +1,6 @@
 //! The live view: `sim|run CONFIG --view ADDR` serve a page that draws the running swarm
-//! (and takes pause / kill / respawn / speed clicks); `orchestrator view RUN_DIR` replays a
-//! trace.
+//! (and takes pause / step / kill / respawn / speed clicks); `orchestrator view RUN_DIR`
+//! replays a trace.
 //!
 //! The page is one HTML file and one script embedded in the binary (no build, no CDN), a
 //! plain canvas. The server ([`server`], axum) pushes frames (see
@@ -9,7 +9,10 @@
 //! more, so a lagging page loses frames and never slows the run (unless asked to:
 //! `--view-speed page`, the default of `sim`, steps only as fast as the page draws — the
 //! page acks each frame it drew). With no page connected nothing is encoded: the per-step
-//! cost is a receiver count.
+//! cost is a receiver count. The page tells the server what it shows (a
+//! [`ViewRequest`](swarm_engine::view_frame::ViewRequest)): a frame carries the robots in
+//! view, or a density raster of them when there are more than the page draws one by one, so
+//! its size follows the page, not the swarm.
 //!
 //! ```
 //! use swarm_view::Pacing;
@@ -33,7 +36,10 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 use swarm_engine::config::Config;
 use swarm_engine::dynamics::GeometryReplay;
-use swarm_engine::view_frame::{FLAGS_OFFSET, FLAG_PAUSED, SPEED_OFFSET};
+use swarm_engine::view_frame::{
+    encode_lockstep, head_of, FrameEncoder, ViewRequest, FLAG_FINISHED, FLAG_PACE_MAX,
+    FLAG_PACE_PAGE, FLAG_PAUSED, FLAG_STEPPABLE,
+};
 use swarm_engine::Counters;
 use swarm_engine::Lockstep;
 
@@ -50,13 +56,18 @@ pub struct ViewArgs {
     pub view_public: bool,
     /// `sim --view` pacing: `page` (default: one step per frame the page draws, at most
     /// --view-fps), `max` (full speed, frames dropped), or a number of simulated seconds per
-    /// wall second in [0.001, 10000] (the page's speed menu takes the same). Without a page connected the run goes at full speed. (`run --clock
-    /// realtime` is paced by --speed; the page can slow it down and back up to --speed.)
+    /// wall second in [0.001, 10000] (the page's speed menu takes the same). Without a page
+    /// connected the run goes at full speed. (`run --clock realtime` is paced by --speed;
+    /// the page can slow it down and back up to --speed.)
     #[arg(long, value_name = "SPEED", default_value = "page")]
     pub view_speed: String,
     /// Most frames per second sent to the page, in [0.1, 1000].
     #[arg(long, value_name = "FPS", default_value_t = 30.0)]
     pub view_fps: f64,
+    /// `page` (default): the run's first step waits until a page is open, so that the page
+    /// sees the run from its start; `no`: start at once (a page joins whenever it opens).
+    #[arg(long, value_name = "WAIT", default_value = "page", value_parser = ["page", "no"])]
+    pub view_wait: String,
 }
 
 /// How fast `sim --view` steps while a page watches.
@@ -77,13 +88,24 @@ impl Default for ViewArgs {
             view_public: false,
             view_speed: "page".into(),
             view_fps: 30.0,
+            view_wait: "page".into(),
         }
+    }
+}
+
+impl ViewArgs {
+    /// `--view-wait page`: the run waits for its first page.
+    pub fn waits(&self) -> bool {
+        self.view_wait == "page"
     }
 }
 
 /// `--view-fps`: at least one frame per 10 s (a slower page shows nothing moving), at most
 /// 1000 (one a millisecond; a page draws at its display's 60–240 Hz).
 pub const VIEW_FPS_RANGE: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
+
+/// How long a finished run waits for an open page to take its last frame.
+pub const LINGER: Duration = Duration::from_secs(3);
 
 impl Pacing {
     /// Parse `--view-speed` (and the page's speed): `page`, `max`, or a number of simulated
@@ -102,6 +124,15 @@ impl Pacing {
             },
         }
     }
+
+    /// The frame header's flags and speed of this pacing.
+    pub fn flags_and_speed(self) -> (u32, f64) {
+        match self {
+            Pacing::Page => (FLAG_PACE_PAGE, 0.0),
+            Pacing::Max => (FLAG_PACE_MAX, 0.0),
+            Pacing::Speed(v) => (0, v),
+        }
+    }
 }
 
 /// A command from the page.
@@ -109,6 +140,8 @@ impl Pacing {
 pub enum Control {
     /// Pause / resume the whole run.
     Pause(bool),
+    /// A paused run goes one step (`sim`, a lockstep fleet).
+    Step,
     /// SIGKILL robot `id` (as `--kill`).
     Kill(u32),
     /// SIGSTOP (`true`) / SIGCONT robot `id`.
@@ -151,6 +184,8 @@ struct Pace {
     taken: u64,
     /// When the latest frame was published.
     published: Option<Instant>,
+    /// The sequence number of the run's last frame (0: not yet published).
+    last: u64,
 }
 
 /// The state shared by the engine and the server.
@@ -166,15 +201,23 @@ pub struct Hub {
     cv: Condvar,
     /// Whether the page paused the run.
     pub paused: AtomicBool,
+    /// Single steps a paused run was asked for and has not made yet.
+    steps: AtomicU64,
     pacing: Mutex<Pacing>,
     min_interval: Duration,
     /// Frames sent to pages.
     pub frames_sent: AtomicU64,
     controls: Option<tokio::sync::mpsc::UnboundedSender<Control>>,
-    /// Replay: every snapshot, encoded.
-    pub replay: Vec<Bytes>,
+    /// Replay: every snapshot and the encoder of its frames.
+    pub replay: Option<replay::Snapshots>,
+    /// What the page shows (the latest request of any page) and its change count.
+    request: Mutex<(ViewRequest, u64)>,
+    /// Every trip's time so far (s), in order: the page's trips plot.
+    trips: Mutex<Vec<f32>>,
     /// `run`: liveness the supervisor knows before the world does (killed, stopped robots).
     overrides: Mutex<Vec<(u32, u8)>>,
+    /// `run`: the world-server's last frame as it came (overrides are laid over a copy).
+    last_raw: Mutex<Option<Vec<u8>>>,
     /// `run`: the world-server's end of the view link (frame and speed requests).
     link: Mutex<Option<UnixStream>>,
     /// `run --clock realtime`: the agents' --speed, the most the page may ask for.
@@ -202,12 +245,16 @@ impl Hub {
             pace: Mutex::new(Pace::default()),
             cv: Condvar::new(),
             paused: AtomicBool::new(false),
+            steps: AtomicU64::new(0),
             pacing: Mutex::new(pacing),
             min_interval: Duration::from_secs_f64(1.0 / max_fps),
             frames_sent: AtomicU64::new(0),
             controls,
-            replay: Vec::new(),
+            replay: None,
+            request: Mutex::new((ViewRequest::default(), 0)),
+            trips: Mutex::new(Vec::new()),
             overrides: Mutex::new(Vec::new()),
+            last_raw: Mutex::new(None),
             link: Mutex::new(None),
             realtime: None,
             geometry: Some(GeometryReplay::new(cfg))
@@ -226,6 +273,15 @@ impl Hub {
     /// The world as JSON for the page (`/api/world`): mode, arena, regions, obstacles.
     pub fn world_json(&self) -> &str {
         &self.world_json
+    }
+
+    /// Whether a paused run can go one step at a time (`sim`, a lockstep fleet).
+    pub fn steppable(&self) -> bool {
+        match self.mode {
+            Mode::Sim => true,
+            Mode::Run => self.realtime.is_none(),
+            Mode::Replay => false,
+        }
     }
 
     /// Dynamic worlds: the regions and obstacles at time `t` (s) as JSON; `None` for a
@@ -291,10 +347,25 @@ impl Hub {
         }
     }
 
-    /// Publish a frame (replacing one no page has taken yet).
+    /// Block until a page is open (`--view-wait page`), or `stop` is set.
+    pub fn wait_for_page(&self, stop: &dyn Fn() -> bool) {
+        while !self.watching() && !stop() {
+            let s = self.pace();
+            let _ = self.cv.wait_timeout(s, Duration::from_millis(50));
+        }
+    }
+
+    /// Publish a frame (replacing one no page has taken yet); one with [`FLAG_FINISHED`] is
+    /// the run's last.
     pub fn publish(&self, frame: Vec<u8>) {
+        let last = frame
+            .get(swarm_engine::view_frame::FLAGS_OFFSET..swarm_engine::view_frame::FLAGS_OFFSET + 4)
+            .is_some_and(|f| u32::from_le_bytes([f[0], f[1], f[2], f[3]]) & FLAG_FINISHED != 0);
         let mut s = self.pace();
         s.seq += 1;
+        if last {
+            s.last = s.seq;
+        }
         s.published = Some(Instant::now());
         self.frames.send_replace(Some((s.seq, Bytes::from(frame))));
         drop(s);
@@ -320,12 +391,84 @@ impl Hub {
         let _ = self.cv.wait_timeout_while(s, timeout, |s| s.seq <= seq);
     }
 
-    /// `run`: robot `id`'s liveness as the supervisor knows it (`LIVE_ALIVE` clears it).
+    /// The run has ended: wait (at most [`LINGER`]) until an open page has taken the last
+    /// frame, so that it shows the run's end before the server goes away (`run`: the
+    /// world-server's last frame may still be on its way).
+    pub fn linger(&self) {
+        let t0 = Instant::now();
+        let mut s = self.pace();
+        while self.watching() && t0.elapsed() < LINGER && (s.last == 0 || s.taken < s.last) {
+            s = self
+                .cv
+                .wait_timeout(s, Duration::from_millis(20))
+                .map(|(g, _)| g)
+                .unwrap_or_else(|e| e.into_inner().0);
+        }
+    }
+
+    /// Whether the run's last frame has been published.
+    pub fn finished(&self) -> bool {
+        self.pace().last != 0
+    }
+
+    /// The latest [`ViewRequest`] of a page, and how many requests came so far.
+    pub fn request(&self) -> (ViewRequest, u64) {
+        *self.request.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A page's new request (what it shows).
+    pub fn set_request(&self, r: ViewRequest) {
+        let mut g = self.request.lock().unwrap_or_else(|e| e.into_inner());
+        g.0 = r;
+        g.1 += 1;
+        drop(g);
+        self.cv.notify_all();
+    }
+
+    /// Add trip times (s, in order) to the run's history.
+    pub fn add_trips(&self, times: &[f32]) {
+        if !times.is_empty() {
+            self.trips
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .extend_from_slice(times);
+        }
+    }
+
+    /// Trips recorded so far.
+    pub fn trip_count(&self) -> usize {
+        self.trips.lock().unwrap_or_else(|e| e.into_inner()).len()
+    }
+
+    /// The trips plot: trips completed by each of `bins + 1` times evenly spaced from 0 to
+    /// `until` (s), as JSON `{"t": [...], "trips": [...], "total": N}`.
+    pub fn trips_json(&self, bins: usize, until: f64) -> String {
+        let trips = self.trips.lock().unwrap_or_else(|e| e.into_inner());
+        let bins = bins.clamp(1, 2000);
+        let until = if until.is_finite() && until > 0.0 {
+            until
+        } else {
+            0.0
+        };
+        let ts: Vec<f64> = (0..=bins).map(|k| until * k as f64 / bins as f64).collect();
+        let counts: Vec<usize> = ts
+            .iter()
+            .map(|&t| trips.partition_point(|&x| (x as f64) <= t + 1e-9))
+            .collect();
+        serde_json::json!({"t": ts, "trips": counts, "total": trips.len()}).to_string()
+    }
+
+    /// `run`: robot `id`'s liveness as the supervisor knows it (`LIVE_ALIVE` clears it);
+    /// an open page sees it at once.
     pub fn set_override(&self, id: u32, live: u8) {
         let mut o = self.overrides.lock().unwrap_or_else(|e| e.into_inner());
         o.retain(|(i, _)| *i != id);
         if live != swarm_engine::view_frame::LIVE_ALIVE {
             o.push((id, live));
+        }
+        drop(o);
+        if self.watching() {
+            self.republish();
         }
     }
 
@@ -340,6 +483,13 @@ impl Hub {
     /// The current pacing.
     pub fn pacing(&self) -> Pacing {
         *self.pacing.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// A single step the page asked for, if any (taken: it is made once).
+    pub fn take_step(&self) -> bool {
+        self.steps
+            .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |s| s.checked_sub(1))
+            .is_ok()
     }
 
     /// `run`: the world-server connected its end of the view link.
@@ -358,30 +508,37 @@ impl Hub {
         }
     }
 
+    fn forward(&self, c: Control) -> std::result::Result<(), String> {
+        match &self.controls {
+            Some(tx) => tx.send(c).map_err(|_| "the run has ended".to_string()),
+            None => Err("no control channel".into()),
+        }
+    }
+
     /// Apply a page's command; `Err` is the reason it cannot be done here.
     pub fn control(&self, c: Control) -> std::result::Result<(), String> {
+        if self.finished() {
+            return Err("the run has ended".into());
+        }
         match (c, self.mode) {
+            (_, Mode::Replay) => Err("a replay takes no commands".into()),
+            (Control::Step, _) if !self.steppable() => Err(
+                "a realtime fleet cannot go one step at a time: its robots keep their own time"
+                    .into(),
+            ),
+            (Control::Step, _) if !self.paused.load(Ordering::SeqCst) => {
+                Err("step: pause the run first".into())
+            }
+            (Control::Step, Mode::Sim) => {
+                self.steps.fetch_add(1, Ordering::SeqCst);
+                self.cv.notify_all();
+                Ok(())
+            }
             (Control::Speed(p), Mode::Sim) => {
                 *self.pacing.lock().unwrap_or_else(|e| e.into_inner()) = p;
                 Ok(())
             }
-            (Control::Speed(p), Mode::Run) => {
-                let Some(top) = self.realtime else {
-                    return Err("changing the speed of a fleet needs --clock realtime".into());
-                };
-                match p {
-                    Pacing::Speed(v) if v <= top * (1.0 + 1e-9) => {
-                        let mut msg = vec![swarm_ipc::view_link::SPEED];
-                        msg.extend_from_slice(&v.to_le_bytes());
-                        self.send_link(&msg)
-                    }
-                    Pacing::Speed(v) => Err(format!(
-                        "speed {v}: at most the run's --speed {top} (the robots' timers keep it)"
-                    )),
-                    _ => Err("a realtime fleet's speed is a number".into()),
-                }
-            }
-            (Control::Speed(_), Mode::Replay) => Err("the replay's speed is the page's".into()),
+            (Control::Speed(p), Mode::Run) => self.realtime_speed(p),
             (Control::Pause(p), Mode::Sim) => {
                 self.paused.store(p, Ordering::SeqCst);
                 self.cv.notify_all();
@@ -389,17 +546,27 @@ impl Hub {
             }
             (Control::Pause(p), Mode::Run) => {
                 self.paused.store(p, Ordering::SeqCst);
-                match &self.controls {
-                    Some(tx) => tx.send(c).map_err(|_| "the run has ended".to_string()),
-                    None => Err("no control channel".into()),
-                }
+                self.forward(c)
             }
-            (_, Mode::Run) => match &self.controls {
-                Some(tx) => tx.send(c).map_err(|_| "the run has ended".to_string()),
-                None => Err("no control channel".into()),
-            },
+            (_, Mode::Run) => self.forward(c),
             (_, Mode::Sim) => Err("killing, pausing and respawning robots needs `run`".into()),
-            (_, Mode::Replay) => Err("a replay takes no commands".into()),
+        }
+    }
+
+    fn realtime_speed(&self, p: Pacing) -> std::result::Result<(), String> {
+        let Some(top) = self.realtime else {
+            return Err("changing the speed of a fleet needs --clock realtime".into());
+        };
+        match p {
+            Pacing::Speed(v) if v <= top * (1.0 + 1e-9) => {
+                let mut msg = vec![swarm_ipc::view_link::SPEED];
+                msg.extend_from_slice(&v.to_le_bytes());
+                self.send_link(&msg)
+            }
+            Pacing::Speed(v) => Err(format!(
+                "speed {v}: at most the run's --speed {top} (the robots' timers keep it)"
+            )),
+            _ => Err("a realtime fleet's speed is a number".into()),
         }
     }
 }
@@ -444,8 +611,15 @@ fn world_json(cfg: &Config, mode: Mode, realtime_speed: Option<f64>) -> String {
         "obstacles": cfg.world.obstacles,
         "range": cfg.radio.range,
         "agents": cfg.swarm.agents,
+        "legs": cfg.controller.legs,
         "tau": cfg.run.tau,
         "duration": cfg.run.duration,
+        // a lockstep run can go one step at a time while paused
+        "steppable": match mode {
+            Mode::Sim => true,
+            Mode::Run => realtime_speed.is_none(),
+            Mode::Replay => false,
+        },
     })
     .to_string()
 }
@@ -484,57 +658,108 @@ pub fn serve(hub: &Arc<Hub>, addr: SocketAddr) -> Result<SocketAddr> {
     Ok(local)
 }
 
-/// The `sim --view` observer: after each step, publish a frame if a page wants one, wait
-/// while paused, and pace the run as asked.
+/// The `sim --view` observer: at the start, wait for a page (`--view-wait page`); after
+/// each step, publish a frame if a page wants one, wait while paused (stepping when asked),
+/// pace the run as asked; after the last step, publish the last frame and let an open page
+/// take it.
 pub struct SimObserver {
     hub: Arc<Hub>,
+    wait: bool,
     t0: Instant,
     /// (wall, simulated) time when pacing last changed or the run resumed.
     anchor: Option<(Instant, f64)>,
     last_pacing: Pacing,
-    buf: Vec<u8>,
+    enc: FrameEncoder,
+    /// Trips of the run state already in the hub's history.
+    trips: usize,
+    times: Vec<f32>,
+    /// The page's request count when the last paused frame went out.
+    asked_at: u64,
 }
 
 impl SimObserver {
-    /// An observer publishing to `hub`.
-    pub fn new(hub: Arc<Hub>) -> SimObserver {
+    /// An observer publishing to `hub`; `wait`: the first step waits for a page.
+    pub fn new(hub: Arc<Hub>, wait: bool) -> SimObserver {
         SimObserver {
             hub,
+            wait,
             t0: Instant::now(),
             anchor: None,
             last_pacing: Pacing::Page,
-            buf: Vec::new(),
+            enc: FrameEncoder::default(),
+            trips: 0,
+            times: Vec::new(),
+            asked_at: 0,
         }
     }
 
-    fn publish(&mut self, ls: &Lockstep, paused: bool) {
-        swarm_engine::view_frame::encode_lockstep(
-            ls,
-            &Counters::default(),
-            self.t0.elapsed().as_secs_f64(),
-            &mut self.buf,
-        );
-        if paused {
-            self.buf[FLAGS_OFFSET..FLAGS_OFFSET + 4].copy_from_slice(&FLAG_PAUSED.to_le_bytes());
-        }
-        if let Pacing::Speed(v) = self.last_pacing {
-            self.buf[SPEED_OFFSET..SPEED_OFFSET + 8].copy_from_slice(&v.to_le_bytes());
-        }
-        self.hub.publish(self.buf.clone());
+    fn publish(&mut self, ls: &Lockstep, flags: u32) {
+        let (pace, speed) = self.hub.pacing().flags_and_speed();
+        let mut head = head_of(ls, &Counters::default(), self.t0.elapsed().as_secs_f64());
+        head.flags = flags | pace | FLAG_STEPPABLE;
+        head.speed = speed;
+        let (req, _) = self.hub.request();
+        let mut buf = Vec::new();
+        encode_lockstep(ls, &mut self.enc, head, &req, &[], &mut buf);
+        self.hub.publish(buf);
     }
 
-    /// Called after every step of the run: publish, wait while paused, pace.
+    /// The run state's new trips go into the hub's history (the page's plot).
+    fn sync_trips(&mut self, ls: &Lockstep) {
+        let all = &ls.rs.trips;
+        if all.len() > self.trips {
+            self.times.clear();
+            self.times
+                .extend(all[self.trips..].iter().map(|t| t.time_s as f32));
+            self.hub.add_trips(&self.times);
+            self.trips = all.len();
+        }
+    }
+
+    /// While the page keeps the run paused: frames for it (what it shows may change) until
+    /// it resumes, or asks for one step (`true`: make it, then come back paused).
+    fn hold(&mut self, ls: &Lockstep) -> bool {
+        let hub = self.hub.clone();
+        let mut drawn = false;
+        while hub.paused.load(Ordering::SeqCst) {
+            if hub.take_step() {
+                return true;
+            }
+            let (_, asked) = hub.request();
+            if hub.wants_frame() && (!drawn || asked != self.asked_at) {
+                self.asked_at = asked;
+                self.publish(ls, FLAG_PAUSED);
+                drawn = true;
+            }
+            let s = hub.pace();
+            let _ = hub.cv.wait_timeout(s, Duration::from_millis(20));
+        }
+        false
+    }
+
+    /// Called at the start and after every step of the run: publish, wait while paused,
+    /// pace.
     pub fn after_step(&mut self, ls: &Lockstep) {
         let hub = self.hub.clone();
-        if hub.paused.load(Ordering::SeqCst) {
-            if hub.watching() {
-                hub.wait_until_wanted();
-                self.publish(ls, true);
+        self.sync_trips(ls);
+        if ls.rs.step == 0 {
+            if self.wait && !hub.watching() {
+                eprintln!("view: the run starts when a page opens (--view-wait no: at once)");
+                hub.wait_for_page(&|| false);
             }
-            while hub.paused.load(Ordering::SeqCst) {
-                std::thread::sleep(Duration::from_millis(20));
-            }
+            self.t0 = Instant::now();
+        }
+        let last = ls.rs.step >= ls.rs.steps;
+        if last {
+            // the run's end: its last frame, whatever the pacing
+            self.publish(ls, FLAG_FINISHED);
+            hub.linger();
+            return;
+        }
+        if hub.paused.load(Ordering::SeqCst) && self.hold(ls) {
+            // one step, then paused again: the page sees each one
             self.anchor = None;
+            return;
         }
         if !hub.watching() {
             self.anchor = None;
@@ -549,12 +774,12 @@ impl SimObserver {
             Pacing::Page => {
                 hub.wait_until_wanted();
                 if hub.watching() {
-                    self.publish(ls, false);
+                    self.publish(ls, 0);
                 }
             }
             Pacing::Max => {
                 if hub.wants_frame() {
-                    self.publish(ls, false);
+                    self.publish(ls, 0);
                 }
             }
             Pacing::Speed(v) => {
@@ -565,7 +790,7 @@ impl SimObserver {
                     std::thread::sleep(due - now);
                 }
                 if hub.wants_frame() {
-                    self.publish(ls, false);
+                    self.publish(ls, 0);
                 }
             }
         }

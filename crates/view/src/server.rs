@@ -1,16 +1,23 @@
 //! The view's HTTP server (axum, on a current-thread tokio runtime of its own thread, so the
 //! run's own runtime — or the lack of one in `sim` — is untouched).
 //!
-//! * `GET /`, `GET /page.js` — the page (no token needed: it carries no data).
+//! * `GET /`, `GET /page.js`, `GET /favicon.ico` — the page (no token needed: it carries no
+//!   data).
 //! * `GET /api/world?token=T` — the static world (JSON).
 //! * `GET /api/live?token=T` — WebSocket: the server pushes each new frame (binary message,
 //!   see `swarm_engine::view_frame`), latest only: while a send is under way newer frames
 //!   replace each other and only the newest goes next. The client may answer `ack` (text)
 //!   after drawing each frame; from its first ack on, a frame counts as taken when acked
-//!   rather than when sent (what `--view-speed page` waits for).
-//! * `GET /api/frame?token=T&index=I` — replay: snapshot I (binary).
-//! * `POST /api/control?token=T&cmd=C[&id=I][&value=V]` — C: `pause`, `resume`, `kill`,
-//!   `freeze`, `thaw`, `respawn`, `speed`.
+//!   rather than when sent (what `--view-speed page` waits for). A text message holding a
+//!   JSON request (`{"rect": [x0, y0, x1, y1], "raster": [w, h], "lod": L, "inspect": I,
+//!   "pick": [x, y, r]}`, every key optional) says what the page shows; a bad one is
+//!   answered with a text message `error: …`.
+//! * `GET /api/frame?token=T&index=I[&req=JSON]` — replay: snapshot I (binary) for the
+//!   request.
+//! * `GET /api/trips?token=T&bins=B&until=S` — trips completed by B + 1 times from 0 to S
+//!   seconds (JSON), the whole history of the run.
+//! * `POST /api/control?token=T&cmd=C[&id=I][&value=V]` — C: `pause`, `resume`, `step`,
+//!   `kill`, `freeze`, `thaw`, `respawn`, `speed`.
 //!
 //! Every `/api` request without the run's token is refused with 403.
 
@@ -26,9 +33,11 @@ use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
+use swarm_engine::view_frame::ViewRequest;
 
 const PAGE_HTML: &str = include_str!("page.html");
 const PAGE_JS: &str = include_str!("page.js");
+const FAVICON: &str = include_str!("favicon.svg");
 
 type Params = Query<HashMap<String, String>>;
 
@@ -70,7 +79,12 @@ fn router(hub: Arc<Hub>) -> Router {
                 )
             }),
         )
+        .route(
+            "/favicon.ico",
+            get(|| async { ([(header::CONTENT_TYPE, "image/svg+xml")], FAVICON) }),
+        )
         .route("/api/world", get(world))
+        .route("/api/trips", get(trips))
         .route("/api/geometry", get(geometry))
         .route("/api/live", get(live))
         .route("/api/frame", get(snapshot))
@@ -185,6 +199,14 @@ async fn push(mut ws: WebSocket, hub: Arc<Hub>) {
                     acks = true;
                     hub.mark_taken(sent);
                 }
+                Some(Ok(Message::Text(t))) => match parse_request(t.as_str()) {
+                    Ok(r) => hub.set_request(r),
+                    Err(e) => {
+                        if ws.send(Message::Text(format!("error: {e}").into())).await.is_err() {
+                            break;
+                        }
+                    }
+                },
                 Some(Ok(Message::Close(_))) | Some(Err(_)) | None => break,
                 Some(Ok(_)) => {}
             },
@@ -205,7 +227,12 @@ async fn snapshot(State(hub): State<Arc<Hub>>, q: Params) -> Response {
     let Ok(i) = i.parse::<usize>() else {
         return text(StatusCode::BAD_REQUEST, "index: expected a number");
     };
-    match hub.replay.get(i) {
+    let req = match q.get("req").map(|r| parse_request(r)) {
+        None => ViewRequest::default(),
+        Some(Ok(r)) => r,
+        Some(Err(e)) => return text(StatusCode::BAD_REQUEST, format!("req: {e}")),
+    };
+    match hub.replay.as_ref().and_then(|r| r.frame(i, &req)) {
         Some(f) => (
             [
                 (header::CONTENT_TYPE, "application/octet-stream"),
@@ -240,6 +267,7 @@ fn parse_control(q: &Params) -> std::result::Result<Control, String> {
     match q.get("cmd").map(String::as_str).unwrap_or("") {
         "pause" => Ok(Control::Pause(true)),
         "resume" => Ok(Control::Pause(false)),
+        "step" => Ok(Control::Step),
         "kill" => Ok(Control::Kill(id()?)),
         "freeze" => Ok(Control::Freeze(id()?, true)),
         "thaw" => Ok(Control::Freeze(id()?, false)),
@@ -248,7 +276,87 @@ fn parse_control(q: &Params) -> std::result::Result<Control, String> {
             .map(Control::Speed)
             .map_err(|e| e.to_string()),
         c => Err(format!(
-            "cmd {c}: expected pause, resume, kill, freeze, thaw, respawn or speed"
+            "cmd {c}: expected pause, resume, step, kill, freeze, thaw, respawn or speed"
         )),
+    }
+}
+
+/// `/api/trips?bins=B&until=S`: the trips plot's points.
+async fn trips(State(hub): State<Arc<Hub>>, q: Params) -> Response {
+    if let Err(r) = authorize(&hub, &q) {
+        return r;
+    }
+    let bins = match q.get("bins").map(|b| b.parse::<usize>()) {
+        None => 200,
+        Some(Ok(b)) if (1..=2000).contains(&b) => b,
+        Some(_) => return text(StatusCode::BAD_REQUEST, "bins: expected 1 to 2000"),
+    };
+    let until = match q.get("until").map(|t| t.parse::<f64>()) {
+        Some(Ok(t)) if t.is_finite() && t >= 0.0 => t,
+        _ => {
+            return text(
+                StatusCode::BAD_REQUEST,
+                "until: expected a time in seconds, until >= 0",
+            )
+        }
+    };
+    (
+        [
+            (header::CONTENT_TYPE, "application/json"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        hub.trips_json(bins, until),
+    )
+        .into_response()
+}
+
+/// A page's request as it sends it (every key optional).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RequestJson {
+    rect: Option<[f32; 4]>,
+    raster: Option<[u16; 2]>,
+    lod: Option<u32>,
+    inspect: Option<u32>,
+    pick: Option<[f32; 3]>,
+}
+
+/// Parse and check a page's JSON request (see the module's documentation).
+pub fn parse_request(s: &str) -> std::result::Result<ViewRequest, String> {
+    let r: RequestJson = serde_json::from_str(s).map_err(|e| format!("request: {e}"))?;
+    let d = ViewRequest::default();
+    ViewRequest {
+        rect: r.rect,
+        raster: r.raster.unwrap_or(d.raster),
+        lod: r.lod.unwrap_or(d.lod),
+        inspect: r.inspect,
+        pick: r.pick,
+    }
+    .checked()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_page_request_is_parsed_and_a_bad_one_named() {
+        let r = parse_request(r#"{"rect":[-1,-1,1,1],"raster":[100,80],"lod":500,"inspect":3}"#)
+            .expect("a good request");
+        assert_eq!(r.rect, Some([-1.0, -1.0, 1.0, 1.0]));
+        assert_eq!(
+            (r.raster, r.lod, r.inspect, r.pick),
+            ([100, 80], 500, Some(3), None)
+        );
+        assert_eq!(parse_request("{}"), Ok(ViewRequest::default()));
+        for (bad, why) in [
+            (r#"{"rect":[1,1,0,0]}"#, "rect"),
+            (r#"{"raster":[5000,1]}"#, "raster"),
+            (r#"{"zoom":2}"#, "unknown field"),
+            ("view 1 2", "request"),
+        ] {
+            let e = parse_request(bad).expect_err(bad);
+            assert!(e.contains(why), "{bad}: {e}");
+        }
     }
 }
