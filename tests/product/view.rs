@@ -200,7 +200,7 @@ fn on_screen(b: &mut Browser, x: f64, y: f64) -> (f64, f64) {
 
 /// The screenshot shows the page's robots in their state's colour where they are (at least
 /// 80 %: robots overlap), the obstacle grey at `obstacle`, and the arena white.
-fn check_drawn(b: &mut Browser, shot: &Path, obstacle: [f64; 2]) {
+fn check_drawn(b: &mut Browser, dir: &Path, name: &str, obstacle: [f64; 2]) {
     let robots = page_robots(b);
     let shown: Vec<(FrameRobot, (f64, f64))> = robots
         .into_iter()
@@ -211,8 +211,8 @@ fn check_drawn(b: &mut Browser, shot: &Path, obstacle: [f64; 2]) {
         })
         .collect();
     let o = on_screen(b, obstacle[0], obstacle[1]);
-    b.screenshot(shot);
-    let img = Image::load(shot);
+    let shot = shot(b, dir, name);
+    let img = Image::load(&shot);
     assert!(shown.len() > 5, "too few robots to check: {}", shown.len());
     let ok = shown
         .iter()
@@ -480,6 +480,325 @@ fn a_sim_pauses_steps_and_resumes_from_keys_and_buttons_and_its_figures_follow()
         10,
         "the speed row says 10×",
     );
+    let errors = b.errors();
+    assert!(errors.is_empty(), "errors in the page: {errors:?}");
+}
+
+/// A robot of the page's frame with no other within `clear` px on screen, of `state`;
+/// its id and screen position.
+fn lone_robot(b: &mut Browser, state: u8, clear: f64) -> (u32, (f64, f64)) {
+    let robots = page_robots(b);
+    let pos: Vec<(f64, f64)> = robots
+        .iter()
+        .map(|r| on_screen(b, r.x as f64, r.y as f64))
+        .collect();
+    let (vw, vh) = (
+        num(&b.eval("innerWidth")) - 300.0,
+        num(&b.eval("innerHeight")) - 60.0,
+    );
+    for (k, r) in robots.iter().enumerate() {
+        let (x, y) = pos[k];
+        if r.state != state || r.live != LIVE_ALIVE || x < 60.0 || y < 60.0 || x > vw || y > vh {
+            continue;
+        }
+        let alone = pos
+            .iter()
+            .enumerate()
+            .all(|(j, p)| j == k || ((p.0 - x).powi(2) + (p.1 - y).powi(2)).sqrt() > clear);
+        if alone {
+            return (r.id, (x, y));
+        }
+    }
+    panic!("no robot in state {state} stands alone on the screen");
+}
+
+/// Files in `dir` ending in `ext` once the browser has finished writing one (at most 20 s).
+fn downloaded(dir: &Path, ext: &str) -> Vec<u8> {
+    let t0 = Instant::now();
+    loop {
+        let done = std::fs::read_dir(dir).ok().and_then(|rd| {
+            rd.flatten()
+                .map(|e| e.path())
+                .find(|p| p.extension().is_some_and(|x| x == ext))
+        });
+        if let Some(p) = done {
+            let bytes = std::fs::read(&p).unwrap_or_default();
+            if !bytes.is_empty() {
+                return bytes;
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no .{ext} file was saved"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Pixels of two same-size screenshots that differ, among `pts`.
+fn changed(a: &Image, b: &Image, pts: &[(f64, f64)]) -> usize {
+    pts.iter()
+        .filter(|&&(x, y)| {
+            let (p, q) = (a.at(x, y), b.at(x, y));
+            p.iter()
+                .zip(q)
+                .any(|(u, v)| (*u as i32 - v as i32).abs() > 12)
+        })
+        .count()
+}
+
+/// A person's tour of a paused sim: the robots are drawn where they are; the wheel zooms
+/// about the cursor (the drawn scale grows), a drag pans, + and − zoom, the reset button
+/// shows the whole arena again; a click on a beacon inspects it (id, role, what it heard),
+/// hovering a forager names it, follow keeps the robot in the middle; the pheromone layer
+/// colours the arena around the beacons and nowhere far from them; a PNG and a WebM video
+/// are saved; the page fits 800 × 600 and a phone's width; a wrong token shows only an
+/// error.
+#[test]
+fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
+    let (_p, url, _addr, token) = spawn_view(&[
+        "sim",
+        "configs/symmetric.toml",
+        "--duration",
+        "100000",
+        "--view",
+        "127.0.0.1:0",
+        "--view-speed",
+        "100",
+    ]);
+    let dir = tmp("tour");
+    let mut b = Browser::start("sim-tour", 1000, 700);
+    b.open(&url);
+    b.wait_for(
+        "Number(document.body.dataset.time) >= 150",
+        60,
+        "the run goes",
+    );
+    b.key(" ");
+    b.wait_for("swarmView.state().status === 'paused'", 10, "paused");
+    check_drawn(&mut b, &dir, "tour-drawn", [0.0, 0.0]);
+    // the wheel zooms about the cursor
+    let scale = |b: &mut Browser| num(&b.eval("swarmView.state().scale"));
+    let s0 = scale(&mut b);
+    let nest = on_screen(&mut b, -1.0, 0.0);
+    b.wheel(nest.0, nest.1, -600.0);
+    b.wait_for("swarmView.state().zoom > 2", 5, "the wheel zooms in");
+    let s1 = scale(&mut b);
+    assert!(
+        (2.2..=2.7).contains(&(s1 / s0)),
+        "drawn scale {s0} → {s1} px/m"
+    );
+    let nest1 = on_screen(&mut b, -1.0, 0.0);
+    assert!(
+        (nest1.0 - nest.0).abs() < 2.0 && (nest1.1 - nest.1).abs() < 2.0,
+        "the point under the cursor stays: {nest:?} → {nest1:?}"
+    );
+    shot(&mut b, &dir, "tour-zoomed");
+    // a drag pans by as much as the mouse moved
+    let cx = num(&b.eval("swarmView.state().cx"));
+    b.drag((400.0, 300.0), (500.0, 300.0));
+    let cx1 = num(&b.eval("swarmView.state().cx"));
+    assert!(
+        ((cx - cx1) - 100.0 / s1).abs() < 0.02,
+        "a 100 px drag moved the centre {cx} → {cx1} m at {s1} px/m"
+    );
+    b.key("+");
+    assert!((scale(&mut b) / s1 - 1.5).abs() < 0.01, "+ zooms in");
+    b.key("-");
+    assert!((scale(&mut b) / s1 - 1.0).abs() < 0.01, "− zooms out");
+    b.click_id("zoom-reset");
+    assert_eq!(num(&b.eval("swarmView.state().zoom")), 1.0, "reset");
+    assert!((scale(&mut b) - s0).abs() < 1e-6);
+    // inspect: a click on a beacon
+    let (beacon, at) = lone_robot(&mut b, STATE_BEACON, 16.0);
+    b.click(at.0, at.1);
+    b.wait_for(
+        &format!(
+            "document.getElementById('inspect').dataset.id === '{beacon}' && \
+             document.getElementById('inspect-body').textContent.includes('heard last step')"
+        ),
+        10,
+        "the inspector shows the clicked beacon",
+    );
+    assert_eq!(b.text("inspect-title"), format!("robot {beacon}"));
+    let body = b.text("inspect-body");
+    assert!(
+        body.starts_with("role beacon, state B")
+            && body.contains("ω^F1")
+            && body.contains("forager message(s)"),
+        "{body}"
+    );
+    // hover: a forager is named
+    let (forager, at) = lone_robot(&mut b, STATE_F1, 16.0);
+    b.hover(at.0, at.1);
+    b.wait_for(
+        "document.getElementById('tip').style.display === 'block'",
+        5,
+        "a tooltip",
+    );
+    let tip = b.text("tip");
+    assert!(
+        tip.starts_with(&format!("robot {forager}: forager F1")),
+        "{tip}"
+    );
+    // follow the forager while the run goes: it stays in the middle
+    b.click(at.0, at.1);
+    b.wait_for(
+        &format!(
+            "document.getElementById('inspect').dataset.id === '{forager}' && \
+             document.getElementById('inspect-body').textContent.includes('heard last step')"
+        ),
+        10,
+        "the inspector shows the forager",
+    );
+    b.click_id("follow");
+    b.key("+");
+    b.key("+");
+    for _ in 0..3 {
+        b.key("ArrowRight");
+        std::thread::sleep(Duration::from_millis(150));
+    }
+    b.wait_for(
+        &format!(
+            "(() => {{ const r = swarmView.robot({forager}), s = swarmView.state(); \
+             return !!r && Math.abs(r.x - s.cx) < 1e-3 && Math.abs(r.y - s.cy) < 1e-3; }})()"
+        ),
+        10,
+        "the followed robot is in the middle",
+    );
+    let mid = on_screen(&mut b, 0.0, 0.0);
+    let r = b.eval(&format!("swarmView.robot({forager})"));
+    let rp = on_screen(&mut b, num(&r["x"]), num(&r["y"]));
+    let vw = num(&b.eval("document.getElementById('arena').clientWidth"));
+    assert!(
+        (rp.0 - vw / 2.0).abs() < 1.5,
+        "followed robot at {rp:?} (arena centre {mid:?})"
+    );
+    shot(&mut b, &dir, "tour-follow");
+    b.key("Escape");
+    b.click_id("zoom-reset");
+    b.wait_for(
+        "swarmView.state().listed === 101",
+        10,
+        "a frame of the whole arena",
+    );
+    // the pheromone layer: colour around the beacons, none far from them
+    let robots = page_robots(&mut b);
+    let beacons: Vec<(f64, f64)> = robots
+        .iter()
+        .filter(|r| r.state == STATE_BEACON && r.live == LIVE_ALIVE)
+        .map(|r| (r.x as f64, r.y as f64))
+        .collect();
+    let before = Image::load(&shot(&mut b, &dir, "tour-heat-off"));
+    choose(&mut b, "heat", "both");
+    std::thread::sleep(Duration::from_millis(200));
+    let after = Image::load(&shot(&mut b, &dir, "tour-heat-on"));
+    let (mut close, mut far) = (Vec::new(), Vec::new());
+    for k in 0..60 {
+        for j in 0..50 {
+            let (x, y) = (-1.45 + 2.9 * k as f64 / 59.0, -1.2 + 2.4 * j as f64 / 49.0);
+            let d = beacons
+                .iter()
+                .map(|&(bx, by)| ((bx - x).powi(2) + (by - y).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            let on_robot = robots
+                .iter()
+                .any(|r| ((r.x as f64 - x).powi(2) + (r.y as f64 - y).powi(2)).sqrt() < 0.04);
+            if on_robot {
+                continue;
+            }
+            let p = on_screen(&mut b, x, y);
+            if (0.08..0.2).contains(&d) {
+                close.push(p);
+            } else if d > 0.65 {
+                far.push(p);
+            }
+        }
+    }
+    let (nc, nf) = (
+        changed(&before, &after, &close),
+        changed(&before, &after, &far),
+    );
+    assert!(
+        nc * 10 >= close.len() * 7 && nf * 50 <= far.len().max(1),
+        "heat layer changed {nc} of {} points near beacons, {nf} of {} far from them",
+        close.len(),
+        far.len()
+    );
+    choose(&mut b, "heat", "off");
+    // record: a picture, then a video of the run going
+    b.download_to(&dir);
+    b.click_id("png");
+    let png = downloaded(&dir, "png");
+    assert!(
+        png.starts_with(b"\x89PNG") && png.len() > 10_000,
+        "{} bytes",
+        png.len()
+    );
+    b.key(" ");
+    b.click_id("rec");
+    std::thread::sleep(Duration::from_millis(1500));
+    b.click_id("rec");
+    let webm = downloaded(&dir, "webm");
+    assert!(
+        webm.starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) && webm.len() > 2_000,
+        "a WebM video of {} bytes",
+        webm.len()
+    );
+    b.key(" ");
+    // the layout at 800 × 600 and at a phone's width
+    let fits = |b: &mut Browser, w: f64, h: f64| {
+        let v = b.eval(
+            "[document.documentElement.scrollWidth, document.documentElement.scrollHeight, \
+             document.getElementById('arena').getBoundingClientRect().width, \
+             document.getElementById('arena').getBoundingClientRect().height, \
+             document.getElementById('side').getBoundingClientRect().top, swarmView.state().scale]",
+        );
+        let [sw, sh, aw, ah, side_top, s] = [0, 1, 2, 3, 4, 5].map(|k| num(&v[k]));
+        assert!(sw <= w, "{w}×{h}: the page is {sw} px wide");
+        (sh, aw, ah, side_top, s)
+    };
+    b.viewport(800, 600, false);
+    std::thread::sleep(Duration::from_millis(300));
+    let (sh, aw, ah, _, s) = fits(&mut b, 800.0, 600.0);
+    assert!(sh <= 600.0, "800×600: {sh} px tall (a scrollbar)");
+    assert!(
+        aw >= 480.0 && ah >= 580.0 && 3.0 * s <= aw && 2.5 * s <= ah && 3.0 * s >= 0.9 * aw,
+        "800×600: the arena fills its {aw}×{ah} px at {s} px/m"
+    );
+    shot(&mut b, &dir, "tour-800x600");
+    b.viewport(390, 844, true);
+    std::thread::sleep(Duration::from_millis(300));
+    let (_, aw, ah, side_top, s) = fits(&mut b, 390.0, 844.0);
+    assert!(
+        aw >= 389.0 && side_top >= ah - 1.0 && 3.0 * s >= 0.9 * aw,
+        "phone: arena {aw}×{ah} px at {s} px/m, the panel under it at {side_top}"
+    );
+    shot(&mut b, &dir, "tour-phone");
+    // a wrong token: only the error, no controls that cannot work
+    b.viewport(1000, 700, false);
+    b.open(&url.replace(&token, "wrong"));
+    b.wait_for(
+        "document.body.classList.contains('failed')",
+        10,
+        "the page shows the error",
+    );
+    assert!(
+        b.text("error-title").contains("403"),
+        "{}",
+        b.text("error-title")
+    );
+    assert_eq!(
+        b.eval("document.getElementById('pause').offsetParent === null && document.getElementById('arena').offsetParent === null"),
+        Value::Bool(true),
+        "no controls, no arena"
+    );
+    let (sw, sh) = (
+        num(&b.eval("document.documentElement.scrollWidth")),
+        num(&b.eval("document.documentElement.scrollHeight")),
+    );
+    assert!(sw <= 1000.0 && sh <= 700.0, "the error page is {sw}×{sh}");
+    shot(&mut b, &dir, "tour-wrong-token");
     let errors = b.errors();
     assert!(errors.is_empty(), "errors in the page: {errors:?}");
 }

@@ -76,6 +76,7 @@ function layout() {
   view.base = Math.min(view.W / w, view.H / h) * 0.97;
   const p = $("plot");
   p.width = Math.max(120, p.clientWidth); p.height = 130;
+  drawPlot();
   dirty = true;
   sendRequest();
 }
@@ -767,7 +768,7 @@ async function stepKey() {
 function toggleFollow() {
   following = !following && selected >= 0;
   updateFollow();
-  if (following && frame && frame.inspect) { view.cx = frame.inspect.x; view.cy = frame.inspect.y; }
+  if (following && frame && frame.inspect && frame.inspect.id === selected) { view.cx = frame.inspect.x; view.cy = frame.inspect.y; }
   changed();
 }
 
