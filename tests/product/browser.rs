@@ -254,8 +254,14 @@ impl Browser {
 
     /// Click the centre of the element `#id`.
     pub fn click_id(&mut self, id: &str) {
+        self.click_on(&format!("#{id}"));
+    }
+
+    /// Click the centre of the first element `selector` (CSS) names.
+    pub fn click_on(&mut self, selector: &str) {
+        let id = selector;
         let r = self.eval(&format!(
-            "(() => {{ const e = document.getElementById('{id}'); if (!e) return null; \
+            "(() => {{ const e = document.querySelector({selector:?}); if (!e) return null; \
              e.scrollIntoView({{block: 'nearest'}}); const r = e.getBoundingClientRect(); \
              return [r.left + r.width / 2, r.top + r.height / 2, r.width * r.height]; }})()"
         ));
@@ -265,7 +271,7 @@ impl Browser {
             r[1].as_f64().unwrap_or(0.0),
             r[2].as_f64().unwrap_or(0.0),
         );
-        assert!(area > 0.0, "#{id} is not shown");
+        assert!(area > 0.0, "{id} is not shown");
         self.click(x, y);
     }
 
@@ -296,6 +302,46 @@ impl Browser {
             );
         }
         self.mouse("mouseReleased", b.0, b.1, 0);
+    }
+
+    /// Drag with the left button from `a` by `d` and back, `times` times, the moves sent
+    /// without waiting for each answer (as fast as the page takes them, like a hand that
+    /// keeps moving); returns how many moves went.
+    pub fn wiggle(&mut self, a: (f64, f64), d: (f64, f64), times: usize) -> usize {
+        let mut sent = Vec::new();
+        let mut push = |b: &mut Browser, kind: &str, x: f64, y: f64, buttons: u32| {
+            b.next += 1;
+            let mut p = json!({"type": kind, "x": x, "y": y, "buttons": buttons, "button": "left"});
+            if kind != "mouseMoved" {
+                p["clickCount"] = json!(1);
+            }
+            let msg = json!({"id": b.next, "method": "Input.dispatchMouseEvent",
+                "params": p, "sessionId": b.session});
+            b.ws.send(tungstenite::Message::text(msg.to_string()))
+                .expect("send to the browser");
+            sent.push(b.next);
+        };
+        push(self, "mousePressed", a.0, a.1, 1);
+        for k in 0..times {
+            let f = if k % 2 == 0 { 1.0 } else { 0.0 };
+            push(self, "mouseMoved", a.0 + d.0 * f, a.1 + d.1 * f, 1);
+        }
+        push(self, "mouseReleased", a.0, a.1, 0);
+        let last = *sent.last().expect("moves");
+        loop {
+            let m = match self.ws.read() {
+                Ok(tungstenite::Message::Text(t)) => t,
+                Ok(_) => continue,
+                Err(e) => panic!("the browser connection failed: {e}"),
+            };
+            let v: Value = serde_json::from_str(m.as_str()).expect("DevTools JSON");
+            if let Some(ev) = v["method"].as_str() {
+                self.events.push((ev.to_string(), v["params"].clone()));
+            }
+            if v["id"] == json!(last) {
+                return times;
+            }
+        }
     }
 
     /// Press and release a key (`key` as in `KeyboardEvent.key`: " ", "ArrowRight", "+", …).

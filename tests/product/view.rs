@@ -17,14 +17,21 @@ use std::process::{Child, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use swarm_engine::view_frame::{
-    decode, Frame, FrameRobot, FLAG_PAUSED, LIVE_ALIVE, STATE_BEACON, STATE_F1, STATE_F2,
-    STATE_UNRELEASED,
+    FrameRobot, LIVE_ALIVE, STATE_BEACON, STATE_F1, STATE_F2, STATE_UNRELEASED,
 };
 use swarm_tests::{leftovers, orchestrator, Scratch};
 
 const F1: [u8; 3] = [40, 170, 40];
 const F2: [u8; 3] = [235, 185, 0];
 const OBSTACLE: [u8; 3] = [150, 150, 150];
+
+/// The tests that measure a pace or a frame rate take turns (each runs a swarm and a
+/// browser on the machine's two cores).
+static TIMED: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn timed() -> std::sync::MutexGuard<'static, ()> {
+    TIMED.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn tmp(name: &str) -> Scratch {
     Scratch::created("swarm-view-test", name)
@@ -55,8 +62,14 @@ impl Proc {
 /// Spawn `orchestrator ARGS` and wait for the view's URL on its stderr: the process, the
 /// URL, its address and token.
 fn spawn_view(args: &[&str]) -> (Proc, String, String, String) {
+    spawn_view_with(args, &[])
+}
+
+/// [`spawn_view`] with environment variables `envs`.
+fn spawn_view_with(args: &[&str], envs: &[(&str, &str)]) -> (Proc, String, String, String) {
     let mut child = orchestrator()
         .args(args)
+        .envs(envs.iter().copied())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -103,32 +116,17 @@ fn http(addr: &str, method: &str, path: &str) -> (u16, Vec<u8>) {
     (status, buf[end + 4..].to_vec())
 }
 
-/// A page stand-in: the view's WebSocket of pushed frames.
-struct Live(tungstenite::WebSocket<TcpStream>);
-
-impl Live {
-    /// Open `/api/live` with `token`; `Err(status)` when the server refuses the upgrade.
-    fn open(addr: &str, token: &str) -> Result<Live, u16> {
-        let s = TcpStream::connect(addr).expect("connect to the view");
-        s.set_read_timeout(Some(Duration::from_secs(10))).ok();
-        match tungstenite::client(format!("ws://{addr}/api/live?token={token}"), s) {
-            Ok((ws, _)) => Ok(Live(ws)),
-            Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(r))) => {
-                Err(r.status().as_u16())
-            }
-            Err(e) => panic!("the WebSocket handshake failed: {e}"),
+/// Open the view's WebSocket (`/api/live`) with `token`: `Ok` when the server takes it,
+/// `Err(status)` when it refuses the upgrade.
+fn live_socket(addr: &str, token: &str) -> Result<(), u16> {
+    let s = TcpStream::connect(addr).expect("connect to the view");
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok();
+    match tungstenite::client(format!("ws://{addr}/api/live?token={token}"), s) {
+        Ok(_) => Ok(()),
+        Err(tungstenite::HandshakeError::Failure(tungstenite::Error::Http(r))) => {
+            Err(r.status().as_u16())
         }
-    }
-
-    /// The next frame the server pushes.
-    fn next(&mut self) -> Frame {
-        loop {
-            match self.0.read().expect("a frame comes") {
-                tungstenite::Message::Binary(b) => return decode(&b).expect("a well-formed frame"),
-                tungstenite::Message::Close(_) => panic!("the view closed the connection"),
-                _ => {}
-            }
-        }
+        Err(e) => panic!("the WebSocket handshake failed: {e}"),
     }
 }
 
@@ -290,7 +288,7 @@ fn sim_view_waits_for_its_first_page_and_shows_the_end_with_its_controls_off() {
     ]);
     // no token, no data, no frames and no control
     assert_eq!(http(&addr, "GET", "/api/world").0, 403);
-    assert_eq!(Live::open(&addr, "wrong").err(), Some(403));
+    assert_eq!(live_socket(&addr, "wrong").err(), Some(403));
     assert_eq!(http(&addr, "POST", "/api/control?cmd=pause").0, 403);
     assert_eq!(http(&addr, "GET", "/api/trips?until=1").0, 403);
     let (st, icon) = http(&addr, "GET", "/favicon.ico");
@@ -577,23 +575,35 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
     b.key(" ");
     b.wait_for("swarmView.state().status === 'paused'", 10, "paused");
     check_drawn(&mut b, &dir, "tour-drawn", [0.0, 0.0]);
+    tour_zoom_and_pan(&mut b, &dir);
+    tour_inspect_and_follow(&mut b, &dir);
+    tour_heat(&mut b, &dir);
+    tour_record(&mut b, &dir);
+    tour_layouts(&mut b, &dir);
+    tour_wrong_token(&mut b, &dir, &url, &token);
+    let errors = b.errors();
+    assert!(errors.is_empty(), "errors in the page: {errors:?}");
+}
+
+/// Zoom with the wheel about the cursor, pan with a drag, + and −, and the reset button.
+fn tour_zoom_and_pan(b: &mut Browser, dir: &Path) {
     // the wheel zooms about the cursor
     let scale = |b: &mut Browser| num(&b.eval("swarmView.state().scale"));
-    let s0 = scale(&mut b);
-    let nest = on_screen(&mut b, -1.0, 0.0);
+    let s0 = scale(b);
+    let nest = on_screen(b, -1.0, 0.0);
     b.wheel(nest.0, nest.1, -600.0);
     b.wait_for("swarmView.state().zoom > 2", 5, "the wheel zooms in");
-    let s1 = scale(&mut b);
+    let s1 = scale(b);
     assert!(
         (2.2..=2.7).contains(&(s1 / s0)),
         "drawn scale {s0} → {s1} px/m"
     );
-    let nest1 = on_screen(&mut b, -1.0, 0.0);
+    let nest1 = on_screen(b, -1.0, 0.0);
     assert!(
         (nest1.0 - nest.0).abs() < 2.0 && (nest1.1 - nest.1).abs() < 2.0,
         "the point under the cursor stays: {nest:?} → {nest1:?}"
     );
-    shot(&mut b, &dir, "tour-zoomed");
+    shot(b, dir, "tour-zoomed");
     // a drag pans by as much as the mouse moved
     let cx = num(&b.eval("swarmView.state().cx"));
     b.drag((400.0, 300.0), (500.0, 300.0));
@@ -603,14 +613,18 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
         "a 100 px drag moved the centre {cx} → {cx1} m at {s1} px/m"
     );
     b.key("+");
-    assert!((scale(&mut b) / s1 - 1.5).abs() < 0.01, "+ zooms in");
+    assert!((scale(b) / s1 - 1.5).abs() < 0.01, "+ zooms in");
     b.key("-");
-    assert!((scale(&mut b) / s1 - 1.0).abs() < 0.01, "− zooms out");
+    assert!((scale(b) / s1 - 1.0).abs() < 0.01, "− zooms out");
     b.click_id("zoom-reset");
     assert_eq!(num(&b.eval("swarmView.state().zoom")), 1.0, "reset");
-    assert!((scale(&mut b) - s0).abs() < 1e-6);
+    assert!((scale(b) - s0).abs() < 1e-6);
+}
+
+/// Inspect a beacon with a click, name a forager by hovering it, follow the forager.
+fn tour_inspect_and_follow(b: &mut Browser, dir: &Path) {
     // inspect: a click on a beacon
-    let (beacon, at) = lone_robot(&mut b, STATE_BEACON, 16.0);
+    let (beacon, at) = lone_robot(b, STATE_BEACON, 16.0);
     b.click(at.0, at.1);
     b.wait_for(
         &format!(
@@ -629,7 +643,7 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
         "{body}"
     );
     // hover: a forager is named
-    let (forager, at) = lone_robot(&mut b, STATE_F1, 16.0);
+    let (forager, at) = lone_robot(b, STATE_F1, 16.0);
     b.hover(at.0, at.1);
     b.wait_for(
         "document.getElementById('tip').style.display === 'block'",
@@ -666,15 +680,15 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
         10,
         "the followed robot is in the middle",
     );
-    let mid = on_screen(&mut b, 0.0, 0.0);
+    let mid = on_screen(b, 0.0, 0.0);
     let r = b.eval(&format!("swarmView.robot({forager})"));
-    let rp = on_screen(&mut b, num(&r["x"]), num(&r["y"]));
+    let rp = on_screen(b, num(&r["x"]), num(&r["y"]));
     let vw = num(&b.eval("document.getElementById('arena').clientWidth"));
     assert!(
         (rp.0 - vw / 2.0).abs() < 1.5,
         "followed robot at {rp:?} (arena centre {mid:?})"
     );
-    shot(&mut b, &dir, "tour-follow");
+    shot(b, dir, "tour-follow");
     b.key("Escape");
     b.click_id("zoom-reset");
     b.wait_for(
@@ -682,17 +696,21 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
         10,
         "a frame of the whole arena",
     );
+}
+
+/// The pheromone layer colours the arena around the beacons and nowhere far from them.
+fn tour_heat(b: &mut Browser, dir: &Path) {
     // the pheromone layer: colour around the beacons, none far from them
-    let robots = page_robots(&mut b);
+    let robots = page_robots(b);
     let beacons: Vec<(f64, f64)> = robots
         .iter()
         .filter(|r| r.state == STATE_BEACON && r.live == LIVE_ALIVE)
         .map(|r| (r.x as f64, r.y as f64))
         .collect();
-    let before = Image::load(&shot(&mut b, &dir, "tour-heat-off"));
-    choose(&mut b, "heat", "both");
+    let before = Image::load(&shot(b, dir, "tour-heat-off"));
+    choose(b, "heat", "both");
     std::thread::sleep(Duration::from_millis(200));
-    let after = Image::load(&shot(&mut b, &dir, "tour-heat-on"));
+    let after = Image::load(&shot(b, dir, "tour-heat-on"));
     let (mut close, mut far) = (Vec::new(), Vec::new());
     for k in 0..60 {
         for j in 0..50 {
@@ -707,7 +725,7 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
             if on_robot {
                 continue;
             }
-            let p = on_screen(&mut b, x, y);
+            let p = on_screen(b, x, y);
             if (0.08..0.2).contains(&d) {
                 close.push(p);
             } else if d > 0.65 {
@@ -725,11 +743,15 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
         close.len(),
         far.len()
     );
-    choose(&mut b, "heat", "off");
+    choose(b, "heat", "off");
+}
+
+/// Save a PNG of the paused run, then record a WebM video of it going.
+fn tour_record(b: &mut Browser, dir: &Path) {
     // record: a picture, then a video of the run going
-    b.download_to(&dir);
+    b.download_to(dir);
     b.click_id("png");
-    let png = downloaded(&dir, "png");
+    let png = downloaded(dir, "png");
     assert!(
         png.starts_with(b"\x89PNG") && png.len() > 10_000,
         "{} bytes",
@@ -739,13 +761,17 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
     b.click_id("rec");
     std::thread::sleep(Duration::from_millis(1500));
     b.click_id("rec");
-    let webm = downloaded(&dir, "webm");
+    let webm = downloaded(dir, "webm");
     assert!(
         webm.starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) && webm.len() > 2_000,
         "a WebM video of {} bytes",
         webm.len()
     );
     b.key(" ");
+}
+
+/// The page at 800 × 600 and at a phone's width: no scrollbar, the arena filling its place.
+fn tour_layouts(b: &mut Browser, dir: &Path) {
     // the layout at 800 × 600 and at a phone's width
     let fits = |b: &mut Browser, w: f64, h: f64| {
         let v = b.eval(
@@ -760,24 +786,28 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
     };
     b.viewport(800, 600, false);
     std::thread::sleep(Duration::from_millis(300));
-    let (sh, aw, ah, _, s) = fits(&mut b, 800.0, 600.0);
+    let (sh, aw, ah, _, s) = fits(b, 800.0, 600.0);
     assert!(sh <= 600.0, "800×600: {sh} px tall (a scrollbar)");
     assert!(
         aw >= 480.0 && ah >= 580.0 && 3.0 * s <= aw && 2.5 * s <= ah && 3.0 * s >= 0.9 * aw,
         "800×600: the arena fills its {aw}×{ah} px at {s} px/m"
     );
-    shot(&mut b, &dir, "tour-800x600");
+    shot(b, dir, "tour-800x600");
     b.viewport(390, 844, true);
     std::thread::sleep(Duration::from_millis(300));
-    let (_, aw, ah, side_top, s) = fits(&mut b, 390.0, 844.0);
+    let (_, aw, ah, side_top, s) = fits(b, 390.0, 844.0);
     assert!(
         aw >= 389.0 && side_top >= ah - 1.0 && 3.0 * s >= 0.9 * aw,
         "phone: arena {aw}×{ah} px at {s} px/m, the panel under it at {side_top}"
     );
-    shot(&mut b, &dir, "tour-phone");
+    shot(b, dir, "tour-phone");
+}
+
+/// A wrong token: only the error, no controls that cannot work.
+fn tour_wrong_token(b: &mut Browser, dir: &Path, url: &str, token: &str) {
     // a wrong token: only the error, no controls that cannot work
     b.viewport(1000, 700, false);
-    b.open(&url.replace(&token, "wrong"));
+    b.open(&url.replace(token, "wrong"));
     b.wait_for(
         "document.body.classList.contains('failed')",
         10,
@@ -798,7 +828,551 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
         num(&b.eval("document.documentElement.scrollHeight")),
     );
     assert!(sw <= 1000.0 && sh <= 700.0, "the error page is {sw}×{sh}");
-    shot(&mut b, &dir, "tour-wrong-token");
+    shot(b, dir, "tour-wrong-token");
+}
+
+/// Simulated seconds per wall second the page shows over `wall`.
+fn pace(b: &mut Browser, wall: Duration) -> f64 {
+    let t0 = num(&b.eval("Number(document.body.dataset.time)"));
+    let w0 = Instant::now();
+    std::thread::sleep(wall);
+    let t1 = num(&b.eval("Number(document.body.dataset.time)"));
+    (t1 - t0) / w0.elapsed().as_secs_f64()
+}
+
+/// Pause the run from the page (space) and wait until it shows paused.
+fn pause(b: &mut Browser) {
+    b.key(" ");
+    b.wait_for("swarmView.state().status === 'paused'", 10, "paused");
+}
+
+/// Resume the run from the page (space) and wait until it shows it running.
+fn resume(b: &mut Browser) {
+    b.key(" ");
+    b.wait_for("swarmView.state().status === 'running'", 10, "running");
+}
+
+/// Click robot `id` of the paused page and wait for its inspector.
+fn inspect(b: &mut Browser, id: u32) {
+    let r = b.eval(&format!("swarmView.robot({id})"));
+    let at = on_screen(b, num(&r["x"]), num(&r["y"]));
+    b.click(at.0, at.1);
+    b.wait_for(
+        &format!(
+            "document.getElementById('inspect').dataset.id === '{id}' && \
+             document.getElementById('inspect-body').textContent.includes('heard last step')"
+        ),
+        10,
+        "the inspector shows the clicked robot",
+    );
+}
+
+/// A lockstep fleet in the page: a robot paused from its inspector is drawn paused and the
+/// run goes on at its pace without it (nobody is counted dead); resumed, it is alive
+/// again; a beacon killed from its inspector is drawn dead at once, together with the dead
+/// counter, and without its arrows; the paused run makes one step per → or step click;
+/// Ctrl-C ends it, the page says so, and nothing of the run is left behind.
+#[test]
+fn a_fleet_shows_a_kill_at_once_goes_on_without_a_paused_robot_and_steps_when_paused() {
+    let _turn = timed();
+    let out = tmp("fleet");
+    let o = out.to_string_lossy().to_string();
+    let (mut p, url, _addr, _token) = spawn_view(&[
+        "run",
+        "configs/symmetric.toml",
+        "--agents",
+        "12",
+        "--duration",
+        "100000",
+        "--deadline-ms",
+        "200",
+        "--out",
+        &o,
+        "--view",
+        "127.0.0.1:0",
+    ]);
+    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
+    let mut b = Browser::start("fleet", 1000, 700);
+    b.open(&url);
+    b.wait_for(
+        "Number(document.body.dataset.time) >= 30",
+        60,
+        "the fleet steps",
+    );
+    let before = pace(&mut b, Duration::from_millis(1000));
+    fleet_pause_one_robot(&mut b, before);
+    let shots = tmp("fleet-shots");
+    fleet_kill_a_beacon(&mut b, &shots);
+    steps_one_at_a_time(&mut b);
+    // Ctrl-C: the run ends, the page says so, nothing is left
+    p.interrupt();
+    wait_exit(&mut p, 60);
+    b.wait_for(
+        "['finished', 'lost'].includes(swarmView.state().status)",
+        10,
+        "the page says the run ended",
+    );
+    let (procs, files) = leftovers(run.trim());
+    assert!(
+        procs.is_empty() && files.is_empty(),
+        "left behind: {procs:?} {files:?}"
+    );
+    // the run's own record: the killed beacon is its one death (the paused robot is none)
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).expect("summary.json"),
+    )
+    .expect("summary JSON");
+    assert_eq!(summary[0]["counters"]["dead_agents"], 1, "{summary}");
+    let errors = b.errors();
+    assert!(errors.is_empty(), "errors in the page: {errors:?}");
+}
+
+/// Pause robot 3 from its inspector: drawn paused, the run goes on at its pace (`before`,
+/// simulated s per wall s) without it, nobody counted dead; resume it: alive again.
+fn fleet_pause_one_robot(b: &mut Browser, before: f64) {
+    // pause robot 3 from its inspector
+    pause(b);
+    inspect(b, 3);
+    b.click_on("#robot-controls button[data-cmd=freeze]");
+    resume(b);
+    b.wait_for(
+        "swarmView.robot(3) && swarmView.robot(3).live === 1",
+        10,
+        "robot 3 drawn paused",
+    );
+    let during = pace(b, Duration::from_millis(1500));
+    assert!(
+        during >= 0.3 * before,
+        "the run went {before:.0}× with robot 3, {during:.0}× with it paused"
+    );
+    assert!(
+        b.text("dead").starts_with("0 /"),
+        "dead: {}",
+        b.text("dead")
+    );
+    assert!(
+        b.text("inspect-body")
+            .contains("paused: the run goes on without it"),
+        "{}",
+        b.text("inspect-body")
+    );
+    b.click_on("#robot-controls button[data-cmd=thaw]");
+    b.wait_for(
+        "swarmView.robot(3) && swarmView.robot(3).live === 0",
+        10,
+        "robot 3 alive again",
+    );
+}
+
+/// Kill the beacon with the longest arrow from its inspector: drawn dead at once, with the
+/// dead counter, and without its arrows.
+fn fleet_kill_a_beacon(b: &mut Browser, dir: &Path) {
+    // kill the beacon with the longest arrow: dead at once, counted, no arrows
+    pause(b);
+    let beacon = b.eval(
+        "(() => { let best = -1, m = 0; for (const r of swarmView.robots()) \
+         if (r[3] === 0 && r[4] === 0 && r[6] > m) { m = r[6]; best = r[0]; } return best; })()",
+    );
+    let beacon = beacon
+        .as_i64()
+        .filter(|&i| i >= 0)
+        .expect("a beacon with arrows") as u32;
+    inspect(b, beacon);
+    resume(b);
+    b.click_on("#robot-controls button[data-cmd=kill]");
+    let t0 = Instant::now();
+    loop {
+        let v = b.eval(&format!(
+            "[swarmView.robot({beacon}) ? swarmView.robot({beacon}).live : -1, \
+             document.getElementById('dead').textContent]"
+        ));
+        let (live, dead) = (num(&v[0]), v[1].as_str().unwrap_or("").to_string());
+        if live == 2.0 {
+            assert!(
+                dead.starts_with("1 /"),
+                "drawn dead while the counter reads {dead}"
+            );
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_millis(1500),
+            "robot {beacon} not drawn dead 1.5 s after the kill (counter {dead})"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    pause(b);
+    let r = b.eval(&format!("swarmView.robot({beacon})"));
+    let (x, y) = (num(&r["x"]), num(&r["y"]));
+    let v = [num(&r["v1"][0]), num(&r["v1"][1])];
+    let from = on_screen(b, x, y);
+    let img = Image::load(&shot(b, dir, "fleet-killed"));
+    let m = v[0].hypot(v[1]);
+    let dark = (8..24)
+        .filter(|&k| {
+            let (px, py) = (from.0 + v[0] / m * k as f64, from.1 - v[1] / m * k as f64);
+            img.at(px, py).iter().all(|&c| c < 90)
+        })
+        .count();
+    assert!(
+        m > 0.0 && dark <= 4,
+        "{dark} of 16 pixels along the dead beacon's v^F1 are dark: its arrow is drawn"
+    );
+}
+
+/// A paused lockstep run makes one step per → and per click of the step button.
+fn steps_one_at_a_time(b: &mut Browser) {
+    // one step per → and per click of step
+    let t = num(&b.eval("Number(document.body.dataset.time)"));
+    b.key("ArrowRight");
+    b.wait_for(
+        &format!("Number(document.body.dataset.time) === {}", t + 1.0),
+        10,
+        "→ makes one step",
+    );
+    b.click_id("step");
+    b.wait_for(
+        &format!("Number(document.body.dataset.time) === {}", t + 2.0),
+        10,
+        "step makes one step",
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(num(&b.eval("Number(document.body.dataset.time)")), t + 2.0);
+}
+
+/// A realtime fleet at 10× in the page: the real-time factor stays near 10× (it does not
+/// flicker between the steps' ticks); a pause stops the world's clock (simulated time holds,
+/// and after the resume it goes on from there instead of catching up the paused wall time);
+/// the speed menu slows the world to 5× and the pace follows; faster than --speed or slower
+/// than the speeds' range is refused.
+#[test]
+fn a_realtime_fleet_holds_its_clock_while_paused_and_follows_the_speed_menu() {
+    let _turn = timed();
+    let out = tmp("realtime");
+    let o = out.to_string_lossy().to_string();
+    let (mut p, url, addr, token) = spawn_view(&[
+        "run",
+        "configs/symmetric.toml",
+        "--agents",
+        "6",
+        "--clock",
+        "realtime",
+        "--speed",
+        "10",
+        "--duration",
+        "100000",
+        "--out",
+        &o,
+        "--view",
+        "127.0.0.1:0",
+    ]);
+    let run = std::fs::read_to_string(out.join("run-id")).expect("run-id");
+    let ctl = |q: &str| http(&addr, "POST", &format!("/api/control?{q}")).0;
+    assert_eq!(ctl("cmd=speed&value=2"), 403, "no token, no speed change");
+    let mut b = Browser::start("realtime", 1000, 700);
+    b.open(&url);
+    b.wait_for(
+        "Number.isFinite(parseFloat(document.getElementById('rtf').textContent))",
+        60,
+        "a real-time factor",
+    );
+    let mut seen = Vec::new();
+    for _ in 0..8 {
+        seen.push(shown(&mut b, "rtf"));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(
+        seen.iter().all(|r| (7.0..=13.0).contains(r)),
+        "real-time factors shown at 10×: {seen:?}"
+    );
+    assert_eq!(b.text("speed-now"), "10×");
+    pause(&mut b);
+    let held = num(&b.eval("Number(document.body.dataset.time)"));
+    std::thread::sleep(Duration::from_millis(2000));
+    let still = num(&b.eval("Number(document.body.dataset.time)"));
+    assert!(still - held <= 1.0, "paused, time went {held} → {still} s");
+    resume(&mut b);
+    let w = Instant::now();
+    std::thread::sleep(Duration::from_millis(500));
+    let after = num(&b.eval("Number(document.body.dataset.time)"));
+    let due = 10.0 * w.elapsed().as_secs_f64() + 2.0;
+    assert!(
+        after - still <= due,
+        "resumed after 2 s paused, time went {still} → {after} s in {:?} (a 10× clock \
+         that kept going while paused would be 20 s ahead)",
+        w.elapsed()
+    );
+    assert_eq!(
+        ctl(&format!("token={token}&cmd=speed&value=20")),
+        409,
+        "faster than the robots' timers is refused"
+    );
+    assert_eq!(
+        ctl(&format!("token={token}&cmd=speed&value=1e-300")),
+        400,
+        "slower than the speeds' range is refused"
+    );
+    choose(&mut b, "speed", "5");
+    b.wait_for(
+        "document.getElementById('speed-now').textContent === '5×'",
+        10,
+        "the speed row says 5×",
+    );
+    let slow = pace(&mut b, Duration::from_millis(2000));
+    assert!(
+        (3.0..=7.0).contains(&slow),
+        "simulated s per wall s at 5×: {slow:.2}"
+    );
+    p.interrupt();
+    wait_exit(&mut p, 60);
+    let (procs, files) = leftovers(run.trim());
+    assert!(
+        procs.is_empty() && files.is_empty(),
+        "left behind: {procs:?} {files:?}"
+    );
+    let errors = b.errors();
+    assert!(errors.is_empty(), "errors in the page: {errors:?}");
+}
+
+/// The trace's rows of its last snapshot: (time, robots).
+fn last_snapshot(trace: &Path) -> (String, Vec<(u32, f64, f64)>) {
+    let text = std::fs::read_to_string(trace).expect("trace.csv");
+    let rows: Vec<Vec<String>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    let t_last = rows.last().expect("rows")[0].clone();
+    let robots = rows
+        .iter()
+        .filter(|r| r[0] == t_last)
+        .map(|r| {
+            (
+                r[1].parse().expect("agent"),
+                r[3].parse().expect("x"),
+                r[4].parse().expect("y"),
+            )
+        })
+        .collect();
+    (t_last, robots)
+}
+
+/// A replay of a finished run: it opens at its last snapshot, the run's end, with every
+/// robot where the trace has it; play at the end starts again from the beginning; a jump
+/// of the slider shows the trips plot of the whole history up to that snapshot; ← and →
+/// step through the snapshots; a click on a robot inspects it from the trace.
+#[test]
+fn a_replay_restarts_from_its_end_and_plots_the_history_up_to_any_snapshot() {
+    let dir = tmp("replay");
+    let st = orchestrator()
+        .args(["sim", "configs/symmetric.toml", "--duration", "200"])
+        .args(["--trace-every", "20", "--out"])
+        .arg(&*dir)
+        .stdout(Stdio::null())
+        .status()
+        .expect("sim runs");
+    assert!(st.success());
+    let (t_last, rows) = last_snapshot(&dir.join("trace.csv"));
+    assert_eq!(t_last, "200", "the trace's last snapshot is the run's end");
+    let trips: Vec<f64> = std::fs::read_to_string(dir.join("trips.csv"))
+        .expect("trips.csv")
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).expect("time").parse().expect("a time"))
+        .collect();
+    assert!(!trips.is_empty(), "the run made trips");
+    let d = dir.to_string_lossy().to_string();
+    let (_p, url, addr, _token) = spawn_view(&["view", &d, "--view", "127.0.0.1:0"]);
+    assert_eq!(http(&addr, "GET", "/api/frame?index=0").0, 403);
+    assert_eq!(live_socket(&addr, "").err(), Some(403));
+    let mut b = Browser::start("replay", 1000, 700);
+    b.open(&format!("{url}&index=last&paused=1"));
+    b.wait_for(
+        "document.getElementById('time').textContent === '200.0'",
+        20,
+        "the last snapshot",
+    );
+    let shown_robots = page_robots(&mut b);
+    assert_eq!(shown_robots.len(), rows.len(), "every robot of the trace");
+    for &(id, x, y) in &rows {
+        let r = shown_robots
+            .iter()
+            .find(|r| r.id == id)
+            .unwrap_or_else(|| panic!("robot {id} is not shown"));
+        assert!(
+            (r.x as f64 - x).abs() < 1e-3 && (r.y as f64 - y).abs() < 1e-3,
+            "robot {id} at ({}, {}), the trace says ({x}, {y})",
+            r.x,
+            r.y
+        );
+    }
+    check_drawn(&mut b, &dir, "replay-last", [0.0, 0.0]);
+    b.wait_for(
+        "Number(document.getElementById('plot').dataset.until) === 200",
+        10,
+        "the plot up to the end",
+    );
+    assert_eq!(
+        num(&b.eval("document.getElementById('plot').dataset.last")),
+        trips.len() as f64
+    );
+    // play at the end: from the beginning again
+    b.click_id("play");
+    b.wait_for(
+        "document.body.dataset.playing === '1' && Number(document.body.dataset.time) < 100",
+        10,
+        "play at the end starts again from the beginning",
+    );
+    b.click_id("play");
+    // a jump: the plot holds the history up to the snapshot, whatever was played before
+    b.eval(
+        "(() => { const s = document.getElementById('slider'); s.value = 8; \
+         s.dispatchEvent(new Event('input')); })()",
+    );
+    b.wait_for(
+        "document.getElementById('time').textContent === '160.0' && \
+         Number(document.getElementById('plot').dataset.until) === 160",
+        10,
+        "the slider's snapshot and its plot",
+    );
+    let by_160 = trips.iter().filter(|&&t| t <= 160.0).count();
+    assert_eq!(
+        num(&b.eval("document.getElementById('plot').dataset.last")),
+        by_160 as f64,
+        "trips by 160 s"
+    );
+    assert!(num(&b.eval("document.getElementById('plot').dataset.points")) > 20.0);
+    b.key("ArrowRight");
+    b.wait_for(
+        "document.getElementById('time').textContent === '180.0'",
+        10,
+        "→: the next snapshot",
+    );
+    b.key("ArrowLeft");
+    b.key("ArrowLeft");
+    b.wait_for(
+        "document.getElementById('time').textContent === '140.0'",
+        10,
+        "←: the snapshots before",
+    );
+    let (id, at) = lone_robot(&mut b, STATE_F1, 16.0);
+    b.click(at.0, at.1);
+    b.wait_for(
+        &format!(
+            "document.getElementById('inspect').dataset.id === '{id}' && \
+             document.getElementById('inspect-body').textContent.includes('trace keeps no radio')"
+        ),
+        10,
+        "the inspector shows the robot from the trace",
+    );
+    assert!(b.text("inspect-body").starts_with("role forager, state F1"));
+    shot(&mut b, &dir, "replay-inspect");
+    let errors = b.errors();
+    assert!(errors.is_empty(), "errors in the page: {errors:?}");
+}
+
+/// 100 000 agents (`configs/large-100k.toml`) in the page: a frame is a density raster
+/// sized to the page, not 100 000 robots; the arena fits the window with the nest and the
+/// food drawn large enough to see; while a person drags the view about, the page answers a
+/// script within 100 ms and draws at least 20 times a second, and the run's frames keep
+/// being drawn; zoomed in on the nest, the robots there are drawn one by one. The window
+/// is 3 s, not 20: what a frame costs the page depends on the raster (the page's size), not
+/// on how long the run has gone, so 3 s of frames and drags show the steady state.
+#[test]
+fn a_100k_swarm_stays_responsive_in_the_page() {
+    let _turn = timed();
+    // the engine on one of the two cores, the browser on the other (a researcher's machine
+    // has more than two)
+    let (_p, url, _addr, _token) = spawn_view_with(
+        &[
+            "sim",
+            "configs/large-100k.toml",
+            "--duration",
+            "100000",
+            "--view",
+            "127.0.0.1:0",
+            "--view-speed",
+            "max",
+        ],
+        &[("RAYON_NUM_THREADS", "1")],
+    );
+    let dir = tmp("large");
+    let mut b = Browser::start("large", 1200, 800);
+    b.open(&url);
+    b.wait_for(
+        "swarmView.state().frames >= 2",
+        120,
+        "frames of 100 000 robots",
+    );
+    let st = b.eval("swarmView.state()");
+    assert_eq!(st["lod"], "raster", "{st}");
+    let cells = num(&st["raster"][0]) * num(&st["raster"][1]);
+    assert!(cells <= 400.0 * 300.0, "a raster of {cells} cells");
+    let fit = b.eval(
+        "(() => { const r = document.getElementById('arena').getBoundingClientRect(); \
+         return [r.bottom, innerHeight, r.right, innerWidth, document.documentElement.scrollHeight]; })()",
+    );
+    assert!(
+        num(&fit[0]) <= num(&fit[1]) && num(&fit[4]) <= num(&fit[1]),
+        "the canvas fits the window: {fit}"
+    );
+    let world: Value = serde_json::from_str(
+        b.eval("JSON.stringify({nest: world.nest, food: world.food, r: world.region_radius})")
+            .as_str()
+            .expect("JSON"),
+    )
+    .expect("the world");
+    let img = Image::load(&shot(&mut b, &dir, "large-whole"));
+    for (name, c, col) in [
+        ("nest", &world["nest"], [220, 40, 40]),
+        ("food", &world["food"], [40, 170, 40]),
+    ] {
+        let (x, y) = on_screen(&mut b, num(&c[0]), num(&c[1]));
+        // the region's ring is at least 6 px out
+        let ring = (5..=9).any(|d| {
+            let p = img.at(x + d as f64, y);
+            near(p, col)
+        });
+        assert!(ring, "the {name} is not drawn at a visible size");
+    }
+    // a person drags the view about for 3 s
+    let s0 = b.eval("swarmView.state()");
+    let t0 = Instant::now();
+    let mut worst = Duration::ZERO;
+    let mut d = (30.0, 20.0);
+    while t0.elapsed() < Duration::from_secs(3) {
+        b.wiggle((500.0, 400.0), d, 41);
+        d = (-d.0, -d.1);
+        let e = Instant::now();
+        b.eval("1");
+        worst = worst.max(e.elapsed());
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    let s1 = b.eval("swarmView.state()");
+    let draws = (num(&s1["draws"]) - num(&s0["draws"])) / wall;
+    let frames = num(&s1["frames"]) - num(&s0["frames"]);
+    eprintln!("100k: {draws:.1} draws/s, {frames} run frames in {wall:.1} s, slowest script call {worst:?}, {}", s1);
+    assert!(
+        worst < Duration::from_millis(100),
+        "a script call took {worst:?}"
+    );
+    assert!(draws >= 20.0, "the page drew {draws:.1} times a second");
+    assert!(
+        frames >= 2.0,
+        "{frames} of the run's frames drawn in {wall:.1} s"
+    );
+    shot(&mut b, &dir, "large-dragged");
+    // zoomed in on the nest: robots one by one
+    b.click_id("zoom-reset");
+    let (x, y) = on_screen(&mut b, num(&world["nest"][0]), num(&world["nest"][1]));
+    for _ in 0..3 {
+        b.wheel(x, y, -800.0);
+    }
+    b.wait_for(
+        "swarmView.state().lod === 'list' && swarmView.state().listed > 10",
+        30,
+        "the robots near the nest, one by one",
+    );
+    shot(&mut b, &dir, "large-nest");
     let errors = b.errors();
     assert!(errors.is_empty(), "errors in the page: {errors:?}");
 }

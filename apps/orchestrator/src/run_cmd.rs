@@ -433,6 +433,10 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         bail!("the world-server failed: {}", world_error(&tail));
     }
     print_results(&args, &out, n)?;
+    if let Some((hub, _)) = &view {
+        // an open page shows the run's last frame before the server goes away
+        hub.linger();
+    }
     drop(dir);
     Ok(())
 }

@@ -495,6 +495,12 @@ impl<const L: usize> Lockstep<L> {
         })
     }
 
+    /// Whether the last step's phases ran here (so [`Lockstep::heard_last_step`] knows who
+    /// heard what): false before the first step and under the realtime clock.
+    pub fn keeps_hearing(&self) -> bool {
+        !self.freq.out.is_empty() || !self.breq.out.is_empty()
+    }
+
     /// Positions of the alive foragers now.
     pub fn forager_positions(&self) -> Vec<[f64; 2]> {
         self.rs.forager_positions(&*self.world)

@@ -261,8 +261,11 @@ fn run_observed<const L: usize>(
     if let Some(sink) = sink {
         ls.rs.stream_trace(sink);
     }
-    // the observer sees the start (step 0) and every step after it
+    // the observer sees the start (step 0) and every step after it; what it waits at the
+    // start (the live view: for a page to open) is not the run's wall time
+    let waited = std::time::Instant::now();
     observe(&ls);
+    let t0 = t0 + waited.elapsed();
     while ls.rs.step < ls.rs.steps {
         ls.step(&mut host);
         progress(ls.rs.step);

@@ -672,6 +672,15 @@ pub fn inspect_json(ls: &Lockstep, i: usize) -> String {
         }
         None => serde_json::Value::Null,
     };
+    let note = match (heard.is_null(), r.live) {
+        (false, _) => "",
+        (true, LIVE_ALIVE) if ls.keeps_hearing() => "nothing: it was not on air",
+        (true, LIVE_ALIVE) => "not recorded (the realtime clock keeps no such record)",
+        (true, l) => match l {
+            LIVE_PAUSED => "nothing: it is paused",
+            _ => "nothing: it is dead",
+        },
+    };
     serde_json::json!({
         "id": i,
         "state": state_label(r.state),
@@ -682,6 +691,7 @@ pub fn inspect_json(ls: &Lockstep, i: usize) -> String {
         "w": s.w[..legs].iter().map(|w| round4(*w)).collect::<Vec<_>>(),
         "v": s.v[..legs].iter().map(|v| [round4(v.x), round4(v.y)]).collect::<Vec<_>>(),
         "heard": heard,
+        "heard_note": note,
         "step": rs.step,
     })
     .to_string()

@@ -114,7 +114,8 @@ pub fn bridge(hub: Arc<Hub>, path: &Path) -> Result<()> {
             let _ = std::thread::Builder::new()
                 .name("view-pump".into())
                 .spawn(move || {
-                    let mut told = 0u64;
+                    // the hub's request goes before the first WANT
+                    let mut told = u64::MAX;
                     loop {
                         h.wait_until_wanted();
                         if !h.watching() {
@@ -148,4 +149,82 @@ pub fn bridge(hub: Arc<Hub>, path: &Path) -> Result<()> {
         })
         .context("starting the view bridge")?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use swarm_engine::config::Config;
+    use swarm_engine::view_frame::{
+        decode, FrameEncoder, FrameHead, FrameParts, FrameRobot, ViewRequest,
+    };
+
+    fn frame(robots: usize, dead: u32, trips: &[f32]) -> Vec<u8> {
+        let head = FrameHead {
+            n: robots as u32,
+            dead,
+            ..FrameHead::default()
+        };
+        let parts = FrameParts {
+            head,
+            req: &ViewRequest::default(),
+            half: [10.0, 10.0],
+            pad: 0.0,
+            trips,
+        };
+        let mut buf = Vec::new();
+        let robot = |i: usize| FrameRobot {
+            id: i as u32,
+            state: swarm_engine::view_frame::STATE_F1,
+            ..FrameRobot::default()
+        };
+        FrameEncoder::default().encode(&parts, robot, |_| String::new(), &mut buf);
+        buf
+    }
+
+    #[test]
+    fn a_fleet_frame_brings_its_trips_and_a_kill_shows_at_once_with_the_dead_count() {
+        let cfg = Config::from_toml_str(
+            &std::fs::read_to_string(
+                swarm_engine::config::workspace_configs_dir().join("symmetric.toml"),
+            )
+            .expect("the symmetric config"),
+            "symmetric.toml",
+            &[],
+        )
+        .expect("a valid config");
+        let hub = Hub::new(
+            &cfg,
+            super::super::Mode::Run,
+            super::super::Pacing::Max,
+            30.0,
+            None,
+        )
+        .expect("a hub");
+        let mut page = hub.subscribe();
+        hub.publish_run_frame(frame(4, 0, &[3.0, 5.5]));
+        hub.publish_run_frame(frame(4, 0, &[7.0]));
+        assert_eq!(hub.trip_count(), 3, "every trip the frames carried");
+        let plot: serde_json::Value = serde_json::from_str(&hub.trips_json(2, 8.0)).expect("JSON");
+        assert_eq!(
+            plot["trips"],
+            serde_json::json!([0, 1, 3]),
+            "trips by 0, 4 and 8 s"
+        );
+        // the supervisor kills robot 2: the page's next frame shows it dead and counted
+        hub.set_override(2, LIVE_DEAD);
+        let (_, f) = page.borrow_and_update().clone().expect("a frame");
+        let f = decode(&f).expect("a frame");
+        assert_eq!(f.robots[2].live, LIVE_DEAD);
+        assert_eq!(f.head.dead, 1);
+        // once the world counts it, it is not counted twice
+        hub.publish_run_frame({
+            let mut g = frame(4, 1, &[]);
+            let lay = layout_of(&g).expect("a frame");
+            g[lay.live(2)] = LIVE_DEAD;
+            g
+        });
+        let (_, f) = page.borrow_and_update().clone().expect("a frame");
+        assert_eq!(decode(&f).expect("a frame").head.dead, 1);
+    }
 }

@@ -104,6 +104,16 @@ impl ViewArgs {
 /// 1000 (one a millisecond; a page draws at its display's 60–240 Hz).
 pub const VIEW_FPS_RANGE: std::ops::RangeInclusive<f64> = 0.1..=1000.0;
 
+/// What a page is sent until it says what it shows: the whole arena, a raster when more
+/// than the page's default number of robots are in it.
+pub const PAGE_DEFAULT: ViewRequest = ViewRequest {
+    rect: None,
+    raster: [256, 256],
+    lod: 6000,
+    inspect: None,
+    pick: None,
+};
+
 /// How long a finished run waits for an open page to take its last frame.
 pub const LINGER: Duration = Duration::from_secs(3);
 
@@ -251,7 +261,7 @@ impl Hub {
             frames_sent: AtomicU64::new(0),
             controls,
             replay: None,
-            request: Mutex::new((ViewRequest::default(), 0)),
+            request: Mutex::new((PAGE_DEFAULT, 0)),
             trips: Mutex::new(Vec::new()),
             overrides: Mutex::new(Vec::new()),
             last_raw: Mutex::new(None),
@@ -746,6 +756,12 @@ impl SimObserver {
             if self.wait && !hub.watching() {
                 eprintln!("view: the run starts when a page opens (--view-wait no: at once)");
                 hub.wait_for_page(&|| false);
+                // its first frame is the one it asks for (at most a second's wait)
+                let t = Instant::now();
+                while hub.request().1 == 0 && hub.watching() && t.elapsed() < Duration::from_secs(1)
+                {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
             }
             self.t0 = Instant::now();
         }

@@ -22,7 +22,7 @@ const LAYER_RGB = [[0, 0, 0], [40, 170, 40], [235, 185, 0], [0, 160, 170], [210,
 const STATE_NAMES = ["B", "F1", "F2", "unreleased", "F3", "F4"];
 const LIVE_NAMES = ["alive", "paused", "dead"];
 
-let world = null, frame = null, framesDrawn = 0, rafs = 0;
+let world = null, frame = null, framesDrawn = 0, rafs = 0, draws = 0;
 const view = { cx: 0, cy: 0, zoom: 1, base: 1, W: 0, H: 0, dpr: 1 };
 let dirty = true, ackDue = false, ws = null;
 let selected = -1, pick = null, following = false, hover = null;
@@ -114,8 +114,9 @@ function request() {
   if (pick) req.pick = pick;
   return JSON.stringify(req);
 }
-function sendRequest() {
+function sendRequest(now) {
   if (!world) return;
+  if (now && ws && ws.readyState === 1) { lastReq = request(); ws.send(lastReq); return; }
   if (reqTimer) return;
   reqTimer = setTimeout(() => {
     reqTimer = null;
@@ -149,9 +150,13 @@ function drawRegions(g) {
   for (const [ctr, col, name] of regions) {
     g.beginPath(); g.arc(sx(ctr[0]), sy(ctr[1]), r, 0, 2 * Math.PI);
     g.fillStyle = `rgba(${col},0.22)`; g.fill();
+    // a white halo keeps a small region visible over a crowd
+    g.strokeStyle = "rgba(255,255,255,.9)"; g.lineWidth = 5; g.stroke();
     g.strokeStyle = `rgb(${col})`; g.lineWidth = 2; g.stroke();
-    g.fillStyle = `rgb(${col})`; g.font = "bold 12px sans-serif";
-    g.fillText(name, sx(ctr[0]) + r * 0.72 + 2, sy(ctr[1]) - r * 0.72 - 2);
+    g.font = "bold 12px sans-serif";
+    const tx = sx(ctr[0]) + r * 0.72 + 2, ty = sy(ctr[1]) - r * 0.72 - 2;
+    g.lineWidth = 3; g.strokeStyle = "rgba(255,255,255,.9)"; g.strokeText(name, tx, ty);
+    g.fillStyle = `rgb(${col})`; g.fillText(name, tx, ty);
   }
 }
 
@@ -159,6 +164,12 @@ function drawRegions(g) {
 // over the frame's part of the arena
 function drawHeat(g, F) {
   if (heatMode === "off") return;
+  if (!F.heatImage || F.heatImage.mode !== heatMode) F.heatImage = heatImage(F);
+  const { canvas, x0, y1, w, h } = F.heatImage;
+  g.imageSmoothingEnabled = true;
+  g.drawImage(canvas, sx(x0), sy(y1), w * scale(), h * scale());
+}
+function heatImage(F) {
   const [x0, y0, x1, y1] = F.rect;
   const range = world.range;
   const cw = Math.max(range / 4, (x1 - x0) / 256, (y1 - y0) / 256);
@@ -202,8 +213,7 @@ function drawHeat(g, F) {
   }
   const off = offscreen("heat", gw, gh);
   off.getContext("2d").putImageData(img, 0, 0);
-  g.imageSmoothingEnabled = true;
-  g.drawImage(off, sx(x0), sy(y1), gw * cw * scale(), gh * cw * scale());
+  return { canvas: off, mode: heatMode, x0, y1, w: gw * cw, h: gh * cw };
 }
 
 function dilate(arr, w, h, r) {
@@ -234,8 +244,15 @@ function offscreen(name, w, h) {
   return c;
 }
 
-// a crowded view: robots per cell, coloured by role, darker where denser
+// a crowded view: robots per cell, coloured by role, darker where denser (built once per
+// frame: a pan or zoom of the same frame only draws the picture again)
 function drawRaster(g, F) {
+  if (!F.rasterImage) F.rasterImage = rasterImage(F);
+  const [x0, y0, x1, y1] = F.rect;
+  g.imageSmoothingEnabled = false;
+  g.drawImage(F.rasterImage, sx(x0), sy(y1), (x1 - x0) * scale(), (y1 - y0) * scale());
+}
+function rasterImage(F) {
   const cells = F.rw * F.rh;
   let max = 1;
   for (let c = 0; c < cells; c++) {
@@ -256,9 +273,7 @@ function drawRaster(g, F) {
   }
   const off = offscreen("raster", F.rw, F.rh);
   off.getContext("2d").putImageData(img, 0, 0);
-  const [x0, y0, x1, y1] = F.rect;
-  g.imageSmoothingEnabled = false;
-  g.drawImage(off, sx(x0), sy(y1), (x1 - x0) * scale(), (y1 - y0) * scale());
+  return off;
 }
 
 function robotRadius() { return Math.min(7, Math.max(2.5, 0.02 * scale())); }
@@ -271,8 +286,9 @@ function drawRobots(g, F) {
     wmax = Math.max(wmax, F.ws[i]);
     vmax = Math.max(vmax, Math.hypot(F.v1x[i], F.v1y[i]), Math.hypot(F.v2x[i], F.v2y[i]));
   }
-  // guiding velocities of the alive beacons, the longest 0.15·min(w,h)/2.5 m (as render)
-  const arrow = 0.15 * Math.min(world.size[0], world.size[1]) / 2.5;
+  // guiding velocities of the beacons (not the dead), the longest 0.15·min(w,h)/2.5 m (as
+  // render) and at most 48 px, so that zooming in keeps them readable
+  const arrow = Math.min(48, 0.15 * Math.min(world.size[0], world.size[1]) / 2.5 * scale());
   if (arrowsOn && vmax > 0) {
     for (const [col, vx, vy] of [[COL.V1, F.v1x, F.v1y], [COL.V2, F.v2x, F.v2y]]) {
       g.beginPath(); g.strokeStyle = col; g.lineWidth = 1;
@@ -280,13 +296,14 @@ function drawRobots(g, F) {
         if (F.state[i] !== 0 || F.live[i] === 2) continue;
         const m = Math.hypot(vx[i], vy[i]);
         if (m <= vmax * 1e-3) continue;
-        const l = arrow * m / vmax, ux = vx[i] / m, uy = vy[i] / m;
-        const x0 = F.x[i], y0 = F.y[i], tx = x0 + ux * l, ty = y0 + uy * l;
-        g.moveTo(sx(x0), sy(y0)); g.lineTo(sx(tx), sy(ty));
+        // in screen pixels (y down)
+        const l = arrow * m / vmax, ux = vx[i] / m, uy = -vy[i] / m;
+        const X0 = sx(F.x[i]), Y0 = sy(F.y[i]), TX = X0 + ux * l, TY = Y0 + uy * l;
+        g.moveTo(X0, Y0); g.lineTo(TX, TY);
         const hl = Math.min(l * 0.3, arrow * 0.25), a0 = Math.atan2(uy, ux) + Math.PI;
         for (const s of [-1, 1]) {
           const a = a0 - s * 0.45;
-          g.moveTo(sx(tx), sy(ty)); g.lineTo(sx(tx + hl * Math.cos(a)), sy(ty + hl * Math.sin(a)));
+          g.moveTo(TX, TY); g.lineTo(TX + hl * Math.cos(a), TY + hl * Math.sin(a));
         }
       }
       g.stroke();
@@ -348,7 +365,13 @@ function drawFigures(g, F) {
   lines.forEach((l, k) => g.fillText(l, x + 6, y + 16 + 16 * k));
 }
 
+let drawMs = 0; // the last draws' mean time
 function draw() {
+  const t0 = performance.now();
+  try { drawAll(); } finally { drawMs = 0.8 * drawMs + 0.2 * (performance.now() - t0); }
+}
+function drawAll() {
+  draws++;
   const c = $("arena"), g = c.getContext("2d");
   g.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
   g.fillStyle = "#eee";
@@ -508,8 +531,8 @@ function showInspect(F) {
   const role = I.state === "B" ? "beacon" : I.state === "unreleased" ? "not released yet" : "forager";
   box.dataset.role = role;
   const legs = I.w.map((w, k) => `ω^F${k + 1} ${fmt(w)}   v^F${k + 1} (${fmt(I.v[k][0])}, ${fmt(I.v[k][1])}) m/s`);
-  let heard = "not recorded (";
-  if (I.heard === null) heard += I.source === "trace" ? "the trace keeps no radio record)" : "the realtime clock keeps no such record)";
+  let heard;
+  if (I.heard === null) heard = I.heard_note || "not recorded";
   else if (I.heard.from) heard = `${I.heard.beacons} beacon(s)` + (I.heard.from.length ? ": " + I.heard.from.map((b) => `#${b.id} ω ${b.w.map(fmt).join("/")}`).join(", ") : "");
   else heard = `${I.heard.foragers} forager message(s) (${I.heard.by_state.map((c, k) => `F${k + 1}: ${c}`).join(", ")}), ${I.heard.beacons} beacon(s)`;
   $("inspect-body").textContent = [`role ${role}, state ${I.state}, ${I.live}`,
@@ -580,7 +603,7 @@ function live() {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
   ws = new WebSocket(`${proto}//${location.host}${api("live")}`);
   ws.binaryType = "arraybuffer";
-  ws.onopen = () => { lastReq = ""; freshConnection = true; sendRequest(); };
+  ws.onopen = () => { freshConnection = true; sendRequest(true); };
   ws.onmessage = (ev) => {
     if (typeof ev.data === "string") { $("msg").textContent = ev.data; return; }
     try { show(decode(ev.data)); } catch (e) { $("msg").textContent = `a bad frame: ${e.message}`; }
@@ -872,7 +895,7 @@ async function main() {
 window.swarmView = {
   toScreen(x, y) { const b = $("arena").getBoundingClientRect(); return [b.left + sx(x), b.top + sy(y)]; },
   state() {
-    return { status, frames: framesDrawn, rafs, time: frame && frame.time, firstTime, zoom: view.zoom, scale: scale(),
+    return { status, frames: framesDrawn, rafs, draws, drawMs, time: frame && frame.time, firstTime, zoom: view.zoom, scale: scale(),
       cx: view.cx, cy: view.cy, selected, following, lod: frame ? (frame.rw > 0 ? "raster" : "list") : null,
       listed: frame ? frame.m : 0, raster: frame ? [frame.rw, frame.rh] : null, flags: frame && frame.flags };
   },
@@ -880,7 +903,10 @@ window.swarmView = {
     const F = frame;
     if (!F) return null;
     for (let i = 0; i < F.m; i++) {
-      if (F.id[i] === id) return { id, x: F.x[i], y: F.y[i], state: F.state[i], live: F.live[i], w1: F.w1[i], w2: F.w2[i], ws: F.ws[i] };
+      if (F.id[i] === id) {
+        return { id, x: F.x[i], y: F.y[i], state: F.state[i], live: F.live[i], w1: F.w1[i], w2: F.w2[i], ws: F.ws[i],
+          v1: [F.v1x[i], F.v1y[i]], v2: [F.v2x[i], F.v2y[i]] };
+      }
     }
     return null;
   },

@@ -70,6 +70,7 @@ impl Snapshots {
                 "v": r.v.to_vec(),
                 // the trace keeps no radio record
                 "heard": serde_json::Value::Null,
+                "heard_note": "not recorded (the trace keeps no radio record)",
                 "source": "trace",
             })
             .to_string()

@@ -4,11 +4,17 @@
 //! does after drawing), and prints both engine wall times (summary `timing.wall_time_s`),
 //! their ratio and the frames per second the "page" received.
 //!
+//! With `--browser`, the page is the real one in headless Chromium (driven over the DevTools
+//! protocol, as the browser tests do) at `--window-size`: it also prints the frames per
+//! second the page drew, how often it drew at all, and the CPU its processes used (the sum
+//! over Chromium's processes, in cores) over `--window` seconds of the run.
+//!
 //! ```sh
-//! cargo build --release -p orchestrator -p swarm-agent -p swarm-world --bins
+//! cargo build --release -p orchestrator -p swarm-agent -p world-server --bins
 //! target/release/view-bench --agents 101 --duration 20000
 //! target/release/view-bench --agents 10000 --duration 200 --set swarm.start=\"uniform\"
 //! target/release/view-bench --fleet --agents 101 --duration 300
+//! target/release/view-bench --browser --config configs/large-100k.toml --agents 100000 --duration 400
 //! ```
 
 use anyhow::{bail, Context, Result};
@@ -40,10 +46,37 @@ struct Args {
     /// Extra --set overrides (repeatable).
     #[arg(long = "set")]
     sets: Vec<String>,
+    /// Watch with the real page in headless Chromium instead of a WebSocket stand-in.
+    #[arg(long)]
+    browser: bool,
+    /// `--browser`: seconds of the run over which the page's frame rate and CPU are measured.
+    #[arg(long, default_value_t = 20.0)]
+    window: f64,
+    /// `--browser`: the browser window, WIDTHxHEIGHT.
+    #[arg(long, default_value = "1200x800")]
+    window_size: String,
 }
 
-/// One run: (engine wall seconds, frames received, bytes received).
-fn one(args: &Args, view: bool) -> Result<(f64, u64, u64)> {
+/// What the page did over the measurement window.
+#[derive(Default, Debug)]
+struct PageFigures {
+    /// Run frames drawn per second.
+    frames_per_s: f64,
+    /// Draws per second (frames, zooms, pans).
+    draws_per_s: f64,
+    /// Animation-frame callbacks per second (the page's main thread keeping up).
+    rafs_per_s: f64,
+    /// CPU of Chromium's processes, in cores.
+    cpu_cores: f64,
+    /// The mean time of a draw (ms).
+    draw_ms: f64,
+    /// How the frames came: "list" or "raster".
+    lod: String,
+}
+
+/// One run: (engine wall seconds, frames received, bytes received), and with `--browser`
+/// what the page did.
+fn one(args: &Args, view: bool) -> Result<(f64, u64, u64, Option<PageFigures>)> {
     let me = std::env::current_exe()?;
     let orch = me.with_file_name("orchestrator");
     let mut cmd = Command::new(&orch);
@@ -72,15 +105,25 @@ fn one(args: &Args, view: bool) -> Result<(f64, u64, u64)> {
     let frames = Arc::new(AtomicU64::new(0));
     let bytes = Arc::new(AtomicU64::new(0));
     let err = child.stderr.take().context("stderr")?;
+    let (fig_tx, fig_rx) = std::sync::mpsc::channel();
     {
         let (frames, bytes) = (frames.clone(), bytes.clone());
+        let (browser, window, size) = (args.browser, args.window, args.window_size.clone());
         std::thread::spawn(move || {
             for line in BufReader::new(err).lines().map_while(Result::ok) {
                 if let Some(url) = line.strip_prefix("view: http://") {
                     let (addr, token) = url.split_once("/?token=").unwrap_or((url, ""));
                     let (addr, token) = (addr.to_string(), token.to_string());
                     let (frames, bytes) = (frames.clone(), bytes.clone());
-                    std::thread::spawn(move || page(&addr, &token, &frames, &bytes));
+                    if browser {
+                        let (tx, size) = (fig_tx.clone(), size.clone());
+                        std::thread::spawn(move || {
+                            let url = format!("http://{addr}/?token={token}");
+                            let _ = tx.send(cdp::watch(&url, window, &size));
+                        });
+                    } else {
+                        std::thread::spawn(move || page(&addr, &token, &frames, &bytes));
+                    }
                 }
             }
         });
@@ -99,10 +142,20 @@ fn one(args: &Args, view: bool) -> Result<(f64, u64, u64)> {
     let wall = v[0]["timing"]["wall_time_s"]
         .as_f64()
         .context("timing.wall_time_s")?;
+    let figures = if view && args.browser {
+        Some(
+            fig_rx
+                .recv_timeout(std::time::Duration::from_secs(30))
+                .context("the page's figures")??,
+        )
+    } else {
+        None
+    };
     Ok((
         wall,
         frames.load(Ordering::Relaxed),
         bytes.load(Ordering::Relaxed),
+        figures,
     ))
 }
 
@@ -129,8 +182,29 @@ fn page(addr: &str, token: &str, frames: &AtomicU64, bytes: &AtomicU64) {
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let (w0, _, _) = one(&args, false)?;
-    let (w1, f, b) = one(&args, true)?;
+    let (w0, _, _, _) = one(&args, false)?;
+    let (w1, f, b, page) = one(&args, true)?;
+    if let Some(p) = page {
+        println!(
+            "{} N = {}, {} s: without view {:.3} s, with the page in Chromium {:.3} s \
+             (ratio {:.3}); over {} s the page drew {:.1} run frames/s ({}), {:.1} draws/s \
+             of {:.1} ms, {:.1} animation frames/s, Chromium CPU {:.2} cores",
+            if args.fleet { "fleet" } else { "sim" },
+            args.agents,
+            args.duration,
+            w0,
+            w1,
+            w1 / w0.max(1e-12),
+            args.window,
+            p.frames_per_s,
+            p.lod,
+            p.draws_per_s,
+            p.draw_ms,
+            p.rafs_per_s,
+            p.cpu_cores
+        );
+        return Ok(());
+    }
     println!(
         "{} N = {}, {} s: without view {:.3} s, with a page {:.3} s (ratio {:.3}); \
          {} frames received, {:.1} frames/s, {:.1} kB per frame",
@@ -145,4 +219,170 @@ fn main() -> Result<()> {
         b as f64 / f.max(1) as f64 / 1000.0
     );
     Ok(())
+}
+
+/// A headless Chromium on the page, over the DevTools protocol.
+mod cdp {
+    use super::PageFigures;
+    use anyhow::{bail, Context, Result};
+    use serde_json::{json, Value};
+    use std::io::{BufRead, BufReader};
+    use std::net::TcpStream;
+    use std::process::{Command, Stdio};
+    use std::time::{Duration, Instant};
+
+    struct Session {
+        ws: tungstenite::WebSocket<TcpStream>,
+        session: String,
+        next: u64,
+    }
+
+    impl Session {
+        fn call(&mut self, method: &str, params: Value, page: bool) -> Result<Value> {
+            self.next += 1;
+            let mut m = json!({"id": self.next, "method": method, "params": params});
+            if page {
+                m["sessionId"] = json!(self.session);
+            }
+            self.ws.send(tungstenite::Message::text(m.to_string()))?;
+            loop {
+                if let tungstenite::Message::Text(t) = self.ws.read()? {
+                    let v: Value = serde_json::from_str(t.as_str())?;
+                    if v["id"] == json!(self.next) {
+                        if let Some(e) = v.get("error") {
+                            bail!("{method}: {e}");
+                        }
+                        return Ok(v["result"].clone());
+                    }
+                }
+            }
+        }
+        fn eval(&mut self, js: &str) -> Result<Value> {
+            let r = self.call(
+                "Runtime.evaluate",
+                json!({"expression": js, "returnByValue": true}),
+                true,
+            )?;
+            Ok(r["result"]["value"].clone())
+        }
+    }
+
+    /// CPU seconds of the processes whose command line holds `needle`.
+    fn cpu_s(needle: &str) -> f64 {
+        let tick = 100.0; // USER_HZ on Linux
+        let mut total = 0.0;
+        for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+            let p = e.path();
+            let Ok(cmd) = std::fs::read(p.join("cmdline")) else {
+                continue;
+            };
+            if !String::from_utf8_lossy(&cmd).contains(needle) {
+                continue;
+            }
+            if let Ok(stat) = std::fs::read_to_string(p.join("stat")) {
+                // fields after the command's closing parenthesis: utime is the 12th, stime the 13th
+                let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+                let f: Vec<&str> = rest.split_whitespace().collect();
+                let t = |k: usize| f.get(k).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+                total += (t(11) + t(12)) / tick;
+            }
+        }
+        total
+    }
+
+    /// Open `url` in a headless Chromium of `size` (WxH) and measure the page over
+    /// `window` seconds once it draws frames.
+    pub fn watch(url: &str, window: f64, size: &str) -> Result<PageFigures> {
+        let profile = std::env::temp_dir().join(format!("view-bench-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&profile);
+        let (w, h) = size.split_once('x').context("--window-size WxH")?;
+        let mut child = Command::new("chromium")
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--hide-scrollbars",
+                "--mute-audio",
+                "--no-first-run",
+                "--disable-background-timer-throttling",
+                "--disable-renderer-backgrounding",
+                "--force-device-scale-factor=1",
+                "--remote-debugging-port=0",
+                &format!("--window-size={w},{h}"),
+            ])
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .arg("about:blank")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .context("starting chromium")?;
+        let err = child.stderr.take().context("stderr")?;
+        let mut dev = None;
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            if let Some(u) = line.strip_prefix("DevTools listening on ") {
+                dev = Some(u.trim().to_string());
+                break;
+            }
+        }
+        let result = (|| {
+            let dev = dev.context("chromium printed no DevTools address")?;
+            let host = dev
+                .strip_prefix("ws://")
+                .and_then(|r| r.split('/').next())
+                .context("a ws:// address")?;
+            let (ws, _) = tungstenite::client(dev.as_str(), TcpStream::connect(host)?)?;
+            let mut s = Session {
+                ws,
+                session: String::new(),
+                next: 0,
+            };
+            let t = s.call("Target.getTargets", json!({}), false)?;
+            let page = t["targetInfos"]
+                .as_array()
+                .and_then(|v| v.iter().find(|t| t["type"] == "page"))
+                .map(|t| t["targetId"].clone())
+                .context("a page")?;
+            let a = s.call(
+                "Target.attachToTarget",
+                json!({"targetId": page, "flatten": true}),
+                false,
+            )?;
+            s.session = a["sessionId"].as_str().context("a session")?.to_string();
+            s.call("Page.navigate", json!({"url": url}), true)?;
+            let t0 = Instant::now();
+            while s
+                .eval("window.swarmView ? swarmView.state().frames : 0")?
+                .as_f64()
+                < Some(3.0)
+            {
+                if t0.elapsed() > Duration::from_secs(120) {
+                    bail!("the page drew no frames within 120 s");
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            let needle = profile.to_string_lossy().to_string();
+            let (a, c0, w0) = (s.eval("swarmView.state()")?, cpu_s(&needle), Instant::now());
+            std::thread::sleep(Duration::from_secs_f64(window));
+            let (b, c1, wall) = (
+                s.eval("swarmView.state()")?,
+                cpu_s(&needle),
+                w0.elapsed().as_secs_f64(),
+            );
+            let d = |k: &str| (b[k].as_f64().unwrap_or(0.0) - a[k].as_f64().unwrap_or(0.0)) / wall;
+            let _ = s.call("Browser.close", json!({}), false);
+            Ok(PageFigures {
+                frames_per_s: d("frames"),
+                draws_per_s: d("draws"),
+                rafs_per_s: d("rafs"),
+                cpu_cores: (c1 - c0) / wall,
+                draw_ms: b["drawMs"].as_f64().unwrap_or(0.0),
+                lod: b["lod"].as_str().unwrap_or("").to_string(),
+            })
+        })();
+        std::thread::sleep(Duration::from_millis(500));
+        let _ = child.kill();
+        let _ = child.wait();
+        let _ = std::fs::remove_dir_all(&profile);
+        result
+    }
 }
