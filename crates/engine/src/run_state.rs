@@ -182,6 +182,16 @@ impl<const L: usize> Roles<'_, L> {
     pub fn alive_role(&self, i: usize) -> Option<bool> {
         (self.live[i] == Liveness::Alive).then(|| self.snaps[i].state.is_beacon())
     }
+    /// Agent `i`'s last reported snapshot.
+    #[inline]
+    pub fn snapshot(&self, i: usize) -> &Snapshot<L> {
+        &self.snaps[i]
+    }
+    /// Agent `i`'s liveness.
+    #[inline]
+    pub fn liveness(&self, i: usize) -> Liveness {
+        self.live[i]
+    }
 }
 
 /// The state of one run. `L`: the legs of the agents' snapshots (see

@@ -14,8 +14,9 @@
 //! Layout (little endian): a [`HEADER`]-byte header, then the listed robots (`m` of them)
 //! as arrays: `u32` ids, ten `f32` arrays (x, y, heading, ω^F1, ω^F2, Σω, v^F1 x, v^F1 y,
 //! v^F2 x, v^F2 y), `u8` states, `u8` liveness, zero padding to 4 bytes; then the raster
-//! (`w × h` cells, row 0 at the top): [`RASTER_LAYERS`] `u16` arrays of counts (beacons,
-//! F1, F2, F3/F4, not alive), padding to 4 bytes, two `f32` arrays (strongest ω^F1, ω^F2);
+//! (`w × h` cells, row 0 at the top): [`RASTER_LAYERS`] `u8` arrays of counts (beacons,
+//! F1, F2, F3/F4, not alive; 255 means 255 or more), padding to 4 bytes, and when the page
+//! shows the pheromone layer ([`FLAG_HEAT`]) two `f32` arrays (strongest ω^F1, ω^F2);
 //! then `k` `f32` trip times; then the inspected robot as UTF-8 JSON.
 //!
 //! | offset | type | field |
@@ -32,10 +33,13 @@
 //! | 72 | f32 × 4 | the part of the arena covered: x0, y0, x1, y1 (m) |
 //! | 88 | u32 | k, trip times that follow the raster (the fleet's link; the page reads `/api/trips`) |
 //! | 92 | u32 | bytes of the inspected robot's JSON (0: none) |
+//!
+//! A raster cell costs 5 bytes (13 with the weights); a listed robot 46.
 
 use crate::lockstep::{HeardLast, Lockstep};
-use crate::run_state::{Counters, Liveness};
-use swarm_controller::State;
+use crate::run_state::{Counters, Liveness, Roles};
+use crate::world::World;
+use swarm_controller::{State, MAX_LEGS};
 
 /// "SWV2".
 pub const MAGIC: u32 = 0x3256_5753;
@@ -59,6 +63,8 @@ pub const FLAG_PACE_PAGE: u32 = 4;
 pub const FLAG_PACE_MAX: u32 = 8;
 /// Header flag: a paused run can go one step at a time (`sim`, a lockstep fleet).
 pub const FLAG_STEPPABLE: u32 = 16;
+/// Header flag: the raster carries its cells' strongest beacon weights.
+pub const FLAG_HEAT: u32 = 32;
 /// Raster layers: beacons, F1, F2, F3 and F4 (tours), robots not alive (paused or dead).
 pub const RASTER_LAYERS: usize = 5;
 /// The largest raster side a request may ask for.
@@ -149,6 +155,8 @@ pub struct ViewRequest {
     pub inspect: Option<u32>,
     /// Inspect the robot nearest to `[x, y]` within `r` (m) instead.
     pub pick: Option<[f32; 3]>,
+    /// A raster also carries its cells' strongest ω^F1, ω^F2 (the pheromone layer).
+    pub heat: bool,
 }
 
 impl Default for ViewRequest {
@@ -160,12 +168,13 @@ impl Default for ViewRequest {
             lod: u32::MAX,
             inspect: None,
             pick: None,
+            heat: false,
         }
     }
 }
 
 /// Bytes of a [`ViewRequest`] on the fleet's view link.
-pub const REQUEST_BYTES: usize = 40;
+pub const REQUEST_BYTES: usize = 44;
 
 impl ViewRequest {
     /// The request with every value checked: a rect of finite, ordered corners, raster
@@ -203,6 +212,7 @@ impl ViewRequest {
         for (k, v) in pick.iter().enumerate() {
             b[28 + 4 * k..32 + 4 * k].copy_from_slice(&v.to_le_bytes());
         }
+        b[40..44].copy_from_slice(&u32::from(self.heat).to_le_bytes());
         b
     }
 
@@ -221,6 +231,7 @@ impl ViewRequest {
             lod: u(20),
             inspect: Some(u(24)).filter(|&i| i != u32::MAX),
             pick: (!pick[0].is_nan()).then_some(pick),
+            heat: u(40) & 1 != 0,
         }
         .checked()
     }
@@ -292,12 +303,14 @@ const fn pad4(x: usize) -> usize {
 }
 
 impl Layout {
-    /// The layout of `m` robots, `cells` raster cells, `k` trip times and `json` bytes.
-    pub fn new(m: usize, cells: usize, k: usize, json: usize) -> Layout {
+    /// The layout of `m` robots, `cells` raster cells (with their weights: `heat`), `k` trip
+    /// times and `json` bytes.
+    pub fn new(m: usize, cells: usize, heat: bool, k: usize, json: usize) -> Layout {
         let robots = HEADER;
         let counts = robots + pad4(PER_ROBOT * m);
-        let heat = counts + pad4(2 * RASTER_LAYERS * cells);
-        let trips = heat + 8 * cells;
+        let heat_at = counts + pad4(RASTER_LAYERS * cells);
+        let trips = heat_at + if heat { 8 * cells } else { 0 };
+        let heat = heat_at;
         let inspect = trips + 4 * k;
         Layout {
             m,
@@ -323,9 +336,124 @@ impl Layout {
 /// The per-frame scratch of the encoder (kept between frames: no allocation per frame).
 #[derive(Default)]
 pub struct FrameEncoder {
+    /// One scan part per core (one for small swarms).
+    parts: Vec<Scan>,
+}
+
+/// What one part of the robots adds to a frame: the robots in the padded rect, the raster's
+/// counts and weights, the robot nearest to the pick.
+#[derive(Default)]
+struct Scan {
     sel: Vec<u32>,
-    counts: Vec<u16>,
+    /// Robots in the padded rect (`sel` holds the first `lod + 1` of them).
+    in_rect: usize,
+    counts: Vec<u8>,
     heat: Vec<f32>,
+    picked: Option<(f32, usize)>,
+}
+
+/// Where the robots of a frame go: the rect, its padding, the raster.
+#[derive(Clone, Copy)]
+struct Grid {
+    rect: [f32; 4],
+    pad: f32,
+    everything: bool,
+    rw: usize,
+    rh: usize,
+    heat: bool,
+    pick: Option<[f32; 3]>,
+    /// Robots listed one by one at most (more: the raster).
+    lod: usize,
+}
+
+/// Robots from which on the scan runs on every core (the engine's threads wait between
+/// steps, when the view encodes).
+const PARALLEL_SCAN: usize = 20_000;
+
+impl Scan {
+    fn reset(&mut self, cells: usize, heat: bool) {
+        self.sel.clear();
+        self.in_rect = 0;
+        self.counts.clear();
+        self.counts.resize(RASTER_LAYERS * cells, 0);
+        self.heat.clear();
+        if heat {
+            self.heat.resize(2 * cells, 0.0);
+        }
+        self.picked = None;
+    }
+
+    /// Robots `range` into this part.
+    #[inline(always)]
+    fn scan(
+        &mut self,
+        g: &Grid,
+        range: std::ops::Range<usize>,
+        robot: &impl Fn(usize) -> FrameRobot,
+    ) {
+        let [x0, y0, x1, y1] = g.rect;
+        let (rw, rh, pad) = (g.rw, g.rh, g.pad);
+        let cells = rw * rh;
+        let (sx, sy) = (rw as f32 / (x1 - x0), rh as f32 / (y1 - y0));
+        for i in range {
+            let r = robot(i);
+            if r.state == STATE_UNRELEASED {
+                continue;
+            }
+            if let Some([px, py, pr]) = g.pick {
+                let d = (r.x - px).hypot(r.y - py);
+                if d <= pr && self.picked.is_none_or(|(b, _)| d < b) {
+                    self.picked = Some((d, i));
+                }
+            }
+            if g.everything
+                || (r.x >= x0 - pad && r.x <= x1 + pad && r.y >= y0 - pad && r.y <= y1 + pad)
+            {
+                self.in_rect += 1;
+                if self.sel.len() <= g.lod {
+                    self.sel.push(i as u32);
+                }
+            }
+            if cells == 0 || !(r.x >= x0 && r.x <= x1 && r.y >= y0 && r.y <= y1) {
+                continue;
+            }
+            let cx = (((r.x - x0) * sx) as usize).min(rw - 1);
+            let cy = (((y1 - r.y) * sy) as usize).min(rh - 1);
+            let c = cy * rw + cx;
+            let layer = match (r.live, r.state) {
+                (LIVE_ALIVE, STATE_BEACON) => 0,
+                (LIVE_ALIVE, STATE_F1) => 1,
+                (LIVE_ALIVE, STATE_F2) => 2,
+                (LIVE_ALIVE, _) => 3,
+                _ => 4,
+            };
+            let k = layer * cells + c;
+            self.counts[k] = self.counts[k].saturating_add(1);
+            if layer == 0 && g.heat {
+                self.heat[c] = self.heat[c].max(r.w[0]);
+                self.heat[cells + c] = self.heat[cells + c].max(r.w[1]);
+            }
+        }
+    }
+
+    /// Add `other` (the robots after this part's) to this part.
+    fn merge(&mut self, other: &Scan, lod: usize) {
+        let room = (lod + 1).saturating_sub(self.sel.len());
+        self.sel
+            .extend_from_slice(&other.sel[..room.min(other.sel.len())]);
+        self.in_rect += other.in_rect;
+        for (a, b) in self.counts.iter_mut().zip(&other.counts) {
+            *a = a.saturating_add(*b);
+        }
+        for (a, b) in self.heat.iter_mut().zip(&other.heat) {
+            *a = a.max(*b);
+        }
+        if let Some((d, i)) = other.picked {
+            if self.picked.is_none_or(|(b, _)| d < b) {
+                self.picked = Some((d, i));
+            }
+        }
+    }
 }
 
 /// What goes into a frame besides the robots.
@@ -343,12 +471,33 @@ pub struct FrameParts<'a> {
 }
 
 impl FrameEncoder {
+    /// Scan robots `0..n` into the first part (all cores for a large swarm).
+    fn scan(&mut self, g: &Grid, n: usize, robot: &(impl Fn(usize) -> FrameRobot + Sync)) {
+        use rayon::prelude::*;
+        let cells = g.rw * g.rh;
+        let threads = if n >= PARALLEL_SCAN {
+            rayon::current_num_threads().max(1)
+        } else {
+            1
+        };
+        self.parts.resize_with(threads, Scan::default);
+        let chunk = n.div_ceil(threads);
+        self.parts.par_iter_mut().enumerate().for_each(|(t, part)| {
+            part.reset(cells, g.heat);
+            part.scan(g, (t * chunk).min(n)..((t + 1) * chunk).min(n), robot);
+        });
+        let (first, rest) = self.parts.split_at_mut(1);
+        for p in rest.iter() {
+            first[0].merge(p, g.lod);
+        }
+    }
+
     /// Encode a frame of `parts.head.n` robots (robot `i` given by `robot(i)`; unreleased
     /// ones are left out) into `buf`; `inspect(i)` is robot `i`'s JSON for the inspector.
     pub fn encode(
         &mut self,
         parts: &FrameParts<'_>,
-        robot: impl Fn(usize) -> FrameRobot,
+        robot: impl Fn(usize) -> FrameRobot + Sync,
         inspect: impl Fn(usize) -> String,
         buf: &mut Vec<u8>,
     ) {
@@ -356,71 +505,47 @@ impl FrameEncoder {
         let req = parts.req;
         let [hx, hy] = parts.half;
         let rect = req.rect.unwrap_or([-hx, -hy, hx, hy]);
-        let [x0, y0, x1, y1] = rect;
-        let pad = if req.rect.is_some() { parts.pad } else { 0.0 };
         let [rw, rh] = req.raster.map(usize::from);
+        let grid = Grid {
+            rect,
+            pad: if req.rect.is_some() { parts.pad } else { 0.0 },
+            everything: req.rect.is_none(),
+            rw,
+            rh,
+            heat: req.heat,
+            pick: req.pick,
+            // with no raster every robot in the rect is listed
+            lod: if rw * rh == 0 {
+                usize::MAX - 1
+            } else {
+                req.lod as usize
+            },
+        };
+        self.scan(&grid, n, &robot);
+        let scan = &self.parts[0];
         let cells = rw * rh;
-        self.sel.clear();
-        self.counts.clear();
-        self.counts.resize(RASTER_LAYERS * cells, 0);
-        self.heat.clear();
-        self.heat.resize(2 * cells, 0.0);
-        let everything = req.rect.is_none();
-        let (sx, sy) = (rw as f32 / (x1 - x0), rh as f32 / (y1 - y0));
-        let mut picked: Option<(f32, usize)> = None;
-        for i in 0..n {
-            let r = robot(i);
-            if r.state == STATE_UNRELEASED {
-                continue;
-            }
-            if let Some([px, py, pr]) = req.pick {
-                let d = (r.x - px).hypot(r.y - py);
-                if d <= pr && picked.is_none_or(|(b, _)| d < b) {
-                    picked = Some((d, i));
-                }
-            }
-            let inside = r.x >= x0 && r.x <= x1 && r.y >= y0 && r.y <= y1;
-            if everything
-                || (r.x >= x0 - pad && r.x <= x1 + pad && r.y >= y0 - pad && r.y <= y1 + pad)
-            {
-                self.sel.push(i as u32);
-            }
-            if cells > 0 && inside {
-                let cx = (((r.x - x0) * sx) as usize).min(rw - 1);
-                let cy = (((y1 - r.y) * sy) as usize).min(rh - 1);
-                let c = cy * rw + cx;
-                let layer = match (r.live, r.state) {
-                    (LIVE_ALIVE, STATE_BEACON) => 0,
-                    (LIVE_ALIVE, STATE_F1) => 1,
-                    (LIVE_ALIVE, STATE_F2) => 2,
-                    (LIVE_ALIVE, _) => 3,
-                    _ => 4,
-                };
-                let k = layer * cells + c;
-                self.counts[k] = self.counts[k].saturating_add(1);
-                if layer == 0 {
-                    self.heat[c] = self.heat[c].max(r.w[0]);
-                    self.heat[cells + c] = self.heat[cells + c].max(r.w[1]);
-                }
-            }
-        }
-        let listed = cells == 0 || self.sel.len() <= req.lod as usize;
+        let listed = cells == 0 || scan.in_rect <= req.lod as usize;
         let (m, cells) = if listed {
-            (self.sel.len(), 0)
+            (scan.sel.len(), 0)
         } else {
             (0, cells)
         };
         let (rw, rh) = if listed { (0, 0) } else { (rw, rh) };
-        let who = picked.map(|(_, i)| i).or_else(|| {
+        let heat = !listed && req.heat;
+        let who = scan.picked.map(|(_, i)| i).or_else(|| {
             req.inspect
                 .map(|i| i as usize)
                 .filter(|&i| i < n && robot(i).state != STATE_UNRELEASED)
         });
         let json = who.map(&inspect).unwrap_or_default();
-        let lay = Layout::new(m, cells, parts.trips.len(), json.len());
+        let lay = Layout::new(m, cells, heat, parts.trips.len(), json.len());
         buf.clear();
         buf.resize(lay.len, 0);
-        write_head(&parts.head, buf);
+        let mut head = parts.head;
+        if heat {
+            head.flags |= FLAG_HEAT;
+        }
+        write_head(&head, buf);
         buf[64..68].copy_from_slice(&(m as u32).to_le_bytes());
         buf[68..70].copy_from_slice(&(rw as u16).to_le_bytes());
         buf[70..72].copy_from_slice(&(rh as u16).to_le_bytes());
@@ -430,29 +555,14 @@ impl FrameEncoder {
         buf[88..92].copy_from_slice(&(parts.trips.len() as u32).to_le_bytes());
         buf[92..96].copy_from_slice(&(json.len() as u32).to_le_bytes());
         if listed {
-            let f = |arr: usize, j: usize| lay.robots + 4 * m + 4 * (arr * m + j);
-            for (j, &i) in self.sel.iter().enumerate() {
-                let r = robot(i as usize);
-                buf[lay.id(j)..lay.id(j) + 4].copy_from_slice(&r.id.to_le_bytes());
-                let vals = [
-                    r.x, r.y, r.heading, r.w[0], r.w[1], r.w_sum, r.v[0][0], r.v[0][1], r.v[1][0],
-                    r.v[1][1],
-                ];
-                for (arr, v) in vals.iter().enumerate() {
-                    let o = f(arr, j);
-                    buf[o..o + 4].copy_from_slice(&v.to_le_bytes());
-                }
-                buf[lay.live(j) - m] = r.state;
-                buf[lay.live(j)] = r.live;
-            }
+            write_robots(&lay, &scan.sel, &robot, buf);
         } else {
-            for (k, c) in self.counts.iter().enumerate() {
-                let o = lay.counts + 2 * k;
-                buf[o..o + 2].copy_from_slice(&c.to_le_bytes());
-            }
-            for (k, w) in self.heat.iter().enumerate() {
-                let o = lay.heat + 4 * k;
-                buf[o..o + 4].copy_from_slice(&w.to_le_bytes());
+            buf[lay.counts..lay.counts + scan.counts.len()].copy_from_slice(&scan.counts);
+            if heat {
+                for (k, w) in scan.heat.iter().enumerate() {
+                    let o = lay.heat + 4 * k;
+                    buf[o..o + 4].copy_from_slice(&w.to_le_bytes());
+                }
             }
         }
         for (k, t) in parts.trips.iter().enumerate() {
@@ -460,6 +570,26 @@ impl FrameEncoder {
             buf[o..o + 4].copy_from_slice(&t.to_le_bytes());
         }
         buf[lay.inspect..].copy_from_slice(json.as_bytes());
+    }
+}
+
+/// The listed robots `sel` into their arrays of `buf`.
+fn write_robots(lay: &Layout, sel: &[u32], robot: &impl Fn(usize) -> FrameRobot, buf: &mut [u8]) {
+    let m = lay.m;
+    let f = |arr: usize, j: usize| lay.robots + 4 * m + 4 * (arr * m + j);
+    for (j, &i) in sel.iter().enumerate() {
+        let r = robot(i as usize);
+        buf[lay.id(j)..lay.id(j) + 4].copy_from_slice(&r.id.to_le_bytes());
+        let vals = [
+            r.x, r.y, r.heading, r.w[0], r.w[1], r.w_sum, r.v[0][0], r.v[0][1], r.v[1][0],
+            r.v[1][1],
+        ];
+        for (arr, v) in vals.iter().enumerate() {
+            let o = f(arr, j);
+            buf[o..o + 4].copy_from_slice(&v.to_le_bytes());
+        }
+        buf[lay.live(j) - m] = r.state;
+        buf[lay.live(j)] = r.live;
     }
 }
 
@@ -486,7 +616,7 @@ fn write_head(head: &FrameHead, buf: &mut [u8]) {
 
 /// Encode a frame listing every robot `0..head.n` (`robot(i)`; unreleased ones left out),
 /// nothing inspected, into `buf`.
-pub fn encode(head: &FrameHead, robot: impl Fn(usize) -> FrameRobot, buf: &mut Vec<u8>) {
+pub fn encode(head: &FrameHead, robot: impl Fn(usize) -> FrameRobot + Sync, buf: &mut Vec<u8>) {
     let parts = FrameParts {
         head: *head,
         req: &ViewRequest::default(),
@@ -506,8 +636,8 @@ pub struct Frame {
     pub robots: Vec<FrameRobot>,
     /// Raster `[w, h]` (0: none).
     pub raster: [u16; 2],
-    /// The raster's counts, layer by layer.
-    pub counts: Vec<u16>,
+    /// The raster's counts, layer by layer (at most 255).
+    pub counts: Vec<u8>,
     /// The part of the arena covered.
     pub rect: [f32; 4],
     /// Trip times carried.
@@ -544,7 +674,7 @@ pub fn decode(buf: &[u8]) -> Option<Frame> {
     let raster = [u16_at(68)?, u16_at(70)?];
     let cells = raster[0] as usize * raster[1] as usize;
     let (k, json) = (u32_at(88)? as usize, u32_at(92)? as usize);
-    let lay = Layout::new(m, cells, k, json);
+    let lay = Layout::new(m, cells, head.flags & FLAG_HEAT != 0, k, json);
     if buf.len() != lay.len {
         return None;
     }
@@ -568,9 +698,7 @@ pub fn decode(buf: &[u8]) -> Option<Frame> {
         head,
         robots,
         raster,
-        counts: (0..RASTER_LAYERS * cells)
-            .map(|k| u16_at(lay.counts + 2 * k))
-            .collect::<Option<_>>()?,
+        counts: buf[lay.counts..lay.counts + RASTER_LAYERS * cells].to_vec(),
         rect: [f32_at(72)?, f32_at(76)?, f32_at(80)?, f32_at(84)?],
         trips: (0..k)
             .map(|j| f32_at(lay.trips + 4 * j))
@@ -612,9 +740,15 @@ pub fn head_of(ls: &Lockstep, extra: &Counters, wall_s: f64) -> FrameHead {
 
 /// Robot `i` of the driver as the view draws it.
 pub fn robot_of(ls: &Lockstep, i: usize) -> FrameRobot {
-    let rs = &ls.rs;
-    let s = rs.snapshot(i);
-    let p = ls.world.position(i);
+    robot_in(ls.rs.roles(), &*ls.world, i)
+}
+
+/// Robot `i` from the run state's agents and the world (both shareable across cores).
+#[inline(always)]
+fn robot_in(agents: Roles<'_, MAX_LEGS>, world: &dyn World, i: usize) -> FrameRobot {
+    let s = agents.snapshot(i);
+    let p = world.position(i);
+    let live = agents.liveness(i);
     FrameRobot {
         id: i as u32,
         x: p.x as f32,
@@ -626,12 +760,12 @@ pub fn robot_of(ls: &Lockstep, i: usize) -> FrameRobot {
             [s.v[0].x as f32, s.v[0].y as f32],
             [s.v[1].x as f32, s.v[1].y as f32],
         ],
-        state: if rs.is_released(i) {
-            state_code(s.state)
-        } else {
+        state: if live == Liveness::Unreleased {
             STATE_UNRELEASED
+        } else {
+            state_code(s.state)
         },
-        live: live_code(rs.liveness(i)),
+        live: live_code(live),
     }
 }
 
@@ -729,7 +863,13 @@ pub fn encode_lockstep(
         pad: ls.radio.range as f32,
         trips,
     };
-    enc.encode(&parts, |i| robot_of(ls, i), |i| inspect_json(ls, i), buf);
+    let (agents, world) = (ls.rs.roles(), &*ls.world);
+    enc.encode(
+        &parts,
+        |i| robot_in(agents, world, i),
+        |i| inspect_json(ls, i),
+        buf,
+    );
 }
 
 #[cfg(test)]
@@ -805,6 +945,7 @@ mod tests {
             lod: 50,
             inspect: Some(7),
             pick: None,
+            heat: true,
         };
         let parts = FrameParts {
             head: head(n),
@@ -862,6 +1003,7 @@ mod tests {
             lod: 5000,
             inspect: Some(12),
             pick: Some([0.5, 0.25, 0.1]),
+            heat: true,
         };
         assert_eq!(ViewRequest::from_bytes(&req.to_bytes()), Ok(req));
         let d = ViewRequest::default();

@@ -55,7 +55,13 @@ pub struct ViewLink {
     times: Vec<f32>,
     /// The lockstep clock (single steps, no wall-clock pace).
     lockstep: bool,
+    /// No frame before this while the run goes: a frame that took `d` to build is followed
+    /// by the next no sooner than `d / VIEW_BUDGET` later.
+    next_frame: Option<Instant>,
 }
+
+/// The most of the run's wall time its frames may take to build (as `swarm_view`'s).
+pub const VIEW_BUDGET: f64 = 0.04;
 
 /// The reader thread: the orchestrator's requests into `asked`; robots paused from the view
 /// into `events` (the world's run state takes them as [`HostEvent::Held`]).
@@ -147,6 +153,7 @@ impl ViewLink {
             trips_sent: 0,
             times: Vec::new(),
             lockstep,
+            next_frame: None,
         })
     }
 
@@ -195,10 +202,16 @@ impl ViewLink {
     /// After a step or world tick: send a frame (carrying the world's current `speed`, 0
     /// when not paced on the wall clock) if the view asked for one.
     pub fn after_tick(&mut self, ls: &Lockstep, extra: &Counters, speed: f64) {
+        let paused = self.asked.paused.load(Ordering::Acquire);
+        if !paused && self.next_frame.is_some_and(|t| Instant::now() < t) {
+            return; // the request waits for the budget
+        }
         if !self.asked.wanted.swap(false, Ordering::AcqRel) {
             return;
         }
+        let t = Instant::now();
         let f = self.frame(ls, extra, speed, 0);
+        self.next_frame = Some(t + t.elapsed().div_f64(VIEW_BUDGET));
         let Some(tx) = &self.tx else { return };
         if tx.try_send(f).is_ok() {
             self.trips_sent = ls.rs.trips.len();

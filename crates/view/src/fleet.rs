@@ -11,8 +11,8 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 use swarm_engine::view_frame::{
-    Layout, DEAD_OFFSET, FLAGS_OFFSET, FLAG_FINISHED, FLAG_PAUSED, HEADER, LIVE_ALIVE, LIVE_DEAD,
-    MAGIC,
+    Layout, DEAD_OFFSET, FLAGS_OFFSET, FLAG_FINISHED, FLAG_HEAT, FLAG_PAUSED, HEADER, LIVE_ALIVE,
+    LIVE_DEAD, MAGIC,
 };
 use swarm_ipc::view_link::{REQUEST, WANT};
 
@@ -24,7 +24,8 @@ fn layout_of(f: &[u8]) -> Option<Layout> {
     let u32_at = |o: usize| u32::from_le_bytes([f[o], f[o + 1], f[o + 2], f[o + 3]]) as usize;
     let u16_at = |o: usize| u16::from_le_bytes([f[o], f[o + 1]]) as usize;
     let cells = u16_at(68) * u16_at(70);
-    let lay = Layout::new(u32_at(64), cells, u32_at(88), u32_at(92));
+    let heat = u32_at(FLAGS_OFFSET) as u32 & FLAG_HEAT != 0;
+    let lay = Layout::new(u32_at(64), cells, heat, u32_at(88), u32_at(92));
     (lay.len == f.len()).then_some(lay)
 }
 

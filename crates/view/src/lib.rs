@@ -112,7 +112,14 @@ pub const PAGE_DEFAULT: ViewRequest = ViewRequest {
     lod: 6000,
     inspect: None,
     pick: None,
+    heat: false,
 };
+
+/// The most of a run's wall time its frames may take to build: after a frame that took
+/// `d`, the next is built no sooner than `d / VIEW_BUDGET` later (a 5 ms frame of 100 000
+/// robots: at most 8 a second), unless the run is paced by the page (`--view-speed page`)
+/// or paused.
+pub const VIEW_BUDGET: f64 = 0.04;
 
 /// How long a finished run waits for an open page to take its last frame.
 pub const LINGER: Duration = Duration::from_secs(3);
@@ -685,6 +692,8 @@ pub struct SimObserver {
     times: Vec<f32>,
     /// The page's request count when the last paused frame went out.
     asked_at: u64,
+    /// No frame before this (the [`VIEW_BUDGET`]).
+    next_frame: Option<Instant>,
 }
 
 impl SimObserver {
@@ -700,6 +709,7 @@ impl SimObserver {
             trips: 0,
             times: Vec::new(),
             asked_at: 0,
+            next_frame: None,
         }
     }
 
@@ -710,8 +720,15 @@ impl SimObserver {
         head.speed = speed;
         let (req, _) = self.hub.request();
         let mut buf = Vec::new();
+        let t = Instant::now();
         encode_lockstep(ls, &mut self.enc, head, &req, &[], &mut buf);
+        self.next_frame = Some(t + t.elapsed().div_f64(VIEW_BUDGET));
         self.hub.publish(buf);
+    }
+
+    /// Within the [`VIEW_BUDGET`], may a frame be built now?
+    fn in_budget(&self) -> bool {
+        self.next_frame.is_none_or(|t| Instant::now() >= t)
     }
 
     /// The run state's new trips go into the hub's history (the page's plot).
@@ -794,7 +811,7 @@ impl SimObserver {
                 }
             }
             Pacing::Max => {
-                if hub.wants_frame() {
+                if hub.wants_frame() && self.in_budget() {
                     self.publish(ls, 0);
                 }
             }
@@ -805,7 +822,7 @@ impl SimObserver {
                 if due > now {
                     std::thread::sleep(due - now);
                 }
-                if hub.wants_frame() {
+                if hub.wants_frame() && self.in_budget() {
                     self.publish(ls, 0);
                 }
             }

@@ -11,7 +11,7 @@ const LOD = Math.max(1, Number(params.get("lod")) || 6000);
 const $ = (id) => document.getElementById(id);
 const api = (path, extra) => `/api/${path}?token=${encodeURIComponent(TOKEN)}${extra || ""}`;
 const MAGIC = 0x32565753, HEADER = 96, LAYERS = 5;
-const FLAG = { paused: 1, finished: 2, pacePage: 4, paceMax: 8, steppable: 16 };
+const FLAG = { paused: 1, finished: 2, pacePage: 4, paceMax: 8, steppable: 16, heat: 32 };
 const COL = {
   F1: "rgb(40,170,40)", F2: "rgb(235,185,0)", F3: "rgb(0,160,170)", F4: "rgb(140,90,40)", V1: "rgb(0,0,0)", V2: "rgb(30,90,230)",
   nest: [220, 40, 40], food: [40, 170, 40], waypoints: [[235, 185, 0], [0, 160, 170]], obstacle: "rgb(150,150,150)",
@@ -40,7 +40,8 @@ function decode(buf) {
   const m = u32(64), rw = dv.getUint16(68, true), rh = dv.getUint16(70, true), k = u32(88), jl = u32(92);
   const pad4 = (x) => Math.ceil(x / 4) * 4;
   const fa = (a) => new Float32Array(buf, HEADER + 4 * m + 4 * a * m, m);
-  const cells = rw * rh, C = HEADER + pad4(46 * m), Hh = C + pad4(2 * LAYERS * cells), T = Hh + 8 * cells;
+  const heat = (u32(52) & FLAG.heat) !== 0;
+  const cells = rw * rh, C = HEADER + pad4(46 * m), Hh = C + pad4(LAYERS * cells), T = Hh + (heat ? 8 * cells : 0);
   const F = {
     n: u32(4), time: f64(8), wall: f64(16),
     trips: u32(24), beacons: u32(28), foragers: u32(32), dead: u32(36), respawned: u32(40),
@@ -49,7 +50,7 @@ function decode(buf) {
     id: new Uint32Array(buf, HEADER, m), x: fa(0), y: fa(1), heading: fa(2), w1: fa(3), w2: fa(4), ws: fa(5),
     v1x: fa(6), v1y: fa(7), v2x: fa(8), v2y: fa(9),
     state: new Uint8Array(buf, HEADER + 44 * m, m), live: new Uint8Array(buf, HEADER + 45 * m, m),
-    counts: new Uint16Array(buf, C, LAYERS * cells), heat: new Float32Array(buf, Hh, 2 * cells),
+    counts: new Uint8Array(buf, C, LAYERS * cells), heat: heat ? new Float32Array(buf, Hh, 2 * cells) : null,
     inspect: null,
   };
   if (jl > 0) {
@@ -112,6 +113,8 @@ function request() {
   };
   if (selected >= 0) req.inspect = selected;
   if (pick) req.pick = pick;
+  // a raster carries its beacons' weights only for the pheromone layer
+  if (heatMode !== "off") req.heat = true;
   return JSON.stringify(req);
 }
 function sendRequest(now) {
@@ -182,7 +185,7 @@ function heatImage(F) {
     if (w1 > a[0][k]) a[0][k] = w1;
     if (w2 > a[1][k]) a[1][k] = w2;
   };
-  if (F.rw > 0) {
+  if (F.rw > 0 && F.heat) {
     const cells = F.rw * F.rh, cwx = (x1 - x0) / F.rw, cwy = (y1 - y0) / F.rh;
     for (let c = 0; c < cells; c++) {
       if (F.counts[c] === 0) continue;
@@ -845,7 +848,7 @@ async function main() {
   $("zoom-in").onclick = () => zoomAt(view.W / 2, view.H / 2, 1.5);
   $("zoom-out").onclick = () => zoomAt(view.W / 2, view.H / 2, 1 / 1.5);
   $("zoom-reset").onclick = resetView;
-  $("heat").onchange = () => { heatMode = $("heat").value; dirty = true; };
+  $("heat").onchange = () => { heatMode = $("heat").value; changed(); };
   $("arrows").onchange = () => { arrowsOn = $("arrows").checked; dirty = true; };
   $("follow").onclick = toggleFollow;
   $("inspect-close").onclick = () => select(-1);
@@ -891,11 +894,18 @@ async function main() {
   live();
 }
 
+// the page's longest tasks (ms), for scripts and tests
+let longest = 0;
+try {
+  new PerformanceObserver((l) => { for (const e of l.getEntries()) longest = Math.max(longest, e.duration); })
+    .observe({ type: "longtask", buffered: true });
+} catch (e) { /* no long-task timing in this browser */ }
+
 // for scripts and tests: where a world point is on the screen, and the page's state
 window.swarmView = {
   toScreen(x, y) { const b = $("arena").getBoundingClientRect(); return [b.left + sx(x), b.top + sy(y)]; },
   state() {
-    return { status, frames: framesDrawn, rafs, draws, drawMs, time: frame && frame.time, firstTime, zoom: view.zoom, scale: scale(),
+    return { status, frames: framesDrawn, rafs, draws, drawMs, longest, time: frame && frame.time, firstTime, zoom: view.zoom, scale: scale(),
       cx: view.cx, cy: view.cy, selected, following, lod: frame ? (frame.rw > 0 ? "raster" : "list") : null,
       listed: frame ? frame.m : 0, raster: frame ? [frame.rw, frame.rh] : null, flags: frame && frame.flags };
   },

@@ -10,7 +10,7 @@
 //!   after drawing each frame; from its first ack on, a frame counts as taken when acked
 //!   rather than when sent (what `--view-speed page` waits for). A text message holding a
 //!   JSON request (`{"rect": [x0, y0, x1, y1], "raster": [w, h], "lod": L, "inspect": I,
-//!   "pick": [x, y, r]}`, every key optional) says what the page shows; a bad one is
+//!   "pick": [x, y, r], "heat": true}`, every key optional) says what the page shows; a bad one is
 //!   answered with a text message `error: …`.
 //! * `GET /api/frame?token=T&index=I[&req=JSON]` — replay: snapshot I (binary) for the
 //!   request.
@@ -319,6 +319,7 @@ struct RequestJson {
     lod: Option<u32>,
     inspect: Option<u32>,
     pick: Option<[f32; 3]>,
+    heat: Option<bool>,
 }
 
 /// Parse and check a page's JSON request (see the module's documentation).
@@ -331,6 +332,7 @@ pub fn parse_request(s: &str) -> std::result::Result<ViewRequest, String> {
         lod: r.lod.unwrap_or(d.lod),
         inspect: r.inspect,
         pick: r.pick,
+        heat: r.heat.unwrap_or(d.heat),
     }
     .checked()
 }

@@ -55,6 +55,12 @@ struct Args {
     /// `--browser`: the browser window, WIDTHxHEIGHT.
     #[arg(long, default_value = "1200x800")]
     window_size: String,
+    /// Most frames per second sent to the page (`--view-fps` of the run).
+    #[arg(long, default_value_t = 30.0)]
+    view_fps: f64,
+    /// The orchestrator binary to measure (default: the one next to this binary).
+    #[arg(long, value_name = "PATH")]
+    orchestrator: Option<std::path::PathBuf>,
 }
 
 /// What the page did over the measurement window.
@@ -77,8 +83,10 @@ struct PageFigures {
 /// One run: (engine wall seconds, frames received, bytes received), and with `--browser`
 /// what the page did.
 fn one(args: &Args, view: bool) -> Result<(f64, u64, u64, Option<PageFigures>)> {
-    let me = std::env::current_exe()?;
-    let orch = me.with_file_name("orchestrator");
+    let orch = match &args.orchestrator {
+        Some(p) => p.clone(),
+        None => std::env::current_exe()?.with_file_name("orchestrator"),
+    };
     let mut cmd = Command::new(&orch);
     cmd.arg(if args.fleet { "run" } else { "sim" })
         .arg(&args.config)
@@ -94,7 +102,7 @@ fn one(args: &Args, view: bool) -> Result<(f64, u64, u64, Option<PageFigures>)> 
             "--view-speed",
             "max",
             "--view-fps",
-            "1000",
+            &args.view_fps.to_string(),
         ]);
     }
     let mut child = cmd
@@ -267,25 +275,39 @@ mod cdp {
         }
     }
 
-    /// CPU seconds of the processes whose command line holds `needle`.
-    fn cpu_s(needle: &str) -> f64 {
+    /// CPU seconds of process `root` and all its descendants (Chromium's renderer, GPU
+    /// and utility processes).
+    fn cpu_s(root: u32) -> f64 {
         let tick = 100.0; // USER_HZ on Linux
-        let mut total = 0.0;
+                          // (pid, parent, cpu seconds) of every process
+        let mut procs = Vec::new();
         for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-            let p = e.path();
-            let Ok(cmd) = std::fs::read(p.join("cmdline")) else {
+            let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
                 continue;
             };
-            if !String::from_utf8_lossy(&cmd).contains(needle) {
-                continue;
-            }
-            if let Ok(stat) = std::fs::read_to_string(p.join("stat")) {
-                // fields after the command's closing parenthesis: utime is the 12th, stime the 13th
+            if let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) {
+                // after the command's closing parenthesis: the parent is the 2nd field,
+                // utime the 12th, stime the 13th
                 let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
                 let f: Vec<&str> = rest.split_whitespace().collect();
                 let t = |k: usize| f.get(k).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-                total += (t(11) + t(12)) / tick;
+                procs.push((pid, t(1) as u32, (t(11) + t(12)) / tick));
             }
+        }
+        let mut tree = vec![root];
+        let mut total = 0.0;
+        let mut k = 0;
+        while k < tree.len() {
+            let p = tree[k];
+            for &(pid, parent, cpu) in &procs {
+                if pid == p {
+                    total += cpu;
+                }
+                if parent == p && !tree.contains(&pid) {
+                    tree.push(pid);
+                }
+            }
+            k += 1;
         }
         total
     }
@@ -360,12 +382,12 @@ mod cdp {
                 }
                 std::thread::sleep(Duration::from_millis(100));
             }
-            let needle = profile.to_string_lossy().to_string();
-            let (a, c0, w0) = (s.eval("swarmView.state()")?, cpu_s(&needle), Instant::now());
+            let pid = child.id();
+            let (a, c0, w0) = (s.eval("swarmView.state()")?, cpu_s(pid), Instant::now());
             std::thread::sleep(Duration::from_secs_f64(window));
             let (b, c1, wall) = (
                 s.eval("swarmView.state()")?,
-                cpu_s(&needle),
+                cpu_s(pid),
                 w0.elapsed().as_secs_f64(),
             );
             let d = |k: &str| (b[k].as_f64().unwrap_or(0.0) - a[k].as_f64().unwrap_or(0.0)) / wall;
