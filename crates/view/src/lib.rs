@@ -694,6 +694,8 @@ pub struct SimObserver {
     asked_at: u64,
     /// No frame before this (the [`VIEW_BUDGET`]).
     next_frame: Option<Instant>,
+    /// Frames built, and the time it took.
+    built: (u64, Duration),
 }
 
 impl SimObserver {
@@ -710,6 +712,7 @@ impl SimObserver {
             times: Vec::new(),
             asked_at: 0,
             next_frame: None,
+            built: (0, Duration::ZERO),
         }
     }
 
@@ -722,7 +725,10 @@ impl SimObserver {
         let mut buf = Vec::new();
         let t = Instant::now();
         encode_lockstep(ls, &mut self.enc, head, &req, &[], &mut buf);
-        self.next_frame = Some(t + t.elapsed().div_f64(VIEW_BUDGET));
+        let took = t.elapsed();
+        self.next_frame = Some(t + took.div_f64(VIEW_BUDGET));
+        self.built.0 += 1;
+        self.built.1 += took;
         self.hub.publish(buf);
     }
 
@@ -786,6 +792,13 @@ impl SimObserver {
         if last {
             // the run's end: its last frame, whatever the pacing
             self.publish(ls, FLAG_FINISHED);
+            let wall = self.t0.elapsed().as_secs_f64();
+            eprintln!(
+                "view: built {} frames in {:.3} s ({:.1} % of the run's {wall:.1} s)",
+                self.built.0,
+                self.built.1.as_secs_f64(),
+                100.0 * self.built.1.as_secs_f64() / wall.max(1e-9)
+            );
             hub.linger();
             return;
         }

@@ -52,12 +52,19 @@ struct Args {
     /// `--browser`: seconds of the run over which the page's frame rate and CPU are measured.
     #[arg(long, default_value_t = 20.0)]
     window: f64,
+    /// `--browser`: drag the view about during the window (how often the page draws while
+    /// a person pans).
+    #[arg(long)]
+    pan: bool,
     /// `--browser`: the browser window, WIDTHxHEIGHT.
     #[arg(long, default_value = "1200x800")]
     window_size: String,
     /// Most frames per second sent to the page (`--view-fps` of the run).
     #[arg(long, default_value_t = 30.0)]
     view_fps: f64,
+    /// Runs without and with the view in alternation this many times (each pair printed).
+    #[arg(long, default_value_t = 1)]
+    repeat: u32,
     /// The orchestrator binary to measure (default: the one next to this binary).
     #[arg(long, value_name = "PATH")]
     orchestrator: Option<std::path::PathBuf>,
@@ -114,11 +121,20 @@ fn one(args: &Args, view: bool) -> Result<(f64, u64, u64, Option<PageFigures>)> 
     let bytes = Arc::new(AtomicU64::new(0));
     let err = child.stderr.take().context("stderr")?;
     let (fig_tx, fig_rx) = std::sync::mpsc::channel();
+    let (built_tx, built_rx) = std::sync::mpsc::channel();
     {
         let (frames, bytes) = (frames.clone(), bytes.clone());
-        let (browser, window, size) = (args.browser, args.window, args.window_size.clone());
+        let (browser, window, size, pan) = (
+            args.browser,
+            args.window,
+            args.window_size.clone(),
+            args.pan,
+        );
         std::thread::spawn(move || {
             for line in BufReader::new(err).lines().map_while(Result::ok) {
+                if line.starts_with("view: built ") {
+                    let _ = built_tx.send(line.trim_start_matches("view: ").to_string());
+                }
                 if let Some(url) = line.strip_prefix("view: http://") {
                     let (addr, token) = url.split_once("/?token=").unwrap_or((url, ""));
                     let (addr, token) = (addr.to_string(), token.to_string());
@@ -127,7 +143,7 @@ fn one(args: &Args, view: bool) -> Result<(f64, u64, u64, Option<PageFigures>)> 
                         let (tx, size) = (fig_tx.clone(), size.clone());
                         std::thread::spawn(move || {
                             let url = format!("http://{addr}/?token={token}");
-                            let _ = tx.send(cdp::watch(&url, window, &size));
+                            let _ = tx.send(cdp::watch(&url, window, &size, pan));
                         });
                     } else {
                         std::thread::spawn(move || page(&addr, &token, &frames, &bytes));
@@ -150,6 +166,9 @@ fn one(args: &Args, view: bool) -> Result<(f64, u64, u64, Option<PageFigures>)> 
     let wall = v[0]["timing"]["wall_time_s"]
         .as_f64()
         .context("timing.wall_time_s")?;
+    if let Ok(b) = built_rx.recv_timeout(std::time::Duration::from_secs(2)) {
+        println!("{b}");
+    }
     let figures = if view && args.browser {
         Some(
             fig_rx
@@ -190,6 +209,15 @@ fn page(addr: &str, token: &str, frames: &AtomicU64, bytes: &AtomicU64) {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    for _ in 1..args.repeat {
+        // the earlier rounds of an alternation (printed as they come), then the last
+        let (w0, _, _, _) = one(&args, false)?;
+        let (w1, _, _, _) = one(&args, true)?;
+        println!(
+            "round: without view {w0:.3} s, with {w1:.3} s (ratio {:.3})",
+            w1 / w0
+        );
+    }
     let (w0, _, _, _) = one(&args, false)?;
     let (w1, f, b, page) = one(&args, true)?;
     if let Some(p) = page {
@@ -314,7 +342,7 @@ mod cdp {
 
     /// Open `url` in a headless Chromium of `size` (WxH) and measure the page over
     /// `window` seconds once it draws frames.
-    pub fn watch(url: &str, window: f64, size: &str) -> Result<PageFigures> {
+    pub fn watch(url: &str, window: f64, size: &str, pan: bool) -> Result<PageFigures> {
         let profile = std::env::temp_dir().join(format!("view-bench-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&profile);
         let (w, h) = size.split_once('x').context("--window-size WxH")?;
@@ -384,7 +412,25 @@ mod cdp {
             }
             let pid = child.id();
             let (a, c0, w0) = (s.eval("swarmView.state()")?, cpu_s(pid), Instant::now());
-            std::thread::sleep(Duration::from_secs_f64(window));
+            if pan {
+                let mouse = |s: &mut Session, kind: &str, x: f64, b: u32| {
+                    s.call(
+                        "Input.dispatchMouseEvent",
+                        json!({"type": kind, "x": x, "y": 400, "button": "left",
+                            "buttons": b, "clickCount": 1}),
+                        true,
+                    )
+                };
+                mouse(&mut s, "mousePressed", 400.0, 1)?;
+                let mut k = 0;
+                while w0.elapsed().as_secs_f64() < window {
+                    mouse(&mut s, "mouseMoved", 400.0 + 20.0 * (k % 2) as f64, 1)?;
+                    k += 1;
+                }
+                mouse(&mut s, "mouseReleased", 400.0, 0)?;
+            } else {
+                std::thread::sleep(Duration::from_secs_f64(window));
+            }
             let (b, c1, wall) = (
                 s.eval("swarmView.state()")?,
                 cpu_s(pid),
