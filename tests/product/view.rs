@@ -760,7 +760,7 @@ fn tour_record(b: &mut Browser, dir: &Path) {
     );
     b.key(" ");
     b.click_id("rec");
-    std::thread::sleep(Duration::from_millis(1000));
+    std::thread::sleep(Duration::from_millis(1200));
     b.click_id("rec");
     let webm = downloaded(dir, "webm");
     assert!(

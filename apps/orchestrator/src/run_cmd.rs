@@ -803,6 +803,9 @@ fn start_view(
             let hub = std::sync::Arc::new(hub);
             swarm_view::fleet::bridge(hub.clone(), &dir.path().join("view.sock"))?;
             swarm_view::serve(&hub, addr)?;
+            if args.view.waits() {
+                eprintln!("view: the run starts when a page opens (--view-wait no: at once)");
+            }
             Some((hub, rx))
         }
         None => None,

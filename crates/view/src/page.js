@@ -78,7 +78,7 @@ function layout() {
   const p = $("plot");
   p.width = Math.max(120, p.clientWidth); p.height = 130;
   drawPlot();
-  dirty = true;
+  markDirty();
   sendRequest();
 }
 
@@ -91,7 +91,7 @@ function zoomAt(X, Y, f) {
   view.cy = y + (Y - view.H / 2) / scale();
   changed();
 }
-function changed() { dirty = true; sendRequest(); }
+function changed() { markDirty(); sendRequest(); }
 
 // ---- what the page asks of the server ----
 let lastReq = "", reqTimer = null;
@@ -519,7 +519,7 @@ function show(F) {
   if (following && F.inspect && F.inspect.id === selected) { view.cx = F.inspect.x; view.cy = F.inspect.y; sendRequest(); }
   showInspect(F);
   if (world.mode !== "replay") fetchPlot(F.time, F.flags & FLAG.finished);
-  dirty = true; ackDue = true;
+  ackDue = true; markDirty();
 }
 
 function fmt(v) { return typeof v === "number" ? +v.toPrecision(4) : v; }
@@ -562,7 +562,7 @@ async function followGeometry(t) {
       world.nest = g.nest; world.food = g.food; world.obstacles = g.obstacles;
       geoTime = t;
       document.body.dataset.geometryTime = t;
-      dirty = true;
+      markDirty();
     }
   } catch (e) { /* the server is gone */ } finally { geoBusy = false; }
 }
@@ -580,9 +580,17 @@ async function control(cmd, extra) {
   }
 }
 
-// ---- the animation loop: draw when something changed; ack a drawn frame ----
+// ---- the animation loop: draw when something changed; ack a drawn frame. It runs only
+// while there is something to draw, a hand on the arena or a recording (an idle page wakes
+// nothing: the run's cores are left to the run) ----
+let rafPending = false, held = 0;
+function markDirty() {
+  dirty = true;
+  if (!rafPending) { rafPending = true; requestAnimationFrame(loop); }
+}
 function loop() {
-  requestAnimationFrame(loop);
+  rafPending = false;
+  if (held > 0 || recorder) { rafPending = true; requestAnimationFrame(loop); }
   rafs++;
   if (!dirty || !world) return;
   dirty = false;
@@ -695,6 +703,7 @@ function setupPointer() {
   let drag = null, pinch = null;
   c.addEventListener("pointerdown", (ev) => {
     c.setPointerCapture(ev.pointerId);
+    held++; markDirty();
     pts.set(ev.pointerId, [ev.offsetX, ev.offsetY]);
     if (pts.size === 1) drag = { x: ev.offsetX, y: ev.offsetY, moved: false };
     if (pts.size === 2) {
@@ -727,9 +736,10 @@ function setupPointer() {
     tip.style.display = t ? "block" : "none";
     tip.style.left = Math.min(view.W - 220, ev.offsetX + 14) + "px";
     tip.style.top = Math.min(view.H - 60, ev.offsetY + 14) + "px";
-    dirty = true;
+    markDirty();
   });
   const up = (ev) => {
+    if (pts.has(ev.pointerId)) held = Math.max(0, held - 1);
     pts.delete(ev.pointerId);
     if (pts.size < 2) pinch = null;
     c.classList.remove("dragging");
@@ -738,7 +748,7 @@ function setupPointer() {
   };
   c.addEventListener("pointerup", up);
   c.addEventListener("pointercancel", up);
-  c.addEventListener("pointerleave", () => { tip.style.display = "none"; hover = null; dirty = true; });
+  c.addEventListener("pointerleave", () => { tip.style.display = "none"; hover = null; markDirty(); });
   c.addEventListener("wheel", (ev) => {
     ev.preventDefault();
     zoomAt(ev.offsetX, ev.offsetY, Math.exp(-ev.deltaY * 0.0015));
@@ -812,7 +822,8 @@ function setupRecord() {
   $("rec").onclick = () => {
     if (recorder) { recorder.stop(); return; }
     if (!window.MediaRecorder || !$("arena").captureStream) { $("msg").textContent = "this browser cannot record video"; return; }
-    const type = ["video/webm;codecs=vp9", "video/webm;codecs=vp8", "video/webm"].find((t) => MediaRecorder.isTypeSupported(t));
+    // VP8 first: it encodes in real time on a small machine, VP9 may not
+    const type = ["video/webm;codecs=vp8", "video/webm;codecs=vp9", "video/webm"].find((t) => MediaRecorder.isTypeSupported(t));
     const rec = new MediaRecorder($("arena").captureStream(30), type ? { mimeType: type } : undefined);
     const chunks = [], stem = fileStem();
     rec.ondataavailable = (e) => { if (e.data.size) chunks.push(e.data); };
@@ -824,7 +835,7 @@ function setupRecord() {
     recorder = rec;
     $("rec").textContent = "stop and save"; $("rec-status").textContent = "● recording";
     // a video needs frames: keep redrawing while recording
-    const tick = () => { if (recorder) { dirty = true; setTimeout(tick, 100); } };
+    const tick = () => { if (recorder) { markDirty(); setTimeout(tick, 100); } };
     tick();
   };
 }
@@ -849,13 +860,13 @@ async function main() {
   $("zoom-out").onclick = () => zoomAt(view.W / 2, view.H / 2, 1 / 1.5);
   $("zoom-reset").onclick = resetView;
   $("heat").onchange = () => { heatMode = $("heat").value; changed(); };
-  $("arrows").onchange = () => { arrowsOn = $("arrows").checked; dirty = true; };
+  $("arrows").onchange = () => { arrowsOn = $("arrows").checked; markDirty(); };
   $("follow").onclick = toggleFollow;
   $("inspect-close").onclick = () => select(-1);
   for (const b of document.querySelectorAll("#robot-controls button")) {
     b.onclick = () => { if (selected >= 0) control(b.dataset.cmd, `&id=${selected}`); };
   }
-  requestAnimationFrame(loop);
+  markDirty();
   if (world.mode === "replay") {
     status = "replay"; document.body.dataset.state = "replay";
     $("live-controls").style.display = "none";
