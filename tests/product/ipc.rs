@@ -216,17 +216,17 @@ fn normal_end_leaves_no_files() {
         round(&mut world, &agents, step, ROUND);
     }
     let during = shm_leftovers(&run, &opts).expect("list");
-    let shm: Vec<_> = during
-        .iter()
-        .filter(|p| p.parent() == Some(std::path::Path::new("/dev/shm")))
-        .collect();
+    let root = opts.run_root(&run);
     assert!(
-        shm.len() > 4 * n,
-        "expected the run's shm objects, got {during:?}"
+        during.contains(&root.join("fleet.table")),
+        "expected the run's table, got {during:?}"
     );
     let prefix = format!("/dev/shm/iox2_{run}_");
-    for p in &shm {
-        assert!(p.to_string_lossy().starts_with(&prefix), "{p:?}");
+    for p in &during {
+        assert!(
+            p.starts_with(&root) || p.to_string_lossy().starts_with(&prefix),
+            "{p:?} is not named after the run"
+        );
     }
     shutdown_all(&mut world, &agents);
     assert_clean_exit(&fleet.wait_all(Duration::from_secs(10)));
@@ -235,8 +235,8 @@ fn normal_end_leaves_no_files() {
     assert!(after.is_empty(), "leftovers: {after:?}");
 }
 
-/// (c): SIGKILL 5 agents mid-run: the world times out on them, the sweep removes their stale
-/// resources, the rest carry on, and no file of the run remains at the end.
+/// (c): SIGKILL 5 agents mid-run: the world times out on them, the sweep frees their ports,
+/// the rest carry on, and no file of the run remains at the end.
 #[test]
 fn sigkilled_agents_are_noticed_and_cleaned_up() {
     init_tracing();
@@ -263,20 +263,15 @@ fn sigkilled_agents_are_noticed_and_cleaned_up() {
     assert!(t0.elapsed() >= Duration::from_millis(500));
     assert_eq!(g.missing, killed.to_vec());
     assert_eq!(g.answers.len(), n - killed.len());
+    // the sweep finds the killed processes' ports (the world and each live agent alive)
     let report = world.cleanup_dead_nodes().expect("cleanup");
     assert_eq!(report.dead, killed.len(), "{report:?}");
     assert_eq!(report.cleaned, killed.len(), "{report:?}");
     assert_eq!(report.dead_agents, killed.to_vec());
     assert_eq!(report.alive, 1 + n - killed.len());
-    // a second sweep finds nothing: the dead nodes' records are gone
+    // a second sweep finds nothing: the dead processes' ports are free again
     let again = world.cleanup_dead_nodes().expect("cleanup");
     assert_eq!((again.dead, again.alive), (0, 1 + n - killed.len()));
-    let node_dirs = std::fs::read_dir(opts.run_root(&run).join("nodes"))
-        .expect("nodes dir")
-        .filter_map(|e| e.ok())
-        .filter(|e| e.file_type().map(|t| t.is_dir()).unwrap_or(false))
-        .count();
-    assert_eq!(node_dirs, 1 + n - killed.len());
     let alive: Vec<usize> = all
         .iter()
         .copied()
@@ -339,7 +334,7 @@ fn two_runs_at_once_are_isolated() {
     let files_b = shm_leftovers(&run_b, &opts).expect("list b");
     assert!(!files_a.is_empty() && !files_b.is_empty());
     assert!(files_a.iter().all(|p| !files_b.contains(p)));
-    // a sweep of run A only sees run A's nodes
+    // a sweep of run A only sees run A's processes
     let ra = wa.cleanup_dead_nodes().expect("sweep a");
     assert_eq!((ra.alive, ra.dead), (1 + n, 0));
     shutdown_all(&mut wa, &agents);

@@ -7,6 +7,7 @@ use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 
 use crate::error::{iox_err, Result, TransportError};
+use crate::table::TableView;
 use crate::wire::Limits;
 
 /// Where POSIX shared memory objects live on Linux.
@@ -82,42 +83,6 @@ fn splitmix64(mut x: u64) -> u64 {
     x ^ (x >> 31)
 }
 
-/// The four kinds of services of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum ServiceKind {
-    /// Pub/sub world→agent i: `[HeardWire]` slice with a `DownlinkHeader` user header.
-    Downlink(usize),
-    /// Pub/sub agent i→world: `UplinkFrame`.
-    Uplink(usize),
-    /// Event world→agent i ("a frame is waiting").
-    AgentWake(usize),
-    /// Event all agents→world ("an uplink is waiting"); event id = agent index.
-    WorldWake,
-}
-
-/// The iceoryx2 service name: `swarm/<run>/agent/<i>/{down,up,wake}` or `swarm/<run>/world/wake`.
-pub fn service_name(run: &RunId, kind: ServiceKind) -> String {
-    match kind {
-        ServiceKind::Downlink(i) => format!("swarm/{run}/agent/{i}/down"),
-        ServiceKind::Uplink(i) => format!("swarm/{run}/agent/{i}/up"),
-        ServiceKind::AgentWake(i) => format!("swarm/{run}/agent/{i}/wake"),
-        ServiceKind::WorldWake => format!("swarm/{run}/world/wake"),
-    }
-}
-
-pub(crate) fn iox_service_name(run: &RunId, kind: ServiceKind) -> Result<ServiceName> {
-    let name = service_name(run, kind);
-    ServiceName::new(&name).map_err(|e| iox_err(format!("building service name {name}"), e))
-}
-
-/// Node names: `world` and `agent-<i>`.
-pub fn node_name_of_agent(agent: usize) -> String {
-    format!("agent-{agent}")
-}
-
-/// Node name of the world-server.
-pub const WORLD_NODE_NAME: &str = "world";
-
 /// Options shared by both sides. Both sides of a run must use the same `root_base`.
 #[derive(Debug, Clone)]
 pub struct TransportOptions {
@@ -164,71 +129,53 @@ impl TransportOptions {
     }
 }
 
-/// The QoS the world creates every service with. Computed by [`Qos::for_fleet`]; the world is
-/// the only creator, agents only open (the creator fixes the QoS).
+/// The sizes the world creates the run's table with. Computed by [`Qos::for_fleet`]; the world
+/// is the only creator, agents read the sizes from the table's header.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
-    /// Slice capacity of a downlink sample (heard messages).
+    /// Capacity of a downlink frame (heard messages).
     pub max_heard: usize,
-    /// Downlink/uplink: 2 publishers (world resp. agent, plus one spare).
-    pub max_publishers: usize,
-    /// Downlink/uplink: 2 subscribers (agent resp. world, plus one spare).
-    pub max_subscribers: usize,
-    /// Per-agent services: world + agent + 2 spare slots for a dead-but-not-yet-cleaned or
-    /// restarted agent.
-    pub max_nodes_per_agent_service: usize,
-    /// Downlink subscriber buffer.
+    /// Ports per slot: the agent's, and a spare one (a respawned process takes it while its
+    /// killed predecessor's claim is still there; a process that proves nothing cannot lock
+    /// the slot's agent out).
+    pub ports: usize,
+    /// Downlink frames a slot's reader can have unread (its ring).
     pub downlink_buffer: usize,
-    /// Uplink subscriber buffer.
+    /// Uplinks a port can have unread by the world (its ring).
     pub uplink_buffer: usize,
-    /// No history: a hand-shake (HELLO) replaces it.
-    pub history: usize,
-    /// Samples a subscriber may hold at once (we copy out and release at once).
-    pub max_borrowed: usize,
-    /// Samples a publisher may loan at once.
-    pub max_loaned: usize,
-    /// Agent wake event: notifiers/listeners (world + spare).
-    pub agent_wake_ports: usize,
-    /// World wake event: one notifier per agent + spare.
-    pub world_wake_notifiers: usize,
-    /// World wake event: listeners (world + spare).
-    pub world_wake_listeners: usize,
-    /// World wake event: nodes (all agents + world + spare).
-    pub world_wake_nodes: usize,
-    /// Largest event id on the world wake service: the agent index, plus one id for
-    /// "a notifier died" ([`Qos::dead_notifier_event`]).
-    pub world_event_id_max: usize,
 }
 
 impl Qos {
-    /// QoS for a fleet of `n_agents`.
+    /// The sizes for a fleet of `n_agents`.
     pub fn for_fleet(n_agents: usize, opts: &TransportOptions) -> Qos {
         Qos {
             max_heard: opts.max_heard.unwrap_or(n_agents).max(1),
-            // One spare port per side: a respawned agent can connect before its dead
-            // predecessor's ports are cleaned up, and a process that is not the slot's agent
-            // (it proves nothing, see `admission`) cannot lock the real one out by opening
-            // the slot's services first; the world ignores every port but the admitted one.
-            max_publishers: 2,
-            max_subscribers: 2,
-            max_nodes_per_agent_service: 4,
+            ports: 2,
             downlink_buffer: opts.downlink_buffer.max(1),
             uplink_buffer: opts.uplink_buffer.max(1),
-            history: 0,
-            max_borrowed: 1,
-            max_loaned: 1,
-            agent_wake_ports: 2,
-            world_wake_notifiers: n_agents + 2,
-            world_wake_listeners: 2,
-            world_wake_nodes: n_agents + 4,
-            world_event_id_max: n_agents,
         }
     }
 
-    /// Event id the world wake service emits when the resources of a dead notifier (agent) are
-    /// cleaned up.
-    pub fn dead_notifier_event(&self) -> usize {
-        self.world_event_id_max
+    /// The table layout of `n_agents` slots with these sizes (`None`: it does not fit).
+    pub(crate) fn layout(&self, n_agents: usize) -> Option<crate::table::Layout> {
+        crate::table::Layout::new(
+            n_agents,
+            self.max_heard,
+            self.downlink_buffer,
+            self.uplink_buffer,
+            self.ports,
+            crate::table::page_size(),
+        )
+    }
+
+    /// The size of the table file of `n_agents` slots (sparse: most of it is never written)
+    /// and the bytes a run typically touches, i.e. the memory it costs: `(file, touched)`.
+    pub fn table_bytes(&self, n_agents: usize) -> Option<(u64, u64)> {
+        let lay = self.layout(n_agents)?;
+        Some((
+            lay.total as u64,
+            (lay.header_len + n_agents * lay.touched_per_slot()) as u64,
+        ))
     }
 }
 
@@ -277,32 +224,19 @@ pub fn iceoryx_config(run: &RunId, opts: &TransportOptions, role: Role) -> Resul
     Ok(config)
 }
 
-/// A node of the run's domain (built with [`iceoryx_config`]) named `name`. iceoryx2's own
-/// signal handling is off: the process's handler ([`crate::process::stop_on_signals`]) owns
-/// SIGINT and SIGTERM. `what` names the node in an error ("the world node of run …").
-pub(crate) fn create_node(config: &Config, name: &str, what: &str) -> Result<Node<ipc::Service>> {
-    let node_name =
-        NodeName::new(name).map_err(|e| iox_err(format!("building the name of {what}"), e))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .config(config)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(|e| iox_err(format!("creating {what}"), e))
-}
-
-/// Result of a dead-node sweep.
+/// What a survey of a run's processes found (the table's world and port holders; for raw
+/// iceoryx2 nodes of tools, those nodes).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct CleanupReport {
-    /// Nodes found alive.
+    /// Processes found alive (the world, each live port holder).
     pub alive: usize,
-    /// Dead nodes found.
+    /// Ended processes found (the world if it is gone, each dead port holder).
     pub dead: usize,
-    /// Dead nodes whose stale resources were removed.
+    /// Ports of ended processes freed (iceoryx2: dead nodes whose stale resources went).
     pub cleaned: usize,
-    /// Dead nodes whose cleanup failed (or another process is cleaning them).
+    /// Dead iceoryx2 nodes whose clean-up failed.
     pub failed: usize,
-    /// Agent indices (from node names `agent-<i>`) of the dead nodes found.
+    /// Slots (agent indices) with a dead holder.
     pub dead_agents: Vec<usize>,
 }
 
@@ -488,34 +422,80 @@ pub fn finalize_run(run: &RunId, opts: &TransportOptions) -> Result<bool> {
 /// What [`purge_run`] did.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct PurgeReport {
-    /// The dead-node sweep.
+    /// The survey: processes of the run alive, dead holders of its slots.
     pub cleanup: CleanupReport,
-    /// Whether the run's leftover files were removed (only when no node is alive).
+    /// Files and directories of the run removed (only when no process of it is alive).
     pub removed_files: usize,
 }
 
-/// Crash recovery for a run that is over: removes the stale resources of dead nodes and, if no
-/// node of the run is alive any more, deletes every remaining file of the run (as listed by
-/// [`shm_leftovers`]). Refuses to delete files while a node of the run is alive.
-pub fn purge_run(run: &RunId, opts: &TransportOptions) -> Result<PurgeReport> {
+/// The processes a table names: its world (counted in `alive` or `dead`) and every port's
+/// holder; with `release`, the ports of dead holders are freed (`cleaned`).
+pub(crate) fn release_dead_claims(table: &TableView, release: bool) -> CleanupReport {
+    let mut report = CleanupReport::default();
+    if crate::process::process_alive(table.world_pid()) {
+        report.alive += 1;
+    } else {
+        report.dead += 1;
+    }
+    for agent in 0..table.layout().n_agents {
+        let Some(slot) = table.slot(agent) else {
+            continue;
+        };
+        let mut dead_here = false;
+        for p in 0..slot.ports() {
+            let c = slot.claim(p);
+            if c == 0 {
+                continue;
+            }
+            if crate::process::process_alive(crate::table::claim_pid(c)) {
+                report.alive += 1;
+                continue;
+            }
+            report.dead += 1;
+            dead_here = true;
+            if release && slot.release_port(p, c) {
+                report.cleaned += 1;
+            }
+        }
+        if dead_here {
+            report.dead_agents.push(agent);
+        }
+    }
+    report
+}
+
+/// The run's table for a survey (any state, any build of the same layout version), if
+/// there is one.
+fn survey_table(run: &RunId, opts: &TransportOptions) -> Option<TableView> {
+    TableView::open_for_survey(&crate::world::table_path(run, opts))
+}
+
+/// The run's iceoryx2 nodes (tools that use raw iceoryx2 ports inside a run's domain), if
+/// the run has a `nodes/` folder: `(alive, dead)`.
+fn iceoryx_nodes(run: &RunId, opts: &TransportOptions) -> Result<Option<CleanupReport>> {
+    if !opts.run_root(run).join("nodes").is_dir() {
+        return Ok(None);
+    }
     let config = iceoryx_config(run, opts, Role::Agent)?;
-    // survey first: with a node alive only dead nodes' stale resources may go (node by
-    // node); with none alive every file of the run is stale and goes below in one pass
-    // (O(files), where iceoryx2's per-node removal is O(dead nodes × services) listings of
-    // /dev/shm: minutes for a 1000-agent fleet after a Ctrl-C)
-    let survey = sweep_nodes(&config, false)?;
-    let mut report = PurgeReport {
-        cleanup: if survey.alive > 0 {
-            cleanup_dead_nodes_with(&config)?
-        } else {
-            survey
-        },
-        removed_files: 0,
-    };
+    sweep_nodes(&config, false).map(Some)
+}
+
+/// Crash recovery for a run that is over: if no process of the run is alive any more (its
+/// world, the holders of its slots, any raw iceoryx2 node of a tool), deletes every file of
+/// the run (as listed by [`shm_leftovers`]). Refuses to delete anything while one is alive.
+pub fn purge_run(run: &RunId, opts: &TransportOptions) -> Result<PurgeReport> {
+    let mut report = PurgeReport::default();
+    if let Some(table) = survey_table(run, opts) {
+        report.cleanup = release_dead_claims(&table, false);
+    }
+    if let Some(nodes) = iceoryx_nodes(run, opts)? {
+        report.cleanup.alive += nodes.alive;
+        report.cleanup.dead += nodes.dead;
+        report.cleanup.dead_agents.extend(nodes.dead_agents);
+    }
     if report.cleanup.alive > 0 {
         return Ok(report);
     }
-    finalize_if_idle(run, opts, &config);
     let mut left = shm_leftovers(run, opts)?;
     // files first, deepest paths first, so directories are empty when we reach them
     left.sort_by_key(|p| std::cmp::Reverse(p.components().count()));
@@ -532,59 +512,31 @@ pub fn purge_run(run: &RunId, opts: &TransportOptions) -> Result<PurgeReport> {
     Ok(report)
 }
 
-/// Deletes every file of the run at once, whoever still has one mapped (a mapping outlives
-/// its file), on two threads: the shared-memory objects `/dev/shm/iox2_<run>_*` (they hold
-/// the run's memory) and the services' files on one, the nodes' folders on the other, then
-/// the rest of the run's root. No listing of iceoryx2's nodes or services (~31 000 files at
-/// N = 1000), for a run no process will use again (the world's end once the orchestrator is
-/// gone). Returns whether nothing of the run is left.
-pub(crate) fn remove_run_files_now(run: &RunId, opts: &TransportOptions) -> bool {
-    fn remove_tree(dir: &StdPath) {
-        match std::fs::remove_dir_all(dir) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => tracing::debug!(dir = %dir.display(), error = %e, "could not remove"),
-        }
-    }
-    let prefix = run.file_prefix();
-    let root = opts.run_root(run);
-    std::thread::scope(|s| {
-        s.spawn(|| remove_tree(&root.join("nodes")));
-        if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
-            for e in entries.flatten() {
-                if e.file_name()
-                    .as_encoded_bytes()
-                    .starts_with(prefix.as_bytes())
-                {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
-        }
-        remove_tree(&root.join("services"));
-    });
-    remove_tree(&root);
-    shm_leftovers(run, opts).is_ok_and(|left| left.is_empty())
-}
-
-/// Nodes of the run's domain that are alive (nothing is cleaned up).
+/// Processes of the run that are alive: its world and the holders of its slots (and raw
+/// iceoryx2 nodes of tools in the run's domain). Nothing is changed.
 pub fn alive_nodes(run: &RunId, opts: &TransportOptions) -> Result<usize> {
-    let config = iceoryx_config(run, opts, Role::Agent)?;
-    let mut n = 0;
-    Node::<ipc::Service>::list(&config, |state| {
-        if matches!(state, NodeState::Alive(_)) {
-            n += 1;
-        }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| iox_err("listing nodes", e))?;
+    let mut n = survey_table(run, opts).map_or(0, |t| release_dead_claims(&t, false).alive);
+    if let Some(nodes) = iceoryx_nodes(run, opts)? {
+        n += nodes.alive;
+    }
     Ok(n)
 }
 
-/// Removes the stale resources of the run's dead nodes (e.g. a SIGKILLed agent) so that a
-/// fresh process can take their ports. Safe while the run goes on: live nodes are untouched.
+/// Frees the ports of the run's processes that are gone (e.g. a SIGKILLed agent) so that a
+/// fresh process finds one free. Safe while the run goes on: live holders are untouched.
 pub fn cleanup_dead_nodes_of_run(run: &RunId, opts: &TransportOptions) -> Result<CleanupReport> {
-    let config = iceoryx_config(run, opts, Role::Agent)?;
-    cleanup_dead_nodes_with(&config)
+    let mut report = survey_table(run, opts)
+        .map_or_else(CleanupReport::default, |t| release_dead_claims(&t, true));
+    if opts.run_root(run).join("nodes").is_dir() {
+        let config = iceoryx_config(run, opts, Role::Agent)?;
+        let nodes = cleanup_dead_nodes_with(&config)?;
+        report.alive += nodes.alive;
+        report.dead += nodes.dead;
+        report.cleaned += nodes.cleaned;
+        report.failed += nodes.failed;
+        report.dead_agents.extend(nodes.dead_agents);
+    }
+    Ok(report)
 }
 
 /// Run ids that have files on this machine: every directory `<root_base>/<run>/`, and the

@@ -1,50 +1,69 @@
 //! A doorbell: wakes the world's blocking waits from another thread of the world process
 //! (the thread that reads the orchestrator's control channel rings it when an agent's
 //! process has ended, so a phase stops waiting for it at once instead of at its deadline).
-//! One Linux `eventfd` per world, polled next to the world's wake listener.
+//! It rings the same futex word the agents' notifications do (the table's world bell).
 
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use crate::table::WorldRinger;
+
+#[derive(Default)]
+struct Inner {
+    rung: AtomicBool,
+    ringer: Mutex<Option<WorldRinger>>,
+}
 
 /// A cloneable, thread-safe doorbell (all clones ring the same bell).
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct Doorbell {
-    fd: Arc<OwnedFd>,
+    inner: Arc<Inner>,
+}
+
+impl std::fmt::Debug for Doorbell {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Doorbell")
+            .field("rung", &self.is_rung())
+            .finish()
+    }
 }
 
 impl Doorbell {
-    /// A fresh, silent doorbell.
+    /// A fresh, silent doorbell (it wakes a world once
+    /// [`WorldTransport::set_doorbell`](crate::WorldTransport::set_doorbell) took it).
     pub fn new() -> std::io::Result<Doorbell> {
-        // SAFETY: eventfd returns a fresh descriptor (or -1), owned from here on.
-        let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
-        if fd < 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-        // SAFETY: `fd` is a fresh, valid descriptor nobody else owns.
-        let fd = unsafe { OwnedFd::from_raw_fd(fd) };
-        Ok(Doorbell { fd: Arc::new(fd) })
+        Ok(Doorbell {
+            inner: Arc::new(Inner::default()),
+        })
     }
 
     /// Rings it: the next (or current) wait of its owner returns.
     pub fn ring(&self) {
-        let one: u64 = 1;
-        // SAFETY: writing 8 bytes from a valid u64 to our own eventfd; a full counter
-        // (EAGAIN) is still rung.
-        unsafe {
-            libc::write(self.fd.as_raw_fd(), (&one as *const u64).cast(), 8);
+        self.inner.rung.store(true, Ordering::SeqCst);
+        let ringer = self
+            .inner
+            .ringer
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        if let Some(r) = ringer {
+            r.ring();
         }
     }
 
     /// Whether it rang since the last call (and silences it).
     pub fn take(&self) -> bool {
-        let mut v: u64 = 0;
-        // SAFETY: reading 8 bytes into a valid u64 from our own non-blocking eventfd.
-        let n = unsafe { libc::read(self.fd.as_raw_fd(), (&mut v as *mut u64).cast(), 8) };
-        n == 8 && v > 0
+        self.inner.rung.swap(false, Ordering::SeqCst)
     }
 
-    pub(crate) fn raw_fd(&self) -> RawFd {
-        self.fd.as_raw_fd()
+    /// Whether it rang (without silencing it).
+    pub(crate) fn is_rung(&self) -> bool {
+        self.inner.rung.load(Ordering::SeqCst)
+    }
+
+    /// From now on a ring also wakes the world's waits on its table.
+    pub(crate) fn attach(&self, ringer: WorldRinger) {
+        *self.inner.ringer.lock().unwrap_or_else(|e| e.into_inner()) = Some(ringer);
     }
 }
 

@@ -28,8 +28,8 @@ pub enum TransportError {
         /// The iceoryx2 error (`Debug` text).
         detail: String,
     },
-    /// The world's services did not appear within the open timeout.
-    #[error("services of run {run} did not appear within {waited_ms} ms: {detail}")]
+    /// The world's table did not appear within the open timeout (or the run is over).
+    #[error("the table of run {run} was not there within {waited_ms} ms: {detail}")]
     WorldNotFound {
         /// The run id.
         run: String,
@@ -37,6 +37,13 @@ pub enum TransportError {
         waited_ms: u64,
         /// The last iceoryx2 error.
         detail: String,
+    },
+    /// Every port of the slot is held by a live process (two impostors, or the slot's agent
+    /// and one more).
+    #[error("every port of agent {agent}'s slot is held by a live process")]
+    SlotTaken {
+        /// The slot.
+        agent: usize,
     },
     /// Some agents did not say hello in time.
     #[error("{} agent(s) not ready in time, first: {:?}", missing.len(), missing.first())]
@@ -51,6 +58,14 @@ pub enum TransportError {
         agent: usize,
         /// Why.
         reason: RejectReason,
+    },
+    /// The run's table is not one this build can use (another layout or wire version).
+    #[error("the fleet table {path} cannot be used: {detail}")]
+    TableMismatch {
+        /// The table file.
+        path: String,
+        /// What differs.
+        detail: String,
     },
     /// Listing or removing files of the run failed.
     #[error("I/O on {path}: {source}")]

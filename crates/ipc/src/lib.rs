@@ -164,6 +164,7 @@ pub mod error;
 pub mod links;
 pub mod process;
 pub mod relay;
+mod table;
 pub mod view_link;
 pub mod wire;
 pub mod world;
@@ -171,9 +172,8 @@ pub mod world;
 pub use admission::{Credential, RunSecret};
 pub use agent::AgentTransport;
 pub use domain::{
-    finalize_run, iceoryx_config, node_name_of_agent, purge_run, service_name, shm_leftovers,
-    CleanupReport, PurgeReport, Qos, Role, RunId, ServiceKind, TransportOptions, DEFAULT_ROOT_BASE,
-    SHM_DIR, WORLD_NODE_NAME,
+    finalize_run, iceoryx_config, purge_run, shm_leftovers, CleanupReport, PurgeReport, Qos, Role,
+    RunId, TransportOptions, DEFAULT_ROOT_BASE, SHM_DIR,
 };
 pub use doorbell::Doorbell;
 pub use error::{Result, TransportError};

@@ -1,22 +1,22 @@
-//! Relaying a run's services between two iceoryx2 domains (two hosts), frame by frame.
+//! Relaying a run's slots between two hosts' tables, frame by frame.
 //!
 //! A fleet spread over hosts keeps one world-server, on the first host; every agent process
-//! still talks to local iceoryx2 services of its own host exactly as on one machine. What
-//! crosses machines is carried by an existing engine (zenoh, in the `swarm-bridge` crate);
-//! this module is the iceoryx2 half of that relay, and owns no network code:
+//! still talks to a local table of its own host exactly as on one machine. What crosses
+//! machines is carried by an existing engine (zenoh, in the `swarm-multihost` crate); this
+//! module is the shared-memory half of that relay, and owns no network code:
 //!
-//! * [`RelayTap`], on the world's host, stands in for the remote agents: for each remote slot
-//!   it subscribes to the downlink and listens on the wake service as the agent would, and
-//!   publishes uplinks (then wakes the world with the slot's event id) as the agent would.
-//! * [`RelayHost`], on the remote host, stands in for the world: it creates the remote slots'
-//!   services (with the fleet's QoS, exactly as [`crate::WorldTransport`] does) in the remote
-//!   host's own domain, publishes the relayed downlink frames (then wakes the agent) and takes
-//!   the agents' uplinks.
+//! * [`RelayTap`], on the world's host, stands in for the remote agents: it holds a port of
+//!   each remote slot, reads the slot's downlinks as the agent would (the world rings the
+//!   tap's bell for those slots), and writes uplinks (then wakes the world) as the agent
+//!   would.
+//! * [`RelayHost`], on the remote host, stands in for the world: it creates a table for the
+//!   fleet (with the fleet's QoS, exactly as [`crate::WorldTransport`] does) in the remote
+//!   host's own run folder, publishes the relayed downlink frames (then wakes the agent) and
+//!   takes the agents' uplinks.
 //!
 //! Frames are relayed verbatim — header, sequence numbers, heard records and credentials
 //! unchanged — so the world validates, admits and attributes them exactly as if the agents
-//! were local (an uplink is attributed to the uplink service the tap publishes it on, i.e.
-//! to its slot). The encoded form ([`encode_down`], [`encode_up`]) is the slot index (u32,
+//! were local (an uplink is attributed to the slot the tap writes it into). The encoded form ([`encode_down`], [`encode_up`]) is the slot index (u32,
 //! little-endian), then the `#[repr(C)]` records' bytes; the wire types have explicit
 //! padding fields, so every byte is defined. Both hosts must run the same build:
 //! [`WIRE_FINGERPRINT`] is compared at start-up.
@@ -24,34 +24,22 @@
 use std::os::fd::RawFd;
 use std::time::Instant;
 
-use iceoryx2::prelude::*;
-
-use crate::agent::{open_agent_ports, retry_open, AgentPorts};
-use crate::domain::{
-    create_node, iceoryx_config, iox_service_name, Qos, Role, RunId, ServiceKind, TransportOptions,
-};
-use crate::error::{iox_err, Result, TransportError};
-use crate::links::{Wake, WakeListener, WakeNotifier};
-use crate::wire::{DownlinkHeader, HeardWire, UplinkFrame};
-use crate::world::{create_world_ports, create_world_wake, WorldPorts};
+use crate::domain::{Qos, RunId, TransportOptions};
+use crate::error::{Result, TransportError};
+use crate::table::{Down, FdBell, TableView};
+use crate::wire::{kind, DownlinkHeader, HeardWire, UplinkFrame};
 
 /// Version of the fleet's contract (wire types, services, relay encoding, the host daemon's
 /// requests and reports). Bump it with any change of either; hosts of a run must agree.
 /// (2: process actions on far agents, their death reports, a run's end by the world's
-/// shutdown frames.)
-pub const PROTOCOL_VERSION: u32 = 2;
+/// shutdown frames; 3: the slot table in place of per-agent iceoryx2 services.)
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The sizes of the relayed records, as one number: a build whose wire types differ gives
 /// another fingerprint even when [`PROTOCOL_VERSION`] was not bumped.
 pub const WIRE_FINGERPRINT: u64 = (std::mem::size_of::<DownlinkHeader>() as u64) << 32
     | (std::mem::size_of::<HeardWire>() as u64) << 16
     | std::mem::size_of::<UplinkFrame>() as u64;
-
-/// Node name of the tap (world host) and of the relay host (remote host); neither is
-/// `agent-<i>`, so dead-node sweeps never take them for an agent.
-pub const TAP_NODE_NAME: &str = "relay-tap";
-/// See [`TAP_NODE_NAME`].
-pub const HOST_NODE_NAME: &str = "relay-host";
 
 /// The slot number of the "bye" message: a remote host's agents all ended (the world shut
 /// them down), so its side of the run ends normally rather than being lost.
@@ -127,7 +115,7 @@ pub fn decode_up(bytes: &[u8]) -> Result<(usize, UplinkFrame)> {
     Ok((slot, read_at(&bytes[4..], 0)))
 }
 
-/// Index of each relayed slot in the port vectors.
+/// Index of each relayed slot in the slot list.
 fn slot_index(slots: &[usize], n_agents: usize) -> Result<Vec<Option<usize>>> {
     let mut index = vec![None; n_agents];
     for (k, &s) in slots.iter().enumerate() {
@@ -144,43 +132,31 @@ fn slot_index(slots: &[usize], n_agents: usize) -> Result<Vec<Option<usize>>> {
     Ok(index)
 }
 
-/// Takes every pending wake-up of `listener` without blocking; event ids go to `ids`.
-fn drain(listener: &WakeListener, ids: &mut Vec<usize>) -> Result<u64> {
-    match listener.try_wait(|a| ids.push(a.id.as_value())) {
-        Ok(n) => Ok(n),
-        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
-        Err(e) => Err(iox_err("taking wake-ups", e)),
+fn no_slot(slot: usize, n_agents: usize) -> TransportError {
+    TransportError::NoSuchAgent {
+        agent: slot,
+        n_agents,
     }
 }
 
-fn listener_fd(listener: &WakeListener) -> RawFd {
-    // SAFETY: the descriptor belongs to the listener, which outlives every use of it (the
-    // caller polls it while holding the relay).
-    unsafe { listener.file_descriptor().native_handle() }
-}
-
-struct TapSlot {
-    /// The world sent this slot its shutdown frame.
-    shut: bool,
-    io: AgentPorts,
-}
-
-/// The world host's stand-in for the agents of a remote host (see the module doc). Not
-/// `Send`: keep it on the thread that opened it.
+/// The world host's stand-in for the agents of a remote host (see the module doc).
 pub struct RelayTap {
     slots: Vec<usize>,
     index: Vec<Option<usize>>,
-    ports: Vec<TapSlot>,
-    world: WakeNotifier,
-    _world_service: Wake,
-    ids: Vec<usize>,
-    // dropped last
-    _node: Node<ipc::Service>,
+    /// Per relayed slot: the port the tap holds and its claim.
+    ports: Vec<(usize, u64)>,
+    /// Per relayed slot: the world sent it its shutdown frame.
+    shut: Vec<bool>,
+    marked: Vec<usize>,
+    scratch: Vec<HeardWire>,
+    // dropped before the table
+    bell: FdBell,
+    table: TableView,
 }
 
 impl RelayTap {
-    /// Opens the services of `slots` in run `run` (created by the world-server; waits up to
-    /// `opts.open_timeout` for them) as the agents of those slots would.
+    /// Opens the run's table (created by the world-server; waits up to `opts.open_timeout`
+    /// for it) and takes a port of each of `slots`, as the agents of those slots would.
     pub fn open(
         run: &RunId,
         n_agents: usize,
@@ -189,35 +165,35 @@ impl RelayTap {
     ) -> Result<Self> {
         let index = slot_index(slots, n_agents)?;
         let deadline = Instant::now() + opts.open_timeout;
-        let config = iceoryx_config(run, opts, Role::Agent)?;
-        let node = create_node(
-            &config,
-            TAP_NODE_NAME,
-            &format!("the relay tap node of run {run}"),
-        )?;
-        let name = iox_service_name(run, ServiceKind::WorldWake)?;
-        let world_service = retry_open(run, "world wake service", deadline, || {
-            node.service_builder(&name).event().open()
-        })?;
-        let world = world_service
-            .notifier_builder()
-            .create()
-            .map_err(|e| iox_err("creating the tap's world notifier", e))?;
+        let table = crate::agent::open_table(run, opts, None, deadline)?;
+        let n = table.layout().n_agents;
+        if n != n_agents {
+            return Err(TransportError::InvalidOptions(format!(
+                "the run's table has {n} slots, the tap was asked for a fleet of {n_agents}"
+            )));
+        }
         let mut ports = Vec::with_capacity(slots.len());
         for &agent in slots {
-            ports.push(TapSlot {
-                shut: false,
-                io: open_agent_ports(&node, run, agent, deadline, "tap's ")?,
-            });
+            let slot = table.slot(agent).ok_or_else(|| no_slot(agent, n))?;
+            let got = slot
+                .claim_port()
+                .ok_or(TransportError::SlotTaken { agent })?;
+            slot.set_relayed(true);
+            ports.push(got);
         }
+        let bell = FdBell::new(&table, 1).map_err(|source| TransportError::Io {
+            path: "the tap's bell (eventfd)".into(),
+            source,
+        })?;
         Ok(RelayTap {
             slots: slots.to_vec(),
             index,
+            shut: vec![false; ports.len()],
             ports,
-            world,
-            _world_service: world_service,
-            ids: Vec::new(),
-            _node: node,
+            marked: Vec::new(),
+            scratch: Vec::new(),
+            bell,
+            table,
         })
     }
 
@@ -226,47 +202,53 @@ impl RelayTap {
         &self.slots
     }
 
-    /// The wake listeners' descriptors: readable when the world woke a relayed agent.
+    /// One descriptor, readable when the world sent a frame to a relayed slot.
     pub fn fds(&self) -> Vec<RawFd> {
-        self.ports.iter().map(|p| listener_fd(&p.io.wake)).collect()
+        vec![self.bell.fd()]
     }
 
-    /// Takes every pending downlink frame of the relayed slots at positions `only` (indices
-    /// into [`RelayTap::slots`], as [`RelayTap::fds`] orders them; `None`: all of them), with
-    /// their wake-ups, encoded ([`encode_down`]), into `sink`. Returns how many.
+    /// Takes every pending downlink frame of the relayed slots (all of them with `sweep_all`,
+    /// else those the world rang the tap's bell for), encoded ([`encode_down`]), into `sink`.
+    /// Returns how many.
     pub fn poll_frames(
         &mut self,
-        only: Option<&[usize]>,
+        sweep_all: bool,
         buf: &mut Vec<u8>,
         mut sink: impl FnMut(&[u8]),
     ) -> Result<usize> {
-        let all: Vec<usize>;
-        let ks = match only {
-            Some(ks) => ks,
-            None => {
-                all = (0..self.ports.len()).collect();
-                &all
-            }
+        self.bell.take();
+        self.marked.clear();
+        self.table.take_marked(1, &mut self.marked);
+        let todo: Vec<usize> = if sweep_all {
+            (0..self.slots.len()).collect()
+        } else {
+            self.marked
+                .iter()
+                .filter_map(|&a| self.index.get(a).copied().flatten())
+                .collect()
         };
         let mut n = 0;
-        for &k in ks {
-            let Some(p) = self.ports.get_mut(k) else {
-                continue;
-            };
-            self.ids.clear();
-            drain(&p.io.wake, &mut self.ids)?;
-            let slot = self.slots[k];
-            while let Some(sample) =
-                p.io.down
-                    .receive()
-                    .map_err(|e| iox_err(format!("receiving the downlink of agent {slot}"), e))?
-            {
-                let h = sample.user_header();
-                if h.flags & crate::wire::downlink_flags::SHUTDOWN != 0 {
-                    p.shut = true;
+        for k in todo {
+            let agent = self.slots[k];
+            let (port, _) = self.ports[k];
+            let slot = self
+                .table
+                .slot(agent)
+                .ok_or_else(|| no_slot(agent, self.index.len()))?;
+            loop {
+                let mut shut = false;
+                let got = slot.read_frame(
+                    port,
+                    |h, heard| {
+                        shut = h.flags & crate::wire::downlink_flags::SHUTDOWN != 0;
+                        encode_down(agent, h, heard, buf);
+                    },
+                    &mut self.scratch,
+                );
+                if let Down::Empty = got {
+                    break;
                 }
-                encode_down(slot, h, sample.payload(), buf);
-                drop(sample);
+                self.shut[k] |= shut;
                 sink(buf);
                 n += 1;
             }
@@ -276,11 +258,11 @@ impl RelayTap {
 
     /// Whether the world has sent every relayed slot its shutdown frame (the run is over).
     pub fn all_shut(&self) -> bool {
-        self.ports.iter().all(|p| p.shut)
+        self.shut.iter().all(|&s| s)
     }
 
-    /// Publishes one relayed uplink ([`encode_up`]) on its slot's uplink service and wakes the
-    /// world with the slot's event id. Returns whether the world's subscriber got it.
+    /// Writes one relayed uplink ([`encode_up`]) into its slot and wakes the world. Returns
+    /// whether the slot's ring took it.
     pub fn inject_uplink(&mut self, bytes: &[u8]) -> Result<bool> {
         let (slot, frame) = decode_up(bytes)?;
         let k = self.index.get(slot).copied().flatten().ok_or_else(|| {
@@ -288,40 +270,49 @@ impl RelayTap {
                 "uplink for slot {slot}, which this tap does not relay"
             ))
         })?;
-        let sample = self.ports[k]
-            .io
-            .up
-            .loan_uninit()
-            .map_err(|e| iox_err(format!("loaning an uplink of agent {slot}"), e))?;
-        let receivers = sample
-            .write_payload(frame)
-            .send()
-            .map_err(|e| iox_err(format!("relaying an uplink of agent {slot}"), e))?;
-        self.world
-            .notify_with_custom_event_id(EventId::new(slot))
-            .map_err(|e| iox_err(format!("waking the world for agent {slot}"), e))?;
-        Ok(receivers > 0)
+        let (port, claim) = self.ports[k];
+        let s = self
+            .table
+            .slot(slot)
+            .ok_or_else(|| no_slot(slot, self.index.len()))?;
+        let taken = s.write_uplink(port, claim, &frame);
+        self.table.mark(0, slot);
+        self.table.world_bell().ring();
+        Ok(taken)
     }
 }
 
-/// The remote host's stand-in for the world (see the module doc). Not `Send`.
+impl Drop for RelayTap {
+    fn drop(&mut self) {
+        for (k, &agent) in self.slots.iter().enumerate() {
+            if let Some(slot) = self.table.slot(agent) {
+                slot.set_relayed(false);
+                slot.release_port(self.ports[k].0, self.ports[k].1);
+            }
+        }
+    }
+}
+
+/// The remote host's stand-in for the world (see the module doc).
 pub struct RelayHost {
+    run: RunId,
+    opts: TransportOptions,
     slots: Vec<usize>,
     index: Vec<Option<usize>>,
-    ports: Vec<WorldPorts>,
+    /// Per relayed slot: the port its process's latest HELLO came on (frames go to it).
+    port: Vec<Option<usize>>,
     /// Per relayed slot: the world's shutdown frame came (the run is over for it).
     shut: Vec<bool>,
-    listener: WakeListener,
-    _world_service: Wake,
-    ids: Vec<usize>,
-    // dropped last
-    _node: Node<ipc::Service>,
+    marked: Vec<usize>,
+    // dropped before the table
+    bell: FdBell,
+    table: Option<TableView>,
 }
 
 impl RelayHost {
-    /// Creates, in the local run `run` (this host's own domain), the services of `slots` of a
-    /// fleet of `n_agents` with the fleet's QoS, plus the world wake service. Call before the
-    /// agents of those slots start.
+    /// Creates, in the local run `run` (this host's own run folder), the table of a fleet of
+    /// `n_agents` with the fleet's QoS, for the agents of `slots`. Call before the agents of
+    /// those slots start.
     pub fn create(
         run: &RunId,
         n_agents: usize,
@@ -329,37 +320,34 @@ impl RelayHost {
         opts: &TransportOptions,
     ) -> Result<Self> {
         let index = slot_index(slots, n_agents)?;
-        let config = iceoryx_config(run, opts, Role::World)?;
         let qos = Qos::for_fleet(n_agents, opts);
-        let node = create_node(
-            &config,
-            HOST_NODE_NAME,
-            &format!("the relay host node of run {run}"),
-        )?;
-        let world_service = create_world_wake(&node, run, &qos)?;
-        let listener = world_service
-            .listener_builder()
-            .create()
-            .map_err(|e| iox_err("creating the relay's world wake listener", e))?;
-        let mut ports = Vec::with_capacity(slots.len());
-        for &agent in slots {
-            ports.push(create_world_ports(&node, run, agent, &qos, "relay's ")?);
-        }
+        let table = crate::world::create_table(run, n_agents, opts, &qos)?;
+        let bell = FdBell::new(&table, 0).map_err(|source| TransportError::Io {
+            path: "the relay host's bell (eventfd)".into(),
+            source,
+        })?;
         Ok(RelayHost {
+            run: run.clone(),
+            opts: opts.clone(),
             slots: slots.to_vec(),
             index,
-            shut: vec![false; ports.len()],
-            ports,
-            listener,
-            _world_service: world_service,
-            ids: Vec::new(),
-            _node: node,
+            port: vec![None; slots.len()],
+            shut: vec![false; slots.len()],
+            marked: Vec::new(),
+            bell,
+            table: Some(table),
         })
     }
 
-    /// The world wake listener's descriptor: readable when an agent sent an uplink.
+    fn table(&self) -> &TableView {
+        self.table
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("used after drop"))
+    }
+
+    /// One descriptor, readable when an agent sent an uplink.
     pub fn fd(&self) -> RawFd {
-        listener_fd(&self.listener)
+        self.bell.fd()
     }
 
     /// Whether the world has sent every relayed slot its shutdown frame (the run is over:
@@ -368,45 +356,53 @@ impl RelayHost {
         self.shut.iter().all(|&s| s)
     }
 
-    /// Takes every pending uplink (all relayed slots when `sweep_all`, else those whose wake
-    /// event arrived), encoded ([`encode_up`]), into `sink`. Returns how many.
+    /// Takes every pending uplink (all relayed slots when `sweep_all`, else those whose
+    /// agents notified), encoded ([`encode_up`]), into `sink`. Returns how many.
     pub fn poll_uplinks(
         &mut self,
         sweep_all: bool,
         buf: &mut Vec<u8>,
         mut sink: impl FnMut(&[u8]),
     ) -> Result<usize> {
-        self.ids.clear();
-        drain(&self.listener, &mut self.ids)?;
+        self.bell.take();
+        let table = self
+            .table
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("used after drop"));
+        self.marked.clear();
+        table.take_marked(0, &mut self.marked);
         let mut todo: Vec<usize> = if sweep_all {
-            (0..self.ports.len()).collect()
+            (0..self.slots.len()).collect()
         } else {
-            self.ids
+            self.marked
                 .iter()
-                .filter_map(|&id| self.index.get(id).copied().flatten())
+                .filter_map(|&a| self.index.get(a).copied().flatten())
                 .collect()
         };
         todo.sort_unstable();
         todo.dedup();
         let mut n = 0;
         for k in todo {
-            let slot = self.slots[k];
-            while let Some(sample) = self.ports[k]
-                .up
-                .receive()
-                .map_err(|e| iox_err(format!("receiving the uplink of agent {slot}"), e))?
-            {
-                encode_up(slot, sample.payload(), buf);
-                drop(sample);
-                sink(buf);
-                n += 1;
+            let agent = self.slots[k];
+            let slot = table
+                .slot(agent)
+                .ok_or_else(|| no_slot(agent, self.index.len()))?;
+            for p in 0..slot.ports() {
+                while let Some((_, frame, _)) = slot.read_uplink(p) {
+                    if frame.kind == kind::HELLO {
+                        self.port[k] = Some(p);
+                    }
+                    encode_up(agent, &frame, buf);
+                    sink(buf);
+                    n += 1;
+                }
             }
         }
         Ok(n)
     }
 
-    /// Publishes one relayed downlink frame ([`encode_down`]) verbatim on its slot's service
-    /// and wakes the agent. Returns whether the agent's subscriber got it.
+    /// Publishes one relayed downlink frame ([`encode_down`]) verbatim into its slot and
+    /// wakes the agent. Returns whether the agent's reader had room for it.
     pub fn inject_frame(&mut self, bytes: &[u8]) -> Result<bool> {
         let (slot, header, heard) = decode_down(bytes)?;
         let k = self.index.get(slot).copied().flatten().ok_or_else(|| {
@@ -418,20 +414,22 @@ impl RelayHost {
         if header.flags & crate::wire::downlink_flags::SHUTDOWN != 0 {
             self.shut[k] = true;
         }
-        let p = &self.ports[k];
-        let sample = p
-            .down
-            .loan_slice_uninit(n)
-            .map_err(|e| iox_err(format!("loaning a downlink sample for agent {slot}"), e))?;
-        let mut sample = sample.write_from_fn(|i| read_at::<HeardWire>(heard, i));
-        *sample.user_header_mut() = header;
-        let receivers = sample
-            .send()
-            .map_err(|e| iox_err(format!("relaying a downlink frame to agent {slot}"), e))?;
-        p.wake
-            .notify()
-            .map_err(|e| iox_err(format!("waking agent {slot}"), e))?;
-        Ok(receivers > 0)
+        let port = self.port[k];
+        let s = self
+            .table()
+            .slot(slot)
+            .ok_or_else(|| no_slot(slot, self.index.len()))?;
+        let taken = s.publish(&header, n, |i| read_at::<HeardWire>(heard, i), port);
+        s.notify();
+        Ok(taken)
+    }
+}
+
+impl Drop for RelayHost {
+    fn drop(&mut self) {
+        if let Some(t) = self.table.take() {
+            crate::world::close_table(t, &self.run, &self.opts);
+        }
     }
 }
 

@@ -1,25 +1,14 @@
-//! The world-server side: creates every service of the run and talks to all agents.
+//! The world-server side: creates the run's slot table and talks to all agents.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use iceoryx2::config::Config;
-use iceoryx2::identifiers::UniquePublisherId;
-use iceoryx2::port::listener::ListenerWaitError;
-use iceoryx2::port::EventActivation;
-use iceoryx2::prelude::*;
-
 use crate::admission::RunSecret;
-use crate::domain::{
-    cleanup_dead_nodes_with, create_node, finalize_if_idle, iceoryx_config, iox_service_name,
-    CleanupReport, Qos, Role, RunId, ServiceKind, TransportOptions, WORLD_NODE_NAME,
-};
+use crate::domain::{CleanupReport, Qos, RunId, TransportOptions};
 use crate::doorbell::Doorbell;
-use crate::error::{iox_err, Result, TransportError};
-use crate::links::{
-    seq_gap, wait_readable, DownPub, DownService, TransportStats, UpService, UpSub, Wake,
-    WakeListener, WakeNotifier,
-};
+use crate::error::{Result, TransportError};
+use crate::links::{seq_gap, TransportStats};
+use crate::table::{Slot, TableView, STATE_CLOSED, TABLE_FILE};
 use crate::wire::{
     kind, BeaconWire, DownlinkHeader, ForagerWire, HeardWire, RejectReason, UplinkFrame,
 };
@@ -27,7 +16,7 @@ use crate::wire::{
 /// What `publish_to` did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PublishOutcome {
-    /// The agent's subscriber got the frame.
+    /// The agent's reader had room for the frame (a full ring drops the new frame).
     pub delivered: bool,
     /// Heard messages cut off because of `max_heard` (0 normally).
     pub dropped_heard: u32,
@@ -36,11 +25,13 @@ pub struct PublishOutcome {
 /// What `wait_any` saw.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct WaitOutcome {
-    /// Notifications collected (blocking wait plus the extra `try_wait`).
+    /// Agents that notified the world (each counted once per wait).
     pub notifications: u64,
     /// The timeout passed and nothing arrived.
     pub timed_out: bool,
-    /// A notifier (agent) was found dead and cleaned up: sweep everything.
+    /// Kept for callers that sweep on it; the table has no dead-notifier event (an ended
+    /// process is known from the orchestrator's notice, or by its deadlines), so it is
+    /// always false.
     pub notifier_died: bool,
     /// The world's [`Doorbell`] rang (see [`WorldTransport::set_doorbell`]).
     pub rang: bool,
@@ -61,7 +52,8 @@ pub struct Gathered {
 /// The process a slot belongs to (admission on).
 #[derive(Debug, Clone, Copy)]
 struct Admitted {
-    publisher: UniquePublisherId,
+    /// The claim (pid and nonce) of the port its HELLO came on.
+    claim: u64,
     generation: u32,
     pid: u32,
     /// Uplinks received from this process (the HELLO included).
@@ -79,45 +71,39 @@ pub struct SlotReport {
     pub uplinks: u64,
 }
 
-/// What admission makes of one uplink sample.
+/// What admission makes of one uplink.
 enum Admission {
     /// From the slot's admitted process (or a correct, newer HELLO that now owns the slot).
     Pass,
     /// A HELLO with a wrong proof, or a replay of a generation already seen.
     Refused,
-    /// Any other frame from a port that is not the admitted one.
+    /// Any other frame from a claim that is not the admitted one.
     Foreign,
 }
 
+#[derive(Default)]
 struct AgentLink {
     admitted: Option<Admitted>,
-    ports: WorldPorts,
+    /// The port of the slot's process (its latest passed HELLO's): frames are delivered to
+    /// its reader, and a full ring of that reader drops the new frame.
+    port: Option<usize>,
     next_down_seq: u64,
     expect_up_seq: u64,
 }
 
-struct WorldInner {
-    links: Vec<AgentLink>,
-    listener: WakeListener,
-    _world_wake: Wake,
-    // dropped last among the iceoryx2 objects
-    _node: Node<ipc::Service>,
-}
-
-/// The world-server's end of the transport. Not `Send` (iceoryx2 `ipc::Service` ports are
-/// not): keep it on the thread that created it.
+/// The world-server's end of the transport.
 ///
-/// Dropping it releases every port and service; if no node of the run is left afterwards it
-/// also removes the run's persistent node-counter segment and empty directories, so
-/// [`crate::shm_leftovers`] is empty after a clean end.
+/// Dropping it (or [`WorldTransport::shutdown`]) marks the table closed and removes its
+/// file and the run's directory, so [`crate::shm_leftovers`] is empty after the end; the
+/// agents keep their mappings until they exit.
 pub struct WorldTransport {
-    inner: Option<WorldInner>,
+    table: Option<TableView>,
     run: RunId,
     opts: TransportOptions,
-    config: Config,
     qos: Qos,
     n_agents: usize,
     stats: TransportStats,
+    links: Vec<AgentLink>,
     hints: Vec<usize>,
     pending: Vec<bool>,
     secret: Option<RunSecret>,
@@ -128,55 +114,76 @@ pub struct WorldTransport {
 /// How long one blocking wait may last when a stop flag is registered.
 const STOP_POLL: Duration = Duration::from_millis(100);
 
+/// The run's table file.
+pub(crate) fn table_path(run: &RunId, opts: &TransportOptions) -> std::path::PathBuf {
+    opts.run_root(run).join(TABLE_FILE)
+}
+
+/// Creates the run's directory and its table for `n_agents` slots with the fleet's QoS (the
+/// world and the cross-host relay's far side, which plays the world there).
+pub(crate) fn create_table(
+    run: &RunId,
+    n_agents: usize,
+    opts: &TransportOptions,
+    qos: &Qos,
+) -> Result<TableView> {
+    if n_agents == 0 {
+        return Err(TransportError::InvalidOptions(
+            "n_agents must be > 0".into(),
+        ));
+    }
+    let lay = qos.layout(n_agents).ok_or_else(|| {
+        TransportError::InvalidOptions(format!(
+            "a table of {n_agents} slots with {} heard messages each does not fit the address space",
+            qos.max_heard
+        ))
+    })?;
+    let root = opts.run_root(run);
+    std::fs::create_dir_all(&root).map_err(|source| TransportError::Io {
+        path: root.display().to_string(),
+        source,
+    })?;
+    TableView::create(
+        &table_path(run, opts),
+        lay,
+        std::process::id(),
+        crate::relay::WIRE_FINGERPRINT,
+    )
+}
+
+/// Closes a table and removes its file and the run's (then empty) directory. Returns
+/// whether nothing of the run is left.
+pub(crate) fn close_table(table: TableView, run: &RunId, opts: &TransportOptions) -> bool {
+    table.set_state(STATE_CLOSED);
+    table.unlink();
+    drop(table);
+    let _ = std::fs::remove_dir(opts.run_root(run));
+    crate::domain::shm_leftovers(run, opts).is_ok_and(|l| l.is_empty())
+}
+
 impl WorldTransport {
-    /// Creates the run's node and every service (per agent: downlink, uplink, wake; plus the
-    /// world wake) with fleet-sized QoS, and the world's ports on them. Call before any agent
-    /// starts; agents only open.
+    /// Creates the run's table (every agent's slot) with fleet-sized QoS. Call before any
+    /// agent starts; agents only open it.
     pub fn create(run: &RunId, n_agents: usize, opts: TransportOptions) -> Result<Self> {
-        if n_agents == 0 {
-            return Err(TransportError::InvalidOptions(
-                "n_agents must be > 0".into(),
-            ));
-        }
         let started = Instant::now();
-        let config = iceoryx_config(run, &opts, Role::World)?;
         let qos = Qos::for_fleet(n_agents, &opts);
-        let node = create_node(
-            &config,
-            WORLD_NODE_NAME,
-            &format!("the world node of run {run}"),
-        )?;
-
-        let world_wake = create_world_wake(&node, run, &qos)?;
-        let listener = world_wake
-            .listener_builder()
-            .create()
-            .map_err(|e| iox_err("creating the world wake listener", e))?;
-
-        let mut links = Vec::with_capacity(n_agents);
-        for agent in 0..n_agents {
-            links.push(Self::create_link(&node, run, agent, &qos)?);
-        }
+        let table = create_table(run, n_agents, &opts, &qos)?;
         tracing::info!(
             run = %run,
             n_agents,
             max_heard = qos.max_heard,
+            table_mib = table.layout().total as f64 / (1 << 20) as f64,
             elapsed_ms = started.elapsed().as_millis() as u64,
             "world transport created"
         );
         Ok(WorldTransport {
-            inner: Some(WorldInner {
-                links,
-                listener,
-                _world_wake: world_wake,
-                _node: node,
-            }),
+            table: Some(table),
             run: run.clone(),
             opts,
-            config,
             qos,
             n_agents,
             stats: TransportStats::default(),
+            links: (0..n_agents).map(|_| AgentLink::default()).collect(),
             hints: Vec::new(),
             pending: vec![false; n_agents],
             secret: None,
@@ -185,33 +192,18 @@ impl WorldTransport {
         })
     }
 
-    fn create_link(
-        node: &Node<ipc::Service>,
-        run: &RunId,
-        agent: usize,
-        qos: &Qos,
-    ) -> Result<AgentLink> {
-        Ok(AgentLink {
-            admitted: None,
-            ports: create_world_ports(node, run, agent, qos, "")?,
-            next_down_seq: 0,
-            expect_up_seq: 0,
-        })
-    }
-
-    fn inner(&self) -> &WorldInner {
-        // `inner` is only `None` inside `drop`.
-        self.inner
+    fn table(&self) -> &TableView {
+        // `table` is only `None` once the transport is finished.
+        self.table
             .as_ref()
-            .unwrap_or_else(|| unreachable!("used after drop"))
+            .unwrap_or_else(|| unreachable!("used after shutdown"))
     }
 
-    fn link_mut(&mut self, agent: usize) -> Result<&mut AgentLink> {
-        let n_agents = self.n_agents;
-        self.inner
-            .as_mut()
-            .and_then(|i| i.links.get_mut(agent))
-            .ok_or(TransportError::NoSuchAgent { agent, n_agents })
+    fn slot(&self, agent: usize) -> Result<Slot<'_>> {
+        self.table().slot(agent).ok_or(TransportError::NoSuchAgent {
+            agent,
+            n_agents: self.n_agents,
+        })
     }
 
     /// The run id.
@@ -224,7 +216,7 @@ impl WorldTransport {
         self.n_agents
     }
 
-    /// The QoS every service was created with.
+    /// The QoS the table was created with.
     pub fn qos(&self) -> &Qos {
         &self.qos
     }
@@ -252,45 +244,56 @@ impl WorldTransport {
         foragers: &[ForagerWire],
     ) -> Result<PublishOutcome> {
         let cap = self.qos.max_heard;
-        let link = self.link_mut(agent)?;
         let nb = beacons.len().min(cap);
         let nf = foragers.len().min(cap - nb);
         let dropped = beacons.len() + foragers.len() - nb - nf;
-        let sample = link
-            .ports
-            .down
-            .loan_slice_uninit(nb + nf)
-            .map_err(|e| iox_err(format!("loaning a downlink sample for agent {agent}"), e))?;
-        let mut sample = sample.write_from_fn(|k| {
-            if k < nb {
-                HeardWire::beacon(&beacons[k])
-            } else {
-                HeardWire::forager(&foragers[k - nb])
-            }
-        });
         let dropped_heard = u32::try_from(dropped).unwrap_or(u32::MAX);
-        {
-            let h = sample.user_header_mut();
-            *h = *header;
-            h.seq = link.next_down_seq;
-            h.n_beacons = nb as u32;
-            h.n_foragers = nf as u32;
-            h.n_dropped = dropped_heard;
-        }
+        let link = self
+            .links
+            .get_mut(agent)
+            .ok_or(TransportError::NoSuchAgent {
+                agent,
+                n_agents: self.n_agents,
+            })?;
+        let mut h = *header;
+        h.seq = link.next_down_seq;
+        h.n_beacons = nb as u32;
+        h.n_foragers = nf as u32;
+        h.n_dropped = dropped_heard;
         link.next_down_seq += 1;
-        let receivers = sample
-            .send()
-            .map_err(|e| iox_err(format!("sending a downlink frame to agent {agent}"), e))?;
+        let port = link.port;
+        let slot =
+            self.table
+                .as_ref()
+                .and_then(|t| t.slot(agent))
+                .ok_or(TransportError::NoSuchAgent {
+                    agent,
+                    n_agents: self.n_agents,
+                })?;
+        let delivered = slot.publish(
+            &h,
+            nb + nf,
+            |k| {
+                if k < nb {
+                    HeardWire::beacon(&beacons[k])
+                } else {
+                    HeardWire::forager(&foragers[k - nb])
+                }
+            },
+            port,
+        );
         self.stats.frames_sent += 1;
         if dropped > 0 {
             self.stats.frames_truncated += 1;
             self.stats.heard_dropped += dropped as u64;
             tracing::warn!(agent, dropped, cap, "heard messages cut off (max_heard)");
         }
-        let delivered = receivers > 0;
         if !delivered {
             self.stats.frames_undelivered += 1;
-            tracing::debug!(agent, "downlink frame reached no subscriber");
+            tracing::debug!(
+                agent,
+                "downlink frame not delivered (no reader, or its ring is full)"
+            );
         }
         Ok(PublishOutcome {
             delivered,
@@ -300,11 +303,12 @@ impl WorldTransport {
 
     /// Wakes `agent` (it may also be polling; a wake-up without a frame is harmless).
     pub fn notify_agent(&mut self, agent: usize) -> Result<()> {
-        let link = self.link_mut(agent)?;
-        link.ports
-            .wake
-            .notify()
-            .map_err(|e| iox_err(format!("notifying agent {agent}"), e))?;
+        let table = self.table();
+        let slot = self.slot(agent)?;
+        if slot.notify() {
+            table.mark(1, agent);
+            table.tap_bell().ring();
+        }
         Ok(())
     }
 
@@ -321,35 +325,39 @@ impl WorldTransport {
         Ok(out)
     }
 
+    /// The oldest unread uplink of `agent`'s ports, its port first: `(port, claim, frame)`.
+    fn next_uplink(&self, agent: usize) -> Result<Option<(usize, u64, UplinkFrame)>> {
+        let slot = self.slot(agent)?;
+        let first = self.links[agent].port.unwrap_or(0);
+        let ports = slot.ports();
+        for k in 0..ports {
+            let p = (first + k) % ports;
+            if let Some((claim, frame, _)) = slot.read_uplink(p) {
+                return Ok(Some((p, claim, frame)));
+            }
+        }
+        Ok(None)
+    }
+
     /// Takes the oldest queued uplink of `agent`, if any. The agent is identified by the
-    /// service the frame came on. Sequence gaps are counted in `uplinks_lost`. If
+    /// slot the frame came in. Sequence gaps are counted in `uplinks_lost`. If
     /// `opts.limits` is set the frame is validated: a bad one is consumed, counted and returned
     /// as [`TransportError::Rejected`].
     pub fn try_recv_from(&mut self, agent: usize) -> Result<Option<UplinkFrame>> {
         let limits = self.opts.limits;
-        let n_agents = self.n_agents;
         loop {
-            let link = self
-                .inner
-                .as_mut()
-                .and_then(|i| i.links.get_mut(agent))
-                .ok_or(TransportError::NoSuchAgent { agent, n_agents })?;
-            let sample = link
-                .ports
-                .up
-                .receive()
-                .map_err(|e| iox_err(format!("receiving from agent {agent}"), e))?;
-            let Some(sample) = sample else {
+            let Some((port, origin, frame)) = self.next_uplink(agent)? else {
                 return Ok(None);
             };
-            let origin = sample.origin();
-            let frame = *sample.payload();
-            drop(sample);
+            let link = &mut self.links[agent];
             if let Some(secret) = &self.secret {
                 match admit(secret, &self.run, agent, link, origin, &frame) {
                     Admission::Pass => {
-                        if frame.kind == kind::HELLO && frame.hello.generation > 0 {
-                            self.stats.respawns_admitted += 1;
+                        if frame.kind == kind::HELLO {
+                            link.port = Some(port);
+                            if frame.hello.generation > 0 {
+                                self.stats.respawns_admitted += 1;
+                            }
                         }
                     }
                     Admission::Refused => {
@@ -368,6 +376,8 @@ impl WorldTransport {
                         continue;
                     }
                 }
+            } else if frame.kind == kind::HELLO {
+                link.port = Some(port);
             }
             let lost = seq_gap(&mut link.expect_up_seq, frame.seq);
             self.stats.uplinks_received += 1;
@@ -398,8 +408,7 @@ impl WorldTransport {
 
     /// The process id proven by the slot's admitted HELLO (admission on), if any.
     pub fn agent_pid(&self, agent: usize) -> Option<u32> {
-        self.inner()
-            .links
+        self.links
             .get(agent)
             .and_then(|l| l.admitted)
             .map(|a| a.pid)
@@ -407,8 +416,7 @@ impl WorldTransport {
 
     /// The generation of the slot's admitted process (admission on), if any.
     pub fn agent_generation(&self, agent: usize) -> Option<u32> {
-        self.inner()
-            .links
+        self.links
             .get(agent)
             .and_then(|l| l.admitted)
             .map(|a| a.generation)
@@ -416,8 +424,7 @@ impl WorldTransport {
 
     /// Per slot: the admitted process and how many uplinks it sent (admission on).
     pub fn slot_reports(&self) -> Vec<SlotReport> {
-        self.inner()
-            .links
+        self.links
             .iter()
             .map(|l| SlotReport {
                 generation: l.admitted.map(|a| a.generation),
@@ -448,6 +455,7 @@ impl WorldTransport {
     /// Makes every blocking wait ([`gather`](Self::gather), [`wait_any`](Self::wait_any))
     /// return as soon as `bell` rings ([`Gathered::rang`], [`WaitOutcome::rang`]).
     pub fn set_doorbell(&mut self, bell: Doorbell) {
+        bell.attach(self.table().world_ringer());
         self.bell = Some(bell);
     }
 
@@ -458,52 +466,28 @@ impl WorldTransport {
 
     /// Blocks until an agent notifies the world or `timeout` passes. Agent indices that
     /// notified are appended to `hints` (sorted, deduplicated) — a hint where to look, never
-    /// an attribution: data is attributed only by the uplink service it arrives on. Per the
-    /// NOTES' wake workaround a timed-out wait is followed by a non-blocking `try_wait`, and
-    /// callers must sweep all pending agents after a timeout ([`WorldTransport::gather`] does).
+    /// an attribution: data is attributed only by the slot it arrives in. Callers sweep all
+    /// pending agents after a timeout ([`WorldTransport::gather`] does): a frame sent without
+    /// a notification is still found then.
     pub fn wait_any(&mut self, timeout: Duration, hints: &mut Vec<usize>) -> Result<WaitOutcome> {
-        let n_agents = self.n_agents;
-        let dead_event = self.qos.dead_notifier_event();
-        let mut notifier_died = false;
         let start_len = hints.len();
-        let mut on_event = |a: EventActivation| {
-            let id = a.id.as_value();
-            if id < n_agents {
-                hints.push(id);
-            } else if id == dead_event {
-                notifier_died = true;
-            }
-        };
-        let bell = self.bell.as_ref().map(Doorbell::raw_fd);
-        let listener = &self.inner().listener;
         let started = Instant::now();
-        // Take what is already pending first: iceoryx2 leaves the listener "notified" with an
-        // empty socket when a notifier's datagram is drained together with an earlier one,
-        // and then sends no datagram for the next notifications; `try_wait` clears that state
-        // (as `timed_wait` does on entry). Only then sleep on the socket and take the wake-ups
-        // without blocking (see `wait_readable`); taking them after a timed-out sleep too is
-        // the NOTES' wake workaround.
-        let mut notifications = match listener.try_wait(&mut on_event) {
-            Ok(n) => n,
-            Err(ListenerWaitError::InterruptSignal) => 0,
-            Err(e) => return Err(iox_err("taking the world's pending wake-ups", e)),
-        };
+        let table = self
+            .table
+            .as_ref()
+            .unwrap_or_else(|| unreachable!("used after shutdown"));
+        let bell = self.bell.as_ref();
+        let mut notifications = table.take_marked(0, hints) as u64;
         let mut timed_out = false;
-        if notifications == 0 {
-            let woke = wait_readable(listener, timeout, bell);
-            notifications = match listener.try_wait(&mut on_event) {
-                Ok(n) => n,
-                // interrupted by a signal: not an error, the caller polls again
-                Err(ListenerWaitError::InterruptSignal) => 0,
-                Err(e) => return Err(iox_err("taking the world's wake-ups", e)),
-            };
-            if notifications > 0 && !woke {
-                self.stats.late_events += 1;
-            }
+        if notifications == 0 && !bell.is_some_and(Doorbell::is_rung) {
+            let slept = table.world_bell().sleep(timeout, || {
+                table.any_marked(0) || bell.is_some_and(Doorbell::is_rung)
+            });
+            notifications = table.take_marked(0, hints) as u64;
             if started.elapsed() >= timeout {
                 timed_out = notifications == 0;
                 self.stats.wait_timeouts += 1;
-            } else if notifications == 0 {
+            } else if slept && notifications == 0 && !bell.is_some_and(Doorbell::is_rung) {
                 self.stats.empty_wakeups += 1;
             }
         }
@@ -513,15 +497,15 @@ impl WorldTransport {
         Ok(WaitOutcome {
             notifications,
             timed_out: timed_out && !rang,
-            notifier_died,
+            notifier_died: false,
             rang,
         })
     }
 
     /// Collects one uplink (or rejection) from each agent in `waiting` until all answered or
     /// `timeout` passed. Frames beyond the first per agent stay queued. Uses the wake hints
-    /// and sweeps every still-pending agent at the start, after a timed-out wait, after a
-    /// dead-notifier event and at the deadline.
+    /// and sweeps every still-pending agent at the start, after a timed-out wait and at the
+    /// deadline.
     pub fn gather(&mut self, waiting: &[usize], timeout: Duration) -> Result<Gathered> {
         let deadline = Instant::now() + timeout;
         let mut pending = std::mem::take(&mut self.pending);
@@ -620,8 +604,8 @@ impl WorldTransport {
         }
     }
 
-    /// Waits until every agent has said HELLO (sent by `AgentTransport::open` once its ports
-    /// exist), so no first frame can be lost. Non-HELLO frames meanwhile are logged and
+    /// Waits until every agent has said HELLO (sent by `AgentTransport::open` once it holds
+    /// its port), so no first frame can be lost. Non-HELLO frames meanwhile are logged and
     /// dropped.
     pub fn wait_ready(&mut self, timeout: Duration) -> Result<()> {
         let all: Vec<usize> = (0..self.n_agents).collect();
@@ -639,179 +623,44 @@ impl WorldTransport {
         }
     }
 
-    /// Removes the stale resources of dead nodes of this run (e.g. SIGKILLed agents):
-    /// `Node::list` + `try_remove_stale_resources` on every `NodeState::Dead`. Costs
-    /// ~0.1–0.2 ms per node in the run: call it off the hot path (e.g. after a timeout).
+    /// Frees the ports of processes that are gone (e.g. SIGKILLed agents), so that a fresh
+    /// process finds a free one (it would also take a dead process's port by itself). One
+    /// `kill(pid, 0)` per held port: ~10 ms at 10 000 agents, off the hot path.
     pub fn cleanup_dead_nodes(&mut self) -> Result<CleanupReport> {
-        let report = cleanup_dead_nodes_with(&self.config)?;
+        let report = crate::domain::release_dead_claims(self.table(), true);
         if report.dead > 0 {
             tracing::info!(
                 dead = report.dead,
-                cleaned = report.cleaned,
-                failed = report.failed,
                 agents = ?report.dead_agents,
-                "dead nodes cleaned up"
+                "ports of ended processes freed"
             );
         }
         Ok(report)
     }
 
-    /// Ends the run: drops every port and service, then (if no other node of the run is left)
-    /// removes the run's persistent counter segment and empty directories. Returns whether
-    /// the run's domain was idle, i.e. whether its files could be finalized. Once the
-    /// orchestrator is gone ([`crate::process::orchestrator_gone`]) it removes every file of
-    /// the run instead, at once (see `abandon`).
+    /// Ends the run: marks the table closed (an agent that opens it now is told the run is
+    /// over), removes its file and the run's directory. Returns whether nothing of the run is
+    /// left ([`crate::shm_leftovers`] empty). The agents keep their mappings until they exit.
     pub fn shutdown(mut self) -> bool {
         self.finish()
     }
 
     fn finish(&mut self) -> bool {
-        match self.inner.take() {
-            Some(inner) if crate::process::orchestrator_gone() => self.abandon(inner),
-            Some(inner) => {
-                // Sweep dead agents first, with the blocking variant: the node's own sweep on
-                // destruction is a `try_…` that gives up if another sweep runs in this process.
-                if let Err(e) = cleanup_dead_nodes_with(&self.config) {
-                    tracing::warn!(run = %self.run, error = %e, "final dead-node sweep failed");
-                }
-                drop(inner);
-                finalize_if_idle(&self.run, &self.opts, &self.config)
-            }
+        match self.table.take() {
+            Some(table) => close_table(table, &self.run, &self.opts),
             None => false,
         }
     }
-
-    /// The end of a run whose orchestrator is gone ([`crate::process::orchestrator_gone`]):
-    /// every agent is being ended with it (killed by `PR_SET_PDEATHSIG`, or exited at once by
-    /// its own pipe watch), so no process will use the run's files again. iceoryx2's own
-    /// clean-up of the agents' dead nodes walks every service once per dead node — minutes
-    /// for a thousand agents, against the 2 s in which every child must be gone — so the
-    /// ports are left to the kernel (the process ends right after) and every file of the
-    /// run goes in one pass instead. Returns whether none is left.
-    fn abandon(&mut self, inner: WorldInner) -> bool {
-        std::mem::forget(inner);
-        crate::domain::remove_run_files_now(&self.run, &self.opts)
-    }
 }
 
-/// Creates agent `agent`'s three services (downlink, uplink, wake) with the fleet's QoS: the
-/// world's side of the contract, shared with the cross-host relay ([`crate::relay`]) that plays
-/// the world for the agents of a remote host.
-pub(crate) fn create_agent_services(
-    node: &Node<ipc::Service>,
-    run: &RunId,
-    agent: usize,
-    qos: &Qos,
-) -> Result<(DownService, UpService, Wake)> {
-    let ctx = |what: &str| format!("creating the {what} of agent {agent}");
-    let down_service = node
-        .service_builder(&iox_service_name(run, ServiceKind::Downlink(agent))?)
-        .publish_subscribe::<[HeardWire]>()
-        .user_header::<DownlinkHeader>()
-        .max_publishers(qos.max_publishers)
-        .max_subscribers(qos.max_subscribers)
-        .max_nodes(qos.max_nodes_per_agent_service)
-        .subscriber_max_buffer_size(qos.downlink_buffer)
-        .subscriber_max_borrowed_samples(qos.max_borrowed)
-        .history_size(qos.history)
-        .enable_safe_overflow(false)
-        .create()
-        .map_err(|e| iox_err(ctx("downlink service"), e))?;
-    let up_service = node
-        .service_builder(&iox_service_name(run, ServiceKind::Uplink(agent))?)
-        .publish_subscribe::<UplinkFrame>()
-        .max_publishers(qos.max_publishers)
-        .max_subscribers(qos.max_subscribers)
-        .max_nodes(qos.max_nodes_per_agent_service)
-        .subscriber_max_buffer_size(qos.uplink_buffer)
-        .subscriber_max_borrowed_samples(qos.max_borrowed)
-        .history_size(qos.history)
-        .enable_safe_overflow(false)
-        .create()
-        .map_err(|e| iox_err(ctx("uplink service"), e))?;
-    let wake_service = node
-        .service_builder(&iox_service_name(run, ServiceKind::AgentWake(agent))?)
-        .event()
-        .max_notifiers(qos.agent_wake_ports)
-        .max_listeners(qos.agent_wake_ports)
-        .max_nodes(qos.max_nodes_per_agent_service)
-        .event_id_max_value(1)
-        .create()
-        .map_err(|e| iox_err(ctx("wake service"), e))?;
-    Ok((down_service, up_service, wake_service))
-}
-
-/// The world's ends of agent `agent`'s services: downlink publisher, uplink subscriber, wake
-/// notifier, and the services they keep alive.
-pub(crate) struct WorldPorts {
-    pub down: DownPub,
-    pub up: UpSub,
-    pub wake: WakeNotifier,
-    // the services outlive the ports on them (fields drop in order)
-    _down_service: DownService,
-    _up_service: UpService,
-    _wake_service: Wake,
-}
-
-/// Creates agent `agent`'s services ([`create_agent_services`]) and the world's ports on them,
-/// for the world-server and for the relay that plays the world on a remote host (`who` names
-/// the latter in errors, e.g. "relay's ").
-pub(crate) fn create_world_ports(
-    node: &Node<ipc::Service>,
-    run: &RunId,
-    agent: usize,
-    qos: &Qos,
-    who: &str,
-) -> Result<WorldPorts> {
-    let ctx = |what: &str| format!("creating the {who}{what} of agent {agent}");
-    let (down_service, up_service, wake_service) = create_agent_services(node, run, agent, qos)?;
-    let down = down_service
-        .publisher_builder()
-        .initial_max_slice_len(qos.max_heard)
-        .max_loaned_samples(qos.max_loaned)
-        .backpressure_strategy(BackpressureStrategy::DiscardData)
-        .create()
-        .map_err(|e| iox_err(ctx("downlink publisher"), e))?;
-    let up = up_service
-        .subscriber_builder()
-        .buffer_size(qos.uplink_buffer)
-        .create()
-        .map_err(|e| iox_err(ctx("uplink subscriber"), e))?;
-    let wake = wake_service
-        .notifier_builder()
-        .create()
-        .map_err(|e| iox_err(ctx("wake notifier"), e))?;
-    Ok(WorldPorts {
-        down,
-        up,
-        wake,
-        _down_service: down_service,
-        _up_service: up_service,
-        _wake_service: wake_service,
-    })
-}
-
-/// Creates the world wake service with the fleet's QoS (see [`create_agent_services`]).
-pub(crate) fn create_world_wake(node: &Node<ipc::Service>, run: &RunId, qos: &Qos) -> Result<Wake> {
-    node.service_builder(&iox_service_name(run, ServiceKind::WorldWake)?)
-        .event()
-        .max_notifiers(qos.world_wake_notifiers)
-        .max_listeners(qos.world_wake_listeners)
-        .max_nodes(qos.world_wake_nodes)
-        .event_id_max_value(qos.world_event_id_max)
-        .notifier_dead_event(EventId::new(qos.dead_notifier_event()))
-        .create()
-        .map_err(|e| iox_err("creating the world wake service", e))
-}
-
-/// Admission of one uplink sample of `agent` from port `origin` (see
+/// Admission of one uplink of `agent` written under `origin` (the writer's claim, see
 /// [`WorldTransport::require_credentials`]).
 fn admit(
     secret: &RunSecret,
     run: &RunId,
     agent: usize,
     link: &mut AgentLink,
-    origin: UniquePublisherId,
+    origin: u64,
     frame: &UplinkFrame,
 ) -> Admission {
     if frame.kind == kind::HELLO {
@@ -832,7 +681,7 @@ fn admit(
             );
         }
         link.admitted = Some(Admitted {
-            publisher: origin,
+            claim: origin,
             generation: frame.hello.generation,
             pid: frame.hello.pid,
             uplinks: 1,
@@ -845,7 +694,7 @@ fn admit(
         return Admission::Pass;
     }
     match link.admitted.as_mut() {
-        Some(a) if a.publisher == origin => {
+        Some(a) if a.claim == origin => {
             a.uplinks += 1;
             Admission::Pass
         }

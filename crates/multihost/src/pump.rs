@@ -1,10 +1,10 @@
-//! The relay loops: one thread per host and side moves frames between the local iceoryx2
-//! stand-in ([`RelayTap`] or [`RelayHost`]) and zenoh.
+//! The relay loops: one thread per host and side moves frames between the local
+//! shared-memory stand-in ([`RelayTap`] or [`RelayHost`]) and zenoh.
 //!
-//! zenoh delivers incoming samples on its own threads; iceoryx2 ports are not `Send`. So a
-//! subscriber callback only queues the bytes and bumps an eventfd, and the loop's thread —
-//! the one that owns the iceoryx2 ports — sleeps in one `ppoll` on that eventfd and the
-//! iceoryx2 listeners' descriptors, so either side's arrival wakes it at once.
+//! zenoh delivers incoming samples on its own threads. A subscriber callback only queues the
+//! bytes and bumps an eventfd, and the loop's thread sleeps in one `ppoll` on that eventfd and
+//! the stand-in's descriptor (an eventfd its bell thread makes readable when the table's bell
+//! rings), so either side's arrival wakes it at once.
 
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -212,11 +212,8 @@ pub fn pump_tap(
     let mut ready = Vec::new();
     let mut buf = Vec::new();
     let mut batch = Vec::new();
-    let mut only = Vec::new();
     let mut put_err: Option<BridgeError> = None;
-    // sleep only after an iteration that found nothing (and swept everything): a sleep on
-    // a listener iceoryx2 left "notified" with an empty socket would last the whole tick
-    // (see swarm_ipc::links::wait_readable)
+    // sleep only after an iteration that found nothing (and swept everything)
     let mut busy = true;
     while !stop.load(Ordering::SeqCst) {
         let woke = if busy { false } else { wait(&fds, &mut ready) };
@@ -238,13 +235,10 @@ pub fn pump_tap(
             busy = false;
             continue;
         };
-        only.clear();
-        if woke {
-            only.extend((1..ready.len()).filter(|&i| ready[i]).map(|i| i - 1));
-        }
-        let sweep = if woke { Some(only.as_slice()) } else { None };
+        // woken: the slots the world rang the tap's bell for; else (busy, or a timed-out
+        // wait) every relayed slot
         let sent = t
-            .poll_frames(sweep, &mut buf, |bytes| push_frame(&mut batch, bytes))
+            .poll_frames(!woke, &mut buf, |bytes| push_frame(&mut batch, bytes))
             .map_err(|source| BridgeError::Relay {
                 what: "taking downlink frames".into(),
                 source,
