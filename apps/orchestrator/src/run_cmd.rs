@@ -226,6 +226,19 @@ fn plan(args: &RunArgs) -> Result<Plan> {
         Some(path) => Some(crate::hosts::plan(path, n).context("--hosts")?),
         None => None,
     };
+    // what this machine must give the run, checked before anything is started (a run that
+    // runs out of descriptors, tasks or memory half-way fails, or loses its results)
+    let local = split.as_ref().map_or(n, |s| s.local.len());
+    swarm_fleet::budget::raise_open_files();
+    let machine = swarm_fleet::budget::Machine::probe(&TransportOptions::default().root_base);
+    let demand = swarm_fleet::budget::Demand {
+        agents: local,
+        slots: n,
+        max_heard: n,
+    };
+    if let Err(e) = demand.check(&machine) {
+        bail!("the fleet cannot run on this machine: {e}");
+    }
     if args.world == WorldArg::Gateway {
         // (with --hosts the gateway stops the robot of a far agent that ended on its
         // daemon's report, as it does a local one's on its pid)
@@ -507,6 +520,7 @@ async fn supervise(
     // an agent process that ends, however, is reaped at once (no zombie) and the world told
     let mut sigchld = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::child())
         .context("installing the SIGCHLD handler")?;
+    let mut ticks = 0u64;
     let result = loop {
         for (id, generation) in fleet.take_deaths() {
             control.died(id, generation);
@@ -540,7 +554,12 @@ async fn supervise(
                 fleet.reap_exited();
             }
             _ = tick.tick() => {
-                fleet.reap_exited();
+                // a backstop only (SIGCHLD reaps at once): a look at every slot is a
+                // waitpid each, 200 000 a second at 10 000 agents if done every tick
+                ticks += 1;
+                if ticks % 20 == 0 {
+                    fleet.reap_exited();
+                }
                 if let Some(r) = remote.as_mut() {
                     r.poll();
                 }
@@ -656,6 +675,10 @@ async fn spawn_agents(
             if let Some(s) = signals.pending().await {
                 eprintln!("{s}: stopping the fleet");
                 bail!("{s}");
+            }
+            // a world that failed (its hand-shake timed out, say) takes no more agents
+            if let Some(st) = fleet.world_exited() {
+                bail!("the world-server ended ({st}) while its agents were being spawned");
             }
         }
     }
@@ -947,6 +970,13 @@ fn world_args(args: &RunArgs, plan: &Plan, paths: &WorldPaths<'_>) -> Vec<std::f
     };
     world_args.extend(["--clock".into(), clock.into()]);
     world_args.extend(["--speed".into(), args.speed.to_string().into()]);
+    // every agent's hand-shake: a minute, and 10 ms more per agent (spawning one costs
+    // 1-3 ms of this 2-core machine's time; 10 000 take 10-30 s)
+    let n = plan.cfg.swarm.agents as u64;
+    world_args.extend([
+        "--ready-timeout-s".into(),
+        (60 + n / 100).to_string().into(),
+    ]);
     if let Some(sock) = &paths.view_socket {
         // [view hook] the world-server streams frames to the view's socket
         world_args.extend(["--view-socket".into(), sock.clone().into_os_string()]);

@@ -15,6 +15,8 @@ pub struct Channel {
     /// The world-server's requests, as they arrive.
     pub requests: mpsc::UnboundedReceiver<Control>,
     to_world: std::fs::File,
+    /// The world-server no longer reads (it ended: a run's end reaps its agents after it).
+    closed: bool,
 }
 
 impl Channel {
@@ -36,7 +38,28 @@ impl Channel {
                 }
             }
         });
-        Ok(Channel { requests, to_world })
+        Ok(Channel {
+            requests,
+            to_world,
+            closed: false,
+        })
+    }
+
+    /// Writes one message; once the world-server has closed its end (it ended), the rest are
+    /// dropped with one note instead of a warning each (its agents, reaped after it, would
+    /// give one per agent).
+    fn send(&mut self, m: &Control, what: &str) {
+        if self.closed {
+            return;
+        }
+        if let Err(e) = self.to_world.write_all(line(m).as_bytes()) {
+            if e.kind() == std::io::ErrorKind::BrokenPipe {
+                self.closed = true;
+                tracing::debug!("the world-server has ended: no more messages to it");
+            } else {
+                tracing::warn!(error = %e, "{what} failed");
+            }
+        }
     }
 
     /// Tell the world that the process of generation `generation` of slot `id` ended.
@@ -45,16 +68,12 @@ impl Channel {
             died: id,
             generation,
         };
-        if let Err(e) = self.to_world.write_all(line(&m).as_bytes()) {
-            tracing::warn!(error = %e, "telling the world-server of a death failed");
-        }
+        self.send(&m, "telling the world-server of a death");
     }
 
     /// Answer a respawn request: the new process's pid, or none.
     pub fn spawned(&mut self, id: u32, pid: Option<u32>) {
         let m = Control::Spawned { spawned: id, pid };
-        if let Err(e) = self.to_world.write_all(line(&m).as_bytes()) {
-            tracing::warn!(error = %e, "answering the world-server failed");
-        }
+        self.send(&m, "answering the world-server");
     }
 }

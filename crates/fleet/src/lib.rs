@@ -21,6 +21,7 @@
 // an IPC/process crate: raw file descriptors, signals, shared-memory records
 #![allow(unsafe_code)]
 
+pub mod budget;
 pub mod channel;
 pub mod control;
 pub mod far;

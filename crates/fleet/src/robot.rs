@@ -52,11 +52,17 @@ pub struct RobotArgs {
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
     /// Read this slot's credential (one line) from this inherited file descriptor; the
-    /// orchestrator passes 0, a pipe it keeps open for the whole run. The HELLO proves with
-    /// it that this process is the one spawned for the slot; end of file on the descriptor
-    /// (the orchestrator is gone) ends the process.
+    /// orchestrator passes 0, a pipe. The HELLO proves with it that this process is the one
+    /// spawned for the slot. Without --lifeline-fd the pipe stays open for the whole run and
+    /// its end of file (the orchestrator is gone) ends the process.
     #[arg(long, value_name = "FD")]
     secret_fd: Option<i32>,
+    /// Watch this inherited descriptor instead of the --secret-fd pipe (which is then closed
+    /// once the credential is read): end of file on it (the orchestrator is gone) ends the
+    /// process. The orchestrator passes the read end of the run's one lifeline pipe, shared
+    /// by every agent, so it holds no descriptor per agent for it.
+    #[arg(long, value_name = "FD", requires = "secret_fd")]
+    lifeline_fd: Option<i32>,
 }
 
 /// Set when the orchestrator is gone (the process exits at once, see `take_credential`).
@@ -67,13 +73,21 @@ static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::Ato
 /// on the pipe and the parent pid as fallback). Either way it exits where it stands, without
 /// a clean-up: an agent has nothing to save once the orchestrator is gone, and the run's
 /// files are the world's to remove (or the next run's, see `run_dir::sweep_stale_runs`).
-fn take_credential(fd: i32) -> Result<swarm_ipc::Credential> {
+fn take_credential(fd: i32, lifeline: Option<i32>) -> Result<swarm_ipc::Credential> {
     use swarm_ipc::process;
     let parent = process::set_parent_death_signal(libc::SIGKILL);
     let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
     let cred = swarm_ipc::Credential::from_line(&line)
         .context("the slot credential is not `<generation> <pid> <proof>`")?;
-    process::watch_parent(fd, parent, &ORCHESTRATOR_GONE, Duration::ZERO, None);
+    let watched = match lifeline {
+        Some(l) => {
+            // SAFETY: closing the inherited credential pipe, which nothing else uses.
+            unsafe { libc::close(fd) };
+            l
+        }
+        None => fd,
+    };
+    process::watch_parent(watched, parent, &ORCHESTRATOR_GONE, Duration::ZERO, None);
     Ok(cred)
 }
 
@@ -93,6 +107,13 @@ fn load(path: &PathBuf) -> Result<AgentSetup> {
     }
     Ok(setup)
 }
+
+/// How long an idle robot sleeps before it looks whether the world is still there (and how
+/// often it looks while frames arrive). Every idle robot wakes once per period: at 200 ms
+/// the wake-ups of 6 000 waiting robots took both cores of a 2-core machine and stalled the
+/// start of a 10 000-robot fleet. The orchestrator stops the robots of a world that died at
+/// once; this is the backstop for a world without one.
+const IDLE_CHECK: Duration = Duration::from_secs(2);
 
 fn alive(pid: u32) -> bool {
     // SAFETY: kill with signal 0 only checks for the process's existence.
@@ -188,7 +209,10 @@ pub fn main() -> std::process::ExitCode {
 
 /// Run one robot process with these arguments.
 pub fn run(args: RobotArgs) -> Result<()> {
-    let credential = args.secret_fd.map(take_credential).transpose()?;
+    let credential = args
+        .secret_fd
+        .map(|fd| take_credential(fd, args.lifeline_fd))
+        .transpose()?;
     let setup = load(&args.config)?;
     let (params, seed) = (setup.controller.clone(), setup.seed);
     let run = RunId::new(&args.run).context("run id")?;
@@ -208,8 +232,8 @@ pub fn run(args: RobotArgs) -> Result<()> {
     let mut heard = Heard::default();
     let mut last_check = Instant::now();
     loop {
-        let got = link.wait_frame_into(&mut frame, Duration::from_millis(200))?;
-        if last_check.elapsed() > Duration::from_millis(500) || !got {
+        let got = link.wait_frame_into(&mut frame, IDLE_CHECK)?;
+        if last_check.elapsed() > IDLE_CHECK || !got {
             last_check = Instant::now();
             if let Some(pid) = args.world_pid {
                 if !alive(pid) {
@@ -305,10 +329,10 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
         let now = Instant::now();
         let wait = next
             .map(|t| t.saturating_duration_since(now))
-            .unwrap_or(Duration::from_millis(200))
-            .min(Duration::from_millis(200));
+            .unwrap_or(IDLE_CHECK)
+            .min(IDLE_CHECK);
         let got = link.wait_frame_into(&mut frame, wait)?;
-        if last_check.elapsed() > Duration::from_millis(500) || (!got && next.is_none()) {
+        if last_check.elapsed() > IDLE_CHECK || (!got && next.is_none()) {
             last_check = Instant::now();
             if let Some(pid) = args.world_pid {
                 if !alive(pid) {

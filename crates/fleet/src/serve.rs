@@ -86,7 +86,8 @@ pub struct FleetArgs {
     /// its notices of ended agent processes (`{"died":ID,"generation":G}`).
     #[arg(long)]
     pub control: bool,
-    /// How long to wait for every agent's hand-shake.
+    /// How long to wait for every agent's hand-shake, in seconds (the orchestrator passes a
+    /// minute plus 10 ms per agent).
     #[arg(long, default_value_t = 60)]
     pub ready_timeout_s: u64,
     /// Live view: send frames to the orchestrator over this Unix socket (and, with the
@@ -177,6 +178,15 @@ pub fn serve(
     } else {
         control::stdin_lines()
     };
+    // descriptors for the results, held from the start: whatever the run opens, its end
+    // can still write them
+    let reserve = crate::budget::FileReserve::take(crate::budget::WORLD_RESERVE).map_err(|e| {
+        let (soft, hard) = crate::budget::open_files_limit();
+        anyhow::anyhow!(
+            "cannot hold {} descriptors for the results (open-file limit {soft}, hard {hard}): {e}",
+            crate::budget::WORLD_RESERVE
+        )
+    })?;
     let cfg = Config::load(&args.config, &[])?;
     // the orchestrator checked these; a world started by hand is held to the same rules
     cfg.check_trace(args.trace_every, 1)
@@ -253,6 +263,7 @@ pub fn serve(
         wall_time_s: wall,
         agent_steps_per_s: n as f64 * ls.rs.step as f64 / wall.max(1e-12),
     };
+    reserve.release();
     output::write_run_files(
         &args.out,
         std::slice::from_ref(&summary),

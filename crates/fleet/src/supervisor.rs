@@ -5,12 +5,16 @@
 //!
 //! Every child gets a pipe as stdin. Its first line is the child's secret: the run secret for
 //! the world-server, the slot [`Credential`](swarm_ipc::Credential) for an agent (`swarm_ipc::admission`) —
-//! never argv or the environment, which other processes can read in `/proc`. The write end
-//! stays open here (close-on-exec, so no other child inherits it) for the child's life: when
-//! the orchestrator dies, however, every child sees end of file and stops
-//! (`swarm_ipc::process::watch_parent`). Children are spawned from the thread that runs
-//! the supervisor (a current-thread runtime), so their `PR_SET_PDEATHSIG` backstop fires only
-//! when the orchestrator itself ends.
+//! never argv or the environment, which other processes can read in `/proc`. The
+//! world-server's pipe stays open here for its life (the control channel's answers follow the
+//! secret). An agent's pipe is closed once its credential is written; every agent watches the
+//! run's one **lifeline** instead (`--lifeline-fd`): a pipe whose read end every child
+//! inherits and whose write end only this process holds (close-on-exec). When the
+//! orchestrator dies, however, every child sees end of file on it and stops
+//! (`swarm_ipc::process::watch_parent`). So the orchestrator holds one descriptor per agent
+//! process (the pidfd its reaper watches), not two. Children are spawned from the thread that
+//! runs the supervisor (a current-thread runtime), so their `PR_SET_PDEATHSIG` backstop fires
+//! only when the orchestrator itself ends.
 
 use crate::far::{FarAct, FarAgents, FarEvent};
 use anyhow::{Context, Result};
@@ -18,15 +22,16 @@ use std::collections::VecDeque;
 use std::ffi::OsString;
 use std::fs::File;
 use std::io::Write;
-use std::os::fd::{FromRawFd, OwnedFd};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::path::PathBuf;
+use std::process::{Child, Command};
 use std::process::{ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use swarm_ipc::control::Sig;
 use swarm_ipc::domain::cleanup_dead_nodes_of_run;
 use swarm_ipc::{RunId, RunSecret, TransportOptions};
-use tokio::process::{Child, Command};
+use tokio::process::{Child as WorldChild, Command as WorldCommand};
 
 /// Lines of the world-server's stderr kept for the error message when it fails.
 const STDERR_TAIL: usize = 20;
@@ -46,9 +51,10 @@ pub struct AgentLaunch {
 
 #[derive(Default)]
 struct Slot {
+    /// The agent's process: a plain child, reaped with `waitpid` (no pidfd: a descriptor per
+    /// agent would make every later spawn close them all again in its `exec`, which made
+    /// spawning a 10 000-agent fleet quadratic).
     child: Option<Child>,
-    /// The write end of the child's stdin pipe: dropping it tells the child we are gone.
-    pipe: Option<File>,
     /// Generation of the slot's current (or last) process: 0, then +1 per respawn.
     generation: Option<u32>,
     /// Run by another host (`--hosts`): nothing is spawned here; its daemon does what is
@@ -95,11 +101,14 @@ pub struct Fleet {
     secret: RunSecret,
     opts: TransportOptions,
     launch: AgentLaunch,
-    world: Child,
+    world: WorldChild,
     world_pid: u32,
     _world_pipe: File,
     world_stderr: Arc<Mutex<VecDeque<String>>>,
     world_stderr_task: Option<std::thread::JoinHandle<()>>,
+    /// The run's lifeline (see the module doc): every child inherits the read end; the write
+    /// end is ours alone, and its end of file tells every agent the orchestrator is gone.
+    lifeline: (OwnedFd, File),
     slots: Vec<Slot>,
     /// Processes spawned into a slot that had one before.
     pub respawned: u64,
@@ -123,6 +132,18 @@ fn told_to_stop(status: &ExitStatus) -> bool {
     status.success() || matches!(status.signal(), Some(libc::SIGINT | libc::SIGTERM))
 }
 
+/// The run's lifeline: a pipe whose read end every child inherits (not close-on-exec, so it
+/// keeps its number in every child) and whose write end is close-on-exec (only this process
+/// holds it).
+fn lifeline_pipe() -> Result<(OwnedFd, File)> {
+    let (r, w) = handover_pipe()?;
+    // SAFETY: clearing FD_CLOEXEC on a descriptor we own.
+    if unsafe { libc::fcntl(r.as_raw_fd(), libc::F_SETFD, 0) } != 0 {
+        return Err(std::io::Error::last_os_error()).context("making the lifeline inheritable");
+    }
+    Ok((r, w))
+}
+
 /// A pipe whose write end is close-on-exec (only the child gets the read end, as its stdin).
 fn handover_pipe() -> Result<(OwnedFd, File)> {
     let mut fds = [0; 2];
@@ -133,6 +154,24 @@ fn handover_pipe() -> Result<(OwnedFd, File)> {
     // SAFETY: both descriptors are fresh and owned by nobody else.
     let (r, w) = unsafe { (OwnedFd::from_raw_fd(fds[0]), File::from_raw_fd(fds[1])) };
     Ok((r, w))
+}
+
+/// Whether some child of this process has ended and waits to be reaped (one `waitid` that
+/// reaps nothing), so that a look for ended agents costs one system call, not one per slot.
+fn any_child_exited() -> bool {
+    // SAFETY: waitid fills the siginfo we pass; WNOWAIT leaves the child to be reaped.
+    let mut info: libc::siginfo_t = unsafe { std::mem::zeroed() };
+    // SAFETY: as above.
+    let r = unsafe {
+        libc::waitid(
+            libc::P_ALL,
+            0,
+            &mut info,
+            libc::WEXITED | libc::WNOHANG | libc::WNOWAIT,
+        )
+    };
+    // SAFETY: si_pid is valid for a waitid result (0: no child has changed state).
+    r != 0 || unsafe { info.si_pid() } != 0
 }
 
 fn signal(pid: u32, sig: libc::c_int) {
@@ -154,11 +193,12 @@ impl Fleet {
         launch: AgentLaunch,
     ) -> Result<Fleet> {
         let secret = RunSecret::generate().context("reading the OS random source")?;
+        let lifeline = lifeline_pipe()?;
         let (r, mut w) = handover_pipe()?;
         // the world's stderr: through a pipe read by a thread (passed on, tail kept)
         let (err_r, err_w) = handover_pipe()?;
         let err_w = OwnedFd::from(err_w);
-        let world = Command::new(world_bin)
+        let world = WorldCommand::new(world_bin)
             .args(args)
             .args(["--secret-fd", "0"])
             .stdin(Stdio::from(r))
@@ -199,6 +239,7 @@ impl Fleet {
             _world_pipe: w,
             world_stderr: tail,
             world_stderr_task: task,
+            lifeline,
             slots: (0..n_agents).map(|_| Slot::default()).collect(),
             respawned: 0,
             log: Vec::new(),
@@ -456,7 +497,8 @@ impl Fleet {
             .args(["--world-pid", &self.world_pid.to_string()])
             .arg("--config")
             .arg(&l.config)
-            .args(["--secret-fd", "0"]);
+            .args(["--secret-fd", "0"])
+            .args(["--lifeline-fd", &self.lifeline.0.as_raw_fd().to_string()]);
         if l.misbehave == Some(slot) && generation == 0 {
             cmd.arg("--misbehave");
         }
@@ -465,13 +507,14 @@ impl Fleet {
         }
         let child = cmd
             .stdin(Stdio::from(r))
-            .kill_on_drop(true)
             .spawn()
             .with_context(|| format!("spawning agent {slot}"))?;
-        let pid = child.id().context("agent pid")?;
+        let pid = child.id();
         let cred = self.secret.credential(&self.run, slot, generation, pid);
         writeln!(w, "{}", cred.to_line())
             .with_context(|| format!("handing agent {slot} its credential"))?;
+        // the credential is in the pipe: the agent reads it and watches the lifeline
+        drop(w);
         let s = &mut self.slots[slot];
         let by = if s.generation.is_some() {
             self.respawned += 1;
@@ -480,7 +523,6 @@ impl Fleet {
             "start"
         };
         s.child = Some(child);
-        s.pipe = Some(w);
         s.generation = Some(generation);
         self.log_spawn(slot, by, generation, pid);
         Ok(pid)
@@ -490,7 +532,7 @@ impl Fleet {
     pub fn agent_pid(&mut self, slot: usize) -> Option<u32> {
         let c = self.slots.get_mut(slot)?.child.as_mut()?;
         match c.try_wait() {
-            Ok(None) => c.id(),
+            Ok(None) => Some(c.id()),
             _ => None,
         }
     }
@@ -525,11 +567,11 @@ impl Fleet {
         let Some(mut child) = s.child.take() else {
             return false;
         };
-        let pid = child.id();
+        let pid = Some(child.id());
         let running = matches!(child.try_wait(), Ok(None));
-        let _ = child.start_kill();
-        let status = child.wait().await.ok();
-        s.pipe = None;
+        let _ = child.kill();
+        // a SIGKILLed process is reaped at once
+        let status = child.wait().ok();
         let generation = s.generation.unwrap_or(0);
         let what = if running {
             ("killed", Some(by))
@@ -544,6 +586,9 @@ impl Fleet {
     /// another process's signal): no zombie stays, each is logged as `exited` and the
     /// world is told ([`Fleet::take_deaths`]). Returns how many.
     pub fn reap_exited(&mut self) -> usize {
+        if !any_child_exited() {
+            return 0;
+        }
         let mut ended = Vec::new();
         for (slot, s) in self.slots.iter_mut().enumerate() {
             let Some(child) = s.child.as_mut() else {
@@ -552,9 +597,8 @@ impl Fleet {
             let Ok(Some(status)) = child.try_wait() else {
                 continue;
             };
-            let pid = child.id();
+            let pid = Some(child.id());
             s.child = None;
-            s.pipe = None;
             let generation = s.generation.unwrap_or(0);
             tracing::info!(agent = slot, generation, %status, "agent process ended");
             let event = if told_to_stop(&status) {
@@ -676,12 +720,26 @@ impl Fleet {
         }
         let _ = self.world.start_kill();
         let _ = self.world.wait().await;
+        self.kill_agents();
+    }
+
+    /// SIGKILLs and reaps every agent process still here.
+    fn kill_agents(&mut self) {
         for s in &mut self.slots {
-            if let Some(c) = s.child.as_mut() {
-                let _ = c.start_kill();
-                let _ = c.wait().await;
+            if let Some(mut c) = s.child.take() {
+                if matches!(c.try_wait(), Ok(None)) {
+                    let _ = c.kill();
+                }
+                let _ = c.wait();
             }
-            s.pipe = None;
         }
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        // whatever ended the supervision early: no agent outlives its fleet (the
+        // world-server is killed on drop by its runtime handle)
+        self.kill_agents();
     }
 }
