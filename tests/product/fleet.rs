@@ -1,4 +1,4 @@
-//! The process fleet: one world-server and one process per robot over iceoryx2. These tests
+//! The process fleet: one world-server and one process per robot over shared memory. These tests
 //! run the real binaries and check outcomes on disk, in /proc and in /dev/shm.
 
 use std::path::Path;
@@ -1316,32 +1316,6 @@ fn pause_failures_reach_a_respawned_process() {
     assert_clean(&out);
 }
 
-/// Open files the world-server of an N = 1000 fleet holds (measured ~12 600: a few per
-/// agent service and port), with room to spare.
-const FDS_FOR_1000_AGENTS: u64 = 16_000;
-
-/// Raises this process's soft open-file limit (inherited by the fleet it spawns) to at least
-/// `need`, within the hard limit; panics, naming both, if the hard limit is lower.
-fn raise_open_file_limit(need: u64) {
-    let mut l = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
-    // SAFETY: getrlimit/setrlimit fill or read the struct we pass.
-    unsafe {
-        assert_eq!(libc::getrlimit(libc::RLIMIT_NOFILE, &mut l), 0);
-        assert!(
-            l.rlim_max >= need,
-            "a fleet of 1000 agents needs {need} open files; the hard limit here is {}",
-            l.rlim_max
-        );
-        if l.rlim_cur < need {
-            l.rlim_cur = need;
-            assert_eq!(libc::setrlimit(libc::RLIMIT_NOFILE, &l), 0);
-        }
-    }
-}
-
 /// The world's step as it reports it (`<tmp>/swarm-run-<run>/progress`, every 0.25 s).
 fn world_step(run: &str) -> u64 {
     std::fs::read_to_string(std::env::temp_dir().join(format!("swarm-run-{run}/progress")))
@@ -1350,12 +1324,71 @@ fn world_step(run: &str) -> u64 {
         .unwrap_or(0)
 }
 
+/// Open files in `/proc/<pid>/fd`.
+fn open_files(pid: u32) -> usize {
+    std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |d| d.count())
+}
+
+/// Limits `cmd` (and the processes it starts) to `n` open files, soft and hard.
+fn limit_open_files(cmd: &mut std::process::Command, n: u64) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: setrlimit is async-signal-safe; it runs in the child before exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            let r = libc::rlimit {
+                rlim_cur: n,
+                rlim_max: n,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &r) == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    }
+}
+
+/// Beyond the old ceiling (the world held 10-15 descriptors per agent and the orchestrator
+/// two, so 1 500 agents ran out of this machine's 20 000 and lost their results): 1 500
+/// agents start (every slot's HELLO admitted), step to the end and leave no process and no
+/// shared memory, each process within 64 open files, because none holds a descriptor per
+/// agent.
+#[test]
+fn fifteen_hundred_agents_run_to_the_end_within_64_open_files_per_process_and_leave_nothing() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    const N: usize = 1500;
+    let out = tmp("n1500");
+    let mut cmd = orchestrator();
+    cmd.args(["run", "configs/large-100k.toml", "--agents", "1500"])
+        .args(["--duration", "5", "--out"])
+        .arg(&out);
+    limit_open_files(&mut cmd, 64);
+    let o = cmd.output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let fleet: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("fleet.json")).unwrap()).unwrap();
+    assert_eq!(fleet["interrupted"], false, "{fleet}");
+    let counted = summary[0]["beacons_final"].as_u64().unwrap_or(0)
+        + summary[0]["foragers_final"].as_u64().unwrap_or(0);
+    assert_eq!(counted, N as u64, "{summary}");
+    let slots = fleet["slots"].as_array().expect("slots");
+    assert_eq!(slots.len(), N);
+    let admitted = slots.iter().filter(|s| s["generation"] == 0).count();
+    assert_eq!(admitted, N, "every agent's first process was admitted");
+    for who in ["world_open_files", "orchestrator_open_files"] {
+        let k = fleet[who].as_u64().unwrap_or(u64::MAX);
+        assert!(k < 64, "{who}: {k} descriptors with {N} agents");
+    }
+    assert_clean(&out);
+}
+
 #[test]
 fn sigkill_of_the_orchestrator_of_1000_agents_ends_every_child_within_2_s_and_leaves_no_shared_memory(
 ) {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     const N: usize = 1000;
-    raise_open_file_limit(FDS_FOR_1000_AGENTS);
     let out = tmp("orch-kill");
     std::fs::create_dir_all(&out).unwrap();
     // stderr to a file: a pipe nobody reads would fill and stall the orchestrator
@@ -1398,9 +1431,15 @@ fn sigkill_of_the_orchestrator_of_1000_agents_ends_every_child_within_2_s_and_le
         std::thread::sleep(Duration::from_millis(50));
     }
     assert_eq!(pids.len(), N);
-    pids.push(world_pid(&out));
+    let world = world_pid(&out);
+    pids.push(world);
+    // neither holds a descriptor per agent
+    for (who, pid) in [("world-server", world), ("orchestrator", child.id())] {
+        let k = open_files(pid);
+        assert!(k < 64, "the {who} holds {k} descriptors with {N} agents");
+    }
     std::mem::forget(interrupt);
-    // from the kill itself: the orchestrator's own death (its threads, its 2000 pipes) counts
+    // from the kill itself: the orchestrator's own death (its threads, its lifeline) counts
     let t0 = Instant::now();
     unsafe {
         libc::kill(child.id() as i32, libc::SIGKILL);

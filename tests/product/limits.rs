@@ -775,3 +775,64 @@ fn sim_refuses_a_view_speed_outside_its_range_naming_the_flag() {
         &["--view-speed", "speed 1e308", "[0.001, 10000]"],
     );
 }
+
+/// A fleet run whose processes cannot have the open files they need (64 each, whatever the
+/// number of agents) is refused before anything is started, naming the number and the limit.
+#[test]
+fn a_run_without_the_open_files_it_needs_is_refused_before_anything_starts() {
+    use std::os::unix::process::CommandExt;
+    let d = tmp("nofile");
+    let args = ["run", "configs/symmetric.toml", "--agents", "5", "--out"];
+    let mut cmd = swarm_tests::orchestrator();
+    cmd.args(args).arg(d.join("out"));
+    // SAFETY: setrlimit is async-signal-safe; it runs in the child before exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            let r = libc::rlimit {
+                rlim_cur: 40,
+                rlim_max: 40,
+            };
+            if libc::setrlimit(libc::RLIMIT_NOFILE, &r) == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            }
+        });
+    }
+    let (ok, err) = finish(cmd, &args);
+    assert!(!ok, "the run should be refused: {err}");
+    for needle in ["64 open files", "limit of 40", "ulimit -n"] {
+        assert!(err.contains(needle), "`{needle}` not in: {err}");
+    }
+    assert!(
+        !d.join("out").join("run-id").exists(),
+        "a run was started: {err}"
+    );
+}
+
+/// A fleet this machine cannot hold (tasks: two per agent process; or memory) is refused
+/// before anything is started, naming the number needed and the limit.
+#[test]
+fn a_fleet_larger_than_the_machine_is_refused_before_anything_starts() {
+    let d = tmp("huge");
+    let out = d.join("out");
+    let out = out.to_str().unwrap();
+    let args = [
+        "run",
+        "configs/symmetric.toml",
+        "--agents",
+        "1000000",
+        "--out",
+        out,
+    ];
+    let (ok, err) = orchestrator(&args);
+    assert!(!ok, "the run should be refused: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let tasks = err.contains("2000064 tasks") && err.contains("can still create");
+    let memory = err.contains("of memory") && err.contains("MemAvailable");
+    assert!(
+        err.contains("1000000 agent processes need") && (tasks || memory),
+        "{err}"
+    );
+    assert!(!Path::new(out).join("run-id").exists(), "a run was started");
+}

@@ -416,7 +416,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     fleet.stop_all(Duration::from_secs(2)).await;
     // nothing more is asked of the far hosts
     drop(fleet.take_far());
-    if let Err(e) = merge_process_log(&out, &process_log) {
+    if let Err(e) = merge_process_log(&out, &process_log, fleet.open_files) {
         tracing::warn!(error = %e, "adding the process log to fleet.json failed");
     }
     // the relays' iceoryx2 ports go before the run's files are purged
@@ -491,7 +491,7 @@ async fn supervise(
 ) -> Result<bool> {
     let (args, plan) = (sv.args, sv.plan);
     wait_world_ready(fleet, signals, sv.ready).await?;
-    spawn_agents(sv, fleet, signals, remote).await?;
+    fleet.open_files = spawn_agents(sv, fleet, signals, remote).await?;
     let progress = sv.progress;
     // 3. supervise until the world-server ends, or we are interrupted
     let steps = plan.cfg.steps();
@@ -655,12 +655,13 @@ async fn wait_world_ready(fleet: &mut Fleet, signals: &mut Signals, ready: &Path
 
 /// One process per robot: the other hosts' first (their relays are up before their agents
 /// say HELLO), then this machine's.
+/// Returns the descriptors the orchestrator holds with every agent spawned.
 async fn spawn_agents(
     sv: &Supervision<'_>,
     fleet: &mut Fleet,
     signals: &mut Signals,
     remote: &mut Option<crate::hosts::Remote>,
-) -> Result<()> {
+) -> Result<usize> {
     let (args, agent_setup, t_spawn) = (sv.args, sv.agent_setup, sv.t_spawn);
     let n = fleet.n_agents();
     if let Some(r) = remote.as_mut() {
@@ -682,12 +683,14 @@ async fn spawn_agents(
             }
         }
     }
+    let open_files = swarm_fleet::budget::open_files_now();
     tracing::info!(
         agents = n,
         spawn_s = t_spawn.elapsed().as_secs_f64(),
+        open_files,
         "fleet spawned"
     );
-    Ok(())
+    Ok(open_files)
 }
 
 /// `--kill`: kill `kill` running agents chosen at random, each respawned `respawn_after`
@@ -804,7 +807,11 @@ fn start_view(
 /// them (`killed` by `--kill` or the view, `exited` on their own or by another's signal,
 /// `lost` with their host, `respawned`: spawned into a slot that had a process, of which
 /// `rejoined` when a lost host came back).
-fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) -> Result<()> {
+fn merge_process_log(
+    out: &Path,
+    log: &[swarm_fleet::supervisor::ProcessEvent],
+    open_files: usize,
+) -> Result<()> {
     let path = out.join("fleet.json");
     let Ok(text) = std::fs::read_to_string(&path) else {
         return Ok(()); // the world wrote none (it failed): nothing to add to
@@ -841,6 +848,9 @@ fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) 
         "respawned": count("spawned", Some("respawn")) + count("spawned", Some("rejoin")),
         "rejoined": count("spawned", Some("rejoin")),
     });
+    // what the orchestrator held with every agent spawned: a fixed number, whatever the
+    // fleet's size
+    fleet["orchestrator_open_files"] = serde_json::json!(open_files);
     std::fs::write(&path, fleet.to_string()).with_context(|| format!("writing {}", path.display()))
 }
 

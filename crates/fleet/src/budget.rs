@@ -81,6 +81,11 @@ fn read_u64(path: &str) -> Option<u64> {
     std::fs::read_to_string(path).ok()?.trim().parse().ok()
 }
 
+/// Descriptors this process has open now (`/proc/self/fd`; 0 if it cannot be read).
+pub fn open_files_now() -> usize {
+    std::fs::read_dir("/proc/self/fd").map_or(0, |d| d.count().saturating_sub(1))
+}
+
 /// The `(soft, hard)` limit on open files of this process.
 pub fn open_files_limit() -> (u64, u64) {
     let mut r = libc::rlimit {

@@ -227,7 +227,9 @@ pub fn serve(
         bail!("stopped while waiting for the agents");
     }
     let startup = t_start.elapsed();
-    tracing::info!(agents = n, ?startup, "fleet ready");
+    // what the world holds with every agent in: a fixed number, whatever the fleet's size
+    let open_files = crate::budget::open_files_now();
+    tracing::info!(agents = n, ?startup, open_files, "fleet ready");
     hooks.agents_ready(&local_pids(&link, &run));
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
     host.skip_quiet_moves = !args.every_post_move;
@@ -274,6 +276,7 @@ pub fn serve(
     .with_context(|| format!("writing results into {}", args.out.display()))?;
     let times = RunTimes {
         startup,
+        open_files,
         wall,
         interrupted,
         rt_stats,
@@ -398,8 +401,10 @@ fn drive(
 
 /// How a fleet run went, for `fleet.json`.
 struct RunTimes {
-    /// From creating the services to every agent's hand-shake.
+    /// From creating the table to every agent's hand-shake.
     startup: Duration,
+    /// Descriptors the world held once every agent was in.
+    open_files: usize,
     /// Wall time of the steps (s).
     wall: f64,
     /// Whether a signal ended the run early.
@@ -418,12 +423,14 @@ fn fleet_report(
 ) -> serde_json::Value {
     let RunTimes {
         startup,
+        open_files,
         wall,
         interrupted,
         rt_stats,
     } = times;
     serde_json::json!({
         "startup_s": startup.as_secs_f64(),
+        "world_open_files": open_files,
         "realtime_factor": ls.time() / wall.max(1e-12),
         "interrupted": interrupted,
         "clock": format!("{:?}", args.clock).to_lowercase(),

@@ -112,6 +112,8 @@ pub struct Fleet {
     slots: Vec<Slot>,
     /// Processes spawned into a slot that had one before.
     pub respawned: u64,
+    /// Descriptors the orchestrator held once every agent was spawned (`fleet.json`).
+    pub open_files: usize,
     /// Every spawn, kill and exit of an agent process, in order.
     pub log: Vec<ProcessEvent>,
     /// Agent processes that ended and that the world has not been told of yet:
@@ -242,6 +244,7 @@ impl Fleet {
             lifeline,
             slots: (0..n_agents).map(|_| Slot::default()).collect(),
             respawned: 0,
+            open_files: 0,
             log: Vec::new(),
             deaths: Vec::new(),
             far: None,
