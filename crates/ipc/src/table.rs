@@ -980,6 +980,14 @@ impl<'a> Slot<'a> {
         true
     }
 
+    /// Whether some port has an uplink the world has not taken.
+    pub fn has_uplink(&self) -> bool {
+        (0..self.lay.ports).any(|p| {
+            let port = self.port(p);
+            port.up_head.load(Ordering::Acquire) > port.up_tail.load(Ordering::Relaxed)
+        })
+    }
+
     /// Takes port `p`'s oldest unread uplink: `(writer's claim, frame, lost before it)`.
     pub fn read_uplink(&self, p: usize) -> Option<(u64, UplinkFrame, u64)> {
         let port = self.port(p);

@@ -106,6 +106,10 @@ pub struct WorldTransport {
     links: Vec<AgentLink>,
     hints: Vec<usize>,
     pending: Vec<bool>,
+    /// Agents whose notification a wait took while nobody waited for them (a late answer,
+    /// a second uplink queued): the next gather looks at them first.
+    carry: Vec<usize>,
+    carried: Vec<bool>,
     secret: Option<RunSecret>,
     stop: Option<&'static AtomicBool>,
     bell: Option<Doorbell>,
@@ -186,6 +190,8 @@ impl WorldTransport {
             links: (0..n_agents).map(|_| AgentLink::default()).collect(),
             hints: Vec::new(),
             pending: vec![false; n_agents],
+            carry: Vec::new(),
+            carried: vec![false; n_agents],
             secret: None,
             stop: None,
             bell: None,
@@ -466,28 +472,33 @@ impl WorldTransport {
 
     /// Blocks until an agent notifies the world or `timeout` passes. Agent indices that
     /// notified are appended to `hints` (sorted, deduplicated) — a hint where to look, never
-    /// an attribution: data is attributed only by the slot it arrives in. Callers sweep all
-    /// pending agents after a timeout ([`WorldTransport::gather`] does): a frame sent without
-    /// a notification is still found then.
+    /// an attribution: data is attributed only by the slot it arrives in. A wake-up that
+    /// finds no agent marked (its mark was taken by an earlier look) sleeps again. Callers
+    /// sweep all pending agents after a timeout ([`WorldTransport::gather`] does): a frame
+    /// sent without a notification is still found then.
     pub fn wait_any(&mut self, timeout: Duration, hints: &mut Vec<usize>) -> Result<WaitOutcome> {
         let start_len = hints.len();
-        let started = Instant::now();
+        let deadline = Instant::now() + timeout;
         let table = self
             .table
             .as_ref()
             .unwrap_or_else(|| unreachable!("used after shutdown"));
         let bell = self.bell.as_ref();
+        let rung = || bell.is_some_and(Doorbell::is_rung);
         let mut notifications = table.take_marked(0, hints) as u64;
         let mut timed_out = false;
-        if notifications == 0 && !bell.is_some_and(Doorbell::is_rung) {
-            let slept = table.world_bell().sleep(timeout, || {
-                table.any_marked(0) || bell.is_some_and(Doorbell::is_rung)
-            });
-            notifications = table.take_marked(0, hints) as u64;
-            if started.elapsed() >= timeout {
-                timed_out = notifications == 0;
+        while notifications == 0 && !rung() {
+            let now = Instant::now();
+            if now >= deadline {
+                timed_out = true;
                 self.stats.wait_timeouts += 1;
-            } else if slept && notifications == 0 && !bell.is_some_and(Doorbell::is_rung) {
+                break;
+            }
+            let slept = table
+                .world_bell()
+                .sleep(deadline - now, || table.any_marked(0) || rung());
+            notifications = table.take_marked(0, hints) as u64;
+            if slept && notifications == 0 && !rung() && Instant::now() < deadline {
                 self.stats.empty_wakeups += 1;
             }
         }
@@ -503,9 +514,10 @@ impl WorldTransport {
     }
 
     /// Collects one uplink (or rejection) from each agent in `waiting` until all answered or
-    /// `timeout` passed. Frames beyond the first per agent stay queued. Uses the wake hints
-    /// and sweeps every still-pending agent at the start, after a timed-out wait and at the
-    /// deadline.
+    /// `timeout` passed. Frames beyond the first per agent stay queued. Looks where the
+    /// agents' notifications point (and where earlier waits saw notifications of agents not
+    /// waited for then); sweeps every still-pending agent only after a timed-out wait and at
+    /// the deadline, so a phase costs the world O(answers), not O(fleet) per wake-up.
     pub fn gather(&mut self, waiting: &[usize], timeout: Duration) -> Result<Gathered> {
         let deadline = Instant::now() + timeout;
         let mut pending = std::mem::take(&mut self.pending);
@@ -518,6 +530,36 @@ impl WorldTransport {
         self.pending = pending;
         self.hints = hints;
         result.map(|()| out)
+    }
+
+    /// Keeps a notification of an agent nobody waits for now, for the next gather.
+    fn carry(&mut self, agent: usize) {
+        if let Some(c) = self.carried.get_mut(agent) {
+            if !*c {
+                *c = true;
+                self.carry.push(agent);
+            }
+        }
+    }
+
+    /// Polls the hinted agents that are pending (carrying the others); returns how many
+    /// answered.
+    fn poll_hinted(
+        &mut self,
+        hints: &[usize],
+        pending: &mut [bool],
+        out: &mut Gathered,
+    ) -> Result<usize> {
+        let mut answered = 0;
+        for &a in hints {
+            if !pending[a] {
+                self.carry(a);
+            } else if self.poll_one(a, out)? {
+                pending[a] = false;
+                answered += 1;
+            }
+        }
+        Ok(answered)
     }
 
     fn gather_into(
@@ -540,7 +582,14 @@ impl WorldTransport {
                 remaining += 1;
             }
         }
-        let mut sweep_all = true;
+        // what earlier waits saw, and what is marked now
+        hints.clear();
+        for a in std::mem::take(&mut self.carry) {
+            self.carried[a] = false;
+            hints.push(a);
+        }
+        self.table().take_marked(0, hints);
+        let mut sweep_all = false;
         loop {
             if sweep_all {
                 for (a, p) in pending.iter_mut().enumerate() {
@@ -550,12 +599,7 @@ impl WorldTransport {
                     }
                 }
             } else {
-                for &a in hints.iter() {
-                    if pending[a] && self.poll_one(a, out)? {
-                        pending[a] = false;
-                        remaining -= 1;
-                    }
-                }
+                remaining -= self.poll_hinted(hints, pending, out)?;
             }
             if remaining == 0 || self.stopped() {
                 return Ok(());
@@ -577,31 +621,33 @@ impl WorldTransport {
             let w = self.wait_any(wait, hints)?;
             if w.rang {
                 out.rang = true;
-                for &a in hints.iter() {
-                    if pending[a] && self.poll_one(a, out)? {
-                        pending[a] = false;
-                    }
-                }
+                self.poll_hinted(hints, pending, out)?;
                 return Ok(());
             }
-            sweep_all = w.timed_out || w.notifier_died || hints.is_empty();
+            sweep_all = w.timed_out || w.notifier_died;
         }
     }
 
-    /// Polls one agent inside `gather`; true if it answered (frame or rejection).
+    /// Polls one agent inside `gather`; true if it answered (frame or rejection). An agent
+    /// with more uplinks queued is looked at again by the next gather (its notification was
+    /// taken with the first).
     fn poll_one(&mut self, agent: usize, out: &mut Gathered) -> Result<bool> {
-        match self.try_recv_from(agent) {
+        let answered = match self.try_recv_from(agent) {
             Ok(Some(f)) => {
                 out.answers.push((agent, Ok(f)));
-                Ok(true)
+                true
             }
-            Ok(None) => Ok(false),
+            Ok(None) => false,
             Err(TransportError::Rejected { reason, .. }) => {
                 out.answers.push((agent, Err(reason)));
-                Ok(true)
+                true
             }
-            Err(e) => Err(e),
+            Err(e) => return Err(e),
+        };
+        if answered && self.slot(agent)?.has_uplink() {
+            self.carry(agent);
         }
+        Ok(answered)
     }
 
     /// Waits until every agent has said HELLO (sent by `AgentTransport::open` once it holds
