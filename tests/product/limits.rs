@@ -810,7 +810,7 @@ fn a_run_without_the_open_files_it_needs_is_refused_before_anything_starts() {
     );
 }
 
-/// A fleet this machine cannot hold (tasks: two per agent process; or memory) is refused
+/// A fleet this machine cannot hold (tasks: one per agent process; or memory) is refused
 /// before anything is started, naming the number needed and the limit.
 #[test]
 fn a_fleet_larger_than_the_machine_is_refused_before_anything_starts() {
@@ -828,7 +828,7 @@ fn a_fleet_larger_than_the_machine_is_refused_before_anything_starts() {
     let (ok, err) = orchestrator(&args);
     assert!(!ok, "the run should be refused: {err}");
     assert!(!err.contains("panicked"), "{err}");
-    let tasks = err.contains("2000064 tasks") && err.contains("can still create");
+    let tasks = err.contains("1000064 tasks") && err.contains("can still create");
     let memory = err.contains("of memory") && err.contains("MemAvailable");
     assert!(
         err.contains("1000000 agent processes need") && (tasks || memory),

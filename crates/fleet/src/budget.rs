@@ -4,8 +4,9 @@
 //! its end, losing its results).
 //!
 //! The figures per agent are measured (release build, `swarm-bench`'s fleet benches): an
-//! agent process is two tasks (the robot and its parent watch) and ~0.55 MiB of proportional
-//! memory (PSS); its slot of the run's table touches three pages. Neither the orchestrator
+//! agent process is one task (its orchestrator watch is a signal, not a thread) and 0.3–0.55
+//! MiB of proportional memory (PSS: its share of the pages all agents share falls with their
+//! number); its slot of the run's table touches three pages. Neither the orchestrator
 //! nor the world holds a descriptor per agent (the table is one mapping, agents are reaped
 //! with `waitpid`, and they all watch one lifeline pipe), so the open files a run needs do not
 //! grow with the fleet: a limit below them refuses every run.
@@ -25,9 +26,9 @@
 //! let tight = Machine { open_files: (48, 48), ..machine.clone() };
 //! let refused = fleet(500).check(&tight).unwrap_err();
 //! assert!(refused.contains("64 open files") && refused.contains("limit of 48"), "{refused}");
-//! // two tasks per agent process
-//! let refused = fleet(19_000).check(&machine).unwrap_err();
-//! assert!(refused.contains("38064 tasks") && refused.contains("pid_max"), "{refused}");
+//! // a task per agent process
+//! let refused = fleet(31_000).check(&machine).unwrap_err();
+//! assert!(refused.contains("31064 tasks") && refused.contains("pid_max"), "{refused}");
 //! // memory, then the table's shared memory
 //! let small = Machine { memory_available: 1 << 30, ..machine.clone() };
 //! let refused = fleet(2000).check(&small).unwrap_err();
@@ -50,11 +51,13 @@ pub const WORLD_FILES: u64 = 64;
 /// Descriptors the world keeps in reserve until it writes its results, so that nothing it
 /// opened during the run can take the last ones.
 pub const WORLD_RESERVE: usize = 16;
-/// Tasks (kernel threads) of one agent process: the robot and its parent watch.
-pub const AGENT_TASKS: u64 = 2;
+/// Tasks (kernel threads) of one agent process: the robot (its orchestrator watch is a
+/// signal on the run's lifeline, see `swarm_ipc::process::watch_lifeline`).
+pub const AGENT_TASKS: u64 = 1;
 /// Tasks of the world and the orchestrator together, with room to spare.
 pub const FIXED_TASKS: u64 = 64;
-/// Proportional memory of one agent process (PSS), rounded up from the measured 0.55 MiB.
+/// Proportional memory of one agent process (PSS), rounded up from the measured 0.55 MiB
+/// of a 1000-agent fleet (0.26 MiB at 10 000, where more processes share the same pages).
 pub const AGENT_MEMORY: u64 = 640 << 10;
 /// The world's memory per agent (its run state, the host's per-slot vectors), rounded up.
 pub const WORLD_MEMORY_PER_AGENT: u64 = 16 << 10;

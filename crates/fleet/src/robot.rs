@@ -59,8 +59,9 @@ pub struct RobotArgs {
     secret_fd: Option<i32>,
     /// Watch this inherited descriptor instead of the --secret-fd pipe (which is then closed
     /// once the credential is read): end of file on it (the orchestrator is gone) ends the
-    /// process. The orchestrator passes the read end of the run's one lifeline pipe, shared
-    /// by every agent, so it holds no descriptor per agent for it.
+    /// process, by a signal (SIGIO) rather than a watching thread. The orchestrator passes
+    /// the read end of the run's one lifeline pipe, shared by every agent, so it holds no
+    /// descriptor per agent for it.
     #[arg(long, value_name = "FD", requires = "secret_fd")]
     lifeline_fd: Option<i32>,
 }
@@ -70,7 +71,8 @@ static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::Ato
 
 /// The slot credential from the orchestrator's pipe; from then on the process dies with the
 /// orchestrator (PR_SET_PDEATHSIG = SIGKILL, which also ends a paused process, plus a watch
-/// on the pipe and the parent pid as fallback). Either way it exits where it stands, without
+/// on the run's lifeline — a signal at its end of file — or, without one, on the credential's
+/// pipe, and the parent pid as fallback). Either way it exits where it stands, without
 /// a clean-up: an agent has nothing to save once the orchestrator is gone, and the run's
 /// files are the world's to remove (or the next run's, see `run_dir::sweep_stale_runs`).
 fn take_credential(fd: i32, lifeline: Option<i32>) -> Result<swarm_ipc::Credential> {
@@ -79,15 +81,15 @@ fn take_credential(fd: i32, lifeline: Option<i32>) -> Result<swarm_ipc::Credenti
     let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
     let cred = swarm_ipc::Credential::from_line(&line)
         .context("the slot credential is not `<generation> <pid> <proof>`")?;
-    let watched = match lifeline {
+    match lifeline {
         Some(l) => {
             // SAFETY: closing the inherited credential pipe, which nothing else uses.
             unsafe { libc::close(fd) };
-            l
+            // no thread: a signal on the lifeline's end (one task per robot, not two)
+            process::watch_lifeline(l, parent).context("watching the lifeline")?;
         }
-        None => fd,
-    };
-    process::watch_parent(watched, parent, &ORCHESTRATOR_GONE, Duration::ZERO, None);
+        None => process::watch_parent(fd, parent, &ORCHESTRATOR_GONE, Duration::ZERO, None),
+    }
     Ok(cred)
 }
 
@@ -235,6 +237,7 @@ pub fn run(args: RobotArgs) -> Result<()> {
         let got = link.wait_frame_into(&mut frame, IDLE_CHECK)?;
         if last_check.elapsed() > IDLE_CHECK || !got {
             last_check = Instant::now();
+            swarm_ipc::process::lifeline_check();
             if let Some(pid) = args.world_pid {
                 if !alive(pid) {
                     tracing::warn!(agent = args.id, "world-server is gone; exiting");
@@ -334,6 +337,7 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
         let got = link.wait_frame_into(&mut frame, wait)?;
         if last_check.elapsed() > IDLE_CHECK || (!got && next.is_none()) {
             last_check = Instant::now();
+            swarm_ipc::process::lifeline_check();
             if let Some(pid) = args.world_pid {
                 if !alive(pid) {
                     tracing::warn!(agent = args.id, "world-server is gone; exiting");

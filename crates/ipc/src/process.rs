@@ -199,6 +199,95 @@ pub fn watch_parent(
     }
 }
 
+/// The lifeline's own open file description ([`watch_lifeline`]); -1: none.
+static LIFELINE: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(-1);
+/// The parent pid seen when the watch began ([`watch_lifeline`]).
+static LIFELINE_PARENT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
+/// Whether the orchestrator is gone by the lifeline: end of file (hang-up) on it, or another
+/// parent. Async-signal-safe.
+fn lifeline_cut() -> bool {
+    let fd = LIFELINE.load(Ordering::SeqCst);
+    if fd < 0 {
+        return false;
+    }
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: one valid pollfd, zero timeout; poll is async-signal-safe.
+    let r = unsafe { libc::poll(&mut p, 1, 0) };
+    // SAFETY: getppid cannot fail and is async-signal-safe.
+    let parent = unsafe { libc::getppid() } as u32;
+    (r > 0 && p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0)
+        || parent != LIFELINE_PARENT.load(Ordering::SeqCst)
+}
+
+extern "C" fn on_lifeline_signal(_: libc::c_int) {
+    if lifeline_cut() {
+        mark_orchestrator_gone();
+        // SAFETY: _exit ends the process at once (async-signal-safe); nothing of ours runs
+        // after it.
+        unsafe { libc::_exit(3) }
+    }
+}
+
+/// Watches the orchestrator without a thread, for a process with nothing to save once it is
+/// gone (an agent): `fd` is the read end of the run's lifeline, a pipe every agent inherits
+/// and whose write end only the orchestrator holds. The process takes an open file
+/// description of its own on that pipe (`/proc/self/fd/<fd>`: `O_ASYNC` and its owner belong
+/// to a description, and the inherited one is shared by every agent) and asks for `SIGIO` on
+/// it; the orchestrator's end, however it dies, closes the write end, the kernel signals every
+/// agent, and each exits at once with status 3. `parent` is the parent pid seen after
+/// `PR_SET_PDEATHSIG`: a parent already gone before the watch began is found by the first
+/// look, which also runs on every [`lifeline_check`]. One task per agent process instead of
+/// two: it halves the tasks of a fleet (pid and thread limits) and one wake-up less per agent.
+pub fn watch_lifeline(fd: RawFd, parent: u32) -> std::io::Result<()> {
+    let path = std::ffi::CString::new(format!("/proc/self/fd/{fd}"))
+        .map_err(|_| std::io::Error::from(std::io::ErrorKind::InvalidInput))?;
+    // SAFETY: a valid C path; the descriptor returned (or -1) is ours.
+    let own = unsafe {
+        libc::open(
+            path.as_ptr(),
+            libc::O_RDONLY | libc::O_NONBLOCK | libc::O_CLOEXEC,
+        )
+    };
+    if own < 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    // SAFETY: closing the inherited description; our own keeps the pipe's read side open.
+    unsafe { libc::close(fd) };
+    LIFELINE_PARENT.store(parent, Ordering::SeqCst);
+    LIFELINE.store(own, Ordering::SeqCst);
+    // SAFETY: the handler only calls poll, getppid and _exit and stores to atomics, all
+    // async-signal-safe; it is in place before SIGIO is asked for. The fcntl calls act on our
+    // own descriptor.
+    unsafe {
+        libc::signal(
+            libc::SIGIO,
+            on_lifeline_signal as *const () as libc::sighandler_t,
+        );
+        if libc::fcntl(own, libc::F_SETOWN, libc::getpid()) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let flags = libc::fcntl(own, libc::F_GETFL);
+        if flags < 0 || libc::fcntl(own, libc::F_SETFL, flags | libc::O_ASYNC) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    // the orchestrator may have gone before SIGIO was asked for
+    lifeline_check();
+    Ok(())
+}
+
+/// Exits with status 3 if the lifeline ([`watch_lifeline`]) says the orchestrator is gone
+/// (its end of file, or a changed parent pid): what its signal does, for a look of one's own
+/// (an idle robot's, every few seconds).
+pub fn lifeline_check() {
+    on_lifeline_signal(libc::SIGIO);
+}
+
 /// Writes `msg` (at most 512 bytes, POSIX's least `PIPE_BUF`, so one atomic write) to `fd`
 /// only if `fd` can take it at once; otherwise drops it.
 fn write_if_room(fd: RawFd, msg: &[u8]) {
