@@ -557,7 +557,7 @@ async fn supervise(
                 // a backstop only (SIGCHLD reaps at once): a look at every slot is a
                 // waitpid each, 200 000 a second at 10 000 agents if done every tick
                 ticks += 1;
-                if ticks % 20 == 0 {
+                if ticks.is_multiple_of(20) {
                     fleet.reap_exited();
                 }
                 if let Some(r) = remote.as_mut() {

@@ -178,15 +178,7 @@ pub fn serve(
     } else {
         control::stdin_lines()
     };
-    // descriptors for the results, held from the start: whatever the run opens, its end
-    // can still write them
-    let reserve = crate::budget::FileReserve::take(crate::budget::WORLD_RESERVE).map_err(|e| {
-        let (soft, hard) = crate::budget::open_files_limit();
-        anyhow::anyhow!(
-            "cannot hold {} descriptors for the results (open-file limit {soft}, hard {hard}): {e}",
-            crate::budget::WORLD_RESERVE
-        )
-    })?;
+    let reserve = hold_result_descriptors()?;
     let cfg = Config::load(&args.config, &[])?;
     // the orchestrator checked these; a world started by hand is held to the same rules
     cfg.check_trace(args.trace_every, 1)
@@ -299,6 +291,18 @@ pub fn serve(
         bail!("interrupted at step {step}");
     }
     Ok(())
+}
+
+/// Descriptors for the results, held from the start: whatever the run opens, its end can
+/// still write them. A world that cannot have them is refused before it starts.
+fn hold_result_descriptors() -> Result<crate::budget::FileReserve> {
+    crate::budget::FileReserve::take(crate::budget::WORLD_RESERVE).map_err(|e| {
+        let (soft, hard) = crate::budget::open_files_limit();
+        anyhow::anyhow!(
+            "cannot hold {} descriptors for the results (open-file limit {soft}, hard {hard}): {e}",
+            crate::budget::WORLD_RESERVE
+        )
+    })
 }
 
 /// The pid each slot proved in its HELLO (`WorldTransport::agent_pid`), when it is this
