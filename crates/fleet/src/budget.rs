@@ -4,9 +4,9 @@
 //! its end, losing its results).
 //!
 //! The figures per agent are measured (release build, `swarm-bench`'s fleet benches): an
-//! agent process is one task (its orchestrator watch is a signal, not a thread) and 0.3–0.55
-//! MiB of proportional memory (PSS: its share of the pages all agents share falls with their
-//! number); its slot of the run's table touches three pages. Neither the orchestrator
+//! agent process is one task (its orchestrator watch is a signal, not a thread), 0.25–0.3 MiB
+//! of proportional memory (PSS: its share of the pages all agents share falls with their
+//! number) and 0.05 MiB of page tables; its slot of the run's table touches three pages. Neither the orchestrator
 //! nor the world holds a descriptor per agent (the table is one mapping, agents are reaped
 //! with `waitpid`, and they all watch one lifeline pipe), so the open files a run needs do not
 //! grow with the fleet: a limit below them refuses every run.
@@ -56,9 +56,10 @@ pub const WORLD_RESERVE: usize = 16;
 pub const AGENT_TASKS: u64 = 1;
 /// Tasks of the world and the orchestrator together, with room to spare.
 pub const FIXED_TASKS: u64 = 64;
-/// Proportional memory of one agent process (PSS), rounded up from the measured 0.55 MiB
-/// of a 1000-agent fleet (0.26 MiB at 10 000, where more processes share the same pages).
-pub const AGENT_MEMORY: u64 = 640 << 10;
+/// Memory of one agent process: its proportional memory (PSS, measured 0.29 MiB in a
+/// 1000-agent fleet, 0.25 MiB at 10 000, where more processes share the same pages), its page
+/// tables (0.05 MiB) and its kernel task, rounded up.
+pub const AGENT_MEMORY: u64 = 512 << 10;
 /// The world's memory per agent (its run state, the host's per-slot vectors), rounded up.
 pub const WORLD_MEMORY_PER_AGENT: u64 = 16 << 10;
 /// The world's and the orchestrator's memory besides that.

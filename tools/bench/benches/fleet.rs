@@ -96,6 +96,13 @@ fn processes_of(run: &str) -> (Option<u32>, Vec<u32>) {
     (world, agents)
 }
 
+/// `VmPTE:` of `/proc/<pid>/status` (page tables, not in PSS), in KiB.
+fn pte_kib(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmPTE:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
 /// `Pss:` of `/proc/<pid>/smaps_rollup`, in KiB.
 fn pss_kib(pid: u32) -> Option<u64> {
     let text = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup")).ok()?;
@@ -112,8 +119,10 @@ fn count_dir(path: String) -> usize {
 struct Sample {
     agents: usize,
     agent_pss_kib: f64,
+    agent_pte_kib: f64,
     sampled: usize,
     world_pss_kib: u64,
+    world_pte_kib: u64,
     world_fds: usize,
     orchestrator_fds: usize,
     tasks: usize,
@@ -128,6 +137,11 @@ fn sample(run: &str, orchestrator: u32) -> Sample {
         .step_by(step)
         .filter_map(|&p| pss_kib(p))
         .collect();
+    let pte: Vec<u64> = agents
+        .iter()
+        .step_by(step)
+        .filter_map(|&p| pte_kib(p))
+        .collect();
     let tasks = agents
         .iter()
         .map(|p| count_dir(format!("/proc/{p}/task")))
@@ -137,8 +151,10 @@ fn sample(run: &str, orchestrator: u32) -> Sample {
     Sample {
         agents: agents.len(),
         agent_pss_kib: pss.iter().sum::<u64>() as f64 / pss.len().max(1) as f64,
+        agent_pte_kib: pte.iter().sum::<u64>() as f64 / pte.len().max(1) as f64,
         sampled: pss.len(),
         world_pss_kib: world.and_then(pss_kib).unwrap_or(0),
+        world_pte_kib: world.and_then(pte_kib).unwrap_or(0),
         world_fds: world.map_or(0, |w| count_dir(format!("/proc/{w}/fd"))),
         orchestrator_fds: count_dir(format!("/proc/{orchestrator}/fd")),
         tasks,
@@ -215,11 +231,14 @@ fn run(b: &Bench, quick: bool) -> Option<f64> {
     );
     if sampled {
         println!(
-            "  PSS {:.2} MiB per agent process (mean of {}), world {:.0} MiB; descriptors: \
-             world {} ({:.4} per agent), orchestrator {}; {} tasks ({:.2} per agent)",
+            "  PSS {:.2} MiB per agent process (mean of {}; page tables {:.0} KiB more), world \
+             {:.0} MiB (page tables {:.0} MiB); descriptors: world {} ({:.4} per agent), \
+             orchestrator {}; {} tasks ({:.2} per agent)",
             seen.agent_pss_kib / 1024.0,
             seen.sampled,
+            seen.agent_pte_kib,
             seen.world_pss_kib as f64 / 1024.0,
+            seen.world_pte_kib as f64 / 1024.0,
             seen.world_fds,
             seen.world_fds as f64 / n,
             seen.orchestrator_fds,
