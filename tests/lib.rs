@@ -103,7 +103,7 @@ pub fn orchestrator_ok(cmd: &str, args: &[&str], dir: &std::path::Path) {
     );
 }
 
-/// Processes whose command line mentions `needle`, and /dev/shm entries of iceoryx2 run
+/// Processes whose command line mentions `needle`, and /dev/shm entries of fleet run
 /// `run` (its files are `/dev/shm/iox2_<run>_*` and `/dev/shm/swarm-iox2/<run>/`).
 pub fn leftovers(run: &str) -> (Vec<String>, Vec<String>) {
     let mut procs = Vec::new();

@@ -40,7 +40,7 @@ struct Args {
     /// Agent index.
     #[arg(long, default_value_t = 0)]
     agent: usize,
-    /// Per-run iceoryx2 root parent (must match the world's).
+    /// Parent of the per-run folder of the table (must match the world's).
     #[arg(long)]
     root_base: Option<std::path::PathBuf>,
     /// Wait per frame (ms) before counting a timeout.

@@ -1577,9 +1577,8 @@ fn an_impostor_hello_is_refused_and_counted() {
         .spawn()
         .unwrap();
     let st = child.wait().unwrap();
-    // the impostor hears the run's shutdown frame too and ends, removing its iceoryx2 node;
-    // killed before it has read that frame it would leave its node's files behind (a foreign
-    // process the run cannot clean up after), so give it time to end by itself first
+    // the impostor hears the run's shutdown frame too and ends, giving its port back; give
+    // it time to end by itself before it is killed
     let t_end = Instant::now();
     while impostor.try_wait().unwrap().is_none() && t_end.elapsed() < Duration::from_secs(5) {
         std::thread::sleep(Duration::from_millis(20));

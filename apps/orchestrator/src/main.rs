@@ -1,7 +1,7 @@
 //! `orchestrator`: run the self-guided swarm.
 //!
 //! * `orchestrator sim CONFIG` — the in-process engine (one or many seeds).
-//! * `orchestrator run CONFIG` — the process fleet over iceoryx2.
+//! * `orchestrator run CONFIG` — the process fleet over shared memory.
 //! * `orchestrator sweep STUDY`, `report DIR`, `render RUN` — the experiments (docs/guide/experiments.md).
 //! * `orchestrator cover` — cover time on grid polygons against Theorem 1 (chapter 4).
 
@@ -42,7 +42,7 @@ struct Cli {
 enum Cmd {
     /// Run the in-process engine and print a summary.
     Sim(sim_cmd::SimArgs),
-    /// Run the process fleet (one world-server + one process per robot over iceoryx2) and
+    /// Run the process fleet (one world-server + one process per robot over shared memory) and
     /// print the same summary.
     Run(run_cmd::RunArgs),
     /// Run a study file (experiments/*.toml) into results/STUDY/runs.csv, resumably.

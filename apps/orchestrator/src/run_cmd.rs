@@ -1,5 +1,5 @@
 //! `orchestrator run`: the process fleet. One world-server process and one `swarm-agent`
-//! process per robot, talking over iceoryx2; the orchestrator spawns them, supervises them,
+//! process per robot, talking over shared memory; the orchestrator spawns them, supervises them,
 //! injects failures, and cleans up — processes and shared memory — whatever happens.
 
 use crate::sim_cmd::{print_summary, write_config, CommonArgs};
@@ -419,7 +419,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     if let Err(e) = merge_process_log(&out, &process_log, fleet.open_files) {
         tracing::warn!(error = %e, "adding the process log to fleet.json failed");
     }
-    // the relays' iceoryx2 ports go before the run's files are purged
+    // the relays' ports in the table go before the run's files are purged
     if let Some(r) = remote.take() {
         r.finish(&out);
     }
@@ -428,7 +428,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     let _ = purge_run(&run, &opts);
     let left = shm_leftovers(&run, &opts).unwrap_or_default();
     if !left.is_empty() {
-        tracing::warn!(?left, "iceoryx2 files of the run remain");
+        tracing::warn!(?left, "shared-memory files of the run remain");
     }
     swarm_ipc::domain::remove_root_base_if_empty(&opts);
     let status = match result {

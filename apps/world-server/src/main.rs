@@ -1,5 +1,5 @@
 //! `world-server`: owns the world of a process-fleet run — physics, the clock and radio
-//! delivery — and drives the agent processes over iceoryx2. Started by `orchestrator run`.
+//! delivery — and drives the agent processes over shared memory. Started by `orchestrator run`.
 //! The host loop is [`swarm_fleet::serve`], shared with the hardware gateway.
 
 use clap::Parser;

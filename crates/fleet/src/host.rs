@@ -1,4 +1,4 @@
-//! The process-fleet agent host: every agent is its own process, reached over iceoryx2
+//! The process-fleet agent host: every agent is its own process, reached over the run's table
 //! (`swarm-protocol`). The world-server drives the same [`Lockstep`](swarm_engine::Lockstep) phases
 //! as the in-process engine; this host turns each request into a downlink frame, waits for
 //! the uplinks until the phase deadline, and maps them back. An agent that misses the
@@ -48,9 +48,9 @@ pub fn unix_now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// The [`AgentHost`] of the process fleet: one agent process per slot, over iceoryx2.
+/// The [`AgentHost`] of the process fleet: one agent process per slot, over the run's table.
 pub struct FleetHost {
-    /// The world side of the iceoryx2 links to every agent.
+    /// The world side of the links to every agent (the run's table).
     pub link: WorldTransport,
     /// How long a phase waits for the uplinks.
     pub deadline: Duration,

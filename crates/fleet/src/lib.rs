@@ -4,7 +4,7 @@
 //! clock and radio delivery and drives the robot processes through the engine's one driver:
 //! [`host::FleetHost`] is the agent host that speaks the IPC contract (`swarm-ipc`) to them,
 //! in lockstep or on the wall clock ([`realtime`]). [`robot`] is the robot process's loop:
-//! the pure controller behind an iceoryx2 transport. [`supervisor`] spawns and watches the
+//! the pure controller behind the shared-memory transport. [`supervisor`] spawns and watches the
 //! fleet (and, through [`far`], the agents other hosts run), [`run_dir`] owns a run's
 //! private folder, [`channel`] and [`control`] are the two ends of the control channel
 //! between the orchestrator and the world process, and [`view_link`] is the world's end of

@@ -1,5 +1,5 @@
 //! One robot as an OS process (the `swarm-agent` binary): it runs the swarm controller on the
-//! frames the world process sends over iceoryx2 and answers each with an uplink. It never
+//! frames the world process sends through the run's table and answers each with an uplink. It never
 //! learns its position: only its compass, its region flags and what it heard.
 //!
 //! Started by `orchestrator run`; not meant to be run by hand.
@@ -26,7 +26,7 @@ use swarm_ipc::{
     about = "One swarm robot as a process (started by `orchestrator run`)"
 )]
 pub struct RobotArgs {
-    /// Run id: names the run's iceoryx2 services and files.
+    /// Run id: names the run's shared-memory table and files.
     #[arg(long)]
     run: String,
     /// This robot's index (0..N).
@@ -42,7 +42,8 @@ pub struct RobotArgs {
     /// Testing: send malformed uplinks (NaN velocity, negative weight) every other step.
     #[arg(long, hide = true)]
     misbehave: bool,
-    /// Parent of the per-run iceoryx2 directory (default: the transport's, on tmpfs).
+    /// Parent of the per-run folder that holds the run's table (default: the transport's,
+    /// /dev/shm/swarm-iox2, on tmpfs).
     #[arg(long)]
     iox_root: Option<PathBuf>,
     /// lockstep (answer each phase frame) or realtime (own τ timer on a receive buffer).

@@ -4,7 +4,7 @@
 //! world's ready file) with an `owner.lock` the orchestrator holds an exclusive `flock` on for
 //! as long as it lives. [`RunDir`] removes the folder when dropped, so no folder outlives its
 //! run however the run ends (error, signal); after a SIGKILL the lock is released by the
-//! kernel and the next run's [`sweep_stale_runs`] removes the folder — and the run's iceoryx2
+//! kernel and the next run's [`sweep_stale_runs`] removes the folder — and the run's shared-memory
 //! files if no process of the run is alive any more. A folder whose lock is held belongs to a
 //! live run and is never touched.
 
@@ -86,16 +86,16 @@ fn orphaned(dir: &Path) -> bool {
 pub struct Swept {
     /// Orphaned run folders removed.
     pub folders: usize,
-    /// Dead runs whose iceoryx2 files were removed.
+    /// Dead runs whose shared-memory files were removed.
     pub runs: usize,
-    /// iceoryx2 files removed.
+    /// Shared-memory files removed.
     pub files: usize,
 }
 
 /// Removes what earlier runs left behind: folders of runs whose orchestrator is gone, and
-/// the iceoryx2 files of every run whose processes are all gone (an orphaned folder's run at
+/// the shared-memory files of every run whose processes are all gone (an orphaned folder's run at
 /// once, a run without a folder once its files are a minute old). Never touches a run with a
-/// live orchestrator or a live iceoryx2 node.
+/// live orchestrator or a live process of the run.
 pub fn sweep_stale_runs() -> Swept {
     let opts = TransportOptions::default();
     let mut swept = Swept::default();

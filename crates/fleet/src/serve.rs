@@ -1,5 +1,5 @@
 //! The fleet-world host loop: everything a process that plays the world of a fleet run does
-//! around its [`World`] — read the run secret, create the run's iceoryx2 services, wait for
+//! around its [`World`] — read the run secret, create the run's table, wait for
 //! every agent's hand-shake, drive the lockstep or realtime clock through the
 //! [`FleetHost`], feed the live view, write the results, tell the agents to exit and remove
 //! the run's files. The world-server (a simulated world) and the hardware gateway (real
@@ -33,7 +33,7 @@ pub enum Clock {
 /// The command-line flags every fleet world takes (the orchestrator passes them).
 #[derive(clap::Args, Debug, Clone)]
 pub struct FleetArgs {
-    /// Run id: names the run's iceoryx2 services and files.
+    /// Run id: names the run's shared-memory table and files.
     #[arg(long)]
     pub run: String,
     /// The run's resolved configuration (TOML).
@@ -70,7 +70,8 @@ pub struct FleetArgs {
     /// Without it every HELLO is admitted (for tests and tools).
     #[arg(long, value_name = "FD")]
     pub secret_fd: Option<i32>,
-    /// Parent of the per-run iceoryx2 directory (default: the transport's).
+    /// Parent of the per-run folder that holds the run's table (default: the transport's,
+    /// /dev/shm/swarm-iox2).
     #[arg(long)]
     pub iox_root: Option<PathBuf>,
     /// lockstep or realtime.
@@ -284,7 +285,7 @@ pub fn serve(
     drop(hooks);
     let clean = host.shutdown();
     if !clean {
-        tracing::warn!("some of the run's iceoryx2 files could not be removed");
+        tracing::warn!("some of the run's shared-memory files could not be removed");
     }
     trace_done.with_context(|| format!("writing {}", args.out.join("trace.csv").display()))?;
     if interrupted {
@@ -330,7 +331,7 @@ fn stream_trace(args: &FleetArgs, cfg: &Config, ls: &mut Lockstep) -> Result<()>
     Ok(())
 }
 
-/// The run's transport options: the iceoryx2 root and the uplink limits of this world (the
+/// The run's transport options: the table's folder and the uplink limits of this world (the
 /// fastest commanded velocity, with bodies also wheel-speed pairs).
 fn transport_options(args: &FleetArgs, cfg: &Config) -> TransportOptions {
     let mut opts = TransportOptions::default();

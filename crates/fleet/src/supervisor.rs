@@ -662,8 +662,8 @@ impl Fleet {
     }
 
     /// Replaces `slot`'s process by a fresh one (memory lost): kills and reaps the old one if
-    /// it still runs, removes its dead iceoryx2 node so that its ports are free
-    /// (NOTES-iceoryx2 "Respawning into a slot"), then spawns the slot's next generation,
+    /// it still runs, frees the ports of ended processes (the fresh one would also take a
+    /// dead process's port by itself), then spawns the slot's next generation,
     /// whose HELLO takes the slot over in the world. Returns the new pid; `None` for a far
     /// slot, whose respawn is handed to its daemon (its pid follows as a
     /// [`FarEvent::Spawned`]).

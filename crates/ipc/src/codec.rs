@@ -1,4 +1,4 @@
-//! Conversions between the controller's types and the iceoryx2 wire types. Used by the
+//! Conversions between the controller's types and the wire types. Used by the
 //! robot process and by the world process, so both sides map the same way.
 
 use swarm_controller::step::{Output, Snapshot};

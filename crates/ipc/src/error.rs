@@ -2,7 +2,8 @@
 
 use crate::wire::RejectReason;
 
-/// Everything that can go wrong in the transport. iceoryx2 errors are kept as their `Debug`
+/// Everything that can go wrong in the transport. iceoryx2 errors (tools with raw iceoryx2
+/// ports, the dead-node sweeps of their nodes) are kept as their `Debug`
 /// text (they are plain enums) together with what we were doing.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
@@ -35,7 +36,7 @@ pub enum TransportError {
         run: String,
         /// How long we waited.
         waited_ms: u64,
-        /// The last iceoryx2 error.
+        /// What was missing.
         detail: String,
     },
     /// Every port of the slot is held by a live process (two impostors, or the slot's agent

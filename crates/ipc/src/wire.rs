@@ -408,8 +408,8 @@ impl HeardWire {
     }
 }
 
-/// Header of a downlink frame world→agent i for one step/phase; carried as the iceoryx2 user
-/// header of a `[HeardWire]` slice sample.
+/// Header of a downlink frame world→agent i for one step/phase; written in the slot's ring
+/// entry before the frame's `[HeardWire]` records.
 ///
 /// `seq`, `n_beacons`, `n_foragers` and `n_dropped` are filled in by
 /// `WorldTransport::publish_to`; whatever the caller puts there is overwritten.

@@ -89,7 +89,7 @@ pub(crate) struct Launch {
     pub local: RunId,
     /// The agents' setup file.
     pub setup: PathBuf,
-    /// The daemon's iceoryx2 options.
+    /// The daemon's transport options.
     pub opts: TransportOptions,
     /// `Some(speed)`: `--clock realtime --speed speed`.
     pub realtime: Option<f64>,
@@ -194,8 +194,9 @@ impl Agents {
     }
 
     /// Does `acts` in order: `(slot, what)` each, its answer each. The old processes of the
-    /// respawns among them are killed and reaped first, and their dead iceoryx2 nodes cleaned
-    /// once for all (their ports hold the slots' services until then: NOTES-iceoryx2
+    /// respawns among them are killed and reaped first, and the ports of dead processes freed
+    /// once for all (a fresh process would take such a port by itself: the sweep reports who
+    /// died
     /// "Respawning into a slot").
     pub fn act_all(&mut self, acts: &[(usize, AgentAct)]) -> Vec<ActAnswer> {
         let mut old: Vec<(usize, Option<Ended>)> = Vec::new();
@@ -213,7 +214,7 @@ impl Agents {
             .collect()
     }
 
-    /// Removes the dead iceoryx2 nodes of the local run (killed agents').
+    /// Frees the ports of the local run's ended processes (killed agents').
     fn cleanup_dead_nodes(&self) {
         let t0 = Instant::now();
         match swarm_ipc::domain::cleanup_dead_nodes_of_run(&self.launch.local, &self.launch.opts) {

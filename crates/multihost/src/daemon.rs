@@ -30,7 +30,7 @@ use swarm_ipc::relay::RelayHost;
 use swarm_ipc::{RunId, TransportOptions};
 use zenoh::Wait;
 
-/// Default parent of this daemon's per-run iceoryx2 roots (not the world-server's).
+/// Default parent of this daemon's per-run folders (their tables; not the world-server's).
 pub const DEFAULT_HOST_ROOT: &str = "/dev/shm/swarm-host";
 
 /// The arguments of `orchestrator host`, the per-machine daemon.
@@ -50,7 +50,7 @@ pub struct HostArgs {
     /// for it.
     #[arg(long, value_name = "FILE", required = true)]
     pub key: Option<PathBuf>,
-    /// Parent of the per-run iceoryx2 directories of this host's agents.
+    /// Parent of the per-run folders (their tables) of this host's agents.
     #[arg(long, value_name = "DIR", default_value = DEFAULT_HOST_ROOT)]
     pub iox_root: PathBuf,
     /// Testing: claim this protocol version in the hand-shake (a host with another build).

@@ -12,7 +12,7 @@
 //!   fleet's pause failures come in bursts) — never on the supervisor's thread;
 //! * the daemon executes it on the run's thread, which holds the agents' processes
 //!   (`crate::daemon`): a signal, a kill (reaped at once), or a respawn — the old process
-//!   killed and reaped, its dead iceoryx2 node cleaned, generation g+1 spawned and handed
+//!   killed and reaped, its port in the table freed, generation g+1 spawned and handed
 //!   the credential this side computes from the run secret (a [`Request::Credentials`],
 //!   exactly as at the start), so the world verifies it like any other;
 //! * the daemon reaps every agent of the run as soon as it ends (SIGCHLD) and publishes
@@ -31,7 +31,7 @@ pub const ACT_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Process actions on slots of a run, for the daemon that runs them: done in order (but the
 /// old processes of the respawns among them end first, so that one clean-up of dead
-/// iceoryx2 nodes serves them all).
+/// ports serves them all).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AgentRequest {
     /// The world's run id (as in [`crate::StartRun::run`]).
@@ -53,7 +53,7 @@ pub enum AgentAct {
     Signal(Sig),
     /// SIGKILL its live process and reap it.
     Kill,
-    /// Kill and reap its process if it still runs, clean its dead iceoryx2 node, and spawn
+    /// Kill and reap its process if it still runs, free its port in the table, and spawn
     /// generation `generation` (its credential follows in a [`Request::Credentials`]).
     Respawn {
         /// The fresh process's generation.

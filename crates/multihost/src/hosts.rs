@@ -4,7 +4,7 @@
 //! against it. The
 //! world-server and the first share of agents stay here; every `[[host]]` runs its share of
 //! agent processes under its daemon (`orchestrator host`, `host_cmd.rs`). Per remote host
-//! one thread relays that host's slots between this machine's iceoryx2 services and the link
+//! one thread relays that host's slots between this machine's table and the link
 //! (`crate::pump_tap` around `swarm_ipc::relay::RelayTap`): the world-server
 //! sees those agents as if they were local, and the run state (deadlines, dead agents)
 //! treats them alike. What the run asks of those agents' processes (pause, kill, respawn)
@@ -326,7 +326,7 @@ impl Remote {
             let sh = self.shared.hosts[h].clone();
             let token = crate::declare_alive(&sh.link, &crate::world_alive_key(run.as_str()))?;
             host._token = Some(token);
-            // the tap: its own thread (iceoryx2 ports are not Send), ready before any agent
+            // the tap: its own thread, ready before any agent
             let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<()>>();
             let link = sh.link.clone();
             let stop = self.shared.stop.clone();
@@ -438,7 +438,7 @@ impl Remote {
         }
     }
 
-    /// Stops every relay (their iceoryx2 ports go), and writes `hosts.json` into `out`. A
+    /// Stops every relay (their ports in the table go), and writes `hosts.json` into `out`. A
     /// host whose side did not end normally by now (no bye: the world's shutdown did not
     /// reach it, or its agents did not end) counts as lost, even if its link's lease has
     /// not run out yet.

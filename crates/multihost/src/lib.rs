@@ -1,7 +1,7 @@
 //! # swarm-multihost: a fleet spread over several machines
 //!
 //! One run keeps one world-server, on the first host; the agents of every other host talk
-//! iceoryx2 shared memory with a local stand-in of the world there
+//! shared memory with a local stand-in of the world there
 //! ([`swarm_ipc::relay::RelayHost`]), and the world's host has a local stand-in of those
 //! agents ([`swarm_ipc::relay::RelayTap`]). This crate carries the frames between the
 //! two over [zenoh] 1.x (TCP only) and owns the run's control requests to a host daemon
@@ -82,7 +82,7 @@ pub enum BridgeError {
         /// zenoh's error message.
         detail: String,
     },
-    /// An iceoryx2 relay call failed.
+    /// A relay call on the run's table failed.
     #[error("{what}")]
     Relay {
         /// What was being done.
