@@ -79,7 +79,12 @@ static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::Ato
 fn take_credential(fd: i32, lifeline: Option<i32>) -> Result<swarm_ipc::Credential> {
     use swarm_ipc::process;
     let parent = process::set_parent_death_signal(libc::SIGKILL);
-    let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
+    // with a lifeline the credential's pipe is closed behind its line: read it whole
+    let line = match lifeline {
+        Some(_) => process::read_closed_line_from_fd(fd),
+        None => process::read_line_from_fd(fd),
+    }
+    .context("reading the slot credential")?;
     let cred = swarm_ipc::Credential::from_line(&line)
         .context("the slot credential is not `<generation> <pid> <proof>`")?;
     match lifeline {

@@ -42,6 +42,39 @@ pub fn read_line_from_fd(fd: RawFd) -> std::io::Result<String> {
         .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8"))
 }
 
+/// Reads the one line a pipe holds before its end of file (the writer wrote it and closed
+/// its end: an agent's credential with a lifeline), in one or a few reads instead of one per
+/// byte. At most 4 KiB; the newline is not included.
+pub fn read_closed_line_from_fd(fd: RawFd) -> std::io::Result<String> {
+    let mut buf = Vec::with_capacity(128);
+    let mut chunk = [0u8; 512];
+    loop {
+        // SAFETY: reading into a valid buffer from a descriptor we were given.
+        let n = unsafe { libc::read(fd, chunk.as_mut_ptr().cast(), chunk.len()) };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                continue;
+            }
+            return Err(e);
+        }
+        let n = n as usize;
+        buf.extend_from_slice(&chunk[..n]);
+        if n == 0 || buf.contains(&b'\n') {
+            break;
+        }
+        if buf.len() > 4096 {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "hand-over line longer than 4 KiB",
+            ));
+        }
+    }
+    let line = buf.split(|&b| b == b'\n').next().unwrap_or(&[]).to_vec();
+    String::from_utf8(line)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "not UTF-8"))
+}
+
 /// Asks the kernel to send `signal` to this process when the thread that spawned it exits
 /// (`PR_SET_PDEATHSIG`), and returns the parent pid seen right after. A backstop only: the
 /// pipe watch of [`watch_parent`] is what every process relies on.
