@@ -1,5 +1,5 @@
 //! `orchestrator run`: the process fleet. One world-server process and one `swarm-agent`
-//! process per robot, talking over iceoryx2; the orchestrator spawns them, supervises them,
+//! process per robot, talking over shared memory; the orchestrator spawns them, supervises them,
 //! injects failures, and cleans up — processes and shared memory — whatever happens.
 
 use crate::sim_cmd::{print_summary, write_config, CommonArgs};
@@ -243,6 +243,19 @@ fn plan(args: &RunArgs) -> Result<Plan> {
     if split.is_some() && !programs.python_slots().is_empty() {
         bail!("--hosts: Python robots (--program, fleet.program) run on this machine only; drop --hosts or run every slot's swarm-agent");
     }
+    // what this machine must give the run, checked before anything is started (a run that
+    // runs out of descriptors, tasks or memory half-way fails, or loses its results)
+    let local = split.as_ref().map_or(n, |s| s.local.len());
+    swarm_fleet::budget::raise_open_files();
+    let machine = swarm_fleet::budget::Machine::probe(&TransportOptions::default().root_base);
+    let demand = swarm_fleet::budget::Demand {
+        agents: local,
+        slots: n,
+        max_heard: n,
+    };
+    if let Err(e) = demand.check(&machine) {
+        bail!("the fleet cannot run on this machine: {e}");
+    }
     if args.world == WorldArg::Gateway {
         // (with --hosts the gateway stops the robot of a far agent that ended on its
         // daemon's report, as it does a local one's on its pid)
@@ -439,10 +452,10 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     fleet.stop_all(Duration::from_secs(2)).await;
     // nothing more is asked of the far hosts
     drop(fleet.take_far());
-    if let Err(e) = merge_process_log(&out, &process_log) {
+    if let Err(e) = merge_process_log(&out, &process_log, fleet.open_files) {
         tracing::warn!(error = %e, "adding the process log to fleet.json failed");
     }
-    // the relays' iceoryx2 ports go before the run's files are purged
+    // the relays' ports in the table go before the run's files are purged
     if let Some(r) = remote.take() {
         r.finish(&out);
     }
@@ -451,7 +464,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     let _ = purge_run(&run, &opts);
     let left = shm_leftovers(&run, &opts).unwrap_or_default();
     if !left.is_empty() {
-        tracing::warn!(?left, "iceoryx2 files of the run remain");
+        tracing::warn!(?left, "shared-memory files of the run remain");
     }
     swarm_ipc::domain::remove_root_base_if_empty(&opts);
     let status = match result {
@@ -518,7 +531,7 @@ async fn supervise(
 ) -> Result<bool> {
     let (args, plan) = (sv.args, sv.plan);
     wait_world_ready(fleet, signals, sv.ready).await?;
-    spawn_agents(sv, fleet, signals, remote).await?;
+    fleet.open_files = spawn_agents(sv, fleet, signals, remote).await?;
     let progress = sv.progress;
     // 3. supervise until the world-server ends, or we are interrupted
     let steps = plan.cfg.steps();
@@ -547,6 +560,7 @@ async fn supervise(
     // an agent process that ends, however, is reaped at once (no zombie) and the world told
     let mut sigchld = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::child())
         .context("installing the SIGCHLD handler")?;
+    let mut ticks = 0u64;
     let result = loop {
         for (id, generation) in fleet.take_deaths() {
             control.died(id, generation);
@@ -580,7 +594,12 @@ async fn supervise(
                 fleet.reap_exited();
             }
             _ = tick.tick() => {
-                fleet.reap_exited();
+                // a backstop only (SIGCHLD reaps at once): a look at every slot is a
+                // waitpid each, 200 000 a second at 10 000 agents if done every tick
+                ticks += 1;
+                if ticks.is_multiple_of(20) {
+                    fleet.reap_exited();
+                }
                 if let Some(r) = remote.as_mut() {
                     r.poll();
                 }
@@ -676,12 +695,13 @@ async fn wait_world_ready(fleet: &mut Fleet, signals: &mut Signals, ready: &Path
 
 /// One process per robot: the other hosts' first (their relays are up before their agents
 /// say HELLO), then this machine's.
+/// Returns the descriptors the orchestrator holds with every agent spawned.
 async fn spawn_agents(
     sv: &Supervision<'_>,
     fleet: &mut Fleet,
     signals: &mut Signals,
     remote: &mut Option<crate::hosts::Remote>,
-) -> Result<()> {
+) -> Result<usize> {
     let (args, agent_setup, t_spawn) = (sv.args, sv.agent_setup, sv.t_spawn);
     let n = fleet.n_agents();
     if let Some(r) = remote.as_mut() {
@@ -697,14 +717,20 @@ async fn spawn_agents(
                 eprintln!("{s}: stopping the fleet");
                 bail!("{s}");
             }
+            // a world that failed (its hand-shake timed out, say) takes no more agents
+            if let Some(st) = fleet.world_exited() {
+                bail!("the world-server ended ({st}) while its agents were being spawned");
+            }
         }
     }
+    let open_files = swarm_fleet::budget::open_files_now();
     tracing::info!(
         agents = n,
         spawn_s = t_spawn.elapsed().as_secs_f64(),
+        open_files,
         "fleet spawned"
     );
-    Ok(())
+    Ok(open_files)
 }
 
 /// `--kill`: kill `kill` running agents chosen at random, each respawned `respawn_after`
@@ -854,7 +880,11 @@ fn start_view(
 /// them (`killed` by `--kill` or the view, `exited` on their own or by another's signal,
 /// `lost` with their host, `respawned`: spawned into a slot that had a process, of which
 /// `rejoined` when a lost host came back).
-fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) -> Result<()> {
+fn merge_process_log(
+    out: &Path,
+    log: &[swarm_fleet::supervisor::ProcessEvent],
+    open_files: usize,
+) -> Result<()> {
     let path = out.join("fleet.json");
     let Ok(text) = std::fs::read_to_string(&path) else {
         return Ok(()); // the world wrote none (it failed): nothing to add to
@@ -891,6 +921,9 @@ fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) 
         "respawned": count("spawned", Some("respawn")) + count("spawned", Some("rejoin")),
         "rejoined": count("spawned", Some("rejoin")),
     });
+    // what the orchestrator held with every agent spawned: a fixed number, whatever the
+    // fleet's size
+    fleet["orchestrator_open_files"] = serde_json::json!(open_files);
     std::fs::write(&path, fleet.to_string()).with_context(|| format!("writing {}", path.display()))
 }
 
@@ -1020,6 +1053,13 @@ fn world_args(args: &RunArgs, plan: &Plan, paths: &WorldPaths<'_>) -> Vec<std::f
     };
     world_args.extend(["--clock".into(), clock.into()]);
     world_args.extend(["--speed".into(), args.speed.to_string().into()]);
+    // every agent's hand-shake: a minute, and 10 ms more per agent (spawning one costs
+    // 1-3 ms of this 2-core machine's time; 10 000 take 10-30 s)
+    let n = plan.cfg.swarm.agents as u64;
+    world_args.extend([
+        "--ready-timeout-s".into(),
+        (60 + n / 100).to_string().into(),
+    ]);
     if let Some(sock) = &paths.view_socket {
         // [view hook] the world-server streams frames to the view's socket
         world_args.extend(["--view-socket".into(), sock.clone().into_os_string()]);

@@ -1,5 +1,5 @@
 //! The fleet-world host loop: everything a process that plays the world of a fleet run does
-//! around its [`World`] — read the run secret, create the run's iceoryx2 services, wait for
+//! around its [`World`] — read the run secret, create the run's table, wait for
 //! every agent's hand-shake, drive the lockstep or realtime clock through the
 //! [`FleetHost`], feed the live view, write the results, tell the agents to exit and remove
 //! the run's files. The world-server (a simulated world) and the hardware gateway (real
@@ -33,7 +33,7 @@ pub enum Clock {
 /// The command-line flags every fleet world takes (the orchestrator passes them).
 #[derive(clap::Args, Debug, Clone)]
 pub struct FleetArgs {
-    /// Run id: names the run's iceoryx2 services and files.
+    /// Run id: names the run's shared-memory table and files.
     #[arg(long)]
     pub run: String,
     /// The run's resolved configuration (TOML).
@@ -70,7 +70,8 @@ pub struct FleetArgs {
     /// Without it every HELLO is admitted (for tests and tools).
     #[arg(long, value_name = "FD")]
     pub secret_fd: Option<i32>,
-    /// Parent of the per-run iceoryx2 directory (default: the transport's).
+    /// Parent of the per-run folder that holds the run's table (default: the transport's,
+    /// /dev/shm/swarm-iox2).
     #[arg(long)]
     pub iox_root: Option<PathBuf>,
     /// lockstep or realtime.
@@ -86,7 +87,8 @@ pub struct FleetArgs {
     /// its notices of ended agent processes (`{"died":ID,"generation":G}`).
     #[arg(long)]
     pub control: bool,
-    /// How long to wait for every agent's hand-shake.
+    /// How long to wait for every agent's hand-shake, in seconds (the orchestrator passes a
+    /// minute plus 10 ms per agent).
     #[arg(long, default_value_t = 60)]
     pub ready_timeout_s: u64,
     /// Live view: send frames to the orchestrator over this Unix socket and take the
@@ -181,6 +183,7 @@ pub fn serve(
     } else {
         control::stdin_lines()
     };
+    let reserve = hold_result_descriptors()?;
     let cfg = Config::load(&args.config, &[])?;
     // the orchestrator checked these; a world started by hand is held to the same rules
     cfg.check_trace(args.trace_every, 1)
@@ -221,7 +224,9 @@ pub fn serve(
         bail!("stopped while waiting for the agents");
     }
     let startup = t_start.elapsed();
-    tracing::info!(agents = n, ?startup, "fleet ready");
+    // what the world holds with every agent in: a fixed number, whatever the fleet's size
+    let open_files = crate::budget::open_files_now();
+    tracing::info!(agents = n, ?startup, open_files, "fleet ready");
     hooks.agents_ready(&local_pids(&link, &run));
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
     host.skip_quiet_moves = !args.every_post_move;
@@ -264,6 +269,7 @@ pub fn serve(
         wall_time_s: wall,
         agent_steps_per_s: n as f64 * ls.rs.step as f64 / wall.max(1e-12),
     };
+    reserve.release();
     output::write_run_files(
         &args.out,
         std::slice::from_ref(&summary),
@@ -274,6 +280,7 @@ pub fn serve(
     .with_context(|| format!("writing results into {}", args.out.display()))?;
     let times = RunTimes {
         startup,
+        open_files,
         wall,
         interrupted,
         rt_stats,
@@ -289,13 +296,25 @@ pub fn serve(
     drop(hooks);
     let clean = host.shutdown();
     if !clean {
-        tracing::warn!("some of the run's iceoryx2 files could not be removed");
+        tracing::warn!("some of the run's shared-memory files could not be removed");
     }
     trace_done.with_context(|| format!("writing {}", args.out.join("trace.csv").display()))?;
     if interrupted {
         bail!("interrupted at step {step}");
     }
     Ok(())
+}
+
+/// Descriptors for the results, held from the start: whatever the run opens, its end can
+/// still write them. A world that cannot have them is refused before it starts.
+fn hold_result_descriptors() -> Result<crate::budget::FileReserve> {
+    crate::budget::FileReserve::take(crate::budget::WORLD_RESERVE).map_err(|e| {
+        let (soft, hard) = crate::budget::open_files_limit();
+        anyhow::anyhow!(
+            "cannot hold {} descriptors for the results (open-file limit {soft}, hard {hard}): {e}",
+            crate::budget::WORLD_RESERVE
+        )
+    })
 }
 
 /// The pid each slot proved in its HELLO (`WorldTransport::agent_pid`), when it is this
@@ -323,7 +342,7 @@ fn stream_trace(args: &FleetArgs, cfg: &Config, ls: &mut Lockstep) -> Result<()>
     Ok(())
 }
 
-/// The run's transport options: the iceoryx2 root and the uplink limits of this world (the
+/// The run's transport options: the table's folder and the uplink limits of this world (the
 /// fastest commanded velocity, with bodies also wheel-speed pairs).
 fn transport_options(args: &FleetArgs, cfg: &Config) -> TransportOptions {
     let mut opts = TransportOptions::default();
@@ -415,8 +434,10 @@ fn view_counters(host: &FleetHost) -> swarm_engine::Counters {
 
 /// How a fleet run went, for `fleet.json`.
 struct RunTimes {
-    /// From creating the services to every agent's hand-shake.
+    /// From creating the table to every agent's hand-shake.
     startup: Duration,
+    /// Descriptors the world held once every agent was in.
+    open_files: usize,
     /// Wall time of the steps (s).
     wall: f64,
     /// Whether a signal ended the run early.
@@ -435,12 +456,14 @@ fn fleet_report(
 ) -> serde_json::Value {
     let RunTimes {
         startup,
+        open_files,
         wall,
         interrupted,
         rt_stats,
     } = times;
     serde_json::json!({
         "startup_s": startup.as_secs_f64(),
+        "world_open_files": open_files,
         "realtime_factor": ls.time() / wall.max(1e-12),
         "interrupted": interrupted,
         "clock": format!("{:?}", args.clock).to_lowercase(),
