@@ -162,6 +162,26 @@ fn report_progress(path: &PathBuf, step: u64, last: &mut Instant) {
 /// the run's files to the next run's sweep.
 pub const ORCHESTRATOR_GONE_GRACE: Duration = Duration::from_millis(1000);
 
+/// The world's end of the live view (`orchestrator run --view`), if there is one: connected,
+/// its page's robot events given to `host`, and (with `--view-wait page`) a page waited for.
+fn open_view(
+    args: &FleetArgs,
+    host: &mut FleetHost,
+    stop: &'static AtomicBool,
+) -> Result<Option<crate::view_link::ViewLink>> {
+    let Some(p) = &args.view_socket else {
+        return Ok(None);
+    };
+    let mut v = crate::view_link::ViewLink::connect(p, args.clock == Clock::Lockstep)
+        .with_context(|| format!("connecting the view socket {}", p.display()))?;
+    host.outside = v.take_events();
+    if args.view_wait {
+        tracing::info!("waiting for a page to open the live view");
+        v.wait_for_page(stop);
+    }
+    Ok(Some(v))
+}
+
 /// Play one fleet run: `build` makes the world from the loaded configuration (before any
 /// agent may start); `stop` is set by the process's signal handlers.
 pub fn serve(
@@ -239,21 +259,7 @@ pub fn serve(
     }
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
     stream_trace(args, &cfg, &mut ls)?;
-    // [view hook] frames for orchestrator run --view
-    let mut view = match &args.view_socket {
-        Some(p) => Some(
-            crate::view_link::ViewLink::connect(p, args.clock == Clock::Lockstep)
-                .with_context(|| format!("connecting the view socket {}", p.display()))?,
-        ),
-        None => None,
-    };
-    if let Some(v) = &mut view {
-        host.outside = v.take_events();
-        if args.view_wait {
-            tracing::info!("waiting for a page to open the live view");
-            v.wait_for_page(stop);
-        }
-    }
+    let mut view = open_view(args, &mut host, stop)?;
     let t0 = Instant::now();
     let (interrupted, rt_stats) = drive(args, stop, &mut ls, &mut host, view.as_mut());
     // safety first (robots): stopped before anything else
