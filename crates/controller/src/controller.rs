@@ -100,7 +100,13 @@ pub fn heading_after_move(heading: f64, compass: f64) -> f64 {
 /// Wrap an angle to (−π, π].
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
-    let mut x = a % (2.0 * PI);
+    // `%` returns an operand smaller than the modulus unchanged (exactly, sign of zero
+    // included), so the common case skips the division
+    let mut x = if a.abs() < 2.0 * PI {
+        a
+    } else {
+        a % (2.0 * PI)
+    };
     if x <= -PI {
         x += 2.0 * PI
     } else if x > PI {

@@ -161,6 +161,13 @@ pub trait AgentHost<const L: usize = MAX_LEGS> {
     /// What the host observed about agents outside the phases since the last call (stalled
     /// agents, returned ones, fresh processes).
     fn events(&mut self, _out: &mut Vec<(u32, HostEvent)>) {}
+    /// The controllers themselves, when they live in this process ([`crate::InProcessHost`]):
+    /// the driver then calls each agent inside its own phase loops instead of handing the
+    /// host rounds of requests (the same answers, without building requests and replies).
+    /// `None` (every other host): rounds.
+    fn local(&mut self) -> Option<crate::host::LocalAgents<'_, L>> {
+        None
+    }
     /// A motor tick (worlds with bodies): wheel speeds `[left, right]` per request, in
     /// order. Hosts without a robot side answer standing still.
     fn motor_round(

@@ -206,7 +206,7 @@ pub struct Disc {
 
 impl Disc {
     /// Is `p` inside the disc (boundary included)?
-    #[inline]
+    #[inline(always)]
     pub fn contains(&self, p: Vec2) -> bool {
         (p - self.centre).norm_squared() <= self.radius * self.radius
     }
@@ -246,6 +246,9 @@ struct SegmentGrid {
     /// Obstacles whose bounding box meets cell c: `obs_items[obs_start[c]..obs_start[c+1]]`.
     obs_start: Vec<u32>,
     obs_items: Vec<u32>,
+    /// Cell c and its eight neighbours hold no segment and meet no obstacle's bounding box:
+    /// a move shorter than a cell that starts in c meets nothing (see [`Geometry::open_move`]).
+    open: Vec<bool>,
 }
 
 impl SegmentGrid {
@@ -294,6 +297,14 @@ impl SegmentGrid {
             obs_items.extend_from_slice(l);
             obs_start.push(obs_items.len() as u32);
         }
+        let empty = |c: usize| start[c] == start[c + 1] && obs_start[c] == obs_start[c + 1];
+        let mut open = vec![false; nx * ny];
+        for y in 1..ny.saturating_sub(1) {
+            for x in 1..nx.saturating_sub(1) {
+                open[y * nx + x] =
+                    (y - 1..=y + 1).all(|yy| (x - 1..=x + 1).all(|xx| empty(yy * nx + xx)));
+            }
+        }
         SegmentGrid {
             origin,
             cell,
@@ -303,6 +314,7 @@ impl SegmentGrid {
             items,
             obs_start,
             obs_items,
+            open,
         }
     }
 }
@@ -415,7 +427,7 @@ impl Geometry {
     }
 
     /// The region flags at `p`.
-    #[inline]
+    #[inline(always)]
     pub fn region(&self, p: Vec2) -> Region {
         let mut waypoints = 0u8;
         for (i, d) in self.waypoints.iter().enumerate() {
@@ -469,7 +481,32 @@ impl Geometry {
 
     /// Does the straight move `p → p + d` hit any wall?
     pub fn blocked(&self, p: Vec2, d: Vec2) -> bool {
+        if self.open_move(p, d).is_some() {
+            return false;
+        }
         self.first_hit(p, d, None).is_some() || !self.is_free(p + d)
+    }
+
+    /// The end `p + d` of a move that meets nothing, known without a segment query: `d` is
+    /// shorter than ¾ of a grid cell on both axes and starts in an open cell (no segment and
+    /// no obstacle in it or its eight neighbours, see `SegmentGrid::open`), and the end is in
+    /// the arena. Every cell the move's bounding box touches is then one of those nine (¾
+    /// leaves room for the rounding of the cell arithmetic), so
+    /// [`Geometry::first_hit`] has no candidate and [`Geometry::is_free`] no obstacle to
+    /// test: the answer is the one the full query gives. `None`: ask the full query.
+    #[inline]
+    fn open_move(&self, p: Vec2, d: Vec2) -> Option<Vec2> {
+        let g = &self.grid;
+        let reach = 0.75 * g.cell;
+        if !(d.x.abs() < reach && d.y.abs() < reach) {
+            return None;
+        }
+        let (x, y) = cell_of(g.origin, g.cell, g.nx, g.ny, p);
+        if !g.open[y * g.nx + x] {
+            return None;
+        }
+        let end = p + d;
+        self.in_arena(end).then_some(end)
     }
 
     /// Move from `p` by displacement `d` under the mirror law (docs/spec.md §6): the rest of
@@ -482,6 +519,14 @@ impl Geometry {
             return MoveResult {
                 pos: p,
                 dir: Vec2::new(1.0, 0.0),
+                bounces: 0,
+            };
+        }
+        if let Some(end) = self.open_move(p, d) {
+            // the loop below, which finds no hit and a free end: `rest` stays `d`
+            return MoveResult {
+                pos: end,
+                dir: d.normalize(),
                 bounces: 0,
             };
         }
@@ -758,6 +803,13 @@ impl Geometry {
             dir: -d / len,
             bounces: 1,
         };
+        if let Some(end) = self.open_move(p, d) {
+            return MoveResult {
+                pos: end,
+                dir: d / len,
+                bounces: 0,
+            };
+        }
         let Some((t, k)) = self.first_hit(p, d, None) else {
             if self.is_free(p + d) {
                 return MoveResult {

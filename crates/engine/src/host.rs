@@ -1,6 +1,11 @@
 //! The in-process agent host: the controllers live in this process and are called directly
 //! (in parallel for large swarms; every agent owns its generator, so the result does not
 //! depend on the thread count).
+//!
+//! The host answers the driver's rounds like any other host, and it also lends its agents
+//! to the driver ([`AgentHost::local`]): the driver then calls each agent inside its own
+//! phase loops, with no round of requests and replies in between. Both ways run the same
+//! per-agent code ([`Robot`]'s methods), so they give the same run (tested).
 
 use crate::agent_host::{AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, PostMoveReq, Reply};
 use crate::config::Config;
@@ -9,7 +14,8 @@ use crate::world::MotorReq;
 use swarm_controller::reflex::{command_of, Reflex};
 use swarm_controller::step::Snapshot;
 use swarm_controller::{
-    Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Trip, Vec2, MAX_LEGS,
+    Agent, Beacon, BeaconAction, ControllerParams, ForagerAction, ForagerMsg, Region, Trip, Vec2,
+    MAX_LEGS,
 };
 
 /// `L`: the legs of the agents' beacon memories (see [`swarm_controller::Agent`]).
@@ -27,9 +33,75 @@ pub struct InProcessHost<const L: usize = MAX_LEGS> {
 
 /// An agent with the velocity its own last decision commanded (`None`: stand still), kept
 /// next to it so that a round's parallel visit sets both.
-struct Robot<const L: usize> {
+pub(crate) struct Robot<const L: usize> {
     agent: Agent<L>,
     target: Option<Vec2>,
+}
+
+impl<const L: usize> Robot<L> {
+    /// Phase B: the agent's answer to the beacons it heard in `region`; a move sets its
+    /// motor target.
+    #[inline]
+    pub(crate) fn forager_act(
+        &mut self,
+        p: &ControllerParams,
+        heard: &[Beacon<L>],
+        region: Region,
+    ) -> Option<ForagerAction> {
+        let act = self.agent.forager_act(p, heard, region);
+        self.target = match act {
+            Some(ForagerAction::Move { velocity, .. }) => Some(velocity),
+            _ => None,
+        };
+        act
+    }
+
+    /// After phase B's move: the agent's post-move report (a trip, if it reached its goal);
+    /// it stands still until its next decision.
+    #[inline]
+    pub(crate) fn after_move(
+        &mut self,
+        p: &ControllerParams,
+        compass: f64,
+        region: Region,
+    ) -> Option<Option<Trip>> {
+        let trip = self.agent.after_move(compass, region, p.legs);
+        self.target = None;
+        Some(trip)
+    }
+
+    /// Phase C: a beacon's update from what it heard (or its switch when an obstacle
+    /// pushed it); a moving beacon's step sets its motor target.
+    #[inline]
+    pub(crate) fn beacon_update(
+        &mut self,
+        p: &ControllerParams,
+        r: &BeaconReq,
+        foragers: &[ForagerMsg],
+        beacons: &[Beacon<L>],
+    ) -> Option<BeaconAction> {
+        let act = if r.pushed {
+            self.agent.pushed_by_obstacle()
+        } else {
+            self.agent
+                .beacon_update_heard(p, foragers, beacons, Some(r.own_on_air))
+        };
+        self.target = act.and_then(|a| a.velocity);
+        act
+    }
+
+    /// The agent's snapshot now.
+    #[inline]
+    pub(crate) fn snapshot(&self) -> Snapshot<L> {
+        Snapshot::of(&self.agent)
+    }
+}
+
+/// The agents of an in-process host, lent to the driver ([`AgentHost::local`]) so that it
+/// calls them inside its phase loops.
+pub struct LocalAgents<'a, const L: usize> {
+    pub(crate) params: &'a ControllerParams,
+    pub(crate) robots: &'a mut [Robot<L>],
 }
 
 impl<const L: usize> InProcessHost<L> {
@@ -62,21 +134,20 @@ struct Scratch<const L: usize> {
 }
 
 /// Answer one request per agent with `f` (on all cores for large rounds) into `out`, each
-/// reply carrying the agent's snapshot afterwards and setting the agent's motor target to
-/// `target(reply)`. Requests are in strictly increasing id order (the driver builds every
-/// round in id order). `out`'s slots are reused: all of them are overwritten.
+/// reply carrying the agent's snapshot afterwards. Requests are in strictly increasing id
+/// order (the driver builds every round in id order). `out`'s slots are reused: all of
+/// them are overwritten.
 fn answer<const L: usize, Q, T, F>(
     robots: &mut [Robot<L>],
     reqs: &[Q],
     id: impl Fn(&Q) -> u32 + Sync,
     f: F,
-    target: impl Fn(Option<T>) -> Option<Vec2> + Sync,
     ahead: impl Fn(&Q) + Sync,
     out: &mut Vec<Reply<T, L>>,
 ) where
     Q: Sync,
     T: Send + Copy,
-    F: Fn(&Q, &mut Agent<L>, &mut Scratch<L>) -> Option<T> + Sync + Send,
+    F: Fn(&Q, &mut Robot<L>, &mut Scratch<L>) -> Option<T> + Sync + Send,
 {
     let unset = Reply {
         out: None,
@@ -89,11 +160,10 @@ fn answer<const L: usize, Q, T, F>(
         usize::MAX
     };
     let g = |s: &mut Scratch<L>, _: u32, r: &mut Robot<L>, q: &Q, rep: &mut Reply<T, L>| {
-        let act = f(q, &mut r.agent, s);
-        r.target = target(act);
+        let act = f(q, r, s);
         *rep = Reply {
             out: act,
-            snap: Some(Snapshot::of(&r.agent)),
+            snap: Some(r.snapshot()),
         };
     };
     let id = |j: usize| id(&reqs[j]);
@@ -124,6 +194,13 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         true
     }
 
+    fn local(&mut self) -> Option<LocalAgents<'_, L>> {
+        Some(LocalAgents {
+            params: &self.params,
+            robots: &mut self.robots,
+        })
+    }
+
     fn forager_round(
         &mut self,
         _step: u64,
@@ -132,16 +209,12 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
         out: &mut Vec<Reply<ForagerAction, L>>,
     ) {
         let p = &self.params;
-        let f = |r: &ForagerReq, a: &mut Agent<L>, s: &mut Scratch<L>| {
+        let f = |r: &ForagerReq, a: &mut Robot<L>, s: &mut Scratch<L>| {
             heard.fill(r.heard, &mut s.beacons);
             a.forager_act(p, &s.beacons, r.region)
         };
-        let target = |act| match act {
-            Some(ForagerAction::Move { velocity, .. }) => Some(velocity),
-            _ => None,
-        };
         let ahead = |r: &ForagerReq| heard.prefetch(r.heard);
-        answer(&mut self.robots, reqs, |r| r.id, f, target, ahead, out);
+        answer(&mut self.robots, reqs, |r| r.id, f, ahead, out);
     }
 
     fn motor_round(&mut self, _tick: u64, reqs: &[MotorReq], out: &mut Vec<[f64; 2]>) {
@@ -169,31 +242,21 @@ impl<const L: usize> AgentHost<L> for InProcessHost<L> {
             heard_b,
         } = round;
         let p = &self.params;
-        let after = |r: &PostMoveReq, a: &mut Agent<L>, _: &mut Scratch<L>| {
-            Some(a.after_move(r.compass, r.region, p.legs))
+        let after = |r: &PostMoveReq, a: &mut Robot<L>, _: &mut Scratch<L>| {
+            a.after_move(p, r.compass, r.region)
         };
-        answer(
-            &mut self.robots,
-            post,
-            |r| r.id,
-            after,
-            |_| None,
-            |_| (),
-            post_out,
-        );
-        let update = |r: &BeaconReq, a: &mut Agent<L>, s: &mut Scratch<L>| {
-            if r.pushed {
-                return a.pushed_by_obstacle();
+        answer(&mut self.robots, post, |r| r.id, after, |_| (), post_out);
+        let update = |r: &BeaconReq, a: &mut Robot<L>, s: &mut Scratch<L>| {
+            if !r.pushed {
+                heard_f.fill(r.foragers, &mut s.foragers);
+                heard_b.fill(r.beacons, &mut s.beacons);
             }
-            heard_f.fill(r.foragers, &mut s.foragers);
-            heard_b.fill(r.beacons, &mut s.beacons);
-            a.beacon_update_heard(p, &s.foragers, &s.beacons, Some(r.own_on_air))
+            a.beacon_update(p, r, &s.foragers, &s.beacons)
         };
-        let target = |act: Option<BeaconAction>| act.and_then(|a| a.velocity);
         let ahead = |r: &BeaconReq| {
             heard_f.prefetch(r.foragers);
             heard_b.prefetch(r.beacons);
         };
-        answer(&mut self.robots, reqs, |r| r.id, update, target, ahead, out);
+        answer(&mut self.robots, reqs, |r| r.id, update, ahead, out);
     }
 }

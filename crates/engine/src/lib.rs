@@ -56,7 +56,7 @@ pub mod world;
 pub use agent_host::{
     AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, HostEvent, PostMoveReq, Reply,
 };
-pub use host::InProcessHost;
+pub use host::{InProcessHost, LocalAgents};
 pub use lockstep::{initial_poses, Lockstep};
 pub use run_state::{
     Counters, Liveness, MessageCounts, Roles, RunState, TraceRow, TraceSink, TripRecord,

@@ -1,20 +1,29 @@
 //! The lockstep driver: docs/spec.md §3's phases A, B, C as barriers, run against any
 //! [`World`] through any [`AgentHost`] (the in-process host of [`crate::host`], the process
-//! fleet of `swarm-fleet`, the gateway of `swarm-hardware`). Everything a step decides is simultaneous; no order depends on memory
-//! addresses or hashing.
-
-use crate::config::{Config, StartPlacement};
-use crate::par::{concat_map, Collected, Gathered, Parts};
-use crate::radio::{NeighbourGrid, RadioParams};
-use crate::world::World;
-use rand::Rng;
-use swarm_controller::seeding::{rng_for, Stream};
-use swarm_controller::step::Snapshot;
-use swarm_controller::{Beacon, BeaconAction, ForagerAction, ForagerMsg, Trip, Vec2, MAX_LEGS};
+//! fleet of `swarm-fleet`, the gateway of `swarm-hardware`). Everything a step decides is
+//! simultaneous; no order depends on memory addresses or hashing.
+//!
+//! Each phase is a few tight loops over the agents of the phase, in chunks on all cores
+//! for large swarms, with the chunks' buffers kept from step to step. A host that holds its
+//! agents in this process lends them to the driver ([`AgentHost::local`]): the phase's loop
+//! then calls each agent where it would otherwise build its request, and takes its answer
+//! where it would otherwise take the reply. Both schedules share the code that builds a
+//! request and the code that takes an answer, so they give the same run (tested).
 
 use crate::agent_host::{AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, PostMoveReq, Reply};
-use crate::par::PARALLEL_FROM;
-use crate::run_state::RunState;
+use crate::config::{Config, StartPlacement};
+use crate::host::{LocalAgents, Robot};
+use crate::par::{concat_map, split_at_cuts, Collected, Gathered, Parts, PARALLEL_FROM};
+use crate::radio::{NeighbourGrid, RadioParams};
+use crate::run_state::{take_one, RunState, TakeInto};
+use crate::world::{Sensing, World};
+use rand::Rng;
+use std::ops::Range;
+use swarm_controller::seeding::{rng_for, Stream};
+use swarm_controller::step::Snapshot;
+use swarm_controller::{
+    Beacon, BeaconAction, ForagerAction, ForagerMsg, State, Trip, Vec2, MAX_LEGS,
+};
 
 /// Start positions and headings (the world places the robots): the first beacon at the nest
 /// centre, foragers uniformly in the nest disc, headings uniform.
@@ -60,12 +69,55 @@ fn z_order(half: Vec2, pos: &mut [Vec2], head: &mut [f64]) {
     }
 }
 
-/// A chunk of phase B's movers: their moves, and their broadcasts on air with positions.
-type MoverChunk = (Vec<(u32, Vec2)>, Vec<(Vec2, ForagerMsg)>);
+/// A trip claimed in phase C: the mover, the state it moved in, the trip.
+type Claim = (usize, State, Trip);
+
+/// Phase B's movers: their moves, and their broadcasts on air with positions.
+type Movers = (Vec<(u32, Vec2)>, Vec<(Vec2, ForagerMsg)>);
 
 /// A chunk of the step's roles: the beacons on air (ids, and positions with broadcasts),
 /// the foragers listening, and the count of alive foragers (|F(k)|, on air or not).
 type RoleChunk<const L: usize> = (Vec<u32>, Vec<(Vec2, Beacon<L>)>, Vec<u32>, u32);
+
+/// A chunk of a phase's answers: what the phase collects from them (`out`), the messages
+/// its agents heard, dropped and the deadlines they missed, and (in-process agents) the
+/// buffers for one agent's messages.
+#[derive(Default)]
+struct Chunk<P, const L: usize> {
+    out: P,
+    heard: u64,
+    heard_b: u64,
+    dropped: u64,
+    missed: u64,
+    slots: Vec<u32>,
+    slots_b: Vec<u32>,
+    beacons: Vec<Beacon<L>>,
+    foragers: Vec<ForagerMsg>,
+}
+
+impl<P, const L: usize> Chunk<P, L> {
+    /// Ready for a new scan (`clear` empties `out`).
+    fn reset(&mut self, clear: impl FnOnce(&mut P)) {
+        clear(&mut self.out);
+        self.heard = 0;
+        self.heard_b = 0;
+        self.dropped = 0;
+        self.missed = 0;
+    }
+}
+
+/// The sums of a phase's chunks: messages heard (foragers', beacons'), dropped, missed
+/// deadlines.
+fn totals<P, const L: usize>(parts: &[Chunk<P, L>]) -> [u64; 4] {
+    parts.iter().fold([0; 4], |t, c| {
+        [
+            t[0] + c.heard,
+            t[1] + c.heard_b,
+            t[2] + c.dropped,
+            t[3] + c.missed,
+        ]
+    })
+}
 
 /// The lockstep driver: the run state, the world, the radio and the phases' scratch buffers.
 /// `L`: the legs of its beacon records (see [`AgentHost`]).
@@ -91,12 +143,12 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     listeners: Vec<u32>,
     freq: Gathered<ForagerReq, u32>,
     frep: Vec<Reply<ForagerAction, L>>,
+    /// Phase B's answers, chunk by chunk: the movers and their broadcasts.
+    movers: Parts<Chunk<Movers, L>>,
     moves: Vec<(u32, Vec2)>,
     /// The movers' broadcasts (positions and messages, sent before the move).
     forager_pos: Vec<Vec2>,
     forager_air: Vec<ForagerMsg>,
-    /// Phase B's one scan of the replies: each chunk's moves and broadcasts on air.
-    b_parts: Parts<MoverChunk>,
     post: Collected<PostMoveReq>,
     /// Phase C: the beacons' requests with slots into `forager_air`, and (moving beacons)
     /// the ranges of slots into `beacon_air`.
@@ -104,10 +156,174 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     heard_bb: Gathered<(u32, u32), u32>,
     post_rep: Vec<Reply<Option<Trip>, L>>,
     brep: Vec<Reply<BeaconAction, L>>,
-    /// Phase C: the movers' trip claims with the state each moved in, and the beacons'
-    /// moves (moving beacons, 3.15).
-    claims: Collected<(usize, swarm_controller::State, Trip)>,
-    beacon_moves: Collected<(usize, Vec2)>,
+    /// Phase C's answers, chunk by chunk: the movers' trip claims with the state each moved
+    /// in, and the beacons' moves (moving beacons, 3.15).
+    claims: Parts<Chunk<Vec<Claim>, L>>,
+    beacon_moves: Parts<Chunk<Vec<(usize, Vec2)>, L>>,
+}
+
+/// What phase B reads to build a forager's request and to take its answer.
+struct PhaseB<'a, const L: usize> {
+    sense: Sensing<'a>,
+    grid: &'a NeighbourGrid,
+    radio: &'a RadioParams,
+    seed: u64,
+    step: u64,
+}
+
+impl<const L: usize> PhaseB<'_, L> {
+    /// Forager `id`'s position and request (without what it heard: the beacons within δ
+    /// of the position).
+    #[inline(always)]
+    fn request(&self, id: u32) -> (Vec2, ForagerReq) {
+        let (p, compass, region) = self.sense.sense(id as usize);
+        let req = ForagerReq {
+            id,
+            compass,
+            region,
+            heard: (0, 0),
+        };
+        (p, req)
+    }
+
+    /// Forager `id`'s answer `act`: a move, and the broadcast that goes on air with it (sent
+    /// from where it stands, before the move).
+    #[inline]
+    fn take(&self, id: u32, act: &Option<ForagerAction>, out: &mut Movers) {
+        if let Some(ForagerAction::Move {
+            velocity,
+            broadcast,
+        }) = *act
+        {
+            out.0.push((id, velocity));
+            if let Some(m) = broadcast {
+                let on_air = self.radio.on_air_forager(self.seed, self.step, id, m);
+                out.1.push((self.sense.position(id as usize), on_air));
+            }
+        }
+    }
+}
+
+/// What phase C reads to build a beacon's request.
+struct PhaseC<'a, const L: usize> {
+    sense: Sensing<'a>,
+    fgrid: &'a NeighbourGrid,
+    bgrid: &'a NeighbourGrid,
+    radio: &'a RadioParams,
+    seed: u64,
+    step: u64,
+    /// The beacons on air: ids, positions, broadcasts (slot order).
+    ids: &'a [u32],
+    pos: &'a [Vec2],
+    air: &'a [Beacon<L>],
+    /// Beacons an obstacle pushed aside this step (ascending ids).
+    pushed: &'a [u32],
+}
+
+impl<const L: usize> PhaseC<'_, L> {
+    /// The request of the beacon in phase-A slot `slot`: the forager broadcasts it heard
+    /// are appended to `heard` (at most n_buf of them, a random subset); also how many the
+    /// buffer dropped.
+    #[inline]
+    fn request(&self, slot: usize, heard: &mut Vec<u32>) -> (BeaconReq, u64) {
+        let start = heard.len();
+        self.fgrid
+            .append_within(self.pos[slot], self.radio.range, heard);
+        let mut dropped = 0;
+        if self.over_buffer(heard.len() - start) {
+            let (kept, d) = self.limit(slot, heard.split_off(start));
+            heard.extend(kept);
+            dropped = d;
+        }
+        (self.request_of(slot), dropped)
+    }
+
+    /// [`PhaseC::request`] into the start of `buf` (a buffer that only grows, see
+    /// [`NeighbourGrid::within`]): the request, how many the buffer dropped and how many
+    /// slots of `buf` it heard.
+    #[inline]
+    fn request_into(&self, slot: usize, buf: &mut Vec<u32>) -> (BeaconReq, u64, usize) {
+        let mut heard = self.fgrid.within(self.pos[slot], self.radio.range, buf);
+        let mut dropped = 0;
+        if self.over_buffer(heard) {
+            let (kept, d) = self.limit(slot, buf[..heard].to_vec());
+            buf[..kept.len()].copy_from_slice(&kept);
+            (heard, dropped) = (kept.len(), d);
+        }
+        (self.request_of(slot), dropped, heard)
+    }
+
+    /// Whether `heard` messages exceed the listening buffer.
+    #[inline]
+    fn over_buffer(&self, heard: usize) -> bool {
+        self.radio.n_buf.is_some_and(|c| heard > c as usize)
+    }
+
+    /// The listening buffer of the beacon in slot `slot` applied to what it heard: the
+    /// messages kept and how many were dropped.
+    fn limit(&self, slot: usize, mut heard: Vec<u32>) -> (Vec<u32>, u64) {
+        let id = self.ids[slot];
+        let dropped = self
+            .radio
+            .limit_buffer(self.seed, self.step, id, &mut heard);
+        (heard, dropped as u64)
+    }
+
+    /// The request of the beacon in slot `slot`, without what it heard.
+    #[inline]
+    fn request_of(&self, slot: usize) -> BeaconReq {
+        let id = self.ids[slot];
+        BeaconReq {
+            id,
+            compass: self.sense.compass(id as usize),
+            foragers: (0, 0),
+            beacons: (0, 0),
+            own_on_air: self.air[slot].weight_sum(),
+            pushed: !self.pushed.is_empty() && self.pushed.binary_search(&id).is_ok(),
+        }
+    }
+
+    /// Moving beacons: the slots of the other beacons' phase-A broadcasts the beacon in
+    /// slot `slot` heard, appended to `heard`.
+    #[inline]
+    fn beacons_heard(&self, slot: usize, heard: &mut Vec<u32>) {
+        self.bgrid
+            .for_each_within(self.pos[slot], self.radio.range, |s| {
+                if s != slot as u32 {
+                    heard.push(s)
+                }
+            });
+    }
+}
+
+/// The in-process agents and snapshots of a chunk of a round (ids from `.2` on), cut at the
+/// first agent of each chunk of `ranges` (`ids(j)`: the agent of the round's entry `j`,
+/// strictly increasing).
+type AgentRun<'a, const L: usize> = (&'a mut [Robot<L>], &'a mut [Snapshot<L>], usize);
+
+fn agent_runs<'a, const L: usize>(
+    robots: &'a mut [Robot<L>],
+    snaps: &'a mut [Snapshot<L>],
+    ranges: &[Range<usize>],
+    ids: impl Fn(usize) -> u32,
+    n: usize,
+) -> Vec<AgentRun<'a, L>> {
+    let cuts: Vec<usize> = ranges
+        .iter()
+        .map(|r| {
+            if r.start < n {
+                ids(r.start) as usize
+            } else {
+                0
+            }
+        })
+        .collect();
+    split_at_cuts(robots, &cuts)
+        .into_iter()
+        .zip(split_at_cuts(snaps, &cuts))
+        .zip(cuts)
+        .map(|((r, s), c)| (r, s, c))
+        .collect()
 }
 
 impl<const L: usize> Lockstep<L> {
@@ -138,8 +354,8 @@ impl<const L: usize> Lockstep<L> {
             listeners: Vec::new(),
             freq: Gathered::default(),
             frep: Vec::new(),
+            movers: Parts::default(),
             moves: Vec::new(),
-            b_parts: Parts::default(),
             forager_pos: Vec::new(),
             forager_air: Vec::new(),
             post: Collected::default(),
@@ -147,8 +363,8 @@ impl<const L: usize> Lockstep<L> {
             heard_bb: Gathered::default(),
             post_rep: Vec::new(),
             brep: Vec::new(),
-            claims: Collected::default(),
-            beacon_moves: Collected::default(),
+            claims: Parts::default(),
+            beacon_moves: Parts::default(),
         }
     }
 
@@ -162,10 +378,24 @@ impl<const L: usize> Lockstep<L> {
         self.rs.poll_host(&mut *self.world, host);
         self.rs.begin_step(&mut *self.world, host);
         self.phase_a_broadcast();
-        self.phase_b_hear(host);
+        let mut local = false;
+        if let Some(agents) = host.local() {
+            self.phase_b_local(agents);
+            local = true;
+        }
+        if !local {
+            self.phase_b_round(host);
+        }
         self.phase_b_move(host);
-        self.phase_c_hear();
-        self.phase_c_update(host);
+        self.phase_c_air();
+        if let Some(agents) = host.local() {
+            self.phase_c_local(agents);
+        }
+        if !local {
+            self.phase_c_hear();
+            self.phase_c_round(host);
+        }
+        self.phase_c_finish();
         self.rs.end_step(&*self.world);
     }
 
@@ -185,6 +415,7 @@ impl<const L: usize> Lockstep<L> {
         {
             let (roles, snaps) = (self.rs.roles(), &self.rs.snaps);
             let (world, radio) = (&*self.world, &self.radio);
+            let sense = Sensing::of(world);
             self.roles.run(n, grain, parallel, |r, part| {
                 let (beacons, air, listeners, foragers) = part;
                 beacons.clear();
@@ -204,7 +435,7 @@ impl<const L: usize> Lockstep<L> {
                         listeners.push(id);
                     } else if let Some(m) = snaps[i].broadcast() {
                         beacons.push(id);
-                        air.push((world.position(i), radio.on_air_beacon(seed, k, id, m)));
+                        air.push((sense.position(i), radio.on_air_beacon(seed, k, id, m)));
                     }
                 }
             });
@@ -220,153 +451,188 @@ impl<const L: usize> Lockstep<L> {
         self.bgrid.build(half, self.radio.range, &self.beacon_pos);
     }
 
-    /// Phase B, listening: every alive forager hears the beacons within δ; the requests.
-    fn phase_b_hear(&mut self, host: &mut dyn AgentHost<L>) {
-        let (range, grain) = (self.radio.range, self.grain());
-        {
-            let (world, grid, ids) = (&*self.world, &self.bgrid, &self.listeners);
-            self.freq.gather(
-                ids.len(),
-                grain,
-                ids.len() >= self.parallel_from,
-                |j, out: &mut Vec<u32>| {
-                    let id = ids[j];
-                    let i = id as usize;
-                    let p = world.position(i);
-                    grid.append_within(p, range, out);
-                    ForagerReq {
-                        id,
-                        compass: world.compass(i),
-                        region: world.region(i),
-                        heard: (0, 0),
-                    }
-                },
-                |r, heard| ForagerReq { heard, ..r },
-            );
-        }
+    /// Phase B as a round: every alive forager hears the beacons within δ; the requests go
+    /// to the host, its replies are taken (snapshots, missed deadlines, the movers).
+    fn phase_b_round(&mut self, host: &mut dyn AgentHost<L>) {
+        let grain = self.grain();
+        let b = PhaseB::<L> {
+            sense: Sensing::of(&*self.world),
+            grid: &self.bgrid,
+            radio: &self.radio,
+            seed: self.rs.seed,
+            step: self.rs.step,
+        };
+        let ids = &self.listeners;
+        let parallel = ids.len() >= self.parallel_from;
+        self.freq.gather(
+            ids.len(),
+            grain,
+            parallel,
+            |j, out: &mut Vec<u32>| {
+                let (p, req) = b.request(ids[j]);
+                b.grid.append_within(p, b.radio.range, out);
+                req
+            },
+            |r, heard| ForagerReq { heard, ..r },
+        );
         self.rs.messages.beacon_delivered += self.freq.buf.len() as u64;
         let heard = Heard {
             air: &self.beacon_air,
             slots: &self.freq.buf,
         };
         host.forager_round(self.rs.step, &self.freq.out, heard, &mut self.frep);
+        let freq = &self.freq.out;
+        let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
+        let take = TakeInto {
+            id: &|j| freq[j].id,
+            reply: &answered,
+            reset: &|c: &mut Chunk<Movers, L>| c.reset(clear_movers),
+            also: &|j, r: &Reply<ForagerAction, L>, _: &Snapshot<L>, c: &mut Chunk<Movers, L>| {
+                b.take(freq[j].id, &r.out, &mut c.out)
+            },
+        };
+        self.rs
+            .take_replies_into(&self.frep, self.parallel_from, &mut self.movers, &take);
+    }
+
+    /// Phase B with the agents in this process: the same requests and answers as
+    /// [`Lockstep::phase_b_round`], each agent called inside the scan.
+    fn phase_b_local(&mut self, agents: LocalAgents<'_, L>) {
+        let grain = self.grain();
+        let b = PhaseB::<L> {
+            sense: Sensing::of(&*self.world),
+            grid: &self.bgrid,
+            radio: &self.radio,
+            seed: self.rs.seed,
+            step: self.rs.step,
+        };
+        let (ids, air, params) = (&self.listeners, &self.beacon_air, agents.params);
+        let n = ids.len();
+        let (live, snaps, _) = self.rs.take_view();
+        let parallel = n >= self.parallel_from;
+        let ranges = self.movers.plan(n, grain, parallel);
+        let runs = agent_runs(agents.robots, snaps, ranges, |j| ids[j], n);
+        self.movers
+            .run_planned(parallel, runs, |range, c, (robots, snaps, base)| {
+                c.reset(clear_movers);
+                for j in range {
+                    let id = ids[j];
+                    let i = id as usize;
+                    let (p, req) = b.request(id);
+                    let heard = b.grid.within(p, b.radio.range, &mut c.slots);
+                    c.heard += heard as u64;
+                    c.beacons.clear();
+                    c.beacons
+                        .extend(c.slots[..heard].iter().map(|&s| air[s as usize]));
+                    let robot = &mut robots[i - base];
+                    let act = robot.forager_act(params, &c.beacons, req.region);
+                    b.take(id, &act, &mut c.out);
+                    let snap = Some(robot.snapshot());
+                    c.missed += take_one(live[i], act.is_some(), snap, &mut snaps[i - base]);
+                }
+            });
+        let [heard, _, _, missed] = totals(self.movers.used());
+        self.rs.messages.beacon_delivered += heard;
+        self.rs.counters.missed_deadlines += missed;
     }
 
     /// Phase B, acting: the movers' broadcasts go on air (sent before the move), then the
     /// world moves them.
     fn phase_b_move(&mut self, host: &mut dyn AgentHost<L>) {
-        let (k, seed, grain) = (self.rs.step, self.rs.seed, self.grain());
-        let freq = &self.freq.out;
-        let answered = |r: &Reply<ForagerAction, L>| (r.out.is_some(), r.snap);
-        self.rs
-            .take_replies(|j| freq[j].id, &self.frep, self.parallel_from, answered);
-        {
-            let (frep, world, radio) = (&self.frep, &*self.world, &self.radio);
-            let parallel = freq.len() >= self.parallel_from;
-            self.b_parts
-                .run(freq.len(), grain, parallel, |r, (mv, air)| {
-                    mv.clear();
-                    air.clear();
-                    for j in r {
-                        if let Some(ForagerAction::Move {
-                            velocity,
-                            broadcast,
-                        }) = frep[j].out
-                        {
-                            let id = freq[j].id;
-                            mv.push((id, velocity));
-                            if let Some(m) = broadcast {
-                                let on_air = radio.on_air_forager(seed, k, id, m);
-                                air.push((world.position(id as usize), on_air));
-                            }
-                        }
-                    }
-                });
-            let used = self.b_parts.used();
-            concat_map(&mut self.moves, used, parallel, |p| &p.0, |_, &x| x);
-            concat_map(&mut self.forager_pos, used, parallel, |p| &p.1, |_, x| x.0);
-            concat_map(&mut self.forager_air, used, parallel, |p| &p.1, |_, x| x.1);
-        }
+        let used = self.movers.used();
+        let parallel = self.listeners.len() >= self.parallel_from;
+        concat_map(&mut self.moves, used, parallel, |p| &p.out.0, |_, &x| x);
+        concat_map(
+            &mut self.forager_pos,
+            used,
+            parallel,
+            |p| &p.out.1,
+            |_, x| x.0,
+        );
+        concat_map(
+            &mut self.forager_air,
+            used,
+            parallel,
+            |p| &p.out.1,
+            |_, x| x.1,
+        );
         let mut motor =
             |t: u64, r: &[crate::world::MotorReq], o: &mut Vec<[f64; 2]>| host.motor_round(t, r, o);
         self.world
             .move_foragers(&self.moves, self.rs.tau, &mut motor);
     }
 
-    /// Phase C, listening: the movers' post-move reports; every beacon hears the forager
-    /// broadcasts of phase B within δ (at most n_buf, a random subset) and, with moving
-    /// beacons, the other beacons' phase-A broadcasts.
+    /// Phase C's radio: the grid of the movers' broadcasts (phase B, sent before the move).
+    fn phase_c_air(&mut self) {
+        let half = self.world.geometry().half;
+        self.fgrid.build(half, self.radio.range, &self.forager_pos);
+        self.rs.messages.forager_sent += self.forager_air.len() as u64;
+    }
+
+    /// Phase C as a round, listening: the movers' post-move reports; every beacon hears the
+    /// forager broadcasts of phase B within δ (at most n_buf, a random subset) and, with
+    /// moving beacons, the other beacons' phase-A broadcasts.
     fn phase_c_hear(&mut self) {
-        let (k, seed, range, grain) = (self.rs.step, self.rs.seed, self.radio.range, self.grain());
+        let grain = self.grain();
         {
-            let (world, moves) = (&*self.world, &self.moves);
+            let (sense, moves) = (Sensing::of(&*self.world), &self.moves);
             self.post
                 .collect_some(moves.len(), grain, moves.len() >= self.parallel_from, |j| {
                     let id = moves[j].0;
                     let i = id as usize;
                     Some(PostMoveReq {
                         id,
-                        compass: world.compass(i),
-                        region: world.region(i),
+                        compass: sense.compass(i),
+                        region: sense.region(i),
                     })
                 });
         }
-        let half = self.world.geometry().half;
-        self.fgrid.build(half, range, &self.forager_pos);
         let dropped = std::sync::atomic::AtomicU64::new(0);
-        let bids = &self.beacon_ids;
-        let parallel = bids.len() >= self.parallel_from;
+        let n = self.beacon_ids.len();
+        let parallel = n >= self.parallel_from;
+        let moving = self.rs.params.moving_beacons;
         {
-            let (grid, pos, radio, world) =
-                (&self.fgrid, &self.beacon_pos, &self.radio, &*self.world);
-            let (air, pushed, dropped) = (&self.beacon_air, &self.rs.pushed, &dropped);
+            let c = PhaseC::<L> {
+                sense: Sensing::of(&*self.world),
+                fgrid: &self.fgrid,
+                bgrid: &self.bgrid,
+                radio: &self.radio,
+                seed: self.rs.seed,
+                step: self.rs.step,
+                ids: &self.beacon_ids,
+                pos: &self.beacon_pos,
+                air: &self.beacon_air,
+                pushed: &self.rs.pushed,
+            };
+            let d = &dropped;
             self.breq.gather(
-                bids.len(),
+                n,
                 grain,
                 parallel,
                 |slot, out: &mut Vec<u32>| {
-                    let start = out.len();
-                    grid.append_within(pos[slot], range, out);
-                    let id = bids[slot];
-                    if radio.n_buf.is_some_and(|c| out.len() - start > c as usize) {
-                        let mut heard = out.split_off(start);
-                        let d = radio.limit_buffer(seed, k, id, &mut heard);
-                        out.extend(heard);
-                        dropped.fetch_add(d as u64, std::sync::atomic::Ordering::Relaxed);
-                    }
-                    BeaconReq {
-                        id,
-                        compass: world.compass(id as usize),
-                        foragers: (0, 0),
-                        beacons: (0, 0),
-                        own_on_air: air[slot].weight_sum(),
-                        pushed: !pushed.is_empty() && pushed.binary_search(&id).is_ok(),
-                    }
+                    let (req, dropped) = c.request(slot, out);
+                    d.fetch_add(dropped, std::sync::atomic::Ordering::Relaxed);
+                    req
                 },
                 |r, foragers| BeaconReq { foragers, ..r },
             );
+            if moving {
+                self.heard_bb.gather(
+                    n,
+                    grain,
+                    parallel,
+                    |slot, out: &mut Vec<u32>| {
+                        c.beacons_heard(slot, out);
+                        (0, 0)
+                    },
+                    |_, range| range,
+                );
+            }
         }
         let dropped = dropped.into_inner();
         self.rs.counters.buffer_dropped += dropped;
-        let m = &mut self.rs.messages;
-        m.forager_sent += self.forager_air.len() as u64;
-        m.forager_delivered += self.breq.buf.len() as u64 + dropped;
-        if self.rs.params.moving_beacons {
-            let (grid, pos) = (&self.bgrid, &self.beacon_pos);
-            self.heard_bb.gather(
-                bids.len(),
-                grain,
-                parallel,
-                |slot, out: &mut Vec<u32>| {
-                    grid.for_each_within(pos[slot], range, |s| {
-                        if s != slot as u32 {
-                            out.push(s)
-                        }
-                    });
-                    (0, 0)
-                },
-                |_, range| range,
-            );
+        self.rs.messages.forager_delivered += self.breq.buf.len() as u64 + dropped;
+        if moving {
             self.rs.messages.beacon_delivered += self.heard_bb.buf.len() as u64;
             for (q, r) in self.breq.out.iter_mut().zip(&self.heard_bb.out) {
                 q.beacons = *r;
@@ -377,10 +643,9 @@ impl<const L: usize> Lockstep<L> {
         }
     }
 
-    /// Phase C, acting: trips of the movers (checked against the state they moved in), the
-    /// beacons' updates and moves.
-    fn phase_c_update(&mut self, host: &mut dyn AgentHost<L>) {
-        let k = self.rs.step;
+    /// Phase C as a round, acting: the host's answers to the movers' reports (trips,
+    /// checked against the state each moved in) and to the beacons (updates, moves).
+    fn phase_c_round(&mut self, host: &mut dyn AgentHost<L>) {
         let heard_f = Heard {
             air: &self.forager_air,
             slots: &self.breq.buf,
@@ -395,42 +660,130 @@ impl<const L: usize> Lockstep<L> {
             heard_f,
             heard_b,
         };
-        host.beacon_round(k, round, &mut self.post_rep, &mut self.brep);
-        let t_end = (k + 1) as f64 * self.rs.tau;
-        let (pf, grain) = (self.parallel_from, self.grain());
-        // a trip is checked against the state the mover moved in: read before its reply
-        // is taken
-        {
-            let (post, reps, snaps) = (&self.post.out, &self.post_rep, &self.rs.snaps);
-            self.claims
-                .collect_some(post.len(), grain, post.len() >= pf, |j| {
-                    let Some(Some(trip)) = reps[j].out else {
-                        return None;
-                    };
-                    let i = post[j].id as usize;
-                    Some((i, snaps[i].state, trip))
-                });
-        }
-        let answered = |r: &Reply<Option<Trip>, L>| (r.out.is_some(), r.snap);
+        host.beacon_round(self.rs.step, round, &mut self.post_rep, &mut self.brep);
+        let pf = self.parallel_from;
         let post = &self.post.out;
+        let answered = |r: &Reply<Option<Trip>, L>| (r.out.is_some(), r.snap);
+        let take = TakeInto {
+            id: &|j| post[j].id,
+            reply: &answered,
+            reset: &|c: &mut Chunk<Vec<Claim>, L>| c.reset(Vec::clear),
+            also: &|j,
+                    r: &Reply<Option<Trip>, L>,
+                    before: &Snapshot<L>,
+                    c: &mut Chunk<Vec<Claim>, L>| {
+                claim(post[j].id, &r.out, before, &mut c.out)
+            },
+        };
         self.rs
-            .take_replies(|j| post[j].id, &self.post_rep, pf, answered);
-        for &(i, before, trip) in &self.claims.out {
-            self.rs.claim_trip(i, t_end, before, trip);
-        }
-        let answered = |r: &Reply<BeaconAction, L>| (r.out.is_some(), r.snap);
+            .take_replies_into(&self.post_rep, pf, &mut self.claims, &take);
         let breq = &self.breq.out;
+        let answered = |r: &Reply<BeaconAction, L>| (r.out.is_some(), r.snap);
+        let take = TakeInto {
+            id: &|j| breq[j].id,
+            reply: &answered,
+            reset: &|c: &mut Chunk<Vec<(usize, Vec2)>, L>| c.reset(Vec::clear),
+            also: &|j,
+                    r: &Reply<BeaconAction, L>,
+                    _: &Snapshot<L>,
+                    c: &mut Chunk<Vec<(usize, Vec2)>, L>| {
+                beacon_move(breq[j].id, &r.out, &mut c.out)
+            },
+        };
         self.rs
-            .take_replies(|j| breq[j].id, &self.brep, pf, answered);
-        let brep = &self.brep;
-        self.beacon_moves
-            .collect_some(breq.len(), grain, breq.len() >= pf, |j| {
-                let v = brep[j].out.and_then(|a| a.velocity)?;
-                Some((breq[j].id as usize, v))
+            .take_replies_into(&self.brep, pf, &mut self.beacon_moves, &take);
+    }
+
+    /// Phase C with the agents in this process: the same requests and answers as
+    /// [`Lockstep::phase_c_hear`] and [`Lockstep::phase_c_round`], each agent called inside
+    /// the scan: first the movers' post-move reports, then the beacons.
+    fn phase_c_local(&mut self, agents: LocalAgents<'_, L>) {
+        let grain = self.grain();
+        let (pf, params) = (self.parallel_from, agents.params);
+        let (seed, step) = (self.rs.seed, self.rs.step);
+        let moving = self.rs.params.moving_beacons;
+        let (live, snaps, pushed) = self.rs.take_view();
+        let c = PhaseC::<L> {
+            sense: Sensing::of(&*self.world),
+            fgrid: &self.fgrid,
+            bgrid: &self.bgrid,
+            radio: &self.radio,
+            seed,
+            step,
+            ids: &self.beacon_ids,
+            pos: &self.beacon_pos,
+            air: &self.beacon_air,
+            pushed,
+        };
+        let (moves, f_air) = (&self.moves, &self.forager_air);
+        let robots = agents.robots;
+        let n = moves.len();
+        let ranges = self.claims.plan(n, grain, n >= pf);
+        let runs = agent_runs(&mut *robots, &mut *snaps, ranges, |j| moves[j].0, n);
+        self.claims
+            .run_planned(n >= pf, runs, |range, ch, (robots, snaps, base)| {
+                ch.reset(Vec::clear);
+                for j in range {
+                    let id = moves[j].0;
+                    let i = id as usize;
+                    let robot = &mut robots[i - base];
+                    let rep = robot.after_move(params, c.sense.compass(i), c.sense.region(i));
+                    let slot = &mut snaps[i - base];
+                    claim(id, &rep, slot, &mut ch.out);
+                    ch.missed += take_one(live[i], rep.is_some(), Some(robot.snapshot()), slot);
+                }
             });
-        for &(i, v) in &self.beacon_moves.out {
-            if !self.world.move_beacon(i, v, self.rs.tau) {
-                self.rs.counters.beacon_moves_blocked += 1;
+        let n = c.ids.len();
+        let ranges = self.beacon_moves.plan(n, grain, n >= pf);
+        let runs = agent_runs(robots, snaps, ranges, |j| c.ids[j], n);
+        self.beacon_moves
+            .run_planned(n >= pf, runs, |range, ch, (robots, snaps, base)| {
+                ch.reset(Vec::clear);
+                for slot in range {
+                    let (req, dropped, heard) = c.request_into(slot, &mut ch.slots);
+                    ch.heard += heard as u64;
+                    ch.dropped += dropped;
+                    ch.foragers.clear();
+                    ch.foragers
+                        .extend(ch.slots[..heard].iter().map(|&s| f_air[s as usize]));
+                    ch.beacons.clear();
+                    if moving {
+                        ch.slots_b.clear();
+                        c.beacons_heard(slot, &mut ch.slots_b);
+                        ch.heard_b += ch.slots_b.len() as u64;
+                        ch.beacons
+                            .extend(ch.slots_b.iter().map(|&s| c.air[s as usize]));
+                    }
+                    let i = req.id as usize;
+                    let robot = &mut robots[i - base];
+                    let act = robot.beacon_update(params, &req, &ch.foragers, &ch.beacons);
+                    beacon_move(req.id, &act, &mut ch.out);
+                    let snap = Some(robot.snapshot());
+                    ch.missed += take_one(live[i], act.is_some(), snap, &mut snaps[i - base]);
+                }
+            });
+        let [_, _, _, missed_post] = totals(self.claims.used());
+        let [heard, heard_b, dropped, missed] = totals(self.beacon_moves.used());
+        let m = &mut self.rs.messages;
+        m.forager_delivered += heard + dropped;
+        m.beacon_delivered += heard_b;
+        self.rs.counters.buffer_dropped += dropped;
+        self.rs.counters.missed_deadlines += missed_post + missed;
+    }
+
+    /// The end of phase C: the movers' trips (in id order) and the beacons' moves.
+    fn phase_c_finish(&mut self) {
+        let t_end = (self.rs.step + 1) as f64 * self.rs.tau;
+        for part in self.claims.used() {
+            for &(i, before, trip) in &part.out {
+                self.rs.claim_trip(i, t_end, before, trip);
+            }
+        }
+        for part in self.beacon_moves.used() {
+            for &(i, v) in &part.out {
+                if !self.world.move_beacon(i, v, self.rs.tau) {
+                    self.rs.counters.beacon_moves_blocked += 1;
+                }
             }
         }
     }
@@ -451,6 +804,34 @@ impl<const L: usize> Lockstep<L> {
     /// Number of beacons in the run now.
     pub fn beacon_count(&self) -> usize {
         self.rs.beacon_count()
+    }
+}
+
+/// Empties phase B's movers.
+fn clear_movers(m: &mut Movers) {
+    m.0.clear();
+    m.1.clear();
+}
+
+/// A mover's post-move answer: a trip it claims, with the state it moved in (`before`,
+/// its snapshot before the answer is taken: the trip is checked against it).
+#[inline]
+fn claim<const L: usize>(
+    id: u32,
+    rep: &Option<Option<Trip>>,
+    before: &Snapshot<L>,
+    out: &mut Vec<Claim>,
+) {
+    if let Some(Some(trip)) = *rep {
+        out.push((id as usize, before.state, trip));
+    }
+}
+
+/// A beacon's answer: its move (moving beacons, 3.15), if any.
+#[inline]
+fn beacon_move(id: u32, act: &Option<BeaconAction>, out: &mut Vec<(usize, Vec2)>) {
+    if let Some(v) = act.and_then(|a| a.velocity) {
+        out.push((id as usize, v));
     }
 }
 

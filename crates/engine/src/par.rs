@@ -55,6 +55,42 @@ impl<P: Default + Send> Parts<P> {
         }
     }
 
+    /// Cut `0..n` into the chunks of a [`Parts::run_planned`] (as [`Parts::run`] does) and
+    /// return them, so that the caller can hand each chunk its own destination.
+    pub fn plan(&mut self, n: usize, grain: usize, parallel: bool) -> &[Range<usize>] {
+        self.ranges.clear();
+        let grain = if parallel { grain.max(1) } else { n.max(1) };
+        let chunks = n.div_ceil(grain).max(1);
+        self.ranges
+            .extend((0..chunks).map(|c| c * grain..((c + 1) * grain).min(n)));
+        if self.parts.len() < self.ranges.len() {
+            self.parts.resize_with(self.ranges.len(), P::default);
+        }
+        &self.ranges
+    }
+
+    /// Call `f(range, part, dst)` for each chunk of the last [`Parts::plan`] with its
+    /// destination (`dsts`, one per chunk, in order), on all cores when `parallel`.
+    pub fn run_planned<D: Send>(
+        &mut self,
+        parallel: bool,
+        dsts: Vec<D>,
+        f: impl Fn(Range<usize>, &mut P, D) + Sync + Send,
+    ) {
+        assert_eq!(dsts.len(), self.ranges.len(), "one destination per chunk");
+        let used = &mut self.parts[..self.ranges.len()];
+        if parallel && used.len() > 1 {
+            used.par_iter_mut()
+                .zip(self.ranges.par_iter())
+                .zip(dsts)
+                .for_each(|((p, r), d)| f(r.clone(), p, d));
+        } else {
+            for ((p, r), d) in used.iter_mut().zip(&self.ranges).zip(dsts) {
+                f(r.clone(), p, d);
+            }
+        }
+    }
+
     /// The parts of the last [`Parts::run`], in index order.
     pub fn used(&self) -> &[P] {
         &self.parts[..self.ranges.len()]
@@ -228,6 +264,23 @@ fn by_id<T, A, B, S, I, N, F, H>(
         || by_id(lo, base, j0, a_lo, b_lo, v),
         || by_id(hi, base + cut, j0 + mid, a_hi, b_hi, v),
     );
+}
+
+/// `v` cut before each index of `cuts` (ascending, the first 0 or more): the runs
+/// `v[cuts[k]..cuts[k + 1]]`, the last to the end (any part before `cuts[0]` is left out).
+pub fn split_at_cuts<'a, T>(v: &'a mut [T], cuts: &[usize]) -> Vec<&'a mut [T]> {
+    let mut out = Vec::with_capacity(cuts.len());
+    let Some(&first) = cuts.first() else {
+        return out;
+    };
+    let mut rest = &mut v[first..];
+    for w in cuts.windows(2) {
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(w[1] - w[0]);
+        out.push(head);
+        rest = tail;
+    }
+    out.push(rest);
+    out
 }
 
 /// A vector collected in parallel chunks, with the chunks' buffers kept from step to step.

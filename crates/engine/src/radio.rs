@@ -9,12 +9,17 @@ use swarm_controller::{Beacon, ForagerMsg, Vec2};
 
 /// A uniform grid over sender positions, rebuilt every phase (counting sort, no per-cell
 /// allocation). Queries visit the 3×3 cells around a point when the cell size is ≥ δ.
+/// The senders are kept in cell order, so a query scans one contiguous run of candidates
+/// per row of cells.
 #[derive(Clone, Debug, Default)]
 pub struct NeighbourGrid {
     origin: Vec2,
     inv_cell: f64,
     nx: usize,
     ny: usize,
+    /// The range of the last build and the cells a query at that range reaches.
+    range: f64,
+    reach: usize,
     start: Vec<u32>,
     /// Sender slots in cell order, with their positions (for cache-friendly scans).
     slots: Vec<(Vec2, u32)>,
@@ -43,6 +48,8 @@ impl NeighbourGrid {
         }
         self.origin = -half - Vec2::new(cell_size, cell_size) * 0.5;
         self.inv_cell = 1.0 / cell_size;
+        self.range = range;
+        self.reach = Self::reach_of(range, self.inv_cell);
         let cells = self.nx * self.ny;
         // each point's cell once (on all cores for large sets), then a counting sort
         let mut cell_of = std::mem::take(&mut self.cell_of);
@@ -74,14 +81,22 @@ impl NeighbourGrid {
         }
     }
 
+    /// The cells a query of radius `range` reaches on each side of its own.
     #[inline]
+    fn reach_of(range: f64, inv_cell: f64) -> usize {
+        (range * inv_cell).ceil() as usize
+    }
+
+    #[inline(always)]
     fn cell_xy(&self, p: Vec2) -> (usize, usize) {
-        // truncation is floor for the non-negative values kept (NaN maps to 0)
+        // truncation is floor for the non-negative values kept (NaN maps to 0); clamped
+        // before the conversion, which then needs no saturation (the grid has < 2^22 cells)
         let x = (p.x - self.origin.x) * self.inv_cell;
         let y = (p.y - self.origin.y) * self.inv_cell;
+        let (mx, my) = ((self.nx - 1) as f64, (self.ny - 1) as f64);
         (
-            (x.max(0.0) as usize).min(self.nx - 1),
-            (y.max(0.0) as usize).min(self.ny - 1),
+            x.max(0.0).min(mx) as u32 as usize,
+            y.max(0.0).min(my) as u32 as usize,
         )
     }
 
@@ -91,18 +106,32 @@ impl NeighbourGrid {
         y * self.nx + x
     }
 
-    /// The candidates of a query around `p`: for each row of cells within `range`, the
-    /// slot range (into `slots`) of its cells, row by row.
-    #[inline]
-    fn rows(&self, p: Vec2, range: f64) -> impl Iterator<Item = &[(Vec2, u32)]> + '_ {
+    /// The cells of a query around `p`: columns `x0..=x1` of rows `y0..=y1`.
+    #[inline(always)]
+    fn row_bounds(&self, p: Vec2, range: f64) -> (usize, usize, usize, usize) {
         let (cx, cy) = self.cell_xy(p);
-        let reach = (range * self.inv_cell).ceil() as usize;
+        let reach = if range == self.range {
+            self.reach
+        } else {
+            Self::reach_of(range, self.inv_cell)
+        };
         let (x0, x1) = (cx.saturating_sub(reach), (cx + reach).min(self.nx - 1));
         let (y0, y1) = (cy.saturating_sub(reach), (cy + reach).min(self.ny - 1));
-        (y0..=y1).map(move |y| {
-            let row = y * self.nx;
-            &self.slots[self.start[row + x0] as usize..self.start[row + x1 + 1] as usize]
-        })
+        (x0, x1, y0, y1)
+    }
+
+    /// Calls `f` with the candidates of each row of cells within `range` of `p` (a
+    /// contiguous run of `slots` per row), row by row.
+    #[inline]
+    fn for_rows(&self, p: Vec2, range: f64, mut f: impl FnMut(&[(Vec2, u32)])) {
+        let (x0, x1, y0, y1) = self.row_bounds(p, range);
+        let span = x1 + 1 - x0;
+        let mut row = y0 * self.nx + x0;
+        for _ in y0..=y1 {
+            let (a, b) = (self.start[row] as usize, self.start[row + span] as usize);
+            f(&self.slots[a..b]);
+            row += self.nx;
+        }
     }
 
     /// Calls `f(slot)` for every point within `range` of `p` (‖x_a − x_b‖ ≤ δ), in a fixed
@@ -110,32 +139,76 @@ impl NeighbourGrid {
     #[inline]
     pub fn for_each_within(&self, p: Vec2, range: f64, mut f: impl FnMut(u32)) {
         let r2 = range * range;
-        for row in self.rows(p, range) {
+        self.for_rows(p, range, |row| {
             for &(q, k) in row {
                 if (q - p).norm_squared() <= r2 {
                     f(k);
                 }
             }
+        });
+    }
+
+    /// The candidates of a query around `p`: the first cell, the cells per row and the
+    /// rows of the block, and how many points they hold.
+    #[inline(always)]
+    fn block(&self, p: Vec2, range: f64) -> (usize, usize, usize, usize) {
+        let (x0, x1, y0, y1) = self.row_bounds(p, range);
+        let (span, nx, start) = (x1 + 1 - x0, self.nx, &self.start[..]);
+        let (first, rows) = (y0 * nx + x0, y1 + 1 - y0);
+        let mut total = 0;
+        for r in 0..rows {
+            let c = first + r * nx;
+            total += (start[c + span] - start[c]) as usize;
         }
+        (first, span, rows, total)
+    }
+
+    /// Writes to `dst` (at least as long as the block's points) the slot of every point
+    /// of the block within `range` of `p`; returns how many. Branch-free: each candidate
+    /// is written and kept only when in range, so the scan does not pay a mispredicted
+    /// branch per candidate.
+    #[inline(always)]
+    fn scan(&self, p: Vec2, range: f64, block: (usize, usize, usize), dst: &mut [u32]) -> usize {
+        let (first, span, rows) = block;
+        let (px, py, r2) = (p.x, p.y, range * range);
+        let start = &self.start[..];
+        let mut kept = 0;
+        for r in 0..rows {
+            let c = first + r * self.nx;
+            let row = &self.slots[start[c] as usize..start[c + span] as usize];
+            for &(q, k) in row {
+                // ‖q − p‖² as nalgebra's norm_squared sums it: x² + y²
+                let (dx, dy) = (q.x - px, q.y - py);
+                if let Some(d) = dst.get_mut(kept) {
+                    *d = k;
+                }
+                kept += usize::from(dx * dx + dy * dy <= r2);
+            }
+        }
+        kept
     }
 
     /// Appends to `out` the slot of every point within `range` of `p`, in the order of
-    /// [`NeighbourGrid::for_each_within`]. Branch-free: each candidate is written and kept
-    /// only when in range, so the scan does not pay a mispredicted branch per candidate.
+    /// [`NeighbourGrid::for_each_within`].
     #[inline]
     pub fn append_within(&self, p: Vec2, range: f64, out: &mut Vec<u32>) {
-        let r2 = range * range;
-        for row in self.rows(p, range) {
-            let len = out.len();
-            out.resize(len + row.len(), 0);
-            let dst = &mut out[len..];
-            let mut kept = 0;
-            for &(q, k) in row {
-                dst[kept] = k;
-                kept += usize::from((q - p).norm_squared() <= r2);
-            }
-            out.truncate(len + kept);
+        let (first, span, rows, total) = self.block(p, range);
+        let len = out.len();
+        out.resize(len + total, 0);
+        let kept = self.scan(p, range, (first, span, rows), &mut out[len..]);
+        out.truncate(len + kept);
+    }
+
+    /// The slot of every point within `range` of `p`, in the order of
+    /// [`NeighbourGrid::for_each_within`], written to the start of `buf` (which only
+    /// grows: a buffer kept from query to query is not cleared for each); returns how many.
+    #[inline]
+    pub fn within(&self, p: Vec2, range: f64, buf: &mut Vec<u32>) -> usize {
+        let (first, span, rows, total) = self.block(p, range);
+        if buf.len() < total {
+            buf.resize(total, 0);
         }
+        self.scan(p, range, (first, span, rows), buf)
     }
 }
 

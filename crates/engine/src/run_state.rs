@@ -7,7 +7,7 @@
 
 use crate::agent_host::{AgentHost, HostEvent};
 use crate::config::{Config, CrashRole};
-use crate::par::{for_each_by_id, Visit};
+use crate::par::{for_each_by_id, split_at_cuts, Parts, Visit};
 use crate::world::World;
 use rand::seq::SliceRandom;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -151,6 +151,37 @@ pub fn fresh_agent<const L: usize>(
     compass: f64,
 ) -> Agent<L> {
     Agent::with_legs(seed, id as u64, initial_state(id as u64, params), compass)
+}
+
+/// What [`RunState::take_replies_into`] does with a round: `id(j)` the agent of reply `j`
+/// (strictly increasing in `j`), `reply(r)` whether it was answered and the snapshot it
+/// carried, `reset(part)` clears a chunk's part, `also(j, r, snapshot before, part)` the
+/// phase's own use of reply `j`.
+pub struct TakeInto<'a, R, P, const L: usize> {
+    /// The agent of reply `j`.
+    pub id: &'a (dyn Fn(usize) -> u32 + Sync),
+    /// Whether a reply was answered, and the snapshot it carried.
+    pub reply: &'a (dyn Fn(&R) -> (bool, Option<Snapshot<L>>) + Sync),
+    /// Clears a chunk's part before the chunk is scanned.
+    pub reset: &'a (dyn Fn(&mut P) + Sync),
+    /// The phase's use of reply `j`, seeing the snapshot before it is taken.
+    pub also: &'a (dyn Fn(usize, &R, &Snapshot<L>, &mut P) + Sync),
+}
+
+/// One answer taken, the rule of every round ([`RunState::take_replies`]): the snapshot it
+/// carried (if any) replaces the agent's (`slot`), and an alive agent that did not answer
+/// misses a deadline (1 is returned, else 0).
+#[inline]
+pub(crate) fn take_one<const L: usize>(
+    live: Liveness,
+    answered: bool,
+    snap: Option<Snapshot<L>>,
+    slot: &mut Snapshot<L>,
+) -> u64 {
+    if let Some(s) = snap {
+        *slot = s;
+    }
+    u64::from(!answered && live == Liveness::Alive)
 }
 
 /// One scheduled crash (from `[[failures.crash]]`), in steps.
@@ -537,6 +568,12 @@ impl<const L: usize> RunState<L> {
         self.record_foragers(n);
     }
 
+    /// What a phase that takes answers itself needs (see [`take_one`]): every agent's
+    /// liveness and snapshot, and the beacons an obstacle pushed aside this step.
+    pub(crate) fn take_view(&mut self) -> (&[Liveness], &mut [Snapshot<L>], &[u32]) {
+        (&self.live, &mut self.snaps, &self.pushed)
+    }
+
     /// The replies of a round: `reply(r)` gives whether request `r` was answered and the
     /// snapshot it carried. Every snapshot is taken, and each alive agent that did not
     /// answer counts one missed deadline. Large rounds (`parallel_from` and more) are taken
@@ -560,11 +597,8 @@ impl<const L: usize> RunState<L> {
         let (live, missed) = (&self.live, AtomicU64::new(0));
         let take = |_: &mut (), id: u32, slot: &mut Snapshot<L>, r: &R, _: &mut ()| {
             let (answered, snap) = reply(r);
-            if !answered && live[id as usize] == Liveness::Alive {
+            if take_one(live[id as usize], answered, snap, slot) > 0 {
                 missed.fetch_add(1, Ordering::Relaxed);
-            }
-            if let Some(s) = snap {
-                *slot = s;
             }
         };
         let mut none = vec![(); n];
@@ -577,6 +611,61 @@ impl<const L: usize> RunState<L> {
             ahead: &|_: &R| (),
         };
         for_each_by_id(snaps, replies, &mut none, &visit);
+        self.counters.missed_deadlines += missed.into_inner();
+    }
+
+    /// [`RunState::take_replies`] (the replies of a round in request order, ids strictly
+    /// increasing) in one pass with the phase's own scan of them: for every reply `j`,
+    /// before its snapshot is taken, `(take.also)(j, reply, snapshot before, part)` adds
+    /// what the phase collects to the part of `parts` of `j`'s chunk (cleared first by
+    /// `take.reset`). The parts are in request order; the result does not depend on how the
+    /// round is cut into chunks.
+    pub fn take_replies_into<R: Sync, P: Default + Send>(
+        &mut self,
+        replies: &[R],
+        parallel_from: usize,
+        parts: &mut Parts<P>,
+        take: &TakeInto<'_, R, P, L>,
+    ) {
+        let n = replies.len();
+        let id = take.id;
+        let ordered = (1..n).all(|j| id(j - 1) < id(j));
+        let parallel = n >= parallel_from && ordered;
+        let grain = (parallel_from / 4).max(1);
+        let (live, missed) = (&self.live, AtomicU64::new(0));
+        let snaps = &mut self.snaps;
+        let ranges = parts.plan(n, grain, parallel);
+        let mut cuts: Vec<usize> = ranges
+            .iter()
+            .map(|r| {
+                if ordered && r.start < n {
+                    id(r.start) as usize
+                } else {
+                    0
+                }
+            })
+            .collect();
+        if !ordered {
+            cuts.truncate(1);
+        }
+        let dsts: Vec<_> = split_at_cuts(snaps, &cuts).into_iter().zip(cuts).collect();
+        parts.run_planned(
+            parallel,
+            dsts,
+            |range, part, (dst, base): (&mut [Snapshot<L>], usize)| {
+                (take.reset)(part);
+                let mut m = 0;
+                for j in range {
+                    let i = id(j) as usize;
+                    let r = &replies[j];
+                    let (answered, snap) = (take.reply)(r);
+                    let slot = &mut dst[i - base];
+                    (take.also)(j, r, slot, part);
+                    m += take_one(live[i], answered, snap, slot);
+                }
+                missed.fetch_add(m, Ordering::Relaxed);
+            },
+        );
         self.counters.missed_deadlines += missed.into_inner();
     }
 

@@ -64,6 +64,70 @@ pub trait World: Send + Sync {
     }
     /// Dynamic worlds: put robot `i` at the free point `p` (pushed out of an obstacle).
     fn place(&mut self, _i: usize, _p: Vec2) {}
+    /// Every robot's position and compass reading as slices, for a world that keeps them so
+    /// (the particle world), so that the driver's phases read them in tight loops. A world
+    /// that returns them promises that `position(i)`, `compass(i)` and `region(i)` are
+    /// `pos[i]`, `compass[i]` and `geometry().region(pos[i])`. `None` (the default): the
+    /// driver asks robot by robot.
+    fn poses(&self) -> Option<(&[Vec2], &[f64])> {
+        None
+    }
+}
+
+/// What the driver's phases read of a world: its poses as slices when it keeps them so
+/// ([`World::poses`]), else robot by robot through the trait.
+#[derive(Clone, Copy)]
+pub(crate) struct Sensing<'a> {
+    world: &'a dyn World,
+    geo: &'a Geometry,
+    poses: Option<(&'a [Vec2], &'a [f64])>,
+}
+
+impl<'a> Sensing<'a> {
+    /// The sensing of `world` now.
+    pub(crate) fn of(world: &'a dyn World) -> Sensing<'a> {
+        Sensing {
+            world,
+            geo: world.geometry(),
+            poses: world.poses(),
+        }
+    }
+    /// The position of agent `i`.
+    #[inline(always)]
+    pub(crate) fn position(&self, i: usize) -> Vec2 {
+        match self.poses {
+            Some((p, _)) => p[i],
+            None => self.world.position(i),
+        }
+    }
+    /// The compass reading of agent `i`.
+    #[inline(always)]
+    pub(crate) fn compass(&self, i: usize) -> f64 {
+        match self.poses {
+            Some((_, c)) => c[i],
+            None => self.world.compass(i),
+        }
+    }
+    /// The region flags of agent `i`.
+    #[inline(always)]
+    pub(crate) fn region(&self, i: usize) -> Region {
+        match self.poses {
+            Some((p, _)) => self.geo.region(p[i]),
+            None => self.world.region(i),
+        }
+    }
+    /// The position, compass reading and region flags of agent `i`.
+    #[inline(always)]
+    pub(crate) fn sense(&self, i: usize) -> (Vec2, f64, Region) {
+        match self.poses {
+            Some((p, c)) => (p[i], c[i], self.geo.region(p[i])),
+            None => (
+                self.world.position(i),
+                self.world.compass(i),
+                self.world.region(i),
+            ),
+        }
+    }
 }
 
 /// The particle world.
@@ -72,19 +136,12 @@ pub struct ParticleWorld {
     geo: Geometry,
     pos: Vec<Vec2>,
     heading: Vec<f64>,
-    /// A phase's moves worked out before they are applied (kept from step to step).
-    moved: Vec<(Vec2, f64)>,
 }
 
 impl ParticleWorld {
     /// A particle world in `geo` with agent `i` at `pos[i]`, heading `heading[i]` (rad).
     pub fn new(geo: Geometry, pos: Vec<Vec2>, heading: Vec<f64>) -> ParticleWorld {
-        ParticleWorld {
-            geo,
-            pos,
-            heading,
-            moved: Vec::new(),
-        }
+        ParticleWorld { geo, pos, heading }
     }
 }
 
@@ -105,22 +162,33 @@ impl World for ParticleWorld {
     }
     fn move_foragers(&mut self, moves: &[(u32, Vec2)], tau: f64, _motor: &mut MotorFn) {
         let geo = &self.geo;
-        let pos = &self.pos;
-        // the compass reading (its atan2) is worked out with the move, on all cores
-        let step = |&(i, v): &(u32, Vec2)| {
-            let r: MoveResult = geo.particle_move(pos[i as usize], v * tau);
-            (r.pos, r.dir.y.atan2(r.dir.x))
+        // each mover's new position and compass reading (its atan2) in place, on all cores
+        // for large rounds: the moves are in id order, so chunks of them own disjoint runs
+        // of the pose arrays
+        let step = |pos: &mut [Vec2], head: &mut [f64], base: usize, chunk: &[(u32, Vec2)]| {
+            for &(i, v) in chunk {
+                let i = i as usize - base;
+                let r: MoveResult = geo.particle_move(pos[i], v * tau);
+                pos[i] = r.pos;
+                head[i] = r.dir.y.atan2(r.dir.x);
+            }
         };
-        if moves.len() >= 4096 {
-            moves.par_iter().map(step).collect_into_vec(&mut self.moved);
+        let ordered = moves.windows(2).all(|w| w[0].0 < w[1].0);
+        if moves.len() >= crate::par::PARALLEL_FROM && ordered {
+            let chunks: Vec<&[(u32, Vec2)]> = moves.chunks(crate::par::PARALLEL_FROM / 4).collect();
+            let cuts: Vec<usize> = chunks.iter().map(|c| c[0].0 as usize).collect();
+            let pos = crate::par::split_at_cuts(&mut self.pos, &cuts);
+            let head = crate::par::split_at_cuts(&mut self.heading, &cuts);
+            pos.into_par_iter()
+                .zip(head)
+                .zip(chunks.into_par_iter().zip(cuts.par_iter()))
+                .for_each(|((p, h), (c, &base))| step(p, h, base, c));
         } else {
-            self.moved.clear();
-            self.moved.extend(moves.iter().map(step));
+            step(&mut self.pos, &mut self.heading, 0, moves);
         }
-        for (&(i, _), &(p, heading)) in moves.iter().zip(&self.moved) {
-            self.pos[i as usize] = p;
-            self.heading[i as usize] = heading;
-        }
+    }
+    fn poses(&self) -> Option<(&[Vec2], &[f64])> {
+        Some((&self.pos, &self.heading))
     }
     fn geometry_mut(&mut self) -> Option<&mut Geometry> {
         Some(&mut self.geo)

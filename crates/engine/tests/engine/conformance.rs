@@ -464,6 +464,112 @@ fn a_run_is_the_same_on_one_two_and_four_threads() {
     }
 }
 
+/// The in-process agents answering only through rounds of requests (as every host but the
+/// in-process one does): they do not lend themselves to the driver's loops.
+struct Rounds(InProcessHost);
+
+impl AgentHost for Rounds {
+    fn forager_round(
+        &mut self,
+        step: u64,
+        reqs: &[ForagerReq],
+        heard: Heard<'_, BeaconMsg>,
+        out: &mut Vec<Reply<ForagerAction>>,
+    ) {
+        self.0.forager_round(step, reqs, heard, out)
+    }
+    fn beacon_round(
+        &mut self,
+        step: u64,
+        round: BeaconRound<'_>,
+        post_out: &mut Vec<Reply<Option<Trip>>>,
+        out: &mut Vec<Reply<BeaconAction>>,
+    ) {
+        self.0.beacon_round(step, round, post_out, out)
+    }
+    fn set_disabled(&mut self, id: u32, disabled: bool) {
+        self.0.set_disabled(id, disabled)
+    }
+    fn crash(&mut self, id: u32) {
+        self.0.crash(id)
+    }
+    fn respawn(&mut self, id: u32, compass: f64) -> bool {
+        self.0.respawn(id, compass)
+    }
+}
+
+/// Everything a run decided, bit for bit: trips, |F(k)|, final snapshots, counters, messages.
+fn outcome(ls: &Lockstep) -> String {
+    let trips: Vec<_> = ls
+        .rs
+        .trips
+        .iter()
+        .map(|t| (t.agent, t.time_s.to_bits(), t.from, t.to))
+        .collect();
+    let snaps: Vec<_> = ls
+        .rs
+        .snaps
+        .iter()
+        .map(|s| {
+            let w: Vec<u64> = s.w.iter().map(|x| x.to_bits()).collect();
+            let v: Vec<(u64, u64)> = s.v.iter().map(|x| (x.x.to_bits(), x.y.to_bits())).collect();
+            (s.state, s.heading.to_bits(), w, v)
+        })
+        .collect();
+    format!(
+        "{trips:?}\n{:?}\n{snaps:?}\n{:?}\n{:?}",
+        ls.rs.foragers_per_step, ls.rs.counters, ls.rs.messages
+    )
+}
+
+#[test]
+fn agents_called_inside_the_phases_give_the_same_run_as_rounds_of_requests() {
+    let variants: [&[&str]; 4] = [
+        &[],
+        &["radio.n_buf=3", "radio.sigma_w=0.1", "radio.sigma_v=0.2"],
+        &[
+            "controller.switching=true",
+            "controller.moving_beacons=true",
+            "controller.double_update=\"mirrored\"",
+        ],
+        &[
+            "failures.n_off=5",
+            "failures.tau_off=10.0",
+            "failures.crash=[{at=20.0,count=5,respawn_after=10.0},{at=30.0,count=3,role=\"beacon\"}]",
+        ],
+    ];
+    for sets in variants {
+        let mut sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        sets.extend(
+            [
+                "swarm.agents=300",
+                "swarm.release_per_step=300",
+                "run.duration=120",
+            ]
+            .map(String::from),
+        );
+        let cfg = Config::load(&workspace_configs_dir().join("symmetric.toml"), &sets).unwrap();
+        let run = |local: bool, parallel_from: usize| {
+            let (world, agents) = sim::build_start(&cfg).unwrap();
+            let snaps = agents.iter().map(Snapshot::of).collect();
+            let mut ls = Lockstep::new(&cfg, world, snaps, 0);
+            ls.parallel_from = parallel_from;
+            let inner = InProcessHost::new(&cfg, agents);
+            if local {
+                ls.run(&mut { inner }, |_| {});
+            } else {
+                ls.run(&mut Rounds(inner), |_| {});
+            }
+            assert!(ls.rs.trips.len() > 3, "{sets:?}: the run makes trips");
+            outcome(&ls)
+        };
+        let rounds = run(false, usize::MAX);
+        assert_eq!(run(true, usize::MAX), rounds, "{sets:?}");
+        assert_eq!(run(true, 32), rounds, "{sets:?}, in chunks");
+        assert_eq!(run(false, 32), rounds, "{sets:?}, rounds in chunks");
+    }
+}
+
 #[test]
 fn a_bad_crash_entry_is_refused_naming_its_key() {
     let mut cfg = config(&["swarm.agents=5"]);
