@@ -387,11 +387,11 @@ impl<const L: usize> Lockstep<L> {
             self.phase_b_round(host);
         }
         self.phase_b_move(host);
-        self.phase_c_air();
         if let Some(agents) = host.local() {
             self.phase_c_local(agents);
         }
         if !local {
+            self.phase_c_air();
             self.phase_c_hear();
             self.phase_c_round(host);
         }
@@ -427,7 +427,7 @@ impl<const L: usize> Lockstep<L> {
                         continue;
                     };
                     *foragers += u32::from(!beacon);
-                    if !world.on_air(i) {
+                    if !sense.on_air(i) {
                         continue;
                     }
                     let id = i as u32;
@@ -702,9 +702,42 @@ impl<const L: usize> Lockstep<L> {
         let (pf, params) = (self.parallel_from, agents.params);
         let (seed, step) = (self.rs.seed, self.rs.step);
         let moving = self.rs.params.moving_beacons;
+        let (live, snaps, _) = self.rs.take_view();
+        let (moves, f_air) = (&self.moves, &self.forager_air);
+        let sense = Sensing::of(&*self.world);
+        let robots = agents.robots;
+        let n = moves.len();
+        let ranges = self.claims.plan(n, grain, n >= pf);
+        let runs = agent_runs(&mut *robots, &mut *snaps, ranges, |j| moves[j].0, n);
+        let claims = &mut self.claims;
+        let post = || {
+            claims.run_planned(n >= pf, runs, |range, ch, (robots, snaps, base)| {
+                ch.reset(Vec::clear);
+                for j in range {
+                    let id = moves[j].0;
+                    let i = id as usize;
+                    let robot = &mut robots[i - base];
+                    let rep = robot.after_move(params, sense.compass(i), sense.region(i));
+                    let slot = &mut snaps[i - base];
+                    claim(id, &rep, slot, &mut ch.out);
+                    ch.missed += take_one(live[i], rep.is_some(), Some(robot.snapshot()), slot);
+                }
+            })
+        };
+        // the grid of the movers' broadcasts is built while the movers report
+        let (fgrid, half) = (&mut self.fgrid, sense.geometry().half);
+        let (range, sent) = (self.radio.range, &self.forager_pos);
+        let mut air = || fgrid.build(half, range, sent);
+        if n >= pf {
+            rayon::join(air, post);
+        } else {
+            air();
+            post();
+        }
+        self.rs.messages.forager_sent += self.forager_air.len() as u64;
         let (live, snaps, pushed) = self.rs.take_view();
         let c = PhaseC::<L> {
-            sense: Sensing::of(&*self.world),
+            sense,
             fgrid: &self.fgrid,
             bgrid: &self.bgrid,
             radio: &self.radio,
@@ -715,24 +748,6 @@ impl<const L: usize> Lockstep<L> {
             air: &self.beacon_air,
             pushed,
         };
-        let (moves, f_air) = (&self.moves, &self.forager_air);
-        let robots = agents.robots;
-        let n = moves.len();
-        let ranges = self.claims.plan(n, grain, n >= pf);
-        let runs = agent_runs(&mut *robots, &mut *snaps, ranges, |j| moves[j].0, n);
-        self.claims
-            .run_planned(n >= pf, runs, |range, ch, (robots, snaps, base)| {
-                ch.reset(Vec::clear);
-                for j in range {
-                    let id = moves[j].0;
-                    let i = id as usize;
-                    let robot = &mut robots[i - base];
-                    let rep = robot.after_move(params, c.sense.compass(i), c.sense.region(i));
-                    let slot = &mut snaps[i - base];
-                    claim(id, &rep, slot, &mut ch.out);
-                    ch.missed += take_one(live[i], rep.is_some(), Some(robot.snapshot()), slot);
-                }
-            });
         let n = c.ids.len();
         let ranges = self.beacon_moves.plan(n, grain, n >= pf);
         let runs = agent_runs(robots, snaps, ranges, |j| c.ids[j], n);

@@ -17,6 +17,9 @@ pub struct NeighbourGrid {
     inv_cell: f64,
     nx: usize,
     ny: usize,
+    /// The last column and row, as floats (the clamp of a cell coordinate).
+    max_x: f64,
+    max_y: f64,
     /// The range of the last build and the cells a query at that range reaches.
     range: f64,
     reach: usize,
@@ -48,6 +51,7 @@ impl NeighbourGrid {
         }
         self.origin = -half - Vec2::new(cell_size, cell_size) * 0.5;
         self.inv_cell = 1.0 / cell_size;
+        (self.max_x, self.max_y) = ((self.nx - 1) as f64, (self.ny - 1) as f64);
         self.range = range;
         self.reach = Self::reach_of(range, self.inv_cell);
         let cells = self.nx * self.ny;
@@ -93,10 +97,9 @@ impl NeighbourGrid {
         // before the conversion, which then needs no saturation (the grid has < 2^22 cells)
         let x = (p.x - self.origin.x) * self.inv_cell;
         let y = (p.y - self.origin.y) * self.inv_cell;
-        let (mx, my) = ((self.nx - 1) as f64, (self.ny - 1) as f64);
         (
-            x.max(0.0).min(mx) as u32 as usize,
-            y.max(0.0).min(my) as u32 as usize,
+            x.max(0.0).min(self.max_x) as u32 as usize,
+            y.max(0.0).min(self.max_y) as u32 as usize,
         )
     }
 

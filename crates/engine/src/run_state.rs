@@ -223,6 +223,10 @@ pub struct RunState<const L: usize = MAX_LEGS> {
     /// The controller parameters.
     pub params: ControllerParams,
     release_per_step: u32,
+    /// Every agent below this index has been released (release steps grow with the id).
+    released_below: usize,
+    /// Agents dead with a respawn scheduled (an upper bound: the respawn scan recounts).
+    respawns_pending: usize,
     n_off: u32,
     off_steps: u64,
     crashes: Vec<CrashPlan>,
@@ -286,6 +290,8 @@ impl<const L: usize> RunState<L> {
             steps: cfg.steps(),
             params: cfg.controller.clone(),
             release_per_step: cfg.swarm.release_per_step,
+            released_below: 0,
+            respawns_pending: 0,
             n_off: cfg.failures.n_off,
             off_steps,
             crashes,
@@ -380,11 +386,16 @@ impl<const L: usize> RunState<L> {
     /// Agents whose release step has come are released.
     pub fn release_due(&mut self, world: &mut dyn World) {
         let k = self.step;
-        for i in 0..self.live.len() {
-            if self.live[i] == Liveness::Unreleased && release_step(i, self.release_per_step) <= k {
+        // release steps grow with the id: only the agents from `released_below` on can be due
+        while self.released_below < self.live.len()
+            && release_step(self.released_below, self.release_per_step) <= k
+        {
+            let i = self.released_below;
+            if self.live[i] == Liveness::Unreleased {
                 self.live[i] = Liveness::Alive;
                 world.set_active(i, true);
             }
+            self.released_below += 1;
         }
     }
 
@@ -461,6 +472,7 @@ impl<const L: usize> RunState<L> {
                     _ => self.counters.dead_agents += 1,
                 }
                 self.set_live(i, Liveness::Dead { respawn_at }, world);
+                self.respawns_pending += usize::from(respawn_at.is_some());
                 host.crash(i as u32);
             }
         }
@@ -469,13 +481,22 @@ impl<const L: usize> RunState<L> {
     /// Respawns scheduled for this step: a fresh agent where the body stopped.
     fn respawns_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
+        if self.respawns_pending == 0 {
+            return;
+        }
+        self.respawns_pending = 0;
         for i in 0..self.live.len() {
-            if self.live[i]
-                != (Liveness::Dead {
-                    respawn_at: Some(k),
-                })
-            {
-                continue;
+            match self.live[i] {
+                Liveness::Dead {
+                    respawn_at: Some(at),
+                } if at == k => {}
+                Liveness::Dead {
+                    respawn_at: Some(at),
+                } if at > k => {
+                    self.respawns_pending += 1;
+                    continue;
+                }
+                _ => continue,
             }
             let compass = world.compass(i);
             if host.respawn(i as u32, compass) {

@@ -67,8 +67,8 @@ pub trait World: Send + Sync {
     /// Every robot's position and compass reading as slices, for a world that keeps them so
     /// (the particle world), so that the driver's phases read them in tight loops. A world
     /// that returns them promises that `position(i)`, `compass(i)` and `region(i)` are
-    /// `pos[i]`, `compass[i]` and `geometry().region(pos[i])`. `None` (the default): the
-    /// driver asks robot by robot.
+    /// `pos[i]`, `compass[i]` and `geometry().region(pos[i])`, and that every robot is on
+    /// air. `None` (the default): the driver asks robot by robot.
     fn poses(&self) -> Option<(&[Vec2], &[f64])> {
         None
     }
@@ -91,6 +91,16 @@ impl<'a> Sensing<'a> {
             geo: world.geometry(),
             poses: world.poses(),
         }
+    }
+    /// The world's geometry.
+    #[inline(always)]
+    pub(crate) fn geometry(&self) -> &'a Geometry {
+        self.geo
+    }
+    /// Whether agent `i` takes part in the radio now.
+    #[inline(always)]
+    pub(crate) fn on_air(&self, i: usize) -> bool {
+        self.poses.is_some() || self.world.on_air(i)
     }
     /// The position of agent `i`.
     #[inline(always)]

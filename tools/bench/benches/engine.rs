@@ -1,13 +1,56 @@
-//! Engine throughput benchmark (`cargo bench -p swarm-bench --bench engine`).
+//! The benchmark harness (`cargo bench -p swarm-bench --bench engine`): every figure of
+//! docs/benchmarks.md that one process can measure, as a list of named benches run in
+//! order, each printing its own lines.
 //!
-//! Prints agent-steps per second of the in-process engine for N = 101 in the symmetric world
-//! and N = 100 000 in `configs/large-100k.toml`, the wall time of a 50-seed batch of the
-//! symmetric world on all cores, and the peak memory per agent.
+//! ```text
+//! cargo bench -p swarm-bench --bench engine                        # every bench
+//! cargo bench -p swarm-bench --bench engine -- engine-100k elisa3   # the benches named so (or by a prefix)
+//! cargo bench -p swarm-bench --bench engine -- --quick              # shorter runs (a smoke test)
+//! cargo bench -p swarm-bench --bench engine -- --list               # the benches and what each measures
+//! ```
 
 use rayon::prelude::*;
 use std::time::Instant;
+use swarm_bench::elisa3_walk::{density_scale, symmetric_world, Walk};
 use swarm_engine::config::{workspace_configs_dir, Config};
 use swarm_engine::sim;
+
+/// How the benches run.
+struct Opts {
+    /// Shorter runs.
+    quick: bool,
+}
+
+/// One named bench: what it measures, and the function that measures and prints it.
+struct Bench {
+    name: &'static str,
+    about: &'static str,
+    run: fn(&Opts),
+}
+
+/// Every bench, in the order they run.
+const BENCHES: &[Bench] = &[
+    Bench {
+        name: "engine-101",
+        about: "in-process engine, N = 101, symmetric world, 300 s, repeated runs on one thread",
+        run: engine_101,
+    },
+    Bench {
+        name: "engine-101x50",
+        about: "50 seeds of N = 101 (what `sim --runs 50` does), on all cores",
+        run: engine_101_batch,
+    },
+    Bench {
+        name: "engine-100k",
+        about: "N = 100 000, configs/large-100k.toml, 100 s, on all cores; peak memory per agent",
+        run: engine_100k,
+    },
+    Bench {
+        name: "elisa3-10k",
+        about: "Elisa-3 world alone, 10 000 robots random-walking with the reflex, on all cores",
+        run: elisa3_10k,
+    },
+];
 
 fn load(name: &str, sets: &[&str]) -> Config {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
@@ -24,11 +67,9 @@ fn peak_rss_kib() -> Option<u64> {
         .ok()
 }
 
-fn main() {
-    let quick = std::env::args().any(|a| a == "--quick");
-    // N = 101, symmetric world, 300 s: repeated single-thread runs.
+fn engine_101(o: &Opts) {
     let cfg = load("symmetric.toml", &[]);
-    let reps = if quick { 3 } else { 20 };
+    let reps = if o.quick { 3 } else { 20 };
     let t = Instant::now();
     let mut agent_steps = 0.0;
     for s in 0..reps {
@@ -43,8 +84,10 @@ fn main() {
         agent_steps / dt,
         1e3 * dt / reps as f64
     );
+}
 
-    // 50 seeds on all cores (what `orchestrator sim --runs 50` does).
+fn engine_101_batch(_: &Opts) {
+    let cfg = load("symmetric.toml", &[]);
     let t = Instant::now();
     let outs: Vec<_> = (1..=50u64)
         .into_par_iter()
@@ -60,10 +103,11 @@ fn main() {
         t.elapsed().as_secs_f64(),
         outs.iter().sum::<u64>()
     );
+}
 
-    // N = 100 000 in the large world.
+fn engine_100k(o: &Opts) {
     let rss0 = peak_rss_kib().unwrap_or(0);
-    let duration = if quick { "20" } else { "100" };
+    let duration = if o.quick { "20" } else { "100" };
     let big = load(
         "large-100k.toml",
         &[
@@ -91,4 +135,72 @@ fn main() {
         rss0 as f64 / 1024.0,
         (rss1.saturating_sub(rss0)) as f64 * 1024.0 / big.swarm.agents as f64
     );
+}
+
+fn elisa3_10k(o: &Opts) {
+    let robots = 10_000;
+    let geometry = symmetric_world(density_scale(robots));
+    let mut walk = match Walk::new(&geometry, robots, 1.0, 1, false) {
+        Ok(w) => w,
+        Err(e) => {
+            println!("elisa3-10k: {e}");
+            return;
+        }
+    };
+    let dt = walk.world.params().physics_dt;
+    let seconds = if o.quick { 2.0 } else { 10.0 };
+    let ticks = (seconds / dt).round() as u64;
+    let t = Instant::now();
+    for _ in 0..ticks {
+        walk.tick();
+    }
+    let wall = t.elapsed().as_secs_f64();
+    let s = walk.split;
+    let pct = |d: std::time::Duration| 100.0 * d.as_secs_f64() / s.busy().as_secs_f64();
+    println!(
+        "Elisa-3 {robots} robots, {seconds} s on {} threads: {:.2}× real time ({:.3} s wall; physics {:.0} %, IR rays {:.0} %, reflex {:.0} %)",
+        rayon::current_num_threads(),
+        seconds / wall,
+        wall,
+        pct(s.physics),
+        pct(s.ir),
+        pct(s.reflex)
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let opts = Opts {
+        quick: args.iter().any(|a| a == "--quick"),
+    };
+    if args.iter().any(|a| a == "--list") {
+        for b in BENCHES {
+            println!("{:<16} {}", b.name, b.about);
+        }
+        return;
+    }
+    // names (or prefixes) select benches; flags (`--bench`, which cargo passes, `--quick`) do not
+    let names: Vec<&str> = args
+        .iter()
+        .filter(|a| !a.starts_with('-'))
+        .map(String::as_str)
+        .collect();
+    let chosen: Vec<&Bench> = BENCHES
+        .iter()
+        .filter(|b| names.is_empty() || names.iter().any(|n| b.name.starts_with(n)))
+        .collect();
+    if chosen.is_empty() {
+        eprintln!(
+            "no bench is named {names:?}; the benches: {}",
+            BENCHES
+                .iter()
+                .map(|b| b.name)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        std::process::exit(2);
+    }
+    for b in chosen {
+        (b.run)(&opts);
+    }
 }

@@ -13,6 +13,7 @@
 //! ps_k looking along heading − k·45° (ps0 forward, ps2 right, ps4 back, ps6 left); wheel
 //! speeds `[left, right]` in m/s.
 
+mod ir_grid;
 mod model;
 mod params;
 mod triangulate;

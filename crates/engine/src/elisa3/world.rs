@@ -8,6 +8,7 @@ use swarm_controller::seeding::{rng_for, Stream};
 use swarm_controller::wrap_angle;
 use swarm_controller::{Region, Vec2};
 
+use super::ir_grid::{IrGrid, RobotCells};
 use super::params::{Elisa3Params, IR_MAX};
 use super::triangulate::convex_pieces;
 use super::Elisa3Error;
@@ -104,6 +105,8 @@ pub struct Elisa3World {
     ir: IrModel,
     /// Sensor directions in the body frame: ps_k at −k·45°.
     sensor_dirs: [Vector; 8],
+    /// Which colliders the IR rays of a robot can reach (see [`IrGrid`]).
+    ir_grid: IrGrid,
 }
 
 impl Elisa3World {
@@ -147,6 +150,7 @@ impl Elisa3World {
 
         // static geometry: one fixed body holding the walls and every obstacle piece
         let ground = phys.insert_body(RigidBodyBuilder::fixed());
+        let mut statics = Vec::new();
         let (hx, hy) = (geometry.half.x, geometry.half.y);
         let t = WALL_HALF_THICKNESS.max(4.0 * r);
         let walls = [
@@ -160,13 +164,13 @@ impl Elisa3World {
                 .translation(to_rapier(c))
                 .friction(params.friction as Real)
                 .restitution(params.restitution as Real);
-            phys.insert_collider(co, Some(ground));
+            statics.push(phys.insert_collider(co, Some(ground)));
         }
         for builder in obstacle_colliders(geometry)? {
             let co = builder
                 .friction(params.friction as Real)
                 .restitution(params.restitution as Real);
-            phys.insert_collider(co, Some(ground));
+            statics.push(phys.insert_collider(co, Some(ground)));
         }
 
         // robots
@@ -200,6 +204,7 @@ impl Elisa3World {
             let a = -(k as f64) * FRAC_PI_4;
             Vector::new(a.cos() as Real, a.sin() as Real)
         });
+        let ir = IrModel::new(params);
         let mut w = Elisa3World {
             params: params.clone(),
             geometry: geometry.clone(),
@@ -207,10 +212,20 @@ impl Elisa3World {
             ticks: 0,
             phys,
             robots,
-            ir: IrModel::new(params),
+            ir_grid: IrGrid::new(geometry.half, 0.0, r, &[]),
+            ir,
             sensor_dirs,
         };
         w.refresh();
+        let boxes: Vec<(ColliderHandle, Vec2, Vec2)> = statics
+            .iter()
+            .map(|&h| {
+                let b = w.phys.colliders[h].compute_aabb();
+                let v = |p: Vector| Vec2::new(p.x as f64, p.y as f64);
+                (h, v(b.mins), v(b.maxs))
+            })
+            .collect();
+        w.ir_grid = IrGrid::new(geometry.half, w.ir_reach(), r, &boxes);
         Ok(w)
     }
 
@@ -400,13 +415,57 @@ impl Elisa3World {
     /// `sensor_radius` from the centre at heading − k·45° (clockwise numbering: ps2 looks
     /// right) and looks outwards. A sensor inside another body reads 0.
     pub fn ir_ranges(&self, i: usize) -> [f64; 8] {
-        let max = self.ir.range();
         let qp = self.phys.broad_phase.as_query_pipeline(
             self.phys.narrow_phase.query_dispatcher(),
             &self.phys.bodies,
             &self.phys.colliders,
             QueryFilter::default(),
         );
+        let c = self.phys.bodies[self.robots[i].body].translation();
+        let reach = self.params.sensor_radius as Real + self.ir.range() as Real;
+        let aabb = Aabb::new(c - Vector::splat(reach), c + Vector::splat(reach));
+        self.cast_rays(i, qp.intersect_aabb_conservative(aabb))
+    }
+
+    /// [`Elisa3World::ir_ranges`] with the candidates of the IR grid (`cells`: this tick's
+    /// robots sorted into it, `pos` their centres): the same distances.
+    fn ir_ranges_near(&self, i: usize, cells: &RobotCells, pos: &[Vec2]) -> [f64; 8] {
+        let p = pos[i];
+        let colliders = &self.phys.colliders;
+        let statics = self.ir_grid.statics_near(p);
+        // a robot farther than reach + radius (and a margin for the rays' single-precision
+        // arithmetic) is out of every ray's reach
+        let far = self.ir_reach() + self.params.body_radius + 1e-4;
+        let mut robots = self
+            .ir_grid
+            .robots_near(cells, p)
+            .filter(|&j| j != i && (pos[j] - p).norm_squared() <= far * far)
+            .peekable();
+        if statics.is_empty() && robots.peek().is_none() {
+            return [f64::INFINITY; 8];
+        }
+        let robots = robots.map(|j| self.robots[j].collider);
+        let all = statics
+            .iter()
+            .copied()
+            .chain(robots)
+            .map(|h| (h, &colliders[h]));
+        self.cast_rays(i, all)
+    }
+
+    /// How far an IR ray reaches from a robot's centre (m): the sensor ring and the table.
+    fn ir_reach(&self) -> f64 {
+        self.params.sensor_radius + self.ir.range()
+    }
+
+    /// The eight rays of robot `i` cast against `candidates` (a superset of the colliders
+    /// they can hit; its own body is skipped): the nearest hit of each, within range.
+    fn cast_rays<'c>(
+        &self,
+        i: usize,
+        candidates: impl Iterator<Item = (ColliderHandle, &'c Collider)>,
+    ) -> [f64; 8] {
+        let max = self.ir.range();
         let me = self.robots[i];
         let rb = &self.phys.bodies[me.body];
         let c = rb.translation();
@@ -416,11 +475,10 @@ impl Elisa3World {
             let d = rot * self.sensor_dirs[k];
             Ray::new(c + d * sr, d)
         });
-        let reach = sr + max as Real;
-        let aabb = Aabb::new(c - Vector::splat(reach), c + Vector::splat(reach));
+        // each ray keeps its nearest hit: the order of the candidates does not matter
         let mut best = [max as Real; 8];
         let mut hit = [false; 8];
-        for (h, co) in qp.intersect_aabb_conservative(aabb) {
+        for (h, co) in candidates {
             if h == me.collider {
                 continue;
             }
@@ -500,14 +558,26 @@ impl Elisa3World {
     /// worlds; identical to calling [`read_ir`](Self::read_ir) for each robot.
     pub fn read_ir_all(&self, tick: u64, out: &mut Vec<[f64; 8]>) {
         out.resize(self.robots.len(), [0.0; 8]);
+        let pos: Vec<Vec2> = (0..self.robots.len())
+            .map(|i| {
+                let t = self.phys.bodies[self.robots[i].body].translation();
+                Vec2::new(t.x as f64, t.y as f64)
+            })
+            .collect();
+        let mut cells = RobotCells::default();
+        self.ir_grid.sort_robots(&pos, &mut cells);
+        let read = |i: usize| {
+            let r = self.ir_ranges_near(i, &cells, &pos);
+            self.ir_values(i, tick, &r)
+        };
         if self.robots.len() >= PARALLEL_IR_MIN {
             out.par_iter_mut()
                 .enumerate()
                 .with_min_len(64)
-                .for_each(|(i, o)| *o = self.read_ir(i, tick));
+                .for_each(|(i, o)| *o = read(i));
         } else {
             for (i, o) in out.iter_mut().enumerate() {
-                *o = self.read_ir(i, tick);
+                *o = read(i);
             }
         }
     }

@@ -552,3 +552,47 @@ fn the_world_can_move_between_threads() {
     send_sync::<Elisa3World>();
     send_sync::<Reflex>();
 }
+
+/// Poses and IR readings, bit for bit, of 300 robots (enough for the world's parallel IR
+/// scan) driven by seeded random wheel commands for 120 ticks on a pool of `threads`.
+fn crowd_on(threads: usize) -> (Vec<u64>, usize) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let o = Polygon::new(vec![v(0.5, -0.5), v(0.5, 0.5), v(1.0, 0.5), v(1.0, -0.5)]).unwrap();
+        let g = Geometry::new(v(6.0, 5.0), vec![o], disc(-1.0, 0.0), disc(2.0, 0.0));
+        let mut w = Elisa3World::new(&g, 300, &Elisa3Params::default(), 9).unwrap();
+        let mut rng = SwarmRng::seed_from_u64(11);
+        let (mut out, mut lit) = (Vec::new(), 0);
+        let mut ir = Vec::new();
+        for t in 0..120u64 {
+            if t % 16 == 0 {
+                for i in 0..w.len() {
+                    let (a, b) = (rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6));
+                    w.set_wheels(i, a, b);
+                }
+            }
+            w.step();
+            w.read_ir_all(t, &mut ir);
+            lit += ir.iter().flatten().filter(|&&x| x > 0.0).count();
+            out.extend(ir.iter().flatten().map(|x| x.to_bits()));
+        }
+        for i in 0..w.len() {
+            let (p, h) = w.pose(i);
+            out.extend([p.x.to_bits(), p.y.to_bits(), h.to_bits()]);
+        }
+        (out, lit)
+    })
+}
+
+#[test]
+fn a_crowd_moves_and_senses_the_same_on_one_two_and_four_threads() {
+    let (one, lit) = crowd_on(1);
+    // the robots met each other and the walls: many rays saw something
+    assert!(lit > 1000, "{lit} readings above zero");
+    for threads in [2, 4] {
+        assert!(crowd_on(threads).0 == one, "{threads} threads");
+    }
+}
