@@ -13,7 +13,9 @@
 use crate::agent_host::{AgentHost, BeaconReq, BeaconRound, ForagerReq, Heard, PostMoveReq, Reply};
 use crate::config::{Config, StartPlacement};
 use crate::host::{LocalAgents, Robot};
-use crate::par::{concat_map, split_at_cuts, Collected, Gathered, Parts, PARALLEL_FROM};
+use crate::par::{
+    concat_map, prefetch, split_at_cuts, Collected, Gathered, Parts, AHEAD, PARALLEL_FROM,
+};
 use crate::radio::{NeighbourGrid, RadioParams};
 use crate::run_state::{take_one, RunState, TakeInto};
 use crate::world::{Sensing, World};
@@ -89,7 +91,7 @@ struct Chunk<P, const L: usize> {
     heard_b: u64,
     dropped: u64,
     missed: u64,
-    slots: Vec<u32>,
+    slots: [Vec<u32>; 2],
     slots_b: Vec<u32>,
     beacons: Vec<Beacon<L>>,
     foragers: Vec<ForagerMsg>,
@@ -515,21 +517,29 @@ impl<const L: usize> Lockstep<L> {
         self.movers
             .run_planned(parallel, runs, |range, c, (robots, snaps, base)| {
                 c.reset(clear_movers);
-                for j in range {
-                    let id = ids[j];
-                    let i = id as usize;
-                    let (p, req) = b.request(id);
-                    let heard = b.grid.within(p, b.radio.range, &mut c.slots);
+                let hear = |j: usize, buf: &mut Vec<u32>| {
+                    let (p, req) = b.request(ids[j]);
+                    let heard = b.grid.within(p, b.radio.range, buf);
+                    for &s in &buf[..heard] {
+                        prefetch(&air[s as usize]);
+                    }
+                    (req, heard)
+                };
+                let mut slots = std::mem::take(&mut c.slots);
+                pipelined(range, &mut slots, hear, |j, (req, heard), buf| {
+                    ahead(robots, snaps, base, ids.get(j + AHEAD));
+                    let i = req.id as usize;
                     c.heard += heard as u64;
                     c.beacons.clear();
                     c.beacons
-                        .extend(c.slots[..heard].iter().map(|&s| air[s as usize]));
+                        .extend(buf[..heard].iter().map(|&s| air[s as usize]));
                     let robot = &mut robots[i - base];
                     let act = robot.forager_act(params, &c.beacons, req.region);
-                    b.take(id, &act, &mut c.out);
+                    b.take(req.id, &act, &mut c.out);
                     let snap = Some(robot.snapshot());
                     c.missed += take_one(live[i], act.is_some(), snap, &mut snaps[i - base]);
-                }
+                });
+                c.slots = slots;
             });
         let [heard, _, _, missed] = totals(self.movers.used());
         self.rs.messages.beacon_delivered += heard;
@@ -714,6 +724,7 @@ impl<const L: usize> Lockstep<L> {
             claims.run_planned(n >= pf, runs, |range, ch, (robots, snaps, base)| {
                 ch.reset(Vec::clear);
                 for j in range {
+                    ahead(robots, snaps, base, moves.get(j + AHEAD).map(|m| &m.0));
                     let id = moves[j].0;
                     let i = id as usize;
                     let robot = &mut robots[i - base];
@@ -754,28 +765,42 @@ impl<const L: usize> Lockstep<L> {
         self.beacon_moves
             .run_planned(n >= pf, runs, |range, ch, (robots, snaps, base)| {
                 ch.reset(Vec::clear);
-                for slot in range {
-                    let (req, dropped, heard) = c.request_into(slot, &mut ch.slots);
-                    ch.heard += heard as u64;
-                    ch.dropped += dropped;
-                    ch.foragers.clear();
-                    ch.foragers
-                        .extend(ch.slots[..heard].iter().map(|&s| f_air[s as usize]));
-                    ch.beacons.clear();
-                    if moving {
-                        ch.slots_b.clear();
-                        c.beacons_heard(slot, &mut ch.slots_b);
-                        ch.heard_b += ch.slots_b.len() as u64;
-                        ch.beacons
-                            .extend(ch.slots_b.iter().map(|&s| c.air[s as usize]));
+                let hear = |slot: usize, buf: &mut Vec<u32>| {
+                    let (req, dropped, heard) = c.request_into(slot, buf);
+                    for &s in &buf[..heard] {
+                        prefetch(&f_air[s as usize]);
                     }
-                    let i = req.id as usize;
-                    let robot = &mut robots[i - base];
-                    let act = robot.beacon_update(params, &req, &ch.foragers, &ch.beacons);
-                    beacon_move(req.id, &act, &mut ch.out);
-                    let snap = Some(robot.snapshot());
-                    ch.missed += take_one(live[i], act.is_some(), snap, &mut snaps[i - base]);
-                }
+                    (req, dropped, heard)
+                };
+                let mut slots = std::mem::take(&mut ch.slots);
+                pipelined(
+                    range,
+                    &mut slots,
+                    hear,
+                    |slot, (req, dropped, heard), buf| {
+                        ahead(robots, snaps, base, c.ids.get(slot + AHEAD));
+                        ch.heard += heard as u64;
+                        ch.dropped += dropped;
+                        ch.foragers.clear();
+                        ch.foragers
+                            .extend(buf[..heard].iter().map(|&s| f_air[s as usize]));
+                        ch.beacons.clear();
+                        if moving {
+                            ch.slots_b.clear();
+                            c.beacons_heard(slot, &mut ch.slots_b);
+                            ch.heard_b += ch.slots_b.len() as u64;
+                            ch.beacons
+                                .extend(ch.slots_b.iter().map(|&s| c.air[s as usize]));
+                        }
+                        let i = req.id as usize;
+                        let robot = &mut robots[i - base];
+                        let act = robot.beacon_update(params, &req, &ch.foragers, &ch.beacons);
+                        beacon_move(req.id, &act, &mut ch.out);
+                        let snap = Some(robot.snapshot());
+                        ch.missed += take_one(live[i], act.is_some(), snap, &mut snaps[i - base]);
+                    },
+                );
+                ch.slots = slots;
             });
         let [_, _, _, missed_post] = totals(self.claims.used());
         let [heard, heard_b, dropped, missed] = totals(self.beacon_moves.used());
@@ -819,6 +844,49 @@ impl<const L: usize> Lockstep<L> {
     /// Number of beacons in the run now.
     pub fn beacon_count(&self) -> usize {
         self.rs.beacon_count()
+    }
+}
+
+/// `visit(j, hear(j), heard)` for every `j` of `range`, `hear` running one entry ahead
+/// (into the other of two buffers): what an agent heard is known, and its messages asked
+/// for, while the agent before it is visited.
+#[inline(always)]
+fn pipelined<Q: Copy>(
+    range: Range<usize>,
+    bufs: &mut [Vec<u32>; 2],
+    mut hear: impl FnMut(usize, &mut Vec<u32>) -> Q,
+    mut visit: impl FnMut(usize, Q, &[u32]),
+) {
+    let Some(first) = range.clone().next() else {
+        return;
+    };
+    let mut next = hear(first, &mut bufs[0]);
+    let mut cur = 0;
+    for j in range.clone() {
+        let q = next;
+        if j + 1 < range.end {
+            next = hear(j + 1, &mut bufs[1 - cur]);
+        }
+        visit(j, q, &bufs[cur]);
+        cur = 1 - cur;
+    }
+}
+
+/// A hint that the in-process agent `id` (of a chunk whose agents start at `base`) and its
+/// snapshot will be visited soon: the agents of a round are sparse (beacons are a third of a
+/// large swarm), so the hardware prefetcher does not see the pattern.
+#[inline(always)]
+fn ahead<const L: usize>(
+    robots: &[Robot<L>],
+    snaps: &[Snapshot<L>],
+    base: usize,
+    id: Option<&u32>,
+) {
+    if let Some(i) = id.and_then(|&id| (id as usize).checked_sub(base)) {
+        if let (Some(r), Some(s)) = (robots.get(i), snaps.get(i)) {
+            prefetch(r);
+            prefetch(s);
+        }
     }
 }
 

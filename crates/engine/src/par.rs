@@ -179,7 +179,7 @@ pub const PARALLEL_FROM: usize = 4096;
 /// sparse (beacons are a third of a large swarm), so the hardware prefetcher does not
 /// see the pattern, and a record (~130 bytes) missed in cache is the largest cost of a
 /// controller step in a large swarm.
-const AHEAD: usize = 8;
+pub(crate) const AHEAD: usize = 8;
 
 /// A hint that `x` (every cache line it spans) will be read soon.
 // the engine's one unsafe block: a cache hint
