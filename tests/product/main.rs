@@ -6,6 +6,7 @@
 #![allow(unsafe_code)]
 
 mod behaviour;
+mod browser;
 mod cli;
 mod determinism;
 mod docs;
@@ -16,6 +17,7 @@ mod ipc;
 mod lab;
 mod limits;
 mod multihost;
+mod programs;
 mod science;
 mod stale_pose;
 mod tours;

@@ -1,5 +1,5 @@
 //! `orchestrator run`: the process fleet. One world-server process and one `swarm-agent`
-//! process per robot, talking over iceoryx2; the orchestrator spawns them, supervises them,
+//! process per robot, talking over shared memory; the orchestrator spawns them, supervises them,
 //! injects failures, and cleans up — processes and shared memory — whatever happens.
 
 use crate::sim_cmd::{print_summary, write_config, CommonArgs};
@@ -89,6 +89,17 @@ pub struct RunArgs {
     /// Testing: make agent ID send malformed uplinks (NaN velocity, negative weight).
     #[arg(long, value_name = "ID", hide = true)]
     pub misbehave: Option<usize>,
+    /// Which slots run which robot program, after the configuration's [[fleet.program]]
+    /// entries (repeatable; later ones win): SLOTS=ROBOT, where SLOTS is `all`, `A..B` (B
+    /// excluded), `A..=B` or `A,B,C`, and ROBOT is `rust` (the swarm-agent, every slot's
+    /// default) or `python:FILE.py[:NAME]` / `python:MODULE:NAME`, a Python robot
+    /// (`pip install ./python`; docs/guide/python.md). E.g. --program 0..10=python:python/examples/random_walker.py
+    #[arg(long = "program", value_name = "SLOTS=ROBOT")]
+    pub programs: Vec<String>,
+    /// The Python interpreter that runs the Python robots (one with `foraging_swarm`
+    /// installed); overrides fleet.python (default: python3).
+    #[arg(long, value_name = "PATH")]
+    pub python: Option<PathBuf>,
     // [view hook] --view flags
     #[command(flatten)]
     pub view: swarm_view::ViewArgs,
@@ -155,6 +166,8 @@ fn fleet_binaries() -> Result<(PathBuf, PathBuf)> {
 /// What `run` checked before anything is spawned.
 struct Plan {
     cfg: swarm_engine::config::Config,
+    /// Which program each slot runs.
+    programs: swarm_fleet::programs::SlotPrograms,
     /// `--hosts`: which slots run where.
     split: Option<crate::hosts::Split>,
     deadline_ms: u64,
@@ -226,6 +239,23 @@ fn plan(args: &RunArgs) -> Result<Plan> {
         Some(path) => Some(crate::hosts::plan(path, n).context("--hosts")?),
         None => None,
     };
+    let programs = slot_programs(args, &cfg)?;
+    if split.is_some() && !programs.python_slots().is_empty() {
+        bail!("--hosts: Python robots (--program, fleet.program) run on this machine only; drop --hosts or run every slot's swarm-agent");
+    }
+    // what this machine must give the run, checked before anything is started (a run that
+    // runs out of descriptors, tasks or memory half-way fails, or loses its results)
+    let local = split.as_ref().map_or(n, |s| s.local.len());
+    swarm_fleet::budget::raise_open_files();
+    let machine = swarm_fleet::budget::Machine::probe(&TransportOptions::default().root_base);
+    let demand = swarm_fleet::budget::Demand {
+        agents: local,
+        slots: n,
+        max_heard: n,
+    };
+    if let Err(e) = demand.check(&machine) {
+        bail!("the fleet cannot run on this machine: {e}");
+    }
     if args.world == WorldArg::Gateway {
         // (with --hosts the gateway stops the robot of a far agent that ended on its
         // daemon's report, as it does a local one's on its pid)
@@ -234,11 +264,29 @@ fn plan(args: &RunArgs) -> Result<Plan> {
     }
     Ok(Plan {
         cfg,
+        programs,
         split,
         deadline_ms,
         kill_every: Duration::from_secs_f64(args.kill_every),
         respawn_after,
     })
+}
+
+/// Which program each slot runs: the configuration's `[fleet]` section, then `--program`
+/// and `--python`.
+fn slot_programs(
+    args: &RunArgs,
+    cfg: &swarm_engine::config::Config,
+) -> Result<swarm_fleet::programs::SlotPrograms> {
+    let file = args.common.config.display().to_string();
+    let mut programs = swarm_fleet::programs::SlotPrograms::of(cfg, &file)?;
+    for flag in &args.programs {
+        programs.apply_flag(flag)?;
+    }
+    if let Some(python) = &args.python {
+        programs.python = python.clone();
+    }
+    Ok(programs)
 }
 
 /// SIGINT and SIGTERM, caught from the start of `run` (before anything is spawned) so that
@@ -370,6 +418,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     world_args.push("--control".into());
     let launch = AgentLaunch {
         bin: agent_bin,
+        programs: plan.programs.clone(),
         config: agent_setup.clone(),
         realtime: realtime_speed(&args),
         misbehave: args.misbehave,
@@ -403,10 +452,10 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     fleet.stop_all(Duration::from_secs(2)).await;
     // nothing more is asked of the far hosts
     drop(fleet.take_far());
-    if let Err(e) = merge_process_log(&out, &process_log) {
+    if let Err(e) = merge_process_log(&out, &process_log, fleet.open_files) {
         tracing::warn!(error = %e, "adding the process log to fleet.json failed");
     }
-    // the relays' iceoryx2 ports go before the run's files are purged
+    // the relays' ports in the table go before the run's files are purged
     if let Some(r) = remote.take() {
         r.finish(&out);
     }
@@ -415,7 +464,7 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
     let _ = purge_run(&run, &opts);
     let left = shm_leftovers(&run, &opts).unwrap_or_default();
     if !left.is_empty() {
-        tracing::warn!(?left, "iceoryx2 files of the run remain");
+        tracing::warn!(?left, "shared-memory files of the run remain");
     }
     swarm_ipc::domain::remove_root_base_if_empty(&opts);
     let status = match result {
@@ -433,6 +482,10 @@ async fn run_async(args: RunArgs, plan: Plan) -> Result<()> {
         bail!("the world-server failed: {}", world_error(&tail));
     }
     print_results(&args, &out, n)?;
+    if let Some((hub, _)) = &view {
+        // an open page shows the run's last frame before the server goes away
+        hub.linger();
+    }
     drop(dir);
     Ok(())
 }
@@ -478,7 +531,7 @@ async fn supervise(
 ) -> Result<bool> {
     let (args, plan) = (sv.args, sv.plan);
     wait_world_ready(fleet, signals, sv.ready).await?;
-    spawn_agents(sv, fleet, signals, remote).await?;
+    fleet.open_files = spawn_agents(sv, fleet, signals, remote).await?;
     let progress = sv.progress;
     // 3. supervise until the world-server ends, or we are interrupted
     let steps = plan.cfg.steps();
@@ -507,6 +560,7 @@ async fn supervise(
     // an agent process that ends, however, is reaped at once (no zombie) and the world told
     let mut sigchld = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::child())
         .context("installing the SIGCHLD handler")?;
+    let mut ticks = 0u64;
     let result = loop {
         for (id, generation) in fleet.take_deaths() {
             control.died(id, generation);
@@ -540,7 +594,12 @@ async fn supervise(
                 fleet.reap_exited();
             }
             _ = tick.tick() => {
-                fleet.reap_exited();
+                // a backstop only (SIGCHLD reaps at once): a look at every slot is a
+                // waitpid each, 200 000 a second at 10 000 agents if done every tick
+                ticks += 1;
+                if ticks.is_multiple_of(20) {
+                    fleet.reap_exited();
+                }
                 if let Some(r) = remote.as_mut() {
                     r.poll();
                 }
@@ -636,12 +695,13 @@ async fn wait_world_ready(fleet: &mut Fleet, signals: &mut Signals, ready: &Path
 
 /// One process per robot: the other hosts' first (their relays are up before their agents
 /// say HELLO), then this machine's.
+/// Returns the descriptors the orchestrator holds with every agent spawned.
 async fn spawn_agents(
     sv: &Supervision<'_>,
     fleet: &mut Fleet,
     signals: &mut Signals,
     remote: &mut Option<crate::hosts::Remote>,
-) -> Result<()> {
+) -> Result<usize> {
     let (args, agent_setup, t_spawn) = (sv.args, sv.agent_setup, sv.t_spawn);
     let n = fleet.n_agents();
     if let Some(r) = remote.as_mut() {
@@ -657,14 +717,20 @@ async fn spawn_agents(
                 eprintln!("{s}: stopping the fleet");
                 bail!("{s}");
             }
+            // a world that failed (its hand-shake timed out, say) takes no more agents
+            if let Some(st) = fleet.world_exited() {
+                bail!("the world-server ended ({st}) while its agents were being spawned");
+            }
         }
     }
+    let open_files = swarm_fleet::budget::open_files_now();
     tracing::info!(
         agents = n,
         spawn_s = t_spawn.elapsed().as_secs_f64(),
+        open_files,
         "fleet spawned"
     );
-    Ok(())
+    Ok(open_files)
 }
 
 /// `--kill`: kill `kill` running agents chosen at random, each respawned `respawn_after`
@@ -689,54 +755,84 @@ async fn kill_round(
     }
 }
 
-/// One of the view's commands: the same kill / pause / respawn as `--kill`.
+/// One of the view's commands: the same kill / pause / respawn as `--kill`; the run's
+/// pause, resume and single steps go to the world-server, which holds the run between steps
+/// (realtime: its clock stops too, and the agents, which keep their own time, are stopped).
 async fn on_view_control(
     c: swarm_view::Control,
     fleet: &mut Fleet,
     view: &mut Option<swarm_view::ViewCtl>,
 ) -> Result<()> {
     use swarm_engine::view_frame::{LIVE_ALIVE, LIVE_DEAD, LIVE_PAUSED};
+    use swarm_ipc::view_link::{FREEZE, PAUSE, RESUME, STEP, THAW};
     use swarm_view::Control;
-    let hub = view.as_ref().map(|(h, _)| h.clone());
-    let mark = |i: usize, live: u8| {
-        if let Some(h) = &hub {
-            h.set_override(i as u32, live);
+    let Some(hub) = view.as_ref().map(|(h, _)| h.clone()) else {
+        return Ok(());
+    };
+    let link = |msg: &[u8]| {
+        if let Err(e) = hub.send_link(msg) {
+            tracing::warn!(error = e, "view command not passed to the world-server");
         }
+    };
+    let with_id = |tag: u8, i: u32| {
+        let mut m = vec![tag];
+        m.extend_from_slice(&i.to_le_bytes());
+        m
     };
     let n = fleet.n_agents();
     match c {
         Control::Kill(i) if (i as usize) < n => {
+            // shown dead from the next frame on, whatever the world has heard yet
+            hub.set_override(i, LIVE_DEAD);
             if fleet.kill_agent(i as usize, "view").await {
                 tracing::info!(agent = i, "killed from the view");
-                mark(i as usize, LIVE_DEAD);
+            } else {
+                hub.set_override(i, LIVE_ALIVE);
             }
         }
         Control::Freeze(i, stop) if (i as usize) < n => {
+            // the world stops waiting for it before it stops answering, and waits for it
+            // again once it answers
+            if stop {
+                link(&with_id(FREEZE, i));
+            }
             if fleet.pause_agent(i as usize, stop) {
-                mark(i as usize, if stop { LIVE_PAUSED } else { LIVE_ALIVE });
+                hub.set_override(i, if stop { LIVE_PAUSED } else { LIVE_ALIVE });
                 tracing::info!(agent = i, stop, "robot paused/resumed from the view");
+            }
+            if !stop {
+                link(&with_id(THAW, i));
             }
         }
         Control::Respawn(i) if (i as usize) < n && !fleet.is_running(i as usize) => {
             fleet.respawn_agent(i as usize).await?;
-            mark(i as usize, LIVE_ALIVE);
+            hub.set_override(i, LIVE_ALIVE);
             tracing::info!(agent = i, "respawned from the view");
         }
         Control::Pause(p) => {
-            let frozen: Vec<u32> = hub
-                .iter()
-                .flat_map(|h| h.overrides())
-                .filter(|&(_, l)| l == LIVE_PAUSED)
-                .map(|(i, _)| i)
-                .collect();
-            fleet.pause_world(p);
-            for i in fleet.running() {
-                if !frozen.contains(&(i as u32)) {
-                    fleet.pause_agent(i, p);
+            if p {
+                link(&[PAUSE]);
+            }
+            if !hub.steppable() {
+                // realtime: the agents step on their own timers; stop them too
+                let frozen: Vec<u32> = hub
+                    .overrides()
+                    .into_iter()
+                    .filter(|&(_, l)| l == LIVE_PAUSED)
+                    .map(|(i, _)| i)
+                    .collect();
+                for i in fleet.running() {
+                    if !frozen.contains(&(i as u32)) {
+                        fleet.pause_agent(i, p);
+                    }
                 }
+            }
+            if !p {
+                link(&[RESUME]);
             }
             tracing::info!(paused = p, "run paused/resumed from the view");
         }
+        Control::Step => link(&[STEP]),
         _ => tracing::warn!(
             ?c,
             "view command ignored (no such robot, or not applicable)"
@@ -769,6 +865,9 @@ fn start_view(
             let hub = std::sync::Arc::new(hub);
             swarm_view::fleet::bridge(hub.clone(), &dir.path().join("view.sock"))?;
             swarm_view::serve(&hub, addr)?;
+            if args.view.waits() {
+                eprintln!("view: the run starts when a page opens (--view-wait no: at once)");
+            }
             Some((hub, rx))
         }
         None => None,
@@ -781,7 +880,11 @@ fn start_view(
 /// them (`killed` by `--kill` or the view, `exited` on their own or by another's signal,
 /// `lost` with their host, `respawned`: spawned into a slot that had a process, of which
 /// `rejoined` when a lost host came back).
-fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) -> Result<()> {
+fn merge_process_log(
+    out: &Path,
+    log: &[swarm_fleet::supervisor::ProcessEvent],
+    open_files: usize,
+) -> Result<()> {
     let path = out.join("fleet.json");
     let Ok(text) = std::fs::read_to_string(&path) else {
         return Ok(()); // the world wrote none (it failed): nothing to add to
@@ -818,6 +921,9 @@ fn merge_process_log(out: &Path, log: &[swarm_fleet::supervisor::ProcessEvent]) 
         "respawned": count("spawned", Some("respawn")) + count("spawned", Some("rejoin")),
         "rejoined": count("spawned", Some("rejoin")),
     });
+    // what the orchestrator held with every agent spawned: a fixed number, whatever the
+    // fleet's size
+    fleet["orchestrator_open_files"] = serde_json::json!(open_files);
     std::fs::write(&path, fleet.to_string()).with_context(|| format!("writing {}", path.display()))
 }
 
@@ -947,9 +1053,19 @@ fn world_args(args: &RunArgs, plan: &Plan, paths: &WorldPaths<'_>) -> Vec<std::f
     };
     world_args.extend(["--clock".into(), clock.into()]);
     world_args.extend(["--speed".into(), args.speed.to_string().into()]);
+    // every agent's hand-shake: a minute, and 10 ms more per agent (spawning one costs
+    // 1-3 ms of this 2-core machine's time; 10 000 take 10-30 s)
+    let n = plan.cfg.swarm.agents as u64;
+    world_args.extend([
+        "--ready-timeout-s".into(),
+        (60 + n / 100).to_string().into(),
+    ]);
     if let Some(sock) = &paths.view_socket {
         // [view hook] the world-server streams frames to the view's socket
         world_args.extend(["--view-socket".into(), sock.clone().into_os_string()]);
+        if args.view.waits() {
+            world_args.push("--view-wait".into());
+        }
     }
     world_args
 }

@@ -165,6 +165,14 @@ pub fn random_baseline(cfg: &Config) -> Config {
     c
 }
 
+/// Run `i` (from 0) of a batch of runs of `cfg`: the same configuration with seed
+/// `run.seed + i` (`orchestrator sim --runs`, the Python bindings' batches).
+pub fn seeded(cfg: &Config, i: u64) -> Config {
+    let mut c = cfg.clone();
+    c.run.seed = cfg.run.seed.wrapping_add(i);
+    c
+}
+
 /// Run `cfg` in-process. `trace_every` > 0 snapshots all agents every that many steps.
 /// Panics only for a configuration that did not pass [`Config::validate`] (use
 /// [`try_run`] for one built by hand).
@@ -221,8 +229,8 @@ pub fn run_with(
     Ok(out)
 }
 
-/// [`try_run`] with `observe(&driver)` called after every step (the live view's hook: it may
-/// block, which pauses the run).
+/// [`try_run`] with `observe(&driver)` called at the start (step 0) and after every step
+/// (the live view's hook: it may block, which pauses the run).
 pub fn try_run_observed(
     cfg: &Config,
     trace_every: u64,
@@ -261,6 +269,11 @@ fn run_observed<const L: usize>(
     if let Some(sink) = sink {
         ls.rs.stream_trace(sink);
     }
+    // the observer sees the start (step 0) and every step after it; what it waits at the
+    // start (the live view: for a page to open) is not the run's wall time
+    let waited = std::time::Instant::now();
+    observe(&ls);
+    let t0 = t0 + waited.elapsed();
     while ls.rs.step < ls.rs.steps {
         ls.step(&mut host);
         progress(ls.rs.step);

@@ -1,4 +1,4 @@
-//! The process-fleet agent host: every agent is its own process, reached over iceoryx2
+//! The process-fleet agent host: every agent is its own process, reached over the run's table
 //! (`swarm-protocol`). The world-server drives the same [`Lockstep`](swarm_engine::Lockstep) phases
 //! as the in-process engine; this host turns each request into a downlink frame, waits for
 //! the uplinks until the phase deadline, and maps them back. An agent that misses the
@@ -48,9 +48,9 @@ pub fn unix_now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// The [`AgentHost`] of the process fleet: one agent process per slot, over iceoryx2.
+/// The [`AgentHost`] of the process fleet: one agent process per slot, over the run's table.
 pub struct FleetHost {
-    /// The world side of the iceoryx2 links to every agent.
+    /// The world side of the links to every agent (the run's table).
     pub link: WorldTransport,
     /// How long a phase waits for the uplinks.
     pub deadline: Duration,
@@ -96,6 +96,9 @@ pub struct FleetHost {
     last: Vec<Option<Snapshot>>,
     /// A report answered for the agent and not yet handed over: (compass, region bits).
     quiet: Vec<Option<(f64, u8)>>,
+    /// Events from outside the run (the live view pausing one robot), taken with the
+    /// host's own.
+    pub outside: Option<std::sync::mpsc::Receiver<(u32, HostEvent)>>,
 }
 
 impl FleetHost {
@@ -126,6 +129,7 @@ impl FleetHost {
             quiet_moves: 0,
             last: vec![None; n],
             quiet: vec![None; n],
+            outside: None,
         }
     }
 
@@ -660,5 +664,11 @@ impl AgentHost for FleetHost {
         self.take_death_notices();
         self.poll_stalled();
         out.append(&mut self.events);
+        if let Some(rx) = &self.outside {
+            out.extend(
+                rx.try_iter()
+                    .filter(|&(i, _)| (i as usize) < self.dead.len()),
+            );
+        }
     }
 }

@@ -4,8 +4,9 @@
 //! clock and radio delivery and drives the robot processes through the engine's one driver:
 //! [`host::FleetHost`] is the agent host that speaks the IPC contract (`swarm-ipc`) to them,
 //! in lockstep or on the wall clock ([`realtime`]). [`robot`] is the robot process's loop:
-//! the pure controller behind an iceoryx2 transport. [`supervisor`] spawns and watches the
-//! fleet (and, through [`far`], the agents other hosts run), [`run_dir`] owns a run's
+//! the pure controller behind the shared-memory transport. [`supervisor`] spawns and watches the
+//! fleet (and, through [`far`], the agents other hosts run; [`programs`] says which program
+//! each slot runs: the `swarm-agent` or a Python robot), [`run_dir`] owns a run's
 //! private folder, [`channel`] and [`control`] are the two ends of the control channel
 //! between the orchestrator and the world process, and [`view_link`] is the world's end of
 //! the live view.
@@ -21,10 +22,12 @@
 // an IPC/process crate: raw file descriptors, signals, shared-memory records
 #![allow(unsafe_code)]
 
+pub mod budget;
 pub mod channel;
 pub mod control;
 pub mod far;
 pub mod host;
+pub mod programs;
 pub mod realtime;
 pub mod robot;
 pub mod run_dir;

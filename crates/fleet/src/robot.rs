@@ -1,6 +1,11 @@
 //! One robot as an OS process (the `swarm-agent` binary): it runs the swarm controller on the
-//! frames the world process sends over iceoryx2 and answers each with an uplink. It never
+//! frames the world process sends through the run's table and answers each with an uplink. It never
 //! learns its position: only its compass, its region flags and what it heard.
+//!
+//! The process loop (credential, transport, lockstep frames, the realtime timer, the motor
+//! loop of worlds with bodies) is one, whatever decides: the swarm controller
+//! ([`Controller`]) or another [`Program`] — a Python robot (`python/`) plugs in its own and
+//! speaks the same wire through the same loop ([`run_program`]).
 //!
 //! Started by `orchestrator run`; not meant to be run by hand.
 
@@ -10,7 +15,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use swarm_controller::reflex::Reflex;
 use swarm_controller::setup::AgentSetup;
-use swarm_controller::step::{step, Input, Output};
+use swarm_controller::step::{step, Input, Output, Snapshot};
 use swarm_controller::{initial_state, Agent, BeaconMsg, ControllerParams, ForagerMsg};
 use swarm_ipc::codec::*;
 use swarm_ipc::{
@@ -26,7 +31,7 @@ use swarm_ipc::{
     about = "One swarm robot as a process (started by `orchestrator run`)"
 )]
 pub struct RobotArgs {
-    /// Run id: names the run's iceoryx2 services and files.
+    /// Run id: names the run's shared-memory table and files.
     #[arg(long)]
     run: String,
     /// This robot's index (0..N).
@@ -42,7 +47,8 @@ pub struct RobotArgs {
     /// Testing: send malformed uplinks (NaN velocity, negative weight) every other step.
     #[arg(long, hide = true)]
     misbehave: bool,
-    /// Parent of the per-run iceoryx2 directory (default: the transport's, on tmpfs).
+    /// Parent of the per-run folder that holds the run's table (default: the transport's,
+    /// /dev/shm/swarm-iox2, on tmpfs).
     #[arg(long)]
     iox_root: Option<PathBuf>,
     /// lockstep (answer each phase frame) or realtime (own τ timer on a receive buffer).
@@ -52,11 +58,18 @@ pub struct RobotArgs {
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
     /// Read this slot's credential (one line) from this inherited file descriptor; the
-    /// orchestrator passes 0, a pipe it keeps open for the whole run. The HELLO proves with
-    /// it that this process is the one spawned for the slot; end of file on the descriptor
-    /// (the orchestrator is gone) ends the process.
+    /// orchestrator passes 0, a pipe. The HELLO proves with it that this process is the one
+    /// spawned for the slot. Without --lifeline-fd the pipe stays open for the whole run and
+    /// its end of file (the orchestrator is gone) ends the process.
     #[arg(long, value_name = "FD")]
     secret_fd: Option<i32>,
+    /// Watch this inherited descriptor instead of the --secret-fd pipe (which is then closed
+    /// once the credential is read): end of file on it (the orchestrator is gone) ends the
+    /// process, by a signal (SIGIO) rather than a watching thread. The orchestrator passes
+    /// the read end of the run's one lifeline pipe, shared by every agent, so it holds no
+    /// descriptor per agent for it.
+    #[arg(long, value_name = "FD", requires = "secret_fd")]
+    lifeline_fd: Option<i32>,
 }
 
 /// Set when the orchestrator is gone (the process exits at once, see `take_credential`).
@@ -64,16 +77,30 @@ static ORCHESTRATOR_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::Ato
 
 /// The slot credential from the orchestrator's pipe; from then on the process dies with the
 /// orchestrator (PR_SET_PDEATHSIG = SIGKILL, which also ends a paused process, plus a watch
-/// on the pipe and the parent pid as fallback). Either way it exits where it stands, without
+/// on the run's lifeline — a signal at its end of file — or, without one, on the credential's
+/// pipe, and the parent pid as fallback). Either way it exits where it stands, without
 /// a clean-up: an agent has nothing to save once the orchestrator is gone, and the run's
 /// files are the world's to remove (or the next run's, see `run_dir::sweep_stale_runs`).
-fn take_credential(fd: i32) -> Result<swarm_ipc::Credential> {
+fn take_credential(fd: i32, lifeline: Option<i32>) -> Result<swarm_ipc::Credential> {
     use swarm_ipc::process;
     let parent = process::set_parent_death_signal(libc::SIGKILL);
-    let line = process::read_line_from_fd(fd).context("reading the slot credential")?;
+    // with a lifeline the credential's pipe is closed behind its line: read it whole
+    let line = match lifeline {
+        Some(_) => process::read_closed_line_from_fd(fd),
+        None => process::read_line_from_fd(fd),
+    }
+    .context("reading the slot credential")?;
     let cred = swarm_ipc::Credential::from_line(&line)
         .context("the slot credential is not `<generation> <pid> <proof>`")?;
-    process::watch_parent(fd, parent, &ORCHESTRATOR_GONE, Duration::ZERO, None);
+    match lifeline {
+        Some(l) => {
+            // SAFETY: closing the inherited credential pipe, which nothing else uses.
+            unsafe { libc::close(fd) };
+            // no thread: a signal on the lifeline's end (one task per robot, not two)
+            process::watch_lifeline(l, parent).context("watching the lifeline")?;
+        }
+        None => process::watch_parent(fd, parent, &ORCHESTRATOR_GONE, Duration::ZERO, None),
+    }
     Ok(cred)
 }
 
@@ -81,6 +108,73 @@ fn take_credential(fd: i32) -> Result<swarm_ipc::Credential> {
 enum Clock {
     Lockstep,
     Realtime,
+}
+
+/// What decides a robot's steps in the process loop: the swarm controller ([`Controller`]),
+/// or another program speaking the same wire (a Python robot). The loop hands it each step's
+/// [`Input`] as the controller gets it, and encodes its [`Output`] and [`Snapshot`] into the
+/// uplink (`swarm_ipc::codec`): the world validates that uplink like any other.
+pub trait Program {
+    /// The robot is switched on by its first frame: `compass` is its heading. Called once,
+    /// before the first [`Program::step`].
+    fn start(&mut self, compass: f64);
+    /// One step on `input`: what the robot decided. An error ends the robot's process (it
+    /// exits with a failure; the world counts the robot dead).
+    fn step(&mut self, input: &Input<'_>) -> Result<Output>;
+    /// What the robot reports of itself after a step: role, heading, beacon memory.
+    fn snapshot(&self) -> Snapshot;
+}
+
+/// The swarm controller as a robot's program (the `swarm-agent` binary's).
+pub struct Controller {
+    seed: u64,
+    id: u64,
+    params: ControllerParams,
+    agent: Option<Agent>,
+}
+
+impl Controller {
+    /// The controller of robot `id` with the run's `setup`.
+    pub fn new(setup: &AgentSetup, id: usize) -> Controller {
+        Controller {
+            seed: setup.seed,
+            id: id as u64,
+            params: setup.controller.clone(),
+            agent: None,
+        }
+    }
+}
+
+impl Program for Controller {
+    fn start(&mut self, compass: f64) {
+        let (seed, id, params) = (self.seed, self.id, &self.params);
+        self.agent
+            .get_or_insert_with(|| Agent::new(seed, id, initial_state(id, params), compass));
+    }
+
+    fn step(&mut self, input: &Input<'_>) -> Result<Output> {
+        let Controller {
+            seed,
+            id,
+            params,
+            agent,
+        } = self;
+        let a =
+            agent.get_or_insert_with(|| Agent::new(*seed, *id, initial_state(*id, params), 0.0));
+        Ok(step(a, params, input))
+    }
+
+    fn snapshot(&self) -> Snapshot {
+        match &self.agent {
+            Some(a) => Snapshot::of(a),
+            None => Snapshot::of(&Agent::new(
+                self.seed,
+                self.id,
+                initial_state(self.id, &self.params),
+                0.0,
+            )),
+        }
+    }
 }
 
 fn load(path: &PathBuf) -> Result<AgentSetup> {
@@ -94,28 +188,35 @@ fn load(path: &PathBuf) -> Result<AgentSetup> {
     Ok(setup)
 }
 
+/// How long an idle robot sleeps before it looks whether the world is still there (and how
+/// often it looks while frames arrive). Every idle robot wakes once per period: at 200 ms
+/// the wake-ups of 6 000 waiting robots took both cores of a 2-core machine and stalled the
+/// start of a 10 000-robot fleet. The orchestrator stops the robots of a world that died at
+/// once; this is the backstop for a world without one.
+const IDLE_CHECK: Duration = Duration::from_secs(2);
+
 fn alive(pid: u32) -> bool {
     // SAFETY: kill with signal 0 only checks for the process's existence.
     unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
 }
 
-/// The uplink of one step: its decisions and the agent's snapshot afterwards.
-fn uplink(run_step: u64, ph: u8, a: &Agent, out: &Output) -> UplinkFrame {
+/// The uplink of one step: its decisions and the robot's snapshot afterwards.
+fn uplink(run_step: u64, ph: u8, snap: &Snapshot, out: &Output) -> UplinkFrame {
     let mut up = UplinkFrame::new(run_step, ph, kind::NONE);
     encode_output(&mut up, out);
-    encode_snapshot(&mut up, a);
+    encode_snapshot_of(&mut up, snap);
     up
 }
 
 /// The robot side's answer to a `MOTOR` frame: one tick of its motor loop towards the
-/// controller's last command (heading, speed), from the frame's compass and IR readings.
+/// program's last command (heading, speed), from the frame's compass and IR readings.
 fn motor_uplink(
-    agent: &Agent,
+    snap: &Snapshot,
     robot: &mut Reflex,
     (heading, speed): (f64, f64),
     h: &DownlinkHeader,
 ) -> UplinkFrame {
-    let mut up = uplink(h.run_step, phase::MOTOR, agent, &Output::default());
+    let mut up = uplink(h.run_step, phase::MOTOR, snap, &Output::default());
     up.velocity = robot.tick_at(heading, h.compass, &h.ir, speed);
     up
 }
@@ -127,21 +228,20 @@ struct Heard {
     foragers: Vec<ForagerMsg>,
 }
 
-/// Answer one lockstep frame: decode it into the step's input, run the agent step (or the
-/// robot side's motor tick), encode the answer.
-fn handle(
-    agent: &mut Agent,
+/// Answer one lockstep frame: decode it into the step's input, run the program's step (or
+/// the robot side's motor tick), encode the answer.
+fn handle<P: Program>(
+    program: &mut P,
     robot: &mut Reflex,
     command: &mut (f64, f64),
-    p: &ControllerParams,
     f: &DownlinkFrame,
     heard: &mut Heard,
-) -> UplinkFrame {
+) -> Result<UplinkFrame> {
     let h = &f.header;
     if let Some((compass, region)) = h.quiet_move() {
         // the post-move report the world answered for this agent (it cannot switch)
         let region = region_from_wire(region);
-        if let Some(trip) = step(agent, p, &Input::PostMove { compass, region }).trip {
+        if let Some(trip) = program.step(&Input::PostMove { compass, region })?.trip {
             tracing::warn!(?trip, "a skipped post-move report switched the agent");
         }
     }
@@ -165,12 +265,15 @@ fn handle(
             beacons,
             own_on_air: Some(h.own_on_air),
         },
-        phase::MOTOR => return motor_uplink(agent, robot, *command, h),
-        _ => return uplink(h.run_step, h.phase, agent, &Output::default()),
+        phase::MOTOR => return Ok(motor_uplink(&program.snapshot(), robot, *command, h)),
+        _ => {
+            let snap = program.snapshot();
+            return Ok(uplink(h.run_step, h.phase, &snap, &Output::default()));
+        }
     };
-    let out = step(agent, p, &input);
+    let out = program.step(&input)?;
     *command = out.command();
-    uplink(h.run_step, h.phase, agent, &out)
+    Ok(uplink(h.run_step, h.phase, &program.snapshot(), &out))
 }
 
 /// The `swarm-agent` binary: parse the command line, run the robot until the world ends the
@@ -186,11 +289,24 @@ pub fn main() -> std::process::ExitCode {
     }
 }
 
-/// Run one robot process with these arguments.
+/// Run one robot process with these arguments: the swarm controller decides.
 pub fn run(args: RobotArgs) -> Result<()> {
-    let credential = args.secret_fd.map(take_credential).transpose()?;
+    run_program(args, |setup, id| Ok(Controller::new(setup, id)))
+}
+
+/// Run one robot process with these arguments and the program `make` builds from the run's
+/// agent setup and the robot's index: the credential, the transport, both clocks and the
+/// motor loop are the `swarm-agent`'s.
+pub fn run_program<P: Program>(
+    args: RobotArgs,
+    make: impl FnOnce(&AgentSetup, usize) -> Result<P>,
+) -> Result<()> {
+    let credential = args
+        .secret_fd
+        .map(|fd| take_credential(fd, args.lifeline_fd))
+        .transpose()?;
     let setup = load(&args.config)?;
-    let (params, seed) = (setup.controller.clone(), setup.seed);
+    let mut program = make(&setup, args.id)?;
     let run = RunId::new(&args.run).context("run id")?;
     let mut opts = TransportOptions::default();
     if let Some(root) = &args.iox_root {
@@ -199,18 +315,19 @@ pub fn run(args: RobotArgs) -> Result<()> {
     let mut link = AgentTransport::open_with(&run, args.id, opts, credential)
         .with_context(|| format!("agent {} joining run {}", args.id, args.run))?;
     if args.clock == Clock::Realtime {
-        return run_realtime(&args, &setup, &mut link);
+        return run_realtime(&args, &setup, &mut link, &mut program);
     }
-    let mut agent: Option<Agent> = None;
+    let mut started = false;
     let mut robot = Reflex::new(setup.reflex.clone());
     let mut command = (0.0, 0.0);
     let mut frame = DownlinkFrame::default();
     let mut heard = Heard::default();
     let mut last_check = Instant::now();
     loop {
-        let got = link.wait_frame_into(&mut frame, Duration::from_millis(200))?;
-        if last_check.elapsed() > Duration::from_millis(500) || !got {
+        let got = link.wait_frame_into(&mut frame, IDLE_CHECK)?;
+        if last_check.elapsed() > IDLE_CHECK || !got {
             last_check = Instant::now();
+            swarm_ipc::process::lifeline_check();
             if let Some(pid) = args.world_pid {
                 if !alive(pid) {
                     tracing::warn!(agent = args.id, "world-server is gone; exiting");
@@ -228,15 +345,11 @@ pub fn run(args: RobotArgs) -> Result<()> {
             continue;
         }
         // The robot is switched on by its first frame: the compass gives its heading.
-        let a = agent.get_or_insert_with(|| {
-            Agent::new(
-                seed,
-                args.id as u64,
-                initial_state(args.id as u64, &params),
-                frame.header.compass,
-            )
-        });
-        let mut up = handle(a, &mut robot, &mut command, &params, &frame, &mut heard);
+        if !started {
+            program.start(frame.header.compass);
+            started = true;
+        }
+        let mut up = handle(&mut program, &mut robot, &mut command, &frame, &mut heard)?;
         if args.misbehave {
             if frame.header.run_step % 2 == 0 {
                 up.velocity = [f64::NAN, 0.0];
@@ -284,7 +397,12 @@ impl Inbox {
 /// for a whole period) and drains every frame between steps. In a world with bodies the
 /// robot side answers each `MOTOR` frame at once (its motor loop driving the controller's
 /// last command), as in lockstep.
-fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> Result<()> {
+fn run_realtime<P: Program>(
+    args: &RobotArgs,
+    s: &AgentSetup,
+    link: &mut AgentTransport,
+    program: &mut P,
+) -> Result<()> {
     let period = Duration::from_secs_f64((s.tau / args.speed.max(1e-6)).max(1e-4));
     let offset = {
         let u = swarm_controller::seeding::mix64(
@@ -293,7 +411,7 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
         // a full period of listening first, then a phase within τ of its own
         period + period.mul_f64((u >> 11) as f64 / (1u64 << 53) as f64)
     };
-    let mut agent: Option<Agent> = None;
+    let mut started = false;
     let mut robot = Reflex::new(s.reflex.clone());
     let mut command = (0.0, 0.0);
     let mut inbox = Inbox::default();
@@ -305,11 +423,12 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
         let now = Instant::now();
         let wait = next
             .map(|t| t.saturating_duration_since(now))
-            .unwrap_or(Duration::from_millis(200))
-            .min(Duration::from_millis(200));
+            .unwrap_or(IDLE_CHECK)
+            .min(IDLE_CHECK);
         let got = link.wait_frame_into(&mut frame, wait)?;
-        if last_check.elapsed() > Duration::from_millis(500) || (!got && next.is_none()) {
+        if last_check.elapsed() > IDLE_CHECK || (!got && next.is_none()) {
             last_check = Instant::now();
+            swarm_ipc::process::lifeline_check();
             if let Some(pid) = args.world_pid {
                 if !alive(pid) {
                     tracing::warn!(agent = args.id, "world-server is gone; exiting");
@@ -328,26 +447,22 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
                 return Ok(());
             }
             if matches!(frame.header.phase, phase::ASYNC | phase::MOTOR) {
-                let a = agent.get_or_insert_with(|| {
-                    Agent::new(
-                        s.seed,
-                        args.id as u64,
-                        initial_state(args.id as u64, &s.controller),
-                        frame.header.compass,
-                    )
-                });
+                if !started {
+                    program.start(frame.header.compass);
+                    started = true;
+                }
                 next.get_or_insert_with(|| Instant::now() + offset);
                 if frame.header.phase == phase::MOTOR {
-                    let up = motor_uplink(a, &mut robot, command, &frame.header);
+                    let up = motor_uplink(&program.snapshot(), &mut robot, command, &frame.header);
                     if !link.send_and_notify(&up)? {
                         tracing::debug!(agent = args.id, "motor answer not taken");
                     }
                 } else {
-                    inbox.take(&frame, a.state().is_beacon(), s.n_buf);
+                    inbox.take(&frame, program.snapshot().state.is_beacon(), s.n_buf);
                 }
             }
         }
-        let (Some(a), Some(t)) = (agent.as_mut(), next) else {
+        let Some(t) = next.filter(|_| started) else {
             continue;
         };
         let now = Instant::now();
@@ -360,9 +475,9 @@ fn run_realtime(args: &RobotArgs, s: &AgentSetup, link: &mut AgentTransport) -> 
             beacons: &inbox.beacons,
             foragers: &inbox.foragers,
         };
-        let out = step(a, &s.controller, &input);
+        let out = program.step(&input)?;
         command = out.command();
-        let mut up = uplink(k, phase::ASYNC, a, &out);
+        let mut up = uplink(k, phase::ASYNC, &program.snapshot(), &out);
         if args.misbehave && k.is_multiple_of(2) {
             up.velocity = [f64::NAN, 0.0];
         }

@@ -1,5 +1,5 @@
 //! The fleet-world host loop: everything a process that plays the world of a fleet run does
-//! around its [`World`] — read the run secret, create the run's iceoryx2 services, wait for
+//! around its [`World`] — read the run secret, create the run's table, wait for
 //! every agent's hand-shake, drive the lockstep or realtime clock through the
 //! [`FleetHost`], feed the live view, write the results, tell the agents to exit and remove
 //! the run's files. The world-server (a simulated world) and the hardware gateway (real
@@ -33,7 +33,7 @@ pub enum Clock {
 /// The command-line flags every fleet world takes (the orchestrator passes them).
 #[derive(clap::Args, Debug, Clone)]
 pub struct FleetArgs {
-    /// Run id: names the run's iceoryx2 services and files.
+    /// Run id: names the run's shared-memory table and files.
     #[arg(long)]
     pub run: String,
     /// The run's resolved configuration (TOML).
@@ -70,7 +70,8 @@ pub struct FleetArgs {
     /// Without it every HELLO is admitted (for tests and tools).
     #[arg(long, value_name = "FD")]
     pub secret_fd: Option<i32>,
-    /// Parent of the per-run iceoryx2 directory (default: the transport's).
+    /// Parent of the per-run folder that holds the run's table (default: the transport's,
+    /// /dev/shm/swarm-iox2).
     #[arg(long)]
     pub iox_root: Option<PathBuf>,
     /// lockstep or realtime.
@@ -86,13 +87,18 @@ pub struct FleetArgs {
     /// its notices of ended agent processes (`{"died":ID,"generation":G}`).
     #[arg(long)]
     pub control: bool,
-    /// How long to wait for every agent's hand-shake.
+    /// How long to wait for every agent's hand-shake, in seconds (the orchestrator passes a
+    /// minute plus 10 ms per agent).
     #[arg(long, default_value_t = 60)]
     pub ready_timeout_s: u64,
-    /// Live view: send frames to the orchestrator over this Unix socket (and, with the
-    /// realtime clock, take speed changes from it).
+    /// Live view: send frames to the orchestrator over this Unix socket and take the
+    /// page's requests from it (what it shows, pause, step, robots paused, and with the
+    /// realtime clock speed changes).
     #[arg(long)]
     pub view_socket: Option<PathBuf>,
+    /// Live view: the first step waits until a page asks for a frame.
+    #[arg(long, requires = "view_socket")]
+    pub view_wait: bool,
 }
 
 /// What a world adds to the host loop (the simulated world needs none of it).
@@ -156,6 +162,26 @@ fn report_progress(path: &PathBuf, step: u64, last: &mut Instant) {
 /// the run's files to the next run's sweep.
 pub const ORCHESTRATOR_GONE_GRACE: Duration = Duration::from_millis(1000);
 
+/// The world's end of the live view (`orchestrator run --view`), if there is one: connected,
+/// its page's robot events given to `host`, and (with `--view-wait page`) a page waited for.
+fn open_view(
+    args: &FleetArgs,
+    host: &mut FleetHost,
+    stop: &'static AtomicBool,
+) -> Result<Option<crate::view_link::ViewLink>> {
+    let Some(p) = &args.view_socket else {
+        return Ok(None);
+    };
+    let mut v = crate::view_link::ViewLink::connect(p, args.clock == Clock::Lockstep)
+        .with_context(|| format!("connecting the view socket {}", p.display()))?;
+    host.outside = v.take_events();
+    if args.view_wait {
+        tracing::info!("waiting for a page to open the live view");
+        v.wait_for_page(stop);
+    }
+    Ok(Some(v))
+}
+
 /// Play one fleet run: `build` makes the world from the loaded configuration (before any
 /// agent may start); `stop` is set by the process's signal handlers.
 pub fn serve(
@@ -177,6 +203,7 @@ pub fn serve(
     } else {
         control::stdin_lines()
     };
+    let reserve = hold_result_descriptors()?;
     let cfg = Config::load(&args.config, &[])?;
     // the orchestrator checked these; a world started by hand is held to the same rules
     cfg.check_trace(args.trace_every, 1)
@@ -217,7 +244,9 @@ pub fn serve(
         bail!("stopped while waiting for the agents");
     }
     let startup = t_start.elapsed();
-    tracing::info!(agents = n, ?startup, "fleet ready");
+    // what the world holds with every agent in: a fixed number, whatever the fleet's size
+    let open_files = crate::budget::open_files_now();
+    tracing::info!(agents = n, ?startup, open_files, "fleet ready");
     hooks.agents_ready(&local_pids(&link, &run));
     let mut host = FleetHost::new(link, Duration::from_millis(args.deadline_ms), vec![None; n]);
     host.skip_quiet_moves = !args.every_post_move;
@@ -230,14 +259,7 @@ pub fn serve(
     }
     let mut ls = Lockstep::new(&cfg, world, snaps, args.trace_every);
     stream_trace(args, &cfg, &mut ls)?;
-    // [view hook] frames for orchestrator run --view
-    let mut view = match &args.view_socket {
-        Some(p) => Some(
-            crate::view_link::ViewLink::connect(p)
-                .with_context(|| format!("connecting the view socket {}", p.display()))?,
-        ),
-        None => None,
-    };
+    let mut view = open_view(args, &mut host, stop)?;
     let t0 = Instant::now();
     let (interrupted, rt_stats) = drive(args, stop, &mut ls, &mut host, view.as_mut());
     // safety first (robots): stopped before anything else
@@ -253,6 +275,7 @@ pub fn serve(
         wall_time_s: wall,
         agent_steps_per_s: n as f64 * ls.rs.step as f64 / wall.max(1e-12),
     };
+    reserve.release();
     output::write_run_files(
         &args.out,
         std::slice::from_ref(&summary),
@@ -263,6 +286,7 @@ pub fn serve(
     .with_context(|| format!("writing results into {}", args.out.display()))?;
     let times = RunTimes {
         startup,
+        open_files,
         wall,
         interrupted,
         rt_stats,
@@ -278,13 +302,25 @@ pub fn serve(
     drop(hooks);
     let clean = host.shutdown();
     if !clean {
-        tracing::warn!("some of the run's iceoryx2 files could not be removed");
+        tracing::warn!("some of the run's shared-memory files could not be removed");
     }
     trace_done.with_context(|| format!("writing {}", args.out.join("trace.csv").display()))?;
     if interrupted {
         bail!("interrupted at step {step}");
     }
     Ok(())
+}
+
+/// Descriptors for the results, held from the start: whatever the run opens, its end can
+/// still write them. A world that cannot have them is refused before it starts.
+fn hold_result_descriptors() -> Result<crate::budget::FileReserve> {
+    crate::budget::FileReserve::take(crate::budget::WORLD_RESERVE).map_err(|e| {
+        let (soft, hard) = crate::budget::open_files_limit();
+        anyhow::anyhow!(
+            "cannot hold {} descriptors for the results (open-file limit {soft}, hard {hard}): {e}",
+            crate::budget::WORLD_RESERVE
+        )
+    })
 }
 
 /// The pid each slot proved in its HELLO (`WorldTransport::agent_pid`), when it is this
@@ -312,7 +348,7 @@ fn stream_trace(args: &FleetArgs, cfg: &Config, ls: &mut Lockstep) -> Result<()>
     Ok(())
 }
 
-/// The run's transport options: the iceoryx2 root and the uplink limits of this world (the
+/// The run's transport options: the table's folder and the uplink limits of this world (the
 /// fastest commanded velocity, with bodies also wheel-speed pairs).
 fn transport_options(args: &FleetArgs, cfg: &Config) -> TransportOptions {
     let mut opts = TransportOptions::default();
@@ -347,6 +383,10 @@ fn drive(
         Clock::Lockstep => {
             let mut last_progress = Instant::now();
             while ls.rs.step < ls.rs.steps {
+                if let Some(v) = view.as_deref_mut() {
+                    // [view hook] held between steps while the page pauses the run
+                    v.hold(ls, &view_counters(host), 0.0, stop);
+                }
                 if stop.load(Ordering::SeqCst) {
                     interrupted = true;
                     break;
@@ -356,11 +396,7 @@ fn drive(
                     report_progress(p, ls.rs.step, &mut last_progress);
                 }
                 if let Some(v) = view.as_deref_mut() {
-                    let extra = swarm_engine::Counters {
-                        rejected_messages: host.counters.rejected_messages,
-                        ..Default::default()
-                    };
-                    v.after_step(ls, &extra); // [view hook]
+                    v.after_step(ls, &view_counters(host)); // [view hook]
                 }
             }
         }
@@ -370,25 +406,44 @@ fn drive(
             let launch_speed = args.speed;
             let mut observe = |ls: &Lockstep, host: &FleetHost, speed: f64| {
                 let v = view.as_deref_mut()?;
-                let extra = swarm_engine::Counters {
-                    rejected_messages: host.counters.rejected_messages,
-                    ..Default::default()
-                };
+                let extra = view_counters(host);
                 v.after_tick(ls, &extra, speed);
-                v.take_speed().map(|s| s.min(launch_speed))
+                // held while the page pauses the run: the world's clock stops with it and
+                // goes on from the resume (a new anchor), without catching up
+                let held = v.paused();
+                v.hold(ls, &extra, speed, stop);
+                let asked = v.take_speed().map(|s| s.min(launch_speed));
+                if held {
+                    return Some(asked.unwrap_or(speed));
+                }
+                asked
             };
             let st = realtime::run_observed(ls, host, args.speed, stop, &mut observe);
             interrupted = st.interrupted;
             rt_stats = Some(st);
         }
     }
+    if let Some(v) = view {
+        // [view hook] the run's last frame
+        v.finish(ls, &view_counters(host), 0.0);
+    }
     (interrupted, rt_stats)
+}
+
+/// The host's counters a view frame adds to the run state's (rejected uplinks).
+fn view_counters(host: &FleetHost) -> swarm_engine::Counters {
+    swarm_engine::Counters {
+        rejected_messages: host.counters.rejected_messages,
+        ..Default::default()
+    }
 }
 
 /// How a fleet run went, for `fleet.json`.
 struct RunTimes {
-    /// From creating the services to every agent's hand-shake.
+    /// From creating the table to every agent's hand-shake.
     startup: Duration,
+    /// Descriptors the world held once every agent was in.
+    open_files: usize,
     /// Wall time of the steps (s).
     wall: f64,
     /// Whether a signal ended the run early.
@@ -407,12 +462,14 @@ fn fleet_report(
 ) -> serde_json::Value {
     let RunTimes {
         startup,
+        open_files,
         wall,
         interrupted,
         rt_stats,
     } = times;
     serde_json::json!({
         "startup_s": startup.as_secs_f64(),
+        "world_open_files": open_files,
         "realtime_factor": ls.time() / wall.max(1e-12),
         "interrupted": interrupted,
         "clock": format!("{:?}", args.clock).to_lowercase(),

@@ -2,7 +2,8 @@
 
 use crate::wire::RejectReason;
 
-/// Everything that can go wrong in the transport. iceoryx2 errors are kept as their `Debug`
+/// Everything that can go wrong in the transport. iceoryx2 errors (tools with raw iceoryx2
+/// ports, the dead-node sweeps of their nodes) are kept as their `Debug`
 /// text (they are plain enums) together with what we were doing.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
@@ -28,15 +29,22 @@ pub enum TransportError {
         /// The iceoryx2 error (`Debug` text).
         detail: String,
     },
-    /// The world's services did not appear within the open timeout.
-    #[error("services of run {run} did not appear within {waited_ms} ms: {detail}")]
+    /// The world's table did not appear within the open timeout (or the run is over).
+    #[error("the table of run {run} was not there within {waited_ms} ms: {detail}")]
     WorldNotFound {
         /// The run id.
         run: String,
         /// How long we waited.
         waited_ms: u64,
-        /// The last iceoryx2 error.
+        /// What was missing.
         detail: String,
+    },
+    /// Every port of the slot is held by a live process (two impostors, or the slot's agent
+    /// and one more).
+    #[error("every port of agent {agent}'s slot is held by a live process")]
+    SlotTaken {
+        /// The slot.
+        agent: usize,
     },
     /// Some agents did not say hello in time.
     #[error("{} agent(s) not ready in time, first: {:?}", missing.len(), missing.first())]
@@ -51,6 +59,14 @@ pub enum TransportError {
         agent: usize,
         /// Why.
         reason: RejectReason,
+    },
+    /// The run's table is not one this build can use (another layout or wire version).
+    #[error("the fleet table {path} cannot be used: {detail}")]
+    TableMismatch {
+        /// The table file.
+        path: String,
+        /// What differs.
+        detail: String,
     },
     /// Listing or removing files of the run failed.
     #[error("I/O on {path}: {source}")]
