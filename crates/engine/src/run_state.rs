@@ -7,7 +7,7 @@
 
 use crate::agent_host::{AgentHost, HostEvent};
 use crate::config::{Config, CrashRole};
-use crate::par::{for_each_by_id, Visit};
+use crate::par::{for_each_by_id, split_at_cuts, Parts, Visit};
 use crate::world::World;
 use rand::seq::SliceRandom;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -157,6 +157,37 @@ pub fn fresh_agent<const L: usize>(
     Agent::with_legs(seed, id as u64, initial_state(id as u64, params), compass)
 }
 
+/// What [`RunState::take_replies_into`] does with a round: `id(j)` the agent of reply `j`
+/// (strictly increasing in `j`), `reply(r)` whether it was answered and the snapshot it
+/// carried, `reset(part)` clears a chunk's part, `also(j, r, snapshot before, part)` the
+/// phase's own use of reply `j`.
+pub struct TakeInto<'a, R, P, const L: usize> {
+    /// The agent of reply `j`.
+    pub id: &'a (dyn Fn(usize) -> u32 + Sync),
+    /// Whether a reply was answered, and the snapshot it carried.
+    pub reply: &'a (dyn Fn(&R) -> (bool, Option<Snapshot<L>>) + Sync),
+    /// Clears a chunk's part before the chunk is scanned.
+    pub reset: &'a (dyn Fn(&mut P) + Sync),
+    /// The phase's use of reply `j`, seeing the snapshot before it is taken.
+    pub also: &'a (dyn Fn(usize, &R, &Snapshot<L>, &mut P) + Sync),
+}
+
+/// One answer taken, the rule of every round ([`RunState::take_replies`]): the snapshot it
+/// carried (if any) replaces the agent's (`slot`), and an alive agent that did not answer
+/// misses a deadline (1 is returned, else 0).
+#[inline]
+pub(crate) fn take_one<const L: usize>(
+    live: Liveness,
+    answered: bool,
+    snap: Option<Snapshot<L>>,
+    slot: &mut Snapshot<L>,
+) -> u64 {
+    if let Some(s) = snap {
+        *slot = s;
+    }
+    u64::from(!answered && live == Liveness::Alive)
+}
+
 /// One scheduled crash (from `[[failures.crash]]`), in steps.
 #[derive(Clone, Debug, PartialEq)]
 struct CrashPlan {
@@ -206,6 +237,10 @@ pub struct RunState<const L: usize = MAX_LEGS> {
     /// The controller parameters.
     pub params: ControllerParams,
     release_per_step: u32,
+    /// Every agent below this index has been released (release steps grow with the id).
+    released_below: usize,
+    /// Agents dead with a respawn scheduled (an upper bound: the respawn scan recounts).
+    respawns_pending: usize,
     n_off: u32,
     off_steps: u64,
     crashes: Vec<CrashPlan>,
@@ -269,6 +304,8 @@ impl<const L: usize> RunState<L> {
             steps: cfg.steps(),
             params: cfg.controller.clone(),
             release_per_step: cfg.swarm.release_per_step,
+            released_below: 0,
+            respawns_pending: 0,
             n_off: cfg.failures.n_off,
             off_steps,
             crashes,
@@ -367,11 +404,16 @@ impl<const L: usize> RunState<L> {
     /// Agents whose release step has come are released.
     pub fn release_due(&mut self, world: &mut dyn World) {
         let k = self.step;
-        for i in 0..self.live.len() {
-            if self.live[i] == Liveness::Unreleased && release_step(i, self.release_per_step) <= k {
+        // release steps grow with the id: only the agents from `released_below` on can be due
+        while self.released_below < self.live.len()
+            && release_step(self.released_below, self.release_per_step) <= k
+        {
+            let i = self.released_below;
+            if self.live[i] == Liveness::Unreleased {
                 self.live[i] = Liveness::Alive;
                 world.set_active(i, true);
             }
+            self.released_below += 1;
         }
     }
 
@@ -448,6 +490,7 @@ impl<const L: usize> RunState<L> {
                     _ => self.counters.dead_agents += 1,
                 }
                 self.set_live(i, Liveness::Dead { respawn_at }, world);
+                self.respawns_pending += usize::from(respawn_at.is_some());
                 host.crash(i as u32);
             }
         }
@@ -456,13 +499,22 @@ impl<const L: usize> RunState<L> {
     /// Respawns scheduled for this step: a fresh agent where the body stopped.
     fn respawns_due(&mut self, world: &mut dyn World, host: &mut dyn AgentHost<L>) {
         let k = self.step;
+        if self.respawns_pending == 0 {
+            return;
+        }
+        self.respawns_pending = 0;
         for i in 0..self.live.len() {
-            if self.live[i]
-                != (Liveness::Dead {
-                    respawn_at: Some(k),
-                })
-            {
-                continue;
+            match self.live[i] {
+                Liveness::Dead {
+                    respawn_at: Some(at),
+                } if at == k => {}
+                Liveness::Dead {
+                    respawn_at: Some(at),
+                } if at > k => {
+                    self.respawns_pending += 1;
+                    continue;
+                }
+                _ => continue,
             }
             let compass = world.compass(i);
             if host.respawn(i as u32, compass) {
@@ -562,6 +614,12 @@ impl<const L: usize> RunState<L> {
         self.record_foragers(n);
     }
 
+    /// What a phase that takes answers itself needs (see [`take_one`]): every agent's
+    /// liveness and snapshot, and the beacons an obstacle pushed aside this step.
+    pub(crate) fn take_view(&mut self) -> (&[Liveness], &mut [Snapshot<L>], &[u32]) {
+        (&self.live, &mut self.snaps, &self.pushed)
+    }
+
     /// The replies of a round: `reply(r)` gives whether request `r` was answered and the
     /// snapshot it carried. Every snapshot is taken, and each alive agent that did not
     /// answer counts one missed deadline. Large rounds (`parallel_from` and more) are taken
@@ -585,11 +643,8 @@ impl<const L: usize> RunState<L> {
         let (live, missed) = (&self.live, AtomicU64::new(0));
         let take = |_: &mut (), id: u32, slot: &mut Snapshot<L>, r: &R, _: &mut ()| {
             let (answered, snap) = reply(r);
-            if !answered && live[id as usize] == Liveness::Alive {
+            if take_one(live[id as usize], answered, snap, slot) > 0 {
                 missed.fetch_add(1, Ordering::Relaxed);
-            }
-            if let Some(s) = snap {
-                *slot = s;
             }
         };
         let mut none = vec![(); n];
@@ -602,6 +657,61 @@ impl<const L: usize> RunState<L> {
             ahead: &|_: &R| (),
         };
         for_each_by_id(snaps, replies, &mut none, &visit);
+        self.counters.missed_deadlines += missed.into_inner();
+    }
+
+    /// [`RunState::take_replies`] (the replies of a round in request order, ids strictly
+    /// increasing) in one pass with the phase's own scan of them: for every reply `j`,
+    /// before its snapshot is taken, `(take.also)(j, reply, snapshot before, part)` adds
+    /// what the phase collects to the part of `parts` of `j`'s chunk (cleared first by
+    /// `take.reset`). The parts are in request order; the result does not depend on how the
+    /// round is cut into chunks.
+    pub fn take_replies_into<R: Sync, P: Default + Send>(
+        &mut self,
+        replies: &[R],
+        parallel_from: usize,
+        parts: &mut Parts<P>,
+        take: &TakeInto<'_, R, P, L>,
+    ) {
+        let n = replies.len();
+        let id = take.id;
+        let ordered = (1..n).all(|j| id(j - 1) < id(j));
+        let parallel = n >= parallel_from && ordered;
+        let grain = (parallel_from / 4).max(1);
+        let (live, missed) = (&self.live, AtomicU64::new(0));
+        let snaps = &mut self.snaps;
+        let ranges = parts.plan(n, grain, parallel);
+        let mut cuts: Vec<usize> = ranges
+            .iter()
+            .map(|r| {
+                if ordered && r.start < n {
+                    id(r.start) as usize
+                } else {
+                    0
+                }
+            })
+            .collect();
+        if !ordered {
+            cuts.truncate(1);
+        }
+        let dsts: Vec<_> = split_at_cuts(snaps, &cuts).into_iter().zip(cuts).collect();
+        parts.run_planned(
+            parallel,
+            dsts,
+            |range, part, (dst, base): (&mut [Snapshot<L>], usize)| {
+                (take.reset)(part);
+                let mut m = 0;
+                for j in range {
+                    let i = id(j) as usize;
+                    let r = &replies[j];
+                    let (answered, snap) = (take.reply)(r);
+                    let slot = &mut dst[i - base];
+                    (take.also)(j, r, slot, part);
+                    m += take_one(live[i], answered, snap, slot);
+                }
+                missed.fetch_add(m, Ordering::Relaxed);
+            },
+        );
         self.counters.missed_deadlines += missed.into_inner();
     }
 
