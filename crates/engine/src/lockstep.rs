@@ -151,6 +151,10 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     /// Phases with at least this many agents run their world side on all cores (tests
     /// lower it to check that the result does not depend on it).
     pub parallel_from: usize,
+    /// Keep what every agent heard in the step ([`Lockstep::heard_last_step`], the live
+    /// view's inspector): agents in this process then answer in rounds, as a fleet's do,
+    /// instead of inside the phases' scans. The run is the same either way.
+    pub record_hearing: bool,
     bgrid: NeighbourGrid,
     fgrid: NeighbourGrid,
     /// The step's roles, from one scan of the agents (see [`RoleChunk`]).
@@ -365,6 +369,7 @@ impl<const L: usize> Lockstep<L> {
             },
             world,
             parallel_from: PARALLEL_FROM,
+            record_hearing: false,
             bgrid: NeighbourGrid::default(),
             fgrid: NeighbourGrid::default(),
             roles: Parts::default(),
@@ -399,18 +404,21 @@ impl<const L: usize> Lockstep<L> {
         self.rs.begin_step(&mut *self.world, host);
         self.phase_a_broadcast();
         let mut local = false;
-        if let Some(agents) = host.local() {
-            self.phase_b_local(agents);
-            local = true;
+        if !self.record_hearing {
+            if let Some(agents) = host.local() {
+                self.phase_b_local(agents);
+                local = true;
+            }
         }
         if !local {
             self.phase_b_round(host);
         }
         self.phase_b_move(host);
-        if let Some(agents) = host.local() {
-            self.phase_c_local(agents);
-        }
-        if !local {
+        if local {
+            if let Some(agents) = host.local() {
+                self.phase_c_local(agents);
+            }
+        } else {
             self.phase_c_air();
             self.phase_c_hear();
             self.phase_c_round(host);

@@ -199,9 +199,9 @@ fn run_unobserved(
     progress: impl FnMut(u64),
 ) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
     if cfg.controller.legs <= 2 {
-        run_observed::<2>(cfg, trace_every, sink, progress, |_| {})
+        run_observed::<2>(cfg, trace_every, sink, progress, None::<fn(&Lockstep<2>)>)
     } else {
-        run_observed::<MAX_LEGS>(cfg, trace_every, sink, progress, |_| {})
+        run_observed::<MAX_LEGS>(cfg, trace_every, sink, progress, None::<fn(&Lockstep)>)
     }
 }
 
@@ -237,7 +237,7 @@ pub fn try_run_observed(
     progress: impl FnMut(u64),
     observe: impl FnMut(&Lockstep),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_observed(cfg, trace_every, None, progress, observe).map(|(out, _)| out)
+    run_observed(cfg, trace_every, None, progress, Some(observe)).map(|(out, _)| out)
 }
 
 /// [`try_run_observed`] streaming the trace into `sink` as [`run_with`] does.
@@ -248,7 +248,7 @@ pub fn run_observed_with(
     progress: impl FnMut(u64),
     observe: impl FnMut(&Lockstep),
 ) -> Result<RunOutput, RunError> {
-    let (out, trace) = run_observed(cfg, trace_every, sink, progress, observe)?;
+    let (out, trace) = run_observed(cfg, trace_every, sink, progress, Some(observe))?;
     trace?;
     Ok(out)
 }
@@ -259,7 +259,7 @@ fn run_observed<const L: usize>(
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
     mut progress: impl FnMut(u64),
-    mut observe: impl FnMut(&Lockstep<L>),
+    mut observe: Option<impl FnMut(&Lockstep<L>)>,
 ) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start_with::<L>(cfg)?;
@@ -269,15 +269,21 @@ fn run_observed<const L: usize>(
     if let Some(sink) = sink {
         ls.rs.stream_trace(sink);
     }
+    // an observer (the live view) may ask what each agent heard
+    ls.record_hearing = observe.is_some();
     // the observer sees the start (step 0) and every step after it; what it waits at the
     // start (the live view: for a page to open) is not the run's wall time
     let waited = std::time::Instant::now();
-    observe(&ls);
+    if let Some(observe) = observe.as_mut() {
+        observe(&ls);
+    }
     let t0 = t0 + waited.elapsed();
     while ls.rs.step < ls.rs.steps {
         ls.step(&mut host);
         progress(ls.rs.step);
-        observe(&ls);
+        if let Some(observe) = observe.as_mut() {
+            observe(&ls);
+        }
     }
     let trace = ls.rs.finish_trace();
     let mut summary = summarise(cfg, &ls);
@@ -438,6 +444,44 @@ mod tests {
         s
     }
 
+    /// An observed run (the live view) keeps what every agent heard, its agents answering in
+    /// rounds instead of inside the phases' scans: the run is the same, and the inspector
+    /// has a record of the listeners.
+    #[test]
+    fn an_observed_run_records_what_agents_heard_and_is_the_same_run() {
+        let cfg = Config::load(
+            &workspace_configs_dir().join("symmetric.toml"),
+            &["run.duration=150".to_string()],
+        )
+        .expect("test config");
+        let mut heard = 0usize;
+        let (observed, _) = run_observed::<2>(
+            &cfg,
+            10,
+            None,
+            |_| {},
+            Some(|ls: &Lockstep<2>| {
+                if ls.rs.step > 0 {
+                    assert!(ls.keeps_hearing(), "step {}: no record", ls.rs.step);
+                    heard += (0..cfg.swarm.agents)
+                        .filter(|&i| ls.heard_last_step(i).is_some())
+                        .count();
+                }
+            }),
+        )
+        .unwrap();
+        let (plain, _) =
+            run_observed::<2>(&cfg, 10, None, |_| {}, None::<fn(&Lockstep<2>)>).unwrap();
+        assert!(heard > 0, "no agent's hearing was recorded");
+        assert!(!plain.trips.is_empty(), "the run makes trips");
+        assert_eq!(observed.trips, plain.trips);
+        assert_eq!(observed.trace, plain.trace);
+        assert_eq!(
+            without_timing(observed.summary),
+            without_timing(plain.summary)
+        );
+    }
+
     /// Without a tour the engine holds its beacon records with 2 legs: every output is the
     /// same as with records for every leg (the fleet's), also with radio noise, a listening
     /// buffer, double updating, switching and moving beacons (3.16's sums, 3.15's velocity).
@@ -456,8 +500,10 @@ mod tests {
             sets.push("run.duration=150".into());
             let cfg = Config::load(&workspace_configs_dir().join("symmetric.toml"), &sets)
                 .expect("test config");
-            let (two, _) = run_observed::<2>(&cfg, 10, None, |_| {}, |_| {}).unwrap();
-            let (all, _) = run_observed::<MAX_LEGS>(&cfg, 10, None, |_| {}, |_| {}).unwrap();
+            let (two, _) =
+                run_observed::<2>(&cfg, 10, None, |_| {}, Some(|_: &Lockstep<2>| {})).unwrap();
+            let (all, _) =
+                run_observed::<MAX_LEGS>(&cfg, 10, None, |_| {}, None::<fn(&Lockstep)>).unwrap();
             assert!(!two.trips.is_empty(), "{sets:?}: the run makes trips");
             assert_eq!(two.trips, all.trips, "{sets:?}");
             assert_eq!(two.trace, all.trace, "{sets:?}");
