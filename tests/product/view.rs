@@ -760,7 +760,14 @@ fn tour_record(b: &mut Browser, dir: &Path) {
     );
     b.key(" ");
     b.click_id("rec");
-    std::thread::sleep(Duration::from_millis(1200));
+    // record until the page has drawn a second and a half of video (the recording's own
+    // tick draws ten times a second), however slow the machine
+    let d0 = num(&b.eval("swarmView.state().draws"));
+    b.wait_for(
+        &format!("swarmView.state().draws >= {}", d0 + 15.0),
+        60,
+        "the recording draws",
+    );
     b.click_id("rec");
     let webm = downloaded(dir, "webm");
     assert!(
