@@ -3,7 +3,8 @@
 
 use swarm_tests::{orchestrator, strip_timing};
 
-fn fails_with(args: &[&str], needles: &[&str]) {
+/// `orchestrator ARGS` fails, without a panic, with every one of `needles` on stderr.
+pub(crate) fn fails_with(args: &[&str], needles: &[&str]) {
     let out = orchestrator().args(args).output().expect("runs");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{args:?} should fail");

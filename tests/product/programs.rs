@@ -2,17 +2,8 @@
 //! before anything is started, naming the flag or the key; `sim` carries the table unread.
 //! (The Python robots themselves are tested by the Python package's suite, python/tests.)
 
+use crate::cli::fails_with;
 use swarm_tests::{orchestrator, root, Scratch};
-
-fn fails_with(args: &[&str], needles: &[&str]) {
-    let out = orchestrator().args(args).output().expect("runs");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "{args:?} should fail");
-    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
-    for n in needles {
-        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
-    }
-}
 
 #[test]
 fn a_program_flag_beyond_the_fleet_or_of_an_unknown_kind_is_refused_naming_the_flag() {
