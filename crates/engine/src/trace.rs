@@ -182,7 +182,8 @@ mod tests {
 
     /// Reads `HEADER` + `rows` from a scratch file: Ok(rows read) or the error text.
     fn read(name: &str, rows: &str) -> Result<usize, String> {
-        let dir = std::env::temp_dir().join(format!("trace-test-{}", std::process::id()));
+        // a folder per call: the tests run in parallel and each removes its folder
+        let dir = std::env::temp_dir().join(format!("trace-test-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join(format!("{name}.csv"));
         std::fs::write(&p, format!("{HEADER}{rows}")).unwrap();

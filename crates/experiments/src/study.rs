@@ -1097,14 +1097,20 @@ mod tests {
     }
 
     fn study(extra: &str) -> Result<Study> {
-        let dir = std::env::temp_dir().join(format!("study-test-{}", std::process::id()));
+        // a folder of its own per study text: tests run in parallel threads of one process,
+        // and one test's clean-up must not remove a folder another is writing into
+        let dir = std::env::temp_dir().join(format!(
+            "study-test-{}-{:016x}",
+            std::process::id(),
+            fnv1a(extra.as_bytes())
+        ));
         let text = format!(
             "title = \"t\"\nbase = \"{}\"\nruns = 2\nduration = 20.0\n{extra}",
             base_dir()
         );
-        let p = write(&dir, &format!("s{}.toml", fnv1a(extra.as_bytes())), &text);
+        let p = write(&dir, "study.toml", &text);
         let s = Study::load(&p, &[]);
-        // nothing left in the temp folder: the file, then the folder once no test uses it
+        // nothing left in the temp folder
         let _ = std::fs::remove_file(&p);
         let _ = std::fs::remove_dir(&dir);
         s
