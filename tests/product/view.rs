@@ -402,11 +402,7 @@ fn a_sim_pauses_steps_and_resumes_from_keys_and_buttons_and_its_figures_follow()
     );
     assert_eq!(b.text("speed-now"), "100×");
     b.key(" ");
-    b.wait_for(
-        "swarmView.state().status === 'paused'",
-        10,
-        "space pauses the run",
-    );
+    b.wait_for(PAUSED_SHOWN, 10, "space pauses the run");
     b.wait_for(
         "document.getElementById('rtf').textContent === 'paused'",
         5,
@@ -574,7 +570,7 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
         "the run goes",
     );
     b.key(" ");
-    b.wait_for("swarmView.state().status === 'paused'", 10, "paused");
+    b.wait_for(PAUSED_SHOWN, 10, "paused");
     check_drawn(&mut b, &dir, "tour-drawn", [0.0, 0.0]);
     tour_zoom_and_pan(&mut b, &dir);
     tour_inspect_and_follow(&mut b, &dir);
@@ -759,16 +755,32 @@ fn tour_record(b: &mut Browser, dir: &Path) {
         png.len()
     );
     b.key(" ");
-    b.click_id("rec");
-    // record until the page has drawn a second and a half of video (the recording's own
-    // tick draws ten times a second), however slow the machine
-    let d0 = num(&b.eval("swarmView.state().draws"));
+    // as a person would: the run goes again (the layout settles) before the next click
     b.wait_for(
-        &format!("swarmView.state().draws >= {}", d0 + 15.0),
-        60,
-        "the recording draws",
+        "swarmView.state().status === 'running'",
+        10,
+        "the run goes on",
     );
     b.click_id("rec");
+    b.wait_for("swarmView.state().recording", 10, "the recording starts");
+    // record until the page has drawn a second and a half of video (the recording's own
+    // tick draws ten times a second) and the encoder has handed over some of it, however
+    // slow the machine
+    let d0 = num(&b.eval("swarmView.state().draws"));
+    b.wait_for(
+        &format!(
+            "swarmView.state().draws >= {} && swarmView.state().recorded > 0",
+            d0 + 15.0
+        ),
+        60,
+        "the recording draws and encodes",
+    );
+    b.click_id("rec");
+    b.wait_for(
+        "!swarmView.state().recording && swarmView.state().videosSaved === 1",
+        20,
+        "the video is saved",
+    );
     let webm = downloaded(dir, "webm");
     assert!(
         webm.starts_with(&[0x1A, 0x45, 0xDF, 0xA3]) && webm.len() > 2_000,
@@ -848,10 +860,14 @@ fn pace(b: &mut Browser, wall: Duration) -> f64 {
     (t1 - t0) / w0.elapsed().as_secs_f64()
 }
 
+/// The page says paused and shows the run's own paused frame, drawn.
+const PAUSED_SHOWN: &str = "swarmView.state().status === 'paused' && \
+     (swarmView.state().flags & 1) === 1 && swarmView.state().drawn";
+
 /// Pause the run from the page (space) and wait until it shows paused.
 fn pause(b: &mut Browser) {
     b.key(" ");
-    b.wait_for("swarmView.state().status === 'paused'", 10, "paused");
+    b.wait_for(PAUSED_SHOWN, 10, "paused");
 }
 
 /// Resume the run from the page (space) and wait until it shows it running.

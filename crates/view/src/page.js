@@ -398,15 +398,25 @@ function drawAll() {
 }
 
 // ---- the trips plot: the run's whole history from the server ----
-let plotData = null, plotAsked = 0, plotBusy = false, plotUntil = -1;
-async function fetchPlot(until, force) {
-  if (plotBusy || (!force && performance.now() - plotAsked < 1000 && until >= plotUntil)) return;
-  plotBusy = true; plotAsked = performance.now();
-  try {
-    const bins = Math.max(20, Math.min(600, $("plot").width - 40));
-    const r = await fetch(api("trips", `&bins=${bins}&until=${until}`));
-    if (r.ok) { plotData = await r.json(); plotUntil = until; drawPlot(); }
-  } catch (e) { /* the server is gone: keep the last plot */ } finally { plotBusy = false; }
+let plotData = null, plotAsked = 0, plotBusy = null, plotUntil = -1;
+function fetchPlot(until, force) {
+  if (plotBusy || (!force && performance.now() - plotAsked < 1000 && until >= plotUntil)) return plotBusy;
+  plotAsked = performance.now();
+  plotBusy = (async () => {
+    await null; // always after this assignment, even if fetch throws at once
+    try {
+      const bins = Math.max(20, Math.min(600, $("plot").width - 40));
+      const r = await fetch(api("trips", `&bins=${bins}&until=${until}`));
+      if (r.ok) { plotData = await r.json(); plotUntil = until; drawPlot(); }
+    } catch (e) { /* the server is gone: keep the last plot */ } finally { plotBusy = null; }
+  })();
+  return plotBusy;
+}
+// the run's end: the whole history up to its last frame, after a fetch still on its way
+// (the server goes away once the last frame is acked, so that ack waits for this)
+async function finalPlot(until) {
+  while (plotBusy) await plotBusy;
+  await fetchPlot(until, true);
 }
 
 function niceStep(max, n) {
@@ -507,7 +517,13 @@ function show(F) {
   $("overflow").textContent = F.overflow;
   document.body.dataset.time = F.time;
   if (world.mode !== "replay") {
-    setStatus(F.flags & FLAG.finished ? "finished" : F.flags & FLAG.paused ? "paused" : "running");
+    // the run's own word, except that the answer to a pause or resume the page just sent
+    // stands until a frame confirms it (frames built before it may still arrive)
+    const s = F.flags & FLAG.finished ? "finished" : F.flags & FLAG.paused ? "paused" : "running";
+    if (!statusHeld || s === statusHeld.s || s === "finished" || performance.now() > statusHeld.until) {
+      statusHeld = null;
+      setStatus(s);
+    }
     const sel = $("speed");
     const v = F.flags & FLAG.pacePage ? "page" : F.flags & FLAG.paceMax ? "max" : F.speed > 0 ? String(+F.speed.toPrecision(6)) : null;
     if (v && document.activeElement !== sel) {
@@ -518,7 +534,13 @@ function show(F) {
   if (F.inspect && pick) { selected = F.inspect.id; pick = null; sendRequest(); }
   if (following && F.inspect && F.inspect.id === selected) { view.cx = F.inspect.x; view.cy = F.inspect.y; sendRequest(); }
   showInspect(F);
-  if (world.mode !== "replay") fetchPlot(F.time, F.flags & FLAG.finished);
+  if (world.mode === "replay") { ackDue = true; markDirty(); return; }
+  if (F.flags & FLAG.finished) {
+    markDirty();
+    finalPlot(F.time).then(() => { ackDue = true; markDirty(); });
+    return;
+  }
+  fetchPlot(F.time, false);
   ackDue = true; markDirty();
 }
 
@@ -792,13 +814,15 @@ function setupKeys() {
     else if (k === "Escape") select(-1);
   });
 }
+let statusHeld = null; // { s, until }: what the page was told, until a frame says so too
+function holdStatus(s) { statusHeld = { s, until: performance.now() + 2000 }; setStatus(s); }
 async function togglePause() {
   const p = status === "paused";
-  if (await control(p ? "resume" : "pause")) setStatus(p ? "running" : "paused");
+  if (await control(p ? "resume" : "pause")) holdStatus(p ? "running" : "paused");
 }
 async function stepKey() {
   if (!world.steppable) { $("msg").textContent = "a realtime fleet cannot go one step at a time"; return; }
-  if (status !== "paused") { if (await control("pause")) setStatus("paused"); return; }
+  if (status !== "paused") { if (await control("pause")) holdStatus("paused"); return; }
   await control("step");
 }
 function toggleFollow() {
@@ -816,7 +840,7 @@ function download(blob, name) {
   setTimeout(() => URL.revokeObjectURL(a.href), 60000);
 }
 const fileStem = () => `swarm-${world.name}-t${frame ? frame.time.toFixed(0) : 0}`;
-let recorder = null;
+let recorder = null, recBytes = 0, videosSaved = 0;
 function setupRecord() {
   $("png").onclick = () => { draw(); $("arena").toBlob((b) => b && download(b, fileStem() + ".png"), "image/png"); };
   $("rec").onclick = () => {
@@ -826,9 +850,11 @@ function setupRecord() {
     const type = ["video/webm;codecs=vp8", "video/webm;codecs=vp9", "video/webm"].find((t) => MediaRecorder.isTypeSupported(t));
     const rec = new MediaRecorder($("arena").captureStream(30), type ? { mimeType: type } : undefined);
     const chunks = [], stem = fileStem();
-    rec.ondataavailable = (e) => { if (e.data.size) chunks.push(e.data); };
+    recBytes = 0;
+    rec.ondataavailable = (e) => { if (e.data.size) { chunks.push(e.data); recBytes += e.data.size; } };
     rec.onstop = () => {
-      download(new Blob(chunks, { type: "video/webm" }), stem + ".webm");
+      if (recBytes > 0) { download(new Blob(chunks, { type: "video/webm" }), stem + ".webm"); videosSaved++; }
+      else $("msg").textContent = "the recording holds no video yet: nothing saved";
       recorder = null; $("rec").textContent = "record video"; $("rec-status").textContent = "";
     };
     rec.start(250);
@@ -918,7 +944,8 @@ window.swarmView = {
   state() {
     return { status, frames: framesDrawn, rafs, draws, drawMs, longest, time: frame && frame.time, firstTime, zoom: view.zoom, scale: scale(),
       cx: view.cx, cy: view.cy, selected, following, lod: frame ? (frame.rw > 0 ? "raster" : "list") : null,
-      listed: frame ? frame.m : 0, raster: frame ? [frame.rw, frame.rh] : null, flags: frame && frame.flags };
+      listed: frame ? frame.m : 0, raster: frame ? [frame.rw, frame.rh] : null, flags: frame && frame.flags,
+      recording: recorder !== null, recorded: recBytes, videosSaved, drawn: !dirty };
   },
   robot(id) {
     const F = frame;
