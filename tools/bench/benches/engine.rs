@@ -3,7 +3,8 @@
 //! order, each printing its own lines.
 //!
 //! ```text
-//! cargo bench -p swarm-bench --bench engine                        # every bench
+//! cargo bench -p swarm-bench                                       # every figure: this, then the fleet's
+//! cargo bench -p swarm-bench --bench engine                        # every bench of this harness
 //! cargo bench -p swarm-bench --bench engine -- engine-100k elisa3   # the benches named so (or by a prefix)
 //! cargo bench -p swarm-bench --bench engine -- --quick              # shorter runs (a smoke test)
 //! cargo bench -p swarm-bench --bench engine -- --list               # the benches and what each measures
@@ -190,15 +191,17 @@ fn main() {
         .filter(|b| names.is_empty() || names.iter().any(|n| b.name.starts_with(n)))
         .collect();
     if chosen.is_empty() {
+        // `cargo bench -p swarm-bench -- NAME` gives the names to every harness of the
+        // package: a name of the fleet's is not an error here
         eprintln!(
-            "no bench is named {names:?}; the benches: {}",
+            "engine: no bench here is named {names:?} (these are: {})",
             BENCHES
                 .iter()
                 .map(|b| b.name)
                 .collect::<Vec<_>>()
                 .join(", ")
         );
-        std::process::exit(2);
+        return;
     }
     for b in chosen {
         (b.run)(&opts);

@@ -1,7 +1,8 @@
 //! Process-fleet benchmark (`cargo bench -p swarm-bench --bench fleet`): lockstep runs of
-//! one world-server and N robot processes, each started by the release `orchestrator` that
-//! sits in `target/release/` (build it first: `cargo build --release -p orchestrator -p
-//! world-server -p swarm-agent`).
+//! one world-server and N robot processes, each started by the release `orchestrator` in
+//! `target/release/`. The bench builds the release binaries first (`cargo build --release -p
+//! orchestrator -p world-server -p swarm-agent`, nothing to do when they are current), so
+//! `cargo bench -p swarm-bench` alone gives every figure.
 //!
 //! Named benches (all by default; give names to run some, `--quick` for a short smoke run):
 //!
@@ -59,15 +60,36 @@ fn orchestrator() -> PathBuf {
         .parent()
         .and_then(Path::parent)
         .expect("the bench runs from target/<profile>/deps");
-    let orch = release.join("orchestrator");
-    if !orch.exists() {
+    release.join("orchestrator")
+}
+
+/// Build the release binaries a fleet run needs (cargo says nothing when they are current),
+/// with the cargo that runs this bench; exit with its message if that fails.
+fn build_release_binaries() {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let args = [
+        "build",
+        "--release",
+        "-p",
+        "orchestrator",
+        "-p",
+        "world-server",
+        "-p",
+        "swarm-agent",
+    ];
+    eprintln!("fleet: cargo {}", args.join(" "));
+    let ok = Command::new(&cargo)
+        .args(args)
+        .current_dir(root())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok || !orchestrator().exists() {
         eprintln!(
-            "{} is missing: cargo build --release -p orchestrator -p world-server -p swarm-agent",
-            orch.display()
+            "fleet: building the release binaries failed ({} missing)",
+            orchestrator().display()
         );
         std::process::exit(2);
     }
-    orch
 }
 
 /// Pids whose command line mentions `run` (the world-server and the agents of that run).
@@ -298,13 +320,36 @@ fn main() {
         .filter(|a| !a.starts_with("--"))
         .map(String::as_str)
         .collect();
+    if args.iter().any(|a| a == "--list") {
+        for b in BENCHES {
+            println!(
+                "{:<16} the process fleet, {}, N = {}, {} s",
+                b.name, b.config, b.agents, b.duration
+            );
+        }
+        println!("{:<16} what this machine can hold", "machine");
+        return;
+    }
+    let selected = |name: &str| names.is_empty() || names.contains(&name);
+    let known = |n: &&str| BENCHES.iter().any(|b| b.name == *n) || *n == "machine";
+    if !names.is_empty() && !names.iter().any(known) {
+        let ours: Vec<&str> = BENCHES.iter().map(|b| b.name).chain(["machine"]).collect();
+        eprintln!(
+            "fleet: no bench here is named {names:?} (these are: {})",
+            ours.join(", ")
+        );
+        return;
+    }
+    if BENCHES.iter().any(|b| selected(b.name)) {
+        build_release_binaries();
+    }
     let mut pss = None;
     for b in BENCHES {
-        if names.is_empty() || names.contains(&b.name) {
+        if selected(b.name) {
             pss = run(b, quick).or(pss);
         }
     }
-    if names.is_empty() || names.contains(&"machine") {
+    if selected("machine") {
         machine(pss);
     }
 }
