@@ -21,6 +21,7 @@ use crate::run_state::{take_one, RunState, TakeInto};
 use crate::world::{Sensing, World};
 use rand::Rng;
 use std::ops::Range;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use swarm_controller::seeding::{rng_for, Stream};
 use swarm_controller::step::Snapshot;
 use swarm_controller::{
@@ -113,12 +114,15 @@ struct Chunk<P, const L: usize> {
     slots_b: Vec<u32>,
     beacons: Vec<Beacon<L>>,
     foragers: Vec<ForagerMsg>,
+    /// What the watched agent heard, if this chunk holds it ([`Lockstep::watch_hearing`]).
+    watched: Option<HeardLast<L>>,
 }
 
 impl<P, const L: usize> Chunk<P, L> {
     /// Ready for a new scan (`clear` empties `out`).
     fn reset(&mut self, clear: impl FnOnce(&mut P)) {
         clear(&mut self.out);
+        self.watched = None;
         self.heard = 0;
         self.heard_b = 0;
         self.dropped = 0;
@@ -151,10 +155,18 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     /// Phases with at least this many agents run their world side on all cores (tests
     /// lower it to check that the result does not depend on it).
     pub parallel_from: usize,
-    /// Keep what every agent heard in the step ([`Lockstep::heard_last_step`], the live
-    /// view's inspector): agents in this process then answer in rounds, as a fleet's do,
-    /// instead of inside the phases' scans. The run is the same either way.
-    pub record_hearing: bool,
+    /// Keep what every agent heard in the step ([`Lockstep::record_hearing`]).
+    record_hearing: AtomicBool,
+    /// The one agent whose hearing the phases' scans keep ([`Lockstep::watch_hearing`];
+    /// `u32::MAX`: none).
+    watch: AtomicU32,
+    /// The watched agent and what it heard in the last step, when its phases ran on the
+    /// scans (None: it was not on air, or no one is watched).
+    watched: Option<(u32, HeardLast<L>)>,
+    /// Whether the last step's agents answered inside the phases' scans (no rounds), and
+    /// whom that step watched.
+    scanned: bool,
+    watched_in_step: u32,
     bgrid: NeighbourGrid,
     fgrid: NeighbourGrid,
     /// The step's roles, from one scan of the agents (see [`RoleChunk`]).
@@ -369,7 +381,11 @@ impl<const L: usize> Lockstep<L> {
             },
             world,
             parallel_from: PARALLEL_FROM,
-            record_hearing: false,
+            record_hearing: AtomicBool::new(false),
+            watch: AtomicU32::new(u32::MAX),
+            watched: None,
+            scanned: false,
+            watched_in_step: u32::MAX,
             bgrid: NeighbourGrid::default(),
             fgrid: NeighbourGrid::default(),
             roles: Parts::default(),
@@ -403,13 +419,16 @@ impl<const L: usize> Lockstep<L> {
         self.rs.poll_host(&mut *self.world, host);
         self.rs.begin_step(&mut *self.world, host);
         self.phase_a_broadcast();
+        self.watched = None;
+        self.watched_in_step = self.watch.load(Ordering::Relaxed);
         let mut local = false;
-        if !self.record_hearing {
+        if !self.record_hearing.load(Ordering::Relaxed) {
             if let Some(agents) = host.local() {
                 self.phase_b_local(agents);
                 local = true;
             }
         }
+        self.scanned = local;
         if !local {
             self.phase_b_round(host);
         }
@@ -535,6 +554,7 @@ impl<const L: usize> Lockstep<L> {
             step: self.rs.step,
         };
         let (ids, air, params) = (&self.listeners, &self.beacon_air, agents.params);
+        let (watch, air_ids) = (self.watched_in_step, &self.beacon_ids);
         let n = ids.len();
         let (live, snaps, _) = self.rs.take_view();
         let parallel = n >= self.parallel_from;
@@ -559,6 +579,12 @@ impl<const L: usize> Lockstep<L> {
                     c.beacons.clear();
                     c.beacons
                         .extend(buf[..heard].iter().map(|&s| air[s as usize]));
+                    if req.id == watch {
+                        let beacons = buf[..heard].iter().map(|&s| s as usize);
+                        c.watched = Some(HeardLast::Forager {
+                            beacons: beacons.map(|s| (air_ids[s], air[s])).collect(),
+                        });
+                    }
                     let robot = &mut robots[i - base];
                     let act = robot.forager_act(params, &c.beacons, req.region);
                     b.take(req.id, &act, &mut c.out);
@@ -570,6 +596,10 @@ impl<const L: usize> Lockstep<L> {
         let [heard, _, _, missed] = totals(self.movers.used());
         self.rs.messages.beacon_delivered += heard;
         self.rs.counters.missed_deadlines += missed;
+        if watch != u32::MAX {
+            let heard = self.movers.used().iter().find_map(|c| c.watched.clone());
+            self.watched = heard.map(|h| (watch, h));
+        }
     }
 
     /// Phase B, acting: the movers' broadcasts go on air (sent before the move), then the
@@ -786,6 +816,7 @@ impl<const L: usize> Lockstep<L> {
             pushed,
         };
         let n = c.ids.len();
+        let watch = self.watched_in_step;
         let ranges = self.beacon_moves.plan(n, grain, n >= pf);
         let runs = agent_runs(robots, snaps, ranges, |j| c.ids[j], n);
         self.beacon_moves
@@ -818,6 +849,12 @@ impl<const L: usize> Lockstep<L> {
                             ch.beacons
                                 .extend(ch.slots_b.iter().map(|&s| c.air[s as usize]));
                         }
+                        if req.id == watch {
+                            ch.watched = Some(HeardLast::Beacon {
+                                foragers: ch.foragers.clone(),
+                                beacons: ch.beacons.len(),
+                            });
+                        }
                         let i = req.id as usize;
                         let robot = &mut robots[i - base];
                         let act = robot.beacon_update(params, &req, &ch.foragers, &ch.beacons);
@@ -835,6 +872,14 @@ impl<const L: usize> Lockstep<L> {
         m.beacon_delivered += heard_b;
         self.rs.counters.buffer_dropped += dropped;
         self.rs.counters.missed_deadlines += missed_post + missed;
+        if watch != u32::MAX && self.watched.is_none() {
+            let heard = self
+                .beacon_moves
+                .used()
+                .iter()
+                .find_map(|c| c.watched.clone());
+            self.watched = heard.map(|h| (watch, h));
+        }
     }
 
     /// The end of phase C: the movers' trips (in id order) and the beacons' moves.
@@ -866,6 +911,14 @@ impl<const L: usize> Lockstep<L> {
     /// did not listen then (not alive, not on air, or a driver that keeps no such record,
     /// as the realtime clock).
     pub fn heard_last_step(&self, id: u32) -> Option<HeardLast<L>> {
+        if self.scanned {
+            // the phases' scans keep only the watched agent's
+            return self
+                .watched
+                .as_ref()
+                .filter(|(w, _)| *w == id)
+                .map(|(_, h)| h.clone());
+        }
         if let Ok(j) = self.freq.out.binary_search_by_key(&id, |r| r.id) {
             let (a, b) = self.freq.out[j].heard;
             let slots = self.freq.buf.get(a as usize..b as usize)?;
@@ -899,7 +952,37 @@ impl<const L: usize> Lockstep<L> {
     /// Whether the last step's phases ran here (so [`Lockstep::heard_last_step`] knows who
     /// heard what): false before the first step and under the realtime clock.
     pub fn keeps_hearing(&self) -> bool {
-        !self.freq.out.is_empty() || !self.breq.out.is_empty()
+        self.scanned || !self.freq.out.is_empty() || !self.breq.out.is_empty()
+    }
+
+    /// Whether the last step kept what agent `id` heard (everyone's in rounds; on the
+    /// phases' scans only the watched agent's, see [`Lockstep::watch_hearing`]).
+    pub fn keeps_hearing_of(&self, id: u32) -> bool {
+        if self.scanned {
+            self.watched_in_step == id
+        } else {
+            self.keeps_hearing()
+        }
+    }
+
+    /// Keep what every agent hears from the next step on ([`Lockstep::heard_last_step`]):
+    /// in-process agents then answer in rounds, as a fleet's do, instead of inside the
+    /// phases' scans (slower). The run is the same either way. The live view asks for it
+    /// while a run is paused, so that any robot a person clicks shows what it heard.
+    pub fn record_hearing(&self, all: bool) {
+        self.record_hearing.store(all, Ordering::Relaxed);
+    }
+
+    /// Whether [`Lockstep::record_hearing`] is on.
+    pub fn records_hearing(&self) -> bool {
+        self.record_hearing.load(Ordering::Relaxed)
+    }
+
+    /// Keep what agent `id` hears from the next step on, also when in-process agents answer
+    /// inside the phases' scans (the fast path, which keeps no one else's): the live view's
+    /// inspected robot. `None`: no one (the default). A fleet's rounds keep everyone's.
+    pub fn watch_hearing(&self, id: Option<u32>) {
+        self.watch.store(id.unwrap_or(u32::MAX), Ordering::Relaxed);
     }
 
     /// Positions of the alive foragers now.

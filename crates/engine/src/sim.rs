@@ -269,8 +269,7 @@ fn run_observed<const L: usize>(
     if let Some(sink) = sink {
         ls.rs.stream_trace(sink);
     }
-    // an observer (the live view) may ask what each agent heard
-    ls.record_hearing = observe.is_some();
+    // an observer (the live view) asks what one agent heard: `Lockstep::watch_hearing`
     // the observer sees the start (step 0) and every step after it; what it waits at the
     // start (the live view: for a page to open) is not the run's wall time
     let waited = std::time::Instant::now();
@@ -438,48 +437,87 @@ fn count_tours_until<const L: usize>(rs: &RunState<L>, cfg: &Config, t: f64) -> 
 mod tests {
     use super::*;
     use crate::config::workspace_configs_dir;
+    use crate::lockstep::HeardLast;
 
     fn without_timing(mut s: Summary) -> Summary {
         s.timing = Timing::default();
         s
     }
 
-    /// An observed run (the live view) keeps what every agent heard, its agents answering in
-    /// rounds instead of inside the phases' scans: the run is the same, and the inspector
-    /// has a record of the listeners.
+    /// The live view's inspector on the fast path: a run whose agents answer inside the
+    /// phases' scans keeps what the watched agent heard, the same record as a run whose
+    /// agents answer in rounds (which keeps everyone's) for every agent watched in turn, and
+    /// the two runs are the same run. Also with noise, a listening buffer and moving beacons
+    /// (what a beacon hears from beacons), and with the scans in parallel chunks.
     #[test]
-    fn an_observed_run_records_what_agents_heard_and_is_the_same_run() {
-        let cfg = Config::load(
-            &workspace_configs_dir().join("symmetric.toml"),
-            &["run.duration=150".to_string()],
-        )
-        .expect("test config");
-        let mut heard = 0usize;
-        let (observed, _) = run_observed::<2>(
-            &cfg,
-            10,
-            None,
-            |_| {},
-            Some(|ls: &Lockstep<2>| {
-                if ls.rs.step > 0 {
-                    assert!(ls.keeps_hearing(), "step {}: no record", ls.rs.step);
-                    heard += (0..cfg.swarm.agents)
-                        .filter(|&i| ls.heard_last_step(i).is_some())
-                        .count();
+    fn a_watched_agent_hears_on_the_fast_path_what_it_hears_in_rounds() {
+        let cases: [&[&str]; 2] = [
+            &[],
+            &[
+                "radio.sigma_w=0.1",
+                "radio.n_buf=3",
+                "controller.switching=true",
+                "controller.moving_beacons=true",
+            ],
+        ];
+        for (case, sets) in cases.iter().enumerate() {
+            let mut sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            sets.push("run.duration=150".into());
+            let cfg = Config::load(&workspace_configs_dir().join("symmetric.toml"), &sets)
+                .expect("test config");
+            let start = || {
+                let (world, agents) = build_start_with::<2>(&cfg).unwrap();
+                let snaps = agents.iter().map(Snapshot::of).collect();
+                let host = InProcessHost::new(&cfg, agents);
+                let mut ls = Lockstep::<2>::new(&cfg, world, snaps, 10);
+                // the second case in chunks, as a large swarm's scans run
+                ls.parallel_from = if case == 1 { 8 } else { ls.parallel_from };
+                (ls, host)
+            };
+            let (mut rounds, mut rh) = start();
+            rounds.record_hearing(true);
+            let (mut fast, mut fh) = start();
+            let n = cfg.swarm.agents;
+            let (mut kept, mut foragers, mut beacons) = (0, 0, 0);
+            while rounds.rs.step < rounds.rs.steps {
+                // a new agent every 7 steps, as a person clicks robots
+                let watched = (rounds.rs.step as u32 / 7 * 13) % n;
+                fast.watch_hearing(Some(watched));
+                rounds.step(&mut rh);
+                fast.step(&mut fh);
+                let step = rounds.rs.step;
+                assert!(fast.keeps_hearing_of(watched), "case {case} step {step}");
+                let want = rounds.heard_last_step(watched);
+                assert_eq!(
+                    fast.heard_last_step(watched),
+                    want,
+                    "case {case} step {step}"
+                );
+                // no one else's is kept on the fast path
+                assert_eq!(fast.heard_last_step((watched + 1) % n), None);
+                kept += usize::from(want.is_some());
+                match want {
+                    Some(HeardLast::Forager { beacons: b }) => foragers += b.len(),
+                    Some(HeardLast::Beacon { foragers: f, .. }) => beacons += f.len(),
+                    None => {}
                 }
-            }),
-        )
-        .unwrap();
-        let (plain, _) =
-            run_observed::<2>(&cfg, 10, None, |_| {}, None::<fn(&Lockstep<2>)>).unwrap();
-        assert!(heard > 0, "no agent's hearing was recorded");
-        assert!(!plain.trips.is_empty(), "the run makes trips");
-        assert_eq!(observed.trips, plain.trips);
-        assert_eq!(observed.trace, plain.trace);
-        assert_eq!(
-            without_timing(observed.summary),
-            without_timing(plain.summary)
-        );
+            }
+            assert!(kept > 100, "case {case}: {kept} steps with a record");
+            assert!(
+                foragers > 0 && beacons > 0,
+                "case {case}: {foragers} {beacons}"
+            );
+            assert!(
+                !rounds.rs.trips.is_empty(),
+                "case {case}: the run makes trips"
+            );
+            assert_eq!(rounds.rs.trips, fast.rs.trips, "case {case}");
+            assert_eq!(
+                without_timing(summarise(&cfg, &rounds)),
+                without_timing(summarise(&cfg, &fast)),
+                "case {case}"
+            );
+        }
     }
 
     /// Without a tour the engine holds its beacon records with 2 legs: every output is the

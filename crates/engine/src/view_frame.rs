@@ -785,6 +785,9 @@ pub fn inspect_json(ls: &Lockstep, i: usize) -> String {
     let s = rs.snapshot(i);
     let legs = rs.params.legs.clamp(1, s.w.len());
     let r = robot_of(ls, i);
+    // the inspected robot: the next steps keep what it hears (the phases' scans keep no
+    // one's unless asked)
+    ls.watch_hearing(Some(i as u32));
     let heard = match ls.heard_last_step(i as u32) {
         Some(HeardLast::Forager { beacons }) => serde_json::json!({
             "beacons": beacons.len(),
@@ -808,7 +811,8 @@ pub fn inspect_json(ls: &Lockstep, i: usize) -> String {
     };
     let note = match (heard.is_null(), r.live) {
         (false, _) => "",
-        (true, LIVE_ALIVE) if ls.keeps_hearing() => "nothing: it was not on air",
+        (true, LIVE_ALIVE) if ls.keeps_hearing_of(i as u32) => "nothing: it was not on air",
+        (true, LIVE_ALIVE) if ls.keeps_hearing() => "recorded from the next step on",
         (true, LIVE_ALIVE) => "not recorded (the realtime clock keeps no such record)",
         (true, l) => match l {
             LIVE_PAUSED => "nothing: it is paused",

@@ -802,7 +802,18 @@ impl SimObserver {
             hub.linger();
             return;
         }
-        if hub.paused.load(Ordering::SeqCst) && self.hold(ls) {
+        let paused = hub.paused.load(Ordering::SeqCst);
+        if paused && !ls.records_hearing() {
+            // one step more before the pause, keeping what every agent hears (the scans of
+            // a running run keep only the inspected robot's): any robot a person clicks in
+            // the paused run shows what it heard
+            ls.record_hearing(true);
+            return;
+        }
+        if !paused && ls.records_hearing() {
+            ls.record_hearing(false);
+        }
+        if paused && self.hold(ls) {
             // one step, then paused again: the page sees each one
             self.anchor = None;
             return;
