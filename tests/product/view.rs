@@ -571,6 +571,12 @@ fn a_person_zooms_pans_inspects_follows_layers_and_records_a_sim() {
     );
     b.key(" ");
     b.wait_for(PAUSED_SHOWN, 10, "paused");
+    // the trips plot of a paused run reaches the paused frame's time
+    b.wait_for(
+        "Math.abs(Number(document.getElementById('plot').dataset.until) - swarmView.state().time) < 1e-6",
+        10,
+        "the trips plot reaches the paused time",
+    );
     check_drawn(&mut b, &dir, "tour-drawn", [0.0, 0.0]);
     tour_zoom_and_pan(&mut b, &dir);
     tour_inspect_and_follow(&mut b, &dir);

@@ -121,8 +121,10 @@ pub const PAGE_DEFAULT: ViewRequest = ViewRequest {
 /// or paused.
 pub const VIEW_BUDGET: f64 = 0.04;
 
-/// How long a finished run waits for an open page to take its last frame.
-pub const LINGER: Duration = Duration::from_secs(3);
+/// How long a finished run waits for an open page to take its last frame (the page acks
+/// it once it has fetched the run's whole trips history too; a loaded machine can take
+/// seconds for that, and a page that has taken the frame ends the wait at once).
+pub const LINGER: Duration = Duration::from_secs(10);
 
 impl Pacing {
     /// Parse `--view-speed` (and the page's speed): `page`, `max`, or a number of simulated

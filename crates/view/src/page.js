@@ -398,9 +398,11 @@ function drawAll() {
 }
 
 // ---- the trips plot: the run's whole history from the server ----
-let plotData = null, plotAsked = 0, plotBusy = null, plotUntil = -1;
+// (at most one fetch on its way; a forced one asked meanwhile follows it)
+let plotData = null, plotAsked = 0, plotBusy = null, plotUntil = -1, plotNext = null;
 function fetchPlot(until, force) {
-  if (plotBusy || (!force && performance.now() - plotAsked < 1000 && until >= plotUntil)) return plotBusy;
+  if (plotBusy) { if (force) plotNext = until; return plotBusy; }
+  if (!force && performance.now() - plotAsked < 1000 && until >= plotUntil) return null;
   plotAsked = performance.now();
   plotBusy = (async () => {
     await null; // always after this assignment, even if fetch throws at once
@@ -408,7 +410,10 @@ function fetchPlot(until, force) {
       const bins = Math.max(20, Math.min(600, $("plot").width - 40));
       const r = await fetch(api("trips", `&bins=${bins}&until=${until}`));
       if (r.ok) { plotData = await r.json(); plotUntil = until; drawPlot(); }
-    } catch (e) { /* the server is gone: keep the last plot */ } finally { plotBusy = null; }
+    } catch (e) { /* the server is gone: keep the last plot */ } finally {
+      plotBusy = null;
+      if (plotNext !== null) { const u = plotNext; plotNext = null; fetchPlot(u, true); }
+    }
   })();
   return plotBusy;
 }
@@ -540,7 +545,8 @@ function show(F) {
     finalPlot(F.time).then(() => { ackDue = true; markDirty(); });
     return;
   }
-  fetchPlot(F.time, false);
+  // a paused run's plot reaches its frame (a running one's is at most a second behind)
+  fetchPlot(F.time, (F.flags & FLAG.paused) !== 0 && F.time !== plotUntil);
   ackDue = true; markDirty();
 }
 
