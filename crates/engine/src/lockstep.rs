@@ -160,9 +160,9 @@ pub struct Lockstep<const L: usize = MAX_LEGS> {
     /// The one agent whose hearing the phases' scans keep ([`Lockstep::watch_hearing`];
     /// `u32::MAX`: none).
     watch: AtomicU32,
-    /// The watched agent and what it heard in the last step, when its phases ran on the
-    /// scans (None: it was not on air, or no one is watched).
-    watched: Option<(u32, HeardLast<L>)>,
+    /// What the agent watched in the last step heard, when its phases ran on the scans
+    /// (None: it was not on air, or no one is watched).
+    watched: Option<HeardLast<L>>,
     /// Whether the last step's agents answered inside the phases' scans (no rounds), and
     /// whom that step watched.
     scanned: bool,
@@ -597,8 +597,7 @@ impl<const L: usize> Lockstep<L> {
         self.rs.messages.beacon_delivered += heard;
         self.rs.counters.missed_deadlines += missed;
         if watch != u32::MAX {
-            let heard = self.movers.used().iter().find_map(|c| c.watched.clone());
-            self.watched = heard.map(|h| (watch, h));
+            self.watched = self.movers.used().iter().find_map(|c| c.watched.clone());
         }
     }
 
@@ -873,12 +872,11 @@ impl<const L: usize> Lockstep<L> {
         self.rs.counters.buffer_dropped += dropped;
         self.rs.counters.missed_deadlines += missed_post + missed;
         if watch != u32::MAX && self.watched.is_none() {
-            let heard = self
+            self.watched = self
                 .beacon_moves
                 .used()
                 .iter()
                 .find_map(|c| c.watched.clone());
-            self.watched = heard.map(|h| (watch, h));
         }
     }
 
@@ -913,11 +911,7 @@ impl<const L: usize> Lockstep<L> {
     pub fn heard_last_step(&self, id: u32) -> Option<HeardLast<L>> {
         if self.scanned {
             // the phases' scans keep only the watched agent's
-            return self
-                .watched
-                .as_ref()
-                .filter(|(w, _)| *w == id)
-                .map(|(_, h)| h.clone());
+            return self.watched.clone().filter(|_| self.watched_in_step == id);
         }
         if let Ok(j) = self.freq.out.binary_search_by_key(&id, |r| r.id) {
             let (a, b) = self.freq.out[j].heard;

@@ -35,14 +35,7 @@ impl<P: Default + Send> Parts<P> {
         parallel: bool,
         f: impl Fn(Range<usize>, &mut P) + Sync + Send,
     ) {
-        self.ranges.clear();
-        let grain = if parallel { grain.max(1) } else { n.max(1) };
-        let chunks = n.div_ceil(grain).max(1);
-        self.ranges
-            .extend((0..chunks).map(|c| c * grain..((c + 1) * grain).min(n)));
-        if self.parts.len() < self.ranges.len() {
-            self.parts.resize_with(self.ranges.len(), P::default);
-        }
+        self.plan(n, grain, parallel);
         let used = &mut self.parts[..self.ranges.len()];
         if parallel && used.len() > 1 {
             used.par_iter_mut()
