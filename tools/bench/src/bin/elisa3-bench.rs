@@ -1,7 +1,8 @@
 //! Benchmark of the Elisa-3 world: robots doing a random walk (a new uniform heading every
 //! control period) with the reflex and Algorithm 6, in the symmetric-obstacle world scaled
-//! to keep the density of 101 robots in 3 × 2.5 m. Prints the real-time factor and where
-//! the time goes (physics step, IR ray casts, reflex).
+//! to keep the density of 101 robots in 3 × 2.5 m. Prints the real-time factor, where
+//! the time goes (physics step, IR ray casts, reflex) and a digest of the final poses (the
+//! same digest: every robot moved the same way, whatever the build or `--threads`).
 //!
 //! ```text
 //! cargo run --release -p swarm-bench --bin elisa3-bench -- --robots 101 --seconds 60
@@ -144,4 +145,20 @@ fn main() {
             worst_overlap * 1e3
         );
     }
+    println!("poses digest {:016x}", pose_digest(&walk.world));
+}
+
+/// FNV-1a over every robot's final position and heading, bit for bit: two builds, or two
+/// thread counts, that print the same digest moved every robot the same way.
+fn pose_digest(w: &Elisa3World) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for i in 0..w.len() {
+        let (p, heading) = w.pose(i);
+        for x in [p.x, p.y, heading] {
+            for b in x.to_bits().to_le_bytes() {
+                h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+    }
+    h
 }
