@@ -184,24 +184,27 @@ pub fn run(cfg: &Config, trace_every: u64, progress: impl FnMut(u64)) -> RunOutp
 pub fn try_run(
     cfg: &Config,
     trace_every: u64,
-    progress: impl FnMut(u64),
+    mut progress: impl FnMut(u64),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_unobserved(cfg, trace_every, None, progress).map(|(out, _)| out)
+    run_unobserved(cfg, trace_every, None, &mut progress).map(|(out, _)| out)
 }
 
 /// A run without an observer. Without a tour (K = 2: the thesis's runs) the engine holds
 /// its beacon records with exactly 2 legs instead of [`MAX_LEGS`] (half the memory traffic
 /// of a step); the numbers, and so the outputs, are the same either way (tested).
+///
+/// The callbacks are trait objects from here down, so the driver is compiled once, in this
+/// crate, and not again in every crate that runs the engine with a closure of its own.
 fn run_unobserved(
     cfg: &Config,
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
-    progress: impl FnMut(u64),
+    progress: &mut dyn FnMut(u64),
 ) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
     if cfg.controller.legs <= 2 {
-        run_observed::<2>(cfg, trace_every, sink, progress, None::<fn(&Lockstep<2>)>)
+        run_observed::<2>(cfg, trace_every, sink, progress, None)
     } else {
-        run_observed::<MAX_LEGS>(cfg, trace_every, sink, progress, None::<fn(&Lockstep)>)
+        run_observed::<MAX_LEGS>(cfg, trace_every, sink, progress, None)
     }
 }
 
@@ -222,9 +225,9 @@ pub fn run_with(
     cfg: &Config,
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
-    progress: impl FnMut(u64),
+    mut progress: impl FnMut(u64),
 ) -> Result<RunOutput, RunError> {
-    let (out, trace) = run_unobserved(cfg, trace_every, sink, progress)?;
+    let (out, trace) = run_unobserved(cfg, trace_every, sink, &mut progress)?;
     trace?;
     Ok(out)
 }
@@ -234,10 +237,10 @@ pub fn run_with(
 pub fn try_run_observed(
     cfg: &Config,
     trace_every: u64,
-    progress: impl FnMut(u64),
-    observe: impl FnMut(&Lockstep),
+    mut progress: impl FnMut(u64),
+    mut observe: impl FnMut(&Lockstep),
 ) -> Result<RunOutput, crate::elisa3::Elisa3Error> {
-    run_observed(cfg, trace_every, None, progress, Some(observe)).map(|(out, _)| out)
+    run_observed(cfg, trace_every, None, &mut progress, Some(&mut observe)).map(|(out, _)| out)
 }
 
 /// [`try_run_observed`] streaming the trace into `sink` as [`run_with`] does.
@@ -245,10 +248,10 @@ pub fn run_observed_with(
     cfg: &Config,
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
-    progress: impl FnMut(u64),
-    observe: impl FnMut(&Lockstep),
+    mut progress: impl FnMut(u64),
+    mut observe: impl FnMut(&Lockstep),
 ) -> Result<RunOutput, RunError> {
-    let (out, trace) = run_observed(cfg, trace_every, sink, progress, Some(observe))?;
+    let (out, trace) = run_observed(cfg, trace_every, sink, &mut progress, Some(&mut observe))?;
     trace?;
     Ok(out)
 }
@@ -258,8 +261,8 @@ fn run_observed<const L: usize>(
     cfg: &Config,
     trace_every: u64,
     sink: Option<Box<dyn TraceSink>>,
-    mut progress: impl FnMut(u64),
-    mut observe: Option<impl FnMut(&Lockstep<L>)>,
+    progress: &mut dyn FnMut(u64),
+    mut observe: Option<&mut dyn FnMut(&Lockstep<L>)>,
 ) -> Result<(RunOutput, std::io::Result<()>), crate::elisa3::Elisa3Error> {
     let t0 = std::time::Instant::now();
     let (world, agents) = build_start_with::<L>(cfg)?;
@@ -539,9 +542,9 @@ mod tests {
             let cfg = Config::load(&workspace_configs_dir().join("symmetric.toml"), &sets)
                 .expect("test config");
             let (two, _) =
-                run_observed::<2>(&cfg, 10, None, |_| {}, Some(|_: &Lockstep<2>| {})).unwrap();
-            let (all, _) =
-                run_observed::<MAX_LEGS>(&cfg, 10, None, |_| {}, None::<fn(&Lockstep)>).unwrap();
+                run_observed::<2>(&cfg, 10, None, &mut |_| {}, Some(&mut |_: &Lockstep<2>| {}))
+                    .unwrap();
+            let (all, _) = run_observed::<MAX_LEGS>(&cfg, 10, None, &mut |_| {}, None).unwrap();
             assert!(!two.trips.is_empty(), "{sets:?}: the run makes trips");
             assert_eq!(two.trips, all.trips, "{sets:?}");
             assert_eq!(two.trace, all.trace, "{sets:?}");

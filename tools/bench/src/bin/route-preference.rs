@@ -2,7 +2,7 @@
 //! foragers use, next to the usual delays, over many seeds (in parallel).
 //!
 //! ```text
-//! cargo run --release -p swarm-world --bin science -- configs/asymmetric.toml \
+//! cargo run --release -p swarm-bench --bin route-preference -- configs/asymmetric.toml \
 //!     --seeds 50 --duration 600 --from 300 \
 //!     --short=-0.3,0.15,0.3,1.25 --long=-0.3,-1.25,0.3,-0.75 --set controller.epsilon=0.01
 //! ```
