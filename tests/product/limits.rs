@@ -3,20 +3,19 @@
 //! has not finished after a generous timeout (no timed assertion: it just must not hang).
 
 use std::io::Read as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 /// Kill a command still running after this long (a hang, not a slow machine).
 const HANG: Duration = Duration::from_secs(120);
 
-use swarm_tests::root;
+use swarm_tests::{root, Scratch};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("orch-limits-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A scratch folder of this test run, created empty and removed when the test ends (kept
+/// when it fails, to look at).
+fn tmp(name: &str) -> Scratch {
+    Scratch::created("orch-limits", name)
 }
 
 /// Run the orchestrator with `args` (from the workspace root); kill it after [`HANG`].
@@ -469,7 +468,7 @@ fn sweep_refuses_a_million_worker_threads_naming_the_flag() {
 
 /// A run directory with `config.toml` (symmetric world, 20 s) and a hand-written trace of
 /// one agent at `snapshots` times 0, 1, 2, … s.
-fn render_dir(name: &str, snapshots: usize) -> PathBuf {
+fn render_dir(name: &str, snapshots: usize) -> Scratch {
     let d = tmp(name);
     let cfg = std::fs::read_to_string(root().join("configs").join("symmetric.toml")).unwrap();
     std::fs::write(d.join("config.toml"), cfg).unwrap();
@@ -577,7 +576,11 @@ const REFUSAL_ADDRESS_SPACE_KIB: u64 = 2 << 20;
 /// started nothing: no `--out` folder, no run folder in its temporary directory (`TMPDIR`,
 /// a fresh one), no process whose command line names OUT (the world-server's would).
 fn run_refused_before_spawn(args: &[&str], needles: &[&str]) {
-    let scratch = swarm_tests::Scratch::created("orch-limits-spawn", "tmp");
+    // a folder per call: tests run in parallel, and another call's `--out` would be seen
+    // as this call's process
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let scratch = Scratch::created("orch-limits-spawn", &call.to_string());
     let out = scratch.join("out");
     let out_s = out.display().to_string();
     swarm_tests::build_binaries();
