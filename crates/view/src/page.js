@@ -419,9 +419,15 @@ function fetchPlot(until, force) {
 }
 // the run's end: the whole history up to its last frame, after a fetch still on its way
 // (the server goes away once the last frame is acked, so that ack waits for this)
+// (asked again, for up to 2 s, while the answer does not reach the last frame yet)
 async function finalPlot(until) {
-  while (plotBusy) await plotBusy;
-  await fetchPlot(until, true);
+  for (let tries = 0; tries < 20; tries++) {
+    while (plotBusy) await plotBusy;
+    await fetchPlot(until, true);
+    const t = plotData ? plotData.t : [];
+    if (t.length && t[t.length - 1] >= until) return;
+    await new Promise((done) => setTimeout(done, 100));
+  }
 }
 
 function niceStep(max, n) {
