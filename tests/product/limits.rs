@@ -94,7 +94,6 @@ fn a_nest_disc_almost_covered_by_an_obstacle_is_refused_naming_the_key() {
          [-1.4, -0.001]]]",
     );
     refused(&["sim", &f], &["slit.toml", "`world.nest`", "nest disc"]);
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -112,7 +111,6 @@ fn obstacles_leaving_almost_no_free_space_are_refused_naming_the_key() {
         &["sim", &f],
         &["full.toml", "`world.obstacles`", "of the arena free"],
     );
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -142,7 +140,6 @@ fn obstacles_with_thousands_of_vertices_are_refused_naming_the_key() {
         &["sim", &many],
         &["many.toml", "`world.obstacles`", "2100 vertices"],
     );
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -159,7 +156,6 @@ fn round_obstacles_with_a_thousand_vertices_run_quickly() {
     );
     let (ok, err) = orchestrator(&["sim", &f, "--agents", "3", "--duration", "2"]);
     assert!(ok, "{err}");
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -434,7 +430,6 @@ fn a_sweep_grid_of_1e12_jobs_is_refused_before_expansion_also_with_dry_run() {
         refused(&args, &["big.toml", "`grid[0]`", "1.000e12 jobs", "huge"]);
     }
     assert!(!d.join("out").exists(), "nothing may be written");
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -449,7 +444,6 @@ fn a_sweep_whose_entropy_trace_would_not_fit_is_refused_naming_the_key() {
         &["sweep", &f, "--dry-run"],
         &["big.toml", "`entropy_every`", "trace rows"],
     );
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -490,7 +484,6 @@ fn render_refuses_a_zero_width() {
         &["--width 1000000", "8192"],
     );
     assert!(!d.join("frame-2s.png").exists());
-    std::fs::remove_dir_all(&d).ok();
 }
 
 /// `render` and `view` read a trace through one checked reader: a row the engine cannot
@@ -507,7 +500,6 @@ fn render_and_view_refuse_a_trace_row_with_a_nan_position_naming_the_row() {
         &["trace.csv: row 4", "`x` is NaN"],
     );
     assert!(!d.join("frame-2s.png").exists());
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -520,7 +512,6 @@ fn render_refuses_an_arena_too_tall_to_draw_naming_the_flag() {
         &["render", &run, "--width", "2000"],
         &["--width 2000", "world.size"],
     );
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -537,7 +528,6 @@ fn render_refuses_zero_or_huge_fps_and_a_zero_frame_step() {
         &["--frame-every 0"],
     );
     assert!(!d.join("run.gif").exists());
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -553,7 +543,6 @@ fn render_refuses_a_time_outside_the_run() {
         &["--time -5", "outside the run"],
     );
     refused(&["render", &run, "--time", "NaN"], &["--time NaN"]);
-    std::fs::remove_dir_all(&d).ok();
 }
 
 #[test]
@@ -565,7 +554,6 @@ fn render_refuses_a_gif_with_too_many_frames_naming_the_flag() {
         &["--gif", "5001 frames", "--frame-every 2"],
     );
     assert!(!d.join("run.gif").exists());
-    std::fs::remove_dir_all(&d).ok();
 }
 
 /// Address space a refused command may use (`ulimit -v`, KiB): reading `/dev/zero` or a
@@ -649,7 +637,6 @@ fn run_refuses_a_device_or_an_oversized_config_naming_the_file_before_spawning()
         &["configs/symmetric.toml", "--hosts", &big],
         &["--hosts", "big.toml", "1048577 bytes"],
     );
-    std::fs::remove_dir_all(&d).ok();
 }
 
 /// `sim`, `sweep` (a study file and the configuration it names) and `render` (a run's
@@ -682,8 +669,6 @@ fn every_command_refuses_a_device_or_an_oversized_input_file_naming_it() {
         &["render", run.to_str().unwrap()],
         &["config.toml", "not a regular file"],
     );
-    std::fs::remove_dir_all(&d).ok();
-    std::fs::remove_dir_all(&run).ok();
 }
 
 /// The trace-size rule of `sim` holds for `run` on both clocks and with the gateway:

@@ -417,15 +417,14 @@ function fetchPlot(until, force) {
   })();
   return plotBusy;
 }
-// the run's end: the whole history up to its last frame, after a fetch still on its way
-// (the server goes away once the last frame is acked, so that ack waits for this)
-// (asked again, for up to 2 s, while the answer does not reach the last frame yet)
+// the run's end: the whole history up to its last frame, after a fetch still on its way,
+// asked again every 100 ms for up to 2 s while no answer has come (the server goes away
+// once the last frame is acked, so that ack waits for this)
 async function finalPlot(until) {
   for (let tries = 0; tries < 20; tries++) {
     while (plotBusy) await plotBusy;
     await fetchPlot(until, true);
-    const t = plotData ? plotData.t : [];
-    if (t.length && t[t.length - 1] >= until) return;
+    if (plotUntil >= until) return;
     await new Promise((done) => setTimeout(done, 100));
   }
 }

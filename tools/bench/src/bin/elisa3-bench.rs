@@ -151,14 +151,12 @@ fn main() {
 /// FNV-1a over every robot's final position and heading, bit for bit: two builds, or two
 /// thread counts, that print the same digest moved every robot the same way.
 fn pose_digest(w: &Elisa3World) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for i in 0..w.len() {
-        let (p, heading) = w.pose(i);
-        for x in [p.x, p.y, heading] {
-            for b in x.to_bits().to_le_bytes() {
-                h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
-            }
-        }
-    }
-    h
+    let bytes: Vec<u8> = (0..w.len())
+        .flat_map(|i| {
+            let (p, heading) = w.pose(i);
+            [p.x, p.y, heading]
+        })
+        .flat_map(|x| x.to_bits().to_le_bytes())
+        .collect();
+    swarm_experiments::study::fnv1a(&bytes)
 }
