@@ -48,7 +48,7 @@ const BENCHES: &[Bench] = &[
     },
     Bench {
         name: "elisa3-10k",
-        about: "Elisa-3 world alone, 10 000 robots random-walking with the reflex, on all cores",
+        about: "Elisa-3 world alone, 10 000 robots random-walking with the reflex, on all cores: one physics region, then two (elisa3.regions = 2)",
         run: elisa3_10k,
     },
 ];
@@ -139,9 +139,16 @@ fn engine_100k(o: &Opts) {
 }
 
 fn elisa3_10k(o: &Opts) {
+    for regions in [1, 2] {
+        elisa3_10k_in(o, regions);
+    }
+}
+
+/// 10 000 Elisa-3 robots walking, the physics in `regions` regions.
+fn elisa3_10k_in(o: &Opts, regions: usize) {
     let robots = 10_000;
     let geometry = symmetric_world(density_scale(robots));
-    let mut walk = match Walk::new(&geometry, robots, 1.0, 1, false) {
+    let mut walk = match Walk::new(&geometry, robots, 1.0, 1, false, regions) {
         Ok(w) => w,
         Err(e) => {
             println!("elisa3-10k: {e}");
@@ -159,7 +166,7 @@ fn elisa3_10k(o: &Opts) {
     let s = walk.split;
     let pct = |d: std::time::Duration| 100.0 * d.as_secs_f64() / s.busy().as_secs_f64();
     println!(
-        "Elisa-3 {robots} robots, {seconds} s on {} threads: {:.2}× real time ({:.3} s wall; physics {:.0} %, IR rays {:.0} %, reflex {:.0} %)",
+        "Elisa-3 {robots} robots, {seconds} s on {} threads, {regions} physics region(s): {:.2}× real time ({:.3} s wall; physics {:.0} %, IR rays {:.0} %, reflex {:.0} %)",
         rayon::current_num_threads(),
         seconds / wall,
         wall,

@@ -132,15 +132,19 @@ pub struct Walk {
 
 impl Walk {
     /// `robots` robots in `geometry` (spread uniformly, or in the start formation at the
-    /// nest), a new heading every `tau` seconds.
+    /// nest), a new heading every `tau` seconds, the physics in `regions` regions.
     pub fn new(
         geometry: &Geometry,
         robots: usize,
         tau: f64,
         seed: u64,
         formation: bool,
+        regions: usize,
     ) -> Result<Walk, String> {
-        let params = Elisa3Params::default();
+        let params = Elisa3Params {
+            regions,
+            ..Elisa3Params::default()
+        };
         if let Some((key, rule)) = params.validate(tau).into_iter().next() {
             return Err(format!("invalid parameter `{key}`: {rule}"));
         }

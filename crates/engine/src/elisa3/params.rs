@@ -61,6 +61,9 @@ pub const SPEC_IR_TABLE: [IrPoint; 8] = [
     },
 ];
 
+/// The most physics regions ([`Elisa3Params::regions`]).
+pub const MAX_REGIONS: usize = 64;
+
 /// The largest reading of an IR sensor.
 pub const IR_MAX: f64 = 1023.0;
 
@@ -105,6 +108,12 @@ pub struct Elisa3Params {
     /// spinning a differential-drive robot (the commanded yaw rate is imposed each tick
     /// regardless of the inertia).
     pub inertia_factor: f64,
+    /// Physics regions stepped in parallel, for large swarms: the arena cut into this many
+    /// vertical strips with about as many robots each, each its own rapier world (see
+    /// [`super::Elisa3World`]). 1: one world, the whole arena (the default; every shipped
+    /// configuration). Another count gives another run (robots meet across a cut through
+    /// copies of each other), the same one whatever the thread count.
+    pub regions: usize,
 }
 
 impl Default for Elisa3Params {
@@ -125,6 +134,7 @@ impl Default for Elisa3Params {
             restitution: 0.0,
             solver_iterations: 4,
             inertia_factor: 100.0,
+            regions: 1,
         }
     }
 }
@@ -190,6 +200,12 @@ impl Elisa3Params {
         }
         if self.solver_iterations == 0 {
             e.push(("solver_iterations", "must be >= 1".to_string()));
+        }
+        if !(1..=MAX_REGIONS).contains(&self.regions) {
+            e.push((
+                "regions",
+                format!("must be in 1..={MAX_REGIONS} (got {})", self.regions),
+            ));
         }
         if positive(self.body_radius)
             && positive(self.sensor_radius)
@@ -297,6 +313,7 @@ mod tests {
             friction: f64::INFINITY,
             restitution: 1.5,
             solver_iterations: 0,
+            regions: 0,
             ..Default::default()
         };
         let keys: Vec<_> = p.validate(1.0).into_iter().map(|(k, _)| k).collect();
@@ -308,7 +325,8 @@ mod tests {
                 "physics_dt",
                 "friction",
                 "restitution",
-                "solver_iterations"
+                "solver_iterations",
+                "regions"
             ]
         );
     }

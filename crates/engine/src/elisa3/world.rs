@@ -26,9 +26,19 @@ const RANGE_SLACK: f64 = 1e-6;
 /// Half-thickness of the four arena walls (cuboids just outside the arena).
 const WALL_HALF_THICKNESS: f64 = 0.25;
 
-/// One robot: its rapier body and collider, its wheel command, whether it moves.
+/// With several physics regions, the cuts between them move to the robots' x quantiles
+/// every this many ticks (1 s at the default tick).
+const RECUT_TICKS: u64 = 16;
+
+/// The `user_data` of a ghost's collider (a robot of another region, see
+/// [`Elisa3World::sync_ghosts`]).
+const GHOST: u128 = 1;
+
+/// One robot: its region, its rapier body and collider there, its wheel command, whether
+/// it moves.
 #[derive(Clone, Copy, Debug)]
 struct Robot {
+    region: usize,
     body: RigidBodyHandle,
     collider: ColliderHandle,
     /// [left, right] wheel speeds (m/s), already clamped.
@@ -95,12 +105,26 @@ fn to_rapier(p: Vec2) -> Vector {
 ///
 /// Robots are indexed `0..len()`. Methods taking an index panic if it is out of range, like
 /// slice indexing; every other bad input (non-finite wheel speeds, positions) is handled.
+///
+/// With `regions` > 1 ([`Elisa3Params::regions`]) the arena is cut into vertical strips,
+/// each its own rapier world, stepped in parallel: a robot is a body of the strip its centre
+/// is in, and the strips next to it hold a kinematic copy of it (a ghost) while it is within
+/// reach of their robots' contacts. The cuts follow the robots' x quantiles, so the strips
+/// hold about as many robots each.
 pub struct Elisa3World {
     params: Elisa3Params,
     geometry: Geometry,
     seed: u64,
     ticks: u64,
-    phys: PhysicsWorld,
+    /// One rapier world per region (one: the whole arena), each with every static collider
+    /// (the same handles in each).
+    phys: Vec<PhysicsWorld>,
+    /// The x of the cuts between the regions (ascending; one fewer than the regions).
+    cuts: Vec<f64>,
+    /// `ghosts[g][i]`: robot `i`'s ghost body in region `g`, if it has one there.
+    ghosts: Vec<Vec<Option<RigidBodyHandle>>>,
+    /// How far beyond a region's strip a robot of another region gets a ghost in it (m).
+    margin: f64,
     robots: Vec<Robot>,
     ir: IrModel,
     /// Sensor directions in the body frame: ps_k at −k·45°.
@@ -126,74 +150,26 @@ impl Elisa3World {
         let r = params.body_radius;
         let dt = params.physics_dt;
 
-        let mut phys = PhysicsWorld::new();
-        phys.gravity = Vector::ZERO;
-        let ip = &mut phys.integration_parameters;
-        ip.dt = dt as Real;
-        // Tolerances scale with the robot size: slop 0.005·d = 0.27 mm, recovery ≤ 3·d/s.
-        ip.length_unit = (2.0 * r) as Real;
-        ip.num_solver_iterations = params.solver_iterations;
-        // Speculative contacts for every pair closer than two robots' full-speed travel in
-        // one tick (2.2 × 0.6 m/s × 62.5 ms = 8.25 cm): a robot is stopped by a neighbour that
-        // is itself stopped during the tick (a queue into a wall), and two robots driving
-        // head-on at full speed meet. (Rapier's per-body soft-CCD is not used: it drops pairs
-        // without relative velocity, which misses the queue.)
-        ip.normalized_prediction_distance = (2.2 * params.max_wheel_speed * dt / (2.0 * r)) as Real;
-        // Stiffer contacts than rapier's default 30 Hz: with 62.5 ms ticks and velocity
-        // commands renewed every tick, a queue of 10 robots shoving into a wall at full speed
-        // settles 2 mm deep at 120 Hz (7 mm at 30 Hz).
-        ip.contact_softness.natural_frequency = CONTACT_HZ;
-        ip.static_contact_softness.natural_frequency = 2.0 * CONTACT_HZ;
-        // No swept CCD: the speculative contacts above already cover a full-speed tick, and
-        // every static collider is solid (cuboid walls, convex obstacle pieces).
-        ip.max_ccd_substeps = 0;
-
-        // static geometry: one fixed body holding the walls and every obstacle piece
-        let ground = phys.insert_body(RigidBodyBuilder::fixed());
+        let regions = params.regions.max(1);
+        let mut phys = Vec::with_capacity(regions);
         let mut statics = Vec::new();
-        let (hx, hy) = (geometry.half.x, geometry.half.y);
-        let t = WALL_HALF_THICKNESS.max(4.0 * r);
-        let walls = [
-            (Vec2::new(hx + t, 0.0), Vec2::new(t, hy + 2.0 * t)),
-            (Vec2::new(-hx - t, 0.0), Vec2::new(t, hy + 2.0 * t)),
-            (Vec2::new(0.0, hy + t), Vec2::new(hx + 2.0 * t, t)),
-            (Vec2::new(0.0, -hy - t), Vec2::new(hx + 2.0 * t, t)),
-        ];
-        for (c, h) in walls {
-            let co = ColliderBuilder::cuboid(h.x as Real, h.y as Real)
-                .translation(to_rapier(c))
-                .friction(params.friction as Real)
-                .restitution(params.restitution as Real);
-            statics.push(phys.insert_collider(co, Some(ground)));
+        for _ in 0..regions {
+            let (world, handles) = region_world(geometry, params)?;
+            phys.push(world);
+            statics = handles;
         }
-        for builder in obstacle_colliders(geometry)? {
-            let co = builder
-                .friction(params.friction as Real)
-                .restitution(params.restitution as Real);
-            statics.push(phys.insert_collider(co, Some(ground)));
-        }
-
-        // robots
+        // the first cuts split the start positions (later ones follow the robots)
+        let mut xs: Vec<f64> = slots.iter().map(|p| p.x).collect();
+        let cuts = quantile_cuts(&mut xs, regions, geometry);
         let mut robots = Vec::with_capacity(n_robots);
         for &p in &slots {
-            let body = phys.insert_body(
-                RigidBodyBuilder::dynamic()
-                    .translation(to_rapier(p))
-                    .rotation(0.0)
-                    .allow_fast_rotation(true),
-            );
-            let collider = phys.insert_collider(
-                ColliderBuilder::ball(r as Real)
-                    .mass_properties(MassProperties::new(
-                        Vector::ZERO,
-                        params.mass as Real,
-                        (0.5 * params.mass * r * r * params.inertia_factor) as Real,
-                    ))
-                    .friction(params.friction as Real)
-                    .restitution(params.restitution as Real),
-                Some(body),
-            );
+            let region = cuts.partition_point(|&c| c <= p.x);
+            let builder = RigidBodyBuilder::dynamic()
+                .translation(to_rapier(p))
+                .rotation(0.0);
+            let (body, collider) = insert_robot(&mut phys[region], params, builder, 0);
             robots.push(Robot {
+                region,
                 body,
                 collider,
                 wheels: [0.0, 0.0],
@@ -205,12 +181,18 @@ impl Elisa3World {
             Vector::new(a.cos() as Real, a.sin() as Real)
         });
         let ir = IrModel::new(params);
+        // a robot of another region can touch one of this region's within a tick when its
+        // centre is within two diameters and two full-speed ticks of the strip
+        let margin = 4.0 * r + 2.2 * params.max_wheel_speed * dt + 1e-3;
         let mut w = Elisa3World {
             params: params.clone(),
             geometry: geometry.clone(),
             seed,
             ticks: 0,
+            ghosts: vec![vec![None; n_robots]; regions],
             phys,
+            cuts,
+            margin,
             robots,
             ir_grid: IrGrid::new(geometry.half, 0.0, r, &[]),
             ir,
@@ -220,7 +202,7 @@ impl Elisa3World {
         let boxes: Vec<(ColliderHandle, Vec2, Vec2)> = statics
             .iter()
             .map(|&h| {
-                let b = w.phys.colliders[h].compute_aabb();
+                let b = w.phys[0].colliders[h].compute_aabb();
                 let v = |p: Vector| Vec2::new(p.x as f64, p.y as f64);
                 (h, v(b.mins), v(b.maxs))
             })
@@ -234,7 +216,33 @@ impl Elisa3World {
     /// step is not used: in rapier 0.36 it neither moves the colliders of a teleported body
     /// nor leaves the island manager ready for a later body-type change.)
     fn refresh(&mut self) {
-        self.phys.detect_collisions(&(), &());
+        for phys in &mut self.phys {
+            phys.detect_collisions(&(), &());
+        }
+    }
+
+    /// Robot `i`'s body (in its region's world).
+    #[inline]
+    fn body(&self, i: usize) -> &RigidBody {
+        let r = &self.robots[i];
+        &self.phys[r.region].bodies[r.body]
+    }
+
+    /// Robot `i`'s collider (in its region's world).
+    #[inline]
+    fn collider(&self, i: usize) -> &Collider {
+        let r = &self.robots[i];
+        &self.phys[r.region].colliders[r.collider]
+    }
+
+    /// The number of physics regions ([`Elisa3Params::regions`]).
+    pub fn regions(&self) -> usize {
+        self.phys.len()
+    }
+
+    /// The physics region robot `i`'s body is in now (0 with one region).
+    pub fn physics_region(&self, i: usize) -> usize {
+        self.robots[i].region
     }
 
     /// The number of robots.
@@ -270,7 +278,7 @@ impl Elisa3World {
     /// Penetration depth the contact solver leaves uncorrected (m): the engine's overlap
     /// tolerance between two bodies at rest in contact.
     pub fn contact_slop(&self) -> f64 {
-        self.phys.integration_parameters.allowed_linear_error() as f64
+        self.phys[0].integration_parameters.allowed_linear_error() as f64
     }
 
     /// Command the wheels of robot `i` (m/s, positive forward), each clamped to
@@ -295,28 +303,167 @@ impl Elisa3World {
     /// tick) and integrates. Collisions are rapier's: speculative contacts for every pair
     /// within 2.2 × max wheel speed × dt, so neither walls nor other robots are tunnelled
     /// through at full speed.
+    ///
+    /// With several regions, each tick first moves every robot whose centre left its strip
+    /// into the strip's world it is in now (and every 16 ticks the cuts to the robots' x
+    /// quantiles), then places the ghosts (see [`Elisa3World::sync_ghosts`]), and steps the
+    /// regions' worlds in parallel. Each region's world steps the same way whatever the
+    /// thread count.
     pub fn step(&mut self) {
-        let track = self.params.wheel_track;
-        for r in &self.robots {
+        let several = self.phys.len() > 1;
+        if several {
+            if self.ticks.is_multiple_of(RECUT_TICKS) {
+                self.recut();
+            }
+            self.migrate();
+            self.sync_ghosts();
+        }
+        for i in 0..self.robots.len() {
+            let r = self.robots[i];
             if !r.enabled {
                 continue;
             }
-            let [l, rr] = r.wheels;
-            let v = 0.5 * (l + rr);
-            let w = (rr - l) / track;
-            let w_rapier = self.yaw_rate_for(w) as Real;
-            let rb = &mut self.phys.bodies[r.body];
-            let rot = rb.rotation();
-            let lin = Vector::new(
-                (v * rot.cos() as f64) as Real,
-                (v * rot.sin() as f64) as Real,
-            );
-            let moving = v != 0.0 || w != 0.0;
+            let (lin, w, moving) = self.drive(i);
+            let rb = &mut self.phys[r.region].bodies[r.body];
             rb.set_linvel(lin, moving);
-            rb.set_angvel(w_rapier, moving);
+            rb.set_angvel(w, moving);
         }
-        self.phys.step();
+        if several {
+            self.phys.par_iter_mut().for_each(|phys| phys.step());
+        } else {
+            self.phys[0].step();
+        }
         self.ticks += 1;
+    }
+
+    /// The body velocity robot `i`'s wheels command (linear, angular for rapier) and
+    /// whether it moves.
+    #[inline]
+    fn drive(&self, i: usize) -> (Vector, Real, bool) {
+        let [l, rr] = self.robots[i].wheels;
+        let v = 0.5 * (l + rr);
+        let w = (rr - l) / self.params.wheel_track;
+        let w_rapier = self.yaw_rate_for(w) as Real;
+        let rot = self.body(i).rotation();
+        let lin = Vector::new(
+            (v * rot.cos() as f64) as Real,
+            (v * rot.sin() as f64) as Real,
+        );
+        (lin, w_rapier, v != 0.0 || w != 0.0)
+    }
+
+    /// The region whose strip holds `x`.
+    #[inline]
+    fn region_of(&self, x: f64) -> usize {
+        self.cuts.partition_point(|&c| c <= x)
+    }
+
+    /// The strip of region `g`: [lower, upper) in x.
+    fn strip(&self, g: usize) -> (f64, f64) {
+        let lo = if g == 0 {
+            f64::NEG_INFINITY
+        } else {
+            self.cuts[g - 1]
+        };
+        (lo, self.cuts.get(g).copied().unwrap_or(f64::INFINITY))
+    }
+
+    /// Move the cuts to the robots' x quantiles.
+    fn recut(&mut self) {
+        let mut xs: Vec<f64> = (0..self.robots.len())
+            .map(|i| self.body(i).translation().x as f64)
+            .collect();
+        self.cuts = quantile_cuts(&mut xs, self.phys.len(), &self.geometry);
+    }
+
+    /// Every robot whose centre is outside its region's strip becomes a body of the region
+    /// it is in (its ghost there, if any, goes), with the same pose, type and collider.
+    fn migrate(&mut self) {
+        for i in 0..self.robots.len() {
+            let r = self.robots[i];
+            let to = self.region_of(self.body(i).translation().x as f64);
+            if to == r.region {
+                continue;
+            }
+            if let Some(h) = self.ghosts[to][i].take() {
+                self.phys[to].remove_body_with_colliders(h, true);
+            }
+            let Some(old) = self.phys[r.region].remove_body_with_colliders(r.body, true) else {
+                continue;
+            };
+            let builder = if r.enabled {
+                RigidBodyBuilder::dynamic()
+            } else {
+                RigidBodyBuilder::fixed()
+            };
+            let builder = builder.pose(*old.position());
+            let (body, collider) = insert_robot(&mut self.phys[to], &self.params, builder, 0);
+            self.robots[i] = Robot {
+                region: to,
+                body,
+                collider,
+                ..r
+            };
+        }
+    }
+
+    /// The ghosts of this tick: every robot within `margin` of another region's strip has a
+    /// copy there, a body of the same shape, mass and type, at its pose and with the velocity
+    /// its wheels command, so that the region's robots meet it during the tick as they would
+    /// meet the robot (the copy's own motion is thrown away: the robot's region moves the
+    /// robot). What the copy does not feel is the robots of its own region farther than the
+    /// margin from the cut, so a push through a line of robots across a cut is shared a little
+    /// differently than in one world.
+    fn sync_ghosts(&mut self) {
+        let regions = self.phys.len();
+        let strips: Vec<(f64, f64)> = (0..regions).map(|g| self.strip(g)).collect();
+        let m = self.margin;
+        for i in 0..self.robots.len() {
+            let r = self.robots[i];
+            let x = self.body(i).translation().x as f64;
+            let near = |g: usize| {
+                let (lo, hi) = strips[g];
+                g != r.region && x >= lo - m && x < hi + m
+            };
+            if (0..regions).all(|g| !near(g) && self.ghosts[g][i].is_none()) {
+                continue;
+            }
+            let pose = *self.body(i).position();
+            let (ty, (lin, w, moving)) = if r.enabled {
+                (RigidBodyType::Dynamic, self.drive(i))
+            } else {
+                (RigidBodyType::Fixed, (Vector::ZERO, 0.0, false))
+            };
+            for g in 0..regions {
+                if g == r.region {
+                    continue;
+                }
+                let phys = &mut self.phys[g];
+                match (near(g), self.ghosts[g][i]) {
+                    (true, existing) => {
+                        let h = existing.unwrap_or_else(|| {
+                            let b = RigidBodyBuilder::new(ty).pose(pose);
+                            insert_robot(phys, &self.params, b, GHOST).0
+                        });
+                        self.ghosts[g][i] = Some(h);
+                        let b = &mut phys.bodies[h];
+                        if b.body_type() != ty {
+                            b.set_body_type(ty, true);
+                        }
+                        b.set_position(pose, true);
+                        if ty == RigidBodyType::Dynamic {
+                            b.set_linvel(lin, moving);
+                            b.set_angvel(w, moving);
+                        }
+                    }
+                    (false, Some(h)) => {
+                        phys.remove_body_with_colliders(h, true);
+                        self.ghosts[g][i] = None;
+                    }
+                    (false, None) => {}
+                }
+            }
+        }
     }
 
     /// The angular velocity to give rapier so that a free body turns by `w·dt` in one tick.
@@ -328,14 +475,14 @@ impl Elisa3World {
         if w == 0.0 {
             return 0.0;
         }
-        let ip = &self.phys.integration_parameters;
+        let ip = &self.phys[0].integration_parameters;
         let h = ip.dt as f64 / ip.num_solver_iterations.max(1) as f64;
         (w * h).clamp(-1.4, 1.4).tan() / h
     }
 
     /// Position (m) and heading (rad, counter-clockwise from +x, in (−π, π]) of robot `i`.
     pub fn pose(&self, i: usize) -> (Vec2, f64) {
-        let rb = &self.phys.bodies[self.robots[i].body];
+        let rb = self.body(i);
         let t = rb.translation();
         (
             Vec2::new(t.x as f64, t.y as f64),
@@ -372,7 +519,7 @@ impl Elisa3World {
         } else {
             RigidBodyType::Fixed
         };
-        self.phys.bodies[r.body].set_body_type(ty, true);
+        self.phys[r.region].bodies[r.body].set_body_type(ty, true);
     }
 
     /// Whether robot `i` is enabled (a dynamic body that follows its wheels).
@@ -401,7 +548,8 @@ impl Elisa3World {
             }
         }
         for &(i, position, heading) in poses {
-            let rb = &mut self.phys.bodies[self.robots[i].body];
+            let r = &self.robots[i];
+            let rb = &mut self.phys[r.region].bodies[r.body];
             rb.set_position(Pose::new(to_rapier(position), heading as Real), true);
             rb.set_linvel(Vector::ZERO, false);
             rb.set_angvel(0.0, false);
@@ -415,23 +563,39 @@ impl Elisa3World {
     /// `sensor_radius` from the centre at heading − k·45° (clockwise numbering: ps2 looks
     /// right) and looks outwards. A sensor inside another body reads 0.
     pub fn ir_ranges(&self, i: usize) -> [f64; 8] {
-        let qp = self.phys.broad_phase.as_query_pipeline(
-            self.phys.narrow_phase.query_dispatcher(),
-            &self.phys.bodies,
-            &self.phys.colliders,
-            QueryFilter::default(),
-        );
-        let c = self.phys.bodies[self.robots[i].body].translation();
+        let c = self.body(i).translation();
         let reach = self.params.sensor_radius as Real + self.ir.range() as Real;
         let aabb = Aabb::new(c - Vector::splat(reach), c + Vector::splat(reach));
-        self.cast_rays(i, qp.intersect_aabb_conservative(aabb))
+        let me = self.robots[i];
+        let qps: Vec<_> = self
+            .phys
+            .iter()
+            .map(|p| {
+                p.broad_phase.as_query_pipeline(
+                    p.narrow_phase.query_dispatcher(),
+                    &p.bodies,
+                    &p.colliders,
+                    QueryFilter::default(),
+                )
+            })
+            .collect();
+        // every region's colliders but the ghosts (the robots are each in one region, the
+        // static colliders in all: a ray keeps its nearest hit, so a repeat changes nothing)
+        let candidates = qps.iter().enumerate().flat_map(|(g, qp)| {
+            qp.intersect_aabb_conservative(aabb)
+                .filter(move |&(h, co)| {
+                    co.user_data != GHOST && !(g == me.region && h == me.collider)
+                })
+                .map(|(_, co)| co)
+        });
+        self.cast_rays(i, candidates)
     }
 
     /// [`Elisa3World::ir_ranges`] with the candidates of the IR grid (`cells`: this tick's
     /// robots sorted into it, `pos` their centres): the same distances.
     fn ir_ranges_near(&self, i: usize, cells: &RobotCells, pos: &[Vec2]) -> [f64; 8] {
         let p = pos[i];
-        let colliders = &self.phys.colliders;
+        let colliders = &self.phys[0].colliders;
         let statics = self.ir_grid.statics_near(p);
         // a robot farther than reach + radius (and a margin for the rays' single-precision
         // arithmetic) is out of every ray's reach
@@ -444,12 +608,8 @@ impl Elisa3World {
         if statics.is_empty() && robots.peek().is_none() {
             return [f64::INFINITY; 8];
         }
-        let robots = robots.map(|j| self.robots[j].collider);
-        let all = statics
-            .iter()
-            .copied()
-            .chain(robots)
-            .map(|h| (h, &colliders[h]));
+        let robots = robots.map(|j| self.collider(j));
+        let all = statics.iter().map(|&h| &colliders[h]).chain(robots);
         self.cast_rays(i, all)
     }
 
@@ -459,15 +619,10 @@ impl Elisa3World {
     }
 
     /// The eight rays of robot `i` cast against `candidates` (a superset of the colliders
-    /// they can hit; its own body is skipped): the nearest hit of each, within range.
-    fn cast_rays<'c>(
-        &self,
-        i: usize,
-        candidates: impl Iterator<Item = (ColliderHandle, &'c Collider)>,
-    ) -> [f64; 8] {
+    /// they can hit, without its own): the nearest hit of each, within range.
+    fn cast_rays<'c>(&self, i: usize, candidates: impl Iterator<Item = &'c Collider>) -> [f64; 8] {
         let max = self.ir.range();
-        let me = self.robots[i];
-        let rb = &self.phys.bodies[me.body];
+        let rb = self.body(i);
         let c = rb.translation();
         let rot = *rb.rotation();
         let sr = self.params.sensor_radius as Real;
@@ -478,10 +633,7 @@ impl Elisa3World {
         // each ray keeps its nearest hit: the order of the candidates does not matter
         let mut best = [max as Real; 8];
         let mut hit = [false; 8];
-        for (h, co) in candidates {
-            if h == me.collider {
-                continue;
-            }
+        for co in candidates {
             let (shape, pos) = (co.shape(), co.position());
             for k in 0..8 {
                 if let Some(t) = shape.cast_ray(pos, &rays[k], best[k], true) {
@@ -499,27 +651,41 @@ impl Elisa3World {
         })
     }
 
-    /// The same distances through rapier's whole-scene ray cast (one query per ray). Slower;
-    /// kept as the reference `ir_ranges` is tested against.
+    /// The same distances through rapier's whole-scene ray cast (one query per ray and
+    /// region, ghosts left out). Slower; kept as the reference `ir_ranges` is tested against.
     pub fn ir_ranges_reference(&self, i: usize) -> [f64; 8] {
         let max = self.ir.range();
         let me = self.robots[i];
-        let qp = self.phys.broad_phase.as_query_pipeline(
-            self.phys.narrow_phase.query_dispatcher(),
-            &self.phys.bodies,
-            &self.phys.colliders,
-            QueryFilter::default().exclude_collider(me.collider),
-        );
-        let rb = &self.phys.bodies[me.body];
+        let rb = self.body(i);
         let c = rb.translation();
         let rot = *rb.rotation();
         let sr = self.params.sensor_radius as Real;
+        let real = |_: ColliderHandle, co: &Collider| co.user_data != GHOST;
+        let qps: Vec<_> = self
+            .phys
+            .iter()
+            .enumerate()
+            .map(|(g, p)| {
+                let mut filter = QueryFilter::default().predicate(&real);
+                if g == me.region {
+                    filter = filter.exclude_collider(me.collider);
+                }
+                p.broad_phase.as_query_pipeline(
+                    p.narrow_phase.query_dispatcher(),
+                    &p.bodies,
+                    &p.colliders,
+                    filter,
+                )
+            })
+            .collect();
         std::array::from_fn(|k| {
             let d = rot * self.sensor_dirs[k];
-            match qp.cast_ray(&Ray::new(c + d * sr, d), max as Real, true) {
-                Some((_, t)) => t as f64,
-                None => f64::INFINITY,
-            }
+            let ray = Ray::new(c + d * sr, d);
+            qps.iter()
+                .filter_map(|qp| qp.cast_ray(&ray, max as Real, true))
+                .map(|(_, t)| t as f64)
+                .min_by(f64::total_cmp)
+                .unwrap_or(f64::INFINITY)
         })
     }
 
@@ -560,7 +726,7 @@ impl Elisa3World {
         out.resize(self.robots.len(), [0.0; 8]);
         let pos: Vec<Vec2> = (0..self.robots.len())
             .map(|i| {
-                let t = self.phys.bodies[self.robots[i].body].translation();
+                let t = self.body(i).translation();
                 Vec2::new(t.x as f64, t.y as f64)
             })
             .collect();
@@ -581,6 +747,107 @@ impl Elisa3World {
             }
         }
     }
+}
+
+/// A rapier world with the integration parameters of `params` and every static collider of
+/// `geometry` (the four walls, then each obstacle's convex pieces), on one fixed body; also
+/// the static colliders' handles, in that order.
+fn region_world(
+    geometry: &Geometry,
+    params: &Elisa3Params,
+) -> Result<(PhysicsWorld, Vec<ColliderHandle>), Elisa3Error> {
+    let r = params.body_radius;
+    let dt = params.physics_dt;
+    let mut phys = PhysicsWorld::new();
+    phys.gravity = Vector::ZERO;
+    let ip = &mut phys.integration_parameters;
+    ip.dt = dt as Real;
+    // Tolerances scale with the robot size: slop 0.005·d = 0.27 mm, recovery ≤ 3·d/s.
+    ip.length_unit = (2.0 * r) as Real;
+    ip.num_solver_iterations = params.solver_iterations;
+    // Speculative contacts for every pair closer than two robots' full-speed travel in
+    // one tick (2.2 × 0.6 m/s × 62.5 ms = 8.25 cm): a robot is stopped by a neighbour that
+    // is itself stopped during the tick (a queue into a wall), and two robots driving
+    // head-on at full speed meet. (Rapier's per-body soft-CCD is not used: it drops pairs
+    // without relative velocity, which misses the queue.)
+    ip.normalized_prediction_distance = (2.2 * params.max_wheel_speed * dt / (2.0 * r)) as Real;
+    // Stiffer contacts than rapier's default 30 Hz: with 62.5 ms ticks and velocity
+    // commands renewed every tick, a queue of 10 robots shoving into a wall at full speed
+    // settles 2 mm deep at 120 Hz (7 mm at 30 Hz).
+    ip.contact_softness.natural_frequency = CONTACT_HZ;
+    ip.static_contact_softness.natural_frequency = 2.0 * CONTACT_HZ;
+    // No swept CCD: the speculative contacts above already cover a full-speed tick, and
+    // every static collider is solid (cuboid walls, convex obstacle pieces).
+    ip.max_ccd_substeps = 0;
+
+    // static geometry: one fixed body holding the walls and every obstacle piece
+    let ground = phys.insert_body(RigidBodyBuilder::fixed());
+    let mut statics = Vec::new();
+    let (hx, hy) = (geometry.half.x, geometry.half.y);
+    let t = WALL_HALF_THICKNESS.max(4.0 * r);
+    let walls = [
+        (Vec2::new(hx + t, 0.0), Vec2::new(t, hy + 2.0 * t)),
+        (Vec2::new(-hx - t, 0.0), Vec2::new(t, hy + 2.0 * t)),
+        (Vec2::new(0.0, hy + t), Vec2::new(hx + 2.0 * t, t)),
+        (Vec2::new(0.0, -hy - t), Vec2::new(hx + 2.0 * t, t)),
+    ];
+    for (c, h) in walls {
+        let co = ColliderBuilder::cuboid(h.x as Real, h.y as Real)
+            .translation(to_rapier(c))
+            .friction(params.friction as Real)
+            .restitution(params.restitution as Real);
+        statics.push(phys.insert_collider(co, Some(ground)));
+    }
+    for builder in obstacle_colliders(geometry)? {
+        let co = builder
+            .friction(params.friction as Real)
+            .restitution(params.restitution as Real);
+        statics.push(phys.insert_collider(co, Some(ground)));
+    }
+    Ok((phys, statics))
+}
+
+/// A robot's disc collider (mass, inertia, friction and restitution of `params`).
+fn robot_collider(params: &Elisa3Params) -> ColliderBuilder {
+    let r = params.body_radius;
+    ColliderBuilder::ball(r as Real)
+        .mass_properties(MassProperties::new(
+            Vector::ZERO,
+            params.mass as Real,
+            (0.5 * params.mass * r * r * params.inertia_factor) as Real,
+        ))
+        .friction(params.friction as Real)
+        .restitution(params.restitution as Real)
+}
+
+/// Insert a robot built from `body` (its type and pose set) with its collider, whose
+/// `user_data` is `tag` (0: a robot, [`GHOST`]: a copy of another region's), into `phys`.
+fn insert_robot(
+    phys: &mut PhysicsWorld,
+    params: &Elisa3Params,
+    body: RigidBodyBuilder,
+    tag: u128,
+) -> (RigidBodyHandle, ColliderHandle) {
+    let body = phys.insert_body(body.allow_fast_rotation(true));
+    let collider = phys.insert_collider(robot_collider(params).user_data(tag), Some(body));
+    (body, collider)
+}
+
+/// The x of the cuts that split `xs` (reordered) into `regions` groups of about equal size
+/// (ascending; empty for one region). Without enough robots the arena is cut evenly.
+fn quantile_cuts(xs: &mut [f64], regions: usize, geometry: &Geometry) -> Vec<f64> {
+    let n = xs.len();
+    if regions <= 1 {
+        return Vec::new();
+    }
+    if n < regions {
+        let (lo, w) = (-geometry.half.x, 2.0 * geometry.half.x);
+        return (1..regions)
+            .map(|j| lo + w * j as f64 / regions as f64)
+            .collect();
+    }
+    xs.sort_unstable_by(f64::total_cmp);
+    (1..regions).map(|j| xs[j * n / regions]).collect()
 }
 
 /// Is the disc of radius `r` at `p` inside the free space, touching no wall or obstacle?

@@ -170,38 +170,47 @@ fn sensors_see_other_robots_and_obstacles_but_not_their_own_body() {
 }
 
 #[test]
-fn fast_ir_path_matches_rapier_scene_ray_casts_and_read_ir_all() {
+fn fast_ir_path_matches_rapier_scene_ray_casts_and_read_ir_all_in_one_two_and_three_regions() {
     let g = symmetric_world();
-    let mut w = Elisa3World::new(&g, 101, &Elisa3Params::default(), 3).unwrap();
-    let mut rng = SwarmRng::seed_from_u64(5);
-    let mut all = Vec::new();
-    let mut seen = 0;
-    for t in 0..400u64 {
-        if t % 16 == 0 {
-            for i in 0..w.len() {
-                let (a, b) = (rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6));
-                w.set_wheels(i, a, b);
-            }
-        }
-        w.step();
-        if t % 20 == 0 {
-            w.read_ir_all(t, &mut all);
-            for (i, all_i) in all.iter().enumerate() {
-                let (fast, slow) = (w.ir_ranges(i), w.ir_ranges_reference(i));
-                for k in 0..8 {
-                    assert!(
-                        fast[k] == slow[k] || (fast[k] - slow[k]).abs() < 1e-6,
-                        "tick {t} robot {i} ps{k}: {} vs {}",
-                        fast[k],
-                        slow[k]
-                    );
-                    seen += fast[k].is_finite() as usize;
+    for regions in [1, 2, 3] {
+        let p = Elisa3Params {
+            regions,
+            ..Default::default()
+        };
+        let mut w = Elisa3World::new(&g, 101, &p, 3).unwrap();
+        let mut rng = SwarmRng::seed_from_u64(5);
+        let mut all = Vec::new();
+        let mut seen = 0;
+        for t in 0..400u64 {
+            if t % 16 == 0 {
+                for i in 0..w.len() {
+                    let (a, b) = (rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6));
+                    w.set_wheels(i, a, b);
                 }
-                assert_eq!(*all_i, w.read_ir(i, t));
+            }
+            w.step();
+            if t % 20 == 0 {
+                w.read_ir_all(t, &mut all);
+                for (i, all_i) in all.iter().enumerate() {
+                    let (fast, slow) = (w.ir_ranges(i), w.ir_ranges_reference(i));
+                    for k in 0..8 {
+                        assert!(
+                            fast[k] == slow[k] || (fast[k] - slow[k]).abs() < 1e-6,
+                            "{regions} regions, tick {t} robot {i} ps{k}: {} vs {}",
+                            fast[k],
+                            slow[k]
+                        );
+                        seen += fast[k].is_finite() as usize;
+                    }
+                    assert_eq!(*all_i, w.read_ir(i, t));
+                }
             }
         }
+        assert!(
+            seen > 100,
+            "{regions} regions: only {seen} rays hit anything"
+        );
     }
-    assert!(seen > 100, "only {seen} rays hit anything");
 }
 
 /// Drives robot 0 with constant wheels for `ticks`, returning the least wall distance of its
@@ -554,8 +563,10 @@ fn the_world_can_move_between_threads() {
 }
 
 /// Poses and IR readings, bit for bit, of 300 robots (enough for the world's parallel IR
-/// scan) driven by seeded random wheel commands for 120 ticks on a pool of `threads`.
-fn crowd_on(threads: usize) -> (Vec<u64>, usize) {
+/// scan) driven by seeded random wheel commands for 120 ticks on a pool of `threads`, the
+/// physics in `regions` regions; also how many readings were above zero and how many times a
+/// robot was found in another region than the tick before.
+fn crowd_on(threads: usize, regions: usize) -> (Vec<u64>, usize, usize) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -563,10 +574,15 @@ fn crowd_on(threads: usize) -> (Vec<u64>, usize) {
     pool.install(|| {
         let o = Polygon::new(vec![v(0.5, -0.5), v(0.5, 0.5), v(1.0, 0.5), v(1.0, -0.5)]).unwrap();
         let g = Geometry::new(v(6.0, 5.0), vec![o], disc(-1.0, 0.0), disc(2.0, 0.0));
-        let mut w = Elisa3World::new(&g, 300, &Elisa3Params::default(), 9).unwrap();
+        let p = Elisa3Params {
+            regions,
+            ..Default::default()
+        };
+        let mut w = Elisa3World::new(&g, 300, &p, 9).unwrap();
         let mut rng = SwarmRng::seed_from_u64(11);
-        let (mut out, mut lit) = (Vec::new(), 0);
+        let (mut out, mut lit, mut moved) = (Vec::new(), 0, 0);
         let mut ir = Vec::new();
+        let mut was: Vec<usize> = (0..w.len()).map(|i| w.physics_region(i)).collect();
         for t in 0..120u64 {
             if t % 16 == 0 {
                 for i in 0..w.len() {
@@ -575,6 +591,10 @@ fn crowd_on(threads: usize) -> (Vec<u64>, usize) {
                 }
             }
             w.step();
+            for (i, r) in was.iter_mut().enumerate() {
+                moved += usize::from(w.physics_region(i) != *r);
+                *r = w.physics_region(i);
+            }
             w.read_ir_all(t, &mut ir);
             lit += ir.iter().flatten().filter(|&&x| x > 0.0).count();
             out.extend(ir.iter().flatten().map(|x| x.to_bits()));
@@ -583,16 +603,110 @@ fn crowd_on(threads: usize) -> (Vec<u64>, usize) {
             let (p, h) = w.pose(i);
             out.extend([p.x.to_bits(), p.y.to_bits(), h.to_bits()]);
         }
-        (out, lit)
+        (out, lit, moved)
     })
 }
 
 #[test]
 fn a_crowd_moves_and_senses_the_same_on_one_two_and_four_threads() {
-    let (one, lit) = crowd_on(1);
+    let (one, lit, _) = crowd_on(1, 1);
     // the robots met each other and the walls: many rays saw something
     assert!(lit > 1000, "{lit} readings above zero");
     for threads in [2, 4] {
-        assert!(crowd_on(threads).0 == one, "{threads} threads");
+        assert!(crowd_on(threads, 1).0 == one, "{threads} threads");
+    }
+}
+
+#[test]
+fn a_crowd_in_two_and_three_physics_regions_is_the_same_run_on_one_two_and_four_threads() {
+    for regions in [2, 3] {
+        let (one, lit, moved) = crowd_on(1, regions);
+        assert!(lit > 1000, "{regions} regions: {lit} readings above zero");
+        // the robots leave the start formation's strips: bodies change worlds
+        assert!(
+            moved > 10,
+            "{regions} regions: {moved} moves between regions"
+        );
+        for threads in [2, 4] {
+            assert!(
+                crowd_on(threads, regions).0 == one,
+                "{regions} regions, {threads} threads"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_robot_crossing_a_cut_between_regions_moves_exactly_as_in_one_world() {
+    let g = open_world();
+    let track = |regions: usize| {
+        let p = Elisa3Params { regions, ..quiet() };
+        // one robot: the arena is cut evenly, at x = 0
+        let mut w = Elisa3World::new(&g, 1, &p, 1).unwrap();
+        w.set_pose(0, v(-0.5, 0.1), 0.2).unwrap();
+        w.set_wheels(0, 0.3, 0.302);
+        let mut poses = Vec::new();
+        let mut regions_seen = vec![w.physics_region(0)];
+        for _ in 0..80 {
+            w.step();
+            let (p, h) = w.pose(0);
+            poses.push([p.x.to_bits(), p.y.to_bits(), h.to_bits()]);
+            regions_seen.push(w.physics_region(0));
+        }
+        regions_seen.dedup();
+        (poses, regions_seen, w.position(0))
+    };
+    let (one, _, _) = track(1);
+    let (two, seen, end) = track(2);
+    assert!(
+        end.x > 0.5,
+        "the robot drove across x = 0: ended at {end:?}"
+    );
+    assert_eq!(seen, vec![0, 1], "it left region 0 for region 1 once");
+    assert!(
+        one == two,
+        "the same poses, bit for bit, in one world and in two regions"
+    );
+}
+
+#[test]
+fn two_robots_driven_head_on_across_a_cut_meet_and_do_not_overlap() {
+    let g = open_world();
+    let p = Elisa3Params {
+        regions: 2,
+        ..quiet()
+    };
+    for (gap, offset, what) in [
+        (0.4, 0.0, "far apart, centred"),
+        (0.4, 0.02, "far apart, glancing"),
+        (0.001, 0.0, "1 mm apart from a standstill"),
+        (0.03, 0.0, "3 cm apart from a standstill"),
+    ] {
+        let mut w = Elisa3World::new(&g, 2, &p, 1).unwrap();
+        w.set_pose(0, v(-(R + gap / 2.0), 0.0), 0.0).unwrap();
+        w.set_pose(1, v(R + gap / 2.0, offset), PI).unwrap();
+        w.set_wheels(0, 0.6, 0.6);
+        w.set_wheels(1, 0.6, 0.6);
+        let mut least = f64::INFINITY;
+        w.step();
+        // the first tick cut the arena between them (at the right robot's x)
+        assert_eq!(
+            (w.physics_region(0), w.physics_region(1)),
+            (0, 1),
+            "{what}: one robot in each region"
+        );
+        for _ in 0..60 {
+            least = least.min((w.position(0) - w.position(1)).norm());
+            w.step();
+        }
+        assert!(
+            least >= 2.0 * R - ROBOT_TOL,
+            "{what}: centres {least} m apart"
+        );
+        assert!(least < 2.0 * R + 0.005, "{what}: never met ({least})");
+        assert!(
+            w.position(0).x < w.position(1).x,
+            "{what}: neither passed through the other"
+        );
     }
 }

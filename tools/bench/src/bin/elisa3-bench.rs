@@ -44,6 +44,9 @@ struct Args {
     /// uniformly spread over the free space.
     #[arg(long)]
     formation: bool,
+    /// Physics regions stepped in parallel (`elisa3.regions`): 1 is one rapier world.
+    #[arg(long, default_value_t = 1)]
+    regions: usize,
 }
 
 /// Deepest overlap of two robot discs (m), via a uniform grid of cell 2r.
@@ -83,7 +86,7 @@ fn main() {
     let k = a.scale.unwrap_or_else(|| density_scale(a.robots));
     let geometry = symmetric_world(k);
     let t0 = Instant::now();
-    let mut walk = match Walk::new(&geometry, a.robots, a.tau, a.seed, a.formation) {
+    let mut walk = match Walk::new(&geometry, a.robots, a.tau, a.seed, a.formation, a.regions) {
         Ok(w) => w,
         Err(e) => {
             eprintln!("{e}");
@@ -96,11 +99,12 @@ fn main() {
     let ticks = (a.seconds / dt).round() as u64;
     let mut worst_overlap: f64 = 0.0;
     println!(
-        "elisa3-bench: {n} robots, arena {:.2} × {:.2} m (scale {k:.3}), dt {dt} s, τ {} s, {} threads",
+        "elisa3-bench: {n} robots, arena {:.2} × {:.2} m (scale {k:.3}), dt {dt} s, τ {} s, {} threads, {} physics region(s)",
         3.0 * k,
         2.5 * k,
         a.tau,
-        a.threads
+        a.threads,
+        walk.world.regions()
     );
     let wall = Instant::now();
     let report_every = (10.0 / dt).round() as u64;
