@@ -108,9 +108,9 @@ fn to_rapier(p: Vec2) -> Vector {
 ///
 /// With `regions` > 1 ([`Elisa3Params::regions`]) the arena is cut into vertical strips,
 /// each its own rapier world, stepped in parallel: a robot is a body of the strip its centre
-/// is in, and the strips next to it hold a kinematic copy of it (a ghost) while it is within
-/// reach of their robots' contacts. The cuts follow the robots' x quantiles, so the strips
-/// hold about as many robots each.
+/// is in, and the strips next to it hold a copy of it (a ghost, whose own motion is thrown
+/// away) while it is within reach of their robots' contacts. The cuts follow the robots' x
+/// quantiles, so the strips hold about as many robots each.
 pub struct Elisa3World {
     params: Elisa3Params,
     geometry: Geometry,
