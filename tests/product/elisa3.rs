@@ -41,31 +41,40 @@ fn elisa3_same_seed_gives_the_same_trace_in_process() {
     assert_eq!(output::trips_csv(&a.trips), output::trips_csv(&b.trips));
 }
 
+/// The fleet's world-server steps the same world as `sim`, with one physics region and with
+/// two (`elisa3.regions`, the strips stepped in parallel): the same trace and summary.
 #[test]
-fn elisa3_fleet_gives_the_same_run_as_in_process() {
-    let dir = std::env::temp_dir().join(format!("swarm-elisa-{}", std::process::id()));
-    let args = [
-        "configs/symmetric-elisa3.toml",
-        "--agents",
-        "20",
-        "--duration",
-        "40",
-        "--trace-every",
-        "2",
-    ];
-    for cmd in ["sim", "run"] {
-        orchestrator_ok(cmd, &args, &dir.join(cmd));
+fn elisa3_fleet_gives_the_same_run_as_in_process_with_one_and_two_physics_regions() {
+    for regions in [1, 2] {
+        let dir =
+            std::env::temp_dir().join(format!("swarm-elisa-{}-{regions}", std::process::id()));
+        let set = format!("elisa3.regions={regions}");
+        let args = [
+            "configs/symmetric-elisa3.toml",
+            "--agents",
+            "20",
+            "--duration",
+            "40",
+            "--trace-every",
+            "2",
+            "--set",
+            &set,
+        ];
+        for cmd in ["sim", "run"] {
+            orchestrator_ok(cmd, &args, &dir.join(cmd));
+        }
+        let read = |c: &str, f: &str| std::fs::read_to_string(dir.join(c).join(f)).unwrap();
+        assert!(
+            read("sim", "trace.csv") == read("run", "trace.csv"),
+            "{regions} region(s): Elisa-3 traces differ between sim and run"
+        );
+        assert_eq!(
+            strip_timing(&read("sim", "summary.json")),
+            strip_timing(&read("run", "summary.json")),
+            "{regions} region(s)"
+        );
+        std::fs::remove_dir_all(&dir).ok();
     }
-    let read = |c: &str, f: &str| std::fs::read_to_string(dir.join(c).join(f)).unwrap();
-    assert!(
-        read("sim", "trace.csv") == read("run", "trace.csv"),
-        "Elisa-3 traces differ between sim and run"
-    );
-    assert_eq!(
-        strip_timing(&read("sim", "summary.json")),
-        strip_timing(&read("run", "summary.json"))
-    );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -74,6 +83,8 @@ fn elisa3_config_errors_name_the_key() {
     let path = swarm_tests::root().join("configs/symmetric-elisa3.toml");
     let load = |set: &str| Config::load(&path, &[set.to_string()]).unwrap_err();
     assert_eq!(load("elisa3.physics_dt=0.064").key, "elisa3.physics_dt");
+    assert_eq!(load("elisa3.regions=0").key, "elisa3.regions");
+    assert_eq!(load("elisa3.regions=65").key, "elisa3.regions");
     assert_eq!(load("swarm.agents=100000").key, "swarm.agents");
     let e = load("world.nest=[-1.45, 0.0]");
     assert!(e.key == "world.nest", "{e}");
