@@ -793,7 +793,19 @@ fn kill_draws_far_agents_too_and_they_are_counted_dead_and_respawned() {
         .map(|(_, slot)| slot)
         .collect();
     assert!(fresh_far.len() >= 5, "{fresh_far:?}");
-    // their HELLOs are taken at a step boundary: let the run step on
+    // a far process exists before its host's report of it and its HELLO reach this machine,
+    // and the HELLOs are taken at a step boundary: wait until the world has taken all 20
+    // over, then let the run step on
+    wait_for(
+        &mut child,
+        &dir,
+        Duration::from_secs(30),
+        "the world taking the 20 respawned agents over",
+        || {
+            std::fs::read_to_string(dir.join("run.log"))
+                .is_ok_and(|l| l.matches("a respawned process takes the slot over").count() >= 20)
+        },
+    );
     let step = progress(&run);
     wait_for(
         &mut child,
