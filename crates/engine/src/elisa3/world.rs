@@ -123,8 +123,6 @@ pub struct Elisa3World {
     cuts: Vec<f64>,
     /// `ghosts[g][i]`: robot `i`'s ghost body in region `g`, if it has one there.
     ghosts: Vec<Vec<Option<RigidBodyHandle>>>,
-    /// How far beyond a region's strip a robot of another region gets a ghost in it (m).
-    margin: f64,
     robots: Vec<Robot>,
     ir: IrModel,
     /// Sensor directions in the body frame: ps_k at −k·45°.
@@ -148,7 +146,6 @@ impl Elisa3World {
         }
         let slots = formation(geometry, n_robots, params)?;
         let r = params.body_radius;
-        let dt = params.physics_dt;
 
         let regions = params.regions.max(1);
         let mut phys = Vec::with_capacity(regions);
@@ -181,9 +178,6 @@ impl Elisa3World {
             Vector::new(a.cos() as Real, a.sin() as Real)
         });
         let ir = IrModel::new(params);
-        // a robot of another region can touch one of this region's within a tick when its
-        // centre is within two diameters and two full-speed ticks of the strip
-        let margin = 4.0 * r + 2.2 * params.max_wheel_speed * dt + 1e-3;
         let mut w = Elisa3World {
             params: params.clone(),
             geometry: geometry.clone(),
@@ -192,7 +186,6 @@ impl Elisa3World {
             ghosts: vec![vec![None; n_robots]; regions],
             phys,
             cuts,
-            margin,
             robots,
             ir_grid: IrGrid::new(geometry.half, 0.0, r, &[]),
             ir,
@@ -391,12 +384,7 @@ impl Elisa3World {
             let Some(old) = self.phys[r.region].remove_body_with_colliders(r.body, true) else {
                 continue;
             };
-            let builder = if r.enabled {
-                RigidBodyBuilder::dynamic()
-            } else {
-                RigidBodyBuilder::fixed()
-            };
-            let builder = builder.pose(*old.position());
+            let builder = RigidBodyBuilder::new(body_type(r.enabled)).pose(*old.position());
             let (body, collider) = insert_robot(&mut self.phys[to], &self.params, builder, 0);
             self.robots[i] = Robot {
                 region: to,
@@ -407,7 +395,15 @@ impl Elisa3World {
         }
     }
 
-    /// The ghosts of this tick: every robot within `margin` of another region's strip has a
+    /// How far beyond a region's strip a robot of another region gets a ghost in it (m): a
+    /// robot can touch one of the strip's within a tick when its centre is within two
+    /// diameters and two full-speed ticks of the strip.
+    fn ghost_margin(&self) -> f64 {
+        let p = &self.params;
+        4.0 * p.body_radius + 2.2 * p.max_wheel_speed * p.physics_dt + 1e-3
+    }
+
+    /// The ghosts of this tick: every robot within the margin of another region's strip has a
     /// copy there, a body of the same shape, mass and type, at its pose and with the velocity
     /// its wheels command, so that the region's robots meet it during the tick as they would
     /// meet the robot (the copy's own motion is thrown away: the robot's region moves the
@@ -417,7 +413,7 @@ impl Elisa3World {
     fn sync_ghosts(&mut self) {
         let regions = self.phys.len();
         let strips: Vec<(f64, f64)> = (0..regions).map(|g| self.strip(g)).collect();
-        let m = self.margin;
+        let m = self.ghost_margin();
         for i in 0..self.robots.len() {
             let r = self.robots[i];
             let x = self.body(i).translation().x as f64;
@@ -429,10 +425,11 @@ impl Elisa3World {
                 continue;
             }
             let pose = *self.body(i).position();
-            let (ty, (lin, w, moving)) = if r.enabled {
-                (RigidBodyType::Dynamic, self.drive(i))
+            let ty = body_type(r.enabled);
+            let (lin, w, moving) = if r.enabled {
+                self.drive(i)
             } else {
-                (RigidBodyType::Fixed, (Vector::ZERO, 0.0, false))
+                (Vector::ZERO, 0.0, false)
             };
             for g in 0..regions {
                 if g == r.region {
@@ -514,12 +511,7 @@ impl Elisa3World {
             return;
         }
         r.enabled = enabled;
-        let ty = if enabled {
-            RigidBodyType::Dynamic
-        } else {
-            RigidBodyType::Fixed
-        };
-        self.phys[r.region].bodies[r.body].set_body_type(ty, true);
+        self.phys[r.region].bodies[r.body].set_body_type(body_type(enabled), true);
     }
 
     /// Whether robot `i` is enabled (a dynamic body that follows its wheels).
@@ -805,6 +797,16 @@ fn region_world(
         statics.push(phys.insert_collider(co, Some(ground)));
     }
     Ok((phys, statics))
+}
+
+/// The body type of a robot: dynamic when enabled, fixed (others bump into it, it does not
+/// move) when disabled or not yet released.
+fn body_type(enabled: bool) -> RigidBodyType {
+    if enabled {
+        RigidBodyType::Dynamic
+    } else {
+        RigidBodyType::Fixed
+    }
 }
 
 /// A robot's disc collider (mass, inertia, friction and restitution of `params`).

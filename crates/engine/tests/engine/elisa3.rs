@@ -169,6 +169,14 @@ fn sensors_see_other_robots_and_obstacles_but_not_their_own_body() {
     assert!((w.read_ir(0, 0)[0] - 76.0).abs() < 0.05);
 }
 
+/// A new random wheel command for every robot, each wheel uniform in ±0.6 m/s.
+fn random_wheels(w: &mut Elisa3World, rng: &mut SwarmRng) {
+    for i in 0..w.len() {
+        let (a, b) = (rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6));
+        w.set_wheels(i, a, b);
+    }
+}
+
 #[test]
 fn fast_ir_path_matches_rapier_scene_ray_casts_and_read_ir_all_in_one_two_and_three_regions() {
     let g = symmetric_world();
@@ -183,10 +191,7 @@ fn fast_ir_path_matches_rapier_scene_ray_casts_and_read_ir_all_in_one_two_and_th
         let mut seen = 0;
         for t in 0..400u64 {
             if t % 16 == 0 {
-                for i in 0..w.len() {
-                    let (a, b) = (rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6));
-                    w.set_wheels(i, a, b);
-                }
+                random_wheels(&mut w, &mut rng);
             }
             w.step();
             if t % 20 == 0 {
@@ -585,10 +590,7 @@ fn crowd_on(threads: usize, regions: usize) -> (Vec<u64>, usize, usize) {
         let mut was: Vec<usize> = (0..w.len()).map(|i| w.physics_region(i)).collect();
         for t in 0..120u64 {
             if t % 16 == 0 {
-                for i in 0..w.len() {
-                    let (a, b) = (rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6));
-                    w.set_wheels(i, a, b);
-                }
+                random_wheels(&mut w, &mut rng);
             }
             w.step();
             for (i, r) in was.iter_mut().enumerate() {
