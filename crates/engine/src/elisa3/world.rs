@@ -160,7 +160,7 @@ impl Elisa3World {
         let cuts = quantile_cuts(&mut xs, regions, geometry);
         let mut robots = Vec::with_capacity(n_robots);
         for &p in &slots {
-            let region = cuts.partition_point(|&c| c <= p.x);
+            let region = region_of(&cuts, p.x);
             let builder = RigidBodyBuilder::dynamic()
                 .translation(to_rapier(p))
                 .rotation(0.0);
@@ -345,12 +345,6 @@ impl Elisa3World {
         (lin, w_rapier, v != 0.0 || w != 0.0)
     }
 
-    /// The region whose strip holds `x`.
-    #[inline]
-    fn region_of(&self, x: f64) -> usize {
-        self.cuts.partition_point(|&c| c <= x)
-    }
-
     /// The strip of region `g`: [lower, upper) in x.
     fn strip(&self, g: usize) -> (f64, f64) {
         let lo = if g == 0 {
@@ -374,7 +368,7 @@ impl Elisa3World {
     fn migrate(&mut self) {
         for i in 0..self.robots.len() {
             let r = self.robots[i];
-            let to = self.region_of(self.body(i).translation().x as f64);
+            let to = region_of(&self.cuts, self.body(i).translation().x as f64);
             if to == r.region {
                 continue;
             }
@@ -833,6 +827,12 @@ fn insert_robot(
     let body = phys.insert_body(body.allow_fast_rotation(true));
     let collider = phys.insert_collider(robot_collider(params).user_data(tag), Some(body));
     (body, collider)
+}
+
+/// The region whose strip holds `x`, between the ascending `cuts`.
+#[inline]
+fn region_of(cuts: &[f64], x: f64) -> usize {
+    cuts.partition_point(|&c| c <= x)
 }
 
 /// The x of the cuts that split `xs` (reordered) into `regions` groups of about equal size
