@@ -59,5 +59,6 @@ pub use agent_host::{
 pub use host::{InProcessHost, LocalAgents};
 pub use lockstep::{initial_poses, HeardLast, Lockstep};
 pub use run_state::{
-    Counters, Liveness, MessageCounts, Roles, RunState, TraceRow, TraceSink, TripRecord,
+    release_step, Counters, Liveness, MessageCounts, Roles, RunState, TraceRow, TraceSink,
+    TripRecord,
 };

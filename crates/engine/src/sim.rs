@@ -148,7 +148,7 @@ pub fn build_start(
 }
 
 /// [`build_start`] with beacon memories of `L` legs.
-fn build_start_with<const L: usize>(
+pub fn build_start_with<const L: usize>(
     cfg: &Config,
 ) -> Result<(Box<dyn World>, Vec<Agent<L>>), crate::elisa3::Elisa3Error> {
     let world = build_world(cfg)?;

@@ -13,6 +13,7 @@
 use rayon::prelude::*;
 use std::time::Instant;
 use swarm_bench::elisa3_walk::{density_scale, symmetric_world, Walk};
+use swarm_bench::plain_step::PlainStep;
 use swarm_engine::config::{workspace_configs_dir, Config};
 use swarm_engine::sim;
 
@@ -45,6 +46,11 @@ const BENCHES: &[Bench] = &[
         name: "engine-100k",
         about: "N = 100 000, configs/large-100k.toml, 100 s, on all cores; peak memory per agent",
         run: engine_100k,
+    },
+    Bench {
+        name: "engine-floor",
+        about: "N = 100 000 on one thread: the driver against the same step as one plain loop (swarm_bench::plain_step), alternating",
+        run: engine_floor,
     },
     Bench {
         name: "elisa3-10k",
@@ -135,6 +141,64 @@ fn engine_100k(o: &Opts) {
         rss1 as f64 / 1024.0,
         rss0 as f64 / 1024.0,
         (rss1.saturating_sub(rss0)) as f64 * 1024.0 / big.swarm.agents as f64
+    );
+}
+
+/// The driver's share of a step: the large run through `sim` and through the plain loop of
+/// the same step, alternating on one thread (start-up included in both).
+fn engine_floor(o: &Opts) {
+    let duration = if o.quick { "20" } else { "100" };
+    let big = load(
+        "large-100k.toml",
+        &[
+            &format!("run.duration={duration}"),
+            "run.metric_window=[10, 20]",
+        ],
+    );
+    let pool = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
+        Ok(p) => p,
+        Err(e) => {
+            println!("engine-floor: no thread pool: {e}");
+            return;
+        }
+    };
+    let rounds = if o.quick { 1 } else { 3 };
+    let (mut driver, mut plain) = (Vec::new(), Vec::new());
+    let mut trips = (0, 0);
+    for _ in 0..rounds {
+        pool.install(|| {
+            let t = Instant::now();
+            trips.0 = sim::run(&big, 0, |_| {}).summary.trips;
+            driver.push(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            let mut p = match PlainStep::<2>::new(&big) {
+                Ok(p) => p,
+                Err(e) => {
+                    println!("engine-floor: {e}");
+                    return;
+                }
+            };
+            for _ in 0..big.steps() {
+                p.step();
+            }
+            trips.1 = p.trips.len() as u64;
+            plain.push(t.elapsed().as_secs_f64());
+        });
+    }
+    if plain.len() < rounds {
+        return;
+    }
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let per = |s: f64| s * 1e9 / (big.swarm.agents as f64 * big.steps() as f64);
+    println!(
+        "N={} large world, {} s, 1 thread, best of {rounds}: driver {:.0} ns per agent-step ({} trips), plain loop {:.0} ns ({} trips); plain / driver {:.2}",
+        big.swarm.agents,
+        big.run.duration,
+        per(min(&driver)),
+        trips.0,
+        per(min(&plain)),
+        trips.1,
+        min(&plain) / min(&driver)
     );
 }
 
