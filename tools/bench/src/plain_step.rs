@@ -64,6 +64,9 @@ impl<const L: usize> PlainStep<L> {
             return Err(format!("the plain step does not cover {what}"));
         }
         let (world, agents) = build_start_with::<L>(cfg).map_err(|e| e.to_string())?;
+        if world.poses().is_none() {
+            return Err("the plain step needs a world that keeps its poses as slices".into());
+        }
         Ok(PlainStep {
             world,
             agents,
