@@ -112,16 +112,21 @@ fn engine_101_batch(_: &Opts) {
     );
 }
 
-fn engine_100k(o: &Opts) {
-    let rss0 = peak_rss_kib().unwrap_or(0);
+/// configs/large-100k.toml for 100 s (20 s with `--quick`).
+fn large_run(o: &Opts) -> Config {
     let duration = if o.quick { "20" } else { "100" };
-    let big = load(
+    load(
         "large-100k.toml",
         &[
             &format!("run.duration={duration}"),
             "run.metric_window=[10, 20]",
         ],
-    );
+    )
+}
+
+fn engine_100k(o: &Opts) {
+    let rss0 = peak_rss_kib().unwrap_or(0);
+    let big = large_run(o);
     let t = Instant::now();
     let out = sim::run(&big, 0, |_| {});
     let dt = t.elapsed().as_secs_f64();
@@ -147,14 +152,7 @@ fn engine_100k(o: &Opts) {
 /// The driver's share of a step: the large run through `sim` and through the plain loop of
 /// the same step, alternating on one thread (start-up included in both).
 fn engine_floor(o: &Opts) {
-    let duration = if o.quick { "20" } else { "100" };
-    let big = load(
-        "large-100k.toml",
-        &[
-            &format!("run.duration={duration}"),
-            "run.metric_window=[10, 20]",
-        ],
-    );
+    let big = large_run(o);
     let pool = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
         Ok(p) => p,
         Err(e) => {
@@ -166,27 +164,23 @@ fn engine_floor(o: &Opts) {
     let (mut driver, mut plain) = (Vec::new(), Vec::new());
     let mut trips = (0, 0);
     for _ in 0..rounds {
-        pool.install(|| {
+        let round = pool.install(|| {
             let t = Instant::now();
             trips.0 = sim::run(&big, 0, |_| {}).summary.trips;
             driver.push(t.elapsed().as_secs_f64());
             let t = Instant::now();
-            let mut p = match PlainStep::<2>::new(&big) {
-                Ok(p) => p,
-                Err(e) => {
-                    println!("engine-floor: {e}");
-                    return;
-                }
-            };
+            let mut p = PlainStep::<2>::new(&big)?;
             for _ in 0..big.steps() {
                 p.step();
             }
             trips.1 = p.trips.len() as u64;
             plain.push(t.elapsed().as_secs_f64());
+            Ok::<(), String>(())
         });
-    }
-    if plain.len() < rounds {
-        return;
+        if let Err(e) = round {
+            println!("engine-floor: {e}");
+            return;
+        }
     }
     let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
     let per = |s: f64| s * 1e9 / (big.swarm.agents as f64 * big.steps() as f64);

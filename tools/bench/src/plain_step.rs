@@ -90,16 +90,6 @@ impl<const L: usize> PlainStep<L> {
         })
     }
 
-    /// The number of agents.
-    pub fn len(&self) -> usize {
-        self.agents.len()
-    }
-
-    /// Whether the run has no agents.
-    pub fn is_empty(&self) -> bool {
-        self.agents.is_empty()
-    }
-
     /// One control step: phases A, B and C.
     pub fn step(&mut self) {
         let (k, range, half) = (self.step, self.range, self.world.geometry().half);
